@@ -1,0 +1,1 @@
+//! Earth operator station: teleprogram upload and supervision.

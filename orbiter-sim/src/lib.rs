@@ -1,0 +1,1 @@
+//! The simulated Mars: orbiter imaging and the rover's hardware.

@@ -1,0 +1,1 @@
+//! On-board Robot Control System.

@@ -1,0 +1,1 @@
+//! Scenario and per-segment configuration, validated with field-named errors.

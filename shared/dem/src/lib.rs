@@ -1,0 +1,1 @@
+//! The DEM grid type shared by Earth, rover and simulator.

@@ -1,0 +1,1 @@
+//! Pinhole cameras with distortion, calibration, trinocular rectification.

@@ -1,0 +1,6 @@
+//! One module per `vap` subcommand. Each exposes a clap `Args`/`Subcommand` type and
+//! a `run` function returning `anyhow::Result<()>`.
+
+pub mod rectify;
+pub mod stereo;
+pub mod world;

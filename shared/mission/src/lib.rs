@@ -1,0 +1,7 @@
+//! The `vap` command: the mission launcher (`vap simulate`) and the science tools
+//! (`vap stereo`, `vap rectify`, `vap world`).
+//!
+//! `main.rs` only parses arguments; every subcommand is a library function here so
+//! that tests can drive it without a shell.
+
+pub mod cli;

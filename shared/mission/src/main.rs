@@ -1,0 +1,32 @@
+//! `vap`: parses the command line and calls the library.
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "vap", version, about = "VAP mission system: simulate missions, stereo, rectification, the simulated Mars")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Stereovision by correlation: match, evaluate, sweep, benchmark.
+    #[command(subcommand)]
+    Stereo(vap::cli::stereo::Command),
+    /// Camera rectification (binocular and trinocular).
+    #[command(subcommand)]
+    Rectify(vap::cli::rectify::Command),
+    /// The simulated Mars: render views, export the truth DEM.
+    #[command(subcommand)]
+    World(vap::cli::world::Command),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Stereo(c) => vap::cli::stereo::run(c),
+        Command::Rectify(c) => vap::cli::rectify::run(c),
+        Command::World(c) => vap::cli::world::run(c),
+    }
+}

@@ -1,0 +1,1 @@
+//! Zenoh sessions on explicit loopback endpoints, typed publish/subscribe of protocol envelopes.

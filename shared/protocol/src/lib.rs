@@ -1,0 +1,1 @@
+//! VAP wire protocol: versioned envelopes, messages, teleprograms, key expressions.

@@ -1,0 +1,1 @@
+//! Seeded Mars site: terrain, albedo, ray-cast rendering with exact ground truth.

@@ -1,0 +1,1 @@
+//! Stereovision by correlation (the paper's four criteria), images, rectification.

@@ -1,0 +1,1 @@
+//! End-to-end mission and link-delay scenarios across real processes.
