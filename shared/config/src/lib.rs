@@ -1,1 +1,3 @@
 //! Scenario and per-segment configuration, validated with field-named errors.
+
+pub mod link;

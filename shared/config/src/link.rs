@@ -1,0 +1,1 @@
+//! The link emulator configuration (light time, bandwidth, contact windows, loss).
