@@ -1,0 +1,246 @@
+//! Image types: 8-bit grey images and `f32` maps (disparity, depth, scores).
+//!
+//! Both are plain row-major buffers with public fields, so that any crate can build
+//! one without ceremony: pixel `(x, y)` is `data[y * width + x]`.
+//!
+//! ```
+//! use vap_vision::image::{FloatMap, GrayImage};
+//! let img = GrayImage::from_fn(4, 3, |x, y| (x + 10 * y) as u8);
+//! assert_eq!(img.get(2, 1), 12);
+//! let mut map = FloatMap::filled(4, 3, f32::NAN);
+//! map.set(0, 0, 1.5);
+//! assert!(map.get(1, 0).is_nan());
+//! ```
+
+use crate::error::VisionError;
+
+/// An 8-bit grey image, row-major: pixel `(x, y)` is `data[y * width + x]`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GrayImage {
+    /// Width in pixels (columns).
+    pub width: usize,
+    /// Height in pixels (rows).
+    pub height: usize,
+    /// `width * height` grey levels, row by row.
+    pub data: Vec<u8>,
+}
+
+impl GrayImage {
+    /// A `width x height` image filled with `value`.
+    pub fn filled(width: usize, height: usize, value: u8) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![value; width * height],
+        }
+    }
+
+    /// Wraps a buffer, checking its length.
+    pub fn from_vec(width: usize, height: usize, data: Vec<u8>) -> Result<Self, VisionError> {
+        check_len(width, height, data.len())?;
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    /// Builds an image from a function of `(x, y)`.
+    pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> u8) -> Self {
+        let mut data = Vec::with_capacity(width * height);
+        for y in 0..height {
+            for x in 0..width {
+                data.push(f(x, y));
+            }
+        }
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
+    /// The grey level at `(x, y)`. Panics outside the image, like slice indexing.
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> u8 {
+        self.data[y * self.width + x]
+    }
+
+    /// Sets the grey level at `(x, y)`.
+    #[inline]
+    pub fn set(&mut self, x: usize, y: usize, value: u8) {
+        self.data[y * self.width + x] = value;
+    }
+
+    /// Row `y` as a slice.
+    #[inline]
+    pub fn row(&self, y: usize) -> &[u8] {
+        &self.data[y * self.width..(y + 1) * self.width]
+    }
+
+    /// The transposed image (`(x, y)` becomes `(y, x)`): turns vertical epipolar lines
+    /// into horizontal ones.
+    pub fn transposed(&self) -> Self {
+        transpose(self.width, self.height, &self.data)
+            .map(|data| Self {
+                width: self.height,
+                height: self.width,
+                data,
+            })
+            .unwrap_or_else(|| self.clone())
+    }
+
+    /// A copy of the rectangle `x0..x0+width`, `y0..y0+height` (clipped to the image).
+    pub fn crop(&self, x0: usize, y0: usize, width: usize, height: usize) -> Self {
+        let x1 = (x0 + width).min(self.width);
+        let y1 = (y0 + height).min(self.height);
+        let x0 = x0.min(x1);
+        let y0 = y0.min(y1);
+        Self::from_fn(x1 - x0, y1 - y0, |x, y| self.get(x0 + x, y0 + y))
+    }
+}
+
+/// A map of `f32` values (disparities, depths, scores), row-major. By convention NaN
+/// (and, when read from a PFM file, infinity) means "unknown".
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloatMap {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// `width * height` values, row by row.
+    pub data: Vec<f32>,
+}
+
+impl FloatMap {
+    /// A `width x height` map filled with `value`.
+    pub fn filled(width: usize, height: usize, value: f32) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![value; width * height],
+        }
+    }
+
+    /// Wraps a buffer, checking its length.
+    pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Result<Self, VisionError> {
+        check_len(width, height, data.len())?;
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    /// Builds a map from a function of `(x, y)`.
+    pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> f32) -> Self {
+        let mut data = Vec::with_capacity(width * height);
+        for y in 0..height {
+            for x in 0..width {
+                data.push(f(x, y));
+            }
+        }
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
+    /// The value at `(x, y)`.
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+
+    /// Sets the value at `(x, y)`.
+    #[inline]
+    pub fn set(&mut self, x: usize, y: usize, value: f32) {
+        self.data[y * self.width + x] = value;
+    }
+
+    /// The transposed map.
+    pub fn transposed(&self) -> Self {
+        transpose(self.width, self.height, &self.data)
+            .map(|data| Self {
+                width: self.height,
+                height: self.width,
+                data,
+            })
+            .unwrap_or_else(|| self.clone())
+    }
+
+    /// The finite values' minimum and maximum, or `None` if there is none.
+    pub fn finite_range(&self) -> Option<(f32, f32)> {
+        let mut it = self.data.iter().copied().filter(|v| v.is_finite());
+        let first = it.next()?;
+        Some(it.fold((first, first), |(lo, hi), v| (lo.min(v), hi.max(v))))
+    }
+
+    /// Number of finite (known) values.
+    pub fn count_finite(&self) -> usize {
+        self.data.iter().filter(|v| v.is_finite()).count()
+    }
+}
+
+fn check_len(width: usize, height: usize, len: usize) -> Result<(), VisionError> {
+    let expected = width.checked_mul(height).ok_or_else(|| {
+        VisionError::InvalidParameter(format!("image size {width}x{height} overflows"))
+    })?;
+    if expected != len {
+        return Err(VisionError::BadData {
+            width,
+            height,
+            expected,
+            len,
+        });
+    }
+    Ok(())
+}
+
+/// Cache-blocked transpose; `None` when the buffer is empty.
+fn transpose<T: Copy>(width: usize, height: usize, src: &[T]) -> Option<Vec<T>> {
+    let first = *src.first()?;
+    let mut out = vec![first; width * height];
+    const B: usize = 32;
+    for y0 in (0..height).step_by(B) {
+        for x0 in (0..width).step_by(B) {
+            for y in y0..(y0 + B).min(height) {
+                for x in x0..(x0 + B).min(width) {
+                    out[x * height + y] = src[y * width + x];
+                }
+            }
+        }
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transpose_round_trips() {
+        let img = GrayImage::from_fn(37, 53, |x, y| (x * 7 + y * 13) as u8);
+        let t = img.transposed();
+        assert_eq!((t.width, t.height), (53, 37));
+        assert_eq!(t.get(5, 9), img.get(9, 5));
+        assert_eq!(t.transposed(), img);
+        let m = FloatMap::from_fn(3, 2, |x, y| (x + 10 * y) as f32);
+        assert_eq!(m.transposed().get(1, 2), m.get(2, 1));
+    }
+
+    #[test]
+    fn from_vec_checks_length() {
+        assert!(GrayImage::from_vec(3, 3, vec![0; 8]).is_err());
+        assert!(FloatMap::from_vec(2, 2, vec![0.0; 4]).is_ok());
+    }
+
+    #[test]
+    fn crop_clips() {
+        let img = GrayImage::from_fn(10, 10, |x, y| (x + 10 * y) as u8);
+        let c = img.crop(8, 7, 5, 5);
+        assert_eq!((c.width, c.height), (2, 3));
+        assert_eq!(c.get(0, 0), 78);
+    }
+}
