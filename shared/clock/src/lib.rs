@@ -150,11 +150,7 @@ impl ClockConfig {
     /// A configuration whose mission epoch is the current wall-clock instant
     /// plus `lead` wall seconds (so that processes started now share it).
     pub fn starting_now(scale: f64, lead_wall_s: f64) -> Self {
-        ClockConfig {
-            epoch_unix_us: unix_now_us() + (lead_wall_s * 1e6) as i64,
-            start: MissionTime::EPOCH,
-            scale,
-        }
+        ClockConfig { epoch_unix_us: unix_now_us() + (lead_wall_s * 1e6) as i64, start: MissionTime::EPOCH, scale }
     }
 }
 

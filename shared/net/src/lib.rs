@@ -1,1 +1,228 @@
-//! Zenoh sessions on explicit loopback endpoints, typed publish/subscribe of protocol envelopes.
+//! Zenoh sessions on explicit loopback endpoints, and typed publish/subscribe of
+//! protocol envelopes.
+//!
+//! Every session of the project is opened by [`open`]: peer mode, the listen
+//! and connect endpoints of its [`NetConfig`] and nothing else (multicast
+//! scouting off), so that runs and tests in parallel on one machine never meet.
+//! Messages go out through an [`Outbox`] (which stamps the envelope header
+//! with the sender, a per-sender sequence number and the mission time) and come
+//! in through an [`Inbox`] (which decodes strictly, counts and logs what it
+//! cannot decode, and keeps going).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use vap_clock::SharedClock;
+use vap_config::net::NetConfig;
+use vap_protocol::{DecodeError, Envelope, Message, MessageKind, Node};
+use zenoh::qos::{CongestionControl, Priority as ZPriority};
+
+pub use zenoh::Session;
+
+/// Errors of the network layer.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    /// The session configuration was refused.
+    #[error("zenoh configuration {key}: {detail}")]
+    Config {
+        /// The configuration key.
+        key: &'static str,
+        /// What zenoh said.
+        detail: String,
+    },
+    /// The session could not be opened.
+    #[error("cannot open the zenoh session (listen {listen:?}, connect {connect:?}): {detail}")]
+    Open {
+        /// Listen endpoints.
+        listen: Vec<String>,
+        /// Connect endpoints.
+        connect: Vec<String>,
+        /// What zenoh said.
+        detail: String,
+    },
+    /// A message could not be encoded.
+    #[error(transparent)]
+    Encode(#[from] vap_protocol::EncodeError),
+    /// Zenoh refused a put or a declaration.
+    #[error("zenoh {op} on {key}: {detail}")]
+    Zenoh {
+        /// What was attempted.
+        op: &'static str,
+        /// On which key.
+        key: String,
+        /// What zenoh said.
+        detail: String,
+    },
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|e| format!("{e:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+/// The zenoh configuration of a session of this project.
+pub fn zenoh_config(net: &NetConfig) -> Result<zenoh::Config, NetError> {
+    let mut c = zenoh::Config::default();
+    let settings: [(&'static str, String); 8] = [
+        ("mode", "\"peer\"".into()),
+        ("scouting/multicast/enabled", "false".into()),
+        // Peers of one network learn each other's listeners through the peers they reach.
+        ("scouting/gossip/enabled", "true".into()),
+        ("listen/endpoints", json_list(&net.listen)),
+        ("connect/endpoints", json_list(&net.connect)),
+        // Keep retrying connections: processes of a run start in any order.
+        ("connect/timeout_ms", "{ router: -1, peer: -1, client: -1 }".into()),
+        ("connect/exit_on_failure", "{ router: false, peer: false, client: false }".into()),
+        ("connect/retry", "{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }".into()),
+    ];
+    for (key, value) in settings {
+        c.insert_json5(key, &value).map_err(|e| NetError::Config { key, detail: e.to_string() })?;
+    }
+    c.insert_json5("timestamping/enabled", "{ router: false, peer: false, client: false }")
+        .map_err(|e| NetError::Config { key: "timestamping/enabled", detail: e.to_string() })?;
+    Ok(c)
+}
+
+/// Opens a session on the endpoints of `net`.
+pub async fn open(net: &NetConfig) -> Result<Session, NetError> {
+    let config = zenoh_config(net)?;
+    zenoh::open(config).await.map_err(|e| NetError::Open {
+        listen: net.listen.clone(),
+        connect: net.connect.clone(),
+        detail: e.to_string(),
+    })
+}
+
+fn zenoh_priority(kind: MessageKind) -> ZPriority {
+    match kind.priority() {
+        vap_protocol::Priority::Command => ZPriority::InteractiveHigh,
+        vap_protocol::Priority::Event => ZPriority::DataHigh,
+        vap_protocol::Priority::Telemetry => ZPriority::Data,
+        vap_protocol::Priority::Bulk => ZPriority::DataLow,
+    }
+}
+
+/// Sends messages as one node: stamps sender, sequence number and mission time.
+#[derive(Clone, Debug)]
+pub struct Outbox {
+    session: Session,
+    sender: Node,
+    seq: Arc<AtomicU64>,
+    clock: SharedClock,
+}
+
+impl Outbox {
+    /// An outbox for `sender` on `session`, timed by `clock`.
+    pub fn new(session: Session, sender: Node, clock: SharedClock) -> Self {
+        Outbox { session, sender, seq: Arc::new(AtomicU64::new(0)), clock }
+    }
+
+    /// The session.
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// Wraps `body` in an envelope (next sequence number, now) and publishes it on `key`.
+    /// Returns the envelope sent.
+    pub async fn send(&self, key: &str, body: Message) -> Result<Envelope, NetError> {
+        let seq = self.seq.fetch_add(1, Ordering::SeqCst);
+        let env = Envelope::new(self.sender, seq, self.clock.now(), body);
+        let bytes = vap_protocol::encode(&env)?;
+        put_bytes(&self.session, key, env.kind, bytes).await?;
+        Ok(env)
+    }
+}
+
+/// Publishes already-encoded bytes (the link forwards envelopes untouched).
+/// Reliable, and blocking under congestion so that nothing is dropped silently.
+pub async fn put_bytes(session: &Session, key: &str, kind: MessageKind, bytes: Vec<u8>) -> Result<(), NetError> {
+    session
+        .put(key, bytes)
+        .congestion_control(CongestionControl::Block)
+        .priority(zenoh_priority(kind))
+        .await
+        .map_err(|e| NetError::Zenoh { op: "put", key: key.to_string(), detail: e.to_string() })
+}
+
+/// A raw sample: key and bytes.
+#[derive(Clone, Debug)]
+pub struct RawSample {
+    /// The key it was published on.
+    pub key: String,
+    /// The payload.
+    pub bytes: Vec<u8>,
+}
+
+/// Receives samples on a key expression into a channel.
+#[derive(Debug)]
+pub struct RawInbox {
+    rx: tokio::sync::mpsc::UnboundedReceiver<RawSample>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl RawInbox {
+    /// Subscribes to `key_expr` on `session`.
+    pub async fn subscribe(session: &Session, key_expr: &str) -> Result<RawInbox, NetError> {
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        let subscriber = session
+            .declare_subscriber(key_expr.to_string())
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes().into_owned();
+                let _ = tx.send(RawSample { key: sample.key_expr().as_str().to_string(), bytes });
+            })
+            .await
+            .map_err(|e| NetError::Zenoh { op: "subscribe", key: key_expr.to_string(), detail: e.to_string() })?;
+        Ok(RawInbox { rx, _subscriber: subscriber })
+    }
+
+    /// The next sample (None when the session closed).
+    pub async fn recv(&mut self) -> Option<RawSample> {
+        self.rx.recv().await
+    }
+}
+
+/// A strictly decoded message, or what was wrong with a payload.
+pub type Received = Result<(String, Envelope), (String, DecodeError)>;
+
+/// Receives and decodes envelopes of the expected kinds on a key expression,
+/// counting the payloads it cannot decode.
+#[derive(Debug)]
+pub struct Inbox {
+    raw: RawInbox,
+    expected: Vec<MessageKind>,
+    malformed: u64,
+}
+
+impl Inbox {
+    /// Subscribes to `key_expr`, accepting only `expected` kinds.
+    pub async fn subscribe(session: &Session, key_expr: &str, expected: &[MessageKind]) -> Result<Inbox, NetError> {
+        Ok(Inbox { raw: RawInbox::subscribe(session, key_expr).await?, expected: expected.to_vec(), malformed: 0 })
+    }
+
+    /// The next message. A payload that does not decode is counted, logged
+    /// with its key and reason, and returned as an error; the caller keeps going.
+    /// None when the session closed.
+    pub async fn recv(&mut self) -> Option<Received> {
+        let s = self.raw.recv().await?;
+        Some(match vap_protocol::decode_expect(&s.bytes, &self.expected) {
+            Ok(env) => Ok((s.key, env)),
+            Err(e) => {
+                self.malformed += 1;
+                tracing::warn!(key = %s.key, bytes = s.bytes.len(), error = %e, "malformed payload ignored");
+                Err((s.key, e))
+            }
+        })
+    }
+
+    /// How many payloads could not be decoded so far.
+    pub fn malformed(&self) -> u64 {
+        self.malformed
+    }
+}
+
+/// Waits until a sample arrives on `key_expr` (e.g. the link's statistics: the
+/// network is joined and the link is there), or `timeout` of wall time passes.
+pub async fn wait_for(session: &Session, key_expr: &str, timeout: std::time::Duration) -> Result<bool, NetError> {
+    let mut inbox = RawInbox::subscribe(session, key_expr).await?;
+    Ok(tokio::time::timeout(timeout, inbox.recv()).await.ok().flatten().is_some())
+}

@@ -1,0 +1,424 @@
+//! The task-level teleprogram: a typed, validated list of tasks with ids.
+//!
+//! A teleprogram is written by an operator as a TOML file:
+//!
+//! ```toml
+//! id = "sol-12"
+//!
+//! [[tasks]]
+//! id = "drive-1"
+//! type = "move_to"
+//! waypoints = [[10.0, 0.0], [12.0, 5.0]]   # or: to = [10.0, 0.0]
+//!
+//! [[tasks]]
+//! id = "soil"
+//! type = "experiment"
+//! name = "soil-sample"
+//! duration_s = 600
+//!
+//! [[tasks]]
+//! type = "wait"          # id defaults to "t<index>"
+//! duration_s = 60
+//!
+//! [[tasks]]
+//! id = "send"
+//! type = "transmit"
+//! product = "soil"       # what to send home
+//! bytes = 20000
+//! ```
+//!
+//! It is validated before it leaves Earth and again on board
+//! ([`Teleprogram::validate`]): an invalid program is refused whole, with the
+//! task index and the reason, and never half-executed.
+
+use serde::{Deserialize, Serialize};
+
+/// Longest mission-time duration a single task may ask for: one sol.
+pub const MAX_TASK_DURATION_S: f64 = 88_775.0;
+/// Largest coordinate magnitude a waypoint may have (site frame, metres).
+pub const MAX_COORDINATE_M: f64 = 100_000.0;
+/// Most tasks in one program.
+pub const MAX_TASKS: usize = 1000;
+/// Most waypoints in one `move_to`.
+pub const MAX_WAYPOINTS: usize = 1000;
+/// Largest `transmit` request, bytes.
+pub const MAX_TRANSMIT_BYTES: u64 = 1 << 30;
+
+/// A teleprogram as it travels and executes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Teleprogram {
+    /// Program identifier (letters, digits, `-`, `_`, `.`).
+    pub id: String,
+    /// The tasks, executed in order.
+    pub tasks: Vec<Task>,
+}
+
+/// One task of a teleprogram.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Task {
+    /// Task identifier, unique in the program.
+    pub id: String,
+    /// What to do.
+    pub action: TaskAction,
+}
+
+/// What a task does.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum TaskAction {
+    /// Drive through the waypoints in order (site frame, metres).
+    MoveTo {
+        /// `[x, y]` waypoints.
+        waypoints: Vec<[f64; 2]>,
+    },
+    /// Do nothing for a while.
+    Wait {
+        /// Mission seconds.
+        duration_s: f64,
+    },
+    /// A worksite experiment.
+    Experiment {
+        /// Which experiment.
+        name: String,
+        /// Mission seconds.
+        duration_s: f64,
+    },
+    /// Send data home.
+    Transmit {
+        /// Which product (an experiment name, a model, ...).
+        product: String,
+        /// How many bytes to send.
+        bytes: u64,
+    },
+}
+
+impl TaskAction {
+    /// The `type` name used in files.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            TaskAction::MoveTo { .. } => "move_to",
+            TaskAction::Wait { .. } => "wait",
+            TaskAction::Experiment { .. } => "experiment",
+            TaskAction::Transmit { .. } => "transmit",
+        }
+    }
+}
+
+/// Why a teleprogram is refused.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{}", self.describe())]
+pub struct TeleprogramError {
+    /// The offending task's index (0-based), when the problem is in a task.
+    pub task_index: Option<usize>,
+    /// The offending task's id, when known.
+    pub task_id: Option<String>,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl TeleprogramError {
+    fn program(reason: impl Into<String>) -> Self {
+        TeleprogramError { task_index: None, task_id: None, reason: reason.into() }
+    }
+    fn task(index: usize, id: &str, reason: impl Into<String>) -> Self {
+        TeleprogramError { task_index: Some(index), task_id: Some(id.to_string()), reason: reason.into() }
+    }
+    fn describe(&self) -> String {
+        match (self.task_index, &self.task_id) {
+            (Some(i), Some(id)) => format!("task {i} ({id:?}): {}", self.reason),
+            (Some(i), None) => format!("task {i}: {}", self.reason),
+            _ => format!("teleprogram: {}", self.reason),
+        }
+    }
+}
+
+/// Why a teleprogram file could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum TeleprogramFileError {
+    /// Not valid TOML, or a field of the wrong type or name.
+    #[error("{0}")]
+    Parse(String),
+    /// Well-formed but invalid.
+    #[error(transparent)]
+    Invalid(#[from] TeleprogramError),
+}
+
+fn check_id(what: &str, id: &str) -> Result<(), String> {
+    if id.is_empty() {
+        return Err(format!("{what} must not be empty"));
+    }
+    if id.len() > 64 {
+        return Err(format!("{what} is longer than 64 characters"));
+    }
+    if let Some(c) = id.chars().find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.' | ':'))) {
+        return Err(format!("{what} {id:?} has the character {c:?} (allowed: letters, digits, - _ . :)"));
+    }
+    Ok(())
+}
+
+fn check_duration(d: f64) -> Result<(), String> {
+    if !d.is_finite() || d <= 0.0 {
+        return Err(format!("duration_s must be a finite number > 0 (got {d})"));
+    }
+    if d > MAX_TASK_DURATION_S {
+        return Err(format!("duration_s {d} is longer than one sol ({MAX_TASK_DURATION_S} s)"));
+    }
+    Ok(())
+}
+
+impl Teleprogram {
+    /// Checks every rule; the first violation is returned.
+    pub fn validate(&self) -> Result<(), TeleprogramError> {
+        check_id("id", &self.id).map_err(TeleprogramError::program)?;
+        if self.tasks.is_empty() {
+            return Err(TeleprogramError::program("has no tasks"));
+        }
+        if self.tasks.len() > MAX_TASKS {
+            return Err(TeleprogramError::program(format!("has {} tasks (at most {MAX_TASKS})", self.tasks.len())));
+        }
+        let mut seen = std::collections::BTreeMap::new();
+        for (i, task) in self.tasks.iter().enumerate() {
+            let err = |r: String| TeleprogramError::task(i, &task.id, r);
+            check_id("id", &task.id).map_err(err)?;
+            if let Some(first) = seen.insert(task.id.as_str(), i) {
+                return Err(err(format!("id {:?} is already used by task {first}", task.id)));
+            }
+            match &task.action {
+                TaskAction::MoveTo { waypoints } => {
+                    if waypoints.is_empty() {
+                        return Err(err("move_to has no waypoint".into()));
+                    }
+                    if waypoints.len() > MAX_WAYPOINTS {
+                        return Err(err(format!(
+                            "move_to has {} waypoints (at most {MAX_WAYPOINTS})",
+                            waypoints.len()
+                        )));
+                    }
+                    for (w, p) in waypoints.iter().enumerate() {
+                        if !p.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORDINATE_M) {
+                            return Err(err(format!(
+                                "waypoint {w} {p:?} is not a finite point within {MAX_COORDINATE_M} m of the site origin"
+                            )));
+                        }
+                    }
+                }
+                TaskAction::Wait { duration_s } => check_duration(*duration_s).map_err(err)?,
+                TaskAction::Experiment { name, duration_s } => {
+                    check_id("experiment name", name).map_err(err)?;
+                    check_duration(*duration_s).map_err(err)?;
+                }
+                TaskAction::Transmit { product, bytes } => {
+                    check_id("product", product).map_err(err)?;
+                    if *bytes == 0 || *bytes > MAX_TRANSMIT_BYTES {
+                        return Err(err(format!("bytes must be between 1 and {MAX_TRANSMIT_BYTES} (got {bytes})")));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads and validates a teleprogram written in TOML.
+    pub fn from_toml_str(text: &str) -> Result<Teleprogram, TeleprogramFileError> {
+        let file: ProgramFile = toml::from_str(text).map_err(|e| TeleprogramFileError::Parse(e.to_string()))?;
+        let program = file.into_program()?;
+        program.validate()?;
+        Ok(program)
+    }
+
+    /// Writes the program as TOML in the file form.
+    pub fn to_toml_string(&self) -> String {
+        let file = ProgramFile { id: self.id.clone(), tasks: self.tasks.iter().map(TaskFile::from_task).collect() };
+        toml::to_string_pretty(&file).unwrap_or_else(|e| format!("# could not write the teleprogram: {e}\n"))
+    }
+}
+
+/// The file form of a teleprogram (see the module docs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProgramFile {
+    /// Program identifier.
+    pub id: String,
+    /// The tasks.
+    pub tasks: Vec<TaskFile>,
+}
+
+/// The file form of a task.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TaskFile {
+    /// `type = "move_to"`: `to = [x, y]` or `waypoints = [[x, y], ...]`.
+    MoveTo {
+        /// Task id (default `t<index>`).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        id: Option<String>,
+        /// A single waypoint.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        to: Option<[f64; 2]>,
+        /// A list of waypoints.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        waypoints: Option<Vec<[f64; 2]>>,
+    },
+    /// `type = "wait"`.
+    Wait {
+        /// Task id.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        id: Option<String>,
+        /// Mission seconds.
+        duration_s: f64,
+    },
+    /// `type = "experiment"`.
+    Experiment {
+        /// Task id.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        id: Option<String>,
+        /// Which experiment.
+        name: String,
+        /// Mission seconds.
+        duration_s: f64,
+    },
+    /// `type = "transmit"`.
+    Transmit {
+        /// Task id.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        id: Option<String>,
+        /// Which product.
+        product: String,
+        /// How many bytes.
+        bytes: u64,
+    },
+}
+
+impl ProgramFile {
+    /// Converts to the typed program (ids defaulted); does not validate.
+    pub fn into_program(self) -> Result<Teleprogram, TeleprogramError> {
+        let mut tasks = Vec::with_capacity(self.tasks.len());
+        for (i, t) in self.tasks.into_iter().enumerate() {
+            let default_id = || format!("t{i}");
+            let (id, action) = match t {
+                TaskFile::MoveTo { id, to, waypoints } => {
+                    let id = id.unwrap_or_else(default_id);
+                    let waypoints = match (to, waypoints) {
+                        (Some(p), None) => vec![p],
+                        (None, Some(w)) => w,
+                        (Some(_), Some(_)) => {
+                            return Err(TeleprogramError::task(i, &id, "move_to takes `to` or `waypoints`, not both"));
+                        }
+                        (None, None) => {
+                            return Err(TeleprogramError::task(i, &id, "move_to needs `to = [x, y]` or `waypoints`"));
+                        }
+                    };
+                    (id, TaskAction::MoveTo { waypoints })
+                }
+                TaskFile::Wait { id, duration_s } => (id.unwrap_or_else(default_id), TaskAction::Wait { duration_s }),
+                TaskFile::Experiment { id, name, duration_s } => {
+                    (id.unwrap_or_else(default_id), TaskAction::Experiment { name, duration_s })
+                }
+                TaskFile::Transmit { id, product, bytes } => {
+                    (id.unwrap_or_else(default_id), TaskAction::Transmit { product, bytes })
+                }
+            };
+            tasks.push(Task { id, action });
+        }
+        Ok(Teleprogram { id: self.id, tasks })
+    }
+}
+
+impl TaskFile {
+    fn from_task(task: &Task) -> TaskFile {
+        let id = Some(task.id.clone());
+        match &task.action {
+            TaskAction::MoveTo { waypoints } => TaskFile::MoveTo { id, to: None, waypoints: Some(waypoints.clone()) },
+            TaskAction::Wait { duration_s } => TaskFile::Wait { id, duration_s: *duration_s },
+            TaskAction::Experiment { name, duration_s } => {
+                TaskFile::Experiment { id, name: name.clone(), duration_s: *duration_s }
+            }
+            TaskAction::Transmit { product, bytes } => {
+                TaskFile::Transmit { id, product: product.clone(), bytes: *bytes }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+id = "sol-12"
+[[tasks]]
+id = "drive-1"
+type = "move_to"
+waypoints = [[10.0, 0.0], [12.0, 5.0]]
+[[tasks]]
+type = "move_to"
+to = [3.0, 4.0]
+[[tasks]]
+id = "soil"
+type = "experiment"
+name = "soil-sample"
+duration_s = 600
+[[tasks]]
+type = "wait"
+duration_s = 60
+[[tasks]]
+id = "send"
+type = "transmit"
+product = "soil"
+bytes = 20000
+"#;
+
+    #[test]
+    fn a_good_file_reads_with_default_ids() {
+        let p = Teleprogram::from_toml_str(GOOD).unwrap();
+        assert_eq!(p.tasks.len(), 5);
+        assert_eq!(p.tasks[1].id, "t1");
+        assert_eq!(p.tasks[1].action, TaskAction::MoveTo { waypoints: vec![[3.0, 4.0]] });
+        assert_eq!(p.tasks[3].id, "t3");
+    }
+
+    #[test]
+    fn the_file_form_round_trips() {
+        let p = Teleprogram::from_toml_str(GOOD).unwrap();
+        let again = Teleprogram::from_toml_str(&p.to_toml_string()).unwrap();
+        assert_eq!(p, again);
+    }
+
+    fn error_of(text: &str) -> String {
+        Teleprogram::from_toml_str(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_the_task_and_the_reason() {
+        let e = error_of("id = \"p\"\n[[tasks]]\nid = \"a\"\ntype = \"wait\"\nduration_s = -1\n");
+        assert_eq!(e, "task 0 (\"a\"): duration_s must be a finite number > 0 (got -1)");
+        let e = error_of(
+            "id = \"p\"\n[[tasks]]\nid = \"a\"\ntype = \"wait\"\nduration_s = 1\n[[tasks]]\nid = \"a\"\ntype = \"wait\"\nduration_s = 1\n",
+        );
+        assert_eq!(e, "task 1 (\"a\"): id \"a\" is already used by task 0");
+        let e = error_of("id = \"p\"\n[[tasks]]\ntype = \"move_to\"\n");
+        assert!(e.contains("task 0") && e.contains("needs `to"), "{e}");
+        let e = error_of("id = \"p\"\ntasks = []\n");
+        assert_eq!(e, "teleprogram: has no tasks");
+        let e = error_of("id = \"p q\"\n[[tasks]]\ntype = \"wait\"\nduration_s = 1\n");
+        assert!(e.contains("' '"), "{e}");
+    }
+
+    #[test]
+    fn unknown_fields_and_types_are_refused_by_name() {
+        let e = error_of("id = \"p\"\n[[tasks]]\ntype = \"wait\"\nduration = 1\n");
+        assert!(e.contains("duration"), "{e}");
+        let e = error_of("id = \"p\"\n[[tasks]]\ntype = \"fly\"\n");
+        assert!(e.contains("fly"), "{e}");
+    }
+
+    #[test]
+    fn waypoints_must_be_finite_and_on_the_site() {
+        let p = Teleprogram {
+            id: "p".into(),
+            tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[0.0, f64::NAN]] } }],
+        };
+        let e = p.validate().unwrap_err();
+        assert_eq!(e.task_index, Some(0));
+        assert!(e.reason.contains("waypoint 0"), "{}", e.reason);
+    }
+}

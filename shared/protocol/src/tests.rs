@@ -1,0 +1,211 @@
+//! Round trips of every message type, and the strictness of `decode`.
+
+use proptest::prelude::*;
+use proptest::strategy::ValueTree;
+use vap_clock::MissionTime;
+
+use super::*;
+
+fn finite() -> impl Strategy<Value = f64> {
+    -1.0e6..1.0e6f64
+}
+
+fn ident() -> impl Strategy<Value = String> {
+    "[a-z][a-z0-9_-]{0,12}"
+}
+
+fn node() -> impl Strategy<Value = Node> {
+    prop::sample::select(Node::ALL.to_vec())
+}
+
+fn pose() -> impl Strategy<Value = Pose2> {
+    (finite(), finite(), finite()).prop_map(|(x_m, y_m, yaw_rad)| Pose2 { x_m, y_m, yaw_rad })
+}
+
+fn action() -> impl Strategy<Value = TaskAction> {
+    prop_oneof![
+        prop::collection::vec((finite(), finite()).prop_map(|(a, b)| [a, b]), 1..5)
+            .prop_map(|waypoints| TaskAction::MoveTo { waypoints }),
+        (1.0..1000.0f64).prop_map(|duration_s| TaskAction::Wait { duration_s }),
+        (ident(), 1.0..1000.0f64).prop_map(|(name, duration_s)| TaskAction::Experiment { name, duration_s }),
+        (ident(), 1..1_000_000u64).prop_map(|(product, bytes)| TaskAction::Transmit { product, bytes }),
+    ]
+}
+
+fn program() -> impl Strategy<Value = Teleprogram> {
+    (ident(), prop::collection::vec(action(), 1..6)).prop_map(|(id, actions)| Teleprogram {
+        id,
+        tasks: actions.into_iter().enumerate().map(|(i, action)| Task { id: format!("t{i}"), action }).collect(),
+    })
+}
+
+fn stats() -> impl Strategy<Value = DirectionStats> {
+    prop::array::uniform7(any::<u64>()).prop_map(|a| DirectionStats {
+        messages_in: a[0],
+        bytes_in: a[1],
+        messages_delivered: a[2],
+        bytes_delivered: a[3],
+        dropped: a[4],
+        queue_depth: a[5],
+        queue_bytes: a[6],
+    })
+}
+
+fn state() -> impl Strategy<Value = RoverState> {
+    prop::sample::select(vec![
+        RoverState::Idle,
+        RoverState::Moving,
+        RoverState::Waiting,
+        RoverState::Experimenting,
+        RoverState::Transmitting,
+        RoverState::Fault,
+    ])
+}
+
+fn message() -> impl Strategy<Value = Message> {
+    prop_oneof![
+        program().prop_map(|program| Message::TeleprogramUpload { program }),
+        (ident(), prop::option::of((prop::option::of(0..100u32), ".{0,40}"))).prop_map(|(program_id, rej)| {
+            let outcome = match rej {
+                None => AckOutcome::Accepted,
+                Some((task_index, reason)) => AckOutcome::Rejected { task_index, reason },
+            };
+            Message::TeleprogramAck { program_id, outcome }
+        }),
+        (pose(), prop::option::of(ident()), state(), finite()).prop_map(
+            |(world_from_rover, current_task, state, odometry_m)| Message::Telemetry {
+                world_from_rover,
+                current_task,
+                state,
+                odometry_m
+            }
+        ),
+        (ident(), ident(), any::<u32>(), 0..4u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
+            |(program_id, task_id, task_index, which, reason, completed, failed)| {
+                let event = match which {
+                    0 => TaskEventKind::Started,
+                    1 => TaskEventKind::Completed,
+                    2 => TaskEventKind::Failed { reason },
+                    _ => TaskEventKind::ProgramCompleted { completed, failed },
+                };
+                Message::TaskEvent { program_id, task_id, task_index, event }
+            }
+        ),
+        (
+            ident(),
+            1..3u8,
+            0..4096u32,
+            0..4096u32,
+            0.1..2.0f64,
+            any::<i64>(),
+            prop::collection::vec(any::<u8>(), 0..300)
+        )
+            .prop_map(|(product_id, view, width, height, gsd_m, t, pixels)| {
+                Message::ImageProduct {
+                    meta: ImageMeta { product_id, view, width, height, gsd_m, acquired: MissionTime(t) },
+                    pixels,
+                }
+            }),
+        (ident(), ".{0,30}", prop::collection::vec(any::<u8>(), 0..300))
+            .prop_map(|(product_id, description, data)| Message::DataProduct { product_id, description, data }),
+        (node(), any::<i64>()).prop_map(|(node, t)| Message::Heartbeat { node, started: MissionTime(t) }),
+        (stats(), stats(), 0.0..2000.0f64, any::<(bool, bool)>(), any::<u64>()).prop_map(
+            |(uplink, downlink, light_time_s, contact, malformed)| {
+                Message::LinkStats { uplink, downlink, light_time_s, contact, malformed }
+            }
+        ),
+    ]
+}
+
+fn envelope() -> impl Strategy<Value = Envelope> {
+    (node(), any::<u64>(), any::<i64>(), message())
+        .prop_map(|(sender, seq, t, body)| Envelope::new(sender, seq, MissionTime(t), body))
+}
+
+proptest! {
+    #[test]
+    fn every_message_round_trips(env in envelope()) {
+        let bytes = encode(&env).unwrap();
+        prop_assert_eq!(decode(&bytes).unwrap(), env.clone());
+        let (kind, seq, sender, sent) = peek_header(&bytes).unwrap();
+        prop_assert_eq!((kind, seq, sender, sent), (env.kind, env.seq, env.sender, env.sent));
+    }
+
+    #[test]
+    fn trailing_bytes_are_refused(env in envelope(), extra in prop::collection::vec(any::<u8>(), 1..8)) {
+        let mut bytes = encode(&env).unwrap();
+        bytes.extend(&extra);
+        prop_assert_eq!(decode(&bytes), Err(DecodeError::TrailingBytes(extra.len())));
+    }
+
+    #[test]
+    fn truncated_payloads_are_refused(env in envelope(), cut in 1..64usize) {
+        let bytes = encode(&env).unwrap();
+        let keep = bytes.len().saturating_sub(cut);
+        prop_assert!(decode(&bytes[..keep]).is_err());
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..200)) {
+        let _ = decode(&bytes);
+    }
+}
+
+#[test]
+fn every_kind_is_covered_by_the_generator() {
+    // The property test above must see every message kind: check the generator.
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let mut seen = std::collections::BTreeSet::new();
+    for _ in 0..2000 {
+        let m = message().new_tree(&mut runner).unwrap().current();
+        seen.insert(m.kind());
+    }
+    assert_eq!(seen.into_iter().collect::<Vec<_>>(), MessageKind::ALL.to_vec());
+}
+
+fn heartbeat() -> Envelope {
+    Envelope::new(Node::Rover, 7, MissionTime(42), Message::Heartbeat { node: Node::Rover, started: MissionTime(0) })
+}
+
+#[test]
+fn another_version_is_refused_before_anything_else() {
+    let mut bytes = encode(&heartbeat()).unwrap();
+    bytes[0] = 9;
+    assert_eq!(decode(&bytes), Err(DecodeError::UnsupportedVersion { found: 9, expected: PROTOCOL_VERSION }));
+    assert_eq!(decode(&[]), Err(DecodeError::Empty));
+}
+
+#[test]
+fn a_header_that_lies_about_its_kind_is_refused() {
+    let mut env = heartbeat();
+    env.kind = MessageKind::Telemetry;
+    assert!(matches!(encode(&env), Err(EncodeError::KindMismatch { .. })));
+    // Forge one by hand: header of a telemetry, body of a heartbeat.
+    let good = encode(&heartbeat()).unwrap();
+    let mut forged = postcard::to_stdvec(&PROTOCOL_VERSION).unwrap();
+    forged.extend(
+        postcard::to_stdvec(&Header {
+            kind: MessageKind::Telemetry,
+            seq: 7,
+            sender: Node::Rover,
+            sent: MissionTime(42),
+        })
+        .unwrap(),
+    );
+    forged.extend(postcard::to_stdvec(&heartbeat().body).unwrap());
+    assert_ne!(forged, good);
+    assert_eq!(
+        decode(&forged),
+        Err(DecodeError::KindMismatch { declared: MessageKind::Telemetry, actual: MessageKind::Heartbeat })
+    );
+}
+
+#[test]
+fn decode_expect_checks_the_kind() {
+    let bytes = encode(&heartbeat()).unwrap();
+    assert!(decode_expect(&bytes, &[MessageKind::Heartbeat]).is_ok());
+    assert_eq!(
+        decode_expect(&bytes, &[MessageKind::Telemetry]),
+        Err(DecodeError::UnexpectedKind { found: MessageKind::Heartbeat, expected: vec![MessageKind::Telemetry] })
+    );
+}
