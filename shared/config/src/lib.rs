@@ -1,4 +1,12 @@
 //! Scenario and per-segment configuration, validated with field-named errors.
+//!
+//! No zenoh and no tokio here: the launcher (`vap`) and every process read the
+//! same types.
 
 pub mod link;
 pub mod net;
+pub mod scenario;
+pub mod segments;
+
+pub use scenario::{Scenario, ScenarioError};
+pub use segments::{Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RoverConfig, SegmentConfig};

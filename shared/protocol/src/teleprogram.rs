@@ -288,6 +288,12 @@ pub enum TaskFile {
     },
 }
 
+impl From<&Teleprogram> for ProgramFile {
+    fn from(p: &Teleprogram) -> Self {
+        ProgramFile { id: p.id.clone(), tasks: p.tasks.iter().map(TaskFile::from_task).collect() }
+    }
+}
+
 impl ProgramFile {
     /// Converts to the typed program (ids defaulted); does not validate.
     pub fn into_program(self) -> Result<Teleprogram, TeleprogramError> {

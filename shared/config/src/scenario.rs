@@ -1,0 +1,391 @@
+//! The scenario file: one TOML file that describes a whole mission run.
+//!
+//! ```toml
+//! name = "default"
+//! seed = 1
+//! [clock]           scale = 60.0                    # mission seconds per wall second
+//! [link]            # see vap_config::link
+//! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s
+//! [earth]           upload_at_s                      # mission time of the upload
+//! [orbiter]         heartbeat_period_s, image_at_s, image_size
+//! [mission]         timeout_s, linger_s
+//! [teleprogram]     id, [[teleprogram.tasks]] ...    # or: teleprogram_file = "sol-1.toml"
+//! ```
+//!
+//! Every table except the teleprogram is optional; unknown fields are refused
+//! by name. [`Scenario::from_toml_str`] parses, fills defaults and validates;
+//! [`Scenario::to_toml_string`] writes the effective scenario back.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use vap_protocol::Teleprogram;
+use vap_protocol::teleprogram::ProgramFile;
+
+use crate::link::LinkConfig;
+
+/// The embedded default scenario.
+pub const DEFAULT_SCENARIO: &str = include_str!("../scenarios/default.toml");
+
+/// Why a scenario is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("cannot read scenario {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not TOML, or a field of the wrong name or type (the message names it).
+    #[error("scenario: {0}")]
+    Parse(String),
+    /// A field has a value out of range.
+    #[error("scenario: {field}: {reason}")]
+    Invalid {
+        /// Path of the field, e.g. `rover.speed_mps`.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn invalid(field: &str, reason: impl Into<String>) -> ScenarioError {
+    ScenarioError::Invalid { field: field.to_string(), reason: reason.into() }
+}
+
+/// A planar start pose as written in files.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartPose {
+    /// East, metres.
+    pub x_m: f64,
+    /// North, metres.
+    pub y_m: f64,
+    /// Heading, degrees counter-clockwise from east.
+    #[serde(default)]
+    pub yaw_deg: f64,
+}
+
+/// `[clock]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClockSection {
+    /// Mission seconds per wall second.
+    pub scale: f64,
+}
+
+impl Default for ClockSection {
+    fn default() -> Self {
+        ClockSection { scale: 60.0 }
+    }
+}
+
+/// `[rover]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RoverSection {
+    /// Where the rover starts.
+    pub start: StartPose,
+    /// Driving speed, metres per second.
+    pub speed_mps: f64,
+    /// Mission seconds between telemetry messages.
+    pub telemetry_period_s: f64,
+    /// Mission seconds between heartbeats.
+    pub heartbeat_period_s: f64,
+}
+
+impl Default for RoverSection {
+    fn default() -> Self {
+        RoverSection {
+            start: StartPose::default(),
+            speed_mps: 0.1,
+            telemetry_period_s: 60.0,
+            heartbeat_period_s: 300.0,
+        }
+    }
+}
+
+/// `[earth]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EarthSection {
+    /// Mission time at which the teleprogram is uploaded (or as soon as the link is up, if later).
+    pub upload_at_s: f64,
+}
+
+impl Default for EarthSection {
+    fn default() -> Self {
+        EarthSection { upload_at_s: 30.0 }
+    }
+}
+
+/// `[orbiter]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OrbiterSection {
+    /// Mission seconds between heartbeats.
+    pub heartbeat_period_s: f64,
+    /// Mission time of the orbiter's image acquisition over the rover's area.
+    pub image_at_s: f64,
+    /// Side of the (square) orbiter images, pixels.
+    pub image_size: u32,
+    /// Ground sample distance of the orbiter images, metres per pixel.
+    pub gsd_m: f64,
+}
+
+impl Default for OrbiterSection {
+    fn default() -> Self {
+        OrbiterSection { heartbeat_period_s: 300.0, image_at_s: 60.0, image_size: 1024, gsd_m: 0.5 }
+    }
+}
+
+/// `[mission]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionSection {
+    /// Give up (and report it) if the program has not completed by this mission time.
+    pub timeout_s: f64,
+    /// Mission seconds to keep running after completion reaches Earth (late telemetry, stats).
+    pub linger_s: f64,
+}
+
+impl Default for MissionSection {
+    fn default() -> Self {
+        MissionSection { timeout_s: 7200.0, linger_s: 0.0 }
+    }
+}
+
+/// The scenario as written in a file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScenarioFile {
+    #[serde(default = "default_name")]
+    name: String,
+    #[serde(default = "default_seed")]
+    seed: u64,
+    #[serde(default)]
+    clock: ClockSection,
+    #[serde(default)]
+    link: LinkConfig,
+    #[serde(default)]
+    rover: RoverSection,
+    #[serde(default)]
+    earth: EarthSection,
+    #[serde(default)]
+    orbiter: OrbiterSection,
+    #[serde(default)]
+    mission: MissionSection,
+    #[serde(default)]
+    teleprogram: Option<ProgramFile>,
+    #[serde(default)]
+    teleprogram_file: Option<PathBuf>,
+}
+
+fn default_name() -> String {
+    "unnamed".into()
+}
+fn default_seed() -> u64 {
+    1
+}
+
+/// A validated scenario with every default filled in.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Scenario {
+    /// A name for the run.
+    pub name: String,
+    /// Seed of every random choice of the run.
+    pub seed: u64,
+    /// `[clock]`.
+    pub clock: ClockSection,
+    /// `[link]`.
+    pub link: LinkConfig,
+    /// `[rover]`.
+    pub rover: RoverSection,
+    /// `[earth]`.
+    pub earth: EarthSection,
+    /// `[orbiter]`.
+    pub orbiter: OrbiterSection,
+    /// `[mission]`.
+    pub mission: MissionSection,
+    /// The teleprogram the operator uploads.
+    pub teleprogram: Teleprogram,
+}
+
+fn positive(field: &str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must be a finite number > 0 (got {v})")))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must be a finite number >= 0 (got {v})")))
+    }
+}
+
+impl Scenario {
+    /// The embedded default scenario.
+    pub fn default_scenario() -> Scenario {
+        // The embedded file is checked by a unit test.
+        Scenario::from_toml_str(DEFAULT_SCENARIO, None).unwrap_or_else(|e| panic!("embedded default scenario: {e}"))
+    }
+
+    /// Reads a scenario file; a relative `teleprogram_file` is relative to the scenario's folder.
+    pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { path: path.to_path_buf(), source })?;
+        Scenario::from_toml_str(&text, path.parent())
+    }
+
+    /// Parses, fills defaults and validates a scenario.
+    pub fn from_toml_str(text: &str, base_dir: Option<&Path>) -> Result<Scenario, ScenarioError> {
+        let file: ScenarioFile = toml::from_str(text).map_err(|e| ScenarioError::Parse(e.to_string()))?;
+        let program_file = match (file.teleprogram, file.teleprogram_file) {
+            (Some(p), None) => p,
+            (None, Some(rel)) => {
+                let path = base_dir.map(|b| b.join(&rel)).unwrap_or(rel);
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|e| invalid("teleprogram_file", format!("cannot read {}: {e}", path.display())))?;
+                toml::from_str(&text).map_err(|e| invalid("teleprogram_file", format!("{}: {e}", path.display())))?
+            }
+            (Some(_), Some(_)) => {
+                return Err(invalid("teleprogram", "give [teleprogram] or teleprogram_file, not both"));
+            }
+            (None, None) => return Err(invalid("teleprogram", "missing: give [teleprogram] or teleprogram_file")),
+        };
+        let teleprogram = program_file.into_program().map_err(|e| invalid("teleprogram", e.to_string()))?;
+        let s = Scenario {
+            name: file.name,
+            seed: file.seed,
+            clock: file.clock,
+            link: file.link,
+            rover: file.rover,
+            earth: file.earth,
+            orbiter: file.orbiter,
+            mission: file.mission,
+            teleprogram,
+        };
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        if self.name.is_empty() {
+            return Err(invalid("name", "must not be empty"));
+        }
+        positive("clock.scale", self.clock.scale)?;
+        if self.clock.scale > 100_000.0 {
+            return Err(invalid("clock.scale", format!("{} is above the supported 100000", self.clock.scale)));
+        }
+        self.link
+            .validate()
+            .map_err(|e| ScenarioError::Invalid { field: e.field().to_string(), reason: e.to_string() })?;
+        let r = &self.rover;
+        for (f, v) in [
+            ("rover.start.x_m", r.start.x_m),
+            ("rover.start.y_m", r.start.y_m),
+            ("rover.start.yaw_deg", r.start.yaw_deg),
+        ] {
+            if !v.is_finite() {
+                return Err(invalid(f, format!("must be finite (got {v})")));
+            }
+        }
+        positive("rover.speed_mps", r.speed_mps)?;
+        if r.speed_mps > 2.0 {
+            return Err(invalid(
+                "rover.speed_mps",
+                format!("{} m/s is faster than any planetary rover (at most 2)", r.speed_mps),
+            ));
+        }
+        positive("rover.telemetry_period_s", r.telemetry_period_s)?;
+        positive("rover.heartbeat_period_s", r.heartbeat_period_s)?;
+        non_negative("earth.upload_at_s", self.earth.upload_at_s)?;
+        positive("orbiter.heartbeat_period_s", self.orbiter.heartbeat_period_s)?;
+        non_negative("orbiter.image_at_s", self.orbiter.image_at_s)?;
+        if !(16..=8192).contains(&self.orbiter.image_size) {
+            return Err(invalid(
+                "orbiter.image_size",
+                format!("must be 16..=8192 pixels (got {})", self.orbiter.image_size),
+            ));
+        }
+        positive("orbiter.gsd_m", self.orbiter.gsd_m)?;
+        positive("mission.timeout_s", self.mission.timeout_s)?;
+        non_negative("mission.linger_s", self.mission.linger_s)?;
+        if self.mission.timeout_s <= self.earth.upload_at_s {
+            return Err(invalid("mission.timeout_s", "must be later than earth.upload_at_s"));
+        }
+        self.teleprogram.validate().map_err(|e| invalid("teleprogram", e.to_string()))?;
+        Ok(())
+    }
+
+    /// The effective scenario as TOML (every default written out).
+    pub fn to_toml_string(&self) -> String {
+        let file = ScenarioFile {
+            name: self.name.clone(),
+            seed: self.seed,
+            clock: self.clock,
+            link: self.link.clone(),
+            rover: self.rover,
+            earth: self.earth,
+            orbiter: self.orbiter,
+            mission: self.mission,
+            teleprogram: Some(ProgramFile::from(&self.teleprogram)),
+            teleprogram_file: None,
+        };
+        toml::to_string_pretty(&file).unwrap_or_else(|e| format!("# cannot write the scenario: {e}\n"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_default_is_valid_and_round_trips() {
+        let s = Scenario::default_scenario();
+        assert_eq!(s.name, "default");
+        assert_eq!(s.teleprogram.tasks.len(), 3);
+        let again = Scenario::from_toml_str(&s.to_toml_string(), None).unwrap();
+        assert_eq!(s, again);
+    }
+
+    fn err(text: &str) -> String {
+        Scenario::from_toml_str(text, None).unwrap_err().to_string()
+    }
+
+    const PROGRAM: &str = "\n[teleprogram]\nid = \"p\"\n[[teleprogram.tasks]]\ntype = \"wait\"\nduration_s = 5\n";
+
+    #[test]
+    fn a_bad_field_is_named() {
+        let e = err(&format!("[rover]\nspeed_mps = -1\n{PROGRAM}"));
+        assert_eq!(e, "scenario: rover.speed_mps: must be a finite number > 0 (got -1)");
+        let e = err(&format!("[rover]\nsped_mps = 1\n{PROGRAM}"));
+        assert!(e.contains("sped_mps"), "{e}");
+        let e = err(&format!("[clock]\nscale = \"fast\"\n{PROGRAM}"));
+        assert!(e.contains("scale"), "{e}");
+        let e = err("name = \"x\"\n");
+        assert!(e.contains("teleprogram") && e.contains("missing"), "{e}");
+        let e = err(&format!("[link.uplink]\nbandwidth_bps = 0\n{PROGRAM}"));
+        assert!(e.contains("link.uplink.bandwidth_bps"), "{e}");
+        let e = err("[teleprogram]\nid = \"p\"\n[[teleprogram.tasks]]\ntype = \"wait\"\nduration_s = 0\n");
+        assert!(e.contains("teleprogram") && e.contains("task 0"), "{e}");
+    }
+
+    #[test]
+    fn a_teleprogram_file_is_read_beside_the_scenario() {
+        let dir = std::env::temp_dir().join(format!("vap-scenario-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("p.toml"), "id = \"p\"\n[[tasks]]\ntype = \"wait\"\nduration_s = 5\n").unwrap();
+        std::fs::write(dir.join("s.toml"), "teleprogram_file = \"p.toml\"\n").unwrap();
+        let s = Scenario::from_file(&dir.join("s.toml")).unwrap();
+        assert_eq!(s.teleprogram.id, "p");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

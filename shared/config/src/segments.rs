@@ -1,0 +1,166 @@
+//! The configuration each process of a run receives (written by `vap simulate`
+//! into the run folder as `config/<segment>.toml`, read by the process's `main`).
+
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use vap_clock::ClockConfig;
+use vap_protocol::Teleprogram;
+
+use crate::link::LinkConfig;
+use crate::net::NetConfig;
+use crate::scenario::{OrbiterSection, RoverSection};
+
+/// Why a segment configuration file is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SegmentConfigError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not valid for this segment.
+    #[error("{path}: {reason}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (names the field).
+        reason: String,
+    },
+}
+
+/// A segment configuration: read from TOML, validated.
+pub trait SegmentConfig: Serialize + DeserializeOwned {
+    /// Checks the fields; the error names the field.
+    fn validate(&self) -> Result<(), String>;
+
+    /// Reads and validates a configuration file.
+    fn from_file(path: &Path) -> Result<Self, SegmentConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SegmentConfigError::Io { path: path.to_path_buf(), source })?;
+        let invalid = |reason: String| SegmentConfigError::Invalid { path: path.to_path_buf(), reason };
+        let config: Self = toml::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+        config.validate().map_err(invalid)?;
+        Ok(config)
+    }
+
+    /// Writes the configuration as TOML.
+    fn to_toml_string(&self) -> Result<String, String> {
+        toml::to_string_pretty(self).map_err(|e| e.to_string())
+    }
+}
+
+/// What every process has.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Common {
+    /// The run's mission clock.
+    pub clock: ClockConfig,
+    /// The run's seed.
+    pub seed: u64,
+    /// Where the process writes its records.
+    pub run_dir: PathBuf,
+}
+
+impl Common {
+    fn validate(&self) -> Result<(), String> {
+        self.clock.validate().map_err(|e| e.to_string())
+    }
+}
+
+/// `config/rover.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoverConfig {
+    /// Clock, seed, run folder.
+    pub common: Common,
+    /// The Mars network.
+    pub net: NetConfig,
+    /// Start pose, speed, telemetry rate.
+    pub rover: RoverSection,
+}
+
+impl SegmentConfig for RoverConfig {
+    fn validate(&self) -> Result<(), String> {
+        self.common.validate()?;
+        self.net.validate("net")
+    }
+}
+
+/// `config/earth-station.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EarthConfig {
+    /// Clock, seed, run folder.
+    pub common: Common,
+    /// The Earth network.
+    pub net: NetConfig,
+    /// The teleprogram to upload.
+    pub teleprogram: Teleprogram,
+    /// Mission time of the upload.
+    pub upload_at_s: f64,
+    /// Mission time at which to give up waiting for completion.
+    pub timeout_s: f64,
+    /// Mission seconds to keep recording after completion.
+    pub linger_s: f64,
+}
+
+impl SegmentConfig for EarthConfig {
+    fn validate(&self) -> Result<(), String> {
+        self.common.validate()?;
+        self.net.validate("net")?;
+        self.teleprogram.validate().map_err(|e| format!("teleprogram: {e}"))
+    }
+}
+
+/// `config/orbiter-sim.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OrbiterConfig {
+    /// Clock, seed, run folder.
+    pub common: Common,
+    /// The Mars network.
+    pub net: NetConfig,
+    /// Orbiter settings.
+    pub orbiter: OrbiterSection,
+}
+
+impl SegmentConfig for OrbiterConfig {
+    fn validate(&self) -> Result<(), String> {
+        self.common.validate()?;
+        self.net.validate("net")
+    }
+}
+
+/// `config/link.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkProcessConfig {
+    /// Clock, seed, run folder.
+    pub common: Common,
+    /// The link's session on the Earth network.
+    pub earth: NetConfig,
+    /// The link's session on the Mars network.
+    pub mars: NetConfig,
+    /// Light time, bandwidth, windows, impairments.
+    pub link: LinkConfig,
+    /// Mission seconds between statistics publications.
+    pub stats_period_s: f64,
+}
+
+impl SegmentConfig for LinkProcessConfig {
+    fn validate(&self) -> Result<(), String> {
+        self.common.validate()?;
+        self.earth.validate("earth")?;
+        self.mars.validate("mars")?;
+        self.link.validate().map_err(|e| e.to_string())?;
+        if !(self.stats_period_s.is_finite() && self.stats_period_s > 0.0) {
+            return Err(format!("stats_period_s must be > 0 (got {})", self.stats_period_s));
+        }
+        Ok(())
+    }
+}
