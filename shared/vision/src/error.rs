@@ -54,15 +54,9 @@ pub enum VisionError {
 
 impl VisionError {
     pub(crate) fn format(path: &std::path::Path, message: impl Into<String>) -> Self {
-        VisionError::Format {
-            path: path.to_path_buf(),
-            message: message.into(),
-        }
+        VisionError::Format { path: path.to_path_buf(), message: message.into() }
     }
     pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
-        VisionError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
+        VisionError::Io { path: path.to_path_buf(), source }
     }
 }

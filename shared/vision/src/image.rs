@@ -28,21 +28,13 @@ pub struct GrayImage {
 impl GrayImage {
     /// A `width x height` image filled with `value`.
     pub fn filled(width: usize, height: usize, value: u8) -> Self {
-        Self {
-            width,
-            height,
-            data: vec![value; width * height],
-        }
+        Self { width, height, data: vec![value; width * height] }
     }
 
     /// Wraps a buffer, checking its length.
     pub fn from_vec(width: usize, height: usize, data: Vec<u8>) -> Result<Self, VisionError> {
         check_len(width, height, data.len())?;
-        Ok(Self {
-            width,
-            height,
-            data,
-        })
+        Ok(Self { width, height, data })
     }
 
     /// Builds an image from a function of `(x, y)`.
@@ -53,11 +45,7 @@ impl GrayImage {
                 data.push(f(x, y));
             }
         }
-        Self {
-            width,
-            height,
-            data,
-        }
+        Self { width, height, data }
     }
 
     /// The grey level at `(x, y)`. Panics outside the image, like slice indexing.
@@ -82,11 +70,7 @@ impl GrayImage {
     /// into horizontal ones.
     pub fn transposed(&self) -> Self {
         transpose(self.width, self.height, &self.data)
-            .map(|data| Self {
-                width: self.height,
-                height: self.width,
-                data,
-            })
+            .map(|data| Self { width: self.height, height: self.width, data })
             .unwrap_or_else(|| self.clone())
     }
 
@@ -115,21 +99,13 @@ pub struct FloatMap {
 impl FloatMap {
     /// A `width x height` map filled with `value`.
     pub fn filled(width: usize, height: usize, value: f32) -> Self {
-        Self {
-            width,
-            height,
-            data: vec![value; width * height],
-        }
+        Self { width, height, data: vec![value; width * height] }
     }
 
     /// Wraps a buffer, checking its length.
     pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Result<Self, VisionError> {
         check_len(width, height, data.len())?;
-        Ok(Self {
-            width,
-            height,
-            data,
-        })
+        Ok(Self { width, height, data })
     }
 
     /// Builds a map from a function of `(x, y)`.
@@ -140,11 +116,7 @@ impl FloatMap {
                 data.push(f(x, y));
             }
         }
-        Self {
-            width,
-            height,
-            data,
-        }
+        Self { width, height, data }
     }
 
     /// The value at `(x, y)`.
@@ -162,11 +134,7 @@ impl FloatMap {
     /// The transposed map.
     pub fn transposed(&self) -> Self {
         transpose(self.width, self.height, &self.data)
-            .map(|data| Self {
-                width: self.height,
-                height: self.width,
-                data,
-            })
+            .map(|data| Self { width: self.height, height: self.width, data })
             .unwrap_or_else(|| self.clone())
     }
 
@@ -184,16 +152,11 @@ impl FloatMap {
 }
 
 fn check_len(width: usize, height: usize, len: usize) -> Result<(), VisionError> {
-    let expected = width.checked_mul(height).ok_or_else(|| {
-        VisionError::InvalidParameter(format!("image size {width}x{height} overflows"))
-    })?;
+    let expected = width
+        .checked_mul(height)
+        .ok_or_else(|| VisionError::InvalidParameter(format!("image size {width}x{height} overflows")))?;
     if expected != len {
-        return Err(VisionError::BadData {
-            width,
-            height,
-            expected,
-            len,
-        });
+        return Err(VisionError::BadData { width, height, expected, len });
     }
     Ok(())
 }

@@ -47,63 +47,33 @@ pub fn decode_gray(bytes: &[u8]) -> Result<GrayImage, String> {
     if reader.format().is_none() {
         return Err("not a PNG, PGM/PPM or JPEG file (unrecognised header)".into());
     }
-    let decoded = reader
-        .decode()
-        .map_err(|e| format!("cannot decode image: {e}"))?;
+    let decoded = reader.decode().map_err(|e| format!("cannot decode image: {e}"))?;
     let luma = decoded.into_luma8();
     let (width, height) = luma.dimensions();
     if width == 0 || height == 0 {
         return Err(format!("image is empty ({width}x{height})"));
     }
-    Ok(GrayImage {
-        width: width as usize,
-        height: height as usize,
-        data: luma.into_raw(),
-    })
+    Ok(GrayImage { width: width as usize, height: height as usize, data: luma.into_raw() })
 }
 
 /// Writes an 8-bit grey PNG.
 pub fn write_png(path: impl AsRef<Path>, image: &GrayImage) -> Result<(), VisionError> {
     check(image.width, image.height, image.data.len(), 1)?;
-    save(
-        path.as_ref(),
-        &image.data,
-        image.width,
-        image.height,
-        image::ExtendedColorType::L8,
-    )
+    save(path.as_ref(), &image.data, image.width, image.height, image::ExtendedColorType::L8)
 }
 
 /// Writes an 8-bit RGB PNG from `width * height * 3` interleaved bytes.
-pub fn write_rgb_png(
-    path: impl AsRef<Path>,
-    width: usize,
-    height: usize,
-    rgb: &[u8],
-) -> Result<(), VisionError> {
+pub fn write_rgb_png(path: impl AsRef<Path>, width: usize, height: usize, rgb: &[u8]) -> Result<(), VisionError> {
     check(width, height, rgb.len(), 3)?;
-    save(
-        path.as_ref(),
-        rgb,
-        width,
-        height,
-        image::ExtendedColorType::Rgb8,
-    )
+    save(path.as_ref(), rgb, width, height, image::ExtendedColorType::Rgb8)
 }
 
 fn check(width: usize, height: usize, len: usize, channels: usize) -> Result<(), VisionError> {
     if width == 0 || height == 0 || width > u32::MAX as usize || height > u32::MAX as usize {
-        return Err(VisionError::InvalidParameter(format!(
-            "cannot write a {width}x{height} image"
-        )));
+        return Err(VisionError::InvalidParameter(format!("cannot write a {width}x{height} image")));
     }
     if width * height * channels != len {
-        return Err(VisionError::BadData {
-            width,
-            height,
-            expected: width * height * channels,
-            len,
-        });
+        return Err(VisionError::BadData { width, height, expected: width * height * channels, len });
     }
     Ok(())
 }
@@ -153,20 +123,12 @@ pub fn decode_pfm(bytes: &[u8]) -> Result<FloatMap, String> {
         "Pf" => 1,
         "PF" => 3,
         _ => {
-            return Err(format!(
-                "not a PFM file (magic {magic:?}, expected \"Pf\" or \"PF\")"
-            ));
+            return Err(format!("not a PFM file (magic {magic:?}, expected \"Pf\" or \"PF\")"));
         }
     };
-    let width: usize = token()?
-        .parse()
-        .map_err(|_| "PFM width is not a number".to_string())?;
-    let height: usize = token()?
-        .parse()
-        .map_err(|_| "PFM height is not a number".to_string())?;
-    let scale: f64 = token()?
-        .parse()
-        .map_err(|_| "PFM scale is not a number".to_string())?;
+    let width: usize = token()?.parse().map_err(|_| "PFM width is not a number".to_string())?;
+    let height: usize = token()?.parse().map_err(|_| "PFM height is not a number".to_string())?;
+    let scale: f64 = token()?.parse().map_err(|_| "PFM scale is not a number".to_string())?;
     if width == 0 || height == 0 {
         return Err(format!("PFM image is empty ({width}x{height})"));
     }
@@ -192,22 +154,14 @@ pub fn decode_pfm(bytes: &[u8]) -> Result<FloatMap, String> {
         let mut sum = 0f32;
         for c in chunk.chunks_exact(4) {
             let b = [c[0], c[1], c[2], c[3]];
-            sum += if little {
-                f32::from_le_bytes(b)
-            } else {
-                f32::from_be_bytes(b)
-            };
+            sum += if little { f32::from_le_bytes(b) } else { f32::from_be_bytes(b) };
         }
         let v = sum / channels as f32;
         // File rows run bottom to top.
         let (fx, fy) = (i % width, i / width);
         data[(height - 1 - fy) * width + fx] = if v.is_finite() { v } else { f32::NAN };
     }
-    Ok(FloatMap {
-        width,
-        height,
-        data,
-    })
+    Ok(FloatMap { width, height, data })
 }
 
 /// Writes a one-channel little-endian PFM; unknown (non-finite) values are written as `+inf`.
@@ -273,16 +227,8 @@ mod tests {
 
     #[test]
     fn bad_files_are_clear_errors() {
-        assert!(
-            decode_pfm(b"P5\n2 2\n255\n")
-                .unwrap_err()
-                .contains("not a PFM")
-        );
-        assert!(
-            decode_pfm(b"Pf\n2 2\n-1\n\0\0\0\0")
-                .unwrap_err()
-                .contains("truncated")
-        );
+        assert!(decode_pfm(b"P5\n2 2\n255\n").unwrap_err().contains("not a PFM"));
+        assert!(decode_pfm(b"Pf\n2 2\n-1\n\0\0\0\0").unwrap_err().contains("truncated"));
         assert!(decode_pfm(b"Pf\n2").unwrap_err().contains("truncated"));
         assert!(decode_pfm(b"Pf\nx 2\n-1\n").unwrap_err().contains("width"));
         assert!(decode_gray(b"hello world").is_err());
