@@ -12,8 +12,8 @@
 
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{
-    DMatrix, DVector, Dyn, Isometry3, Matrix3, Matrix3x4, Owned, Point2, Point3, Rotation3,
-    Translation3, UnitQuaternion, Vector3,
+    DMatrix, DVector, Dyn, Isometry3, Matrix3, Matrix3x4, Owned, Point2, Point3, Rotation3, Translation3,
+    UnitQuaternion, Vector3,
 };
 
 use crate::camera::{Camera, CameraError, Distortion, Intrinsics};
@@ -89,11 +89,7 @@ pub struct Calibration {
 
 /// RMS and largest reprojection error of a camera on marks; marks behind the camera count
 /// as `f64::INFINITY`.
-pub fn reprojection_error(
-    camera: &Camera,
-    world: &[Point3<f64>],
-    pixels: &[Point2<f64>],
-) -> (f64, f64) {
+pub fn reprojection_error(camera: &Camera, world: &[Point3<f64>], pixels: &[Point2<f64>]) -> (f64, f64) {
     let mut sum = 0.0;
     let mut max: f64 = 0.0;
     for (x, p) in world.iter().zip(pixels) {
@@ -109,16 +105,10 @@ pub fn reprojection_error(
 
 fn check_input(world: &[Point3<f64>], pixels: &[Point2<f64>]) -> Result<(), CalibError> {
     if world.len() != pixels.len() {
-        return Err(CalibError::LengthMismatch {
-            world: world.len(),
-            pixels: pixels.len(),
-        });
+        return Err(CalibError::LengthMismatch { world: world.len(), pixels: pixels.len() });
     }
     if world.len() < 6 {
-        return Err(CalibError::TooFewPoints {
-            found: world.len(),
-            needed: 6,
-        });
+        return Err(CalibError::TooFewPoints { found: world.len(), needed: 6 });
     }
     for (i, (x, p)) in world.iter().zip(pixels).enumerate() {
         if !x.iter().chain(p.iter()).all(|v| v.is_finite()) {
@@ -144,10 +134,7 @@ fn check_input(world: &[Point3<f64>], pixels: &[Point2<f64>]) -> Result<(), Cali
 /// Similarity normalisation (Hartley): centroid to the origin, mean distance to `sqrt(dim)`.
 fn normalise_2d(p: &[Point2<f64>]) -> Matrix3<f64> {
     let n = p.len() as f64;
-    let c = p
-        .iter()
-        .fold(nalgebra::Vector2::zeros(), |a, x| a + x.coords)
-        / n;
+    let c = p.iter().fold(nalgebra::Vector2::zeros(), |a, x| a + x.coords) / n;
     let d = p.iter().map(|x| (x.coords - c).norm()).sum::<f64>() / n;
     let s = if d > 0.0 { 2f64.sqrt() / d } else { 1.0 };
     Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0)
@@ -184,12 +171,8 @@ pub fn dlt(world: &[Point3<f64>], pixels: &[Point2<f64>]) -> Result<Matrix3x4<f6
     }
     let svd = a.svd(false, true);
     let v_t = svd.v_t.ok_or(CalibError::Degenerate)?;
-    let (imin, _) = svd
-        .singular_values
-        .iter()
-        .enumerate()
-        .min_by(|a, b| a.1.total_cmp(b.1))
-        .ok_or(CalibError::Degenerate)?;
+    let (imin, _) =
+        svd.singular_values.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).ok_or(CalibError::Degenerate)?;
     let h = v_t.row(imin);
     let pn = Matrix3x4::from_fn(|r, c| h[4 * r + c]);
     let t2_inv = t2.try_inverse().ok_or(CalibError::Degenerate)?;
@@ -201,11 +184,7 @@ pub fn dlt(world: &[Point3<f64>], pixels: &[Point2<f64>]) -> Result<Matrix3x4<f6
 }
 
 /// A camera from a projection matrix (no distortion).
-pub fn camera_from_projection(
-    p: &Matrix3x4<f64>,
-    width: u32,
-    height: u32,
-) -> Result<Camera, CalibError> {
+pub fn camera_from_projection(p: &Matrix3x4<f64>, width: u32, height: u32) -> Result<Camera, CalibError> {
     let (k, r, c) = decompose_projection(p).ok_or(CalibError::Degenerate)?;
     let intrinsics = Intrinsics::from_matrix(&Matrix3::new(
         k[(0, 0)],
@@ -242,23 +221,13 @@ impl Reprojection<'_> {
     }
 
     fn camera(&self, p: &DVector<f64>) -> Result<Camera, CameraError> {
-        let intrinsics = Intrinsics {
-            fx: p[0],
-            fy: p[1],
-            cx: p[2],
-            cy: p[3],
-            skew: p[4],
-        };
+        let intrinsics = Intrinsics { fx: p[0], fy: p[1], cx: p[2], cy: p[3], skew: p[4] };
         let rot = self.base_rotation * Rotation3::from_scaled_axis(Vector3::new(p[5], p[6], p[7]));
-        let pose = Isometry3::from_parts(
-            Translation3::new(p[8], p[9], p[10]),
-            UnitQuaternion::from_rotation_matrix(&rot),
-        );
+        let pose =
+            Isometry3::from_parts(Translation3::new(p[8], p[9], p[10]), UnitQuaternion::from_rotation_matrix(&rot));
         let distortion = match self.model {
             DistortionModel::None => None,
-            DistortionModel::RadialTangential => {
-                Some(Distortion::from_array([p[11], p[12], p[13], p[14], p[15]]))
-            }
+            DistortionModel::RadialTangential => Some(Distortion::from_array([p[11], p[12], p[13], p[14], p[15]])),
         };
         Camera::new(self.width, self.height, intrinsics, pose, distortion)
     }
@@ -322,10 +291,7 @@ pub fn calibrate(
 ) -> Result<Calibration, CalibError> {
     let needed = Reprojection::n_params(model).div_ceil(2);
     if world.len() < needed.max(6) {
-        return Err(CalibError::TooFewPoints {
-            found: world.len(),
-            needed: needed.max(6),
-        });
+        return Err(CalibError::TooFewPoints { found: world.len(), needed: needed.max(6) });
     }
     let p = dlt(world, pixels)?;
     let initial = camera_from_projection(&p, width, height)?;
@@ -333,9 +299,7 @@ pub fn calibrate(
     let k = initial.intrinsics();
     let c = initial.centre_world();
     let mut params = DVector::zeros(Reprojection::n_params(model));
-    params
-        .rows_mut(0, 5)
-        .copy_from_slice(&[k.fx, k.fy, k.cx, k.cy, k.skew]);
+    params.rows_mut(0, 5).copy_from_slice(&[k.fx, k.fy, k.cx, k.cy, k.skew]);
     params.rows_mut(8, 3).copy_from_slice(&[c.x, c.y, c.z]);
     let problem = Reprojection {
         world,
@@ -346,21 +310,13 @@ pub fn calibrate(
         model,
         params,
     };
-    let (problem, report) = LevenbergMarquardt::new()
-        .with_patience(200)
-        .minimize(problem);
+    let (problem, report) = LevenbergMarquardt::new().with_patience(200).minimize(problem);
     if !report.termination.was_successful() {
         return Err(CalibError::Refinement(format!("{:?}", report.termination)));
     }
     let camera = problem.camera(&problem.params)?;
     let (rms_px, max_px) = reprojection_error(&camera, world, pixels);
-    Ok(Calibration {
-        camera,
-        dlt_rms_px,
-        rms_px,
-        max_px,
-        evaluations: report.number_of_evaluations,
-    })
+    Ok(Calibration { camera, dlt_rms_px, rms_px, max_px, evaluations: report.number_of_evaluations })
 }
 
 /// The paper's calibration target: a plane of marks on a regular grid, seen in two
@@ -386,11 +342,7 @@ impl TwoPlaneTarget {
         let mut out = Vec::with_capacity(self.rows * self.columns);
         for j in 0..self.rows {
             for i in 0..self.columns {
-                out.push(Point3::new(
-                    i as f64 * self.spacing,
-                    j as f64 * self.spacing,
-                    z,
-                ));
+                out.push(Point3::new(i as f64 * self.spacing, j as f64 * self.spacing, z));
             }
         }
         out
@@ -416,10 +368,7 @@ impl TwoPlaneTarget {
         let n = self.rows * self.columns;
         for seen in [seen_first, seen_second] {
             if seen.len() != n {
-                return Err(CalibError::LengthMismatch {
-                    world: n,
-                    pixels: seen.len(),
-                });
+                return Err(CalibError::LengthMismatch { world: n, pixels: seen.len() });
             }
         }
         let mut world = Vec::new();
@@ -453,40 +402,18 @@ mod tests {
     /// A 12.5 mm lens on a 512x512 CCD of 16 um pixels: f = 781 px, looking at the target
     /// from about 1.6 m.
     fn true_camera(centre: Point3<f64>, distortion: Option<Distortion>) -> Camera {
-        let pose = look_at(
-            &centre,
-            &Point3::new(0.5, 0.5, 0.15),
-            &Vector3::new(0.0, 1.0, 0.0),
-        )
-        .unwrap();
-        Camera::new(
-            512,
-            512,
-            Intrinsics {
-                fx: 781.25,
-                fy: 778.0,
-                cx: 260.3,
-                cy: 249.1,
-                skew: 0.0,
-            },
-            pose,
-            distortion,
-        )
-        .unwrap()
+        let pose = look_at(&centre, &Point3::new(0.5, 0.5, 0.15), &Vector3::new(0.0, 1.0, 0.0)).unwrap();
+        Camera::new(512, 512, Intrinsics { fx: 781.25, fy: 778.0, cx: 260.3, cy: 249.1, skew: 0.0 }, pose, distortion)
+            .unwrap()
     }
 
-    fn observe(
-        cam: &Camera,
-        marks: &[Point3<f64>],
-        sigma: f64,
-        rng: &mut ChaCha8Rng,
-    ) -> Vec<Option<Point2<f64>>> {
+    fn observe(cam: &Camera, marks: &[Point3<f64>], sigma: f64, rng: &mut ChaCha8Rng) -> Vec<Option<Point2<f64>>> {
         marks
             .iter()
             .map(|m| {
-                cam.project(m).filter(|p| cam.contains(*p)).map(|p| {
-                    p + nalgebra::Vector2::new(sigma * gaussian(rng), sigma * gaussian(rng))
-                })
+                cam.project(m)
+                    .filter(|p| cam.contains(*p))
+                    .map(|p| p + nalgebra::Vector2::new(sigma * gaussian(rng), sigma * gaussian(rng)))
             })
             .collect()
     }
@@ -495,11 +422,7 @@ mod tests {
         // Random points in the volume in front of the camera, seen in the image.
         let (mut sum_truth, mut sum_noisy, mut n) = (0.0, 0.0, 0usize);
         while n < 300 {
-            let x = Point3::new(
-                rng.random_range(-0.2..1.2),
-                rng.random_range(-0.2..1.2),
-                rng.random_range(-0.3..0.6),
-            );
+            let x = Point3::new(rng.random_range(-0.2..1.2), rng.random_range(-0.2..1.2), rng.random_range(-0.3..0.6));
             let Some(p) = truth.project(&x).filter(|p| truth.contains(*p)) else {
                 continue;
             };
@@ -509,43 +432,22 @@ mod tests {
             sum_noisy += (q - noisy).norm_squared();
             n += 1;
         }
-        (
-            (sum_truth / n as f64).sqrt(),
-            (sum_noisy / n as f64).sqrt(),
-            n,
-        )
+        ((sum_truth / n as f64).sqrt(), (sum_noisy / n as f64).sqrt(), n)
     }
 
     #[test]
     fn two_plane_calibration_of_an_l_rig_reprojects_held_out_points() {
-        let target = TwoPlaneTarget {
-            columns: 11,
-            rows: 11,
-            spacing: 0.1,
-            offset: 0.3,
-        };
+        let target = TwoPlaneTarget { columns: 11, rows: 11, spacing: 0.1, offset: 0.3 };
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let centres = [
-            Point3::new(0.5, 0.5, -1.6),
-            Point3::new(0.9, 0.5, -1.6),
-            Point3::new(0.5, 0.1, -1.6),
-        ];
-        let dist = Distortion {
-            k1: -0.12,
-            k2: 0.03,
-            p1: 0.0008,
-            p2: -0.0005,
-            k3: 0.0,
-        };
+        let centres = [Point3::new(0.5, 0.5, -1.6), Point3::new(0.9, 0.5, -1.6), Point3::new(0.5, 0.1, -1.6)];
+        let dist = Distortion { k1: -0.12, k2: 0.03, p1: 0.0008, p2: -0.0005, k3: 0.0 };
         for (i, c) in centres.into_iter().enumerate() {
             let truth = true_camera(c, Some(dist));
             let s0 = observe(&truth, &target.marks(0), 0.2, &mut rng);
             let s1 = observe(&truth, &target.marks(1), 0.2, &mut rng);
             let seen = s0.iter().chain(&s1).filter(|s| s.is_some()).count();
             assert!(seen >= 100, "camera {i}: only {seen} marks in view");
-            let cal = target
-                .calibrate(&s0, &s1, 512, 512, DistortionModel::RadialTangential)
-                .unwrap();
+            let cal = target.calibrate(&s0, &s1, 512, 512, DistortionModel::RadialTangential).unwrap();
             let (vs_truth, vs_noisy, n) = held_out_error(&truth, &cal.camera, &mut rng);
             println!(
                 "camera {}: {seen} marks, DLT rms {:.3} px, LM rms {:.3} px; {n} held-out points: {vs_truth:.3} px RMS from the true pixels, {vs_noisy:.3} px RMS from 0.2 px-noisy observations",
@@ -566,19 +468,12 @@ mod tests {
 
     #[test]
     fn pinhole_calibration_without_noise_is_exact() {
-        let target = TwoPlaneTarget {
-            columns: 8,
-            rows: 8,
-            spacing: 0.14,
-            offset: 0.25,
-        };
+        let target = TwoPlaneTarget { columns: 8, rows: 8, spacing: 0.14, offset: 0.25 };
         let truth = true_camera(Point3::new(0.3, 0.6, -1.5), None);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let s0 = observe(&truth, &target.marks(0), 0.0, &mut rng);
         let s1 = observe(&truth, &target.marks(1), 0.0, &mut rng);
-        let cal = target
-            .calibrate(&s0, &s1, 512, 512, DistortionModel::None)
-            .unwrap();
+        let cal = target.calibrate(&s0, &s1, 512, 512, DistortionModel::None).unwrap();
         assert!(cal.dlt_rms_px < 1e-6, "{}", cal.dlt_rms_px);
         assert!(cal.rms_px < 1e-6);
         assert!((cal.camera.intrinsics().fx - 781.25).abs() < 1e-4);
@@ -586,12 +481,7 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_named() {
-        let target = TwoPlaneTarget {
-            columns: 5,
-            rows: 5,
-            spacing: 0.1,
-            offset: 0.2,
-        };
+        let target = TwoPlaneTarget { columns: 5, rows: 5, spacing: 0.1, offset: 0.2 };
         let truth = true_camera(Point3::new(0.5, 0.5, -1.6), None);
         let marks = target.marks(0);
         let px: Vec<_> = marks.iter().map(|m| truth.project(m).unwrap()).collect();

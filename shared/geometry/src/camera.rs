@@ -33,8 +33,7 @@
 use std::path::Path;
 
 use nalgebra::{
-    Isometry3, Matrix3, Matrix3x4, Point2, Point3, Rotation3, Translation3, UnitQuaternion,
-    Vector2, Vector3,
+    Isometry3, Matrix3, Matrix3x4, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3,
 };
 use serde::{Deserialize, Serialize};
 
@@ -73,10 +72,7 @@ pub enum CameraError {
 }
 
 fn invalid(field: &'static str, reason: impl Into<String>) -> CameraError {
-    CameraError::Invalid {
-        field,
-        reason: reason.into(),
-    }
+    CameraError::Invalid { field, reason: reason.into() }
 }
 
 /// Pinhole intrinsics, in pixels: `K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`.
@@ -97,36 +93,18 @@ pub struct Intrinsics {
 impl Intrinsics {
     /// Square pixels, no skew.
     pub fn new(f: f64, cx: f64, cy: f64) -> Self {
-        Self {
-            fx: f,
-            fy: f,
-            cx,
-            cy,
-            skew: 0.0,
-        }
+        Self { fx: f, fy: f, cx, cy, skew: 0.0 }
     }
 
     /// The matrix `K`.
     pub fn matrix(&self) -> Matrix3<f64> {
-        Matrix3::new(
-            self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
-        )
+        Matrix3::new(self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }
 
     /// `K^-1` (closed form for the upper-triangular `K`).
     pub fn inverse_matrix(&self) -> Matrix3<f64> {
         let (fx, fy, s, cx, cy) = (self.fx, self.fy, self.skew, self.cx, self.cy);
-        Matrix3::new(
-            1.0 / fx,
-            -s / (fx * fy),
-            (s * cy - cx * fy) / (fx * fy),
-            0.0,
-            1.0 / fy,
-            -cy / fy,
-            0.0,
-            0.0,
-            1.0,
-        )
+        Matrix3::new(1.0 / fx, -s / (fx * fy), (s * cy - cx * fy) / (fx * fy), 0.0, 1.0 / fy, -cy / fy, 0.0, 0.0, 1.0)
     }
 
     /// Reads `K` from a matrix, checking its shape (upper triangular, `K[2][2] = 1`,
@@ -147,37 +125,21 @@ impl Intrinsics {
             ));
         }
         if k[(2, 2)] != 1.0 {
-            return Err(invalid(
-                "K",
-                format!("K[2][2] must be 1, found {}", k[(2, 2)]),
-            ));
+            return Err(invalid("K", format!("K[2][2] must be 1, found {}", k[(2, 2)])));
         }
         if k[(0, 0)] <= 0.0 || k[(1, 1)] <= 0.0 {
             return Err(invalid(
                 "K",
-                format!(
-                    "focal lengths must be positive, found fx = {}, fy = {}",
-                    k[(0, 0)],
-                    k[(1, 1)]
-                ),
+                format!("focal lengths must be positive, found fx = {}, fy = {}", k[(0, 0)], k[(1, 1)]),
             ));
         }
-        Ok(Self {
-            fx: k[(0, 0)],
-            fy: k[(1, 1)],
-            cx: k[(0, 2)],
-            cy: k[(1, 2)],
-            skew: k[(0, 1)],
-        })
+        Ok(Self { fx: k[(0, 0)], fy: k[(1, 1)], cx: k[(0, 2)], cy: k[(1, 2)], skew: k[(0, 1)] })
     }
 
     /// Pixel of normalised image coordinates `(x, y)`.
     #[inline]
     pub fn pixel_from_normalized(&self, n: Vector2<f64>) -> Point2<f64> {
-        Point2::new(
-            self.fx * n.x + self.skew * n.y + self.cx,
-            self.fy * n.y + self.cy,
-        )
+        Point2::new(self.fx * n.x + self.skew * n.y + self.cx, self.fy * n.y + self.cy)
     }
 
     /// Normalised image coordinates of a pixel.
@@ -210,13 +172,7 @@ pub struct Distortion {
 impl Distortion {
     /// From the file order `[k1, k2, p1, p2, k3]`.
     pub fn from_array(d: [f64; 5]) -> Self {
-        Self {
-            k1: d[0],
-            k2: d[1],
-            p1: d[2],
-            p2: d[3],
-            k3: d[4],
-        }
+        Self { k1: d[0], k2: d[1], p1: d[2], p2: d[3], k3: d[4] }
     }
 
     /// In the file order `[k1, k2, p1, p2, k3]`.
@@ -352,35 +308,17 @@ impl Camera {
         distortion: Option<Distortion>,
     ) -> Result<Self, CameraError> {
         if width == 0 || height == 0 {
-            return Err(invalid(
-                "width/height",
-                format!("image size must be positive, found {width}x{height}"),
-            ));
+            return Err(invalid("width/height", format!("image size must be positive, found {width}x{height}")));
         }
-        let Intrinsics {
-            fx,
-            fy,
-            cx,
-            cy,
-            skew,
-        } = intrinsics;
+        let Intrinsics { fx, fy, cx, cy, skew } = intrinsics;
         if ![fx, fy, cx, cy, skew].iter().all(|v| v.is_finite()) {
             return Err(invalid("K", "has a non-finite entry"));
         }
         if fx <= 0.0 || fy <= 0.0 {
-            return Err(invalid(
-                "K",
-                format!("focal lengths must be positive, found fx = {fx}, fy = {fy}"),
-            ));
+            return Err(invalid("K", format!("focal lengths must be positive, found fx = {fx}, fy = {fy}")));
         }
         let t = world_from_camera.translation.vector;
-        if !t.iter().all(|v| v.is_finite())
-            || !world_from_camera
-                .rotation
-                .coords
-                .iter()
-                .all(|v| v.is_finite())
-        {
+        if !t.iter().all(|v| v.is_finite()) || !world_from_camera.rotation.coords.iter().all(|v| v.is_finite()) {
             return Err(invalid("world_from_camera", "has a non-finite entry"));
         }
         if let Some(d) = distortion
@@ -438,10 +376,7 @@ impl Camera {
 
     /// `R`, the rotation world-from-camera (columns: camera axes in the world).
     pub fn rotation_world_from_camera(&self) -> Matrix3<f64> {
-        self.world_from_camera
-            .rotation
-            .to_rotation_matrix()
-            .into_inner()
+        self.world_from_camera.rotation.to_rotation_matrix().into_inner()
     }
 
     /// The same camera with another pose (e.g. moved by a rig transform).
@@ -458,10 +393,7 @@ impl Camera {
 
     /// The same camera without lens distortion.
     pub fn without_distortion(&self) -> Self {
-        Self {
-            distortion: None,
-            ..self.clone()
-        }
+        Self { distortion: None, ..self.clone() }
     }
 
     /// The 3x4 projection matrix `P = K R^T [I | -t]` of the undistorted camera.
@@ -476,10 +408,7 @@ impl Camera {
 
     /// True when the pixel lies inside the image (see the pixel convention).
     pub fn contains(&self, pixel: Point2<f64>) -> bool {
-        pixel.x >= -0.5
-            && pixel.y >= -0.5
-            && pixel.x <= self.width as f64 - 0.5
-            && pixel.y <= self.height as f64 - 0.5
+        pixel.x >= -0.5 && pixel.y >= -0.5 && pixel.x <= self.width as f64 - 0.5 && pixel.y <= self.height as f64 - 0.5
     }
 
     /// Camera coordinates of a world point.
@@ -522,9 +451,7 @@ impl Camera {
     /// The undistorted pixel (the ideal pinhole's) of an observed pixel.
     pub fn undistort_pixel(&self, pixel: Point2<f64>) -> Option<Point2<f64>> {
         match &self.distortion {
-            Some(_) => self
-                .normalized_from_pixel(pixel)
-                .map(|n| self.intrinsics.pixel_from_normalized(n)),
+            Some(_) => self.normalized_from_pixel(pixel).map(|n| self.intrinsics.pixel_from_normalized(n)),
             None => Some(pixel),
         }
     }
@@ -534,19 +461,13 @@ impl Camera {
     pub fn unproject(&self, pixel: Point2<f64>) -> Option<Ray> {
         let n = self.normalized_from_pixel(pixel)?;
         let d = self.world_from_camera.rotation * Vector3::new(n.x, n.y, 1.0);
-        Some(Ray {
-            origin: self.centre_world(),
-            direction: d.normalize(),
-        })
+        Some(Ray { origin: self.centre_world(), direction: d.normalize() })
     }
 
     /// The world point at `depth` (along the optical axis) seen at a pixel.
     pub fn unproject_at_depth(&self, pixel: Point2<f64>, depth: f64) -> Option<Point3<f64>> {
         let n = self.normalized_from_pixel(pixel)?;
-        Some(
-            self.world_from_camera
-                .transform_point(&Point3::new(n.x * depth, n.y * depth, depth)),
-        )
+        Some(self.world_from_camera.transform_point(&Point3::new(n.x * depth, n.y * depth, depth)))
     }
 
     /// World direction of the ray through pixel `(u, v)` of the ideal pinhole, ignoring lens
@@ -578,10 +499,7 @@ impl Camera {
         for v in 0..self.height {
             for u in 0..self.width {
                 let p = Point2::new(u as f64, v as f64);
-                out.push(
-                    self.normalized_from_pixel(p)
-                        .map(|n| r * Vector3::new(n.x, n.y, 1.0)),
-                );
+                out.push(self.normalized_from_pixel(p).map(|n| r * Vector3::new(n.x, n.y, 1.0)));
             }
         }
         out
@@ -593,10 +511,8 @@ impl Camera {
     }
 
     fn parse(text: &str, path: &str) -> Result<Self, CameraError> {
-        let file: CameraFile = serde_json::from_str(text).map_err(|source| CameraError::Json {
-            path: path.to_string(),
-            source,
-        })?;
+        let file: CameraFile =
+            serde_json::from_str(text).map_err(|source| CameraError::Json { path: path.to_string(), source })?;
         Camera::try_from(file)
     }
 
@@ -610,15 +526,12 @@ impl Camera {
     /// Reads a camera file.
     pub fn read(path: impl AsRef<Path>) -> Result<Self, CameraError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| CameraError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| CameraError::Io { path: path.display().to_string(), source })?;
         Self::parse(&text, &path.display().to_string()).map_err(|e| match e {
-            CameraError::Invalid { field, reason } => CameraError::Invalid {
-                field,
-                reason: format!("{reason} (in {})", path.display()),
-            },
+            CameraError::Invalid { field, reason } => {
+                CameraError::Invalid { field, reason: format!("{reason} (in {})", path.display()) }
+            }
             other => other,
         })
     }
@@ -628,10 +541,7 @@ impl Camera {
         let path = path.as_ref();
         let mut text = self.to_json_string();
         text.push('\n');
-        std::fs::write(path, text).map_err(|source| CameraError::Io {
-            path: path.display().to_string(),
-            source,
-        })
+        std::fs::write(path, text).map_err(|source| CameraError::Io { path: path.display().to_string(), source })
     }
 }
 
@@ -667,18 +577,13 @@ fn matrix_to_rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
 /// [`ROTATION_TOLERANCE`] and returns it re-orthonormalised.
 pub fn rotation_from_matrix(r: &Matrix3<f64>) -> Result<Rotation3<f64>, CameraError> {
     if r.iter().any(|v| !v.is_finite()) {
-        return Err(invalid(
-            "world_from_camera.rotation",
-            "has a non-finite entry",
-        ));
+        return Err(invalid("world_from_camera.rotation", "has a non-finite entry"));
     }
     let deviation = (r.transpose() * r - Matrix3::identity()).abs().max();
     if deviation > ROTATION_TOLERANCE {
         return Err(invalid(
             "world_from_camera.rotation",
-            format!(
-                "not orthonormal: |R^T R - I| = {deviation:.3e} (tolerance {ROTATION_TOLERANCE:.0e})"
-            ),
+            format!("not orthonormal: |R^T R - I| = {deviation:.3e} (tolerance {ROTATION_TOLERANCE:.0e})"),
         ));
     }
     let det = r.determinant();
@@ -688,12 +593,7 @@ pub fn rotation_from_matrix(r: &Matrix3<f64>) -> Result<Rotation3<f64>, CameraEr
             format!("determinant {det:.6} is negative: a reflection, not a rotation"),
         ));
     }
-    Ok(Rotation3::from_matrix_eps(
-        r,
-        1e-15,
-        100,
-        Rotation3::identity(),
-    ))
+    Ok(Rotation3::from_matrix_eps(r, 1e-15, 100, Rotation3::identity()))
 }
 
 impl TryFrom<CameraFile> for Camera {
@@ -704,22 +604,11 @@ impl TryFrom<CameraFile> for Camera {
         let rotation = rotation_from_matrix(&rows_to_matrix(&f.world_from_camera.rotation))?;
         let t = f.world_from_camera.translation;
         if !t.iter().all(|v| v.is_finite()) {
-            return Err(invalid(
-                "world_from_camera.translation",
-                "has a non-finite entry",
-            ));
+            return Err(invalid("world_from_camera.translation", "has a non-finite entry"));
         }
-        let pose = Isometry3::from_parts(
-            Translation3::new(t[0], t[1], t[2]),
-            UnitQuaternion::from_rotation_matrix(&rotation),
-        );
-        Camera::new(
-            f.width,
-            f.height,
-            intrinsics,
-            pose,
-            f.distortion.map(Distortion::from_array),
-        )
+        let pose =
+            Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_rotation_matrix(&rotation));
+        Camera::new(f.width, f.height, intrinsics, pose, f.distortion.map(Distortion::from_array))
     }
 }
 
@@ -746,33 +635,20 @@ pub fn pose_from_rotation_and_centre(
     centre_world: &Point3<f64>,
 ) -> Result<Isometry3<f64>, CameraError> {
     let r = rotation_from_matrix(rotation_world_from_camera)?;
-    Ok(Isometry3::from_parts(
-        Translation3::from(centre_world.coords),
-        UnitQuaternion::from_rotation_matrix(&r),
-    ))
+    Ok(Isometry3::from_parts(Translation3::from(centre_world.coords), UnitQuaternion::from_rotation_matrix(&r)))
 }
 
 /// A camera at `centre` looking at `target`, with `down` giving the image's down direction
 /// (projected onto the image plane). Handy to build rigs.
-pub fn look_at(
-    centre: &Point3<f64>,
-    target: &Point3<f64>,
-    down: &Vector3<f64>,
-) -> Result<Isometry3<f64>, CameraError> {
+pub fn look_at(centre: &Point3<f64>, target: &Point3<f64>, down: &Vector3<f64>) -> Result<Isometry3<f64>, CameraError> {
     let z = target - centre;
     if z.norm() == 0.0 {
-        return Err(invalid(
-            "world_from_camera",
-            "look_at: target equals centre",
-        ));
+        return Err(invalid("world_from_camera", "look_at: target equals centre"));
     }
     let z = z.normalize();
     let y = down - z * down.dot(&z);
     if y.norm() < 1e-12 {
-        return Err(invalid(
-            "world_from_camera",
-            "look_at: down is parallel to the viewing direction",
-        ));
+        return Err(invalid("world_from_camera", "look_at: down is parallel to the viewing direction"));
     }
     let y = y.normalize();
     let x = y.cross(&z);
@@ -784,30 +660,14 @@ mod tests {
     use super::*;
 
     fn sample() -> Camera {
-        let pose = look_at(
-            &Point3::new(1.0, -2.0, 1.5),
-            &Point3::new(4.0, 3.0, 0.0),
-            &Vector3::new(0.0, 0.0, -1.0),
-        )
-        .unwrap();
+        let pose =
+            look_at(&Point3::new(1.0, -2.0, 1.5), &Point3::new(4.0, 3.0, 0.0), &Vector3::new(0.0, 0.0, -1.0)).unwrap();
         Camera::new(
             640,
             480,
-            Intrinsics {
-                fx: 800.0,
-                fy: 790.0,
-                cx: 321.5,
-                cy: 238.0,
-                skew: 0.7,
-            },
+            Intrinsics { fx: 800.0, fy: 790.0, cx: 321.5, cy: 238.0, skew: 0.7 },
             pose,
-            Some(Distortion {
-                k1: -0.21,
-                k2: 0.05,
-                p1: 0.001,
-                p2: -0.0007,
-                k3: -0.002,
-            }),
+            Some(Distortion { k1: -0.21, k2: 0.05, p1: 0.001, p2: -0.0007, k3: -0.002 }),
         )
         .unwrap()
     }
@@ -881,9 +741,7 @@ mod tests {
         assert_eq!(back.width(), 640);
         assert_eq!(back.intrinsics(), cam.intrinsics());
         assert_eq!(back.distortion(), cam.distortion());
-        assert!(
-            (back.rotation_world_from_camera() - cam.rotation_world_from_camera()).norm() < 1e-14
-        );
+        assert!((back.rotation_world_from_camera() - cam.rotation_world_from_camera()).norm() < 1e-14);
         assert_eq!(back.centre_world(), cam.centre_world());
     }
 
@@ -929,21 +787,13 @@ mod tests {
             let err = Camera::from_json_str(&text).unwrap_err().to_string();
             assert!(err.contains(needle), "{err:?} should mention {needle:?}");
         }
-        let err = Camera::read("/nonexistent/cam.json")
-            .unwrap_err()
-            .to_string();
+        let err = Camera::read("/nonexistent/cam.json").unwrap_err().to_string();
         assert!(err.contains("/nonexistent/cam.json"), "{err}");
     }
 
     #[test]
     fn undistortion_inverts_distortion() {
-        let d = Distortion {
-            k1: -0.3,
-            k2: 0.1,
-            p1: 0.002,
-            p2: -0.001,
-            k3: 0.0,
-        };
+        let d = Distortion { k1: -0.3, k2: 0.1, p1: 0.002, p2: -0.001, k3: 0.0 };
         for &(x, y) in &[(0.0, 0.0), (0.3, -0.2), (-0.45, 0.35)] {
             let n = Vector2::new(x, y);
             let back = d.undistort(d.distort(n)).unwrap();

@@ -3,9 +3,14 @@
 //! - [`camera`]: the camera model, its file format and per-pixel rays.
 //! - [`calib`]: calibration from known marks (DLT, then Levenberg-Marquardt), the paper's
 //!   two-parallel-plane target.
+//! - [`rectify`]: binocular and trinocular rectification (the paper's shared reference
+//!   vectors and the Ayache-Hansen choice), distortion measures, resampling maps.
+//! - [`linalg`]: RQ decomposition and projection-matrix decomposition.
 
 pub mod calib;
 pub mod camera;
 pub mod linalg;
+pub mod rectify;
 
 pub use camera::{Camera, CameraError, Distortion, Intrinsics, PixelRays, Ray};
+pub use rectify::{Rectification, RectifyError, RectifyMap, RectifyMaps, ReferenceChoice};

@@ -31,9 +31,7 @@ pub fn rq3(a: &Matrix3<f64>) -> Option<(Matrix3<f64>, Matrix3<f64>)> {
 /// Decomposes a finite projection matrix `P ~ K R^T [I | -C]` into `K` (normalised so that
 /// `K[2][2] = 1`), the rotation world-from-camera `R` and the centre `C`. `None` when the
 /// left 3x3 block is singular.
-pub fn decompose_projection(
-    p: &Matrix3x4<f64>,
-) -> Option<(Matrix3<f64>, Matrix3<f64>, Point3<f64>)> {
+pub fn decompose_projection(p: &Matrix3x4<f64>) -> Option<(Matrix3<f64>, Matrix3<f64>, Point3<f64>)> {
     let mut p = *p;
     let mut a: Matrix3<f64> = p.fixed_view::<3, 3>(0, 0).into_owned();
     if a.determinant() < 0.0 {
