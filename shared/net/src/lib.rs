@@ -226,3 +226,29 @@ pub async fn wait_for(session: &Session, key_expr: &str, timeout: std::time::Dur
     let mut inbox = RawInbox::subscribe(session, key_expr).await?;
     Ok(tokio::time::timeout(timeout, inbox.recv()).await.ok().flatten().is_some())
 }
+
+/// Resolves on Ctrl-C or SIGTERM: how every process is asked to stop.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(s) => s,
+            Err(_) => return std::future::pending().await,
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// Logs to standard error, filtered by `RUST_LOG` (default: info, zenoh at warn).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}

@@ -1,0 +1,88 @@
+//! What the Earth station records: one JSON line per message sent or received.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use serde::Serialize;
+use serde_json::json;
+use vap_clock::MissionTime;
+use vap_protocol::{Envelope, Message};
+
+/// How the mission ended, seen from Earth.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "outcome", rename_all = "snake_case")]
+pub enum Outcome {
+    /// The program's completion reached Earth.
+    Completed {
+        /// Tasks completed.
+        completed: u32,
+        /// Tasks failed.
+        failed: u32,
+    },
+    /// The rover refused the program.
+    Rejected {
+        /// Why.
+        reason: String,
+    },
+    /// Nothing conclusive before the mission's timeout.
+    Timeout,
+    /// Stopped from outside.
+    Stopped,
+}
+
+/// Appends records to `earth-records.jsonl`.
+#[derive(Debug)]
+pub struct Recorder {
+    path: PathBuf,
+    out: std::io::BufWriter<std::fs::File>,
+}
+
+/// A JSON summary of a message body, without bulk payloads.
+pub fn body_summary(m: &Message) -> serde_json::Value {
+    match m {
+        Message::ImageProduct { meta, pixels } => json!({ "meta": meta, "pixel_bytes": pixels.len() }),
+        Message::DataProduct { product_id, description, data } => {
+            json!({ "product_id": product_id, "description": description, "data_bytes": data.len() })
+        }
+        other => serde_json::to_value(other).unwrap_or(serde_json::Value::Null),
+    }
+}
+
+impl Recorder {
+    /// Creates (truncates) the record file.
+    pub fn create(path: &Path) -> anyhow::Result<Recorder> {
+        let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(Recorder { path: path.to_path_buf(), out: std::io::BufWriter::new(f) })
+    }
+
+    fn write(&mut self, v: serde_json::Value) -> anyhow::Result<()> {
+        writeln!(self.out, "{v}").and_then(|_| self.out.flush()).with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    /// A message this station sent.
+    pub fn sent(&mut self, env: &Envelope) -> anyhow::Result<()> {
+        self.write(json!({
+            "event": "sent", "kind": env.kind.name(), "seq": env.seq, "sender": env.sender.name(),
+            "sent_s": env.sent.as_secs_f64(), "body": body_summary(&env.body),
+        }))
+    }
+
+    /// A message that arrived at `arrived`.
+    pub fn received(&mut self, env: &Envelope, arrived: MissionTime) -> anyhow::Result<()> {
+        self.write(json!({
+            "event": "received", "kind": env.kind.name(), "seq": env.seq, "sender": env.sender.name(),
+            "sent_s": env.sent.as_secs_f64(), "received_s": arrived.as_secs_f64(), "body": body_summary(&env.body),
+        }))
+    }
+
+    /// A payload that did not decode.
+    pub fn malformed(&mut self, key: &str, error: &str, arrived: MissionTime) -> anyhow::Result<()> {
+        self.write(json!({ "event": "malformed", "key": key, "error": error, "received_s": arrived.as_secs_f64() }))
+    }
+
+    /// The last line: how it ended.
+    pub fn finish(&mut self, outcome: &Outcome, malformed: u64, at: MissionTime) -> anyhow::Result<()> {
+        self.write(json!({ "event": "end", "result": outcome, "malformed": malformed, "at_s": at.as_secs_f64() }))
+    }
+}
