@@ -7,6 +7,9 @@
 //!   vectors and the Ayache-Hansen choice), distortion measures, resampling maps.
 //! - [`linalg`]: RQ decomposition and projection-matrix decomposition.
 
+/// The linear algebra crate of the public API.
+pub use nalgebra;
+
 pub mod calib;
 pub mod camera;
 pub mod linalg;

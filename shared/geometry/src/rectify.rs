@@ -563,11 +563,23 @@ fn source_of(view: &View, x: f64, y: f64) -> Option<Point2<f64>> {
 /// Fixed-point fraction of the bilinear weights: 1/128 pixel.
 pub const WEIGHT_ONE: u32 = 128;
 
-/// Marker of a rectified pixel with no source.
-const INVALID: u32 = u32::MAX;
+/// Rectified pixels between two exactly computed source positions along a row.
+pub const KNOT_SPACING: usize = 8;
 
-/// The resampling map of one rectified image: for each rectified pixel, the index of the
-/// top-left source pixel and the bilinear weights (in 1/128 pixel).
+/// Fractional bits of the source coordinates held at the knots.
+const FRAC_BITS: u32 = 16;
+
+/// A knot whose rectified pixel sees nothing of the raw image plane.
+const NO_SOURCE: [i32; 2] = [i32::MIN, i32::MIN];
+
+/// The resampling map of one rectified image, computed once per rig.
+///
+/// Along every row, the exact source position (homography, then lens distortion) is held
+/// every [`KNOT_SPACING`] pixels in fixed point (1/65536 pixel); pixels in between are
+/// interpolated linearly (the map is smooth: the error is far below the 1/128-pixel
+/// bilinear weights, see the tests), which keeps the map small enough for the resampling
+/// to run at memory speed. A rectified pixel is valid when its source lies in
+/// `[0, w - 1] x [0, h - 1]` of the raw image; the mask is computed with the map.
 #[derive(Debug, Clone)]
 pub struct RectifyMap {
     /// Rectified size.
@@ -578,36 +590,124 @@ pub struct RectifyMap {
     pub source_width: usize,
     /// Source image size.
     pub source_height: usize,
-    offsets: Vec<u32>,
-    weights: Vec<[u8; 2]>,
+    knots_per_row: usize,
+    knots: Vec<[i32; 2]>,
+    mask: Vec<u8>,
+}
+
+/// Interpolated source position of pixel `j` (0..KNOT_SPACING) of the span between two knots.
+#[inline(always)]
+fn lerp_fixed(k0: [i32; 2], k1: [i32; 2], j: usize) -> [i64; 2] {
+    let j = j as i64;
+    let s = KNOT_SPACING as i64;
+    [k0[0] as i64 + (k1[0] as i64 - k0[0] as i64) * j / s, k0[1] as i64 + (k1[1] as i64 - k0[1] as i64) * j / s]
+}
+
+/// Top-left index and weights (in 1/128) of a fixed-point source position, when the 2x2
+/// block lies inside the `sw x sh` image.
+#[inline(always)]
+fn block(p: [i64; 2], sw: usize, sh: usize) -> Option<(usize, u32, u32)> {
+    let one = 1i64 << FRAC_BITS;
+    let (xmax, ymax) = ((sw as i64 - 1) * one, (sh as i64 - 1) * one);
+    if p[0] < 0 || p[1] < 0 || p[0] > xmax || p[1] > ymax {
+        return None;
+    }
+    let ix = ((p[0] >> FRAC_BITS) as usize).min(sw - 2);
+    let iy = ((p[1] >> FRAC_BITS) as usize).min(sh - 2);
+    let shift = FRAC_BITS - WEIGHT_ONE.trailing_zeros();
+    let round = 1i64 << (shift - 1);
+    let wx = ((p[0] - ((ix as i64) << FRAC_BITS) + round) >> shift) as u32;
+    let wy = ((p[1] - ((iy as i64) << FRAC_BITS) + round) >> shift) as u32;
+    Some((iy * sw + ix, wx, wy))
 }
 
 impl RectifyMap {
-    /// Builds the map of image `camera` (1-based) of a rectified rig. A rectified pixel is
-    /// valid when its source lies in `[0, w - 1] x [0, h - 1]` of the raw image.
+    /// Builds the map of image `camera` (1-based) of a rectified rig.
     pub fn new(rect: &Rectification, camera: usize) -> Result<Self, RectifyError> {
         let view = rect.view(camera)?;
         let (width, height) = (rect.width as usize, rect.height as usize);
         let (sw, sh) = (view.original.width() as usize, view.original.height() as usize);
-        let mut offsets = vec![INVALID; width * height];
-        let mut weights = vec![[0u8; 2]; width * height];
-        offsets.par_chunks_mut(width).zip(weights.par_chunks_mut(width)).enumerate().for_each(|(y, (orow, wrow))| {
-            for x in 0..width {
-                let Some(s) = source_of(view, x as f64, y as f64) else {
-                    continue;
-                };
-                if let Some((o, w)) = sample_at(s.x, s.y, sw, sh) {
-                    orow[x] = o;
-                    wrow[x] = w;
+        // Knots at x = 0, 8, 16, ... up to the first one at or past the last pixel.
+        let knots_per_row = (width - 1).div_ceil(KNOT_SPACING) + 1;
+        let mut knots = vec![NO_SOURCE; knots_per_row * height];
+        let limit = 30_000.0; // |coordinate| in pixels representable with 16 fractional bits
+        let scale = (1u32 << FRAC_BITS) as f64;
+        knots.par_chunks_mut(knots_per_row).enumerate().for_each(|(y, row)| {
+            if sw < 2 || sh < 2 {
+                return; // no 2x2 block to sample
+            }
+            for (k, knot) in row.iter_mut().enumerate() {
+                let x = (k * KNOT_SPACING) as f64;
+                if let Some(s) = source_of(view, x, y as f64)
+                    && s.x.abs() < limit
+                    && s.y.abs() < limit
+                {
+                    *knot = [(s.x * scale).round() as i32, (s.y * scale).round() as i32];
                 }
             }
         });
-        Ok(Self { width, height, source_width: sw, source_height: sh, offsets, weights })
+        let mut map =
+            Self { width, height, source_width: sw, source_height: sh, knots_per_row, knots, mask: Vec::new() };
+        let mut mask = vec![0u8; width * height];
+        mask.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
+            map.for_each_in_row(y, |x, b| {
+                if b.is_some() {
+                    row[x] = 255;
+                }
+            })
+        });
+        map.mask = mask;
+        Ok(map)
+    }
+
+    /// Calls `f(x, block)` for every pixel of rectified row `y`, in order.
+    #[inline(always)]
+    fn for_each_in_row(&self, y: usize, mut f: impl FnMut(usize, Option<(usize, u32, u32)>)) {
+        let (sw, sh) = (self.source_width, self.source_height);
+        let row = &self.knots[y * self.knots_per_row..(y + 1) * self.knots_per_row];
+        for (k, pair) in row.windows(2).enumerate() {
+            let x0 = k * KNOT_SPACING;
+            let n = KNOT_SPACING.min(self.width - x0);
+            if pair[0] == NO_SOURCE || pair[1] == NO_SOURCE {
+                for j in 0..n {
+                    f(x0 + j, None);
+                }
+                continue;
+            }
+            for j in 0..n {
+                f(x0 + j, block(lerp_fixed(pair[0], pair[1], j), sw, sh));
+            }
+        }
+    }
+
+    /// The valid-pixel mask: 255 where the rectified pixel has a source, 0 elsewhere.
+    pub fn mask(&self) -> &[u8] {
+        &self.mask
     }
 
     /// Number of valid rectified pixels.
     pub fn valid_count(&self) -> usize {
-        self.offsets.iter().filter(|&&o| o != INVALID).count()
+        self.mask.iter().filter(|&&m| m != 0).count()
+    }
+
+    /// The source pixel (raw image, fixed point rounded to 1/128) that rectified pixel
+    /// `(x, y)` samples, or `None` where it is invalid.
+    pub fn source(&self, x: usize, y: usize) -> Option<Point2<f64>> {
+        let mut found = None;
+        if y < self.height && x < self.width {
+            self.for_each_in_row(y, |xi, b| {
+                if xi == x {
+                    found = b;
+                }
+            });
+        }
+        found.map(|(i, wx, wy)| {
+            let one = WEIGHT_ONE as f64;
+            Point2::new(
+                (i % self.source_width) as f64 + wx as f64 / one,
+                (i / self.source_width) as f64 + wy as f64 / one,
+            )
+        })
     }
 
     fn check(&self, camera: usize, len: usize) -> Result<(), RectifyError> {
@@ -622,37 +722,49 @@ impl RectifyMap {
         Ok(())
     }
 
-    /// Resamples an 8-bit image (row-major, the raw image's size) into `out` and `mask`
-    /// (rectified size; mask 255 where valid, 0 elsewhere, where `out` is 0).
-    pub fn apply_u8(&self, src: &[u8], out: &mut [u8], mask: &mut [u8]) -> Result<(), RectifyError> {
-        self.check(0, src.len())?;
-        let n = self.width * self.height;
-        for (len, _) in [(out.len(), 0), (mask.len(), 1)] {
-            if len != n {
-                return Err(RectifyError::BufferSize { camera: 0, width: self.width, height: self.height, found: len });
-            }
+    fn check_out(&self, camera: usize, len: usize) -> Result<(), RectifyError> {
+        if len != self.width * self.height {
+            return Err(RectifyError::BufferSize { camera, width: self.width, height: self.height, found: len });
         }
-        let rows = 32 * self.width;
-        out.par_chunks_mut(rows).zip(mask.par_chunks_mut(rows)).enumerate().for_each(|(band, (o, m))| {
-            let start = band * rows;
-            remap_u8_span(
-                src,
-                self.source_width,
-                &self.offsets[start..start + o.len()],
-                &self.weights[start..start + o.len()],
-                o,
-                m,
-            );
-        });
         Ok(())
     }
 
-    /// Resamples an 8-bit image, allocating the output image and mask.
-    pub fn remap_u8(&self, src: &[u8]) -> Result<(Vec<u8>, Vec<u8>), RectifyError> {
-        let n = self.width * self.height;
-        let (mut out, mut mask) = (vec![0u8; n], vec![0u8; n]);
-        self.apply_u8(src, &mut out, &mut mask)?;
-        Ok((out, mask))
+    /// Resamples rows `y0..` of an 8-bit image into `out` (whole rows; invalid pixels 0).
+    fn remap_rows_u8(&self, src: &[u8], y0: usize, out: &mut [u8]) {
+        const ONE: u32 = WEIGHT_ONE;
+        let sw = self.source_width;
+        for (dy, orow) in out.chunks_mut(self.width).enumerate() {
+            self.for_each_in_row(y0 + dy, |x, b| {
+                orow[x] = match b {
+                    None => 0,
+                    Some((i, wx, wy)) => {
+                        let (a, b) = (src[i] as u32, src[i + 1] as u32);
+                        let (c, d) = (src[i + sw] as u32, src[i + sw + 1] as u32);
+                        let top = a * (ONE - wx) + b * wx;
+                        let bottom = c * (ONE - wx) + d * wx;
+                        ((top * (ONE - wy) + bottom * wy + ONE * ONE / 2) / (ONE * ONE)) as u8
+                    }
+                };
+            });
+        }
+    }
+
+    /// Resamples an 8-bit image (row-major, the raw image's size) into `out` (rectified
+    /// size; 0 where [`RectifyMap::mask`] is 0).
+    pub fn apply_u8(&self, src: &[u8], out: &mut [u8]) -> Result<(), RectifyError> {
+        self.check(0, src.len())?;
+        self.check_out(0, out.len())?;
+        out.par_chunks_mut(ROWS_PER_JOB * self.width)
+            .enumerate()
+            .for_each(|(band, o)| self.remap_rows_u8(src, band * ROWS_PER_JOB, o));
+        Ok(())
+    }
+
+    /// Resamples an 8-bit image, allocating the output.
+    pub fn remap_u8(&self, src: &[u8]) -> Result<Vec<u8>, RectifyError> {
+        let mut out = vec![0u8; self.width * self.height];
+        self.apply_u8(src, &mut out)?;
+        Ok(out)
     }
 
     /// Resamples an `f32` map; invalid pixels are NaN (and NaN sources propagate).
@@ -661,70 +773,22 @@ impl RectifyMap {
         let sw = self.source_width;
         let mut out = vec![f32::NAN; self.width * self.height];
         out.par_chunks_mut(self.width).enumerate().for_each(|(y, row)| {
-            let base = y * self.width;
-            for (x, o) in row.iter_mut().enumerate() {
-                let off = self.offsets[base + x];
-                if off == INVALID {
-                    continue;
+            self.for_each_in_row(y, |x, b| {
+                if let Some((i, wx, wy)) = b {
+                    let one = WEIGHT_ONE as f32;
+                    let (fx, fy) = (wx as f32 / one, wy as f32 / one);
+                    let top = src[i] * (1.0 - fx) + src[i + 1] * fx;
+                    let bottom = src[i + sw] * (1.0 - fx) + src[i + sw + 1] * fx;
+                    row[x] = top * (1.0 - fy) + bottom * fy;
                 }
-                let [wx, wy] = self.weights[base + x];
-                let (fx, fy) = (wx as f32 / WEIGHT_ONE as f32, wy as f32 / WEIGHT_ONE as f32);
-                let i = off as usize;
-                let top = src[i] * (1.0 - fx) + src[i + 1] * fx;
-                let bottom = src[i + sw] * (1.0 - fx) + src[i + sw + 1] * fx;
-                *o = top * (1.0 - fy) + bottom * fy;
-            }
+            })
         });
         Ok(out)
     }
 }
 
-/// Fixed-point bilinear sample of source `(x, y)` in a `sw x sh` image: index of the top-left
-/// pixel of the 2x2 block (always fully inside) and the weights of the right and lower
-/// pixels in 1/128.
-#[inline]
-fn sample_at(x: f64, y: f64, sw: usize, sh: usize) -> Option<(u32, [u8; 2])> {
-    if sw < 2 || sh < 2 {
-        return None;
-    }
-    let (xmax, ymax) = ((sw - 1) as f64, (sh - 1) as f64);
-    if !(x >= 0.0 && y >= 0.0 && x <= xmax && y <= ymax) {
-        return None;
-    }
-    let q = |v: f64, max: usize| -> (usize, u8) {
-        // Top-left index within [0, max - 1] and a weight in [0, 128].
-        let fixed = (v * WEIGHT_ONE as f64).round() as usize;
-        let i = (fixed / WEIGHT_ONE as usize).min(max - 1);
-        let w = fixed - i * WEIGHT_ONE as usize;
-        (i, w as u8)
-    };
-    let (ix, wx) = q(x, sw - 1);
-    let (iy, wy) = q(y, sh - 1);
-    Some(((iy * sw + ix) as u32, [wx, wy]))
-}
-
-#[inline]
-fn remap_u8_span(src: &[u8], sw: usize, offsets: &[u32], weights: &[[u8; 2]], out: &mut [u8], mask: &mut [u8]) {
-    const ONE: u32 = WEIGHT_ONE;
-    for (((o, m), &off), &[wx, wy]) in out.iter_mut().zip(mask.iter_mut()).zip(offsets).zip(weights) {
-        if off == INVALID {
-            *o = 0;
-            *m = 0;
-            continue;
-        }
-        let i = off as usize;
-        let (wx, wy) = (wx as u32, wy as u32);
-        let (a, b) = (src[i] as u32, src[i + 1] as u32);
-        let (c, d) = (src[i + sw] as u32, src[i + sw + 1] as u32);
-        let top = a * (ONE - wx) + b * wx;
-        let bottom = c * (ONE - wx) + d * wx;
-        *o = ((top * (ONE - wy) + bottom * wy + ONE * ONE / 2) / (ONE * ONE)) as u8;
-        *m = 255;
-    }
-}
-
-/// A resampled 8-bit image and its mask (255 valid, 0 invalid), both row-major.
-pub type MaskedImage = (Vec<u8>, Vec<u8>);
+/// Rows of one parallel resampling job.
+const ROWS_PER_JOB: usize = 32;
 
 /// The resampling maps of every image of a rig, computed once.
 #[derive(Debug, Clone)]
@@ -740,57 +804,33 @@ impl RectifyMaps {
         Ok(Self { maps })
     }
 
-    /// Resamples all images at once (in parallel over images and row bands), into
-    /// caller-provided buffers: `outs[i]` and `masks[i]` of the rectified size.
-    pub fn apply_u8(&self, srcs: &[&[u8]], outs: &mut [Vec<u8>], masks: &mut [Vec<u8>]) -> Result<(), RectifyError> {
-        if srcs.len() != self.maps.len() || outs.len() != self.maps.len() || masks.len() != self.maps.len() {
-            return Err(RectifyError::NoSuchImage {
-                camera: srcs.len().max(outs.len()).max(masks.len()),
-                count: self.maps.len(),
-            });
+    /// Resamples all images at once (in parallel over images and row bands) into
+    /// caller-provided buffers of the rectified size; the masks are [`RectifyMap::mask`].
+    pub fn apply_u8(&self, srcs: &[&[u8]], outs: &mut [Vec<u8>]) -> Result<(), RectifyError> {
+        if srcs.len() != self.maps.len() || outs.len() != self.maps.len() {
+            return Err(RectifyError::NoSuchImage { camera: srcs.len().max(outs.len()), count: self.maps.len() });
         }
         for (i, (map, src)) in self.maps.iter().zip(srcs).enumerate() {
             map.check(i + 1, src.len())?;
-            let n = map.width * map.height;
-            for len in [outs[i].len(), masks[i].len()] {
-                if len != n {
-                    return Err(RectifyError::BufferSize {
-                        camera: i + 1,
-                        width: map.width,
-                        height: map.height,
-                        found: len,
-                    });
-                }
-            }
+            map.check_out(i + 1, outs[i].len())?;
         }
         // One flat list of (image, band) jobs so both cores stay busy across images.
         let mut jobs = Vec::new();
-        for (i, (out, mask)) in outs.iter_mut().zip(masks.iter_mut()).enumerate() {
-            let rows = 32 * self.maps[i].width;
-            for (band, (o, m)) in out.chunks_mut(rows).zip(mask.chunks_mut(rows)).enumerate() {
-                jobs.push((i, band * rows, o, m));
+        for (i, out) in outs.iter_mut().enumerate() {
+            let rows = ROWS_PER_JOB * self.maps[i].width;
+            for (band, o) in out.chunks_mut(rows).enumerate() {
+                jobs.push((i, band * ROWS_PER_JOB, o));
             }
         }
-        jobs.into_par_iter().for_each(|(i, start, o, m)| {
-            let map = &self.maps[i];
-            remap_u8_span(
-                srcs[i],
-                map.source_width,
-                &map.offsets[start..start + o.len()],
-                &map.weights[start..start + o.len()],
-                o,
-                m,
-            );
-        });
+        jobs.into_par_iter().for_each(|(i, y0, o)| self.maps[i].remap_rows_u8(srcs[i], y0, o));
         Ok(())
     }
 
-    /// Resamples all images, allocating outputs: `(image, mask)` per camera.
-    pub fn remap_u8(&self, srcs: &[&[u8]]) -> Result<Vec<MaskedImage>, RectifyError> {
+    /// Resamples all images, allocating the outputs.
+    pub fn remap_u8(&self, srcs: &[&[u8]]) -> Result<Vec<Vec<u8>>, RectifyError> {
         let mut outs: Vec<Vec<u8>> = self.maps.iter().map(|m| vec![0; m.width * m.height]).collect();
-        let mut masks = outs.clone();
-        self.apply_u8(srcs, &mut outs, &mut masks)?;
-        Ok(outs.into_iter().zip(masks).collect())
+        self.apply_u8(srcs, &mut outs)?;
+        Ok(outs)
     }
 }
 
@@ -1015,22 +1055,27 @@ mod tests {
         let src: Vec<u8> = (0..512 * 512).map(|i| f((i % 512) as f64, (i / 512) as f64).round() as u8).collect();
         let srcf: Vec<f32> = (0..512 * 512).map(|i| f((i % 512) as f64, (i / 512) as f64) as f32).collect();
         let out = maps.remap_u8(&[&src, &src, &src]).unwrap();
-        for (i, (img, mask)) in out.iter().enumerate() {
-            let outf = maps.maps[i].remap_f32(&srcf).unwrap();
+        let mut worst_source = 0.0f64;
+        for (i, img) in out.iter().enumerate() {
+            let map = &maps.maps[i];
+            let mask = map.mask();
+            let outf = map.remap_f32(&srcf).unwrap();
             let mut valid = 0;
-            for y in (0..512).step_by(7) {
-                for x in (0..512).step_by(5) {
-                    let s = rect.source_pixel(i + 1, Point2::new(x as f64, y as f64)).unwrap();
-                    let inside = s.is_some_and(|s| s.x >= 0.0 && s.y >= 0.0 && s.x <= 511.0 && s.y <= 511.0);
+            for y in (0..512).step_by(3) {
+                for x in 0..512 {
+                    let exact = rect.source_pixel(i + 1, Point2::new(x as f64, y as f64)).unwrap();
+                    let inside = exact.is_some_and(|s| s.x >= 0.0 && s.y >= 0.0 && s.x <= 511.0 && s.y <= 511.0);
                     let k = y * 512 + x;
                     // Pixels right at the border may round either way.
-                    let near_edge = s.is_some_and(|s| s.x.min(s.y) < 0.01 || s.x.max(s.y) > 510.99);
+                    let near_edge = exact.is_some_and(|s| s.x.min(s.y) < 0.01 || s.x.max(s.y) > 510.99);
                     if !near_edge {
-                        assert_eq!(mask[k] == 255, inside, "image {} pixel ({x}, {y}) source {s:?}", i + 1);
+                        assert_eq!(mask[k] == 255, inside, "image {} pixel ({x}, {y}) source {exact:?}", i + 1);
                     }
                     if mask[k] == 255 {
                         valid += 1;
-                        let s = s.unwrap();
+                        let s = exact.unwrap();
+                        let sampled = map.source(x, y).unwrap();
+                        worst_source = worst_source.max((sampled - s).norm());
                         let want = f(s.x, s.y);
                         assert!((img[k] as f64 - want).abs() <= 2.0, "{} vs {want}", img[k]);
                         assert!((outf[k] as f64 - want).abs() <= 0.6, "{} vs {want}", outf[k]);
@@ -1040,20 +1085,23 @@ mod tests {
                     }
                 }
             }
-            assert!(valid > 3000, "image {}: {valid} valid samples", i + 1);
+            assert!(valid > 50_000, "image {}: {valid} valid samples", i + 1);
         }
+        // Interpolating between knots and rounding to 1/128 px stays within 1/128 px.
+        println!("worst sampled-vs-exact source position: {worst_source:.5} px");
+        assert!(worst_source < 1.0 / 128.0, "{worst_source}");
         // Wrong buffer sizes are named.
         let e = maps.maps[0].remap_u8(&src[..100]).unwrap_err();
         assert!(e.to_string().contains("buffer of 100"), "{e}");
     }
 
     #[test]
-    fn sample_at_keeps_the_block_inside() {
-        assert_eq!(sample_at(511.0, 511.0, 512, 512), Some((510 * 512 + 510, [128, 128])));
-        assert_eq!(sample_at(0.0, 0.0, 512, 512), Some((0, [0, 0])));
-        assert_eq!(sample_at(2.5, 1.25, 512, 512), Some((512 + 2, [64, 32])));
-        assert_eq!(sample_at(-0.01, 3.0, 512, 512), None);
-        assert_eq!(sample_at(3.0, 511.01, 512, 512), None);
-        assert_eq!(sample_at(f64::NAN, 3.0, 512, 512), None);
+    fn blocks_stay_inside_the_image() {
+        let one = 1i64 << FRAC_BITS;
+        assert_eq!(block([511 * one, 511 * one], 512, 512), Some((510 * 512 + 510, 128, 128)));
+        assert_eq!(block([0, 0], 512, 512), Some((0, 0, 0)));
+        assert_eq!(block([5 * one / 2, 5 * one / 4], 512, 512), Some((512 + 2, 64, 32)));
+        assert_eq!(block([-1, 3 * one], 512, 512), None);
+        assert_eq!(block([3 * one, 511 * one + 1], 512, 512), None);
     }
 }

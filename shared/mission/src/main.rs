@@ -15,8 +15,7 @@ enum Command {
     #[command(subcommand)]
     Stereo(vap::cli::stereo::Command),
     /// Camera rectification (binocular and trinocular).
-    #[command(subcommand)]
-    Rectify(vap::cli::rectify::Command),
+    Rectify(vap::cli::rectify::Args),
     /// The simulated Mars: render views, export the truth DEM.
     #[command(subcommand)]
     World(vap::cli::world::Command),
@@ -26,7 +25,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Stereo(c) => vap::cli::stereo::run(c),
-        Command::Rectify(c) => vap::cli::rectify::run(c),
+        Command::Rectify(a) => vap::cli::rectify::run(a),
         Command::World(c) => vap::cli::world::run(c),
     }
 }

@@ -1,10 +1,406 @@
-//! `vap rectify`.
+//! `vap rectify`: binocular and trinocular rectification of raw views.
+//!
+//! - `vap rectify --cameras c1.json c2.json c3.json --images i1 i2 i3 --out DIR` writes the
+//!   rectified images (`rect1.png`...), their valid-pixel masks (`mask1.png`...), their
+//!   camera files (`rect1.json`...) and the rectified geometry (`geometry.json`: focal
+//!   length, baselines, reference vectors, distortion of each image). Two cameras give a
+//!   binocular rectification.
+//! - `vap rectify map --cameras ... --points FILE.json` maps raw pixels given per image
+//!   (`{"image1": [[x, y], ...], "image2": ..., "image3": ...}`) to rectified pixels and
+//!   prints them as JSON of the same shape (`--binocular` with two cameras).
+//! - `vap rectify distortion --cameras c1.json c2.json c3.json` prints the distortion of
+//!   each rectified image for the paper's shared reference vectors and for Ayache-Hansen.
+//! - `vap rectify l-rig --out DIR` writes the camera files of an ideal L rig (the paper's
+//!   mast) to start from.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail, ensure};
+use vap_geometry::rectify::{DistortionMeasure, RectifiedGeometry, l_rig};
+use vap_geometry::{Camera, Rectification, RectifyMaps, ReferenceChoice};
+use vap_vision::GrayImage;
+
+/// Reference vectors on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Choice {
+    /// The paper's: the same U (along C1C2) and V (along C1C3) for the three images.
+    Shared,
+    /// Ayache-Hansen (1988): also columns of image 2 match rows of image 3 (V3 = U2).
+    AyacheHansen,
+}
+
+impl From<Choice> for ReferenceChoice {
+    fn from(c: Choice) -> Self {
+        match c {
+            Choice::Shared => ReferenceChoice::Shared,
+            Choice::AyacheHansen => ReferenceChoice::AyacheHansen,
+        }
+    }
+}
+
+/// `vap rectify`: rectify images, or one of the subcommands.
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct Args {
+    /// A subcommand; without one, rectify images.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    /// Rectify images (the default action).
+    #[command(flatten)]
+    pub images: ImagesArgs,
+}
+
+/// Arguments of the default action.
+#[derive(Debug, clap::Args)]
+pub struct ImagesArgs {
+    /// Camera files of cameras 1, 2 (beside 1: rows) and optionally 3 (above or below 1:
+    /// columns).
+    #[arg(long, num_args = 2..=3, required = true)]
+    pub cameras: Vec<PathBuf>,
+    /// Raw images, in the cameras' order (PNG, PGM/PPM, JPEG; read as grey).
+    #[arg(long, num_args = 2..=3, required = true)]
+    pub images: Vec<PathBuf>,
+    /// Output folder (created).
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    /// Reference vectors of a trinocular rectification.
+    #[arg(long, value_enum, default_value_t = Choice::Shared)]
+    pub choice: Choice,
+}
 
 /// `vap rectify` subcommands.
 #[derive(Debug, clap::Subcommand)]
-pub enum Command {}
+pub enum Command {
+    /// Map raw pixel coordinates to rectified ones; prints JSON on standard output.
+    Map {
+        /// Camera files (three, or two with --binocular).
+        #[arg(long, num_args = 2..=3, required = true)]
+        cameras: Vec<PathBuf>,
+        /// JSON file: {"image1": [[x, y], ...], "image2": [...], "image3": [...]}.
+        #[arg(long)]
+        points: PathBuf,
+        /// Binocular rectification of two cameras.
+        #[arg(long)]
+        binocular: bool,
+        /// Reference vectors of a trinocular rectification.
+        #[arg(long, value_enum, default_value_t = Choice::Shared)]
+        choice: Choice,
+    },
+    /// Print the distortion of each rectified image for both choices of reference vectors.
+    Distortion {
+        /// Camera files of the three cameras.
+        #[arg(long, num_args = 3, required = true)]
+        cameras: Vec<PathBuf>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the camera files of an ideal L rig (camera 2 right of 1, camera 3 above it).
+    LRig {
+        /// Output folder: c1.json, c2.json, c3.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Image size (square), pixels.
+        #[arg(long, default_value_t = 512)]
+        size: u32,
+        /// Focal length, pixels (12.5 mm on 16 um pixels: 781).
+        #[arg(long, default_value_t = 781.25)]
+        focal: f64,
+        /// Distance between centres, metres.
+        #[arg(long, default_value_t = 0.4)]
+        baseline: f64,
+    },
+}
 
-/// Runs a `vap rectify` subcommand.
-pub fn run(command: Command) -> anyhow::Result<()> {
-    match command {}
+/// Runs `vap rectify`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.command {
+        None => {
+            let ImagesArgs { cameras, images, out, choice } = args.images;
+            let out = out.context("--out is required")?;
+            rectify_images(&cameras, &images, &out, choice.into())
+        }
+        Some(Command::Map { cameras, points, binocular, choice }) => {
+            let text = map_points(&cameras, &points, binocular, choice.into())?;
+            println!("{text}");
+            Ok(())
+        }
+        Some(Command::Distortion { cameras, json }) => {
+            let report = distortion_report(&cameras)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", report.table());
+            }
+            Ok(())
+        }
+        Some(Command::LRig { out, size, focal, baseline }) => {
+            ensure!(size >= 2, "--size must be at least 2, got {size}");
+            ensure!(focal > 0.0 && focal.is_finite(), "--focal must be positive, got {focal}");
+            ensure!(baseline > 0.0 && baseline.is_finite(), "--baseline must be positive, got {baseline}");
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            for (i, c) in l_rig(size, focal, baseline)?.iter().enumerate() {
+                let path = out.join(format!("c{}.json", i + 1));
+                c.write(&path)?;
+                println!("{}", path.display());
+            }
+            Ok(())
+        }
+    }
+}
+
+fn read_cameras(paths: &[PathBuf]) -> anyhow::Result<Vec<Camera>> {
+    paths.iter().map(|p| Camera::read(p).map_err(anyhow::Error::from)).collect()
+}
+
+/// Rectifies two or three cameras.
+pub fn rectification(cameras: &[Camera], choice: ReferenceChoice) -> anyhow::Result<Rectification> {
+    Ok(match cameras {
+        [c1, c2] => Rectification::binocular(c1, c2)?,
+        [c1, c2, c3] => Rectification::trinocular([c1, c2, c3], choice)?,
+        _ => bail!("need 2 or 3 cameras, got {}", cameras.len()),
+    })
+}
+
+/// What `vap rectify` writes into `geometry.json`.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub struct GeometryFile {
+    /// The rectified geometry.
+    #[serde(flatten)]
+    pub geometry: RectifiedGeometry,
+    /// Distortion of each rectified image.
+    pub distortion: Vec<DistortionMeasure>,
+    /// Valid pixels of each rectified image, fraction.
+    pub valid_fraction: Vec<f64>,
+}
+
+/// `vap rectify --cameras ... --images ... --out DIR`.
+pub fn rectify_images(
+    camera_paths: &[PathBuf],
+    image_paths: &[PathBuf],
+    out: &Path,
+    choice: ReferenceChoice,
+) -> anyhow::Result<()> {
+    ensure!(
+        camera_paths.len() == image_paths.len(),
+        "{} cameras but {} images: give one image per camera",
+        camera_paths.len(),
+        image_paths.len()
+    );
+    let cameras = read_cameras(camera_paths)?;
+    let images: Vec<GrayImage> = image_paths
+        .iter()
+        .map(|p| vap_vision::io::read_gray(p).map_err(anyhow::Error::from))
+        .collect::<anyhow::Result<_>>()?;
+    for (i, (c, img)) in cameras.iter().zip(&images).enumerate() {
+        ensure!(
+            (img.width, img.height) == (c.width() as usize, c.height() as usize),
+            "image {} ({}) is {}x{} but its camera file {} says {}x{}",
+            i + 1,
+            image_paths[i].display(),
+            img.width,
+            img.height,
+            camera_paths[i].display(),
+            c.width(),
+            c.height()
+        );
+    }
+    let rect = rectification(&cameras, choice)?;
+    let maps = RectifyMaps::new(&rect)?;
+    let srcs: Vec<&[u8]> = images.iter().map(|i| i.data.as_slice()).collect();
+    let rectified = maps.remap_u8(&srcs)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let (w, h) = (rect.width() as usize, rect.height() as usize);
+    let mut distortion = Vec::new();
+    let mut valid_fraction = Vec::new();
+    for (i, img) in rectified.into_iter().enumerate() {
+        let n = i + 1;
+        valid_fraction.push(maps.maps[i].valid_count() as f64 / (w * h) as f64);
+        let img = GrayImage::from_vec(w, h, img)?;
+        let mask = GrayImage::from_vec(w, h, maps.maps[i].mask().to_vec())?;
+        vap_vision::io::write_png(out.join(format!("rect{n}.png")), &img)?;
+        vap_vision::io::write_png(out.join(format!("mask{n}.png")), &mask)?;
+        match rect.rectified_camera(n) {
+            Ok(c) => c.write(out.join(format!("rect{n}.json")))?,
+            Err(e) => eprintln!("rect{n}.json not written: {e}"),
+        }
+        distortion.push(rect.distortion(n)?);
+    }
+    let file = GeometryFile { geometry: rect.geometry(), distortion, valid_fraction };
+    let path = out.join("geometry.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&file)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    let g = &file.geometry;
+    println!(
+        "rectified {} images ({:?}) into {}: {}x{}, focal {:.2} px, baseline 1-2 {:.4} m{}, valid {}",
+        rect.len(),
+        g.choice,
+        out.display(),
+        g.width,
+        g.height,
+        g.focal_px,
+        g.baseline_12_m,
+        g.baseline_13_m.map(|b| format!(", baseline 1-3 {b:.4} m")).unwrap_or_default(),
+        file.valid_fraction.iter().map(|f| format!("{:.1} %", 100.0 * f)).collect::<Vec<_>>().join(" / ")
+    );
+    Ok(())
+}
+
+/// `vap rectify map`: the JSON text printed.
+pub fn map_points(
+    camera_paths: &[PathBuf],
+    points: &Path,
+    binocular: bool,
+    choice: ReferenceChoice,
+) -> anyhow::Result<String> {
+    let expected = if binocular { 2 } else { 3 };
+    ensure!(
+        camera_paths.len() == expected,
+        "{} cameras given: {}",
+        camera_paths.len(),
+        if binocular {
+            "--binocular takes two cameras"
+        } else {
+            "a trinocular map takes three cameras (or use --binocular with two)"
+        }
+    );
+    let cameras = read_cameras(camera_paths)?;
+    let rect = rectification(&cameras, choice)?;
+    let text = std::fs::read_to_string(points).with_context(|| format!("reading points file {}", points.display()))?;
+    let input: BTreeMap<String, Vec<[f64; 2]>> = serde_json::from_str(&text)
+        .with_context(|| format!("points file {}: expected {{\"image1\": [[x, y], ...], ...}}", points.display()))?;
+    let mut output = BTreeMap::new();
+    for (key, pts) in input {
+        let camera = key
+            .strip_prefix("image")
+            .and_then(|n| n.parse::<usize>().ok())
+            .filter(|n| (1..=expected).contains(n))
+            .with_context(|| {
+                format!("points file {}: unknown key {key:?} (expected image1..image{expected})", points.display())
+            })?;
+        let mapped = pts
+            .iter()
+            .enumerate()
+            .map(|(j, p)| {
+                let q = rect
+                    .rectify_pixel(camera, vap_geometry::nalgebra::Point2::new(p[0], p[1]))
+                    .with_context(|| format!("{key} point {j} ({}, {})", p[0], p[1]))?;
+                Ok([q.x, q.y])
+            })
+            .collect::<anyhow::Result<Vec<[f64; 2]>>>()?;
+        output.insert(key, mapped);
+    }
+    Ok(serde_json::to_string_pretty(&output)?)
+}
+
+/// The distortion of each image for both choices.
+#[derive(Debug, serde::Serialize)]
+pub struct DistortionReport {
+    /// The paper's shared reference vectors.
+    pub shared: Vec<DistortionMeasure>,
+    /// Ayache-Hansen (V3 = U2).
+    pub ayache_hansen: Vec<DistortionMeasure>,
+    /// Angle between C1C2 and C1C3, degrees.
+    pub angle_uv_deg: f64,
+}
+
+impl DistortionReport {
+    /// A plain-text table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "angle C2-C1-C3 = {:.2} deg\nchoice         image  skew(deg)  aspect  area max/min  mean area  mirrored\n",
+            self.angle_uv_deg
+        );
+        for (name, rows) in [("shared", &self.shared), ("ayache-hansen", &self.ayache_hansen)] {
+            for (i, d) in rows.iter().enumerate() {
+                s += &format!(
+                    "{name:<14} {:>5}  {:>9.3}  {:>6.4}  {:>12.4}  {:>9.4}  {}\n",
+                    i + 1,
+                    d.skew_deg,
+                    d.aspect_change,
+                    d.area_scale_ratio,
+                    d.mean_area_scale,
+                    if d.mirrored { "yes" } else { "no" }
+                );
+            }
+        }
+        s
+    }
+}
+
+/// `vap rectify distortion`.
+pub fn distortion_report(camera_paths: &[PathBuf]) -> anyhow::Result<DistortionReport> {
+    ensure!(camera_paths.len() == 3, "the distortion comparison takes three cameras, got {}", camera_paths.len());
+    let cameras = read_cameras(camera_paths)?;
+    let measure = |choice| -> anyhow::Result<(Vec<DistortionMeasure>, f64)> {
+        let rect = rectification(&cameras, choice)?;
+        let d = (1..=3).map(|i| rect.distortion(i)).collect::<Result<_, _>>()?;
+        Ok((d, rect.geometry().angle_uv_deg))
+    };
+    let (shared, angle_uv_deg) = measure(ReferenceChoice::Shared)?;
+    let (ayache_hansen, _) = measure(ReferenceChoice::AyacheHansen)?;
+    Ok(DistortionReport { shared, ayache_hansen, angle_uv_deg })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("vap-rectify-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn rectifies_images_and_maps_points() {
+        let dir = tmp("images");
+        let cams = l_rig(64, 80.0, 0.4).unwrap();
+        let mut cam_paths = Vec::new();
+        let mut img_paths = Vec::new();
+        for (i, c) in cams.iter().enumerate() {
+            let p = dir.join(format!("c{}.json", i + 1));
+            c.write(&p).unwrap();
+            cam_paths.push(p);
+            let img = GrayImage::from_fn(64, 64, |x, y| ((x * 7 + y * 13 + i * 5) % 251) as u8);
+            let p = dir.join(format!("i{}.png", i + 1));
+            vap_vision::io::write_png(&p, &img).unwrap();
+            img_paths.push(p);
+        }
+        let out = dir.join("out");
+        rectify_images(&cam_paths, &img_paths, &out, ReferenceChoice::Shared).unwrap();
+        let geo: GeometryFile =
+            serde_json::from_str(&std::fs::read_to_string(out.join("geometry.json")).unwrap()).unwrap();
+        assert!((geo.geometry.baseline_12_m - 0.4).abs() < 1e-12);
+        assert!((geo.geometry.baseline_13_m.unwrap() - 0.4).abs() < 1e-12);
+        assert!((geo.geometry.focal_px - 80.0).abs() < 1e-12);
+        // An ideal L rig is already rectified: the images come back unchanged.
+        let r1 = vap_vision::io::read_gray(out.join("rect1.png")).unwrap();
+        let i1 = vap_vision::io::read_gray(&img_paths[0]).unwrap();
+        assert_eq!(r1, i1);
+        let rc3 = Camera::read(out.join("rect3.json")).unwrap();
+        assert!((rc3.centre_world() - cams[2].centre_world()).norm() < 1e-12);
+
+        let points = dir.join("points.json");
+        std::fs::write(&points, r#"{"image1": [[10, 20], [30.5, 40]], "image3": [[1, 2]]}"#).unwrap();
+        let text = map_points(&cam_paths, &points, false, ReferenceChoice::Shared).unwrap();
+        let back: BTreeMap<String, Vec<[f64; 2]>> = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.len(), 2);
+        assert!((back["image1"][1][0] - 30.5).abs() < 1e-9);
+
+        // Bad inputs are named.
+        std::fs::write(&points, r#"{"image4": [[1, 2]]}"#).unwrap();
+        let e = map_points(&cam_paths, &points, false, ReferenceChoice::Shared).unwrap_err();
+        assert!(format!("{e:#}").contains("image4"), "{e:#}");
+        let e = map_points(&cam_paths, &points, true, ReferenceChoice::Shared).unwrap_err();
+        assert!(format!("{e:#}").contains("--binocular takes two"), "{e:#}");
+        let e = rectify_images(&cam_paths, &img_paths[..2], &out, ReferenceChoice::Shared).unwrap_err();
+        assert!(format!("{e:#}").contains("one image per camera"), "{e:#}");
+
+        let report = distortion_report(&cam_paths).unwrap();
+        assert!(report.shared[1].skew_deg < report.ayache_hansen[1].skew_deg);
+        assert!(report.table().contains("ayache-hansen"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
