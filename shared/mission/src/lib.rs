@@ -3,5 +3,9 @@
 //!
 //! `main.rs` only parses arguments; every subcommand is a library function here so
 //! that tests can drive it without a shell.
+//!
+//! Invariant: this crate never depends on zenoh or tokio; it starts the
+//! networked processes as separate OS processes.
 
 pub mod cli;
+pub mod simulate;

@@ -11,6 +11,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run a whole mission: orbiter-sim, earth-station, the link emulator and the rover as processes.
+    Simulate(vap::cli::simulate::Args),
     /// Stereovision by correlation: match, evaluate, sweep, benchmark.
     #[command(subcommand)]
     Stereo(vap::cli::stereo::Command),
@@ -24,6 +26,7 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Simulate(a) => vap::cli::simulate::run(a),
         Command::Stereo(c) => vap::cli::stereo::run(c),
         Command::Rectify(a) => vap::cli::rectify::run(a),
         Command::World(c) => vap::cli::world::run(c),

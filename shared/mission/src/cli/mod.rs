@@ -2,5 +2,6 @@
 //! a `run` function returning `anyhow::Result<()>`.
 
 pub mod rectify;
+pub mod simulate;
 pub mod stereo;
 pub mod world;

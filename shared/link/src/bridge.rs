@@ -1,0 +1,349 @@
+//! The zenoh bridge: a thin layer that feeds the [`LinkModel`] from the two
+//! networks and publishes what it delivers on the far side.
+//!
+//! - Earth session: subscribes to `vap/up/**`, republishes downlink deliveries.
+//! - Mars session: subscribes to `vap/down/**`, republishes uplink deliveries.
+//! - Every payload on a carried key is decoded strictly and must be of a kind
+//!   the key carries ([`vap_protocol::keys`]); anything else is counted, logged
+//!   and recorded as `malformed`, and the bridge keeps running.
+//! - Envelopes are forwarded byte for byte (the sender's header is kept).
+//! - One record per carried message goes to `link-records.jsonl` in the run
+//!   folder when its fate is known (delivered, dropped, or still in flight
+//!   when the bridge stops): nothing disappears without a line.
+//! - Statistics ([`Message::LinkStats`]) are published on both networks every
+//!   `stats_period_s` mission seconds.
+
+use std::io::Write as _;
+use std::path::Path;
+use std::sync::Arc;
+
+use anyhow::Context as _;
+use serde::Serialize;
+use vap_clock::{MissionDuration, MissionTime, ScaledClock, SharedClock};
+use vap_config::LinkProcessConfig;
+use vap_net::{Outbox, RawInbox, RawSample, Session};
+use vap_protocol::keys::{self, Direction};
+use vap_protocol::{DirectionStats, Message, MessageKind, Node};
+
+use crate::model::{self, DropReason, Frame, LinkModel, Priority};
+
+/// What travels through the model with each frame.
+#[derive(Clone, Debug)]
+pub struct Carried {
+    /// The key it was published on (and is republished on).
+    pub key: String,
+    /// The encoded envelope, untouched.
+    pub bytes: Vec<u8>,
+    /// Its kind.
+    pub kind: MessageKind,
+    /// Its sender's sequence number.
+    pub seq: u64,
+    /// Its sender.
+    pub sender: Node,
+    /// Mission time of sending, from its header.
+    pub sent: MissionTime,
+}
+
+/// One line of `link-records.jsonl`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LinkRecord {
+    /// `uplink` or `downlink`.
+    pub direction: &'static str,
+    /// The message kind (`malformed` for payloads that did not decode).
+    pub kind: String,
+    /// The sender's sequence number.
+    pub seq: Option<u64>,
+    /// The sender.
+    pub sender: Option<String>,
+    /// Size on the link, bytes.
+    pub bytes: u64,
+    /// One-way light time when it was sent, seconds.
+    pub light_time_s: f64,
+    /// Mission time of sending (the envelope's header), seconds.
+    pub sent_s: Option<f64>,
+    /// Mission time the link took it, seconds.
+    pub accepted_s: f64,
+    /// Transmission start and end, seconds (null when never transmitted).
+    pub tx_start_s: Option<f64>,
+    /// End of transmission.
+    pub tx_end_s: Option<f64>,
+    /// Mission time of delivery on the far side (null when dropped or undelivered).
+    pub delivered_s: Option<f64>,
+    /// Null, or why it was not delivered (`queue_full`, `too_large`, `loss`,
+    /// `malformed: ...`, `in_flight_at_stop`).
+    pub dropped: Option<String>,
+    /// A duplicate copy made by a configured impairment.
+    pub duplicate: bool,
+}
+
+fn direction_of(d: model::Direction) -> Direction {
+    match d {
+        model::Direction::Uplink => Direction::Uplink,
+        model::Direction::Downlink => Direction::Downlink,
+    }
+}
+
+fn model_direction(d: Direction) -> model::Direction {
+    match d {
+        Direction::Uplink => model::Direction::Uplink,
+        Direction::Downlink => model::Direction::Downlink,
+    }
+}
+
+/// The link's priority class for a message kind: commands and task events first, bulk last.
+pub fn priority_of(kind: MessageKind) -> Priority {
+    match kind.priority() {
+        vap_protocol::Priority::Command | vap_protocol::Priority::Event => Priority::Command,
+        vap_protocol::Priority::Telemetry => Priority::Telemetry,
+        vap_protocol::Priority::Bulk => Priority::Bulk,
+    }
+}
+
+/// The bridge's state: the model and its bookkeeping, without the network.
+#[derive(Debug)]
+pub struct Bridge {
+    model: LinkModel<Carried>,
+    malformed: u64,
+    pending: std::collections::BTreeMap<u64, LinkRecord>,
+}
+
+impl Bridge {
+    /// A bridge over a model of `config`.
+    pub fn new(config: &vap_config::link::LinkConfig, seed: u64) -> anyhow::Result<Bridge> {
+        Ok(Bridge { model: LinkModel::new(config, seed)?, malformed: 0, pending: Default::default() })
+    }
+
+    /// A payload arrived on `key` from the side of `direction`. Returns the
+    /// records of anything whose fate is known at once (malformed, dropped).
+    pub fn accept(&mut self, now: MissionTime, direction: Direction, sample: RawSample) -> Vec<LinkRecord> {
+        let lt = self.model.light_time_at(now).as_secs_f64();
+        let base = LinkRecord {
+            direction: direction.name(),
+            kind: "malformed".into(),
+            seq: None,
+            sender: None,
+            bytes: sample.bytes.len() as u64,
+            light_time_s: lt,
+            sent_s: None,
+            accepted_s: now.as_secs_f64(),
+            tx_start_s: None,
+            tx_end_s: None,
+            delivered_s: None,
+            dropped: None,
+            duplicate: false,
+        };
+        let kind = match keys::parse_carried_key(&sample.key) {
+            Some((d, k)) if d == direction => k,
+            _ => {
+                self.malformed += 1;
+                tracing::warn!(key = %sample.key, "payload on a key the link does not carry that way: not forwarded");
+                return vec![LinkRecord { dropped: Some(format!("malformed: key {} is not carried", sample.key)), ..base }];
+            }
+        };
+        let env = match vap_protocol::decode_expect(&sample.bytes, &[kind]) {
+            Ok(env) => env,
+            Err(e) => {
+                self.malformed += 1;
+                tracing::warn!(key = %sample.key, bytes = sample.bytes.len(), error = %e, "malformed payload: not forwarded");
+                return vec![LinkRecord { dropped: Some(format!("malformed: {e}")), ..base }];
+            }
+        };
+        let record = LinkRecord {
+            kind: kind.name().to_string(),
+            seq: Some(env.seq),
+            sender: Some(env.sender.name().to_string()),
+            sent_s: Some(env.sent.as_secs_f64()),
+            light_time_s: self.model.light_time_at(env.sent.min(now)).as_secs_f64(),
+            ..base
+        };
+        let size_bytes = sample.bytes.len() as u64;
+        let carried =
+            Carried { key: sample.key, bytes: sample.bytes, kind, seq: env.seq, sender: env.sender, sent: env.sent };
+        let frame = Frame { direction: model_direction(direction), priority: priority_of(kind), size_bytes, payload: carried };
+        let outcome = self.model.submit(now, frame);
+        match outcome.dropped() {
+            Some(reason) => {
+                let rec = LinkRecord { dropped: Some(reason.name().to_string()), ..record };
+                if reason == DropReason::Loss {
+                    // Lost in space: it still occupies the transmitter; the record is final now.
+                    tracing::debug!(kind = kind.name(), "frame lost (configured loss)");
+                } else {
+                    tracing::warn!(kind = kind.name(), %reason, "frame dropped by the link");
+                }
+                vec![rec]
+            }
+            None => {
+                self.pending.insert(outcome.id().0, record);
+                Vec::new()
+            }
+        }
+    }
+
+    /// Deliveries due at `now`, with their records.
+    pub fn poll(&mut self, now: MissionTime) -> Vec<(Direction, Carried, LinkRecord)> {
+        self.model
+            .poll(now)
+            .into_iter()
+            .filter_map(|d| {
+                let base = if d.duplicate { self.pending.get(&d.id.0).cloned() } else { self.pending.remove(&d.id.0) };
+                let base = base?;
+                let rec = LinkRecord {
+                    tx_start_s: Some(d.timing.tx_start.as_secs_f64()),
+                    tx_end_s: Some(d.timing.tx_end.as_secs_f64()),
+                    delivered_s: Some(d.timing.delivered.as_secs_f64()),
+                    duplicate: d.duplicate,
+                    ..base
+                };
+                Some((direction_of(d.direction), d.payload, rec))
+            })
+            .collect()
+    }
+
+    /// When the model next changes.
+    pub fn next_event(&self) -> Option<MissionTime> {
+        self.model.next_event()
+    }
+
+    /// Records of everything still queued or in flight (for the bridge's stop).
+    pub fn undelivered(&mut self) -> Vec<LinkRecord> {
+        std::mem::take(&mut self.pending)
+            .into_values()
+            .map(|r| LinkRecord { dropped: Some("in_flight_at_stop".into()), ..r })
+            .collect()
+    }
+
+    /// The statistics message.
+    pub fn stats_message(&self, now: MissionTime) -> Message {
+        let s = self.model.stats();
+        let conv = |d: &model::DirectionStats| DirectionStats {
+            messages_in: d.submitted.messages,
+            bytes_in: d.submitted.bytes,
+            messages_delivered: d.delivered.messages,
+            bytes_delivered: d.delivered.bytes,
+            dropped: d.dropped().messages,
+            queue_depth: d.queued.messages + d.in_flight.messages,
+            queue_bytes: d.queued.bytes + d.in_flight.bytes,
+        };
+        Message::LinkStats {
+            uplink: conv(&s.uplink),
+            downlink: conv(&s.downlink),
+            light_time_s: self.model.light_time_at(now).as_secs_f64(),
+            contact: (
+                self.model.contact_open(model::Direction::Uplink, now),
+                self.model.contact_open(model::Direction::Downlink, now),
+            ),
+            malformed: self.malformed,
+        }
+    }
+
+    /// Payloads refused as malformed so far.
+    pub fn malformed(&self) -> u64 {
+        self.malformed
+    }
+}
+
+struct RecordFile(std::io::BufWriter<std::fs::File>);
+
+impl RecordFile {
+    fn create(path: &Path) -> anyhow::Result<RecordFile> {
+        let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(RecordFile(std::io::BufWriter::new(f)))
+    }
+    fn write(&mut self, r: &LinkRecord) -> anyhow::Result<()> {
+        serde_json::to_writer(&mut self.0, r)?;
+        self.0.write_all(b"\n")?;
+        Ok(())
+    }
+    fn flush(&mut self) -> anyhow::Result<()> {
+        Ok(self.0.flush()?)
+    }
+}
+
+/// Runs the link emulator until asked to stop.
+pub async fn run(config: LinkProcessConfig) -> anyhow::Result<()> {
+    let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("link clock")?);
+    run_with_clock(config, clock, vap_net::shutdown_signal()).await
+}
+
+/// Runs the link emulator on `clock` until `stop` resolves.
+pub async fn run_with_clock(
+    config: LinkProcessConfig,
+    clock: SharedClock,
+    stop: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<()> {
+    let mut bridge = Bridge::new(&config.link, config.common.seed)?;
+    let earth = vap_net::open(&config.earth).await.context("link: joining the Earth network")?;
+    let mars = vap_net::open(&config.mars).await.context("link: joining the Mars network")?;
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Direction, RawSample)>();
+    let mut up = RawInbox::subscribe(&earth, keys::UPLINK_ALL).await?;
+    let mut down = RawInbox::subscribe(&mars, keys::DOWNLINK_ALL).await?;
+    let tx_up = tx.clone();
+    tokio::spawn(async move {
+        while let Some(s) = up.recv().await {
+            if tx_up.send((Direction::Uplink, s)).is_err() {
+                break;
+            }
+        }
+    });
+    tokio::spawn(async move {
+        while let Some(s) = down.recv().await {
+            if tx.send((Direction::Downlink, s)).is_err() {
+                break;
+            }
+        }
+    });
+    let earth_out = Outbox::new(earth.clone(), Node::Link, clock.clone());
+    let mars_out = Outbox::new(mars.clone(), Node::Link, clock.clone());
+    let mut records = RecordFile::create(&config.common.run_dir.join("link-records.jsonl"))?;
+    let stats_period = MissionDuration::from_secs_f64(config.stats_period_s);
+    let mut next_stats = clock.now();
+    println!("READY link {}", clock.now());
+    tokio::pin!(stop);
+
+    loop {
+        let now = clock.now();
+        if now >= next_stats {
+            let m = bridge.stats_message(now);
+            earth_out.send(keys::LINK_STATS, m.clone()).await?;
+            mars_out.send(keys::LINK_STATS, m).await?;
+            records.flush()?;
+            while next_stats <= now {
+                next_stats += stats_period;
+            }
+        }
+        for (direction, carried, rec) in bridge.poll(now) {
+            let target: &Session = match direction {
+                Direction::Uplink => &mars,
+                Direction::Downlink => &earth,
+            };
+            vap_net::put_bytes(target, &carried.key, carried.kind, carried.bytes).await?;
+            records.write(&rec)?;
+        }
+        let wake = bridge.next_event().map_or(next_stats, |t| t.min(next_stats));
+        tokio::select! {
+            biased;
+            _ = &mut stop => break,
+            sample = rx.recv() => {
+                let Some((direction, sample)) = sample else { break };
+                for rec in bridge.accept(clock.now(), direction, sample) {
+                    records.write(&rec)?;
+                }
+                // Take everything already waiting in one go (throughput).
+                while let Ok((direction, sample)) = rx.try_recv() {
+                    for rec in bridge.accept(clock.now(), direction, sample) {
+                        records.write(&rec)?;
+                    }
+                }
+            }
+            _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
+        }
+    }
+    for rec in bridge.undelivered() {
+        records.write(&rec)?;
+    }
+    records.flush()?;
+    tracing::info!(now = %clock.now(), malformed = bridge.malformed(), "link stopping");
+    earth.close().await.map_err(|e| anyhow::anyhow!("closing the Earth session: {e}"))?;
+    mars.close().await.map_err(|e| anyhow::anyhow!("closing the Mars session: {e}"))?;
+    Ok(())
+}

@@ -1,0 +1,75 @@
+//! `vap simulate [SCENARIO] [--out DIR]`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context as _;
+use vap_config::Scenario;
+
+use crate::simulate::{SimulateOptions, human_summary, locate_binaries, simulate};
+
+/// `vap simulate` arguments.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scenario file (TOML). Without it, the embedded default scenario.
+    pub scenario: Option<PathBuf>,
+    /// Run folder (default: a new folder under `runs/`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Folder of the segment binaries (default: beside `vap`, built first under `cargo run`).
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+    /// Print the effective scenario and exit.
+    #[arg(long)]
+    pub print_scenario: bool,
+    /// No progress lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Runs `vap simulate`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let scenario = match &args.scenario {
+        Some(p) => Scenario::from_file(p)?,
+        None => Scenario::default_scenario(),
+    };
+    if args.print_scenario {
+        print!("{}", scenario.to_toml_string());
+        return Ok(());
+    }
+    let out = match args.out {
+        Some(o) => o,
+        None => {
+            let stamp = vap_clock::unix_now_us() / 1_000_000;
+            PathBuf::from("runs").join(format!("{}-{stamp}", scenario.name))
+        }
+    };
+    let bin_dir = match args.bin_dir {
+        Some(d) => d,
+        None => locate_binaries(!args.quiet)?,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
+    if !args.quiet {
+        eprintln!(
+            "vap simulate: mission {:?}, light time {}, clock x{}, run folder {}",
+            scenario.name,
+            describe_light_time(&scenario),
+            scenario.clock.scale,
+            out.display()
+        );
+    }
+    let opts = SimulateOptions { scenario, out, bin_dir, progress: !args.quiet, ready_timeout_s: 60.0 };
+    let result = simulate(&opts, stop)?;
+    print!("{}", human_summary(&result));
+    Ok(())
+}
+
+fn describe_light_time(s: &Scenario) -> String {
+    match &s.link.light_time {
+        vap_config::link::LightTimeConfig::Constant { seconds } => format!("{seconds:.0} s"),
+        other => format!("{other:?}"),
+    }
+}
