@@ -1,0 +1,42 @@
+//! Building the baked terrain a view needs: nested tiles around the rover for the mast,
+//! one tile over the whole site for the orbiter.
+
+use serde::{Deserialize, Serialize};
+
+use crate::heightfield::{HeightField, Terrain};
+use crate::site::Site;
+
+/// One level of the nested tiles around a viewpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TileLevel {
+    /// Post spacing, metres.
+    pub spacing_m: f64,
+    /// Posts along each side.
+    pub posts: usize,
+}
+
+/// The default nesting for mast views: 2 cm posts over 16 m around the rover, then
+/// 8 cm over 64 m, 50 cm over 400 m and 2 m over 2 km.
+pub const MAST_LEVELS: [TileLevel; 4] = [
+    TileLevel { spacing_m: 0.02, posts: 801 },
+    TileLevel { spacing_m: 0.08, posts: 801 },
+    TileLevel { spacing_m: 0.5, posts: 801 },
+    TileLevel { spacing_m: 2.0, posts: 1025 },
+];
+
+/// Bakes nested tiles centred on (x, y), finest first.
+pub fn bake_around(site: &Site, x: f64, y: f64, levels: &[TileLevel]) -> Terrain {
+    Terrain::new(levels.iter().map(|l| HeightField::bake_centred(site, x, y, l.spacing_m, l.posts)).collect())
+}
+
+/// Bakes the terrain for mast views from a rover at (x, y).
+pub fn bake_for_mast(site: &Site, x: f64, y: f64) -> Terrain {
+    bake_around(site, x, y, &MAST_LEVELS)
+}
+
+/// Bakes one tile over the whole site plus a margin (for off-nadir views) at `spacing`.
+pub fn bake_for_orbiter(site: &Site, spacing: f64, margin_fraction: f64) -> Terrain {
+    let side = site.config().size_m * (1.0 + margin_fraction);
+    let posts = (side / spacing).ceil() as usize + 1;
+    Terrain::new(vec![HeightField::bake_centred(site, 0.0, 0.0, spacing, posts)])
+}

@@ -1,0 +1,699 @@
+//! The procedural Mars site: exact height and material at any point.
+//!
+//! Site frame: x east, y north, z up, metres, origin at the centre of the site.
+//! The height is
+//!
+//! `h(x, y) = max(G(x, y), rocks(x, y)) + roughness(x, y)`
+//!
+//! with `G` the fractal relief plus the craters, `rocks` the upper envelope of the rock
+//! shapes sitting on `G`, and a fine roughness (50 cm to 2 cm wavelengths, weaker on sand).
+//! Craters and rocks are generated per lattice cell from a hash of the seed and the cell,
+//! so a point query only looks at the 3x3 neighbouring cells of each layer and nothing
+//! is stored: memory is a few hundred bytes whatever the site's size.
+
+use crate::config::SiteConfig;
+use crate::noise::{CellRng, fbm, keyed_noise, mix64};
+
+const L_RELIEF: u64 = 10;
+const L_ROUGH: u64 = 100;
+const L_SAND: u64 = 200;
+const L_ALBEDO_LARGE: u64 = 300;
+/// Layer of the fine albedo texture (used by the renderer).
+pub(crate) const L_ALBEDO_FINE: u64 = 400;
+const L_CRATER: u64 = 1000;
+const L_FIELD: u64 = 2000;
+const L_ROCK_LARGE: u64 = 3000;
+const L_ROCK_SMALL: u64 = 3001;
+
+/// Cell sizes of the rock layers (metres): the largest rock footprint must stay below.
+const LARGE_ROCK_CELL: f64 = 4.0;
+const SMALL_ROCK_CELL: f64 = 1.0;
+/// Wavelength of the largest roughness octave and the number of octaves (to 1.6 cm).
+const ROUGH_WAVELENGTH: f64 = 0.5;
+const ROUGH_OCTAVES: u32 = 5;
+
+/// One crater.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Crater {
+    /// Centre, site frame.
+    pub x: f64,
+    /// Centre, site frame.
+    pub y: f64,
+    /// Rim-to-rim diameter, metres.
+    pub diameter: f64,
+    /// Depth of the floor below the surroundings, metres.
+    pub depth: f64,
+    /// Rim height above the surroundings, metres.
+    pub rim: f64,
+}
+
+impl Crater {
+    /// Radius of influence (rim plus ejecta), metres.
+    pub fn influence(&self) -> f64 {
+        self.diameter
+    }
+
+    /// Height change the crater adds at distance `r` from its centre.
+    #[inline]
+    pub fn profile(&self, r: f64) -> f64 {
+        let radius = 0.5 * self.diameter;
+        let rho = r / radius;
+        if rho < 1.0 {
+            -self.depth + (self.depth + self.rim) * rho * rho
+        } else if rho < 2.0 {
+            let w = 1.0 - (rho - 1.0) * (rho - 1.0);
+            self.rim * w * w / (rho * rho * rho)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// One rock: a rounded, irregular boulder partly buried in the ground.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rock {
+    /// Centre, site frame.
+    pub x: f64,
+    /// Centre, site frame.
+    pub y: f64,
+    /// Height of the top above the ground at the centre, metres.
+    pub height: f64,
+    /// Mean radius of the footprint, metres.
+    pub radius: f64,
+    /// Shape exponent (smaller: blockier).
+    shape: f64,
+    /// Irregularity: amplitudes and phases of the 3rd and 5th angular harmonics.
+    a3: f64,
+    p3: f64,
+    a5: f64,
+    p5: f64,
+    /// Mean albedo of this rock.
+    pub albedo: f64,
+    /// Noise key of the rock's lumps and facets.
+    key: u64,
+    /// Tilt of the rock's top (height change per radius, along x and y).
+    tilt: (f64, f64),
+}
+
+impl Rock {
+    /// Radius of the bounding circle.
+    pub fn bound(&self) -> f64 {
+        self.radius * (1.0 + self.a3 + self.a5)
+    }
+
+    /// Height of the rock surface above the ground at its centre at (x, y), or `None`
+    /// outside the footprint. The footprint's edge is buried (-0.25 height).
+    #[inline]
+    pub fn relative_height(&self, x: f64, y: f64) -> Option<f64> {
+        let (dx, dy) = (x - self.x, y - self.y);
+        let r2 = dx * dx + dy * dy;
+        let b = self.bound();
+        if r2 >= b * b {
+            return None;
+        }
+        let theta = dy.atan2(dx);
+        let reff =
+            self.radius * (1.0 + self.a3 * (3.0 * theta + self.p3).cos() + self.a5 * (5.0 * theta + self.p5).cos());
+        let q = r2 / (reff * reff);
+        if q >= 1.0 {
+            return None;
+        }
+        // Lumps at half and a fifth of the radius, and a tilted top: boulders, not domes.
+        let inv = 1.0 / self.radius;
+        let (nx, ny) = (dx * inv, dy * inv);
+        let lumps = 1.0
+            + 0.22 * keyed_noise(self.key, 2.0 * nx, 2.0 * ny)
+            + 0.08 * keyed_noise(self.key ^ 0x55, 5.0 * nx, 5.0 * ny)
+            + self.tilt.0 * nx
+            + self.tilt.1 * ny;
+        Some(self.height * (1.25 * (1.0 - q).powf(self.shape) * lumps - 0.25))
+    }
+}
+
+/// A rock field: a disc where large rocks gather.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RockField {
+    /// Centre, site frame.
+    pub x: f64,
+    /// Centre, site frame.
+    pub y: f64,
+    /// Radius, metres.
+    pub radius: f64,
+}
+
+/// Surface class of a point, for scoring (textured or not).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[repr(u8)]
+pub enum Surface {
+    /// Regolith: fine texture.
+    Regolith = 1,
+    /// Rock: strong texture.
+    Rock = 2,
+    /// Sand: little texture.
+    Sand = 3,
+}
+
+/// What the surface is made of at a point: base albedo and relative texture amplitude.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Material {
+    /// Mean albedo before fine texture.
+    pub albedo: f64,
+    /// Relative amplitude of the fine texture.
+    pub texture: f64,
+    /// Surface class.
+    pub surface: Surface,
+}
+
+/// The site: its configuration and the precomputed constants of its layers.
+#[derive(Debug, Clone)]
+pub struct Site {
+    cfg: SiteConfig,
+    seed: u64,
+    crater_bins: Vec<CraterBin>,
+    sand_threshold: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct CraterBin {
+    lo: f64,
+    hi: f64,
+    cell: f64,
+    /// Mean number of craters per cell.
+    lambda: f64,
+}
+
+/// Approximate standard normal quantile (logistic), good to a few percent: enough to
+/// turn a sand coverage into a noise threshold.
+fn normal_quantile(p: f64) -> f64 {
+    let p = p.clamp(1e-4, 1.0 - 1e-4);
+    (p / (1.0 - p)).ln() / 1.702
+}
+
+/// Standard deviation of the 3-octave sand noise (measured on the noise, see tests).
+const SAND_NOISE_STD: f64 = 0.33;
+
+impl Site {
+    /// Builds a site from a configuration (validated here).
+    pub fn new(cfg: SiteConfig) -> Result<Self, crate::config::ConfigError> {
+        cfg.validate()?;
+        let c = &cfg.craters;
+        let mut bins = Vec::new();
+        let mut lo = c.min_diameter_m;
+        // Cumulative number per square metre above D.
+        let cumulative = |d: f64| c.density_above_10m_per_km2 * 1e-6 * (d / 10.0).powf(-c.exponent);
+        while lo < c.max_diameter_m {
+            let hi = (lo * 2.0).min(c.max_diameter_m);
+            let cell = 3.0 * hi;
+            bins.push(CraterBin { lo, hi, cell, lambda: (cumulative(lo) - cumulative(hi)) * cell * cell });
+            lo = hi;
+        }
+        let sand_threshold = SAND_NOISE_STD * normal_quantile(1.0 - cfg.sand.coverage);
+        Ok(Self { seed: mix64(cfg.seed ^ 0x5641_5020_4D41_5253), cfg, crater_bins: bins, sand_threshold })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SiteConfig {
+        &self.cfg
+    }
+
+    /// Half the site's side: the site covers [-half, half]^2.
+    pub fn half_size(&self) -> f64 {
+        0.5 * self.cfg.size_m
+    }
+
+    /// Bytes this site keeps in memory (the procedural description only).
+    pub fn memory_bytes(&self) -> usize {
+        std::mem::size_of::<Self>() + self.crater_bins.capacity() * std::mem::size_of::<CraterBin>()
+    }
+
+    // ---- Relief -------------------------------------------------------------------
+
+    /// Fractal relief alone, with octaves below `min_wavelength` left out.
+    #[inline]
+    pub fn relief(&self, x: f64, y: f64, min_wavelength: f64) -> f64 {
+        let r = &self.cfg.relief;
+        r.amplitude_m * fbm(self.seed, L_RELIEF, x, y, r.wavelength_m, r.octaves, r.gain, min_wavelength)
+    }
+
+    /// The fine roughness term (before the sand/rock factor).
+    #[inline]
+    pub fn roughness(&self, x: f64, y: f64, min_wavelength: f64) -> f64 {
+        self.cfg.relief.roughness_m
+            * fbm(self.seed, L_ROUGH, x, y, ROUGH_WAVELENGTH, ROUGH_OCTAVES, 0.6, min_wavelength)
+    }
+
+    /// Sand fraction in [0, 1] at a point (smooth at the patch edges).
+    #[inline]
+    pub fn sand(&self, x: f64, y: f64) -> f64 {
+        if self.cfg.sand.coverage <= 0.0 {
+            return 0.0;
+        }
+        let n = fbm(self.seed, L_SAND, x, y, self.cfg.sand.scale_m, 3, 0.5, 0.0);
+        smoothstep(self.sand_threshold - 0.04, self.sand_threshold + 0.04, n)
+    }
+
+    // ---- Craters ------------------------------------------------------------------
+
+    fn bin_cell_craters(&self, k: usize, ix: i64, iy: i64, out: &mut impl FnMut(Crater)) {
+        let bin = self.crater_bins[k];
+        let c = &self.cfg.craters;
+        let mut rng = CellRng::new(self.seed, L_CRATER + k as u64, ix, iy);
+        let n = rng.poisson(bin.lambda);
+        for _ in 0..n {
+            let x = (ix as f64 + rng.unit()) * bin.cell;
+            let y = (iy as f64 + rng.unit()) * bin.cell;
+            let d = rng.power_law(bin.lo, bin.hi, c.exponent);
+            let fresh = rng.range(c.min_freshness, 1.0);
+            out(Crater { x, y, diameter: d, depth: c.depth_ratio * d * fresh, rim: c.rim_ratio * d * fresh });
+        }
+    }
+
+    /// Calls `f` for every crater whose influence may reach the box
+    /// [x0, x1] x [y0, y1], bin by bin and cell by cell in a fixed order.
+    pub fn craters_in(&self, x0: f64, y0: f64, x1: f64, y1: f64, mut f: impl FnMut(Crater)) {
+        for k in 0..self.crater_bins.len() {
+            let cell = self.crater_bins[k].cell;
+            let reach = self.crater_bins[k].hi;
+            let (cx0, cx1) = (((x0 - reach) / cell).floor() as i64, ((x1 + reach) / cell).floor() as i64);
+            let (cy0, cy1) = (((y0 - reach) / cell).floor() as i64, ((y1 + reach) / cell).floor() as i64);
+            for iy in cy0..=cy1 {
+                for ix in cx0..=cx1 {
+                    self.bin_cell_craters(k, ix, iy, &mut f);
+                }
+            }
+        }
+    }
+
+    /// Sum of the crater profiles at a point.
+    pub fn crater_height(&self, x: f64, y: f64) -> f64 {
+        let mut z = 0.0;
+        self.craters_in(x, y, x, y, |c| {
+            let r = (x - c.x).hypot(y - c.y);
+            z += c.profile(r);
+        });
+        z
+    }
+
+    /// `G`: relief plus craters, full detail.
+    pub fn ground(&self, x: f64, y: f64) -> f64 {
+        self.relief(x, y, 0.0) + self.crater_height(x, y)
+    }
+
+    // ---- Rock fields and rocks ----------------------------------------------------------
+
+    fn field_of_cell(&self, ix: i64, iy: i64) -> Option<RockField> {
+        let k = &self.cfg.rocks;
+        let mut rng = CellRng::new(self.seed, L_FIELD, ix, iy);
+        if rng.unit() >= k.field_probability {
+            return None;
+        }
+        let radius = rng.range(k.field_radius_m[0], k.field_radius_m[1]);
+        // Keep the disc inside its cell so a 3x3 neighbourhood finds every field.
+        let s = k.field_spacing_m;
+        let x = (ix as f64 + 0.5) * s + rng.range(-1.0, 1.0) * (0.5 * s - radius);
+        let y = (iy as f64 + 0.5) * s + rng.range(-1.0, 1.0) * (0.5 * s - radius);
+        Some(RockField { x, y, radius })
+    }
+
+    /// Rock fields whose disc meets the box, in lattice order.
+    pub fn rock_fields_in(&self, x0: f64, y0: f64, x1: f64, y1: f64) -> Vec<RockField> {
+        let s = self.cfg.rocks.field_spacing_m;
+        let mut out = Vec::new();
+        for iy in (y0 / s).floor() as i64..=(y1 / s).floor() as i64 {
+            for ix in (x0 / s).floor() as i64..=(x1 / s).floor() as i64 {
+                if let Some(f) = self.field_of_cell(ix, iy) {
+                    out.push(f);
+                }
+            }
+        }
+        out
+    }
+
+    /// Rock-field weight in [0, 1] (1 at a field's centre, 0 outside every field).
+    pub fn field_weight(&self, x: f64, y: f64) -> f64 {
+        let s = self.cfg.rocks.field_spacing_m;
+        let (ix, iy) = ((x / s).floor() as i64, (y / s).floor() as i64);
+        let mut w: f64 = 0.0;
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                if let Some(f) = self.field_of_cell(ix + dx, iy + dy) {
+                    let q = ((x - f.x).powi(2) + (y - f.y).powi(2)) / (f.radius * f.radius);
+                    if q < 1.0 {
+                        w = w.max((1.0 - q) * (1.0 - q).sqrt());
+                    }
+                }
+            }
+        }
+        w
+    }
+
+    fn cell_rocks(&self, large: bool, ix: i64, iy: i64, out: &mut impl FnMut(Rock)) {
+        let k = &self.cfg.rocks;
+        let a = &self.cfg.albedo;
+        let (cell, layer) = if large { (LARGE_ROCK_CELL, L_ROCK_LARGE) } else { (SMALL_ROCK_CELL, L_ROCK_SMALL) };
+        let (cx, cy) = ((ix as f64 + 0.5) * cell, (iy as f64 + 0.5) * cell);
+        let w = self.field_weight(cx, cy);
+        let density = if large {
+            k.large_density_background + (k.large_density_field - k.large_density_background) * w
+        } else {
+            (k.small_density_background + (k.small_density_field - k.small_density_background) * w)
+                * (1.0 - 0.8 * self.sand(cx, cy))
+        };
+        let mut rng = CellRng::new(self.seed, layer, ix, iy);
+        let n = rng.poisson(density * cell * cell);
+        for _ in 0..n {
+            let x = (ix as f64 + rng.unit()) * cell;
+            let y = (iy as f64 + rng.unit()) * cell;
+            let height = if large {
+                rng.power_law(k.large_height_m[0], k.large_height_m[1], 1.5)
+            } else {
+                rng.power_law(k.small_height_m[0], k.small_height_m[1], k.small_exponent)
+            };
+            out(Rock {
+                x,
+                y,
+                height,
+                radius: height * rng.range(0.7, 1.1),
+                shape: rng.range(0.2, 0.55),
+                a3: rng.range(0.0, 0.14),
+                p3: rng.range(0.0, std::f64::consts::TAU),
+                a5: rng.range(0.0, 0.07),
+                p5: rng.range(0.0, std::f64::consts::TAU),
+                albedo: rng.range(a.rock[0], a.rock[1]),
+                key: rng.next_u64(),
+                tilt: (rng.range(-0.15, 0.15), rng.range(-0.15, 0.15)),
+            });
+        }
+    }
+
+    /// Largest possible bounding radius of a rock of each layer.
+    fn max_bound(&self, large: bool) -> f64 {
+        let k = &self.cfg.rocks;
+        let h = if large { k.large_height_m[1] } else { k.small_height_m[1] };
+        h * 1.1 * 1.21
+    }
+
+    /// Calls `f` for every rock whose footprint may meet the box, large rocks first,
+    /// cell by cell in a fixed order.
+    pub fn rocks_in(&self, x0: f64, y0: f64, x1: f64, y1: f64, f: impl FnMut(Rock)) {
+        self.rocks_in_above(x0, y0, x1, y1, 0.0, f);
+    }
+
+    /// As [`Site::rocks_in`], leaving out the layers whose rocks are all smaller than
+    /// `min_radius` (a coarse bake does not enumerate pebbles). Rocks of a layer that is
+    /// kept may still be smaller: filter them.
+    pub fn rocks_in_above(&self, x0: f64, y0: f64, x1: f64, y1: f64, min_radius: f64, mut f: impl FnMut(Rock)) {
+        for large in [true, false] {
+            if self.max_bound(large) < min_radius {
+                continue;
+            }
+            let cell = if large { LARGE_ROCK_CELL } else { SMALL_ROCK_CELL };
+            let reach = self.max_bound(large);
+            for iy in ((y0 - reach) / cell).floor() as i64..=((y1 + reach) / cell).floor() as i64 {
+                for ix in ((x0 - reach) / cell).floor() as i64..=((x1 + reach) / cell).floor() as i64 {
+                    self.cell_rocks(large, ix, iy, &mut f);
+                }
+            }
+        }
+    }
+
+    /// The highest rock surface at a point and that rock, if any rock covers it.
+    pub fn rock_at(&self, x: f64, y: f64) -> Option<(f64, Rock)> {
+        let mut best: Option<(f64, Rock)> = None;
+        self.rocks_in(x, y, x, y, |r| {
+            if let Some(rel) = r.relative_height(x, y) {
+                let z = self.ground(r.x, r.y) + rel;
+                if best.is_none_or(|(bz, _)| z > bz) {
+                    best = Some((z, r));
+                }
+            }
+        });
+        best
+    }
+
+    // ---- Height and material ---------------------------------------------------------
+
+    /// Roughness factor: full on rock, weaker on sand.
+    #[inline]
+    pub(crate) fn roughness_factor(on_rock: bool, sand: f64) -> f64 {
+        if on_rock { 1.5 } else { 1.0 - 0.9 * sand }
+    }
+
+    /// The exact height at (x, y), full detail.
+    pub fn height(&self, x: f64, y: f64) -> f64 {
+        let g = self.ground(x, y);
+        let (top, on_rock) = match self.rock_at(x, y) {
+            Some((z, _)) if z > g => (z, true),
+            _ => (g, false),
+        };
+        top + Self::roughness_factor(on_rock, self.sand(x, y)) * self.roughness(x, y, 0.0)
+    }
+
+    /// Material of the surface at (x, y) without the rock lookup (regolith or sand).
+    #[inline]
+    pub fn ground_material(&self, x: f64, y: f64) -> Material {
+        self.ground_material_and_sand(x, y).0
+    }
+
+    /// [`Site::ground_material`] and the sand fraction.
+    #[inline]
+    pub fn ground_material_and_sand(&self, x: f64, y: f64) -> (Material, f64) {
+        let a = &self.cfg.albedo;
+        let s = self.sand(x, y);
+        let large = 1.0 + 0.12 * fbm(self.seed, L_ALBEDO_LARGE, x, y, 40.0, 4, 0.6, 0.0);
+        let m = Material {
+            albedo: large * (a.regolith + (a.sand - a.regolith) * s),
+            texture: a.regolith_texture + (a.sand_texture - a.regolith_texture) * s,
+            surface: if s > 0.5 { Surface::Sand } else { Surface::Regolith },
+        };
+        (m, s)
+    }
+
+    /// Material of a rock's surface.
+    pub fn rock_material(&self, rock: &Rock) -> Material {
+        Material { albedo: rock.albedo, texture: self.cfg.albedo.rock_texture, surface: Surface::Rock }
+    }
+
+    /// Material at (x, y), full lookup.
+    pub fn material(&self, x: f64, y: f64) -> Material {
+        let g = self.ground(x, y);
+        match self.rock_at(x, y) {
+            Some((z, r)) if z > g => self.rock_material(&r),
+            _ => self.ground_material(x, y),
+        }
+    }
+
+    /// Fine albedo texture factor (about 1 +- amplitude) at a point, with detail finer
+    /// than `footprint` (metres per pixel) left out so that views do not alias.
+    #[inline]
+    pub fn texture(&self, x: f64, y: f64, amplitude: f64, footprint: f64) -> f64 {
+        // 10 octaves from 8 m to 1.6 cm, slowly decreasing: texture at every scale.
+        let t = fbm(self.seed, L_ALBEDO_FINE, x, y, 8.0, 10, 0.9, 1.5 * footprint);
+        (1.0 + amplitude * 0.6 * t).max(0.05)
+    }
+
+    /// Albedo at (x, y), full detail.
+    pub fn albedo(&self, x: f64, y: f64) -> f64 {
+        let m = self.material(x, y);
+        m.albedo * self.texture(x, y, m.texture, 0.0)
+    }
+
+    /// A default rover pose in front of a rock field near the site centre: (x, y, yaw),
+    /// 1 m outside the field's disc, facing its centre, on firm ground: of the fields
+    /// nearest the centre and eight approach directions, the first whose view (1 to
+    /// 12 m ahead) is free of sand and whose footprint has no rock above 0.3 m.
+    pub fn default_rover_pose(&self) -> (f64, f64, f64) {
+        let s = self.cfg.rocks.field_spacing_m;
+        let mut fields = self.rock_fields_in(-3.0 * s, -3.0 * s, 3.0 * s, 3.0 * s);
+        fields.sort_by(|a, b| (a.x.hypot(a.y)).total_cmp(&b.x.hypot(b.y)).then(a.x.total_cmp(&b.x)));
+        let mut best: Option<(f64, (f64, f64, f64))> = None;
+        for f in fields.iter().take(6) {
+            for k in 0..8 {
+                let away = (-f.y).atan2(-f.x) + k as f64 * std::f64::consts::FRAC_PI_4;
+                let dist = f.radius + 1.0;
+                let (x, y) = (f.x + dist * away.cos(), f.y + dist * away.sin());
+                let yaw = (f.y - y).atan2(f.x - x);
+                let sand: f64 = (0..=12)
+                    .map(|i| {
+                        let d = i as f64;
+                        self.sand(x + d * yaw.cos(), y + d * yaw.sin())
+                    })
+                    .sum::<f64>()
+                    / 13.0;
+                let mut blocked = false;
+                self.rocks_in(x - 1.5, y - 1.5, x + 1.5, y + 1.5, |r| {
+                    if r.height > 0.3 && (r.x - x).hypot(r.y - y) < 1.5 + r.bound() {
+                        blocked = true;
+                    }
+                });
+                let score = sand + if blocked { 10.0 } else { 0.0 };
+                if best.is_none_or(|(b, _)| score < b) {
+                    best = Some((score, (x, y, yaw)));
+                }
+                if score < 0.02 {
+                    return (x, y, yaw);
+                }
+            }
+        }
+        best.map_or((0.0, 0.0, 0.0), |(_, p)| p)
+    }
+}
+
+/// Hermite smoothstep of `x` between `e0` and `e1`.
+#[inline]
+pub fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::CraterConfig;
+    use crate::export::truth_dem_region;
+
+    fn site(seed: u64) -> Site {
+        Site::new(SiteConfig { seed, ..SiteConfig::default() }).unwrap()
+    }
+
+    #[test]
+    fn same_seed_same_site_other_seed_other_site() {
+        let (a, b, c) = (site(3), site(3), site(4));
+        let mut differ = 0;
+        for i in 0..400 {
+            let (x, y) = (i as f64 * 2.37 - 470.0, (i * 7 % 400) as f64 * 2.11 - 420.0);
+            assert_eq!(a.height(x, y).to_bits(), b.height(x, y).to_bits());
+            assert_eq!(a.albedo(x, y).to_bits(), b.albedo(x, y).to_bits());
+            if (a.height(x, y) - c.height(x, y)).abs() > 0.01 {
+                differ += 1;
+            }
+        }
+        assert!(differ > 380, "{differ}");
+        let da = truth_dem_region(&a, 0.0, 0.0, 0.5, 40, 30).unwrap();
+        let db = truth_dem_region(&b, 0.0, 0.0, 0.5, 40, 30).unwrap();
+        assert_eq!(da, db);
+    }
+
+    #[test]
+    fn rock_sizes_of_the_test_bed_and_many_smaller_near_the_rover() {
+        let s = site(1992);
+        let (x, y, yaw) = s.default_rover_pose();
+        // The rover's view: a 20 m x 20 m square ahead.
+        let (cx, cy) = (x + 10.0 * yaw.cos(), y + 10.0 * yaw.sin());
+        let mut large = Vec::new();
+        let mut small = 0;
+        s.rocks_in(cx - 10.0, cy - 10.0, cx + 10.0, cy + 10.0, |r| {
+            if (r.x - cx).abs() < 10.0 && (r.y - cy).abs() < 10.0 {
+                if r.height >= 0.4 {
+                    large.push(r.height);
+                } else {
+                    small += 1;
+                }
+            }
+        });
+        println!("rover view: {} rocks 0.4-1.2 m, {small} smaller", large.len());
+        assert!(large.len() >= 5, "{large:?}");
+        assert!(large.iter().all(|h| (0.4..=1.2).contains(h)));
+        assert!(large.iter().any(|&h| h > 0.7), "{large:?}");
+        assert!(small > 10 * large.len(), "{small} small vs {}", large.len());
+        // The rocks stand out of the ground by their height (at their centre).
+        let mut checked = 0;
+        s.rocks_in(cx - 10.0, cy - 10.0, cx + 10.0, cy + 10.0, |r| {
+            if r.height >= 0.4 && checked < 5 {
+                let top = s.height(r.x, r.y) - s.ground(r.x, r.y);
+                // Another rock may overlap; the top is at least this rock's height.
+                assert!(top >= r.height - 0.05, "{top} vs {}", r.height);
+                checked += 1;
+            }
+        });
+    }
+
+    #[test]
+    fn slopes_reach_about_thirty_degrees_and_are_mostly_gentle() {
+        let s = site(1992);
+        // 1 m posts over 300 m x 300 m: craters' inner walls are the steep parts.
+        let dem = truth_dem_region(&s, -150.0, -150.0, 1.0, 301, 301).unwrap();
+        let mut slopes = Vec::new();
+        for j in 1..300 {
+            for i in 1..300 {
+                let (x, y) = dem.post_xy(i, j);
+                if let Some(sl) = dem.slope_deg(x + 0.5, y + 0.5) {
+                    slopes.push(sl);
+                }
+            }
+        }
+        slopes.sort_by(f64::total_cmp);
+        let q = |p: f64| slopes[((slopes.len() - 1) as f64 * p) as usize];
+        println!(
+            "slopes (1 m): median {:.1}, 99% {:.1}, 99.9% {:.1}, max {:.1} deg",
+            q(0.5),
+            q(0.99),
+            q(0.999),
+            q(1.0)
+        );
+        assert!(q(0.5) < 10.0);
+        assert!(q(0.999) > 20.0 && q(0.999) < 40.0, "{}", q(0.999));
+    }
+
+    #[test]
+    fn craters_follow_the_configured_power_law() {
+        let s = site(1992);
+        let c = &s.config().craters;
+        let mut ds = Vec::new();
+        // 2 km x 2 km: enough large craters for the statistics.
+        s.craters_in(-1000.0, -1000.0, 1000.0, 1000.0, |k| {
+            if k.x.abs() < 1000.0 && k.y.abs() < 1000.0 {
+                ds.push(k.diameter);
+            }
+        });
+        let area_km2 = 4.0;
+        let n = |d: f64| ds.iter().filter(|&&x| x > d).count() as f64 / area_km2;
+        let n10 = n(10.0);
+        println!("craters: N(>2m) {:.0}, N(>10m) {n10:.0}, N(>40m) {:.1} per km2", n(2.0), n(40.0));
+        assert!((n10 / c.density_above_10m_per_km2 - 1.0).abs() < 0.15, "{n10}");
+        // Fitted cumulative exponent between 3 m and 30 m.
+        let slope = (n(3.0) / n(30.0)).ln() / 10f64.ln();
+        assert!((slope - c.exponent).abs() < 0.2, "exponent {slope}");
+        // Craters have raised rims and floors below the surroundings.
+        let big = ds.iter().cloned().fold(0.0, f64::max);
+        assert!(big > 60.0, "{big}");
+        let k = Crater { x: 0.0, y: 0.0, diameter: 20.0, depth: 3.0, rim: 0.6 };
+        assert!((k.profile(0.0) + 3.0).abs() < 1e-12);
+        assert!((k.profile(10.0) - 0.6).abs() < 1e-12);
+        assert!(k.profile(15.0) > 0.0 && k.profile(15.0) < 0.6);
+        assert_eq!(k.profile(20.0), 0.0);
+    }
+
+    #[test]
+    fn sand_covers_about_the_configured_fraction_and_has_little_texture() {
+        let s = site(1992);
+        let mut n_sand = 0;
+        let total = 150 * 150;
+        for j in 0..150 {
+            for i in 0..150 {
+                let (x, y) = (i as f64 * 6.0 - 450.0, j as f64 * 6.0 - 450.0);
+                if s.sand(x, y) > 0.5 {
+                    n_sand += 1;
+                }
+            }
+        }
+        let cov = n_sand as f64 / total as f64;
+        println!("sand coverage {cov:.3} (configured {})", s.config().sand.coverage);
+        assert!((cov - s.config().sand.coverage).abs() < 0.1, "{cov}");
+        let a = &s.config().albedo;
+        assert!(a.sand_texture < 0.2 * a.regolith_texture);
+    }
+
+    #[test]
+    fn memory_is_bounded_whatever_the_site_size() {
+        let small = site(1);
+        let big = Site::new(SiteConfig {
+            size_m: 10_000.0,
+            craters: CraterConfig { max_diameter_m: 1000.0, ..CraterConfig::default() },
+            ..SiteConfig::default()
+        })
+        .unwrap();
+        println!("site memory: {} B (1 km), {} B (10 km)", small.memory_bytes(), big.memory_bytes());
+        assert!(big.memory_bytes() < 4096);
+    }
+}
