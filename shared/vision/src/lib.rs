@@ -72,6 +72,7 @@ pub mod io;
 mod matching;
 pub mod params;
 pub mod reference;
+pub mod trinocular;
 
 #[cfg(test)]
 mod agreement_tests;
@@ -79,6 +80,8 @@ mod agreement_tests;
 mod testutil;
 
 pub use error::VisionError;
+/// The camera models, calibration and rectification (from `vap-geometry`).
+pub use vap_geometry::{calib, camera, rectify};
 pub use fast::simd_name;
 pub use image::{FloatMap, GrayImage};
 pub use matching::match_pair;
