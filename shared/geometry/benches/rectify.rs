@@ -68,6 +68,18 @@ fn naive(rect: &Rectification, srcs: &[&[u8]], outs: &mut [Vec<u8>]) {
     }
 }
 
+/// CPU time (user + system) of this process so far, milliseconds, from /proc/self/stat
+/// (Linux); `None` elsewhere. With other jobs on the machine, CPU time per run divided by
+/// the thread count estimates the wall time on free cores.
+fn cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which is in parentheses): utime is the 12th, stime 13th.
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks * 10.0) // USER_HZ is 100 on Linux
+}
+
 /// Mean wall time of `f` over `runs` runs, milliseconds. Benchmarks may read the wall clock.
 #[allow(clippy::disallowed_methods)]
 fn mean_ms(runs: usize, mut f: impl FnMut()) -> f64 {
@@ -109,7 +121,10 @@ fn bench(c: &mut Criterion) {
     });
     group.finish();
 
-    let fast = mean_ms(50, || maps.apply_u8(&srcs, &mut outs).expect("apply"));
+    let cpu0 = cpu_ms();
+    let fast = mean_ms(200, || maps.apply_u8(&srcs, &mut outs).expect("apply"));
+    let cpu_per_run = cpu0.zip(cpu_ms()).map(|(a, b)| (b - a) / 200.0);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let slow = mean_ms(3, || naive(&rect, &srcs, &mut outs));
     let valid: usize = maps.maps.iter().map(|m| m.valid_count()).sum();
     println!(
@@ -118,6 +133,14 @@ fn bench(c: &mut Criterion) {
         slow / fast,
         100.0 * valid as f64 / (3 * n) as f64
     );
+    if let Some(cpu) = cpu_per_run {
+        let threads = rayon::current_num_threads() as f64;
+        println!(
+            "CPU time per run {cpu:.2} ms over {threads} threads: {:.2} ms of wall time if the cores were free (load average now: {})",
+            cpu / threads,
+            load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
+        );
+    }
 }
 
 criterion_group!(benches, bench);

@@ -563,8 +563,10 @@ fn source_of(view: &View, x: f64, y: f64) -> Option<Point2<f64>> {
 /// Fixed-point fraction of the bilinear weights: 1/128 pixel.
 pub const WEIGHT_ONE: u32 = 128;
 
-/// Rectified pixels between two exactly computed source positions along a row.
+/// Rectified pixels between two exactly computed source positions along a row (a power of
+/// two).
 pub const KNOT_SPACING: usize = 8;
+const _: () = assert!(KNOT_SPACING.is_power_of_two());
 
 /// Fractional bits of the source coordinates held at the knots.
 const FRAC_BITS: u32 = 16;
@@ -598,9 +600,11 @@ pub struct RectifyMap {
 /// Interpolated source position of pixel `j` (0..KNOT_SPACING) of the span between two knots.
 #[inline(always)]
 fn lerp_fixed(k0: [i32; 2], k1: [i32; 2], j: usize) -> [i64; 2] {
+    // KNOT_SPACING is a power of two: (8 k0 + (k1 - k0) j) >> 3, an arithmetic shift.
+    const SHIFT: u32 = KNOT_SPACING.trailing_zeros();
     let j = j as i64;
-    let s = KNOT_SPACING as i64;
-    [k0[0] as i64 + (k1[0] as i64 - k0[0] as i64) * j / s, k0[1] as i64 + (k1[1] as i64 - k0[1] as i64) * j / s]
+    let at = |a: i32, b: i32| ((a as i64) * KNOT_SPACING as i64 + (b as i64 - a as i64) * j) >> SHIFT;
+    [at(k0[0], k1[0]), at(k0[1], k1[1])]
 }
 
 /// Top-left index and weights (in 1/128) of a fixed-point source position, when the 2x2

@@ -69,6 +69,39 @@ pub struct ImagesArgs {
     pub choice: Choice,
 }
 
+/// Arguments of `vap rectify trinocular`.
+#[derive(Debug, clap::Args)]
+pub struct TrinocularArgs {
+    /// Camera files of the three cameras (not with --demo).
+    #[arg(long, num_args = 3, required_unless_present = "demo")]
+    pub cameras: Vec<PathBuf>,
+    /// Raw images of the three cameras (not with --demo).
+    #[arg(long, num_args = 3, required_unless_present = "demo")]
+    pub images: Vec<PathBuf>,
+    /// Use the built-in synthetic occlusion scene (known depth) and score binocular
+    /// against trinocular.
+    #[arg(long, conflicts_with_all = ["cameras", "images"])]
+    pub demo: bool,
+    /// Output folder (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Nearest depth searched, metres.
+    #[arg(long, default_value_t = 1.5)]
+    pub min_depth: f64,
+    /// Farthest depth searched, metres.
+    #[arg(long, default_value_t = 30.0)]
+    pub max_depth: f64,
+    /// Correlation criterion: c1|nssd, c2|ncc, c3|znssd, c4|zncc.
+    #[arg(long, default_value = "c4")]
+    pub criterion: vap_vision::Criterion,
+    /// Correlation window side (odd, 3 to 19).
+    #[arg(long, default_value_t = 7)]
+    pub window: usize,
+    /// Largest disagreement of the two pairs to fuse them, pixels of disparity.
+    #[arg(long, default_value_t = 1.0)]
+    pub tolerance: f64,
+}
+
 /// `vap rectify` subcommands.
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
@@ -96,6 +129,10 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Trinocular matching: rectify (shared vectors), correlate 1-2 along rows and 1-3 along
+    /// columns, fuse the depths; writes depth.pfm (fused), depth12.pfm, depth13.pfm,
+    /// sources.png (red 1-2 only, blue 1-3 only, green fused, yellow rejected), depth.png.
+    Trinocular(TrinocularArgs),
     /// Write the camera files of an ideal L rig (camera 2 right of 1, camera 3 above it).
     LRig {
         /// Output folder: c1.json, c2.json, c3.json.
@@ -135,6 +172,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Some(Command::Trinocular(a)) => trinocular(&a),
         Some(Command::LRig { out, size, focal, baseline }) => {
             ensure!(size >= 2, "--size must be at least 2, got {size}");
             ensure!(focal > 0.0 && focal.is_finite(), "--focal must be positive, got {focal}");
@@ -294,6 +332,100 @@ pub fn map_points(
     Ok(serde_json::to_string_pretty(&output)?)
 }
 
+/// `vap rectify trinocular`.
+pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
+    use vap_vision::trinocular::{OcclusionScene, TrinocularParams, match_trinocular, score_depth};
+    let params = TrinocularParams {
+        matching: vap_vision::MatchParams {
+            criterion: args.criterion,
+            window: args.window,
+            ..vap_vision::MatchParams::default()
+        },
+        min_depth_m: args.min_depth,
+        max_depth_m: args.max_depth,
+        tolerance_px: args.tolerance,
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let (images, mask1, geometry, truth) = if args.demo {
+        let scene = OcclusionScene::standard();
+        let (images, truth) = scene.render();
+        for (i, img) in images.iter().enumerate() {
+            vap_vision::io::write_png(args.out.join(format!("rect{}.png", i + 1)), img)?;
+        }
+        (images.to_vec(), None, scene.geometry(), Some(truth))
+    } else {
+        let cameras = read_cameras(&args.cameras)?;
+        let raw: Vec<GrayImage> = args
+            .images
+            .iter()
+            .map(|p| vap_vision::io::read_gray(p).map_err(anyhow::Error::from))
+            .collect::<anyhow::Result<_>>()?;
+        for (i, (c, img)) in cameras.iter().zip(&raw).enumerate() {
+            ensure!(
+                (img.width, img.height) == (c.width() as usize, c.height() as usize),
+                "image {} ({}) is {}x{} but its camera says {}x{}",
+                i + 1,
+                args.images[i].display(),
+                img.width,
+                img.height,
+                c.width(),
+                c.height()
+            );
+        }
+        let rect = rectification(&cameras, ReferenceChoice::Shared)?;
+        let maps = RectifyMaps::new(&rect)?;
+        let srcs: Vec<&[u8]> = raw.iter().map(|i| i.data.as_slice()).collect();
+        let (w, h) = (rect.width() as usize, rect.height() as usize);
+        let images =
+            maps.remap_u8(&srcs)?.into_iter().map(|d| GrayImage::from_vec(w, h, d)).collect::<Result<Vec<_>, _>>()?;
+        let mask1 = GrayImage::from_vec(w, h, maps.maps[0].mask().to_vec())?;
+        (images, Some(mask1), rect.geometry(), None)
+    };
+    let out = match_trinocular([&images[0], &images[1], &images[2]], mask1.as_ref(), &geometry, &params)?;
+    let dir = &args.out;
+    vap_vision::io::write_pfm(dir.join("depth.pfm"), &out.depth)?;
+    vap_vision::io::write_pfm(dir.join("depth12.pfm"), &out.depth_12)?;
+    vap_vision::io::write_pfm(dir.join("depth13.pfm"), &out.depth_13)?;
+    let (w, h) = (out.source.width, out.source.height);
+    vap_vision::io::write_rgb_png(dir.join("sources.png"), w, h, &vap_vision::trinocular::source_colours(&out.source))?;
+    for (name, map) in [("depth.png", &out.depth), ("depth12.png", &out.depth_12)] {
+        let pic = vap_vision::trinocular::depth_picture(map, args.min_depth, args.max_depth);
+        vap_vision::io::write_png(dir.join(name), &pic)?;
+    }
+    let s = &out.stats;
+    println!(
+        "density: binocular 1-2 {:.1} %, 1-3 {:.1} %, trinocular fused {:.1} % (both {:.1} %, 1-2 only {:.1} %, 1-3 only {:.1} %, rejected {:.1} %); written to {}",
+        100.0 * s.density_12,
+        100.0 * s.density_13,
+        100.0 * s.density_fused,
+        100.0 * s.both,
+        100.0 * s.only_12,
+        100.0 * s.only_13,
+        100.0 * s.rejected,
+        dir.display()
+    );
+    let mut report = serde_json::json!({ "stats": s });
+    if let Some(truth) = truth {
+        let (b, t) = (score_depth(&out.depth_12, &truth, 8), score_depth(&out.depth, &truth, 8));
+        println!(
+            "against the true depth (8-px border): binocular density {:.1} %, bad (>5 %) {:.2} %, good {:.1} %; trinocular density {:.1} %, bad {:.2} %, good {:.1} %",
+            100.0 * b.density,
+            100.0 * b.bad_5pct,
+            100.0 * b.good_density,
+            100.0 * t.density,
+            100.0 * t.bad_5pct,
+            100.0 * t.good_density
+        );
+        vap_vision::io::write_pfm(dir.join("truth.pfm"), &truth)?;
+        report["binocular"] = serde_json::to_value(b)?;
+        report["trinocular"] = serde_json::to_value(t)?;
+    }
+    let path = dir.join("trinocular.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
 /// The distortion of each image for both choices.
 #[derive(Debug, serde::Serialize)]
 pub struct DistortionReport {
@@ -401,6 +533,41 @@ mod tests {
         let report = distortion_report(&cam_paths).unwrap();
         assert!(report.shared[1].skew_deg < report.ayache_hansen[1].skew_deg);
         assert!(report.table().contains("ayache-hansen"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn trinocular_from_camera_files_and_raw_images() {
+        let dir = tmp("trinocular");
+        let scene = vap_vision::trinocular::OcclusionScene::standard();
+        let (images, _) = scene.render();
+        let cams = l_rig(scene.size as u32, scene.focal_px, scene.baseline_m).unwrap();
+        let (mut cameras, mut paths) = (Vec::new(), Vec::new());
+        for (i, (c, img)) in cams.iter().zip(&images).enumerate() {
+            cameras.push(dir.join(format!("c{}.json", i + 1)));
+            c.write(&cameras[i]).unwrap();
+            paths.push(dir.join(format!("i{}.png", i + 1)));
+            vap_vision::io::write_png(&paths[i], img).unwrap();
+        }
+        let args = TrinocularArgs {
+            cameras,
+            images: paths,
+            demo: false,
+            out: dir.join("out"),
+            min_depth: 2.0,
+            max_depth: 20.0,
+            criterion: vap_vision::Criterion::C4Zncc,
+            window: 7,
+            tolerance: 1.0,
+        };
+        trinocular(&args).unwrap();
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("out/trinocular.json")).unwrap()).unwrap();
+        let s = &report["stats"];
+        assert!(s["density_fused"].as_f64().unwrap() > s["density_12"].as_f64().unwrap() + 0.02, "{s}");
+        let depth = vap_vision::io::read_pfm(dir.join("out/depth.pfm")).unwrap();
+        assert!((depth.get(128, 128) - 3.0).abs() < 0.05, "{}", depth.get(128, 128));
+        assert!(dir.join("out/sources.png").exists());
         std::fs::remove_dir_all(&dir).ok();
     }
 }
