@@ -605,6 +605,11 @@ impl<P: Clone> LinkModel<P> {
         })
     }
 
+    /// Whether `direction`'s contact window is open at `t`.
+    pub fn contact_open(&self, direction: Direction, t: MissionTime) -> bool {
+        self.dirs[direction.index()].contact.window_after(t.0).is_some_and(|(open, close)| open <= t.0 && t.0 < close)
+    }
+
     /// The one-way light time at `t`.
     pub fn light_time_at(&self, t: MissionTime) -> MissionDuration {
         self.light.at(t)
@@ -615,8 +620,10 @@ impl<P: Clone> LinkModel<P> {
         let late = now.0 < self.now;
         let now = self.observe(now);
         let d = frame.direction.index();
-        // Transmissions due up to `now` take the frames already waiting first.
-        self.advance_dir(d, now);
+        // Transmissions due up to `now` take the frames already waiting first
+        // (both directions, so that the counters are as of `now`).
+        self.advance_dir(0, now);
+        self.advance_dir(1, now);
         let id = FrameId(self.next_id);
         self.next_id += 1;
         let st = &mut self.dirs[d];

@@ -364,12 +364,18 @@ fn both_directions_are_independent_and_merged_in_delivery_order() {
     let mut c = config(300.0);
     c.uplink.bandwidth_bps = Bandwidth::BitsPerSecond(8.0);
     let mut m = model(&c);
-    m.submit(secs(0.0), up(10, 0)); // delivered at 310 s
-    m.submit(secs(1.0), frame(Direction::Downlink, Priority::Telemetry, 10, 1)); // at 301 s
+    m.submit(secs(0.0), up(10, 0)); // transmitted 0..10 s, delivered at 310 s
+    m.submit(secs(0.0), up(10, 2)); // waits, transmitted 10..20 s, delivered at 320 s
+    assert_eq!(m.stats().uplink.queued.messages, 1);
+    m.submit(secs(11.0), frame(Direction::Downlink, Priority::Telemetry, 10, 1)); // at 311 s
+    // The counters of both directions are as of the latest time.
+    assert_eq!(m.stats().uplink.queued.messages, 0);
+    assert_eq!(m.stats().uplink.in_flight, Tally { messages: 2, bytes: 20 });
     let d = drain(&mut m);
-    assert_eq!(tags(&d), [1, 0]);
+    assert_eq!(tags(&d), [0, 1, 2]);
+    let d = &d[1..];
     assert_eq!(d[0].direction, Direction::Downlink);
-    assert_eq!(m.stats().uplink.delivered.messages, 1);
+    assert_eq!(m.stats().uplink.delivered.messages, 2);
     assert_eq!(m.stats().downlink.delivered.messages, 1);
 }
 
