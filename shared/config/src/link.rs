@@ -131,9 +131,7 @@ pub enum LightTimeConfig {
 
 impl Default for LightTimeConfig {
     fn default() -> Self {
-        LightTimeConfig::Constant {
-            seconds: MIN_PHYSICAL_LIGHT_TIME_S,
-        }
+        LightTimeConfig::Constant { seconds: MIN_PHYSICAL_LIGHT_TIME_S }
     }
 }
 
@@ -360,12 +358,7 @@ impl LinkConfig {
 
     fn check_light_time(&self, field: String, value: f64) -> Result<(), LinkConfigError> {
         if !value.is_finite() || value < 0.0 {
-            return Err(LinkConfigError::OutOfRange {
-                field,
-                value,
-                min: 0.0,
-                max: f64::MAX,
-            });
+            return Err(LinkConfigError::OutOfRange { field, value, min: 0.0, max: f64::MAX });
         }
         if !self.allow_unphysical_light_time
             && !(MIN_PHYSICAL_LIGHT_TIME_S..=MAX_PHYSICAL_LIGHT_TIME_S).contains(&value)
@@ -377,15 +370,12 @@ impl LinkConfig {
 
     fn validate_light_time(&self) -> Result<(), LinkConfigError> {
         match &self.light_time {
-            LightTimeConfig::Constant { seconds } => {
-                self.check_light_time("link.light_time.seconds".into(), *seconds)
-            }
+            LightTimeConfig::Constant { seconds } => self.check_light_time("link.light_time.seconds".into(), *seconds),
             LightTimeConfig::Schedule { points, .. } => {
                 if points.is_empty() {
                     return Err(LinkConfigError::Invalid {
                         field: "link.light_time.points".into(),
-                        problem: "must hold at least one [mission_time_s, light_time_s] point"
-                            .into(),
+                        problem: "must hold at least one [mission_time_s, light_time_s] point".into(),
                     });
                 }
                 for (i, &(t, lt)) in points.iter().enumerate() {
@@ -418,16 +408,10 @@ impl DirectionConfig {
         if let Bandwidth::BitsPerSecond(bps) = self.bandwidth_bps
             && !(bps.is_finite() && bps > 0.0)
         {
-            return Err(LinkConfigError::NotPositive {
-                field: format!("{prefix}.bandwidth_bps"),
-                value: bps,
-            });
+            return Err(LinkConfigError::NotPositive { field: format!("{prefix}.bandwidth_bps"), value: bps });
         }
         if self.queue_capacity_bytes == 0 {
-            return Err(LinkConfigError::NotPositive {
-                field: format!("{prefix}.queue_capacity_bytes"),
-                value: 0.0,
-            });
+            return Err(LinkConfigError::NotPositive { field: format!("{prefix}.queue_capacity_bytes"), value: 0.0 });
         }
         if self.queue_capacity_messages == 0 {
             return Err(LinkConfigError::NotPositive {
@@ -451,10 +435,7 @@ impl DirectionConfig {
         }
         let d = self.reorder_max_delay_s;
         if !(d.is_finite() && d > 0.0) {
-            return Err(LinkConfigError::NotPositive {
-                field: format!("{prefix}.reorder_max_delay_s"),
-                value: d,
-            });
+            return Err(LinkConfigError::NotPositive { field: format!("{prefix}.reorder_max_delay_s"), value: d });
         }
         if let Some(c) = &self.contact {
             c.validate(&format!("{prefix}.contact"))?;
@@ -469,10 +450,7 @@ impl ContactConfig {
         if let Some(p) = self.period_s
             && !(p.is_finite() && p > 0.0)
         {
-            return Err(LinkConfigError::NotPositive {
-                field: format!("{prefix}.period_s"),
-                value: p,
-            });
+            return Err(LinkConfigError::NotPositive { field: format!("{prefix}.period_s"), value: p });
         }
         if self.windows.is_empty() {
             return Err(LinkConfigError::Invalid {
@@ -558,10 +536,7 @@ mod tests {
         c.validate().unwrap();
         assert_eq!(
             c.light_time,
-            LightTimeConfig::Schedule {
-                interpolation: Interpolation::Step,
-                points: vec![(0.0, 0.0), (100.0, 10.5)]
-            }
+            LightTimeConfig::Schedule { interpolation: Interpolation::Step, points: vec![(0.0, 0.0), (100.0, 10.5)] }
         );
         assert_eq!(c.uplink.bandwidth_bps, Bandwidth::Unlimited);
         assert_eq!(c.uplink.queue_capacity_messages, 3);
@@ -580,25 +555,16 @@ mod tests {
             ..LinkConfig::default()
         };
         c.uplink.bandwidth_bps = Bandwidth::Unlimited;
-        c.downlink.contact = Some(ContactConfig {
-            windows: vec![(10.0, 20.0), (30.0, 45.5)],
-            period_s: Some(100.0),
-        });
+        c.downlink.contact = Some(ContactConfig { windows: vec![(10.0, 20.0), (30.0, 45.5)], period_s: Some(100.0) });
         c.downlink.reorder_probability = 0.125;
-        c.uplink.contact = Some(ContactConfig {
-            windows: vec![(0.0, 5.0)],
-            period_s: None,
-        });
+        c.uplink.contact = Some(ContactConfig { windows: vec![(0.0, 5.0)], period_s: None });
         c.validate().unwrap();
         let text = toml::to_string(&c).unwrap();
         let back: LinkConfig = toml::from_str(&text).unwrap();
         assert_eq!(back, c, "round trip through:\n{text}");
         // And the defaults, fully written out.
         let d = LinkConfig::default();
-        assert_eq!(
-            toml::from_str::<LinkConfig>(&toml::to_string(&d).unwrap()).unwrap(),
-            d
-        );
+        assert_eq!(toml::from_str::<LinkConfig>(&toml::to_string(&d).unwrap()).unwrap(), d);
     }
 
     #[test]
@@ -607,8 +573,7 @@ mod tests {
         assert!(e.to_string().contains("bandwith"), "{e}");
         let e = parse("light_tme = 3\n").unwrap_err();
         assert!(e.to_string().contains("light_tme"), "{e}");
-        let e =
-            parse("[light_time]\nkind = \"constant\"\nseconds = 200.0\npoints = []\n").unwrap_err();
+        let e = parse("[light_time]\nkind = \"constant\"\nseconds = 200.0\npoints = []\n").unwrap_err();
         assert!(e.to_string().contains("points"), "{e}");
         let e = parse("[light_time]\nkind = \"sinusoid\"\n").unwrap_err();
         assert!(e.to_string().contains("sinusoid"), "{e}");
@@ -624,10 +589,7 @@ mod tests {
     fn validation_errors_name_the_field() {
         let e = err("[uplink]\nbandwidth_bps = 0\n");
         assert_eq!(e.field(), "link.uplink.bandwidth_bps");
-        assert_eq!(
-            e.to_string(),
-            "link.uplink.bandwidth_bps must be > 0 (got 0)"
-        );
+        assert_eq!(e.to_string(), "link.uplink.bandwidth_bps must be > 0 (got 0)");
 
         assert_eq!(
             err("[downlink]\nbandwidth_bps = 1\nqueue_capacity_bytes = 0\n").field(),
@@ -657,54 +619,40 @@ mod tests {
         let e = err("[light_time]\nkind = \"constant\"\nseconds = 0.0\n");
         assert_eq!(e.field(), "link.light_time.seconds");
         assert!(e.to_string().contains("allow_unphysical_light_time"), "{e}");
-        assert_eq!(
-            err("[light_time]\nkind = \"constant\"\nseconds = 1400.0\n").field(),
-            "link.light_time.seconds"
-        );
+        assert_eq!(err("[light_time]\nkind = \"constant\"\nseconds = 1400.0\n").field(), "link.light_time.seconds");
         // The opt-out allows zero, never a negative light time.
-        parse("allow_unphysical_light_time = true\n[light_time]\nkind = \"constant\"\nseconds = 0.0\n").unwrap().validate().unwrap();
+        parse("allow_unphysical_light_time = true\n[light_time]\nkind = \"constant\"\nseconds = 0.0\n")
+            .unwrap()
+            .validate()
+            .unwrap();
         assert_eq!(
             err("allow_unphysical_light_time = true\n[light_time]\nkind = \"constant\"\nseconds = -1.0\n").field(),
             "link.light_time.seconds"
         );
 
+        assert_eq!(err("[light_time]\nkind = \"schedule\"\npoints = []\n").field(), "link.light_time.points");
         assert_eq!(
-            err("[light_time]\nkind = \"schedule\"\npoints = []\n").field(),
-            "link.light_time.points"
-        );
-        assert_eq!(
-            err("[light_time]\nkind = \"schedule\"\npoints = [[0.0, 200.0], [0.0, 300.0]]\n")
-                .field(),
+            err("[light_time]\nkind = \"schedule\"\npoints = [[0.0, 200.0], [0.0, 300.0]]\n").field(),
             "link.light_time.points[1][0]"
         );
         assert_eq!(
-            err("[light_time]\nkind = \"schedule\"\npoints = [[0.0, 200.0], [10.0, 30.0]]\n")
-                .field(),
+            err("[light_time]\nkind = \"schedule\"\npoints = [[0.0, 200.0], [10.0, 30.0]]\n").field(),
             "link.light_time.points[1][1]"
         );
 
         let c = "[downlink]\nbandwidth_bps = 1\n[downlink.contact]\n";
-        assert_eq!(
-            err(&format!("{c}windows = []\n")).field(),
-            "link.downlink.contact.windows"
-        );
+        assert_eq!(err(&format!("{c}windows = []\n")).field(), "link.downlink.contact.windows");
         assert_eq!(
             err(&format!("{c}windows = [[0.0, 10.0], [5.0, 20.0]]\n")).field(),
             "link.downlink.contact.windows[1]"
         );
-        assert_eq!(
-            err(&format!("{c}windows = [[10.0, 10.0]]\n")).field(),
-            "link.downlink.contact.windows[0]"
-        );
+        assert_eq!(err(&format!("{c}windows = [[10.0, 10.0]]\n")).field(), "link.downlink.contact.windows[0]");
         assert_eq!(
             err(&format!("{c}windows = [[0.0, 10.0]]\nperiod_s = 0.0\n")).field(),
             "link.downlink.contact.period_s"
         );
         assert_eq!(
-            err(&format!(
-                "{c}windows = [[0.0, 10.0], [20.0, 70.0]]\nperiod_s = 60.0\n"
-            ))
-            .field(),
+            err(&format!("{c}windows = [[0.0, 10.0], [20.0, 70.0]]\nperiod_s = 60.0\n")).field(),
             "link.downlink.contact.windows[1]"
         );
     }
