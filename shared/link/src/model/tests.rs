@@ -144,6 +144,21 @@ fn a_transmission_pauses_at_window_close_and_resumes_in_the_next() {
 }
 
 #[test]
+fn contact_open_follows_the_windows() {
+    let mut c = config(0.0);
+    c.downlink.contact = Some(ContactConfig { windows: vec![(10.0, 20.0), (30.0, 40.0)], period_s: Some(100.0) });
+    c.uplink.contact = Some(ContactConfig { windows: vec![(10.0, 20.0)], period_s: None });
+    let m = model(&c);
+    let open = |d, t| m.contact_open(d, secs(t));
+    let down: Vec<bool> =
+        [0.0, 10.0, 19.999_999, 20.0, 35.0, 40.0, 110.0, 140.0, -70.0].map(|t| open(Direction::Downlink, t)).into();
+    assert_eq!(down, [false, true, true, false, true, false, true, false, true]);
+    let up: Vec<bool> = [5.0, 10.0, 20.0, 110.0].map(|t| open(Direction::Uplink, t)).into();
+    assert_eq!(up, [false, true, false, false]);
+    assert!(model(&config(0.0)).contact_open(Direction::Uplink, secs(-1e9)));
+}
+
+#[test]
 fn periodic_windows_repeat() {
     let mut c = config(0.0);
     c.uplink.bandwidth_bps = Bandwidth::BitsPerSecond(8.0); // 1 B/s
