@@ -44,8 +44,9 @@
 //! (CFDP-style store and forward): a frame longer than any window still gets
 //! through. A transmission that has started is not pre-empted: a command
 //! submitted while a bulk frame is paused goes after it. If the windows run
-//! out (a finite list) before a transmission can end, that frame and every
-//! frame behind it stay queued for good ([`DirectionStats::stalled`]).
+//! out (a finite list) before a waiting frame can start, or before a started
+//! transmission can end, that frame and every frame behind it stay queued for
+//! good, counted in the queue depth ([`DirectionStats::stalled`]).
 //!
 //! **Delivery.** A frame whose last bit leaves at `tx_end` is delivered at
 //! `tx_end + light_time(tx_end)`, the light time *at the end of transmission*
