@@ -45,7 +45,10 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         if !uploaded && now >= upload_at {
             let program = config.teleprogram.clone();
             let env = outbox
-                .send(&keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload), Message::TeleprogramUpload { program })
+                .send(
+                    &keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload),
+                    Message::TeleprogramUpload { program },
+                )
                 .await?;
             tracing::info!(sent = %env.sent, program = %config.teleprogram.id, "teleprogram uploaded");
             recorder.sent(&env)?;

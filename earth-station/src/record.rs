@@ -57,7 +57,9 @@ impl Recorder {
     }
 
     fn write(&mut self, v: serde_json::Value) -> anyhow::Result<()> {
-        writeln!(self.out, "{v}").and_then(|_| self.out.flush()).with_context(|| format!("writing {}", self.path.display()))
+        writeln!(self.out, "{v}")
+            .and_then(|_| self.out.flush())
+            .with_context(|| format!("writing {}", self.path.display()))
     }
 
     /// A message this station sent.

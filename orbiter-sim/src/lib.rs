@@ -50,7 +50,9 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
                     acquired: now,
                 };
                 tracing::info!(product = %meta.product_id, "image product announced");
-                outbox.send(&down(MessageKind::ImageProduct), Message::ImageProduct { meta, pixels: Vec::new() }).await?;
+                outbox
+                    .send(&down(MessageKind::ImageProduct), Message::ImageProduct { meta, pixels: Vec::new() })
+                    .await?;
             }
             imaged = true;
         }

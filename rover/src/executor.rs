@@ -135,14 +135,23 @@ impl Executor {
             let ti = self.index as u32;
             match self.phase.clone() {
                 Phase::Pending => {
-                    out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event: TaskEventKind::Started, at: self.clock });
+                    out.push(Output::Event {
+                        task_index: ti,
+                        task_id: task.id.clone(),
+                        event: TaskEventKind::Started,
+                        at: self.clock,
+                    });
                     self.phase = match &task.action {
                         TaskAction::MoveTo { .. } => Phase::Driving { next: 0 },
                         TaskAction::Wait { duration_s } | TaskAction::Experiment { duration_s, .. } => {
                             Phase::Busy { until: self.clock + MissionDuration::from_secs_f64(*duration_s) }
                         }
                         TaskAction::Transmit { product, bytes } => {
-                            out.push(Output::Transmit { product: product.clone(), bytes: *bytes, task_id: task.id.clone() });
+                            out.push(Output::Transmit {
+                                product: product.clone(),
+                                bytes: *bytes,
+                                task_id: task.id.clone(),
+                            });
                             Phase::Busy { until: self.clock }
                         }
                     };
@@ -156,7 +165,9 @@ impl Executor {
                     self.finish_task(&mut out, TaskEventKind::Completed);
                 }
                 Phase::Driving { next } => {
-                    let TaskAction::MoveTo { waypoints } = &task.action else { unreachable!("driving a non-move task") };
+                    let TaskAction::MoveTo { waypoints } = &task.action else {
+                        unreachable!("driving a non-move task")
+                    };
                     let [x, y] = waypoints[next];
                     let (dx, dy) = (x - self.pose.x_m, y - self.pose.y_m);
                     let dist = dx.hypot(dy);
@@ -253,13 +264,7 @@ mod tests {
             .collect();
         assert_eq!(
             kinds,
-            [
-                "e:Completed",
-                "s:Started",
-                "tx:x",
-                "s:Completed",
-                ":ProgramCompleted { completed: 3, failed: 0 }"
-            ]
+            ["e:Completed", "s:Started", "tx:x", "s:Completed", ":ProgramCompleted { completed: 3, failed: 0 }"]
         );
         assert!(ex.finished());
         assert_eq!(ex.next_deadline(), None);

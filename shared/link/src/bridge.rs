@@ -137,7 +137,10 @@ impl Bridge {
             _ => {
                 self.malformed += 1;
                 tracing::warn!(key = %sample.key, "payload on a key the link does not carry that way: not forwarded");
-                return vec![LinkRecord { dropped: Some(format!("malformed: key {} is not carried", sample.key)), ..base }];
+                return vec![LinkRecord {
+                    dropped: Some(format!("malformed: key {} is not carried", sample.key)),
+                    ..base
+                }];
             }
         };
         let env = match vap_protocol::decode_expect(&sample.bytes, &[kind]) {
@@ -159,7 +162,8 @@ impl Bridge {
         let size_bytes = sample.bytes.len() as u64;
         let carried =
             Carried { key: sample.key, bytes: sample.bytes, kind, seq: env.seq, sender: env.sender, sent: env.sent };
-        let frame = Frame { direction: model_direction(direction), priority: priority_of(kind), size_bytes, payload: carried };
+        let frame =
+            Frame { direction: model_direction(direction), priority: priority_of(kind), size_bytes, payload: carried };
         let outcome = self.model.submit(now, frame);
         match outcome.dropped() {
             Some(reason) => {

@@ -298,10 +298,9 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             if opts.progress && last_progress.elapsed() > Duration::from_secs(2) {
                 last_progress = Stopwatch::start();
                 let recs = read_jsonl(&earth_records).unwrap_or_default();
-                let last = recs
-                    .iter()
-                    .rev()
-                    .find(|r| r["kind"] == "task_event" || r["kind"] == "teleprogram_ack" || r["kind"] == "teleprogram_upload");
+                let last = recs.iter().rev().find(|r| {
+                    r["kind"] == "task_event" || r["kind"] == "teleprogram_ack" || r["kind"] == "teleprogram_upload"
+                });
                 let what = last.map(describe_record).unwrap_or_else(|| "waiting for the upload".into());
                 eprintln!("  {:>14}  {} records on Earth; last: {what}", mission_clock.now().to_string(), recs.len());
             }
@@ -329,7 +328,8 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         "earth": earth,
     });
     let path = run_dir.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(RunResult { out: run_dir, summary })
 }
 
@@ -364,8 +364,13 @@ pub fn human_summary(r: &RunResult) -> String {
     let link = s["link"].as_array().cloned().unwrap_or_default();
     let count = |dir: &str| link.iter().filter(|l| l["direction"] == dir).count();
     let delivered = |dir: &str| link.iter().filter(|l| l["direction"] == dir && !l["delivered_s"].is_null()).count();
-    let bytes = |dir: &str| link.iter().filter(|l| l["direction"] == dir).filter_map(|l| l["bytes"].as_u64()).sum::<u64>();
-    out.push_str(&format!("mission {:?} (seed {})\n", s["scenario"]["name"].as_str().unwrap_or("?"), s["scenario"]["seed"]));
+    let bytes =
+        |dir: &str| link.iter().filter(|l| l["direction"] == dir).filter_map(|l| l["bytes"].as_u64()).sum::<u64>();
+    out.push_str(&format!(
+        "mission {:?} (seed {})\n",
+        s["scenario"]["name"].as_str().unwrap_or("?"),
+        s["scenario"]["seed"]
+    ));
     out.push_str(&format!("  outcome: {}\n", s["outcome"]));
     out.push_str(&format!(
         "  mission time {:.0} s in {:.1} s of wall time\n",
