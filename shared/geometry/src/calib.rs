@@ -289,6 +289,9 @@ pub fn calibrate(
     height: u32,
     model: DistortionModel,
 ) -> Result<Calibration, CalibError> {
+    if world.len() != pixels.len() {
+        return Err(CalibError::LengthMismatch { world: world.len(), pixels: pixels.len() });
+    }
     let needed = Reprojection::n_params(model).div_ceil(2);
     if world.len() < needed.max(6) {
         return Err(CalibError::TooFewPoints { found: world.len(), needed: needed.max(6) });

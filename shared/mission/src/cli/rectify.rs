@@ -10,6 +10,8 @@
 //!   prints them as JSON of the same shape (`--binocular` with two cameras).
 //! - `vap rectify distortion --cameras c1.json c2.json c3.json` prints the distortion of
 //!   each rectified image for the paper's shared reference vectors and for Ayache-Hansen.
+//! - `vap rectify trinocular` matches 1-2 along rows and 1-3 along columns and fuses the
+//!   depths; `vap rectify calibrate` calibrates a camera from known marks.
 //! - `vap rectify l-rig --out DIR` writes the camera files of an ideal L rig (the paper's
 //!   mast) to start from.
 
@@ -133,6 +135,22 @@ pub enum Command {
     /// columns, fuse the depths; writes depth.pfm (fused), depth12.pfm, depth13.pfm,
     /// sources.png (red 1-2 only, blue 1-3 only, green fused, yellow rejected), depth.png.
     Trinocular(TrinocularArgs),
+    /// Calibrate a camera from known 3D marks and their pixels (DLT, then Levenberg-Marquardt
+    /// over all parameters); writes the camera file and prints the RMS reprojection error.
+    Calibrate {
+        /// JSON: {"width": W, "height": H, "world": [[x, y, z], ...], "pixels": [[u, v], ...]}.
+        #[arg(long)]
+        marks: PathBuf,
+        /// Also estimate radial-tangential distortion (k1 k2 p1 p2 k3).
+        #[arg(long)]
+        distortion: bool,
+        /// Held-out marks (same format) to report the reprojection error on.
+        #[arg(long)]
+        check: Option<PathBuf>,
+        /// Camera file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write the camera files of an ideal L rig (camera 2 right of 1, camera 3 above it).
     LRig {
         /// Output folder: c1.json, c2.json, c3.json.
@@ -173,6 +191,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Ok(())
         }
         Some(Command::Trinocular(a)) => trinocular(&a),
+        Some(Command::Calibrate { marks, distortion, check, out }) => {
+            calibrate(&marks, distortion, check.as_deref(), &out).map(|text| println!("{text}"))
+        }
         Some(Command::LRig { out, size, focal, baseline }) => {
             ensure!(size >= 2, "--size must be at least 2, got {size}");
             ensure!(focal > 0.0 && focal.is_finite(), "--focal must be positive, got {focal}");
@@ -330,6 +351,62 @@ pub fn map_points(
         output.insert(key, mapped);
     }
     Ok(serde_json::to_string_pretty(&output)?)
+}
+
+/// A calibration marks file.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarksFile {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Known mark positions (world frame), metres.
+    pub world: Vec<[f64; 3]>,
+    /// Observed pixels, one per mark.
+    pub pixels: Vec<[f64; 2]>,
+}
+
+type Marks = (Vec<vap_geometry::nalgebra::Point3<f64>>, Vec<vap_geometry::nalgebra::Point2<f64>>);
+
+fn read_marks(path: &Path) -> anyhow::Result<(MarksFile, Marks)> {
+    use vap_geometry::nalgebra::{Point2, Point3};
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading marks file {}", path.display()))?;
+    let file: MarksFile = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "marks file {}: expected {{\"width\", \"height\", \"world\": [[x, y, z], ...], \"pixels\": [[u, v], ...]}}",
+            path.display()
+        )
+    })?;
+    let world = file.world.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
+    let pixels = file.pixels.iter().map(|p| Point2::new(p[0], p[1])).collect();
+    Ok((file, (world, pixels)))
+}
+
+/// `vap rectify calibrate`: the report printed.
+pub fn calibrate(marks: &Path, distortion: bool, check: Option<&Path>, out: &Path) -> anyhow::Result<String> {
+    use vap_geometry::calib::{DistortionModel, calibrate, reprojection_error};
+    let (file, (world, pixels)) = read_marks(marks)?;
+    let model = if distortion { DistortionModel::RadialTangential } else { DistortionModel::None };
+    let cal = calibrate(&world, &pixels, file.width, file.height, model)
+        .with_context(|| format!("calibrating from {}", marks.display()))?;
+    cal.camera.write(out)?;
+    let mut text = format!(
+        "{} marks: DLT RMS {:.3} px, refined RMS {:.3} px (max {:.3} px, {} evaluations); camera written to {}",
+        world.len(),
+        cal.dlt_rms_px,
+        cal.rms_px,
+        cal.max_px,
+        cal.evaluations,
+        out.display()
+    );
+    if let Some(check) = check {
+        let (_, (w, p)) = read_marks(check)?;
+        ensure!(w.len() == p.len(), "held-out file {}: {} marks but {} pixels", check.display(), w.len(), p.len());
+        let (rms, max) = reprojection_error(&cal.camera, &w, &p);
+        text += &format!("\n{} held-out marks: RMS {rms:.3} px, max {max:.3} px", w.len());
+    }
+    Ok(text)
 }
 
 /// `vap rectify trinocular`.
@@ -533,6 +610,39 @@ mod tests {
         let report = distortion_report(&cam_paths).unwrap();
         assert!(report.shared[1].skew_deg < report.ayache_hansen[1].skew_deg);
         assert!(report.table().contains("ayache-hansen"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn calibrates_from_a_marks_file() {
+        let dir = tmp("calibrate");
+        let truth = &l_rig(512, 781.25, 0.4).unwrap()[1];
+        let (mut world, mut pixels) = (Vec::new(), Vec::new());
+        for k in 0..2 {
+            for j in 0..8 {
+                for i in 0..8 {
+                    let x = vap_geometry::nalgebra::Point3::new(
+                        -0.6 + 0.2 * i as f64,
+                        -0.6 + 0.17 * j as f64,
+                        3.0 + k as f64,
+                    );
+                    let p = truth.project(&x).unwrap();
+                    world.push([x.x, x.y, x.z]);
+                    pixels.push([p.x, p.y]);
+                }
+            }
+        }
+        let marks = dir.join("marks.json");
+        let file = MarksFile { width: 512, height: 512, world, pixels };
+        std::fs::write(&marks, serde_json::to_string(&file).unwrap()).unwrap();
+        let out = dir.join("cam.json");
+        let text = calibrate(&marks, false, Some(&marks), &out).unwrap();
+        assert!(text.contains("128 marks"), "{text}");
+        let cam = Camera::read(&out).unwrap();
+        assert!((cam.centre_world() - truth.centre_world()).norm() < 1e-6);
+        std::fs::write(&marks, r#"{"width": 512, "height": 512, "world": [[0, 0, 1]], "pixels": []}"#).unwrap();
+        let e = calibrate(&marks, false, None, &out).unwrap_err();
+        assert!(format!("{e:#}").contains("1 world points but 0 pixels"), "{e:#}");
         std::fs::remove_dir_all(&dir).ok();
     }
 
