@@ -613,6 +613,68 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 
+    /// The stereo data folder: `VAP_STEREO_DATA`, default `../shared/data/stereo` from the
+    /// repository root.
+    fn stereo_data() -> PathBuf {
+        std::env::var_os("VAP_STEREO_DATA")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/stereo"))
+    }
+
+    #[test]
+    fn real_navcam_frame_through_a_tilted_distorted_rig() {
+        use vap_geometry::nalgebra::{Isometry3, Point2, UnitQuaternion, Vector3};
+        let path = stereo_data().join("msl_navcam_sol1431/NLB_524534514EDR_F0562034NCAM00280M_.jpeg");
+        if !path.exists() {
+            println!("skipping: {} not found (set VAP_STEREO_DATA)", path.display());
+            return;
+        }
+        let raw = vap_vision::io::read_gray(&path).unwrap();
+        assert_eq!((raw.width, raw.height), (1024, 1024));
+        let cams = l_rig(1024, 1562.0, 0.4).unwrap();
+        let tilts =
+            [Vector3::new(0.01, 0.03, -0.01), Vector3::new(-0.02, -0.04, 0.02), Vector3::new(0.03, 0.02, 0.015)];
+        let d = vap_geometry::Distortion { k1: -0.08, k2: 0.01, p1: 0.0005, p2: -0.0003, k3: 0.0 };
+        let cams: Vec<Camera> = cams
+            .iter()
+            .zip(tilts)
+            .map(|(c, t)| {
+                let pose =
+                    Isometry3::from_parts(c.world_from_camera().translation, UnitQuaternion::from_scaled_axis(t));
+                Camera::new(1024, 1024, *c.intrinsics(), pose, Some(d)).unwrap()
+            })
+            .collect();
+        let rect = rectification(&cams, ReferenceChoice::Shared).unwrap();
+        let maps = RectifyMaps::new(&rect).unwrap();
+        let out = maps.remap_u8(&[&raw.data, &raw.data, &raw.data]).unwrap();
+        let at = |x: usize, y: usize| raw.data[y * 1024 + x] as f64;
+        let (mut checked, mut worst) = (0usize, 0.0f64);
+        for (i, img) in out.iter().enumerate() {
+            let mask = maps.maps[i].mask();
+            let valid = maps.maps[i].valid_count() as f64 / (1024.0 * 1024.0);
+            assert!(valid > 0.85, "image {}: {valid} valid", i + 1);
+            for y in (0..1024).step_by(5) {
+                for x in (0..1024).step_by(3) {
+                    if mask[y * 1024 + x] == 0 {
+                        continue;
+                    }
+                    let s = rect.source_pixel(i + 1, Point2::new(x as f64, y as f64)).unwrap().unwrap();
+                    let (ix, iy) = ((s.x as usize).min(1022), (s.y as usize).min(1022));
+                    let (fx, fy) = (s.x - ix as f64, s.y - iy as f64);
+                    let top = at(ix, iy) * (1.0 - fx) + at(ix + 1, iy) * fx;
+                    let bottom = at(ix, iy + 1) * (1.0 - fx) + at(ix + 1, iy + 1) * fx;
+                    let want = top * (1.0 - fy) + bottom * fy;
+                    worst = worst.max((img[y * 1024 + x] as f64 - want).abs());
+                    checked += 1;
+                }
+            }
+        }
+        println!(
+            "Navcam frame: {checked} rectified pixels checked, worst difference from exact bilinear {worst:.2} grey levels"
+        );
+        assert!(worst <= 2.0, "{worst}");
+    }
+
     #[test]
     fn calibrates_from_a_marks_file() {
         let dir = tmp("calibrate");
