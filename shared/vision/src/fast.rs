@@ -47,35 +47,34 @@ fn box_sums(img: &GrayImage, r: usize) -> (Vec<i32>, Vec<i32>) {
     let mut s11 = vec![0i32; w * h];
     let mut c1 = vec![0i32; w];
     let mut c11 = vec![0i32; w];
+    let mut p1 = vec![0i32; w + 1];
+    let mut p11 = vec![0i32; w + 1];
     for y in 0..h {
-        let row = img.row(y);
-        for x in 0..w {
-            let v = row[x] as i32;
-            c1[x] += v;
-            c11[x] += v * v;
+        for (x, &v) in img.row(y).iter().enumerate() {
+            c1[x] += v as i32;
+            c11[x] += v as i32 * v as i32;
         }
         if y >= win {
-            let old = img.row(y - win);
-            for x in 0..w {
-                let v = old[x] as i32;
-                c1[x] -= v;
-                c11[x] -= v * v;
+            for (x, &v) in img.row(y - win).iter().enumerate() {
+                c1[x] -= v as i32;
+                c11[x] -= v as i32 * v as i32;
             }
         }
         if y + 1 >= win {
-            let yc = y - r;
             let (mut a, mut b) = (0i32, 0i32);
             for x in 0..w {
                 a += c1[x];
                 b += c11[x];
-                if x >= win {
-                    a -= c1[x - win];
-                    b -= c11[x - win];
-                }
-                if x + 1 >= win {
-                    s1[yc * w + x - r] = a;
-                    s11[yc * w + x - r] = b;
-                }
+                p1[x + 1] = a;
+                p11[x + 1] = b;
+            }
+            let yc = y - r;
+            let m = w + 1 - win;
+            let o1 = &mut s1[yc * w + r..yc * w + r + m];
+            let o11 = &mut s11[yc * w + r..yc * w + r + m];
+            for x in 0..m {
+                o1[x] = p1[x + win] - p1[x];
+                o11[x] = p11[x + win] - p11[x];
             }
         }
     }
@@ -86,42 +85,27 @@ fn stats(img: &GrayImage, r: usize, c: Criterion, need_spread: bool) -> Stats {
     let (w, h) = (img.width, img.height);
     let n = ((2 * r + 1) * (2 * r + 1)) as i64;
     let (s1, s11) = box_sums(img, r);
-    let inside = |i: usize| {
-        let (x, y) = (i % w, i / w);
-        x >= r && x + r < w && y >= r && y + r < h
-    };
-    let spread_of = |i: usize| (n * s11[i] as i64 - (s1[i] as i64) * (s1[i] as i64)) as i32;
     let mut norm = vec![f32::NAN; w * h];
-    let mut energy = Vec::new();
-    match c {
-        Criterion::C1Nssd | Criterion::C2Ncc => {
-            for i in 0..w * h {
-                if inside(i) && s11[i] > 0 {
-                    norm[i] = (1.0 / (s11[i] as f64).sqrt()) as f32;
-                }
+    let zero_mean = c.zero_mean();
+    let keep_energy = matches!(c, Criterion::C1Nssd | Criterion::C3Znssd);
+    let mut energy = if keep_energy { vec![0i32; w * h] } else { Vec::new() };
+    let mut spread = if need_spread { vec![0i32; w * h] } else { Vec::new() };
+    for y in r..h - r {
+        for x in r..w - r {
+            let i = y * w + x;
+            let a = s1[i] as i64;
+            let v = (n * s11[i] as i64 - a * a) as i32;
+            let e = if zero_mean { v } else { s11[i] };
+            // Exact integers below 2^31: one f32 rounding, then a correctly rounded sqrt.
+            norm[i] = if e > 0 { 1.0 / (e as f32).sqrt() } else { f32::NAN };
+            if keep_energy {
+                energy[i] = e;
             }
-            if c == Criterion::C1Nssd {
-                energy = s11.clone();
-            }
-        }
-        Criterion::C3Znssd | Criterion::C4Zncc => {
-            let mut e = vec![0i32; w * h];
-            for i in 0..w * h {
-                if inside(i) {
-                    let v = spread_of(i);
-                    e[i] = v;
-                    if v > 0 {
-                        norm[i] = (1.0 / (v as f64).sqrt()) as f32;
-                    }
-                }
-            }
-            if c == Criterion::C3Znssd {
-                energy = e;
+            if need_spread {
+                spread[i] = v;
             }
         }
     }
-    let spread =
-        if need_spread { (0..w * h).map(|i| if inside(i) { spread_of(i) } else { 0 }).collect() } else { Vec::new() };
     Stats { s1, energy, norm, spread }
 }
 
@@ -208,7 +192,7 @@ pub fn simd_name() -> &'static str {
 
 fn process_band_dispatch(level: SimdLevel, ctx: &Ctx<'_>, y0: usize, y1: usize, disp: &mut [f32], score: &mut [f32]) {
     match level {
-        SimdLevel::Baseline => process_band(ctx, y0, y1, disp, score),
+        SimdLevel::Baseline => process_band::<false>(ctx, y0, y1, disp, score),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
         SimdLevel::Avx2 => unsafe { process_band_avx2(ctx, y0, y1, disp, score) },
@@ -221,13 +205,13 @@ fn process_band_dispatch(level: SimdLevel, ctx: &Ctx<'_>, y0: usize, y1: usize, 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
 unsafe fn process_band_avx2(ctx: &Ctx<'_>, y0: usize, y1: usize, d: &mut [f32], s: &mut [f32]) {
-    process_band(ctx, y0, y1, d, s)
+    process_band::<true>(ctx, y0, y1, d, s)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
 unsafe fn process_band_avx512(ctx: &Ctx<'_>, y0: usize, y1: usize, d: &mut [f32], s: &mut [f32]) {
-    process_band(ctx, y0, y1, d, s)
+    process_band::<true>(ctx, y0, y1, d, s)
 }
 
 /// `col[i] += a_new[i]·b_new[i] - a_old[i]·b_old[i]` (products of 8-bit values fit `u16`).
@@ -252,9 +236,7 @@ fn add_columns(col: &mut [i32], a: &[u8], b: &[u8]) {
     }
 }
 
-/// Inclusive prefix sums `out[0] = 0`, `out[i + 1] = out[i] + v[i]`, 8 lanes at a time:
-/// the lanes carry independent partial sums so the loop vectorises; the 8 partial
-/// prefixes are combined afterwards.
+/// Prefix sums `out[0] = 0`, `out[i + 1] = out[i] + v[i]` (wrapping), scalar.
 #[inline(always)]
 fn prefix_sums(v: &[i32], out: &mut [i32]) {
     let n = v.len();
@@ -267,8 +249,56 @@ fn prefix_sums(v: &[i32], out: &mut [i32]) {
     }
 }
 
+/// The same prefix sums, 8 lanes at a time with an in-register scan (log-step shifts
+/// within each 128-bit half, then the low half's total added to the high half, then the
+/// running carry): O(1) work per element.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn prefix_sums_avx2(v: &[i32], out: &mut [i32]) {
+    use std::arch::x86_64::*;
+    let n = v.len();
+    assert!(out.len() > n);
+    out[0] = 0;
+    let mut carry = _mm256_setzero_si256();
+    let last = _mm256_set1_epi32(7);
+    let mut i = 0;
+    while i + 8 <= n {
+        // SAFETY: i + 8 <= n = v.len() and i + 9 <= out.len(): both accesses are in bounds.
+        unsafe {
+            let mut x = _mm256_loadu_si256(v.as_ptr().add(i) as *const __m256i);
+            x = _mm256_add_epi32(x, _mm256_slli_si256::<4>(x));
+            x = _mm256_add_epi32(x, _mm256_slli_si256::<8>(x));
+            let low_total = _mm256_shuffle_epi32::<0xFF>(x);
+            x = _mm256_add_epi32(x, _mm256_permute2x128_si256::<0x08>(low_total, low_total));
+            x = _mm256_add_epi32(x, carry);
+            _mm256_storeu_si256(out.as_mut_ptr().add(i + 1) as *mut __m256i, x);
+            carry = _mm256_permutevar8x32_epi32(x, last);
+        }
+        i += 8;
+    }
+    let mut acc = out[i];
+    while i < n {
+        acc = acc.wrapping_add(v[i]);
+        out[i + 1] = acc;
+        i += 1;
+    }
+}
+
+/// `if s[i] > best[i] { best[i] = s[i]; bestk[i] = k }`, branch-free so that it vectorises
+/// (NaN scores never win).
 #[inline(always)]
-fn process_band(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score_out: &mut [f32]) {
+fn keep_best(s: &[f32], best: &mut [f32], bestk: &mut [i32], k: i32) {
+    let n = s.len();
+    let (best, bestk) = (&mut best[..n], &mut bestk[..n]);
+    for i in 0..n {
+        let m = -((s[i] > best[i]) as i32);
+        bestk[i] = (k & m) | (bestk[i] & !m);
+        best[i] = f32::from_bits((s[i].to_bits() & m as u32) | (best[i].to_bits() & !m as u32));
+    }
+}
+
+#[inline(always)]
+fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score_out: &mut [f32]) {
     let (left, right, p, r) = (ctx.left, ctx.right, ctx.p, ctx.r);
     let (w, h) = (left.width, left.height);
     let wi = w as i64;
@@ -347,6 +377,15 @@ fn process_band(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score
             let m = xb - xa;
             // Horizontal window sums of the column sums, centres xa..xb.
             let colk = &col[k * w + xa - r..k * w + xb + r];
+            #[cfg(target_arch = "x86_64")]
+            if AVX2 {
+                // SAFETY: `AVX2` is true only in the AVX2/AVX-512 builds of this function,
+                // which run only on CPUs that have AVX2.
+                unsafe { prefix_sums_avx2(colk, &mut prefix) };
+            } else {
+                prefix_sums(colk, &mut prefix);
+            }
+            #[cfg(not(target_arch = "x86_64"))]
             prefix_sums(colk, &mut prefix);
             let win = 2 * r + 1;
             {
@@ -397,27 +436,9 @@ fn process_band(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score
             }
             // Forward winner-take-all (left pixel x) ...
             let kk = k as i32;
-            {
-                let bf = &mut best[xa..xb];
-                let bk = &mut bestk[xa..xb];
-                for i in 0..m {
-                    let g = sc[i];
-                    let better = g > bf[i];
-                    bf[i] = if better { g } else { bf[i] };
-                    bk[i] = if better { kk } else { bk[i] };
-                }
-            }
+            keep_best(sc, &mut best[xa..xb], &mut bestk[xa..xb], kk);
             // ... and reverse (right pixel x - d) from the same scores.
-            {
-                let bf = &mut rbest[xra..xra + m];
-                let bk = &mut rbestk[xra..xra + m];
-                for i in 0..m {
-                    let g = sc[i];
-                    let better = g > bf[i];
-                    bf[i] = if better { g } else { bf[i] };
-                    bk[i] = if better { kk } else { bk[i] };
-                }
-            }
+            keep_best(sc, &mut rbest[xra..xra + m], &mut rbestk[xra..xra + m], kk);
         }
         // Per-pixel decisions.
         let out_row = (y - y0) * w;

@@ -1,7 +1,8 @@
 //! Reading and writing images and maps.
 //!
 //! - [`read_gray`]: PNG, PGM/PPM (binary or ASCII) and JPEG, any bit depth; colour is
-//!   converted to grey with the Rec. 709 luma weights (0.2126 R + 0.7152 G + 0.0722 B),
+//!   converted to grey with the ITU-R BT.601 luma weights (0.299 R + 0.587 G + 0.114 B,
+//!   rounded; as OpenCV and PIL do),
 //!   16-bit images are scaled to 8 bits, palette images are expanded first.
 //! - [`write_png`] (grey) and [`write_rgb_png`] (colour, e.g. a coloured disparity map).
 //! - [`read_pfm`] / [`write_pfm`]: the Middlebury float map format (`Pf`, one channel).
@@ -48,12 +49,24 @@ pub fn decode_gray(bytes: &[u8]) -> Result<GrayImage, String> {
         return Err("not a PNG, PGM/PPM or JPEG file (unrecognised header)".into());
     }
     let decoded = reader.decode().map_err(|e| format!("cannot decode image: {e}"))?;
-    let luma = decoded.into_luma8();
-    let (width, height) = luma.dimensions();
+    let (width, height) = (decoded.width(), decoded.height());
     if width == 0 || height == 0 {
         return Err(format!("image is empty ({width}x{height})"));
     }
-    Ok(GrayImage { width: width as usize, height: height as usize, data: luma.into_raw() })
+    let data = if decoded.color().has_color() {
+        // ITU-R BT.601 luma, rounded, as OpenCV and PIL convert colour to grey.
+        decoded
+            .into_rgb8()
+            .pixels()
+            .map(|p| {
+                let [r, g, b] = p.0;
+                ((299 * r as u32 + 587 * g as u32 + 114 * b as u32 + 500) / 1000) as u8
+            })
+            .collect()
+    } else {
+        decoded.into_luma8().into_raw()
+    };
+    Ok(GrayImage { width: width as usize, height: height as usize, data })
 }
 
 /// Writes an 8-bit grey PNG.
@@ -248,6 +261,6 @@ mod tests {
         bytes.extend_from_slice(&[255, 255, 255, 255, 0, 0]);
         let g = decode_gray(&bytes).unwrap();
         assert_eq!(g.data[0], 255);
-        assert!((50..60).contains(&g.data[1]), "red -> {}", g.data[1]);
+        assert_eq!(g.data[1], 76, "red (BT.601: 0.299 x 255)");
     }
 }

@@ -5,6 +5,8 @@
 //! - [`match_pair`]: dense matching of a rectified pair with one of the paper's four
 //!   criteria ([`Criterion`]), left-right validation, sub-pixel, a score map.
 //! - [`reference`]: the naive implementation straight from the formulas, for tests.
+//! - [`eval`]: density, bad-1/bad-2, errors, and the paper's K reference points.
+//! - [`depth`]: disparity to depth and 3D points; [`colour`]: false-colour maps.
 //!
 //! # Matching
 //!
@@ -65,24 +67,31 @@
 //! (runtime detection), streams the image by bands of rows (memory `O(D · width)` per
 //! thread, never a cost volume) and runs bands in parallel ([`MatchParams::threads`]).
 
+pub mod colour;
+pub mod depth;
 pub mod error;
+pub mod eval;
 mod fast;
 pub mod image;
 pub mod io;
 mod matching;
 pub mod params;
 pub mod reference;
+pub mod sweep;
+pub mod synthetic;
 pub mod trinocular;
 
 #[cfg(test)]
 mod agreement_tests;
 #[cfg(test)]
+mod realdata_tests;
+#[cfg(test)]
 mod testutil;
 
 pub use error::VisionError;
-/// The camera models, calibration and rectification (from `vap-geometry`).
-pub use vap_geometry::{calib, camera, rectify};
 pub use fast::simd_name;
 pub use image::{FloatMap, GrayImage};
 pub use matching::match_pair;
 pub use params::{Criterion, Direction, Disparity, MatchParams};
+/// The camera models, calibration and rectification (from `vap-geometry`).
+pub use vap_geometry::{calib, camera, rectify};

@@ -208,11 +208,7 @@ fn params_from(criterion: &str, window: usize, o: &MatchOpts) -> Result<MatchPar
         max_disparity,
         tolerance: (!o.no_validation).then_some(o.tolerance),
         subpixel: !o.no_subpixel,
-        direction: if o.vertical {
-            Direction::Vertical
-        } else {
-            Direction::Horizontal
-        },
+        direction: if o.vertical { Direction::Vertical } else { Direction::Horizontal },
         min_texture: o.min_texture,
         uniqueness: o.uniqueness,
         threads: o.threads,
@@ -256,10 +252,7 @@ fn run_match(a: MatchArgs) -> Result<()> {
 }
 
 fn load_truth(t: &TruthOpts) -> Result<(FloatMap, EvalParams)> {
-    let is_pfm = t
-        .truth
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("pfm"));
+    let is_pfm = t.truth.extension().is_some_and(|e| e.eq_ignore_ascii_case("pfm"));
     let truth = if is_pfm {
         let mut m = io::read_pfm(&t.truth).context("reading the ground truth")?;
         if t.truth_scale != 1.0 {
@@ -270,20 +263,8 @@ fn load_truth(t: &TruthOpts) -> Result<(FloatMap, EvalParams)> {
         let g = io::read_gray(&t.truth).context("reading the ground truth")?;
         truth_from_gray(&g, t.truth_scale)?
     };
-    let mask = t
-        .mask
-        .as_ref()
-        .map(|m| io::read_gray(m).context("reading the mask"))
-        .transpose()?;
-    Ok((
-        truth,
-        EvalParams {
-            border: t.border,
-            mask,
-            reference_points: t.k,
-            seed: t.seed,
-        },
-    ))
+    let mask = t.mask.as_ref().map(|m| io::read_gray(m).context("reading the mask")).transpose()?;
+    Ok((truth, EvalParams { border: t.border, mask, reference_points: t.k, seed: t.seed }))
 }
 
 fn run_eval(a: EvalArgs) -> Result<()> {
@@ -298,25 +279,34 @@ fn run_sweep(a: SweepArgs) -> Result<()> {
     let base = params_from("c4", 7, &a.opts)?;
     let (l, r) = read_pair(&a.left, &a.right)?;
     let (truth, ep) = load_truth(&a.truth)?;
-    std::fs::create_dir_all(&a.out_dir)
-        .with_context(|| format!("creating {}", a.out_dir.display()))?;
-    let rows = sweep(&l, &r, &truth, &base, &ep, &Criterion::ALL, &a.windows, |i, n, row| {
+    std::fs::create_dir_all(&a.out_dir).with_context(|| format!("creating {}", a.out_dir.display()))?;
+    let rows = sweep(&l, &r, &truth, &base, &ep, (&Criterion::ALL, &a.windows), |i, n, row| {
         eprintln!(
             "[{i}/{n}] C{} {:>2}x{:<2} density {:5.1} %  bad-1 {:5.2} %  K: {:5.1} % correlated, mean error {:.3} px",
-            row.criterion, row.window, row.window, row.density_percent, row.bad1_percent,
-            row.k_correlated_percent, row.k_mean_error
+            row.criterion,
+            row.window,
+            row.window,
+            row.density_percent,
+            row.bad1_percent,
+            row.k_correlated_percent,
+            row.k_mean_error
         );
     })?;
     let csv = a.out_dir.join(format!("stereo-{}-sweep.csv", a.name));
     std::fs::write(&csv, to_csv(&rows)).with_context(|| format!("writing {}", csv.display()))?;
     let p1 = a.out_dir.join(format!("stereo-{}-correlated.png", a.name));
     let p2 = a.out_dir.join(format!("stereo-{}-error.png", a.name));
-    plot(&p1, &rows, &format!("{}: % correlated (K={} points)", a.name, ep.reference_points), "% correlated", |r| r.k_correlated_percent)?;
-    plot(&p2, &rows, &format!("{}: mean disparity error (K={} points)", a.name, ep.reference_points), "mean error (px)", |r| r.k_mean_error)?;
-    println!(
-        "{}",
-        serde_json::json!({"csv": csv, "plots": [p1, p2], "rows": rows})
-    );
+    plot(&p1, &rows, &format!("{}: % correlated (K={} points)", a.name, ep.reference_points), "% correlated", |r| {
+        r.k_correlated_percent
+    })?;
+    plot(
+        &p2,
+        &rows,
+        &format!("{}: mean disparity error (K={} points)", a.name, ep.reference_points),
+        "mean error (px)",
+        |r| r.k_mean_error,
+    )?;
+    println!("{}", serde_json::json!({"csv": csv, "plots": [p1, p2], "rows": rows}));
     Ok(())
 }
 
@@ -365,10 +355,7 @@ fn draw(
     let mut builder = ChartBuilder::on(&root);
     builder.margin(20);
     if text {
-        builder
-            .caption(title, ("sans-serif", 22))
-            .x_label_area_size(45)
-            .y_label_area_size(65);
+        builder.caption(title, ("sans-serif", 22)).x_label_area_size(45).y_label_area_size(65);
     }
     let mut chart = builder.build_cartesian_2d((wmin - 0.5)..(wmax + 0.5), lo..hi)?;
     let mut mesh = chart.configure_mesh();
@@ -395,11 +382,7 @@ fn draw(
         chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
     }
     if text {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()?;
+        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw()?;
     }
     root.present()?;
     Ok(())
@@ -457,8 +440,15 @@ fn run_bench(a: BenchArgs) -> Result<()> {
     };
     eprintln!(
         "vap stereo bench: {}x{}, {} disparities, {w0}x{w0}, {}, {} thread(s), validation {}, sub-pixel {}, SIMD {}",
-        l.width, l.height, a.disparities, p.criterion, a.threads, p.tolerance.is_some(), p.subpixel,
-        vap_vision::simd_name(), w0 = a.window
+        l.width,
+        l.height,
+        a.disparities,
+        p.criterion,
+        a.threads,
+        p.tolerance.is_some(),
+        p.subpixel,
+        vap_vision::simd_name(),
+        w0 = a.window
     );
     eprintln!("  compare: the paper (1992) took 48 s on a SPARC and 6 s on four DSPs for 256x256");
     let (mut times, density) = time_runs(&l, &r, &p, a.warmup, a.runs)?;
