@@ -250,7 +250,8 @@ impl Rectification {
     }
 
     /// Trinocular rectification of an L rig: image 2 beside image 1 (rows), image 3 above or
-    /// below it (columns), with the given choice of reference vectors.
+    /// below it (columns), with the given choice of reference vectors
+    /// ([`ReferenceChoice::Binocular`] is taken as [`ReferenceChoice::Shared`] here).
     pub fn trinocular(cameras: [&Camera; 3], choice: ReferenceChoice) -> Result<Self, RectifyError> {
         let [c1, c2, c3] = cameras;
         let (p1, r1) = centre_and_axes(c1);
@@ -736,20 +737,50 @@ impl RectifyMap {
     /// Resamples rows `y0..` of an 8-bit image into `out` (whole rows; invalid pixels 0).
     fn remap_rows_u8(&self, src: &[u8], y0: usize, out: &mut [u8]) {
         const ONE: u32 = WEIGHT_ONE;
-        let sw = self.source_width;
+        let (sw, sh) = (self.source_width, self.source_height);
+        let sample = |i: usize, wx: u32, wy: u32| -> u8 {
+            let (a, b) = (src[i] as u32, src[i + 1] as u32);
+            let (c, d) = (src[i + sw] as u32, src[i + sw + 1] as u32);
+            let top = a * (ONE - wx) + b * wx;
+            let bottom = c * (ONE - wx) + d * wx;
+            ((top * (ONE - wy) + bottom * wy + ONE * ONE / 2) / (ONE * ONE)) as u8
+        };
         for (dy, orow) in out.chunks_mut(self.width).enumerate() {
-            self.for_each_in_row(y0 + dy, |x, b| {
-                orow[x] = match b {
-                    None => 0,
-                    Some((i, wx, wy)) => {
-                        let (a, b) = (src[i] as u32, src[i + 1] as u32);
-                        let (c, d) = (src[i + sw] as u32, src[i + sw + 1] as u32);
-                        let top = a * (ONE - wx) + b * wx;
-                        let bottom = c * (ONE - wx) + d * wx;
-                        ((top * (ONE - wy) + bottom * wy + ONE * ONE / 2) / (ONE * ONE)) as u8
+            let y = y0 + dy;
+            let row = &self.knots[y * self.knots_per_row..(y + 1) * self.knots_per_row];
+            for (k, pair) in row.windows(2).enumerate() {
+                let x0 = k * KNOT_SPACING;
+                let n = KNOT_SPACING.min(self.width - x0);
+                let span = &mut orow[x0..x0 + n];
+                let (k0, k1) = (pair[0], pair[1]);
+                if k0 == NO_SOURCE || k1 == NO_SOURCE {
+                    span.fill(0);
+                    continue;
+                }
+                // The valid region is a rectangle, hence convex: when both ends of the span
+                // are inside, every interpolated position is (the common case).
+                let ends_inside = block(lerp_fixed(k0, k1, 0), sw, sh).is_some()
+                    && block(lerp_fixed(k0, k1, n - 1), sw, sh).is_some();
+                if ends_inside {
+                    for (j, o) in span.iter_mut().enumerate() {
+                        let p = lerp_fixed(k0, k1, j);
+                        let ix = ((p[0] >> FRAC_BITS) as usize).min(sw - 2);
+                        let iy = ((p[1] >> FRAC_BITS) as usize).min(sh - 2);
+                        let shift = FRAC_BITS - WEIGHT_ONE.trailing_zeros();
+                        let round = 1i64 << (shift - 1);
+                        let wx = ((p[0] - ((ix as i64) << FRAC_BITS) + round) >> shift) as u32;
+                        let wy = ((p[1] - ((iy as i64) << FRAC_BITS) + round) >> shift) as u32;
+                        *o = sample(iy * sw + ix, wx, wy);
                     }
-                };
-            });
+                } else {
+                    for (j, o) in span.iter_mut().enumerate() {
+                        *o = match block(lerp_fixed(k0, k1, j), sw, sh) {
+                            Some((i, wx, wy)) => sample(i, wx, wy),
+                            None => 0,
+                        };
+                    }
+                }
+            }
         }
     }
 
