@@ -20,6 +20,29 @@
 //! camera use [`Camera::ray_directions_world`], which undistorts every pixel once and returns
 //! the whole table.
 //!
+//! ```
+//! use vap_geometry::camera::{Camera, Intrinsics, look_at};
+//! use vap_geometry::nalgebra::{Point3, Vector3};
+//! // A camera 1.5 m above flat ground (z up), looking 10 m ahead and down.
+//! let pose = look_at(&Point3::new(0.0, 0.0, 1.5), &Point3::new(10.0, 0.0, 0.0), &Vector3::new(0.0, 0.0, -1.0))?;
+//! let cam = Camera::new(64, 48, Intrinsics::new(50.0, 31.5, 23.5), pose, None)?;
+//! let rays = cam.pixel_rays();
+//! for v in 0..48 {
+//!     let mut d = rays.direction(0.0, v as f64);
+//!     for u in 0..64 {
+//!         // Hit the ground z = 0 (a terrain ray-caster would march a DEM instead).
+//!         if d.z < 0.0 {
+//!             let hit = rays.origin + d * (-rays.origin.z / d.z);
+//!             assert!(hit.z.abs() < 1e-9);
+//!             let back = cam.project(&hit).unwrap();
+//!             assert!((back.x - u as f64).abs() < 1e-6 && (back.y - v as f64).abs() < 1e-6);
+//!         }
+//!         d += rays.du; // the next pixel along the row
+//!     }
+//! }
+//! # Ok::<(), vap_geometry::CameraError>(())
+//! ```
+//!
 //! # File format (JSON)
 //! ```json
 //! {"width": 512, "height": 512,
