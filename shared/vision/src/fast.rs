@@ -40,6 +40,7 @@ struct Stats {
 }
 
 /// `ΣI` and `ΣI²` over the `w x w` window at every centre; 0 where the window leaves.
+#[inline(always)]
 fn box_sums(img: &GrayImage, r: usize) -> (Vec<i32>, Vec<i32>) {
     let (w, h) = (img.width, img.height);
     let win = 2 * r + 1;
@@ -81,9 +82,10 @@ fn box_sums(img: &GrayImage, r: usize) -> (Vec<i32>, Vec<i32>) {
     (s1, s11)
 }
 
+#[inline(always)]
 fn stats(img: &GrayImage, r: usize, c: Criterion, need_spread: bool) -> Stats {
     let (w, h) = (img.width, img.height);
-    let n = ((2 * r + 1) * (2 * r + 1)) as i64;
+    let n = ((2 * r + 1) * (2 * r + 1)) as i32;
     let (s1, s11) = box_sums(img, r);
     let mut norm = vec![f32::NAN; w * h];
     let zero_mean = c.zero_mean();
@@ -93,8 +95,8 @@ fn stats(img: &GrayImage, r: usize, c: Criterion, need_spread: bool) -> Stats {
     for y in r..h - r {
         for x in r..w - r {
             let i = y * w + x;
-            let a = s1[i] as i64;
-            let v = (n * s11[i] as i64 - a * a) as i32;
+            // n²·variance < 2³¹: exact in wrapping i32 arithmetic.
+            let v = n.wrapping_mul(s11[i]).wrapping_sub(s1[i].wrapping_mul(s1[i]));
             let e = if zero_mean { v } else { s11[i] };
             // Exact integers below 2^31: one f32 rounding, then a correctly rounded sqrt.
             norm[i] = if e > 0 { 1.0 / (e as f32).sqrt() } else { f32::NAN };
@@ -124,10 +126,14 @@ pub(crate) fn match_horizontal(left: &GrayImage, right: &GrayImage, p: &MatchPar
     let (w, h) = (left.width, left.height);
     let r = p.window / 2;
     let need_spread = p.min_texture.is_some();
+    let level = simd_level();
     let (ls, rs) = if p.threads == 1 {
-        (stats(left, r, p.criterion, need_spread), stats(right, r, p.criterion, false))
+        (stats_dispatch(level, left, r, p.criterion, need_spread), stats_dispatch(level, right, r, p.criterion, false))
     } else {
-        rayon::join(|| stats(left, r, p.criterion, need_spread), || stats(right, r, p.criterion, false))
+        rayon::join(
+            || stats_dispatch(level, left, r, p.criterion, need_spread),
+            || stats_dispatch(level, right, r, p.criterion, false),
+        )
     };
     let ctx = Ctx { left, right, p, ls, rs, r };
     let mut disparity = FloatMap::filled(w, h, f32::NAN);
@@ -137,7 +143,6 @@ pub(crate) fn match_horizontal(left: &GrayImage, right: &GrayImage, p: &MatchPar
     // smooth out the scheduler; each band restarts its column sums (w-1 extra rows).
     let bands = if threads <= 1 { 1 } else { threads * 2 };
     let band_rows = h.div_ceil(bands).max(1);
-    let level = simd_level();
     let run = |(b, (dchunk, schunk)): (usize, (&mut [f32], &mut [f32]))| {
         let y0 = b * band_rows;
         let y1 = (y0 + band_rows).min(h);
@@ -188,6 +193,30 @@ pub fn simd_name() -> &'static str {
         #[cfg(target_arch = "x86_64")]
         SimdLevel::Avx512 => "avx512",
     }
+}
+
+fn stats_dispatch(level: SimdLevel, img: &GrayImage, r: usize, c: Criterion, spread: bool) -> Stats {
+    match level {
+        SimdLevel::Baseline => stats(img, r, c, spread),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
+        SimdLevel::Avx2 => unsafe { stats_avx2(img, r, c, spread) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU supports these AVX-512 subsets (checked by `simd_level`).
+        SimdLevel::Avx512 => unsafe { stats_avx512(img, r, c, spread) },
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+unsafe fn stats_avx2(img: &GrayImage, r: usize, c: Criterion, spread: bool) -> Stats {
+    stats(img, r, c, spread)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+unsafe fn stats_avx512(img: &GrayImage, r: usize, c: Criterion, spread: bool) -> Stats {
+    stats(img, r, c, spread)
 }
 
 fn process_band_dispatch(level: SimdLevel, ctx: &Ctx<'_>, y0: usize, y1: usize, disp: &mut [f32], score: &mut [f32]) {
@@ -270,9 +299,10 @@ fn prefix_sums_avx2(v: &[i32], out: &mut [i32]) {
             x = _mm256_add_epi32(x, _mm256_slli_si256::<8>(x));
             let low_total = _mm256_shuffle_epi32::<0xFF>(x);
             x = _mm256_add_epi32(x, _mm256_permute2x128_si256::<0x08>(low_total, low_total));
-            x = _mm256_add_epi32(x, carry);
-            _mm256_storeu_si256(out.as_mut_ptr().add(i + 1) as *mut __m256i, x);
-            carry = _mm256_permutevar8x32_epi32(x, last);
+            // The carry chain is one add per block; the broadcast is off the chain.
+            let total = _mm256_permutevar8x32_epi32(x, last);
+            _mm256_storeu_si256(out.as_mut_ptr().add(i + 1) as *mut __m256i, _mm256_add_epi32(x, carry));
+            carry = _mm256_add_epi32(carry, total);
         }
         i += 8;
     }
@@ -284,16 +314,31 @@ fn prefix_sums_avx2(v: &[i32], out: &mut [i32]) {
     }
 }
 
-/// `if s[i] > best[i] { best[i] = s[i]; bestk[i] = k }`, branch-free so that it vectorises
-/// (NaN scores never win).
+/// For `i` in `0..m`: `s12 = hi[i] - lo[i]` (the window sum), `g = score(i, s12)`, stored
+/// in `sc[i]` and kept if better in the forward and the reverse winner-take-all.
 #[inline(always)]
-fn keep_best(s: &[f32], best: &mut [f32], bestk: &mut [i32], k: i32) {
-    let n = s.len();
-    let (best, bestk) = (&mut best[..n], &mut bestk[..n]);
-    for i in 0..n {
-        let m = -((s[i] > best[i]) as i32);
-        bestk[i] = (k & m) | (bestk[i] & !m);
-        best[i] = f32::from_bits((s[i].to_bits() & m as u32) | (best[i].to_bits() & !m as u32));
+fn fused(
+    lo: &[i32],
+    hi: &[i32],
+    sc: &mut [f32],
+    fwd: (&mut [f32], &mut [i32]),
+    rev: (&mut [f32], &mut [i32]),
+    k: i32,
+    score: impl Fn(usize, i32) -> f32,
+) {
+    let m = sc.len();
+    let (lo, hi) = (&lo[..m], &hi[..m]);
+    let (fb, fk) = (&mut fwd.0[..m], &mut fwd.1[..m]);
+    let (rb, rk) = (&mut rev.0[..m], &mut rev.1[..m]);
+    for i in 0..m {
+        let g = score(i, hi[i].wrapping_sub(lo[i]));
+        sc[i] = g;
+        let mf = -((g > fb[i]) as i32);
+        fk[i] = (k & mf) | (fk[i] & !mf);
+        fb[i] = f32::from_bits((g.to_bits() & mf as u32) | (fb[i].to_bits() & !mf as u32));
+        let mr = -((g > rb[i]) as i32);
+        rk[i] = (k & mr) | (rk[i] & !mr);
+        rb[i] = f32::from_bits((g.to_bits() & mr as u32) | (rb[i].to_bits() & !mr as u32));
     }
 }
 
@@ -328,7 +373,6 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
     let mut col = vec![0i32; nd * w];
     let mut scores = vec![f32::NAN; nd * w];
     let mut prefix = vec![0i32; w + 1];
-    let mut boxed = vec![0i32; w];
     let mut best = vec![f32::NEG_INFINITY; w];
     let mut bestk = vec![0i32; w];
     let mut rbest = vec![f32::NEG_INFINITY; w];
@@ -388,62 +432,54 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
             #[cfg(not(target_arch = "x86_64"))]
             prefix_sums(colk, &mut prefix);
             let win = 2 * r + 1;
-            {
-                let (lo, hi) = (&prefix[..m], &prefix[win..win + m]);
-                let bx = &mut boxed[..m];
-                for i in 0..m {
-                    bx[i] = hi[i].wrapping_sub(lo[i]);
-                }
-            }
-            let s12 = &boxed[..m];
+            let (lo, hi) = (&prefix[..m], &prefix[win..win + m]);
             let xra = (xa as isize - d) as usize;
             let sc = &mut scores[k * w + xa..k * w + xb];
             let nl = &ln[row0 + xa..row0 + xb];
             let nr = &rn[row0 + xra..row0 + xra + m];
+            let kk = k as i32;
+            // One pass: the window sum S12, the score, and both winner-take-alls (left
+            // pixel x forward, right pixel x - d reverse) from the same score.
+            let fwd = (&mut best[xa..xb], &mut bestk[xa..xb]);
+            let rev = (&mut rbest[xra..xra + m], &mut rbestk[xra..xra + m]);
             match c {
-                Criterion::C2Ncc => {
-                    for i in 0..m {
-                        sc[i] = s12[i] as f32 * nl[i] * nr[i];
-                    }
-                }
+                Criterion::C2Ncc => fused(lo, hi, sc, fwd, rev, kk, |i, s12| s12 as f32 * nl[i] * nr[i]),
                 Criterion::C4Zncc => {
                     let a = &l1[row0 + xa..row0 + xb];
                     let b = &r1[row0 + xra..row0 + xra + m];
-                    for i in 0..m {
-                        let num = n.wrapping_mul(s12[i]).wrapping_sub(a[i].wrapping_mul(b[i]));
-                        sc[i] = num as f32 * nl[i] * nr[i];
-                    }
+                    fused(lo, hi, sc, fwd, rev, kk, |i, s12| {
+                        let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
+                        num as f32 * nl[i] * nr[i]
+                    })
                 }
                 Criterion::C1Nssd => {
                     let ea = &le[row0 + xa..row0 + xb];
                     let eb = &re[row0 + xra..row0 + xra + m];
-                    for i in 0..m {
-                        let ssd = ea[i] + eb[i] - 2 * s12[i];
-                        sc[i] = -(ssd as f32) * nl[i] * nr[i];
-                    }
+                    fused(lo, hi, sc, fwd, rev, kk, |i, s12| {
+                        let ssd = ea[i].wrapping_add(eb[i]).wrapping_sub(s12.wrapping_mul(2));
+                        -(ssd as f32) * nl[i] * nr[i]
+                    })
                 }
                 Criterion::C3Znssd => {
                     let a = &l1[row0 + xa..row0 + xb];
                     let b = &r1[row0 + xra..row0 + xra + m];
                     let ea = &le[row0 + xa..row0 + xb];
                     let eb = &re[row0 + xra..row0 + xra + m];
-                    for i in 0..m {
-                        let num = n.wrapping_mul(s12[i]).wrapping_sub(a[i].wrapping_mul(b[i]));
+                    fused(lo, hi, sc, fwd, rev, kk, |i, s12| {
+                        let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
                         let t = ea[i] as f32 + eb[i] as f32 - 2.0 * num as f32;
-                        sc[i] = -t * nl[i] * nr[i];
-                    }
+                        -t * nl[i] * nr[i]
+                    })
                 }
             }
-            // Forward winner-take-all (left pixel x) ...
-            let kk = k as i32;
-            keep_best(sc, &mut best[xa..xb], &mut bestk[xa..xb], kk);
-            // ... and reverse (right pixel x - d) from the same scores.
-            keep_best(sc, &mut rbest[xra..xra + m], &mut rbestk[xra..xra + m], kk);
         }
         // Per-pixel decisions.
         let out_row = (y - y0) * w;
         let sign = if c.maximised() { 1.0f32 } else { -1.0 };
         let dmax = dmin + nd as i64 - 1;
+        let (tolerance, min_texture, uniqueness, subpixel) = (p.tolerance, p.min_texture, p.uniqueness, p.subpixel);
+        let disp_row = &mut disp_out[out_row..out_row + w];
+        let score_row = &mut score_out[out_row..out_row + w];
         for x in r..w - r {
             let g = best[x];
             if g == f32::NEG_INFINITY {
@@ -451,21 +487,21 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
             }
             let k = bestk[x] as usize;
             let d = dmin + k as i64;
-            score_out[out_row + x] = sign * g;
-            if let Some(tol) = p.tolerance {
+            score_row[x] = sign * g;
+            if let Some(tol) = tolerance {
                 let xr = (x as i64 - d) as usize;
                 let dr = dmin + rbestk[xr] as i64;
                 if ((d - dr).abs() as f32) > tol {
                     continue;
                 }
             }
-            if let Some(t) = p.min_texture {
+            if let Some(t) = min_texture {
                 let thr = t as f64 * n as f64;
                 if (ctx.ls.spread[row0 + x] as f64) < thr * thr {
                     continue;
                 }
             }
-            if let Some(u) = p.uniqueness {
+            if let Some(u) = uniqueness {
                 let cost = |g: f32| if c.maximised() { 1.0 - g } else { -g };
                 let limit = cost(g) * (1.0 + u);
                 let rival = (0..nd).filter(|&kk| kk + 1 < k || kk > k + 1).any(|kk| {
@@ -477,14 +513,14 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
                 }
             }
             let mut value = d as f32;
-            if p.subpixel && d > dmin && d < dmax {
+            if subpixel && d > dmin && d < dmax {
                 let sm = scores[(k - 1) * w + x];
                 let sp = scores[(k + 1) * w + x];
                 if sm.is_finite() && sp.is_finite() {
                     value += crate::reference::parabola(sm as f64, g as f64, sp as f64);
                 }
             }
-            disp_out[out_row + x] = value;
+            disp_row[x] = value;
         }
         // Scores of a disparity at pixels its range does not reach stay NaN: only the
         // ranges are ever written, so nothing to reset.

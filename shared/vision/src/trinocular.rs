@@ -294,6 +294,12 @@ fn value_noise(x: f64, y: f64, cell: f64, seed: u64) -> f64 {
     a * (1.0 - fy) + b * fy
 }
 
+impl Default for OcclusionScene {
+    fn default() -> Self {
+        Self::standard()
+    }
+}
+
 impl OcclusionScene {
     /// The scene used by the tests and `vap rectify trinocular --demo`.
     pub fn standard() -> Self {
@@ -352,14 +358,15 @@ impl OcclusionScene {
     }
 }
 
-/// Density and accuracy of a depth map against the truth, away from a border.
+/// Density and accuracy of a depth map against the truth, away from a border, over the
+/// pixels that have a true depth.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct DepthScore {
-    /// Fraction of pixels with a depth.
+    /// Fraction of the pixels with a true depth that have a depth.
     pub density: f64,
     /// Fraction of those whose depth is off by more than 5 %.
     pub bad_5pct: f64,
-    /// Fraction of all pixels with a depth within 5 %.
+    /// Fraction of the pixels with a true depth that have a depth within 5 %.
     pub good_density: f64,
 }
 
@@ -368,8 +375,11 @@ pub fn score_depth(depth: &FloatMap, truth: &FloatMap, border: usize) -> DepthSc
     let (mut total, mut with, mut bad) = (0usize, 0usize, 0usize);
     for y in border..depth.height.saturating_sub(border) {
         for x in border..depth.width.saturating_sub(border) {
-            total += 1;
             let (z, t) = (depth.get(x, y), truth.get(x, y));
+            if !(t.is_finite() && t > 0.0) {
+                continue; // no truth here (sky, outside the raw image)
+            }
+            total += 1;
             if z.is_finite() {
                 with += 1;
                 if ((z - t) / t).abs() > 0.05 {

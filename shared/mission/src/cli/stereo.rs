@@ -168,6 +168,10 @@ pub struct BenchArgs {
     /// Match these images instead of the generated pair (left then right).
     #[arg(long, num_args = 2)]
     pub images: Option<Vec<PathBuf>>,
+    /// Write the pair being matched as `left.png` and `right.png` in this folder (so that
+    /// another matcher can run on identical inputs).
+    #[arg(long)]
+    pub save_pair: Option<PathBuf>,
 }
 
 /// Runs a `vap stereo` subcommand.
@@ -438,6 +442,11 @@ fn run_bench(a: BenchArgs) -> Result<()> {
         Some(v) => read_pair(&v[0], &v[1])?,
         None => vap_vision::synthetic::textured_pair(w, h, a.disparities),
     };
+    if let Some(dir) = &a.save_pair {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        io::write_png(dir.join("left.png"), &l)?;
+        io::write_png(dir.join("right.png"), &r)?;
+    }
     eprintln!(
         "vap stereo bench: {}x{}, {} disparities, {w0}x{w0}, {}, {} thread(s), validation {}, sub-pixel {}, SIMD {}",
         l.width,
