@@ -102,6 +102,46 @@ pub struct TrinocularArgs {
     /// Largest disagreement of the two pairs to fuse them, pixels of disparity.
     #[arg(long, default_value_t = 1.0)]
     pub tolerance: f64,
+    /// True depth of raw image 1 along its optical axis (PFM, NaN or inf = unknown), as
+    /// `vap world render --view mast` writes it: scores binocular against trinocular.
+    #[arg(long, conflicts_with = "demo")]
+    pub truth: Option<PathBuf>,
+}
+
+/// The true depth of raw image 1 brought into rectified image 1: for each rectified pixel,
+/// the raw pixel it samples, the truth there (nearest pixel), the 3D point on that ray,
+/// and its depth along the rectification normal.
+pub fn rectified_truth(rect: &Rectification, raw_depth: &vap_vision::FloatMap) -> anyhow::Result<vap_vision::FloatMap> {
+    use vap_geometry::nalgebra::Point2;
+    let cam = rect.original(1)?;
+    ensure!(
+        (raw_depth.width, raw_depth.height) == (cam.width() as usize, cam.height() as usize),
+        "truth depth is {}x{} but camera 1 is {}x{}",
+        raw_depth.width,
+        raw_depth.height,
+        cam.width(),
+        cam.height()
+    );
+    let (w, h) = (rect.width() as usize, rect.height() as usize);
+    let (c1, n) = (cam.centre_world(), rect.normal());
+    let mut out = vap_vision::FloatMap::filled(w, h, f32::NAN);
+    for y in 0..h {
+        for x in 0..w {
+            let Some(s) = rect.source_pixel(1, Point2::new(x as f64, y as f64))? else { continue };
+            let (u, v) = (s.x.round(), s.y.round());
+            if u < 0.0 || v < 0.0 || u >= raw_depth.width as f64 || v >= raw_depth.height as f64 {
+                continue;
+            }
+            let z = raw_depth.get(u as usize, v as usize);
+            if !(z.is_finite() && z > 0.0) {
+                continue;
+            }
+            if let Some(p) = cam.unproject_at_depth(s, z as f64) {
+                out.set(x, y, n.dot(&(p - c1)) as f32);
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// `vap rectify` subcommands.
@@ -456,7 +496,11 @@ pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
         let images =
             maps.remap_u8(&srcs)?.into_iter().map(|d| GrayImage::from_vec(w, h, d)).collect::<Result<Vec<_>, _>>()?;
         let mask1 = GrayImage::from_vec(w, h, maps.maps[0].mask().to_vec())?;
-        (images, Some(mask1), rect.geometry(), None)
+        let truth = match &args.truth {
+            Some(p) => Some(rectified_truth(&rect, &vap_vision::io::read_pfm(p)?)?),
+            None => None,
+        };
+        (images, Some(mask1), rect.geometry(), truth)
     };
     let out = match_trinocular([&images[0], &images[1], &images[2]], mask1.as_ref(), &geometry, &params)?;
     let dir = &args.out;
@@ -709,6 +753,36 @@ mod tests {
     }
 
     #[test]
+    fn truth_follows_the_rectification() {
+        use vap_geometry::nalgebra::{Isometry3, UnitQuaternion, Vector3};
+        let scene = vap_vision::trinocular::OcclusionScene { size: 64, focal_px: 80.0, ..Default::default() };
+        let (_, depth) = scene.render();
+        let cams = l_rig(64, 80.0, 0.4).unwrap();
+        // Ideal rig: the rectification is the identity and so is the truth.
+        let rect = rectification(&cams, ReferenceChoice::Shared).unwrap();
+        let t = rectified_truth(&rect, &depth).unwrap();
+        for (a, b) in t.data.iter().zip(&depth.data) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+        // Camera 1 turned by 5 degrees about its y axis: the rectified depth of a pixel is
+        // the depth along the rectified normal of the 3D point it samples.
+        let turned = cams[0].with_pose(Isometry3::from_parts(
+            cams[0].world_from_camera().translation,
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0873, 0.0)),
+        ));
+        let rig = [turned.clone(), cams[1].clone(), cams[2].clone()];
+        let rect = rectification(&rig, ReferenceChoice::Shared).unwrap();
+        let flat = vap_vision::FloatMap::filled(64, 64, 5.0);
+        let t = rectified_truth(&rect, &flat).unwrap();
+        let p = vap_geometry::nalgebra::Point2::new(32.0, 32.0);
+        let s = rect.source_pixel(1, p).unwrap().unwrap();
+        let x = turned.unproject_at_depth(s, 5.0).unwrap();
+        let want = rect.normal().dot(&(x - turned.centre_world())) as f32;
+        assert!((t.get(32, 32) - want).abs() < 0.05, "{} vs {want}", t.get(32, 32));
+        assert!(rectified_truth(&rect, &vap_vision::FloatMap::filled(8, 8, 1.0)).is_err());
+    }
+
+    #[test]
     fn trinocular_from_camera_files_and_raw_images() {
         let dir = tmp("trinocular");
         let scene = vap_vision::trinocular::OcclusionScene::standard();
@@ -731,6 +805,7 @@ mod tests {
             criterion: vap_vision::Criterion::C4Zncc,
             window: 7,
             tolerance: 1.0,
+            truth: None,
         };
         trinocular(&args).unwrap();
         let report: serde_json::Value =
