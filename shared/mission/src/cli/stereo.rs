@@ -21,6 +21,9 @@ pub enum Command {
     Sweep(SweepArgs),
     /// Time the matcher in-process on a generated textured pair; the last line is JSON.
     Bench(BenchArgs),
+    /// Trinocular matching (1-2 along rows, 1-3 along columns, fused depth): the same as
+    /// `vap rectify trinocular`.
+    Trinocular(crate::cli::rectify::TrinocularArgs),
 }
 
 /// Matching options shared by `match` and `sweep`.
@@ -181,6 +184,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Eval(a) => run_eval(a),
         Command::Sweep(a) => run_sweep(a),
         Command::Bench(a) => run_bench(a),
+        Command::Trinocular(a) => crate::cli::rectify::trinocular(&a),
     }
 }
 
