@@ -40,42 +40,8 @@ pub const MIN_PHYSICAL_LIGHT_TIME_S: f64 = 180.0;
 /// Longest real one-way Earth-Mars light time, seconds (22.3 min, near superior conjunction).
 pub const MAX_PHYSICAL_LIGHT_TIME_S: f64 = 1338.0;
 
-/// A direction of the link.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Direction {
-    /// Earth to Mars.
-    Uplink,
-    /// Mars to Earth.
-    Downlink,
-}
-
-impl Direction {
-    /// Both directions, uplink first.
-    pub const ALL: [Direction; 2] = [Direction::Uplink, Direction::Downlink];
-
-    /// `"uplink"` or `"downlink"` (the field name in the file).
-    pub fn name(self) -> &'static str {
-        match self {
-            Direction::Uplink => "uplink",
-            Direction::Downlink => "downlink",
-        }
-    }
-
-    /// 0 for uplink, 1 for downlink (for per-direction arrays).
-    pub fn index(self) -> usize {
-        match self {
-            Direction::Uplink => 0,
-            Direction::Downlink => 1,
-        }
-    }
-}
-
-impl std::fmt::Display for Direction {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
+/// A direction of the link (the protocol's: one type for the keys, the model and the records).
+pub use vap_protocol::keys::Direction;
 
 /// The `[link]` table of a scenario.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

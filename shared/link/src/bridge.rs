@@ -76,20 +76,6 @@ pub struct LinkRecord {
     pub duplicate: bool,
 }
 
-fn direction_of(d: model::Direction) -> Direction {
-    match d {
-        model::Direction::Uplink => Direction::Uplink,
-        model::Direction::Downlink => Direction::Downlink,
-    }
-}
-
-fn model_direction(d: Direction) -> model::Direction {
-    match d {
-        Direction::Uplink => model::Direction::Uplink,
-        Direction::Downlink => model::Direction::Downlink,
-    }
-}
-
 /// The link's priority class for a message kind: commands and task events first, bulk last.
 pub fn priority_of(kind: MessageKind) -> Priority {
     match kind.priority() {
@@ -162,8 +148,7 @@ impl Bridge {
         let size_bytes = sample.bytes.len() as u64;
         let carried =
             Carried { key: sample.key, bytes: sample.bytes, kind, seq: env.seq, sender: env.sender, sent: env.sent };
-        let frame =
-            Frame { direction: model_direction(direction), priority: priority_of(kind), size_bytes, payload: carried };
+        let frame = Frame { direction, priority: priority_of(kind), size_bytes, payload: carried };
         let outcome = self.model.submit(now, frame);
         match outcome.dropped() {
             Some(reason) => {
@@ -183,24 +168,36 @@ impl Bridge {
         }
     }
 
-    /// Deliveries due at `now`, with their records.
+    /// Deliveries due at `now`, with their records. A duplicate copy (a
+    /// configured impairment) comes right after its original, in the same
+    /// poll, and gets a record of its own marked `duplicate`.
     pub fn poll(&mut self, now: MissionTime) -> Vec<(Direction, Carried, LinkRecord)> {
-        self.model
-            .poll(now)
-            .into_iter()
-            .filter_map(|d| {
-                let base = if d.duplicate { self.pending.get(&d.id.0).cloned() } else { self.pending.remove(&d.id.0) };
-                let base = base?;
-                let rec = LinkRecord {
-                    tx_start_s: Some(d.timing.tx_start.as_secs_f64()),
-                    tx_end_s: Some(d.timing.tx_end.as_secs_f64()),
-                    delivered_s: Some(d.timing.delivered.as_secs_f64()),
-                    duplicate: d.duplicate,
-                    ..base
-                };
-                Some((direction_of(d.direction), d.payload, rec))
-            })
-            .collect()
+        let mut originals: std::collections::BTreeMap<u64, LinkRecord> = Default::default();
+        let mut out = Vec::new();
+        for d in self.model.poll(now) {
+            let base = if d.duplicate {
+                originals.get(&d.id.0).cloned()
+            } else {
+                let r = self.pending.remove(&d.id.0);
+                if let Some(r) = &r {
+                    originals.insert(d.id.0, r.clone());
+                }
+                r
+            };
+            let Some(base) = base else {
+                tracing::error!(frame = d.id.0, "delivery without a record: not forwarded");
+                continue;
+            };
+            let rec = LinkRecord {
+                tx_start_s: Some(d.timing.tx_start.as_secs_f64()),
+                tx_end_s: Some(d.timing.tx_end.as_secs_f64()),
+                delivered_s: Some(d.timing.delivered.as_secs_f64()),
+                duplicate: d.duplicate,
+                ..base
+            };
+            out.push((d.direction, d.payload, rec));
+        }
+        out
     }
 
     /// When the model next changes.
@@ -233,8 +230,8 @@ impl Bridge {
             downlink: conv(&s.downlink),
             light_time_s: self.model.light_time_at(now).as_secs_f64(),
             contact: (
-                self.model.contact_open(model::Direction::Uplink, now),
-                self.model.contact_open(model::Direction::Downlink, now),
+                self.model.contact_open(Direction::Uplink, now),
+                self.model.contact_open(Direction::Downlink, now),
             ),
             malformed: self.malformed,
         }
@@ -350,4 +347,71 @@ pub async fn run_with_clock(
     earth.close().await.map_err(|e| anyhow::anyhow!("closing the Earth session: {e}"))?;
     mars.close().await.map_err(|e| anyhow::anyhow!("closing the Mars session: {e}"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vap_config::link::{Bandwidth, LightTimeConfig, LinkConfig};
+    use vap_protocol::Envelope;
+
+    fn sample(direction: Direction, kind: MessageKind, body: Message, seq: u64) -> RawSample {
+        let env = Envelope::new(Node::Rover, seq, MissionTime::from_secs_f64(1.0), body);
+        RawSample { key: keys::carried_key(direction, kind), bytes: vap_protocol::encode(&env).unwrap() }
+    }
+
+    fn config() -> LinkConfig {
+        let mut c = LinkConfig::default();
+        c.light_time = LightTimeConfig::Constant { seconds: 200.0 };
+        c.downlink.bandwidth_bps = Bandwidth::Unlimited;
+        c
+    }
+
+    fn heartbeat() -> Message {
+        Message::Heartbeat { node: Node::Rover, started: MissionTime(0) }
+    }
+
+    #[test]
+    fn a_duplicate_is_forwarded_and_recorded_as_such() {
+        let mut c = config();
+        c.downlink.duplicate_probability = 1.0;
+        let mut b = Bridge::new(&c, 7).unwrap();
+        let t = MissionTime::from_secs_f64(1.0);
+        assert!(
+            b.accept(t, Direction::Downlink, sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 0))
+                .is_empty()
+        );
+        let out = b.poll(MissionTime::from_secs_f64(500.0));
+        assert_eq!(out.len(), 2);
+        assert!(!out[0].2.duplicate && out[1].2.duplicate);
+        assert_eq!(out[0].2.delivered_s, Some(201.0));
+        assert!(b.undelivered().is_empty());
+    }
+
+    #[test]
+    fn wrong_direction_and_undecodable_payloads_are_recorded_not_forwarded() {
+        let mut b = Bridge::new(&config(), 1).unwrap();
+        let t = MissionTime::from_secs_f64(1.0);
+        // A heartbeat published on the downlink key but arriving from the Earth side.
+        let r = b.accept(t, Direction::Uplink, sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 0));
+        assert!(r[0].dropped.as_deref().unwrap().starts_with("malformed: key"));
+        let mut bad = sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 1);
+        bad.bytes.push(0);
+        let r = b.accept(t, Direction::Downlink, bad);
+        assert!(r[0].dropped.as_deref().unwrap().contains("trailing"), "{:?}", r[0].dropped);
+        assert_eq!(b.malformed(), 2);
+        assert!(b.poll(MissionTime::from_secs_f64(1000.0)).is_empty());
+    }
+
+    #[test]
+    fn what_is_still_in_flight_at_the_stop_gets_a_record() {
+        let mut b = Bridge::new(&config(), 1).unwrap();
+        let t = MissionTime::from_secs_f64(1.0);
+        b.accept(t, Direction::Downlink, sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 0));
+        assert!(b.poll(MissionTime::from_secs_f64(100.0)).is_empty());
+        let left = b.undelivered();
+        assert_eq!(left.len(), 1);
+        assert_eq!(left[0].dropped.as_deref(), Some("in_flight_at_stop"));
+        assert_eq!(left[0].delivered_s, None);
+    }
 }

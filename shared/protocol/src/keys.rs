@@ -42,12 +42,29 @@ pub enum Direction {
 }
 
 impl Direction {
+    /// Both directions, uplink first.
+    pub const ALL: [Direction; 2] = [Direction::Uplink, Direction::Downlink];
+
+    /// 0 for uplink, 1 for downlink (for per-direction arrays).
+    pub fn index(self) -> usize {
+        match self {
+            Direction::Uplink => 0,
+            Direction::Downlink => 1,
+        }
+    }
+
     /// `"uplink"` or `"downlink"`.
     pub fn name(self) -> &'static str {
         match self {
             Direction::Uplink => "uplink",
             Direction::Downlink => "downlink",
         }
+    }
+}
+
+impl std::fmt::Display for Direction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
