@@ -3,7 +3,11 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "vap", version, about = "VAP mission system: simulate missions, stereo, rectification, the simulated Mars")]
+#[command(
+    name = "vap",
+    version,
+    about = "VAP mission system: simulate missions, stereo, rectification, the simulated Mars"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
