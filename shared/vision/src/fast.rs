@@ -2,147 +2,84 @@
 //!
 //! Layout and arithmetic (see the crate docs for the contract):
 //!
-//! - Per image, the window sums `S1 = ΣI` and `S11 = ΣI²` at every centre, exact in `i32`,
-//!   and from them one normalising factor per pixel (`1/sqrt(S11)` for C1/C2,
-//!   `1/sqrt(n·S11 - S1²)` for C3/C4).
-//! - Per disparity `d`, the only sum that depends on both images, `S12 = ΣI1·I2`, is kept
-//!   as running column sums over the window rows (one row in, one row out per output row)
-//!   and a running horizontal sum: the cost per pixel and disparity does not depend on the
-//!   window. For 8-bit images every sum is an exact integer; the zero-mean numerator
+//! - Everything streams row by row. For each output row, the window sums of image 1 and
+//!   image 2 (`S1 = ΣI`, `S11 = ΣI²`) and, per disparity `d`, the one sum that depends on
+//!   both (`S12 = ΣI1·I2`) are kept as running column sums over the window rows (one row
+//!   in, one row out) and turned into window sums by a prefix scan along the row: the cost
+//!   per pixel and disparity does not depend on the window.
+//! - For 8-bit images every sum is an exact integer. The zero-mean numerator
 //!   `n·S12 - S1·S2 = n²·cov` fits in `i32` for windows up to 19x19 (|n²·cov| <= 361² ·
-//!   127.5² < 2³¹), so it is computed exactly with wrapping arithmetic, and only the final
+//!   127.5² < 2³¹), so it is computed exactly with wrapping arithmetic; only the final
 //!   normalisation is done in `f32`.
-//! - The image is processed in bands of rows; a band holds the column sums and one row of
-//!   scores for all disparities (`2 · D · width` words), never a cost volume. Bands run in
-//!   parallel with rayon.
-//! - For one output row, the scores of every disparity feed both the forward
-//!   winner-take-all (left pixel `x`) and the reverse one (right pixel `x - d`), so the
-//!   reverse matching costs no extra correlation.
-//! - The inner loops are plain slices that the compiler vectorises; they are compiled
-//!   three times (AVX-512, AVX2+FMA, baseline) and the best one the CPU supports is
-//!   chosen at run time.
+//! - Rows are copied into zero-padded buffers whose width is a multiple of 16, so the
+//!   column updates and the scans run on whole vectors for every disparity.
+//! - A band of rows holds its column sums and one row of scores for all disparities
+//!   (`2 · D · width` words), never a cost volume. Bands run in parallel with rayon.
+//! - For one output row, the score of each (pixel, disparity) feeds in the same pass the
+//!   forward winner-take-all (image-1 pixel `x`) and the reverse one (image-2 pixel
+//!   `x - d`): the reverse matching costs no extra correlation.
+//! - The inner loops are plain slices the compiler vectorises (the prefix scan has an
+//!   explicit AVX2 version); they are compiled three times (AVX-512, AVX2+FMA, baseline)
+//!   and the best one the CPU supports is chosen at run time.
 
 use rayon::prelude::*;
 
 use crate::image::{FloatMap, GrayImage};
 use crate::params::{Criterion, Disparity, MatchParams};
 
-/// Window sums and normalising factors of one image.
-struct Stats {
-    /// `S1` (ΣI) at each centre (0 where the window leaves the image).
-    s1: Vec<i32>,
-    /// C1: `S11`; C3: `n·S11 - S1²`; otherwise empty.
-    energy: Vec<i32>,
-    /// `1/sqrt(denominator term)`, NaN where it is zero or the window leaves the image.
-    norm: Vec<f32>,
-    /// `n·S11 - S1²` (n² times the variance), for the minimum-texture rejection.
-    spread: Vec<i32>,
-}
+const LANES: usize = 16;
 
-/// `ΣI` and `ΣI²` over the `w x w` window at every centre; 0 where the window leaves.
-#[inline(always)]
-fn box_sums(img: &GrayImage, r: usize) -> (Vec<i32>, Vec<i32>) {
-    let (w, h) = (img.width, img.height);
-    let win = 2 * r + 1;
-    let mut s1 = vec![0i32; w * h];
-    let mut s11 = vec![0i32; w * h];
-    let mut c1 = vec![0i32; w];
-    let mut c11 = vec![0i32; w];
-    let mut p1 = vec![0i32; w + 1];
-    let mut p11 = vec![0i32; w + 1];
-    for y in 0..h {
-        for (x, &v) in img.row(y).iter().enumerate() {
-            c1[x] += v as i32;
-            c11[x] += v as i32 * v as i32;
-        }
-        if y >= win {
-            for (x, &v) in img.row(y - win).iter().enumerate() {
-                c1[x] -= v as i32;
-                c11[x] -= v as i32 * v as i32;
-            }
-        }
-        if y + 1 >= win {
-            let (mut a, mut b) = (0i32, 0i32);
-            for x in 0..w {
-                a += c1[x];
-                b += c11[x];
-                p1[x + 1] = a;
-                p11[x + 1] = b;
-            }
-            let yc = y - r;
-            let m = w + 1 - win;
-            let o1 = &mut s1[yc * w + r..yc * w + r + m];
-            let o11 = &mut s11[yc * w + r..yc * w + r + m];
-            for x in 0..m {
-                o1[x] = p1[x + win] - p1[x];
-                o11[x] = p11[x + win] - p11[x];
-            }
-        }
-    }
-    (s1, s11)
-}
-
-#[inline(always)]
-fn stats(img: &GrayImage, r: usize, c: Criterion, need_spread: bool) -> Stats {
-    let (w, h) = (img.width, img.height);
-    let n = ((2 * r + 1) * (2 * r + 1)) as i32;
-    let (s1, s11) = box_sums(img, r);
-    let mut norm = vec![f32::NAN; w * h];
-    let zero_mean = c.zero_mean();
-    let keep_energy = matches!(c, Criterion::C1Nssd | Criterion::C3Znssd);
-    let mut energy = if keep_energy { vec![0i32; w * h] } else { Vec::new() };
-    let mut spread = if need_spread { vec![0i32; w * h] } else { Vec::new() };
-    for y in r..h - r {
-        for x in r..w - r {
-            let i = y * w + x;
-            // n²·variance < 2³¹: exact in wrapping i32 arithmetic.
-            let v = n.wrapping_mul(s11[i]).wrapping_sub(s1[i].wrapping_mul(s1[i]));
-            let e = if zero_mean { v } else { s11[i] };
-            // Exact integers below 2^31: one f32 rounding, then a correctly rounded sqrt.
-            norm[i] = if e > 0 { 1.0 / (e as f32).sqrt() } else { f32::NAN };
-            if keep_energy {
-                energy[i] = e;
-            }
-            if need_spread {
-                spread[i] = v;
-            }
-        }
-    }
-    Stats { s1, energy, norm, spread }
-}
-
-/// Everything a band needs, shared by all bands.
+/// The pair copied into zero-padded rows, shared by all bands.
 struct Ctx<'a> {
-    left: &'a GrayImage,
-    right: &'a GrayImage,
     p: &'a MatchParams,
-    ls: Stats,
-    rs: Stats,
+    w: usize,
+    h: usize,
     r: usize,
+    /// Padded row width (a multiple of `LANES`, at least `w`).
+    wp: usize,
+    /// Image 1, `h` rows of `wp` bytes (zeros after `w`).
+    lpad: Vec<u8>,
+    /// Image 2, `h` rows of `rlen` bytes; pixel `x` at `off + x`, zeros around.
+    rpad: Vec<u8>,
+    rlen: usize,
+    off: usize,
+}
+
+impl Ctx<'_> {
+    #[inline(always)]
+    fn lrow(&self, y: usize) -> &[u8] {
+        &self.lpad[y * self.wp..(y + 1) * self.wp]
+    }
+    /// Image-2 row `y` shifted by `d`: element `x` is image-2 pixel `x - d` (0 outside).
+    #[inline(always)]
+    fn rrow(&self, y: usize, d: i64) -> &[u8] {
+        let start = y * self.rlen + (self.off as i64 - d) as usize;
+        &self.rpad[start..start + self.wp]
+    }
 }
 
 /// Matches a validated, same-size, horizontal pair.
 pub(crate) fn match_horizontal(left: &GrayImage, right: &GrayImage, p: &MatchParams) -> Disparity {
     let (w, h) = (left.width, left.height);
     let r = p.window / 2;
-    let need_spread = p.min_texture.is_some();
-    let level = simd_level();
-    let (ls, rs) = if p.threads == 1 {
-        (stats_dispatch(level, left, r, p.criterion, need_spread), stats_dispatch(level, right, r, p.criterion, false))
-    } else {
-        rayon::join(
-            || stats_dispatch(level, left, r, p.criterion, need_spread),
-            || stats_dispatch(level, right, r, p.criterion, false),
-        )
-    };
-    let ctx = Ctx { left, right, p, ls, rs, r };
+    let wp = w.div_ceil(LANES) * LANES;
+    let off = p.max_disparity.max(0) as usize;
+    let rlen = off + wp + (-(p.min_disparity.min(0) as i64)) as usize + LANES;
+    let mut lpad = vec![0u8; h * wp];
+    let mut rpad = vec![0u8; h * rlen];
+    for y in 0..h {
+        lpad[y * wp..y * wp + w].copy_from_slice(left.row(y));
+        rpad[y * rlen + off..y * rlen + off + w].copy_from_slice(right.row(y));
+    }
+    let ctx = Ctx { p, w, h, r, wp, lpad, rpad, rlen, off };
     let mut disparity = FloatMap::filled(w, h, f32::NAN);
     let mut score = FloatMap::filled(w, h, f32::NAN);
     let threads = if p.threads == 0 { rayon::current_num_threads() } else { p.threads };
-    // Bands: one per thread is enough for balance on a uniform load, but a few more
-    // smooth out the scheduler; each band restarts its column sums (w-1 extra rows).
+    // Bands: a few per thread smooth out the scheduling; each band restarts its column
+    // sums (w-1 extra rows).
     let bands = if threads <= 1 { 1 } else { threads * 2 };
     let band_rows = h.div_ceil(bands).max(1);
+    let level = simd_level();
     let run = |(b, (dchunk, schunk)): (usize, (&mut [f32], &mut [f32]))| {
         let y0 = b * band_rows;
         let y1 = (y0 + band_rows).min(h);
@@ -195,30 +132,6 @@ pub fn simd_name() -> &'static str {
     }
 }
 
-fn stats_dispatch(level: SimdLevel, img: &GrayImage, r: usize, c: Criterion, spread: bool) -> Stats {
-    match level {
-        SimdLevel::Baseline => stats(img, r, c, spread),
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
-        SimdLevel::Avx2 => unsafe { stats_avx2(img, r, c, spread) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the CPU supports these AVX-512 subsets (checked by `simd_level`).
-        SimdLevel::Avx512 => unsafe { stats_avx512(img, r, c, spread) },
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-unsafe fn stats_avx2(img: &GrayImage, r: usize, c: Criterion, spread: bool) -> Stats {
-    stats(img, r, c, spread)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-unsafe fn stats_avx512(img: &GrayImage, r: usize, c: Criterion, spread: bool) -> Stats {
-    stats(img, r, c, spread)
-}
-
 fn process_band_dispatch(level: SimdLevel, ctx: &Ctx<'_>, y0: usize, y1: usize, disp: &mut [f32], score: &mut [f32]) {
     match level {
         SimdLevel::Baseline => process_band::<false>(ctx, y0, y1, disp, score),
@@ -251,7 +164,7 @@ fn update_columns(col: &mut [i32], an: &[u8], bn: &[u8], ao: &[u8], bo: &[u8]) {
     for i in 0..n {
         let pn = (an[i] as u16 * bn[i] as u16) as i32;
         let po = (ao[i] as u16 * bo[i] as u16) as i32;
-        col[i] += pn - po;
+        col[i] = col[i].wrapping_add(pn - po);
     }
 }
 
@@ -261,7 +174,19 @@ fn add_columns(col: &mut [i32], a: &[u8], b: &[u8]) {
     let n = col.len();
     let (a, b) = (&a[..n], &b[..n]);
     for i in 0..n {
-        col[i] += (a[i] as u16 * b[i] as u16) as i32;
+        col[i] = col[i].wrapping_add((a[i] as u16 * b[i] as u16) as i32);
+    }
+}
+
+/// Column sums of `I` and `I²` of one image: `c1[i] += an[i] - ao[i]`, same for squares.
+#[inline(always)]
+fn update_moments(c1: &mut [i32], c11: &mut [i32], an: &[u8], ao: &[u8]) {
+    let n = c1.len();
+    let (c11, an, ao) = (&mut c11[..n], &an[..n], &ao[..n]);
+    for i in 0..n {
+        let (a, o) = (an[i] as i32, ao[i] as i32);
+        c1[i] += a - o;
+        c11[i] += a * a - o * o;
     }
 }
 
@@ -314,24 +239,169 @@ fn prefix_sums_avx2(v: &[i32], out: &mut [i32]) {
     }
 }
 
-/// For `i` in `0..m`: `s12 = hi[i] - lo[i]` (the window sum), `g = score(i, s12)`, stored
-/// in `sc[i]` and kept if better in the forward and the reverse winner-take-all.
+/// The window statistics of one image row, for centres `r..w-r`.
+struct RowStats {
+    /// Column sums of `I` and `I²` over the window rows (padded width).
+    c1: Vec<i32>,
+    c11: Vec<i32>,
+    /// `S1` at each centre.
+    s1: Vec<i32>,
+    /// C1: `S11`; C3: `n·S11 - S1²` (else unused).
+    energy: Vec<i32>,
+    /// `1/sqrt(S11)` (C1, C2) or `1/sqrt(n·S11 - S1²)` (C3, C4); NaN where zero.
+    norm: Vec<f32>,
+    /// `n·S11 - S1²` (n² times the variance), for the minimum-texture rejection.
+    spread: Vec<i32>,
+    p1: Vec<i32>,
+    p11: Vec<i32>,
+}
+
+impl RowStats {
+    fn new(wp: usize, w: usize) -> Self {
+        Self {
+            c1: vec![0; wp],
+            c11: vec![0; wp],
+            s1: vec![0; w],
+            energy: vec![0; w],
+            norm: vec![f32::NAN; w],
+            spread: vec![0; w],
+            p1: vec![0; wp + 1],
+            p11: vec![0; wp + 1],
+        }
+    }
+
+    /// From the column sums, the window statistics of the current row.
+    #[inline(always)]
+    fn compute<const AVX2: bool>(&mut self, w: usize, r: usize, c: Criterion) {
+        scan::<AVX2>(&self.c1, &mut self.p1);
+        scan::<AVX2>(&self.c11, &mut self.p11);
+        let n = ((2 * r + 1) * (2 * r + 1)) as i32;
+        let m = w - 2 * r;
+        let win = 2 * r + 1;
+        let zero_mean = c.zero_mean();
+        let (lo1, hi1) = (&self.p1[..m], &self.p1[win..win + m]);
+        let (lo11, hi11) = (&self.p11[..m], &self.p11[win..win + m]);
+        let s1 = &mut self.s1[r..r + m];
+        let energy = &mut self.energy[r..r + m];
+        let norm = &mut self.norm[r..r + m];
+        let spread = &mut self.spread[r..r + m];
+        for i in 0..m {
+            let a = hi1[i].wrapping_sub(lo1[i]);
+            let b = hi11[i].wrapping_sub(lo11[i]);
+            s1[i] = a;
+            // n²·variance < 2³¹: exact in wrapping i32 arithmetic.
+            let v = n.wrapping_mul(b).wrapping_sub(a.wrapping_mul(a));
+            let e = if zero_mean { v } else { b };
+            energy[i] = e;
+            spread[i] = v;
+            // Exact integers below 2^31: one f32 rounding, then a correctly rounded sqrt.
+            norm[i] = if e > 0 { 1.0 / (e as f32).sqrt() } else { f32::NAN };
+        }
+    }
+}
+
+/// Prefix sums with the best instruction set of this build.
 #[inline(always)]
-fn fused(
+fn scan<const AVX2: bool>(v: &[i32], out: &mut [i32]) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 {
+        // SAFETY: `AVX2` is true only in the AVX2/AVX-512 builds of `process_band`, which
+        // run only on CPUs that have AVX2.
+        unsafe { prefix_sums_avx2(v, out) };
+        return;
+    }
+    prefix_sums(v, out);
+}
+
+/// The per-pixel inputs of a score, aligned with the centres of one disparity.
+struct ScoreIn<'a> {
+    /// `S1` of image 1 and image 2 (C3, C4).
+    a: &'a [i32],
+    b: &'a [i32],
+    /// Energy of image 1 and image 2 (C1, C3).
+    ea: &'a [i32],
+    eb: &'a [i32],
+    /// Normalising factors of image 1 and image 2.
+    nl: &'a [f32],
+    nr: &'a [f32],
+}
+
+const C1: u8 = 1;
+const C2: u8 = 2;
+const C3: u8 = 3;
+const C4: u8 = 4;
+
+/// For `i` in `0..m`: `s12 = hi[i] - lo[i]` (the window sum), `g` = the score of
+/// criterion `C` (negated for C1/C3 so that larger is better), stored in `sc[i]` and kept
+/// if better in the forward and the reverse winner-take-all.
+/// Runs on whole blocks of `LANES`; the last block overlaps the one before, which is
+/// harmless because every step is idempotent (a score is stored again, and a winner that
+/// is already kept is not better than itself).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fused<const C: u8>(
     lo: &[i32],
     hi: &[i32],
+    inp: &ScoreIn<'_>,
+    n: i32,
     sc: &mut [f32],
     fwd: (&mut [f32], &mut [i32]),
     rev: (&mut [f32], &mut [i32]),
     k: i32,
-    score: impl Fn(usize, i32) -> f32,
 ) {
     let m = sc.len();
-    let (lo, hi) = (&lo[..m], &hi[..m]);
-    let (fb, fk) = (&mut fwd.0[..m], &mut fwd.1[..m]);
-    let (rb, rk) = (&mut rev.0[..m], &mut rev.1[..m]);
-    for i in 0..m {
-        let g = score(i, hi[i].wrapping_sub(lo[i]));
+    let (fb, fk) = fwd;
+    let (rb, rk) = rev;
+    if m < LANES {
+        fused_block::<C>(lo, hi, inp, n, sc, fb, fk, rb, rk, k, 0, m);
+        return;
+    }
+    let mut s = 0;
+    while s + LANES <= m {
+        fused_block::<C>(lo, hi, inp, n, sc, fb, fk, rb, rk, k, s, LANES);
+        s += LANES;
+    }
+    if s < m {
+        fused_block::<C>(lo, hi, inp, n, sc, fb, fk, rb, rk, k, m - LANES, LANES);
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fused_block<const C: u8>(
+    lo: &[i32],
+    hi: &[i32],
+    inp: &ScoreIn<'_>,
+    n: i32,
+    sc: &mut [f32],
+    fb: &mut [f32],
+    fk: &mut [i32],
+    rb: &mut [f32],
+    rk: &mut [i32],
+    k: i32,
+    s: usize,
+    len: usize,
+) {
+    let e = s + len;
+    let (lo, hi, sc) = (&lo[s..e], &hi[s..e], &mut sc[s..e]);
+    let (fb, fk, rb, rk) = (&mut fb[s..e], &mut fk[s..e], &mut rb[s..e], &mut rk[s..e]);
+    let (nl, nr) = (&inp.nl[s..e], &inp.nr[s..e]);
+    let (a, b) = if C == C3 || C == C4 { (&inp.a[s..e], &inp.b[s..e]) } else { (lo, lo) };
+    let (ea, eb) = if C == C1 || C == C3 { (&inp.ea[s..e], &inp.eb[s..e]) } else { (lo, lo) };
+    for i in 0..len {
+        let s12 = hi[i].wrapping_sub(lo[i]);
+        let g = match C {
+            C1 => -(ea[i].wrapping_add(eb[i]).wrapping_sub(s12.wrapping_mul(2)) as f32) * nl[i] * nr[i],
+            C2 => s12 as f32 * nl[i] * nr[i],
+            C3 => {
+                let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
+                -(ea[i] as f32 + eb[i] as f32 - 2.0 * num as f32) * nl[i] * nr[i]
+            }
+            _ => {
+                let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
+                num as f32 * nl[i] * nr[i]
+            }
+        };
         sc[i] = g;
         let mf = -((g > fb[i]) as i32);
         fk[i] = (k & mf) | (fk[i] & !mf);
@@ -344,12 +414,12 @@ fn fused(
 
 #[inline(always)]
 fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score_out: &mut [f32]) {
-    let (left, right, p, r) = (ctx.left, ctx.right, ctx.p, ctx.r);
-    let (w, h) = (left.width, left.height);
+    let (p, r, w, h, wp) = (ctx.p, ctx.r, ctx.w, ctx.h, ctx.wp);
     let wi = w as i64;
     let ri = r as i64;
     let c = p.criterion;
     let n = ((2 * r + 1) * (2 * r + 1)) as i32;
+    let win = 2 * r + 1;
     let dmin = p.min_disparity as i64;
     let nd = p.disparity_count();
     // Rows whose windows fit.
@@ -358,126 +428,90 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
     if ya >= yb {
         return;
     }
-    // Per disparity k (d = dmin + k): x range of the column sums [ca, cb) and of the
-    // centres [xa, xb) (both windows inside).
-    let ranges: Vec<(usize, usize, usize, usize)> = (0..nd)
+    // Per disparity k (d = dmin + k): the centres [xa, xb) whose two windows fit.
+    let ranges: Vec<(usize, usize)> = (0..nd)
         .map(|k| {
             let d = dmin + k as i64;
-            let ca = d.max(0).min(wi);
-            let cb = (wi + d).min(wi).max(ca);
             let xa = (ri + d).max(ri);
             let xb = (wi - ri + d).min(wi - ri).max(xa);
-            (ca as usize, cb as usize, xa as usize, xb as usize)
+            (xa as usize, xb as usize)
         })
         .collect();
-    let mut col = vec![0i32; nd * w];
+    let mut col = vec![0i32; nd * wp];
     let mut scores = vec![f32::NAN; nd * w];
-    let mut prefix = vec![0i32; w + 1];
+    let mut prefix = vec![0i32; wp + 1];
     let mut best = vec![f32::NEG_INFINITY; w];
     let mut bestk = vec![0i32; w];
     let mut rbest = vec![f32::NEG_INFINITY; w];
     let mut rbestk = vec![0i32; w];
+    let mut ls = RowStats::new(wp, w);
+    let mut rs = RowStats::new(wp, w);
+    let zeros = vec![0u8; wp];
     // Column sums for the first output row's window.
-    for (k, &(ca, cb, _, _)) in ranges.iter().enumerate() {
-        if ca >= cb {
-            continue;
-        }
-        let d = (dmin + k as i64) as isize;
-        let colk = &mut col[k * w + ca..k * w + cb];
-        for yy in ya - r..=ya + r {
-            let lrow = &left.row(yy)[ca..cb];
-            let rrow = &right.row(yy)[(ca as isize - d) as usize..(cb as isize - d) as usize];
-            add_columns(colk, lrow, rrow);
+    for yy in ya - r..=ya + r {
+        update_moments(&mut ls.c1, &mut ls.c11, ctx.lrow(yy), &zeros);
+        update_moments(&mut rs.c1, &mut rs.c11, ctx.rrow(yy, 0), &zeros);
+        for k in 0..nd {
+            add_columns(&mut col[k * wp..(k + 1) * wp], ctx.lrow(yy), ctx.rrow(yy, dmin + k as i64));
         }
     }
-    let (ln, rn) = (&ctx.ls.norm, &ctx.rs.norm);
-    let (l1, r1) = (&ctx.ls.s1, &ctx.rs.s1);
-    let (le, re) = (&ctx.ls.energy, &ctx.rs.energy);
+    let (tolerance, min_texture, uniqueness, subpixel) = (p.tolerance, p.min_texture, p.uniqueness, p.subpixel);
+    let sign = if c.maximised() { 1.0f32 } else { -1.0 };
+    let dmax = dmin + nd as i64 - 1;
     for y in ya..yb {
         if y > ya {
-            for (k, &(ca, cb, _, _)) in ranges.iter().enumerate() {
-                if ca >= cb {
-                    continue;
-                }
-                let d = (dmin + k as i64) as isize;
-                let (ra, rb) = ((ca as isize - d) as usize, (cb as isize - d) as usize);
+            let (yn, yo) = (y + r, y - r - 1);
+            update_moments(&mut ls.c1, &mut ls.c11, ctx.lrow(yn), ctx.lrow(yo));
+            update_moments(&mut rs.c1, &mut rs.c11, ctx.rrow(yn, 0), ctx.rrow(yo, 0));
+            for k in 0..nd {
+                let d = dmin + k as i64;
                 update_columns(
-                    &mut col[k * w + ca..k * w + cb],
-                    &left.row(y + r)[ca..cb],
-                    &right.row(y + r)[ra..rb],
-                    &left.row(y - r - 1)[ca..cb],
-                    &right.row(y - r - 1)[ra..rb],
+                    &mut col[k * wp..(k + 1) * wp],
+                    ctx.lrow(yn),
+                    ctx.rrow(yn, d),
+                    ctx.lrow(yo),
+                    ctx.rrow(yo, d),
                 );
             }
         }
+        ls.compute::<AVX2>(w, r, c);
+        rs.compute::<AVX2>(w, r, c);
         best.fill(f32::NEG_INFINITY);
         rbest.fill(f32::NEG_INFINITY);
-        let row0 = y * w;
-        for (k, &(_, _, xa, xb)) in ranges.iter().enumerate() {
+        let (ln, rn, l1, r1, le, re) = (&ls.norm, &rs.norm, &ls.s1, &rs.s1, &ls.energy, &rs.energy);
+        for (k, &(xa, xb)) in ranges.iter().enumerate() {
             if xa >= xb {
                 continue;
             }
-            let d = (dmin + k as i64) as isize;
+            let d = dmin + k as i64;
             let m = xb - xa;
-            // Horizontal window sums of the column sums, centres xa..xb.
-            let colk = &col[k * w + xa - r..k * w + xb + r];
-            #[cfg(target_arch = "x86_64")]
-            if AVX2 {
-                // SAFETY: `AVX2` is true only in the AVX2/AVX-512 builds of this function,
-                // which run only on CPUs that have AVX2.
-                unsafe { prefix_sums_avx2(colk, &mut prefix) };
-            } else {
-                prefix_sums(colk, &mut prefix);
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            prefix_sums(colk, &mut prefix);
-            let win = 2 * r + 1;
-            let (lo, hi) = (&prefix[..m], &prefix[win..win + m]);
-            let xra = (xa as isize - d) as usize;
+            scan::<AVX2>(&col[k * wp..(k + 1) * wp], &mut prefix);
+            // Window sum at centre x: prefix[x + r + 1] - prefix[x - r].
+            let (lo, hi) = (&prefix[xa - r..xa - r + m], &prefix[xa - r + win..xa - r + win + m]);
+            let xra = (xa as i64 - d) as usize;
             let sc = &mut scores[k * w + xa..k * w + xb];
-            let nl = &ln[row0 + xa..row0 + xb];
-            let nr = &rn[row0 + xra..row0 + xra + m];
+            let inp = ScoreIn {
+                a: &l1[xa..xb],
+                b: &r1[xra..xra + m],
+                ea: &le[xa..xb],
+                eb: &re[xra..xra + m],
+                nl: &ln[xa..xb],
+                nr: &rn[xra..xra + m],
+            };
             let kk = k as i32;
-            // One pass: the window sum S12, the score, and both winner-take-alls (left
-            // pixel x forward, right pixel x - d reverse) from the same score.
+            // One pass: the window sum S12, the score, and both winner-take-alls (image-1
+            // pixel x forward, image-2 pixel x - d reverse) from the same score.
             let fwd = (&mut best[xa..xb], &mut bestk[xa..xb]);
             let rev = (&mut rbest[xra..xra + m], &mut rbestk[xra..xra + m]);
             match c {
-                Criterion::C2Ncc => fused(lo, hi, sc, fwd, rev, kk, |i, s12| s12 as f32 * nl[i] * nr[i]),
-                Criterion::C4Zncc => {
-                    let a = &l1[row0 + xa..row0 + xb];
-                    let b = &r1[row0 + xra..row0 + xra + m];
-                    fused(lo, hi, sc, fwd, rev, kk, |i, s12| {
-                        let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
-                        num as f32 * nl[i] * nr[i]
-                    })
-                }
-                Criterion::C1Nssd => {
-                    let ea = &le[row0 + xa..row0 + xb];
-                    let eb = &re[row0 + xra..row0 + xra + m];
-                    fused(lo, hi, sc, fwd, rev, kk, |i, s12| {
-                        let ssd = ea[i].wrapping_add(eb[i]).wrapping_sub(s12.wrapping_mul(2));
-                        -(ssd as f32) * nl[i] * nr[i]
-                    })
-                }
-                Criterion::C3Znssd => {
-                    let a = &l1[row0 + xa..row0 + xb];
-                    let b = &r1[row0 + xra..row0 + xra + m];
-                    let ea = &le[row0 + xa..row0 + xb];
-                    let eb = &re[row0 + xra..row0 + xra + m];
-                    fused(lo, hi, sc, fwd, rev, kk, |i, s12| {
-                        let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
-                        let t = ea[i] as f32 + eb[i] as f32 - 2.0 * num as f32;
-                        -t * nl[i] * nr[i]
-                    })
-                }
+                Criterion::C1Nssd => fused::<C1>(lo, hi, &inp, n, sc, fwd, rev, kk),
+                Criterion::C2Ncc => fused::<C2>(lo, hi, &inp, n, sc, fwd, rev, kk),
+                Criterion::C3Znssd => fused::<C3>(lo, hi, &inp, n, sc, fwd, rev, kk),
+                Criterion::C4Zncc => fused::<C4>(lo, hi, &inp, n, sc, fwd, rev, kk),
             }
         }
         // Per-pixel decisions.
         let out_row = (y - y0) * w;
-        let sign = if c.maximised() { 1.0f32 } else { -1.0 };
-        let dmax = dmin + nd as i64 - 1;
-        let (tolerance, min_texture, uniqueness, subpixel) = (p.tolerance, p.min_texture, p.uniqueness, p.subpixel);
         let disp_row = &mut disp_out[out_row..out_row + w];
         let score_row = &mut score_out[out_row..out_row + w];
         for x in r..w - r {
@@ -497,7 +531,7 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
             }
             if let Some(t) = min_texture {
                 let thr = t as f64 * n as f64;
-                if (ctx.ls.spread[row0 + x] as f64) < thr * thr {
+                if (ls.spread[x] as f64) < thr * thr {
                     continue;
                 }
             }
@@ -517,12 +551,22 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
                 let sm = scores[(k - 1) * w + x];
                 let sp = scores[(k + 1) * w + x];
                 if sm.is_finite() && sp.is_finite() {
-                    value += crate::reference::parabola(sm as f64, g as f64, sp as f64);
+                    value += parabola_f32(sm, g, sp);
                 }
             }
             disp_row[x] = value;
         }
         // Scores of a disparity at pixels its range does not reach stay NaN: only the
-        // ranges are ever written, so nothing to reset.
+        // ranges are ever written.
     }
+}
+
+/// [`crate::reference::parabola`] in `f32`.
+#[inline(always)]
+fn parabola_f32(sm: f32, s0: f32, sp: f32) -> f32 {
+    let den = sm - 2.0 * s0 + sp;
+    if den == 0.0 || !den.is_finite() {
+        return 0.0;
+    }
+    ((sm - sp) / (2.0 * den)).clamp(-0.5, 0.5)
 }
