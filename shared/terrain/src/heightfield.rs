@@ -311,6 +311,13 @@ impl HeightField {
         let top = self.mip.len() - 1;
         let mut level = top;
         let mut first = true;
+        let (inv_x, inv_y) = (1.0 / gdx, 1.0 / gdy);
+        let step_x = usize::from(gdx > 0.0);
+        let step_y = usize::from(gdy > 0.0);
+        // The block just skipped: after a skip, climb while the new position's ancestors
+        // differ from the skipped block's (those blocks were never tested), instead of
+        // climbing back into a block already known to need descending.
+        let mut skipped: Option<(usize, usize)> = None;
         loop {
             if t > t_end {
                 return None;
@@ -319,22 +326,18 @@ impl HeightField {
             let py = goy + gdy * t;
             let cx = ((px + bias_x).max(0.0) as usize).min(cw - 1);
             let cy = ((py + bias_y).max(0.0) as usize).min(ch - 1);
+            if let Some((sbx, sby)) = skipped.take() {
+                let (mut ox, mut oy) = (sbx, sby);
+                while level < top && ((cx >> (level + 1)) != (ox >> 1) || (cy >> (level + 1)) != (oy >> 1)) {
+                    level += 1;
+                    ox >>= 1;
+                    oy >>= 1;
+                }
+            }
             let size = (1usize << level) as f64;
             let (bx, by) = (cx >> level, cy >> level);
-            let tx = if gdx > 0.0 {
-                ((bx as f64 + 1.0) * size - gox) / gdx
-            } else if gdx < 0.0 {
-                (bx as f64 * size - gox) / gdx
-            } else {
-                f64::INFINITY
-            };
-            let ty = if gdy > 0.0 {
-                ((by as f64 + 1.0) * size - goy) / gdy
-            } else if gdy < 0.0 {
-                (by as f64 * size - goy) / gdy
-            } else {
-                f64::INFINITY
-            };
+            let tx = if gdx != 0.0 { ((bx + step_x) as f64 * size - gox) * inv_x } else { f64::INFINITY };
+            let ty = if gdy != 0.0 { ((by + step_y) as f64 * size - goy) * inv_y } else { f64::INFINITY };
             let mut t_exit = tx.min(ty).min(t_end);
             if t_exit <= t {
                 t_exit = t + 1e-9 * (1.0 + t.abs());
@@ -346,9 +349,7 @@ impl HeightField {
             // is safe even for a start inside the ground.
             if z_low > zblock {
                 t = t_exit;
-                if level < top {
-                    level += 1;
-                }
+                skipped = Some((bx, by));
                 continue;
             }
             if level > 0 {

@@ -67,7 +67,7 @@ pub mod class {
     pub const ROCK: u8 = 2;
     /// Sand.
     pub const SAND: u8 = 3;
-    /// Flag added to the class when the point is in cast shadow.
+    /// Flag added to the class when the point gets no direct sun (cast or attached shadow).
     pub const SHADOW: u8 = 0x10;
 }
 
@@ -150,7 +150,7 @@ pub fn render(site: &Site, terrain: &Terrain, camera: &Camera, settings: &Render
                         }
                         let direct = if lit { cos_sun } else { 0.0 };
                         let sky = settings.sky_light * (0.5 + 0.5 * n[2]);
-                        let shadow_flag = if lit || cos_sun <= 0.0 { 0 } else { class::SHADOW };
+                        let shadow_flag = if lit { 0 } else { class::SHADOW };
                         (settings.exposure * albedo * (direct + sky), surface as u8 | shadow_flag)
                     }
                 };

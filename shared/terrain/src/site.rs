@@ -487,9 +487,12 @@ impl Site {
     /// than `footprint` (metres per pixel) left out so that views do not alias.
     #[inline]
     pub fn texture(&self, x: f64, y: f64, amplitude: f64, footprint: f64) -> f64 {
-        // 10 octaves from 8 m to 1.6 cm, slowly decreasing: texture at every scale.
-        let t = fbm(self.seed, L_ALBEDO_FINE, x, y, 8.0, 10, 0.9, 1.5 * footprint);
-        (1.0 + amplitude * 0.6 * t).max(0.05)
+        // 11 octaves from 4 m to 4 mm of nearly equal amplitude: grain at every scale
+        // (the correlator needs contrast at the pixel's scale, 4 mm at 4 m).
+        // Octaves fade in between 1.25 and 2.5 pixels of wavelength: no aliasing that
+        // would differ between two views, full contrast from 2.5 pixels up.
+        let t = fbm(self.seed, L_ALBEDO_FINE, x, y, 4.0, 11, 1.0, 1.25 * footprint);
+        (1.0 + amplitude * 0.4 * t).max(0.05)
     }
 
     /// Albedo at (x, y), full detail.
