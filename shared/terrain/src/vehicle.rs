@@ -375,3 +375,170 @@ impl Vehicle {
 fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{CraterConfig, ReliefConfig, RockConfig, SandConfig, SiteConfig};
+
+    /// Smooth rolling ground: relief only, no craters, rocks, sand or roughness.
+    fn smooth_site(amplitude: f64) -> Site {
+        Site::new(SiteConfig {
+            relief: ReliefConfig {
+                amplitude_m: amplitude,
+                wavelength_m: 60.0,
+                octaves: 3,
+                roughness_m: 0.0,
+                ..ReliefConfig::default()
+            },
+            craters: CraterConfig { density_above_10m_per_km2: 0.0, ..CraterConfig::default() },
+            rocks: RockConfig {
+                field_probability: 0.0,
+                large_density_background: 0.0,
+                small_density_background: 0.0,
+                ..RockConfig::default()
+            },
+            sand: SandConfig { coverage: 0.0, ..SandConfig::default() },
+            ..SiteConfig::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn flat_ground_gives_a_level_rover_and_sloped_ground_its_slope() {
+        let g = RoverGeometry::default();
+        let flat = smooth_site(0.0);
+        let p = settle(&flat, 3.0, 4.0, 0.7, &g);
+        assert!(p.z.abs() < 1e-12 && p.roll.abs() < 1e-12 && p.pitch.abs() < 1e-12);
+        let hilly = smooth_site(4.0);
+        let mut max_pitch: f64 = 0.0;
+        for k in 0..50 {
+            let (x, y, yaw) = (k as f64 * 7.3 - 150.0, k as f64 * -3.1 + 40.0, k as f64 * 0.4);
+            let p = settle(&hilly, x, y, yaw, &g);
+            // Pitch and roll follow the ground's slope over the wheelbase and track.
+            let (c, s) = (yaw.cos(), yaw.sin());
+            let h = |f: f64, l: f64| hilly.height(x + f * c - l * s, y + f * s + l * c);
+            let a = 0.5 * g.wheelbase_m;
+            let b = 0.5 * g.track_m;
+            let pitch = ((h(a, 0.0) - h(-a, 0.0)) / g.wheelbase_m).atan();
+            let roll = ((h(0.0, b) - h(0.0, -b)) / g.track_m).atan();
+            assert!((p.pitch - pitch).abs() < 0.01, "{} vs {pitch}", p.pitch);
+            assert!((p.roll - roll).abs() < 0.01, "{} vs {roll}", p.roll);
+            assert!((p.z - hilly.height(x, y)).abs() < 0.05);
+            max_pitch = max_pitch.max(p.pitch.abs());
+        }
+        assert!(max_pitch > 0.05, "the test ground is not flat: {max_pitch}");
+    }
+
+    #[test]
+    fn slip_grows_uphill_and_on_sand_and_odometry_overestimates_by_it() {
+        let site = Site::new(SiteConfig::default()).unwrap();
+        let (x, y, yaw) = site.default_rover_pose();
+        let mut v = Vehicle::new(&site, x, y, yaw, VehicleConfig::default(), 9).unwrap();
+        let start = v.pose();
+        let mut slips = Vec::new();
+        for _ in 0..20 {
+            let r = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY), 1.0);
+            assert!(r.fault.is_none(), "{:?}", r.fault);
+            slips.push(r.slip);
+        }
+        let true_dist = (v.pose().x - start.x).hypot(v.pose().y - start.y);
+        let odo = v.odometry.distance_m;
+        let mean_slip = slips.iter().sum::<f64>() / slips.len() as f64;
+        assert!((odo - 2.0).abs() < 0.1, "{odo}");
+        assert!(true_dist < odo, "{true_dist} vs {odo}");
+        assert!(
+            ((odo - true_dist) / odo - mean_slip).abs() < 0.03,
+            "lost {} vs slip {mean_slip}",
+            (odo - true_dist) / odo
+        );
+        // The model: more slip uphill, more on sand.
+        let m = SlipModel::default();
+        let mut flat = v.clone();
+        flat.pose.pitch = 0.0;
+        let mut up = v.clone();
+        up.pose.pitch = 15f64.to_radians();
+        let (sx, sy) = (0..400).map(|i| (i as f64 * 3.0 - 600.0, 17.0)).find(|&(a, b)| site.sand(a, b) > 0.9).unwrap();
+        let mut on_sand = flat.clone();
+        on_sand.pose.x = sx;
+        on_sand.pose.y = sy;
+        let firm = flat.slip_at(&site, true);
+        assert!(up.slip_at(&site, true) > firm + 15.0 * m.per_uphill_deg - 1e-9);
+        assert!(on_sand.slip_at(&site, true) > firm + m.sand - 1e-9 || firm > 0.9);
+    }
+
+    #[test]
+    fn rocks_taller_than_the_clearance_and_tip_limits_stop_the_rover() {
+        let site = Site::new(SiteConfig::default()).unwrap();
+        let g = RoverGeometry::default();
+        // A large rock near the default pose: placing the rover on it is refused.
+        let (x, y, yaw) = site.default_rover_pose();
+        let mut big = None;
+        site.rocks_in(x - 30.0, y - 30.0, x + 30.0, y + 30.0, |r| {
+            if r.height > 0.5 && big.is_none() {
+                big = Some(r);
+            }
+        });
+        let rock = big.expect("a large rock near the rover");
+        let e = Vehicle::new(&site, rock.x, rock.y, 0.0, VehicleConfig::default(), 1).unwrap_err();
+        assert!(matches!(e, Fault::RockStrike { .. }), "{e}");
+        // Driving at it from 4 m away: the rover stops before and stays stopped.
+        let (sx, sy) = (rock.x - 4.0, rock.y);
+        {
+            let mut v = Vehicle::new(&site, sx, sy, 0.0, VehicleConfig::default(), 1)
+                .expect("4 m west of the rock is a safe start");
+            let mut stopped_at = None;
+            for k in 0..100 {
+                let r = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY), 1.0);
+                if let Some(f) = r.fault {
+                    stopped_at = Some((k, r.pose, f));
+                    break;
+                }
+            }
+            let (_, pose, _) = stopped_at.expect("the rover must stop");
+            assert!((pose.x - rock.x).abs() > 0.1 || (pose.y - rock.y).abs() > 0.1);
+            let after = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY), 1.0);
+            assert_eq!(after.pose, pose, "a faulted rover does not move");
+            assert!(after.fault.is_some());
+        }
+        // Tip limits: with a 0.5 degree limit, ordinary ground is too steep.
+        let tight = RoverGeometry { max_roll_deg: 0.5, max_pitch_deg: 0.5, ..g.clone() };
+        let tips = (0..50)
+            .filter(|k| {
+                let p = settle(&site, *k as f64 * 5.0 - 100.0, -60.0, 0.3, &tight);
+                matches!(check_pose(&site, &p, &tight), Err(Fault::TipOver { .. }))
+            })
+            .count();
+        assert!(tips > 25, "{tips}");
+        let off = settle(&site, 600.0, 0.0, 0.0, &g);
+        assert!(matches!(check_pose(&site, &off, &g), Err(Fault::OutOfSite { .. })));
+    }
+
+    #[test]
+    fn imu_reads_gravity_and_turn_rate_with_seeded_noise_and_bias() {
+        let site = smooth_site(0.0);
+        let cfg = VehicleConfig::default();
+        let mut a = Vehicle::new(&site, 0.0, 0.0, 0.0, cfg.clone(), 5).unwrap();
+        let mut b = Vehicle::new(&site, 0.0, 0.0, 0.0, cfg.clone(), 5).unwrap();
+        let mut c = Vehicle::new(&site, 0.0, 0.0, 0.0, cfg.clone(), 6).unwrap();
+        let turn = DriveCommand { speed: 0.0, turn_rate: 0.1 };
+        let (mut gz, mut az) = (0.0, 0.0);
+        let n = 200;
+        for _ in 0..n {
+            let ra = a.step(&site, turn, 0.1);
+            let rb = b.step(&site, turn, 0.1);
+            let rc = c.step(&site, turn, 0.1);
+            assert_eq!(ra, rb, "same seed, same readings");
+            assert_ne!(ra.imu, rc.imu, "another seed, other noise");
+            gz += ra.imu.gyro[2];
+            az += ra.imu.accel[2];
+        }
+        let (gz, az) = (gz / n as f64, az / n as f64);
+        // Turning in place on firm flat ground: base slip halves the turn.
+        let expected = 0.1 * (1.0 - 0.5 * a.cfg.slip.base);
+        assert!((gz - expected).abs() < 0.01, "{gz} vs {expected}");
+        assert!((az - MARS_GRAVITY).abs() < 0.01, "{az}");
+        // Odometry heading from the wheels: the commanded turn (no slip seen by wheels).
+        assert!((a.odometry.heading_rad - 0.1 * 0.1 * n as f64).abs() < 0.1);
+    }
+}
