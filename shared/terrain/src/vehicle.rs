@@ -472,7 +472,7 @@ mod tests {
         let site = Site::new(SiteConfig::default()).unwrap();
         let g = RoverGeometry::default();
         // A large rock near the default pose: placing the rover on it is refused.
-        let (x, y, yaw) = site.default_rover_pose();
+        let (x, y, _) = site.default_rover_pose();
         let mut big = None;
         site.rocks_in(x - 30.0, y - 30.0, x + 30.0, y + 30.0, |r| {
             if r.height > 0.5 && big.is_none() {
