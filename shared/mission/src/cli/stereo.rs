@@ -368,8 +368,15 @@ fn draw(
     let mut chart = builder.build_cartesian_2d((wmin - 0.5)..(wmax + 0.5), lo..hi)?;
     let mut mesh = chart.configure_mesh();
     mesh.light_line_style(RGBColor(235, 235, 235));
+    let window_label = |v: &f64| {
+        let w = v.round() as i64;
+        if (v - w as f64).abs() < 0.01 && w % 2 == 1 { format!("{w}x{w}") } else { String::new() }
+    };
     if text {
-        mesh.x_desc("window size (pixels)").y_desc(ylabel);
+        mesh.x_desc("window size (pixels)")
+            .y_desc(ylabel)
+            .x_labels(((wmax - wmin) + 2.0) as usize)
+            .x_label_formatter(&window_label);
     } else {
         mesh.disable_x_axis().disable_y_axis();
     }
