@@ -199,3 +199,115 @@ pub fn pair_disparity(terrain: &Terrain, left: &Rendered, left_camera: &Camera, 
     });
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::SiteConfig;
+    use crate::rig::{MastConfig, PanTilt};
+    use crate::scene::bake_for_mast;
+    use crate::vehicle::{RoverGeometry, settle};
+
+    fn setup(seed: u64) -> (Site, Terrain, Camera) {
+        let site = Site::new(SiteConfig { seed, ..SiteConfig::default() }).unwrap();
+        let (x, y, yaw) = site.default_rover_pose();
+        let terrain = bake_for_mast(&site, x, y);
+        let body = settle(&site, x, y, yaw, &RoverGeometry::default());
+        let mast = MastConfig { width: 96, height: 96, focal_px: 170.0, ..MastConfig::default() };
+        let [c1, _, _] = mast.cameras(&body, PanTilt::default()).unwrap();
+        (site, terrain, c1)
+    }
+
+    #[test]
+    fn renders_are_deterministic_and_depend_on_the_seeds() {
+        let (site, terrain, cam) = setup(1992);
+        let s = RenderSettings::default();
+        let a = render(&site, &terrain, &cam, &s, 1);
+        let b = render(&site, &terrain, &cam, &s, 1);
+        // Bitwise (depth holds NaN for the sky, which == would not compare).
+        assert_eq!(a.image, b.image);
+        assert_eq!(a.classes, b.classes);
+        let bits = |r: &Rendered| r.depth.iter().map(|z| z.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a), bits(&b));
+        let other_noise = render(&site, &terrain, &cam, &RenderSettings { noise_seed: 2, ..s }, 1);
+        assert_ne!(a.image, other_noise.image);
+        assert_eq!(a.depth.len(), other_noise.depth.len());
+        let (site2, terrain2, cam2) = setup(7);
+        let c = render(&site2, &terrain2, &cam2, &s, 1);
+        let differ = a.image.iter().zip(&c.image).filter(|(p, q)| p.abs_diff(**q) > 8).count();
+        assert!(differ > a.image.len() / 3, "{differ}");
+    }
+
+    #[test]
+    fn depth_is_exact_on_the_baked_surface_and_sky_has_none() {
+        let (site, terrain, cam) = setup(1992);
+        let r = render(&site, &terrain, &cam, &RenderSettings::default(), 1);
+        let rays = cam.pixel_rays();
+        let (mut ground, mut sky, mut off) = (0, 0, 0);
+        for v in 0..r.height {
+            for u in 0..r.width {
+                let z = r.depth[v * r.width + u];
+                if !z.is_finite() {
+                    sky += 1;
+                    assert_eq!(r.classes[v * r.width + u], class::SKY);
+                    continue;
+                }
+                ground += 1;
+                let p = rays.origin + rays.direction(u as f64, v as f64) * z as f64;
+                let camera_z = cam.camera_from_world_point(&p).z;
+                assert!((camera_z - z as f64).abs() < 1e-3 * z as f64, "depth is camera z");
+                // On the surface of the level that was hit (f32 depth: ~1e-7 relative),
+                // except where a ray enters a coarser tile below its surface: the hit is
+                // then the entry point, between the two tiles' surfaces.
+                let dz = terrain
+                    .levels()
+                    .iter()
+                    .filter(|f| f.contains(p.x, p.y))
+                    .map(|f| (p.z - f.height_at(p.x, p.y)).abs())
+                    .fold(f64::INFINITY, f64::min);
+                if dz > 2e-6 * z as f64 + 1e-5 {
+                    off += 1;
+                    assert!(dz < 0.05, "{dz} at depth {z}");
+                }
+            }
+        }
+        assert!(ground > 5000 && sky > 500, "{ground} {sky}");
+        assert!(off * 100 < ground, "{off} of {ground} pixels off the surface");
+    }
+
+    #[test]
+    fn the_fine_bake_matches_the_exact_height() {
+        let (site, terrain, _) = setup(1992);
+        let fine = &terrain.levels()[0];
+        let (x0, y0) = fine.origin();
+        let mut errs: Vec<f64> = (0..3000)
+            .map(|i| {
+                let (x, y) = (x0 + 0.5 + (i % 60) as f64 * 0.2513, y0 + 0.5 + (i / 60) as f64 * 0.2931);
+                (fine.height_at(x, y) - site.height(x, y)).abs()
+            })
+            .collect();
+        errs.sort_by(f64::total_cmp);
+        let (med, p95) = (errs[1500], errs[2850]);
+        println!("2 cm bake vs exact height: median {med:.4} m, 95 % {p95:.4} m");
+        assert!(med < 0.002 && p95 < 0.01, "{med} {p95}");
+    }
+
+    #[test]
+    fn low_sun_casts_shadows_and_shadows_can_be_turned_off() {
+        let (site, terrain, cam) = setup(1992);
+        let s = RenderSettings { sun: Sun { azimuth_deg: 0.0, elevation_deg: 8.0 }, ..RenderSettings::default() };
+        let count = |r: &Rendered| r.classes.iter().filter(|c| *c & class::SHADOW != 0).count();
+        let lit = render(&site, &terrain, &cam, &s, 1);
+        let n = count(&lit);
+        assert!(n > 100, "{n}");
+        let off = render(&site, &terrain, &cam, &RenderSettings { shadows: false, ..s }, 1);
+        assert!(count(&off) < n);
+        let dark = lit.image.iter().zip(&lit.classes).filter(|(_, c)| *c & class::SHADOW != 0);
+        let bright = lit.image.iter().zip(&lit.classes).filter(|(_, c)| **c != 0 && *c & class::SHADOW == 0);
+        let mean = |it: &mut dyn Iterator<Item = (&u8, &u8)>| {
+            let v: Vec<f64> = it.map(|(p, _)| *p as f64).collect();
+            v.iter().sum::<f64>() / v.len().max(1) as f64
+        };
+        assert!(mean(&mut { dark }) < 0.7 * mean(&mut { bright }));
+    }
+}
