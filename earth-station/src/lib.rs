@@ -54,10 +54,8 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
             recorder.sent(&env)?;
             uploaded = true;
         }
-        if let Some(t) = done_at {
-            if now >= t + MissionDuration::from_secs_f64(config.linger_s) {
-                break;
-            }
+        if done_at.is_some_and(|t| now >= t + MissionDuration::from_secs_f64(config.linger_s)) {
+            break;
         }
         if now >= deadline {
             tracing::warn!(%now, "mission timed out before the program completed");

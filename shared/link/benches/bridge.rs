@@ -37,9 +37,11 @@ async fn rig(delay_s: f64) -> Rig {
     let dir = tempfile::tempdir().unwrap();
     let (le, lm, e, m) = (port(), port(), port(), port());
     let ep = NetConfig::loopback;
-    let mut link = LinkConfig::default();
-    link.allow_unphysical_light_time = true;
-    link.light_time = LightTimeConfig::Constant { seconds: delay_s };
+    let mut link = LinkConfig {
+        allow_unphysical_light_time: true,
+        light_time: LightTimeConfig::Constant { seconds: delay_s },
+        ..LinkConfig::default()
+    };
     for d in [&mut link.uplink, &mut link.downlink] {
         d.bandwidth_bps = Bandwidth::Unlimited;
         d.queue_capacity_messages = 10_000_000;

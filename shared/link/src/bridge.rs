@@ -361,8 +361,7 @@ mod tests {
     }
 
     fn config() -> LinkConfig {
-        let mut c = LinkConfig::default();
-        c.light_time = LightTimeConfig::Constant { seconds: 200.0 };
+        let mut c = LinkConfig { light_time: LightTimeConfig::Constant { seconds: 200.0 }, ..LinkConfig::default() };
         c.downlink.bandwidth_bps = Bandwidth::Unlimited;
         c
     }

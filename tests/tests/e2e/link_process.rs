@@ -19,9 +19,11 @@ async fn malformed_payloads_are_counted_and_the_link_keeps_running() {
     let dir = vap_tests::scratch("malformed");
     let (link_earth, link_mars, earth, mars) = (port(), port(), port(), port());
     let ep = NetConfig::loopback;
-    let mut link = vap_config::link::LinkConfig::default();
-    link.allow_unphysical_light_time = true;
-    link.light_time = vap_config::link::LightTimeConfig::Constant { seconds: 0.0 };
+    let link = vap_config::link::LinkConfig {
+        allow_unphysical_light_time: true,
+        light_time: vap_config::link::LightTimeConfig::Constant { seconds: 0.0 },
+        ..Default::default()
+    };
     let config = LinkProcessConfig {
         common: Common { clock: ClockConfig::starting_now(1.0, 0.0), seed: 3, run_dir: dir.path().to_path_buf() },
         earth: NetConfig { listen: vec![ep(link_earth)], connect: vec![ep(earth)] },
@@ -76,12 +78,11 @@ async fn malformed_payloads_are_counted_and_the_link_keeps_running() {
     // The statistics count the three malformed payloads.
     let counted = tokio::time::timeout(Duration::from_secs(20), async {
         loop {
-            if let Some(Ok((_, env))) = stats.recv().await {
-                if let Message::LinkStats { malformed, .. } = env.body {
-                    if malformed >= 3 {
-                        return malformed;
-                    }
-                }
+            if let Some(Ok((_, env))) = stats.recv().await
+                && let Message::LinkStats { malformed, .. } = env.body
+                && malformed >= 3
+            {
+                return malformed;
             }
         }
     })
