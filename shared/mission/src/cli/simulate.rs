@@ -62,8 +62,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let opts = SimulateOptions { scenario, out, bin_dir, progress: !args.quiet, ready_timeout_s: 60.0 };
-    let result = simulate(&opts, stop)?;
+    let result = simulate(&opts, stop.clone())?;
     print!("{}", human_summary(&result));
+    if stop.load(Ordering::SeqCst) {
+        anyhow::bail!("interrupted (the run folder holds what was recorded until then)");
+    }
     Ok(())
 }
 
