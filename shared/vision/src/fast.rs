@@ -331,12 +331,22 @@ const C2: u8 = 2;
 const C3: u8 = 3;
 const C4: u8 = 4;
 
+/// The forward winner-take-all state of the centres of one disparity: best score, its
+/// disparity index, and the scores of the two neighbouring disparities (for the parabola).
+struct Fwd<'a> {
+    best: &'a mut [f32],
+    k: &'a mut [i32],
+    sm: &'a mut [f32],
+    sp: &'a mut [f32],
+}
+
 /// For `i` in `0..m`: `s12 = hi[i] - lo[i]` (the window sum), `g` = the score of
-/// criterion `C` (negated for C1/C3 so that larger is better), stored in `sc[i]` and kept
-/// if better in the forward and the reverse winner-take-all.
+/// criterion `C` (negated for C1/C3 so that larger is better), stored in `sc[i]`; kept if
+/// better in the forward winner-take-all (with `prev[i]`, the score at `k - 1`, as its left
+/// neighbour; `g` becomes the right neighbour of a winner at `k - 1`) and in the reverse one.
 /// Runs on whole blocks of `LANES`; the last block overlaps the one before, which is
-/// harmless because every step is idempotent (a score is stored again, and a winner that
-/// is already kept is not better than itself).
+/// harmless because every step is idempotent (a score is stored again, a winner that is
+/// already kept is not better than itself, a neighbour is set to the same value).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn fused<const C: u8>(
@@ -344,25 +354,28 @@ fn fused<const C: u8>(
     hi: &[i32],
     inp: &ScoreIn<'_>,
     n: i32,
+    prev: &[f32],
     sc: &mut [f32],
-    fwd: (&mut [f32], &mut [i32]),
+    fwd: &mut Fwd<'_>,
     rev: (&mut [f32], &mut [i32]),
     k: i32,
 ) {
     let m = sc.len();
-    let (fb, fk) = fwd;
     let (rb, rk) = rev;
+    // The slices go in as separate arguments: `&mut` arguments tell the compiler they do
+    // not alias, which a struct of slices would not (and it would add run-time checks).
+    let Fwd { best: fb, k: fk, sm, sp } = fwd;
     if m < LANES {
-        fused_block::<C>(lo, hi, inp, n, sc, fb, fk, rb, rk, k, 0, m);
+        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, 0, m);
         return;
     }
     let mut s = 0;
     while s + LANES <= m {
-        fused_block::<C>(lo, hi, inp, n, sc, fb, fk, rb, rk, k, s, LANES);
+        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, s, LANES);
         s += LANES;
     }
     if s < m {
-        fused_block::<C>(lo, hi, inp, n, sc, fb, fk, rb, rk, k, m - LANES, LANES);
+        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, m - LANES, LANES);
     }
 }
 
@@ -373,9 +386,12 @@ fn fused_block<const C: u8>(
     hi: &[i32],
     inp: &ScoreIn<'_>,
     n: i32,
+    prev: &[f32],
     sc: &mut [f32],
     fb: &mut [f32],
     fk: &mut [i32],
+    fsm: &mut [f32],
+    fsp: &mut [f32],
     rb: &mut [f32],
     rk: &mut [i32],
     k: i32,
@@ -383,11 +399,14 @@ fn fused_block<const C: u8>(
     len: usize,
 ) {
     let e = s + len;
-    let (lo, hi, sc) = (&lo[s..e], &hi[s..e], &mut sc[s..e]);
-    let (fb, fk, rb, rk) = (&mut fb[s..e], &mut fk[s..e], &mut rb[s..e], &mut rk[s..e]);
+    let (lo, hi, sc, prev) = (&lo[s..e], &hi[s..e], &mut sc[s..e], &prev[s..e]);
+    let (fb, fk) = (&mut fb[s..e], &mut fk[s..e]);
+    let (fsm, fsp) = (&mut fsm[s..e], &mut fsp[s..e]);
+    let (rb, rk) = (&mut rb[s..e], &mut rk[s..e]);
     let (nl, nr) = (&inp.nl[s..e], &inp.nr[s..e]);
     let (a, b) = if C == C3 || C == C4 { (&inp.a[s..e], &inp.b[s..e]) } else { (lo, lo) };
     let (ea, eb) = if C == C1 || C == C3 { (&inp.ea[s..e], &inp.eb[s..e]) } else { (lo, lo) };
+    let nan = f32::NAN.to_bits();
     for i in 0..len {
         let s12 = hi[i].wrapping_sub(lo[i]);
         let g = match C {
@@ -402,13 +421,20 @@ fn fused_block<const C: u8>(
                 num as f32 * nl[i] * nr[i]
             }
         };
+        let gb = g.to_bits();
         sc[i] = g;
+        // Right neighbour of a winner at k - 1.
+        let mw = -((fk[i] == k - 1) as i32) as u32;
+        let sp_old = (gb & mw) | (fsp[i].to_bits() & !mw);
         let mf = -((g > fb[i]) as i32);
+        let mfu = mf as u32;
         fk[i] = (k & mf) | (fk[i] & !mf);
-        fb[i] = f32::from_bits((g.to_bits() & mf as u32) | (fb[i].to_bits() & !mf as u32));
+        fb[i] = f32::from_bits((gb & mfu) | (fb[i].to_bits() & !mfu));
+        fsm[i] = f32::from_bits((prev[i].to_bits() & mfu) | (fsm[i].to_bits() & !mfu));
+        fsp[i] = f32::from_bits((nan & mfu) | (sp_old & !mfu));
         let mr = -((g > rb[i]) as i32);
         rk[i] = (k & mr) | (rk[i] & !mr);
-        rb[i] = f32::from_bits((g.to_bits() & mr as u32) | (rb[i].to_bits() & !mr as u32));
+        rb[i] = f32::from_bits((gb & mr as u32) | (rb[i].to_bits() & !mr as u32));
     }
 }
 
@@ -438,7 +464,14 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
         })
         .collect();
     let mut col = vec![0i32; nd * wp];
-    let mut scores = vec![f32::NAN; nd * w];
+    // Score rows: all disparities only for the uniqueness rejection; otherwise a ring of
+    // two (the previous disparity's row is the left neighbour of a new winner).
+    let full = p.uniqueness.is_some();
+    let srows = if full { nd } else { 2 };
+    let mut scores = vec![f32::NAN; srows * w];
+    let nan_row = vec![f32::NAN; w];
+    let mut fsm = vec![f32::NAN; w];
+    let mut fsp = vec![f32::NAN; w];
     let mut prefix = vec![0i32; wp + 1];
     let mut best = vec![f32::NEG_INFINITY; w];
     let mut bestk = vec![0i32; w];
@@ -457,7 +490,8 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
     }
     let (tolerance, min_texture, uniqueness, subpixel) = (p.tolerance, p.min_texture, p.uniqueness, p.subpixel);
     let sign = if c.maximised() { 1.0f32 } else { -1.0 };
-    let dmax = dmin + nd as i64 - 1;
+    // Integer disparities agree within `tolerance` iff they differ by at most its floor.
+    let tol_k = tolerance.map_or(i32::MAX, |t| t.floor().min(1e9) as i32);
     for y in ya..yb {
         if y > ya {
             let (yn, yo) = (y + r, y - r - 1);
@@ -477,6 +511,7 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
         ls.compute::<AVX2>(w, r, c);
         rs.compute::<AVX2>(w, r, c);
         best.fill(f32::NEG_INFINITY);
+        bestk.fill(-2);
         rbest.fill(f32::NEG_INFINITY);
         let (ln, rn, l1, r1, le, re) = (&ls.norm, &rs.norm, &ls.s1, &rs.s1, &ls.energy, &rs.energy);
         for (k, &(xa, xb)) in ranges.iter().enumerate() {
@@ -489,7 +524,23 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
             // Window sum at centre x: prefix[x + r + 1] - prefix[x - r].
             let (lo, hi) = (&prefix[xa - r..xa - r + m], &prefix[xa - r + win..xa - r + win + m]);
             let xra = (xa as i64 - d) as usize;
-            let sc = &mut scores[k * w + xa..k * w + xb];
+            let row_k = if full { k } else { k % 2 };
+            let (prev, cur): (&[f32], &mut [f32]) = if k == 0 {
+                (&nan_row, &mut scores[row_k * w..(row_k + 1) * w])
+            } else if full {
+                let (before, after) = scores.split_at_mut(k * w);
+                (&before[(k - 1) * w..], &mut after[..w])
+            } else {
+                let (r0, r1) = scores.split_at_mut(w);
+                if row_k == 0 { (&*r1, r0) } else { (&*r0, r1) }
+            };
+            if !full {
+                // The ring row still holds an older disparity's scores outside this range.
+                cur[..xa].fill(f32::NAN);
+                cur[xb..].fill(f32::NAN);
+            }
+            let prev = &prev[xa..xb];
+            let sc = &mut cur[xa..xb];
             let inp = ScoreIn {
                 a: &l1[xa..xb],
                 b: &r1[xra..xra + m],
@@ -501,72 +552,66 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
             let kk = k as i32;
             // One pass: the window sum S12, the score, and both winner-take-alls (image-1
             // pixel x forward, image-2 pixel x - d reverse) from the same score.
-            let fwd = (&mut best[xa..xb], &mut bestk[xa..xb]);
+            let mut fwd =
+                Fwd { best: &mut best[xa..xb], k: &mut bestk[xa..xb], sm: &mut fsm[xa..xb], sp: &mut fsp[xa..xb] };
             let rev = (&mut rbest[xra..xra + m], &mut rbestk[xra..xra + m]);
             match c {
-                Criterion::C1Nssd => fused::<C1>(lo, hi, &inp, n, sc, fwd, rev, kk),
-                Criterion::C2Ncc => fused::<C2>(lo, hi, &inp, n, sc, fwd, rev, kk),
-                Criterion::C3Znssd => fused::<C3>(lo, hi, &inp, n, sc, fwd, rev, kk),
-                Criterion::C4Zncc => fused::<C4>(lo, hi, &inp, n, sc, fwd, rev, kk),
+                Criterion::C1Nssd => fused::<C1>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
+                Criterion::C2Ncc => fused::<C2>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
+                Criterion::C3Znssd => fused::<C3>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
+                Criterion::C4Zncc => fused::<C4>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
             }
         }
-        // Per-pixel decisions.
+        // Per-pixel decisions, branch-free so that the unpredictable validation outcome
+        // costs no mispredictions: validation on integer disparities (|k - k_rev| <=
+        // floor(tolerance)), then the parabola through the winner and its neighbours.
         let out_row = (y - y0) * w;
         let disp_row = &mut disp_out[out_row..out_row + w];
         let score_row = &mut score_out[out_row..out_row + w];
+        let (dmin32, w32) = (dmin as i32, w as i32);
+        let rbk = &rbestk[..w];
+        let (bs, bk, sms, sps) = (&best[..w], &bestk[..w], &fsm[..w], &fsp[..w]);
         for x in r..w - r {
-            let g = best[x];
-            if g == f32::NEG_INFINITY {
-                continue;
-            }
-            let k = bestk[x] as usize;
-            let d = dmin + k as i64;
-            score_row[x] = sign * g;
-            if let Some(tol) = tolerance {
-                let xr = (x as i64 - d) as usize;
-                let dr = dmin + rbestk[xr] as i64;
-                if ((d - dr).abs() as f32) > tol {
+            let g = bs[x];
+            let has = g > f32::NEG_INFINITY;
+            let k = bk[x];
+            let xr = (x as i32 - dmin32 - k).clamp(0, w32 - 1) as usize;
+            let ok = has & ((k - rbk[xr]).abs() <= tol_k);
+            let (sm, sp) = (sms[x], sps[x]);
+            let den = sm - 2.0 * g + sp;
+            let o = (sm - sp) / (2.0 * den);
+            // sm is NaN at k = 0 and sp at the last disparity: no parabola there.
+            let off = if subpixel && den != 0.0 && o.is_finite() { o.clamp(-0.5, 0.5) } else { 0.0 };
+            score_row[x] = if has { sign * g } else { f32::NAN };
+            disp_row[x] = if ok { (dmin32 + k) as f32 + off } else { f32::NAN };
+        }
+        // The optional rejections, only when asked for.
+        if min_texture.is_some() || uniqueness.is_some() {
+            for x in r..w - r {
+                if !disp_row[x].is_finite() {
                     continue;
                 }
-            }
-            if let Some(t) = min_texture {
-                let thr = t as f64 * n as f64;
-                if (ls.spread[x] as f64) < thr * thr {
-                    continue;
+                let g = best[x];
+                let k = bestk[x] as usize;
+                let mut reject = false;
+                if let Some(t) = min_texture {
+                    let thr = t as f64 * n as f64;
+                    reject |= (ls.spread[x] as f64) < thr * thr;
+                }
+                if let Some(u) = uniqueness {
+                    let cost = |g: f32| if c.maximised() { 1.0 - g } else { -g };
+                    let limit = cost(g) * (1.0 + u);
+                    reject |= (0..nd).filter(|&kk| kk + 1 < k || kk > k + 1).any(|kk| {
+                        let s = scores[kk * w + x];
+                        s.is_finite() && cost(s) < limit
+                    });
+                }
+                if reject {
+                    disp_row[x] = f32::NAN;
                 }
             }
-            if let Some(u) = uniqueness {
-                let cost = |g: f32| if c.maximised() { 1.0 - g } else { -g };
-                let limit = cost(g) * (1.0 + u);
-                let rival = (0..nd).filter(|&kk| kk + 1 < k || kk > k + 1).any(|kk| {
-                    let s = scores[kk * w + x];
-                    s.is_finite() && cost(s) < limit
-                });
-                if rival {
-                    continue;
-                }
-            }
-            let mut value = d as f32;
-            if subpixel && d > dmin && d < dmax {
-                let sm = scores[(k - 1) * w + x];
-                let sp = scores[(k + 1) * w + x];
-                if sm.is_finite() && sp.is_finite() {
-                    value += parabola_f32(sm, g, sp);
-                }
-            }
-            disp_row[x] = value;
         }
         // Scores of a disparity at pixels its range does not reach stay NaN: only the
         // ranges are ever written.
     }
-}
-
-/// [`crate::reference::parabola`] in `f32`.
-#[inline(always)]
-fn parabola_f32(sm: f32, s0: f32, sp: f32) -> f32 {
-    let den = sm - 2.0 * s0 + sp;
-    if den == 0.0 || !den.is_finite() {
-        return 0.0;
-    }
-    ((sm - sp) / (2.0 * den)).clamp(-0.5, 0.5)
 }

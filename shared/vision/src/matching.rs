@@ -46,12 +46,7 @@ pub fn match_pair(left: &GrayImage, right: &GrayImage, params: &MatchParams) -> 
     check_pair(left, right, params)?;
     let pool = match params.threads {
         0 | 1 => None,
-        t => Some(
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .map_err(|e| VisionError::InvalidParameter(format!("cannot start {t} threads: {e}")))?,
-        ),
+        t => Some(pool(t)?),
     };
     let run = || match params.direction {
         Direction::Horizontal => crate::fast::match_horizontal(left, right, params),
@@ -64,4 +59,26 @@ pub fn match_pair(left: &GrayImage, right: &GrayImage, params: &MatchParams) -> 
         Some(pool) => pool.install(run),
         None => run(),
     })
+}
+
+/// One rayon pool per requested thread count, built once and kept for the process (a
+/// rover or a bench calls the matcher many times; building threads each call would cost
+/// more than a small match).
+fn pool(threads: usize) -> Result<std::sync::Arc<rayon::ThreadPool>, VisionError> {
+    use std::collections::BTreeMap;
+    use std::sync::{Arc, Mutex, OnceLock};
+    static POOLS: OnceLock<Mutex<BTreeMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();
+    let mut pools = POOLS.get_or_init(|| Mutex::new(BTreeMap::new())).lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(p) = pools.get(&threads) {
+        return Ok(p.clone());
+    }
+    let p = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("vap-vision-{i}"))
+            .build()
+            .map_err(|e| VisionError::InvalidParameter(format!("cannot start {threads} threads: {e}")))?,
+    );
+    pools.insert(threads, p.clone());
+    Ok(p)
 }
