@@ -60,6 +60,11 @@ impl Ctx<'_> {
 
 /// Matches a validated, same-size, horizontal pair.
 pub(crate) fn match_horizontal(left: &GrayImage, right: &GrayImage, p: &MatchParams) -> Disparity {
+    match_horizontal_at(left, right, p, simd_level())
+}
+
+/// The same with a given kernel build (tests compare the builds).
+fn match_horizontal_at(left: &GrayImage, right: &GrayImage, p: &MatchParams, level: SimdLevel) -> Disparity {
     let (w, h) = (left.width, left.height);
     let r = p.window / 2;
     let wp = w.div_ceil(LANES) * LANES;
@@ -79,7 +84,6 @@ pub(crate) fn match_horizontal(left: &GrayImage, right: &GrayImage, p: &MatchPar
     // sums (w-1 extra rows).
     let bands = if threads <= 1 { 1 } else { threads * 2 };
     let band_rows = h.div_ceil(bands).max(1);
-    let level = simd_level();
     let run = |(b, (dchunk, schunk)): (usize, (&mut [f32], &mut [f32]))| {
         let y0 = b * band_rows;
         let y1 = (y0 + band_rows).min(h);
@@ -106,7 +110,12 @@ enum SimdLevel {
 fn simd_level() -> SimdLevel {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::env::var_os("VAP_VISION_NO_AVX512").is_none()
+        // VAP_VISION_SIMD=avx2 or =baseline caps the level (to compare or to debug).
+        let cap = std::env::var("VAP_VISION_SIMD").unwrap_or_default();
+        if cap == "baseline" {
+            return SimdLevel::Baseline;
+        }
+        if cap != "avx2"
             && is_x86_feature_detected!("avx512f")
             && is_x86_feature_detected!("avx512bw")
             && is_x86_feature_detected!("avx512vl")
@@ -134,7 +143,7 @@ pub fn simd_name() -> &'static str {
 
 fn process_band_dispatch(level: SimdLevel, ctx: &Ctx<'_>, y0: usize, y1: usize, disp: &mut [f32], score: &mut [f32]) {
     match level {
-        SimdLevel::Baseline => process_band::<false>(ctx, y0, y1, disp, score),
+        SimdLevel::Baseline => process_band::<BASE>(ctx, y0, y1, disp, score),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
         SimdLevel::Avx2 => unsafe { process_band_avx2(ctx, y0, y1, disp, score) },
@@ -147,13 +156,13 @@ fn process_band_dispatch(level: SimdLevel, ctx: &Ctx<'_>, y0: usize, y1: usize, 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
 unsafe fn process_band_avx2(ctx: &Ctx<'_>, y0: usize, y1: usize, d: &mut [f32], s: &mut [f32]) {
-    process_band::<true>(ctx, y0, y1, d, s)
+    process_band::<AVX2>(ctx, y0, y1, d, s)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
 unsafe fn process_band_avx512(ctx: &Ctx<'_>, y0: usize, y1: usize, d: &mut [f32], s: &mut [f32]) {
-    process_band::<true>(ctx, y0, y1, d, s)
+    process_band::<AVX512>(ctx, y0, y1, d, s)
 }
 
 /// `col[i] += a_new[i]·b_new[i] - a_old[i]·b_old[i]` (products of 8-bit values fit `u16`).
@@ -272,9 +281,9 @@ impl RowStats {
 
     /// From the column sums, the window statistics of the current row.
     #[inline(always)]
-    fn compute<const AVX2: bool>(&mut self, w: usize, r: usize, c: Criterion) {
-        scan::<AVX2>(&self.c1, &mut self.p1);
-        scan::<AVX2>(&self.c11, &mut self.p11);
+    fn compute<const SIMD: u8>(&mut self, w: usize, r: usize, c: Criterion) {
+        scan::<SIMD>(&self.c1, &mut self.p1);
+        scan::<SIMD>(&self.c11, &mut self.p11);
         let n = ((2 * r + 1) * (2 * r + 1)) as i32;
         let m = w - 2 * r;
         let win = 2 * r + 1;
@@ -300,17 +309,65 @@ impl RowStats {
     }
 }
 
+/// Which build of the kernels: baseline, AVX2 or AVX-512.
+const BASE: u8 = 0;
+const AVX2: u8 = 1;
+const AVX512: u8 = 2;
+
 /// Prefix sums with the best instruction set of this build.
 #[inline(always)]
-fn scan<const AVX2: bool>(v: &[i32], out: &mut [i32]) {
+fn scan<const SIMD: u8>(v: &[i32], out: &mut [i32]) {
     #[cfg(target_arch = "x86_64")]
-    if AVX2 {
-        // SAFETY: `AVX2` is true only in the AVX2/AVX-512 builds of `process_band`, which
-        // run only on CPUs that have AVX2.
-        unsafe { prefix_sums_avx2(v, out) };
-        return;
+    {
+        if SIMD == AVX512 {
+            // SAFETY: `SIMD == AVX512` only in the AVX-512 build of `process_band`, which
+            // runs only on CPUs with AVX-512F (checked by `simd_level`).
+            unsafe { prefix_sums_avx512(v, out) };
+            return;
+        }
+        if SIMD == AVX2 {
+            // SAFETY: `SIMD == AVX2` only in the AVX2 build of `process_band`, which runs
+            // only on CPUs that have AVX2.
+            unsafe { prefix_sums_avx2(v, out) };
+            return;
+        }
     }
     prefix_sums(v, out);
+}
+
+/// Prefix sums 16 lanes at a time: four lane shifts (`valignd` with zeros) and adds, then
+/// the running carry (one add per block on the dependency chain).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn prefix_sums_avx512(v: &[i32], out: &mut [i32]) {
+    use std::arch::x86_64::*;
+    let n = v.len();
+    assert!(out.len() > n);
+    out[0] = 0;
+    let zero = _mm512_setzero_si512();
+    let last = _mm512_set1_epi32(15);
+    let mut carry = zero;
+    let mut i = 0;
+    while i + 16 <= n {
+        // SAFETY: i + 16 <= n = v.len() and i + 17 <= out.len(): both accesses are in bounds.
+        unsafe {
+            let mut x = _mm512_loadu_si512(v.as_ptr().add(i) as *const _);
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<15>(x, zero));
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<14>(x, zero));
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<12>(x, zero));
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<8>(x, zero));
+            let total = _mm512_permutexvar_epi32(last, x);
+            _mm512_storeu_si512(out.as_mut_ptr().add(i + 1) as *mut _, _mm512_add_epi32(x, carry));
+            carry = _mm512_add_epi32(carry, total);
+        }
+        i += 16;
+    }
+    let mut acc = out[i];
+    while i < n {
+        acc = acc.wrapping_add(v[i]);
+        out[i + 1] = acc;
+        i += 1;
+    }
 }
 
 /// The per-pixel inputs of a score, aligned with the centres of one disparity.
@@ -439,7 +496,7 @@ fn fused_block<const C: u8>(
 }
 
 #[inline(always)]
-fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score_out: &mut [f32]) {
+fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score_out: &mut [f32]) {
     let (p, r, w, h, wp) = (ctx.p, ctx.r, ctx.w, ctx.h, ctx.wp);
     let wi = w as i64;
     let ri = r as i64;
@@ -508,8 +565,8 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
                 );
             }
         }
-        ls.compute::<AVX2>(w, r, c);
-        rs.compute::<AVX2>(w, r, c);
+        ls.compute::<SIMD>(w, r, c);
+        rs.compute::<SIMD>(w, r, c);
         best.fill(f32::NEG_INFINITY);
         bestk.fill(-2);
         rbest.fill(f32::NEG_INFINITY);
@@ -520,7 +577,7 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
             }
             let d = dmin + k as i64;
             let m = xb - xa;
-            scan::<AVX2>(&col[k * wp..(k + 1) * wp], &mut prefix);
+            scan::<SIMD>(&col[k * wp..(k + 1) * wp], &mut prefix);
             // Window sum at centre x: prefix[x + r + 1] - prefix[x - r].
             let (lo, hi) = (&prefix[xa - r..xa - r + m], &prefix[xa - r + win..xa - r + win + m]);
             let xra = (xa as i64 - d) as usize;
@@ -613,5 +670,41 @@ fn process_band<const AVX2: bool>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out:
         }
         // Scores of a disparity at pixels its range does not reach stay NaN: only the
         // ranges are ever written.
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::textured_pair;
+
+    /// Every kernel build this CPU can run gives bit-identical results.
+    #[test]
+    fn simd_builds_agree_bit_for_bit() {
+        let mut levels = vec![SimdLevel::Baseline];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                levels.push(SimdLevel::Avx2);
+            }
+            if simd_level() == SimdLevel::Avx512 {
+                levels.push(SimdLevel::Avx512);
+            }
+        }
+        let (l, r) = textured_pair(83, 61, 14, 21);
+        for c in Criterion::ALL {
+            for w in [3, 9] {
+                let p =
+                    MatchParams { criterion: c, window: w, max_disparity: 13, threads: 1, ..MatchParams::default() };
+                let base = match_horizontal_at(&l, &r, &p, SimdLevel::Baseline);
+                for &lv in &levels[1..] {
+                    let other = match_horizontal_at(&l, &r, &p, lv);
+                    let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&base.disparity), bits(&other.disparity), "{c} w{w} {lv:?}");
+                    assert_eq!(bits(&base.score), bits(&other.score), "{c} w{w} {lv:?}");
+                }
+            }
+        }
+        eprintln!("compared builds: {levels:?}");
     }
 }
