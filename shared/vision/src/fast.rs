@@ -592,9 +592,20 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
                 if row_k == 0 { (&*r1, r0) } else { (&*r0, r1) }
             };
             if !full {
-                // The ring row still holds an older disparity's scores outside this range.
-                cur[..xa].fill(f32::NAN);
-                cur[xb..].fill(f32::NAN);
+                // The ring row still holds the scores of disparity k - 2 (or, for the first
+                // two, of the previous image row): clear what this range does not overwrite.
+                if k < 2 {
+                    cur[..xa].fill(f32::NAN);
+                    cur[xb..].fill(f32::NAN);
+                } else {
+                    let (pa, pb) = ranges[k - 2];
+                    for v in &mut cur[pa..xa.clamp(pa, pb)] {
+                        *v = f32::NAN;
+                    }
+                    for v in &mut cur[xb.clamp(pa, pb)..pb] {
+                        *v = f32::NAN;
+                    }
+                }
             }
             let prev = &prev[xa..xb];
             let sc = &mut cur[xa..xb];
