@@ -636,14 +636,14 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
         let out_row = (y - y0) * w;
         let disp_row = &mut disp_out[out_row..out_row + w];
         let score_row = &mut score_out[out_row..out_row + w];
-        let (dmin32, w32) = (dmin as i32, w as i32);
+        let dmin32 = dmin as i32;
         let rbk = &rbestk[..w];
         let (bs, bk, sms, sps) = (&best[..w], &bestk[..w], &fsm[..w], &fsp[..w]);
         for x in r..w - r {
             let g = bs[x];
             let has = g > f32::NEG_INFINITY;
             let k = bk[x];
-            let xr = (x as i32 - dmin32 - k).clamp(0, w32 - 1) as usize;
+            let xr = ((x as i32 - dmin32 - k).max(0) as usize).min(w - 1);
             let ok = has & ((k - rbk[xr]).abs() <= tol_k);
             let (sm, sp) = (sms[x], sps[x]);
             let den = sm - 2.0 * g + sp;
