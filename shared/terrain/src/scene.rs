@@ -34,6 +34,10 @@ pub fn bake_for_mast(site: &Site, x: f64, y: f64) -> Terrain {
     bake_around(site, x, y, &MAST_LEVELS)
 }
 
+/// The margin (fraction of the site's side) the orbiter's tile extends beyond the site:
+/// the 19 degree view's footprint reaches about 60 m past a 1024 m site's edges.
+pub const ORBITER_MARGIN: f64 = 0.15;
+
 /// Bakes one tile over the whole site plus a margin (for off-nadir views) at `spacing`.
 pub fn bake_for_orbiter(site: &Site, spacing: f64, margin_fraction: f64) -> Terrain {
     let side = site.config().size_m * (1.0 + margin_fraction);

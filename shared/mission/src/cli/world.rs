@@ -10,8 +10,9 @@
 //!   Every view also writes `view.json` (scenario seed, rover pose on the ground, sun).
 //!   `yaw` is in degrees counter-clockwise from east; the sun's azimuth in degrees
 //!   clockwise from north, its elevation above the horizon.
-//! - `vap world dem [--scenario S] --spacing M --out dem.tif [--ortho ortho.tif]` writes
-//!   the truth DEM (32-bit float GeoTIFF) and optionally the albedo ortho-image.
+//! - `vap world dem [--scenario S] --spacing M --out dem.tif [--ortho ortho.tif]
+//!   [--picture dem.png]` writes the truth DEM (32-bit float GeoTIFF), optionally the
+//!   albedo ortho-image and a shaded-relief picture.
 //!
 //! Without `--scenario` the embedded default site is used; a scenario is a TOML or JSON
 //! file of [`vap_terrain::SiteConfig`] fields (missing ones take their defaults).
@@ -73,6 +74,10 @@ pub struct RenderArgs {
     /// Sensor noise, grey levels (1 sigma).
     #[arg(long)]
     pub noise: Option<f64>,
+    /// Also write false-colour pictures of the depths (`depth1-colour.png`...) or the
+    /// disparity (`disparity-colour.png`), unknown in black.
+    #[arg(long)]
+    pub pictures: bool,
     /// Output directory (created).
     #[arg(long)]
     pub out: PathBuf,
@@ -93,6 +98,9 @@ pub struct DemArgs {
     /// Also write the albedo ortho-image (32-bit float GeoTIFF) here.
     #[arg(long)]
     pub ortho: Option<PathBuf>,
+    /// Also write a picture of the DEM (shaded relief tinted by height, north up, PNG).
+    #[arg(long)]
+    pub picture: Option<PathBuf>,
 }
 
 fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
@@ -140,12 +148,29 @@ pub fn load_site(scenario: Option<&Path>) -> anyhow::Result<Site> {
     Ok(Site::new(cfg)?)
 }
 
-fn write_view(dir: &Path, name: &str, depth_name: Option<&str>, r: &Rendered, cam: &Camera) -> anyhow::Result<()> {
+fn write_picture(path: &Path, map: &FloatMap) -> anyhow::Result<()> {
+    let (lo, hi) = map.finite_range().unwrap_or((0.0, 1.0));
+    let rgb = vap_vision::colour::colourise(map, lo, hi);
+    vap_vision::io::write_rgb_png(path, map.width, map.height, &rgb)?;
+    Ok(())
+}
+
+fn write_view(
+    dir: &Path,
+    name: &str,
+    depth_name: Option<&str>,
+    r: &Rendered,
+    cam: &Camera,
+    pictures: bool,
+) -> anyhow::Result<()> {
     let img = GrayImage::from_vec(r.width, r.height, r.image.clone())?;
     vap_vision::io::write_png(dir.join(format!("{name}.png")), &img)?;
     if let Some(d) = depth_name {
         let map = FloatMap::from_vec(r.width, r.height, r.depth.clone())?;
         vap_vision::io::write_pfm(dir.join(format!("{d}.pfm")), &map)?;
+        if pictures {
+            write_picture(&dir.join(format!("{d}-colour.png")), &map)?;
+        }
     }
     cam.write(dir.join(format!("{name}.json")))?;
     Ok(())
@@ -202,10 +227,10 @@ fn render_views(a: &RenderArgs) -> anyhow::Result<()> {
                     eprintln!("world: rendering cam{} ...", k + 1);
                     let r = render(&site, &terrain, cam, &settings, k as u64 + 1);
                     let n = k + 1;
-                    write_view(&a.out, &format!("cam{n}"), Some(&format!("depth{n}")), &r, cam)?;
+                    write_view(&a.out, &format!("cam{n}"), Some(&format!("depth{n}")), &r, cam, a.pictures)?;
                 }
             } else {
-                render_pair(&site, &terrain, &mast, &body, pt, &settings, &a.out)?;
+                render_pair(&site, &terrain, &mast, &body, pt, &settings, &a.out, a.pictures)?;
             }
         }
         View::Orbiter => {
@@ -214,14 +239,14 @@ fn render_views(a: &RenderArgs) -> anyhow::Result<()> {
                 orb.size_px = s;
             }
             eprintln!("world: baking the whole site at {} m ...", orb.gsd_m);
-            let terrain = scene::bake_for_orbiter(&site, orb.gsd_m, 0.3);
+            let terrain = scene::bake_for_orbiter(&site, orb.gsd_m, scene::ORBITER_MARGIN);
             let target = [0.0, 0.0, site.height(0.0, 0.0)];
             let cams = orb.cameras(target)?;
             for (k, cam) in cams.iter().enumerate() {
                 eprintln!("world: rendering orbiter{} ...", k + 1);
                 let r = render(&site, &terrain, cam, &settings, 100 + k as u64);
                 let n = k + 1;
-                write_view(&a.out, &format!("orbiter{n}"), Some(&format!("orbiter-depth{n}")), &r, cam)?;
+                write_view(&a.out, &format!("orbiter{n}"), Some(&format!("orbiter-depth{n}")), &r, cam, a.pictures)?;
             }
         }
     }
@@ -230,6 +255,7 @@ fn render_views(a: &RenderArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn render_pair(
     site: &Site,
     terrain: &Terrain,
@@ -238,16 +264,20 @@ fn render_pair(
     pt: PanTilt,
     settings: &RenderSettings,
     out: &Path,
+    pictures: bool,
 ) -> anyhow::Result<()> {
     let [left, right] = mast.ideal_pair(body, pt)?;
     eprintln!("world: rendering left and right ...");
     let rl = render(site, terrain, &left, settings, 11);
     let rr = render(site, terrain, &right, settings, 12);
-    write_view(out, "left", None, &rl, &left)?;
-    write_view(out, "right", None, &rr, &right)?;
+    write_view(out, "left", None, &rl, &left, false)?;
+    write_view(out, "right", None, &rr, &right, false)?;
     let disp = pair_disparity(terrain, &rl, &left, &right);
     let map = FloatMap::from_vec(rl.width, rl.height, disp)?;
     vap_vision::io::write_pfm(out.join("disparity.pfm"), &map)?;
+    if pictures {
+        write_picture(&out.join("disparity-colour.png"), &map)?;
+    }
     Ok(())
 }
 
@@ -293,8 +323,45 @@ fn write_dem(a: &DemArgs) -> anyhow::Result<()> {
         let ortho = vap_terrain::export::ortho_albedo(&site, a.spacing)?;
         ortho.write_geotiff(o).with_context(|| format!("writing {}", o.display()))?;
     }
+    if let Some(p) = &a.picture {
+        let (w, h, rgb) = dem_picture(&dem);
+        vap_vision::io::write_rgb_png(p, w, h, &rgb)?;
+    }
     eprintln!("world: wrote {}", a.out.display());
     Ok(())
+}
+
+/// Shaded relief (sun from the north-west, 45 degrees up) tinted by height, north up.
+pub fn dem_picture(dem: &vap_dem::Dem) -> (usize, usize, Vec<u8>) {
+    let (w, h) = (dem.width(), dem.height());
+    let (lo, hi) = dem.min_max().unwrap_or((0.0, 1.0));
+    let span = (hi - lo).max(1e-3);
+    let s = dem.spacing();
+    let light = [-0.5f64, 0.5, std::f64::consts::FRAC_1_SQRT_2];
+    let mut rgb = vec![0u8; w * h * 3];
+    for row in 0..h {
+        // Picture rows run north to south.
+        let img_row = h - 1 - row;
+        for col in 0..w {
+            let z = |c: usize, r: usize| dem.get(c.min(w - 1), r.min(h - 1)).unwrap_or(f32::NAN) as f64;
+            let (cl, cr) = (col.saturating_sub(1), (col + 1).min(w - 1));
+            let (rd, ru) = (row.saturating_sub(1), (row + 1).min(h - 1));
+            let gx = (z(cr, row) - z(cl, row)) / ((cr - cl).max(1) as f64 * s);
+            let gy = (z(col, ru) - z(col, rd)) / ((ru - rd).max(1) as f64 * s);
+            let n = (gx * gx + gy * gy + 1.0).sqrt();
+            let shade = ((-gx * light[0] - gy * light[1] + light[2]) / n).clamp(0.0, 1.0);
+            let k = (img_row * w + col) * 3;
+            let here = z(col, row);
+            if here.is_nan() {
+                continue;
+            }
+            let tint = vap_vision::colour::rainbow(((here as f32 - lo) / span).clamp(0.0, 1.0));
+            for c in 0..3 {
+                rgb[k + c] = ((0.35 + 0.65 * shade) * tint[c] as f64).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    (w, h, rgb)
 }
 
 #[cfg(test)]
@@ -310,6 +377,7 @@ mod tests {
             pan_tilt: None,
             size: Some(64),
             noise: None,
+            pictures: false,
             out: out.to_path_buf(),
         }
     }
@@ -343,8 +411,14 @@ mod tests {
         std::fs::write(&bad, "[craters]\nexponent = 9\n").unwrap();
         let e = load_site(Some(&bad)).unwrap_err();
         assert!(format!("{e:#}").contains("craters.exponent"), "{e:#}");
-        let e = run(Command::Dem(DemArgs { scenario: None, spacing: 0.0, out: dir.path().join("d.tif"), ortho: None }))
-            .unwrap_err();
+        let e = run(Command::Dem(DemArgs {
+            scenario: None,
+            spacing: 0.0,
+            out: dir.path().join("d.tif"),
+            ortho: None,
+            picture: None,
+        }))
+        .unwrap_err();
         assert!(format!("{e:#}").contains("--spacing"), "{e:#}");
     }
 
@@ -360,6 +434,7 @@ mod tests {
             spacing: 2.0,
             out: out.clone(),
             ortho: Some(ortho.clone()),
+            picture: Some(dir.path().join("dem.png")),
         }))
         .unwrap();
         let dem = vap_dem::Dem::read_geotiff(&out).unwrap();
@@ -370,5 +445,6 @@ mod tests {
         assert!((z - site.height(x, y)).abs() < 1e-3);
         let o = vap_dem::Dem::read_geotiff(&ortho).unwrap();
         assert!(o.heights().iter().all(|&a| a > 0.0 && a < 1.0));
+        assert!(std::fs::metadata(dir.path().join("dem.png")).unwrap().len() > 1000);
     }
 }
