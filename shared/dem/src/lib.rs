@@ -101,21 +101,8 @@ pub const GEOTIFF_CITATION: &str = "VAP Mars local site frame: x east, y north, 
 
 impl Dem {
     /// A grid of `width` x `height` posts, all unknown (NaN).
-    pub fn new(
-        origin_x: f64,
-        origin_y: f64,
-        spacing: f64,
-        width: usize,
-        height: usize,
-    ) -> Result<Self, DemError> {
-        Self::from_heights(
-            origin_x,
-            origin_y,
-            spacing,
-            width,
-            height,
-            vec![f32::NAN; width.saturating_mul(height)],
-        )
+    pub fn new(origin_x: f64, origin_y: f64, spacing: f64, width: usize, height: usize) -> Result<Self, DemError> {
+        Self::from_heights(origin_x, origin_y, spacing, width, height, vec![f32::NAN; width.saturating_mul(height)])
     }
 
     /// A grid from its heights, row-major with row 0 the southern row.
@@ -137,20 +124,9 @@ impl Dem {
             return Err(DemError::EmptyGrid { width, height });
         }
         if heights.len() != width * height {
-            return Err(DemError::SizeMismatch {
-                width,
-                height,
-                got: heights.len(),
-            });
+            return Err(DemError::SizeMismatch { width, height, got: heights.len() });
         }
-        Ok(Self {
-            origin_x,
-            origin_y,
-            spacing,
-            width,
-            height,
-            heights,
-        })
+        Ok(Self { origin_x, origin_y, spacing, width, height, heights })
     }
 
     /// A grid filled by evaluating `f(x, y)` at every post.
@@ -211,17 +187,11 @@ impl Dem {
     }
     /// Site-frame (x, y) of post (col, row).
     pub fn post_xy(&self, col: usize, row: usize) -> (f64, f64) {
-        (
-            self.origin_x + col as f64 * self.spacing,
-            self.origin_y + row as f64 * self.spacing,
-        )
+        (self.origin_x + col as f64 * self.spacing, self.origin_y + row as f64 * self.spacing)
     }
     /// Fractional grid coordinates (col, row) of a site point.
     pub fn grid_coords(&self, x: f64, y: f64) -> (f64, f64) {
-        (
-            (x - self.origin_x) / self.spacing,
-            (y - self.origin_y) / self.spacing,
-        )
+        ((x - self.origin_x) / self.spacing, (y - self.origin_y) / self.spacing)
     }
     /// Number of known (non-NaN) posts.
     pub fn known_count(&self) -> usize {
@@ -229,13 +199,10 @@ impl Dem {
     }
     /// Minimum and maximum of the known heights, `None` if all unknown.
     pub fn min_max(&self) -> Option<(f32, f32)> {
-        self.heights
-            .iter()
-            .filter(|z| !z.is_nan())
-            .fold(None, |acc, &z| match acc {
-                None => Some((z, z)),
-                Some((lo, hi)) => Some((lo.min(z), hi.max(z))),
-            })
+        self.heights.iter().filter(|z| !z.is_nan()).fold(None, |acc, &z| match acc {
+            None => Some((z, z)),
+            Some((lo, hi)) => Some((lo.min(z), hi.max(z))),
+        })
     }
 
     /// The cell holding (x, y) and the position inside it, `None` outside.
@@ -299,10 +266,7 @@ impl Dem {
 
     /// Writes the grid as a 32-bit float GeoTIFF file.
     pub fn write_geotiff(&self, path: &Path) -> Result<(), DemError> {
-        let io = |source| DemError::Io {
-            path: path.display().to_string(),
-            source,
-        };
+        let io = |source| DemError::Io { path: path.display().to_string(), source };
         let file = File::create(path).map_err(io)?;
         let mut w = BufWriter::new(file);
         self.write_geotiff_to(&mut w)?;
@@ -348,10 +312,7 @@ impl Dem {
     /// Reads a single-band 32-bit float GeoTIFF with pixel scale and tiepoint tags
     /// (north-up, no rotation), as written by [`Dem::write_geotiff`] or GDAL.
     pub fn read_geotiff(path: &Path) -> Result<Self, DemError> {
-        let file = File::open(path).map_err(|source| DemError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let file = File::open(path).map_err(|source| DemError::Io { path: path.display().to_string(), source })?;
         Self::read_geotiff_from(BufReader::new(file))
     }
 
@@ -364,10 +325,8 @@ impl Dem {
             .find_tag(Tag::ModelPixelScaleTag)?
             .ok_or_else(|| bad_tag("ModelPixelScale", "absent"))?
             .into_f64_vec()?;
-        let tie = dec
-            .find_tag(Tag::ModelTiepointTag)?
-            .ok_or_else(|| bad_tag("ModelTiepoint", "absent"))?
-            .into_f64_vec()?;
+        let tie =
+            dec.find_tag(Tag::ModelTiepointTag)?.ok_or_else(|| bad_tag("ModelTiepoint", "absent"))?.into_f64_vec()?;
         if scale.len() < 2 {
             return Err(bad_tag("ModelPixelScale", "fewer than 2 values"));
         }
@@ -376,17 +335,12 @@ impl Dem {
         }
         let (sx, sy) = (scale[0], scale[1]);
         if (sx - sy).abs() > 1e-9 * sx.abs().max(1.0) {
-            return Err(bad_tag(
-                "ModelPixelScale",
-                format!("non-square pixels {sx} x {sy} are not supported"),
-            ));
+            return Err(bad_tag("ModelPixelScale", format!("non-square pixels {sx} x {sy} are not supported")));
         }
         let pixel_is_point = match dec.find_tag(Tag::GeoKeyDirectoryTag)? {
             Some(v) => {
                 let keys = v.into_u16_vec()?;
-                keys.chunks_exact(4)
-                    .skip(1)
-                    .any(|k| k[0] == geokey::GT_RASTER_TYPE && k[3] == 2)
+                keys.chunks_exact(4).skip(1).any(|k| k[0] == geokey::GT_RASTER_TYPE && k[3] == 2)
             }
             None => return Err(bad_tag("GeoKeyDirectory", "absent")),
         };
@@ -394,16 +348,11 @@ impl Dem {
             DecodingResult::F32(v) => v,
             DecodingResult::F64(v) => v.into_iter().map(|z| z as f32).collect(),
             other => {
-                return Err(DemError::UnsupportedSamples(
-                    format!("{other:?}").chars().take(12).collect(),
-                ));
+                return Err(DemError::UnsupportedSamples(format!("{other:?}").chars().take(12).collect()));
             }
         };
         if data.len() != width * height {
-            return Err(DemError::UnsupportedSamples(format!(
-                "{} samples for {width}x{height} pixels",
-                data.len()
-            )));
+            return Err(DemError::UnsupportedSamples(format!("{} samples for {width}x{height} pixels", data.len())));
         }
         let nodata = dec
             .find_tag(Tag::GdalNodata)?
@@ -419,9 +368,7 @@ impl Dem {
         let mut heights = Vec::with_capacity(data.len());
         for row in (0..height).rev() {
             heights.extend(
-                data[row * width..(row + 1) * width]
-                    .iter()
-                    .map(|&z| if Some(z) == nodata { f32::NAN } else { z }),
+                data[row * width..(row + 1) * width].iter().map(|&z| if Some(z) == nodata { f32::NAN } else { z }),
             );
         }
         Self::from_heights(origin_x, origin_y, sx, width, height, heights)
@@ -438,10 +385,7 @@ pub fn roll_pitch_from_gradient(gx: f64, gy: f64, yaw: f64) -> (f64, f64) {
 }
 
 fn bad_tag(tag: &'static str, detail: impl Into<String>) -> DemError {
-    DemError::BadTag {
-        tag,
-        detail: detail.into(),
-    }
+    DemError::BadTag { tag, detail: detail.into() }
 }
 
 #[cfg(test)]
@@ -451,10 +395,7 @@ mod tests {
 
     fn plane() -> Dem {
         // z = 0.1 x + 0.2 y + 3, posts every 0.5 m from (-10, 20).
-        Dem::from_fn(-10.0, 20.0, 0.5, 41, 31, |x, y| {
-            (0.1 * x + 0.2 * y + 3.0) as f32
-        })
-        .unwrap()
+        Dem::from_fn(-10.0, 20.0, 0.5, 41, 31, |x, y| (0.1 * x + 0.2 * y + 3.0) as f32).unwrap()
     }
 
     #[test]
@@ -494,14 +435,8 @@ mod tests {
 
     #[test]
     fn bad_grids_are_refused_with_the_reason() {
-        assert!(matches!(
-            Dem::new(0.0, 0.0, 0.0, 2, 2),
-            Err(DemError::BadSpacing(_))
-        ));
-        assert!(matches!(
-            Dem::new(0.0, 0.0, 1.0, 0, 2),
-            Err(DemError::EmptyGrid { .. })
-        ));
+        assert!(matches!(Dem::new(0.0, 0.0, 0.0, 2, 2), Err(DemError::BadSpacing(_))));
+        assert!(matches!(Dem::new(0.0, 0.0, 1.0, 0, 2), Err(DemError::EmptyGrid { .. })));
         let e = Dem::from_heights(0.0, 0.0, 1.0, 2, 2, vec![0.0; 3]).unwrap_err();
         assert!(e.to_string().contains("holds 3 values"), "{e}");
     }
@@ -518,10 +453,7 @@ mod tests {
         assert_eq!(back.height(), d.height());
         assert!((back.spacing() - 0.5).abs() < 1e-12);
         let (ox, oy) = back.origin();
-        assert!(
-            (ox + 10.0).abs() < 1e-9 && (oy - 20.0).abs() < 1e-9,
-            "{ox} {oy}"
-        );
+        assert!((ox + 10.0).abs() < 1e-9 && (oy - 20.0).abs() < 1e-9, "{ox} {oy}");
         for (a, b) in d.heights().iter().zip(back.heights()) {
             assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()));
         }
@@ -534,11 +466,7 @@ mod tests {
         let path = dir.path().join("dem.tif");
         d.write_geotiff(&path).unwrap();
         let mut dec = Decoder::new(BufReader::new(File::open(&path).unwrap())).unwrap();
-        assert_eq!(
-            dec.get_tag_u16_vec(Tag::SampleFormat).unwrap(),
-            vec![3],
-            "IEEE float"
-        );
+        assert_eq!(dec.get_tag_u16_vec(Tag::SampleFormat).unwrap(), vec![3], "IEEE float");
         assert_eq!(dec.get_tag_u16_vec(Tag::BitsPerSample).unwrap(), vec![32]);
         let scale = dec.get_tag_f64_vec(Tag::ModelPixelScaleTag).unwrap();
         assert_eq!(scale, vec![0.5, 0.5, 0.0]);
@@ -553,9 +481,7 @@ mod tests {
         let citation = dec.get_tag_ascii_string(Tag::GeoAsciiParamsTag).unwrap();
         assert!(citation.starts_with("VAP Mars"), "{citation}");
         // First file row is the northern one.
-        let DecodingResult::F32(data) = dec.read_image().unwrap() else {
-            panic!("not f32")
-        };
+        let DecodingResult::F32(data) = dec.read_image().unwrap() else { panic!("not f32") };
         let north_west = d.get(0, d.height() - 1).unwrap();
         assert_eq!(data[0], north_west);
     }
@@ -568,10 +494,7 @@ mod tests {
         assert!(e.to_string().contains("/nonexistent/dem.tif"));
         // A plain float TIFF without GeoTIFF tags.
         let mut buf = Cursor::new(Vec::new());
-        TiffEncoder::new(&mut buf)
-            .unwrap()
-            .write_image::<Gray32Float>(2, 2, &[0.0; 4])
-            .unwrap();
+        TiffEncoder::new(&mut buf).unwrap().write_image::<Gray32Float>(2, 2, &[0.0; 4]).unwrap();
         buf.set_position(0);
         let e = Dem::read_geotiff_from(buf).unwrap_err();
         assert!(e.to_string().contains("ModelPixelScale"), "{e}");
