@@ -401,7 +401,7 @@ struct Fwd<'a> {
 /// criterion `C` (negated for C1/C3 so that larger is better), stored in `sc[i]`; kept if
 /// better in the forward winner-take-all (with `prev[i]`, the score at `k - 1`, as its left
 /// neighbour; `g` becomes the right neighbour of a winner at `k - 1`) and in the reverse one.
-/// Runs on whole blocks of `LANES`; the last block overlaps the one before, which is
+/// Runs on whole blocks of `LANES`; a tail block overlaps the full ones, which is
 /// harmless because every step is idempotent (a score is stored again, a winner that is
 /// already kept is not better than itself, a neighbour is set to the same value).
 #[allow(clippy::too_many_arguments)]
@@ -426,13 +426,15 @@ fn fused<const C: u8>(
         fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, 0, m);
         return;
     }
+    // The overlapping tail block goes first, so that its stores have long retired when the
+    // full blocks load the same elements again (no store-to-load forwarding stall).
+    if m % LANES != 0 {
+        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, m - LANES, LANES);
+    }
     let mut s = 0;
     while s + LANES <= m {
         fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, s, LANES);
         s += LANES;
-    }
-    if s < m {
-        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, m - LANES, LANES);
     }
 }
 
