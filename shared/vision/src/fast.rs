@@ -428,7 +428,7 @@ fn fused<const C: u8>(
     }
     // The overlapping tail block goes first, so that its stores have long retired when the
     // full blocks load the same elements again (no store-to-load forwarding stall).
-    if m % LANES != 0 {
+    if !m.is_multiple_of(LANES) {
         fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, m - LANES, LANES);
     }
     let mut s = 0;
