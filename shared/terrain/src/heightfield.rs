@@ -334,6 +334,16 @@ impl HeightField {
                     oy >>= 1;
                 }
             }
+            // Descend cheaply while the ray's current point is below the block's maximum:
+            // the block cannot be skipped (no exit to compute).
+            let z_now = o[2] + d[2] * t;
+            while level > 0 {
+                let (mw, _) = self.mip_dims[level];
+                if z_now > self.mip[level][(cy >> level) * mw + (cx >> level)] as f64 {
+                    break;
+                }
+                level -= 1;
+            }
             let size = (1usize << level) as f64;
             let (bx, by) = (cx >> level, cy >> level);
             let tx = if gdx != 0.0 { ((bx + step_x) as f64 * size - gox) * inv_x } else { f64::INFINITY };

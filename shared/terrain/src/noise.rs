@@ -184,23 +184,43 @@ pub fn fbm(
     gain: f64,
     min_wavelength: f64,
 ) -> f64 {
-    let mut sum = 0.0;
-    let mut amp = 1.0;
-    let mut wl = wavelength;
-    for o in 0..octaves {
-        if wl < min_wavelength {
-            break;
-        }
-        // Fade an octave in over the last factor of two above the cut-off.
-        let weight = ((wl / min_wavelength) - 1.0).clamp(0.0, 1.0);
-        // Rotate each octave a little so lattice artefacts do not line up.
-        let (s, c) = OCTAVE_ROTATION[(o & 15) as usize];
-        let (rx, ry) = (c * x - s * y, s * x + c * y);
-        sum += weight * amp * keyed_noise(layer_key(seed, layer + o as u64), rx / wl, ry / wl);
-        amp *= gain;
-        wl *= 0.5;
+    LayerKeys::new(seed, layer).fbm(x, y, wavelength, octaves, gain, min_wavelength)
+}
+
+/// The per-octave keys of one fractal layer, computed once (octave `o` uses layer
+/// `layer + o`), so that evaluating the layer costs four point hashes per octave.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LayerKeys([u64; 16]);
+
+impl LayerKeys {
+    /// Keys of the layer `layer` under `seed`.
+    pub fn new(seed: u64, layer: u64) -> Self {
+        Self(std::array::from_fn(|o| layer_key(seed, layer + o as u64)))
     }
-    sum
+
+    /// [`fbm`] with these keys (at most 16 octaves).
+    #[inline]
+    pub fn fbm(&self, x: f64, y: f64, wavelength: f64, octaves: u32, gain: f64, min_wavelength: f64) -> f64 {
+        let mut sum = 0.0;
+        let mut amp = 1.0;
+        let mut wl = wavelength;
+        let mut inv = 1.0 / wavelength;
+        let inv_min = if min_wavelength > 0.0 { 1.0 / min_wavelength } else { f64::INFINITY };
+        for (key, &(s, c)) in self.0.iter().zip(&OCTAVE_ROTATION).take(octaves.min(16) as usize) {
+            if wl < min_wavelength {
+                break;
+            }
+            // Fade an octave in over the last factor of two above the cut-off.
+            let weight = (wl * inv_min - 1.0).clamp(0.0, 1.0);
+            // Rotate each octave a little so lattice artefacts do not line up.
+            let (rx, ry) = (c * x - s * y, s * x + c * y);
+            sum += weight * amp * keyed_noise(*key, rx * inv, ry * inv);
+            amp *= gain;
+            wl *= 0.5;
+            inv *= 2.0;
+        }
+        sum
+    }
 }
 
 #[cfg(test)]

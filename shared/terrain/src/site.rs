@@ -12,7 +12,7 @@
 //! is stored: memory is a few hundred bytes whatever the site's size.
 
 use crate::config::SiteConfig;
-use crate::noise::{CellRng, fbm, keyed_noise, mix64};
+use crate::noise::{CellRng, LayerKeys, keyed_noise, mix64};
 
 const L_RELIEF: u64 = 10;
 const L_ROUGH: u64 = 100;
@@ -171,6 +171,17 @@ pub struct Site {
     seed: u64,
     crater_bins: Vec<CraterBin>,
     sand_threshold: f64,
+    keys: Keys,
+}
+
+/// The noise keys of the fractal layers, computed once.
+#[derive(Debug, Clone)]
+struct Keys {
+    relief: LayerKeys,
+    rough: LayerKeys,
+    sand: LayerKeys,
+    albedo_large: LayerKeys,
+    albedo_fine: LayerKeys,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -208,7 +219,15 @@ impl Site {
             lo = hi;
         }
         let sand_threshold = SAND_NOISE_STD * normal_quantile(1.0 - cfg.sand.coverage);
-        Ok(Self { seed: mix64(cfg.seed ^ 0x5641_5020_4D41_5253), cfg, crater_bins: bins, sand_threshold })
+        let seed = mix64(cfg.seed ^ 0x5641_5020_4D41_5253);
+        let keys = Keys {
+            relief: LayerKeys::new(seed, L_RELIEF),
+            rough: LayerKeys::new(seed, L_ROUGH),
+            sand: LayerKeys::new(seed, L_SAND),
+            albedo_large: LayerKeys::new(seed, L_ALBEDO_LARGE),
+            albedo_fine: LayerKeys::new(seed, L_ALBEDO_FINE),
+        };
+        Ok(Self { seed, cfg, crater_bins: bins, sand_threshold, keys })
     }
 
     /// The configuration.
@@ -232,14 +251,13 @@ impl Site {
     #[inline]
     pub fn relief(&self, x: f64, y: f64, min_wavelength: f64) -> f64 {
         let r = &self.cfg.relief;
-        r.amplitude_m * fbm(self.seed, L_RELIEF, x, y, r.wavelength_m, r.octaves, r.gain, min_wavelength)
+        r.amplitude_m * self.keys.relief.fbm(x, y, r.wavelength_m, r.octaves, r.gain, min_wavelength)
     }
 
     /// The fine roughness term (before the sand/rock factor).
     #[inline]
     pub fn roughness(&self, x: f64, y: f64, min_wavelength: f64) -> f64 {
-        self.cfg.relief.roughness_m
-            * fbm(self.seed, L_ROUGH, x, y, ROUGH_WAVELENGTH, ROUGH_OCTAVES, 0.6, min_wavelength)
+        self.cfg.relief.roughness_m * self.keys.rough.fbm(x, y, ROUGH_WAVELENGTH, ROUGH_OCTAVES, 0.6, min_wavelength)
     }
 
     /// Sand fraction in [0, 1] at a point (smooth at the patch edges).
@@ -248,7 +266,7 @@ impl Site {
         if self.cfg.sand.coverage <= 0.0 {
             return 0.0;
         }
-        let n = fbm(self.seed, L_SAND, x, y, self.cfg.sand.scale_m, 3, 0.5, 0.0);
+        let n = self.keys.sand.fbm(x, y, self.cfg.sand.scale_m, 3, 0.5, 0.0);
         smoothstep(self.sand_threshold - 0.04, self.sand_threshold + 0.04, n)
     }
 
@@ -460,7 +478,7 @@ impl Site {
     pub fn ground_material_and_sand(&self, x: f64, y: f64) -> (Material, f64) {
         let a = &self.cfg.albedo;
         let s = self.sand(x, y);
-        let large = 1.0 + 0.12 * fbm(self.seed, L_ALBEDO_LARGE, x, y, 40.0, 4, 0.6, 0.0);
+        let large = 1.0 + 0.12 * self.keys.albedo_large.fbm(x, y, 40.0, 4, 0.6, 0.0);
         let m = Material {
             albedo: large * (a.regolith + (a.sand - a.regolith) * s),
             texture: a.regolith_texture + (a.sand_texture - a.regolith_texture) * s,
@@ -491,7 +509,7 @@ impl Site {
         // (the correlator needs contrast at the pixel's scale, 4 mm at 4 m).
         // Octaves fade in between 1.25 and 2.5 pixels of wavelength: no aliasing that
         // would differ between two views, full contrast from 2.5 pixels up.
-        let t = fbm(self.seed, L_ALBEDO_FINE, x, y, 4.0, 11, 1.0, 1.25 * footprint);
+        let t = self.keys.albedo_fine.fbm(x, y, 4.0, 11, 1.0, 1.25 * footprint);
         (1.0 + amplitude * 0.4 * t).max(0.05)
     }
 
