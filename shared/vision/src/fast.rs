@@ -18,9 +18,10 @@
 //! - For one output row, the score of each (pixel, disparity) feeds in the same pass the
 //!   forward winner-take-all (image-1 pixel `x`) and the reverse one (image-2 pixel
 //!   `x - d`): the reverse matching costs no extra correlation.
-//! - The inner loops are plain slices the compiler vectorises (the prefix scan has an
-//!   explicit AVX2 version); they are compiled three times (AVX-512, AVX2+FMA, baseline)
-//!   and the best one the CPU supports is chosen at run time.
+//! - The inner loops are plain slices the compiler vectorises (the prefix scan has
+//!   explicit AVX2 and AVX-512 versions); they are compiled three times (AVX-512,
+//!   AVX2+FMA, baseline) and the best one the CPU supports is chosen at run time
+//!   (`VAP_VISION_SIMD=avx2|baseline` caps it). The three builds agree bit for bit.
 
 use rayon::prelude::*;
 
