@@ -23,8 +23,11 @@ pub struct HeightField {
     albedo: Vec<f32>,
     texture: Vec<f32>,
     class: Vec<u8>,
-    /// `mip[0]`: max height per cell ((nx-1) x (ny-1)); `mip[k]`: per 2^k x 2^k cells.
-    mip: Vec<Vec<f32>>,
+    /// Max-mip pyramid, all levels in one buffer: level 0 holds the max height per cell
+    /// ((nx-1) x (ny-1)), level k per 2^k x 2^k cells; level k starts at `mip_offset[k]`
+    /// and has rows of `mip_dims[k].0` blocks.
+    mip: Vec<f32>,
+    mip_offset: Vec<usize>,
     mip_dims: Vec<(usize, usize)>,
 }
 
@@ -125,8 +128,20 @@ impl HeightField {
                     hr[i] = (row[i] + f * rough) as f32;
                 }
             });
-        let mut field =
-            Self { x0, y0, spacing, nx, ny, h, albedo, texture, class, mip: Vec::new(), mip_dims: Vec::new() };
+        let mut field = Self {
+            x0,
+            y0,
+            spacing,
+            nx,
+            ny,
+            h,
+            albedo,
+            texture,
+            class,
+            mip: Vec::new(),
+            mip_offset: Vec::new(),
+            mip_dims: Vec::new(),
+        };
         field.build_mip();
         field
     }
@@ -143,7 +158,7 @@ impl HeightField {
                 *m = a.max(b).max(c).max(d);
             }
         });
-        self.mip = vec![level0];
+        let mut levels = vec![level0];
         self.mip_dims = vec![(cw, ch)];
         loop {
             let (w, h) = *self.mip_dims.last().unwrap_or(&(1, 1));
@@ -151,7 +166,7 @@ impl HeightField {
                 break;
             }
             let (nw, nh) = (w.div_ceil(2), h.div_ceil(2));
-            let prev = self.mip.last().map(Vec::as_slice).unwrap_or(&[]);
+            let prev = levels.last().map(Vec::as_slice).unwrap_or(&[]);
             let mut next = vec![f32::NEG_INFINITY; nw * nh];
             for j in 0..h {
                 for i in 0..w {
@@ -159,9 +174,18 @@ impl HeightField {
                     next[k] = next[k].max(prev[j * w + i]);
                 }
             }
-            self.mip.push(next);
+            levels.push(next);
             self.mip_dims.push((nw, nh));
         }
+        self.mip_offset = levels
+            .iter()
+            .scan(0, |acc, l| {
+                let o = *acc;
+                *acc += l.len();
+                Some(o)
+            })
+            .collect();
+        self.mip = levels.concat();
     }
 
     /// Post spacing, metres.
@@ -178,7 +202,7 @@ impl HeightField {
     }
     /// Highest point of the tile.
     pub fn max_height(&self) -> f64 {
-        self.mip.last().map_or(f64::NEG_INFINITY, |m| m[0] as f64)
+        self.mip.last().map_or(f64::NEG_INFINITY, |&m| m as f64)
     }
     /// The baked heights, row-major, row 0 southern.
     pub fn heights(&self) -> &[f32] {
@@ -190,7 +214,7 @@ impl HeightField {
             + self.albedo.capacity() * 4
             + self.texture.capacity() * 4
             + self.class.capacity()
-            + self.mip.iter().map(|m| m.capacity() * 4).sum::<usize>()
+            + self.mip.capacity() * 4
     }
     /// Whether (x, y) lies inside the tile (within its outer posts).
     pub fn contains(&self, x: f64, y: f64) -> bool {
@@ -308,7 +332,7 @@ impl HeightField {
         let (cw, ch) = self.mip_dims[0];
         let bias_x = 1e-9 * gdx.signum();
         let bias_y = 1e-9 * gdy.signum();
-        let top = self.mip.len() - 1;
+        let top = self.mip_dims.len() - 1;
         let mut level = top;
         let mut first = true;
         let (inv_x, inv_y) = (1.0 / gdx, 1.0 / gdy);
@@ -339,7 +363,7 @@ impl HeightField {
             let z_now = o[2] + d[2] * t;
             while level > 0 {
                 let (mw, _) = self.mip_dims[level];
-                if z_now > self.mip[level][(cy >> level) * mw + (cx >> level)] as f64 {
+                if z_now > self.mip[self.mip_offset[level] + (cy >> level) * mw + (cx >> level)] as f64 {
                     break;
                 }
                 level -= 1;
@@ -353,7 +377,7 @@ impl HeightField {
                 t_exit = t + 1e-9 * (1.0 + t.abs());
             }
             let (mw, _) = self.mip_dims[level];
-            let zblock = self.mip[level][by * mw + bx] as f64;
+            let zblock = self.mip[self.mip_offset[level] + by * mw + bx] as f64;
             let z_low = (o[2] + d[2] * t).min(o[2] + d[2] * t_exit);
             // A ray below the surface is never above the block's maximum, so skipping
             // is safe even for a start inside the ground.
