@@ -1,12 +1,20 @@
 //! Task-by-task execution of a teleprogram, without an operator.
 //!
-//! A plain state machine driven by mission time: [`Executor::advance`] moves
-//! the rover to `now` and returns what happened (task events, data to send).
-//! The motion model is kinematic for now (turn in place towards the next
-//! waypoint, then drive straight at the set speed); the rover's real
-//! hardware replaces it when the world simulator serves the drive.
+//! A plain, network-free state machine driven by mission time and the rover's
+//! own pose estimate: [`Executor::advance`] takes `now`, the dead-reckoned pose
+//! and the chassis' fault (if any) and returns what to do: task events, data
+//! to send home, and [`DriveCommand`]s for the locomotion. A `move_to` steers
+//! towards each waypoint in turn (turn in place when the heading error is
+//! large, then drive arcs that null it, slowing down on the last metre) until
+//! the estimate is within [`DriveParams::arrive_m`] of it.
+//!
+//! A hardware fault during a move stops the rover: the move fails with the
+//! fault's reason, the rest of the program is not run (the program completes
+//! with the failure counted) and the rover stays in [`RoverState::Fault`],
+//! waiting for Earth. A move that does not arrive in time fails the same way.
 
 use vap_clock::{MissionDuration, MissionTime};
+use vap_protocol::hardware::{DriveCommand, HardwareFault};
 use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
 
 /// Something the executor wants the rover to report or do.
@@ -32,14 +40,57 @@ pub enum Output {
         /// The task that asked.
         task_id: String,
     },
+    /// Send this command to the locomotion.
+    Drive(DriveCommand),
+}
+
+/// How the rover drives.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveParams {
+    /// Cruise speed, m/s.
+    pub speed_mps: f64,
+    /// Largest turn rate asked for, rad/s.
+    pub max_turn_radps: f64,
+    /// Heading error above which the rover turns in place, radians.
+    pub turn_in_place_rad: f64,
+    /// Turn rate per radian of heading error while driving, 1/s.
+    pub heading_gain: f64,
+    /// A waypoint is reached when the estimate is this close, metres.
+    pub arrive_m: f64,
+    /// How long each command holds on the chassis, mission seconds.
+    pub hold_s: f64,
+    /// An unchanged command is sent again after this long, mission seconds.
+    pub refresh_s: f64,
+    /// A leg may take this many times its nominal duration (plus a minute) before the move fails.
+    pub time_margin: f64,
+}
+
+impl DriveParams {
+    /// The defaults at a cruise speed.
+    pub fn at_speed(speed_mps: f64) -> Self {
+        DriveParams {
+            speed_mps,
+            max_turn_radps: 0.25,
+            turn_in_place_rad: 0.35,
+            heading_gain: 1.0,
+            arrive_m: 0.1,
+            hold_s: 10.0,
+            refresh_s: 2.0,
+            time_margin: 3.0,
+        }
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 #[derive(Clone, Debug, PartialEq)]
 enum Phase {
     /// The task at `index` has not started yet.
     Pending,
-    /// Driving: next waypoint index.
-    Driving { next: usize },
+    /// Driving towards waypoint `next`; fails if not there by `deadline`.
+    Driving { next: usize, deadline: MissionTime },
     /// Busy until `until`.
     Busy { until: MissionTime },
 }
@@ -50,29 +101,29 @@ pub struct Executor {
     program: Teleprogram,
     index: usize,
     phase: Phase,
-    pose: Pose2,
-    odometry_m: f64,
-    speed_mps: f64,
+    params: DriveParams,
     clock: MissionTime,
     completed: u32,
     failed: u32,
     finished: bool,
+    fault: Option<String>,
+    last_drive: Option<(DriveCommand, MissionTime)>,
 }
 
 impl Executor {
-    /// Starts executing `program` at `now` from `pose`. The program must have been validated.
-    pub fn new(program: Teleprogram, pose: Pose2, speed_mps: f64, now: MissionTime) -> Self {
+    /// Starts executing `program` at `now`. The program must have been validated.
+    pub fn new(program: Teleprogram, params: DriveParams, now: MissionTime) -> Self {
         Executor {
             program,
             index: 0,
             phase: Phase::Pending,
-            pose,
-            odometry_m: 0.0,
-            speed_mps,
+            params,
             clock: now,
             completed: 0,
             failed: 0,
             finished: false,
+            fault: None,
+            last_drive: None,
         }
     }
 
@@ -80,24 +131,27 @@ impl Executor {
     pub fn program_id(&self) -> &str {
         &self.program.id
     }
-    /// Where the rover is (site frame).
-    pub fn pose(&self) -> Pose2 {
-        self.pose
-    }
-    /// Distance driven, metres.
-    pub fn odometry_m(&self) -> f64 {
-        self.odometry_m
-    }
-    /// Whether the whole program has run.
+    /// Whether the whole program has run (or was stopped by a fault).
     pub fn finished(&self) -> bool {
         self.finished
+    }
+    /// Why the program was stopped, if it was.
+    pub fn fault(&self) -> Option<&str> {
+        self.fault.as_deref()
     }
     /// The current task's id.
     pub fn current_task(&self) -> Option<&str> {
         (!self.finished).then(|| self.program.tasks.get(self.index).map(|t| t.id.as_str())).flatten()
     }
+    /// The last drive command sent, if any.
+    pub fn last_drive(&self) -> Option<DriveCommand> {
+        self.last_drive.map(|(c, _)| c)
+    }
     /// What the rover is doing.
     pub fn state(&self) -> RoverState {
+        if self.fault.is_some() {
+            return RoverState::Fault;
+        }
         if self.finished {
             return RoverState::Idle;
         }
@@ -110,24 +164,57 @@ impl Executor {
         }
     }
 
-    /// Mission time at which something next happens (for sleeping), if anything is pending.
+    /// Mission time by which `advance` must be called again even if no sensor
+    /// reading arrives (a busy task's end, a move's deadline), if anything is pending.
     pub fn next_deadline(&self) -> Option<MissionTime> {
         match &self.phase {
             _ if self.finished => None,
             Phase::Busy { until } => Some(*until),
             Phase::Pending => Some(self.clock),
-            Phase::Driving { next } => {
-                let task = &self.program.tasks[self.index];
-                let TaskAction::MoveTo { waypoints } = &task.action else { return Some(self.clock) };
-                let [x, y] = waypoints[*next];
-                let d = (x - self.pose.x_m).hypot(y - self.pose.y_m);
-                Some(self.clock + MissionDuration::from_secs_f64(d / self.speed_mps))
-            }
+            Phase::Driving { deadline, .. } => Some(*deadline),
         }
     }
 
-    /// Runs the program up to mission time `now`.
-    pub fn advance(&mut self, now: MissionTime) -> Vec<Output> {
+    fn leg_deadline(&self, from: Pose2, to: [f64; 2], now: MissionTime) -> MissionTime {
+        let d = (to[0] - from.x_m).hypot(to[1] - from.y_m);
+        let turn = std::f64::consts::PI / self.params.max_turn_radps;
+        let nominal = d / self.params.speed_mps + turn;
+        now + MissionDuration::from_secs_f64(self.params.time_margin * nominal + 60.0)
+    }
+
+    /// The command that steers from `pose` towards `to`.
+    pub fn steer(&self, pose: Pose2, to: [f64; 2]) -> DriveCommand {
+        let p = &self.params;
+        let (dx, dy) = (to[0] - pose.x_m, to[1] - pose.y_m);
+        let dist = dx.hypot(dy);
+        let err = wrap(dy.atan2(dx) - pose.yaw_rad);
+        let turn = (p.heading_gain * err).clamp(-p.max_turn_radps, p.max_turn_radps);
+        if err.abs() > p.turn_in_place_rad {
+            return DriveCommand { speed_mps: 0.0, turn_rate_radps: turn, hold_s: p.hold_s };
+        }
+        // Slow down on the last metre (v <= dist per second) so as not to overshoot.
+        let speed = p.speed_mps.min(dist.max(0.02)) * err.cos().max(0.0);
+        DriveCommand { speed_mps: speed, turn_rate_radps: turn, hold_s: p.hold_s }
+    }
+
+    fn drive(&mut self, out: &mut Vec<Output>, cmd: DriveCommand, now: MissionTime) {
+        let due = match self.last_drive {
+            None => true,
+            Some((last, at)) => {
+                (last.speed_mps - cmd.speed_mps).abs() > 1e-3
+                    || (last.turn_rate_radps - cmd.turn_rate_radps).abs() > 1e-3
+                    || (cmd.moves() && now - at >= MissionDuration::from_secs_f64(self.params.refresh_s))
+            }
+        };
+        if due {
+            self.last_drive = Some((cmd, now));
+            out.push(Output::Drive(cmd));
+        }
+    }
+
+    /// Runs the program up to mission time `now`, from the pose estimate `pose`,
+    /// with the chassis' current fault.
+    pub fn advance(&mut self, now: MissionTime, pose: Pose2, fault: Option<&HardwareFault>) -> Vec<Output> {
         let mut out = Vec::new();
         // Each pass either finishes a phase or consumes all the time up to `now`.
         while !self.finished && self.clock <= now {
@@ -142,7 +229,9 @@ impl Executor {
                         at: self.clock,
                     });
                     self.phase = match &task.action {
-                        TaskAction::MoveTo { .. } => Phase::Driving { next: 0 },
+                        TaskAction::MoveTo { waypoints } => {
+                            Phase::Driving { next: 0, deadline: self.leg_deadline(pose, waypoints[0], self.clock) }
+                        }
                         TaskAction::Wait { duration_s } | TaskAction::Experiment { duration_s, .. } => {
                             Phase::Busy { until: self.clock + MissionDuration::from_secs_f64(*duration_s) }
                         }
@@ -164,38 +253,45 @@ impl Executor {
                     self.clock = until;
                     self.finish_task(&mut out, TaskEventKind::Completed);
                 }
-                Phase::Driving { next } => {
+                Phase::Driving { next, deadline } => {
                     let TaskAction::MoveTo { waypoints } = &task.action else {
                         unreachable!("driving a non-move task")
                     };
-                    let [x, y] = waypoints[next];
-                    let (dx, dy) = (x - self.pose.x_m, y - self.pose.y_m);
-                    let dist = dx.hypot(dy);
-                    if dist > 1e-9 {
-                        self.pose.yaw_rad = dy.atan2(dx);
-                    }
-                    let available = (now - self.clock).as_secs_f64() * self.speed_mps;
-                    if available + 1e-9 < dist {
-                        let f = available / dist;
-                        self.pose.x_m += dx * f;
-                        self.pose.y_m += dy * f;
-                        self.odometry_m += available;
-                        self.clock = now;
+                    self.clock = now;
+                    if let Some(f) = fault {
+                        self.abort(&mut out, format!("hardware fault: {f}"), now);
                         break;
                     }
-                    self.pose.x_m = x;
-                    self.pose.y_m = y;
-                    self.odometry_m += dist;
-                    self.clock += MissionDuration::from_secs_f64(dist / self.speed_mps);
-                    if next + 1 < waypoints.len() {
-                        self.phase = Phase::Driving { next: next + 1 };
-                    } else {
+                    let to = waypoints[next];
+                    if (to[0] - pose.x_m).hypot(to[1] - pose.y_m) <= self.params.arrive_m {
+                        if next + 1 < waypoints.len() {
+                            let deadline = self.leg_deadline(pose, waypoints[next + 1], now);
+                            self.phase = Phase::Driving { next: next + 1, deadline };
+                            continue;
+                        }
+                        self.drive(&mut out, DriveCommand::stop(), now);
                         self.finish_task(&mut out, TaskEventKind::Completed);
+                        continue;
                     }
+                    if now >= deadline {
+                        let reason = format!("waypoint {next} ({:.2}, {:.2}) not reached in time", to[0], to[1]);
+                        self.abort(&mut out, reason, now);
+                        break;
+                    }
+                    let cmd = self.steer(pose, to);
+                    self.drive(&mut out, cmd, now);
+                    break;
                 }
             }
         }
         out
+    }
+
+    /// Stops the rover, fails the current task and ends the program there.
+    fn abort(&mut self, out: &mut Vec<Output>, reason: String, now: MissionTime) {
+        self.drive(out, DriveCommand::stop(), now);
+        self.fault = Some(reason.clone());
+        self.finish_task(out, TaskEventKind::Failed { reason });
     }
 
     fn finish_task(&mut self, out: &mut Vec<Output>, event: TaskEventKind) {
@@ -208,7 +304,7 @@ impl Executor {
         out.push(Output::Event { task_index: self.index as u32, task_id: task.id.clone(), event, at: self.clock });
         self.index += 1;
         self.phase = Phase::Pending;
-        if self.index == self.program.tasks.len() {
+        if self.index == self.program.tasks.len() || self.fault.is_some() {
             self.finished = true;
             out.push(Output::Event {
                 task_index: self.index as u32,
@@ -223,6 +319,8 @@ impl Executor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::navigation::DeadReckoning;
+    use vap_protocol::hardware::ImuReading;
 
     fn program() -> Teleprogram {
         Teleprogram {
@@ -239,50 +337,188 @@ mod tests {
         MissionTime::from_secs_f64(s)
     }
 
-    #[test]
-    fn drives_at_speed_then_runs_the_experiment_then_transmits() {
-        let mut ex = Executor::new(program(), Pose2::default(), 0.5, t(0.0));
-        let out = ex.advance(t(5.0));
-        assert_eq!(out.len(), 1, "{out:?}");
-        assert!((ex.pose().x_m - 1.5).abs() < 1e-9 && (ex.pose().y_m - 2.0).abs() < 1e-9);
-        assert_eq!(ex.state(), RoverState::Moving);
-        // 5 m then 6 m at 0.5 m/s: the move ends at 22 s.
-        let out = ex.advance(t(21.9));
-        assert!(out.is_empty());
-        let out = ex.advance(t(22.0));
-        assert!(matches!(&out[0], Output::Event { event: TaskEventKind::Completed, at, .. } if *at == t(22.0)));
-        assert!((ex.odometry_m() - 11.0).abs() < 1e-9);
-        assert_eq!(ex.state(), RoverState::Experimenting);
-        let out = ex.advance(t(200.0));
-        // experiment completes at 122, transmit starts, completes, program completes.
-        let kinds: Vec<_> = out
-            .iter()
-            .map(|o| match o {
-                Output::Event { event, task_id, .. } => format!("{task_id}:{event:?}"),
-                Output::Transmit { product, .. } => format!("tx:{product}"),
+    /// A flat-ground chassis for the executor's own tests (the real one, on the
+    /// simulated terrain, is orbiter-sim's, and drives this executor in its tests):
+    /// it follows the last command exactly, stops when the command's hold runs out,
+    /// and reports wheel distance and a level IMU as the real sensors do.
+    struct FlatChassis {
+        truth: Pose2,
+        wheel_m: f64,
+        cmd: DriveCommand,
+        cmd_at: f64,
+        fault_at_x: Option<f64>,
+        fault: Option<HardwareFault>,
+    }
+
+    impl FlatChassis {
+        fn step(&mut self, t: f64, dt: f64) -> ImuReading {
+            let live = t - self.cmd_at <= self.cmd.hold_s;
+            let (v, w) =
+                if live && self.fault.is_none() { (self.cmd.speed_mps, self.cmd.turn_rate_radps) } else { (0.0, 0.0) };
+            let mid = self.truth.yaw_rad + 0.5 * w * dt;
+            let next_x = self.truth.x_m + v * dt * mid.cos();
+            if self.fault_at_x.is_some_and(|fx| next_x >= fx) {
+                self.fault = Some(HardwareFault::RockStrike { height_m: 0.5 });
+                return ImuReading { gyro_radps: [0.0; 3], accel_mps2: [0.0, 0.0, 3.711] };
+            }
+            self.truth.x_m = next_x;
+            self.truth.y_m += v * dt * mid.sin();
+            self.truth.yaw_rad += w * dt;
+            self.wheel_m += v.abs() * dt;
+            ImuReading { gyro_radps: [0.0, 0.0, w], accel_mps2: [0.0, 0.0, 3.711] }
+        }
+    }
+
+    /// Runs the executor against the chassis with sensor readings every `period` s until `end`.
+    fn run(ex: &mut Executor, chassis: &mut FlatChassis, period: f64, end: f64) -> Vec<Output> {
+        let mut dr = DeadReckoning::new(chassis.truth);
+        let mut all = Vec::new();
+        let mut now = 0.0;
+        dr.update(period, chassis.wheel_m, &ImuReading { gyro_radps: [0.0; 3], accel_mps2: [0.0, 0.0, 3.711] });
+        while now < end {
+            for o in ex.advance(t(now), dr.pose(), chassis.fault.as_ref()) {
+                if let Output::Drive(c) = o {
+                    chassis.cmd = c;
+                    chassis.cmd_at = now;
+                }
+                all.push(o);
+            }
+            let imu = chassis.step(now, period);
+            now += period;
+            dr.update(period, chassis.wheel_m, &imu);
+        }
+        all
+    }
+
+    fn events(out: &[Output]) -> Vec<String> {
+        out.iter()
+            .filter_map(|o| match o {
+                Output::Event { event, task_id, .. } => Some(format!("{task_id}:{event:?}")),
+                Output::Transmit { product, .. } => Some(format!("tx:{product}")),
+                Output::Drive(_) => None,
             })
-            .collect();
-        assert_eq!(
-            kinds,
-            ["e:Completed", "s:Started", "tx:x", "s:Completed", ":ProgramCompleted { completed: 3, failed: 0 }"]
-        );
-        assert!(ex.finished());
-        assert_eq!(ex.next_deadline(), None);
+            .collect()
+    }
+
+    fn chassis() -> FlatChassis {
+        FlatChassis {
+            truth: Pose2::default(),
+            wheel_m: 0.0,
+            cmd: DriveCommand::stop(),
+            cmd_at: 0.0,
+            fault_at_x: None,
+            fault: None,
+        }
     }
 
     #[test]
-    fn advancing_in_small_steps_gives_the_same_result_as_one_big_step() {
-        let mut a = Executor::new(program(), Pose2::default(), 0.3, t(0.0));
-        let mut b = a.clone();
-        let big = a.advance(t(500.0));
-        let mut small = Vec::new();
-        let mut s = 0.0;
-        while s <= 500.0 {
-            small.extend(b.advance(t(s)));
-            s += 0.7;
+    fn drives_through_the_waypoints_then_runs_the_experiment_then_transmits() {
+        let mut ex = Executor::new(program(), DriveParams::at_speed(0.5), t(0.0));
+        let mut c = chassis();
+        let out = run(&mut ex, &mut c, 0.1, 400.0);
+        assert_eq!(
+            events(&out),
+            [
+                "m:Started",
+                "m:Completed",
+                "e:Started",
+                "e:Completed",
+                "s:Started",
+                "tx:x",
+                "s:Completed",
+                ":ProgramCompleted { completed: 3, failed: 0 }"
+            ]
+        );
+        assert!((c.truth.x_m - 3.0).abs() < 0.1 && (c.truth.y_m - 10.0).abs() < 0.1, "{:?}", c.truth);
+        assert!(ex.finished() && ex.state() == RoverState::Idle && ex.next_deadline().is_none());
+        // The move took about its length at the cruise speed (11 m at 0.5 m/s), plus turns and the slow last metre.
+        let done = out
+            .iter()
+            .find_map(|o| match o {
+                Output::Event { task_id, event: TaskEventKind::Completed, at, .. } if task_id == "m" => Some(*at),
+                _ => None,
+            })
+            .unwrap();
+        assert!(done > t(22.0) && done < t(40.0), "{done}");
+        // The last command stops the rover, and the chassis is still.
+        assert_eq!(ex.last_drive(), Some(DriveCommand::stop()));
+    }
+
+    #[test]
+    fn commands_are_sent_when_they_change_or_to_refresh_the_hold() {
+        let mut ex = Executor::new(
+            Teleprogram {
+                id: "s".into(),
+                tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[20.0, 0.0]] } }],
+            },
+            DriveParams::at_speed(0.5),
+            t(0.0),
+        );
+        let out = run(&mut ex, &mut chassis(), 0.1, 30.0);
+        let drives: Vec<_> = out.iter().filter(|o| matches!(o, Output::Drive(_))).collect();
+        // About 20 s of straight driving, refreshed every 2 s, then a slow-down and a stop:
+        // far fewer commands than the 200 sensor readings.
+        assert!(drives.len() >= 10 && drives.len() < 60, "{}", drives.len());
+        for d in &drives {
+            let Output::Drive(c) = d else { unreachable!() };
+            assert!(c.hold_s >= 2.0 * 2.0, "the hold outlasts the refresh period");
         }
-        small.extend(b.advance(t(500.0)));
-        assert_eq!(big, small);
-        assert_eq!(a.pose(), b.pose());
+    }
+
+    #[test]
+    fn a_fault_stops_the_rover_fails_the_move_and_ends_the_program() {
+        let mut ex = Executor::new(program(), DriveParams::at_speed(0.5), t(0.0));
+        let mut c = chassis();
+        c.truth.yaw_rad = 4f64.atan2(3.0); // facing the first waypoint
+        c.fault_at_x = Some(1.0);
+        let out = run(&mut ex, &mut c, 0.1, 400.0);
+        let ev = events(&out);
+        assert_eq!(ev.len(), 3, "{ev:?}");
+        assert_eq!(ev[0], "m:Started");
+        assert!(ev[1].starts_with("m:Failed") && ev[1].contains("hardware fault: rock of 0.50 m"), "{}", ev[1]);
+        assert_eq!(ev[2], ":ProgramCompleted { completed: 0, failed: 1 }");
+        assert_eq!(ex.state(), RoverState::Fault);
+        assert!(ex.fault().unwrap().contains("rock"));
+        assert_eq!(ex.last_drive(), Some(DriveCommand::stop()));
+        assert!(c.truth.x_m < 1.0);
+    }
+
+    #[test]
+    fn a_move_that_makes_no_progress_fails_at_its_deadline() {
+        let program = Teleprogram {
+            id: "stuck".into(),
+            tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[5.0, 0.0]] } }],
+        };
+        let mut ex = Executor::new(program, DriveParams::at_speed(0.5), t(0.0));
+        // No sensor updates: the pose never changes, as if the wheels spun in place.
+        let mut failed_at = None;
+        let mut s = 0.0;
+        while s < 1000.0 && failed_at.is_none() {
+            for o in ex.advance(t(s), Pose2::default(), None) {
+                if let Output::Event { event: TaskEventKind::Failed { reason }, at, .. } = o {
+                    assert!(reason.contains("not reached in time"), "{reason}");
+                    failed_at = Some(at);
+                }
+            }
+            s += 1.0;
+        }
+        // 3 x (10 s + pi / 0.25 s) + 60 s.
+        let at = failed_at.expect("the move failed").as_secs_f64();
+        assert!((at - (3.0 * (10.0 + std::f64::consts::PI / 0.25) + 60.0)).abs() <= 1.0, "{at}");
+        assert_eq!(ex.state(), RoverState::Fault);
+    }
+
+    #[test]
+    fn steering_turns_in_place_first_then_drives_arcs() {
+        let ex = Executor::new(program(), DriveParams::at_speed(0.2), t(0.0));
+        let behind = ex.steer(Pose2::default(), [-5.0, 0.1]);
+        assert_eq!(behind.speed_mps, 0.0);
+        assert!(behind.turn_rate_radps.abs() == 0.25);
+        let ahead_left = ex.steer(Pose2::default(), [5.0, 0.5]);
+        assert!(ahead_left.speed_mps > 0.19 && ahead_left.turn_rate_radps > 0.0);
+        let close = ex.steer(Pose2::default(), [0.3, 0.0]);
+        assert!((close.speed_mps - 0.2).abs() < 1e-12);
+        let closer = ex.steer(Pose2::default(), [0.05, 0.0]);
+        assert!((closer.speed_mps - 0.05).abs() < 1e-12, "slows down on the last metre");
     }
 }

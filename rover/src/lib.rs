@@ -5,34 +5,95 @@
 //! them task by task without an operator ([`executor`]) and sends telemetry,
 //! events and data home at the configured rates.
 //!
+//! The rover drives through its hardware, served on the Mars network with no
+//! light time (by orbiter-sim in a simulated mission): it sends
+//! [`Message::Drive`] commands on [`keys::HW_DRIVE`] and reads its odometry
+//! and IMU in [`Message::Sensors`] on [`keys::HW_SENSORS`], from which
+//! [`navigation::DeadReckoning`] estimates its pose; that estimate is what
+//! telemetry reports.
+//!
 //! Invariant: this crate never depends on the simulator's truth (no
-//! `vap-terrain`, no `orbiter-sim`, no `vap/mars/eval/**` subscription).
+//! `vap-terrain`, no `orbiter-sim`, no `vap/mars/eval/**` subscription). Every
+//! key expression it subscribes to is in [`SUBSCRIPTIONS`] and goes through
+//! [`subscribe`]; tests check both (`tests/invariants.rs` reads the sources and
+//! the dependency tree).
 
 pub mod executor;
+pub mod navigation;
 
 use std::sync::Arc;
 
 use anyhow::Context as _;
 use vap_clock::{MissionDuration, ScaledClock, SharedClock};
 use vap_config::RoverConfig;
-use vap_net::{Inbox, Outbox};
+use vap_net::{Inbox, Outbox, Session};
+use vap_protocol::hardware::HardwareFault;
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::{AckOutcome, Message, MessageKind, Node, Pose2, RoverState};
 
-use executor::{Executor, Output};
+use executor::{DriveParams, Executor, Output};
+use navigation::DeadReckoning;
+
+/// What the rover listens to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Subscription {
+    /// Everything the link brings from Earth.
+    Uplink,
+    /// The chassis' odometry, IMU and faults.
+    Sensors,
+    /// The link's statistics (to know the link is up).
+    LinkStats,
+}
+
+/// Every subscription of the rover: nothing else is ever subscribed to.
+pub const SUBSCRIPTIONS: [Subscription; 3] = [Subscription::Uplink, Subscription::Sensors, Subscription::LinkStats];
+
+impl Subscription {
+    /// The key expression.
+    pub fn key_expr(self) -> &'static str {
+        match self {
+            Subscription::Uplink => keys::UPLINK_ALL,
+            Subscription::Sensors => keys::HW_SENSORS,
+            Subscription::LinkStats => keys::LINK_STATS,
+        }
+    }
+
+    /// The kinds accepted on it.
+    pub fn kinds(self) -> &'static [MessageKind] {
+        match self {
+            Subscription::Uplink => keys::carried_kinds(Direction::Uplink),
+            Subscription::Sensors => &[MessageKind::Sensors],
+            Subscription::LinkStats => &[MessageKind::LinkStats],
+        }
+    }
+}
+
+/// The one way the rover subscribes.
+pub async fn subscribe(session: &Session, s: Subscription) -> anyhow::Result<Inbox> {
+    debug_assert!(SUBSCRIPTIONS.contains(&s));
+    Inbox::subscribe(session, s.key_expr(), s.kinds())
+        .await
+        .with_context(|| format!("rover: subscribing to {}", s.key_expr()))
+}
 
 /// The rover's state between messages.
 #[derive(Debug)]
 struct Rcs {
     config: RoverConfig,
-    pose: Pose2,
-    odometry_m: f64,
+    nav: DeadReckoning,
+    chassis_fault: Option<HardwareFault>,
+    /// Why the last program was stopped, if it was: the rover waits for Earth.
+    stopped: Option<String>,
     executor: Option<Executor>,
 }
 
 impl Rcs {
     fn state(&self) -> RoverState {
-        self.executor.as_ref().map(Executor::state).unwrap_or(RoverState::Idle)
+        match &self.executor {
+            Some(ex) => ex.state(),
+            None if self.stopped.is_some() => RoverState::Fault,
+            None => RoverState::Idle,
+        }
     }
 }
 
@@ -57,19 +118,24 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("rover clock")?);
     let session = vap_net::open(&config.net).await.context("rover: joining the Mars network")?;
     let outbox = Outbox::new(session.clone(), Node::Rover, clock.clone());
-    let mut uploads = Inbox::subscribe(&session, keys::UPLINK_ALL, keys::carried_kinds(Direction::Uplink))
-        .await
-        .context("rover: subscribing to the uplink")?;
-    let linked = vap_net::wait_for(&session, keys::LINK_STATS, std::time::Duration::from_secs(30)).await?;
-    anyhow::ensure!(linked, "rover: no link statistics on the Mars network within 30 s: is the link emulator up?");
+    let mut uploads = subscribe(&session, Subscription::Uplink).await?;
+    let mut sensors = subscribe(&session, Subscription::Sensors).await?;
+    let mut stats = subscribe(&session, Subscription::LinkStats).await?;
+    let linked = tokio::time::timeout(std::time::Duration::from_secs(30), stats.recv()).await.ok().flatten();
+    anyhow::ensure!(
+        linked.is_some(),
+        "rover: no link statistics on the Mars network within 30 s: is the link emulator up?"
+    );
+    drop(stats);
     let started = clock.now();
     println!("READY rover {started}");
     tracing::info!(%started, "rover ready");
 
     let start = config.rover.start;
     let mut rcs = Rcs {
-        pose: Pose2 { x_m: start.x_m, y_m: start.y_m, yaw_rad: start.yaw_deg.to_radians() },
-        odometry_m: 0.0,
+        nav: DeadReckoning::new(Pose2 { x_m: start.x_m, y_m: start.y_m, yaw_rad: start.yaw_deg.to_radians() }),
+        chassis_fault: None,
+        stopped: None,
         executor: None,
         config,
     };
@@ -83,13 +149,12 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         let now = clock.now();
         // Execute up to now and report.
         if let Some(ex) = rcs.executor.as_mut() {
-            let outputs = ex.advance(now);
-            rcs.pose = ex.pose();
+            let outputs = ex.advance(now, rcs.nav.pose(), rcs.chassis_fault.as_ref());
             let program_id = ex.program_id().to_string();
             for o in outputs {
                 match o {
                     Output::Event { task_index, task_id, event, at } => {
-                        tracing::info!(%at, task_index, %task_id, ?event, "task event");
+                        tracing::info!(%at, task_index, %task_id, ?event, pose = ?rcs.nav.pose(), "task event");
                         let body = Message::TaskEvent { program_id: program_id.clone(), task_id, task_index, event };
                         outbox.send(&down(MessageKind::TaskEvent), body).await?;
                     }
@@ -102,20 +167,26 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                         };
                         outbox.send(&down(MessageKind::DataProduct), body).await?;
                     }
+                    Output::Drive(command) => {
+                        tracing::debug!(?command, "drive");
+                        outbox.send(keys::HW_DRIVE, Message::Drive { command }).await?;
+                    }
                 }
             }
             if ex.finished() {
-                rcs.odometry_m += ex.odometry_m();
+                if let Some(reason) = ex.fault() {
+                    tracing::warn!(%reason, "program stopped on a fault: waiting for Earth");
+                    rcs.stopped = Some(reason.to_string());
+                }
                 rcs.executor = None;
             }
         }
         if now >= next_telemetry {
-            let odometry_m = rcs.odometry_m + rcs.executor.as_ref().map(Executor::odometry_m).unwrap_or(0.0);
             let body = Message::Telemetry {
-                world_from_rover: rcs.pose,
+                world_from_rover: rcs.nav.pose(),
                 current_task: rcs.executor.as_ref().and_then(|e| e.current_task().map(str::to_string)),
                 state: rcs.state(),
-                odometry_m,
+                odometry_m: rcs.nav.driven_m(),
             };
             outbox.send(&down(MessageKind::Telemetry), body).await?;
             while next_telemetry <= now {
@@ -144,8 +215,21 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     let ack = Message::TeleprogramAck { program_id: program.id.clone(), outcome };
                     outbox.send(&down(MessageKind::TeleprogramAck), ack).await?;
                     if accepted {
-                        rcs.executor = Some(Executor::new(program, rcs.pose, rcs.config.rover.speed_mps, clock.now()));
+                        let params = DriveParams::at_speed(rcs.config.rover.speed_mps);
+                        rcs.stopped = None;
+                        rcs.executor = Some(Executor::new(program, params, clock.now()));
                     }
+                }
+            }
+            received = sensors.recv() => {
+                let Some(received) = received else { anyhow::bail!("rover: the Mars network session closed") };
+                let Ok((_key, env)) = received else { continue };
+                if let Message::Sensors { period_s, wheel_distance_m, imu, fault, .. } = env.body {
+                    rcs.nav.update(period_s, wheel_distance_m, &imu);
+                    if fault.is_some() && rcs.chassis_fault.is_none() {
+                        tracing::warn!(fault = ?fault, pose = ?rcs.nav.pose(), "chassis fault");
+                    }
+                    rcs.chassis_fault = fault;
                 }
             }
             _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
@@ -171,4 +255,22 @@ fn accept(rcs: &Rcs, program: &vap_protocol::Teleprogram) -> AckOutcome {
         };
     }
     AckOutcome::Accepted
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rover_never_subscribes_to_the_truth() {
+        for s in SUBSCRIPTIONS {
+            assert!(!keys::intersects(s.key_expr(), keys::EVAL_ALL), "{s:?} ({}) could see the truth", s.key_expr());
+            assert!(
+                !keys::intersects(s.key_expr(), keys::EVAL_POSE) && !keys::intersects(s.key_expr(), keys::EVAL_SITE)
+            );
+            for k in s.kinds() {
+                assert!(!matches!(k, MessageKind::TruthPose | MessageKind::TruthSite), "{s:?} accepts {k:?}");
+            }
+        }
+    }
 }

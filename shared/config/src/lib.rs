@@ -8,5 +8,5 @@ pub mod net;
 pub mod scenario;
 pub mod segments;
 
-pub use scenario::{Scenario, ScenarioError};
+pub use scenario::{Scenario, ScenarioError, WorldSection};
 pub use segments::{Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RoverConfig, SegmentConfig};

@@ -7,7 +7,8 @@
 //! [link]            # see vap_config::link
 //! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s
 //! [earth]           upload_at_s                      # mission time of the upload
-//! [orbiter]         heartbeat_period_s, image_at_s, image_size
+//! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
+//! [world]           site_seed, step_s, sensor_period_s, truth_period_s, drive_hold_s
 //! [mission]         timeout_s, linger_s
 //! [teleprogram]     id, [[teleprogram.tasks]] ...    # or: teleprogram_file = "sol-1.toml"
 //! ```
@@ -137,7 +138,65 @@ pub struct OrbiterSection {
 
 impl Default for OrbiterSection {
     fn default() -> Self {
-        OrbiterSection { heartbeat_period_s: 300.0, image_at_s: 60.0, image_size: 1024, gsd_m: 0.5 }
+        // 256 px at 0.5 m: a 128 m square around the rover, 64 KiB per view, so
+        // that the pair's downlink stays short in a default run.
+        OrbiterSection { heartbeat_period_s: 300.0, image_at_s: 60.0, image_size: 256, gsd_m: 0.5 }
+    }
+}
+
+/// `[world]`: the simulated Mars the rover's hardware drives on (served by orbiter-sim).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldSection {
+    /// Seed of the simulated site (absent: the scenario's `seed`; the effective scenario fills it in).
+    pub site_seed: Option<u64>,
+    /// Physics step of the rover's chassis, mission seconds.
+    pub step_s: f64,
+    /// Mission seconds between the chassis' sensor readings (odometry, IMU) to the rover.
+    pub sensor_period_s: f64,
+    /// Mission seconds between truth publications on the evaluation keys.
+    pub truth_period_s: f64,
+    /// Mission seconds a drive command holds before the chassis stops on its own
+    /// (the rover refreshes its command well before).
+    pub drive_hold_s: f64,
+}
+
+impl Default for WorldSection {
+    fn default() -> Self {
+        WorldSection { site_seed: None, step_s: 0.1, sensor_period_s: 0.5, truth_period_s: 1.0, drive_hold_s: 10.0 }
+    }
+}
+
+impl WorldSection {
+    /// Checks the fields; the error is (field, reason).
+    pub fn check(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, r: String| Err((format!("world.{f}"), r));
+        for (f, v) in [
+            ("step_s", self.step_s),
+            ("sensor_period_s", self.sensor_period_s),
+            ("truth_period_s", self.truth_period_s),
+            ("drive_hold_s", self.drive_hold_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(f, format!("must be a finite number > 0 (got {v})"));
+            }
+        }
+        if self.step_s > 1.0 {
+            return bad("step_s", format!("{} s is too coarse for the chassis physics (at most 1)", self.step_s));
+        }
+        if self.sensor_period_s < self.step_s {
+            return bad(
+                "sensor_period_s",
+                format!("must be at least world.step_s ({} < {})", self.sensor_period_s, self.step_s),
+            );
+        }
+        if self.drive_hold_s < 2.0 * self.sensor_period_s {
+            return bad(
+                "drive_hold_s",
+                format!("must be at least twice world.sensor_period_s (got {})", self.drive_hold_s),
+            );
+        }
+        Ok(())
     }
 }
 
@@ -178,6 +237,8 @@ struct ScenarioFile {
     #[serde(default)]
     mission: MissionSection,
     #[serde(default)]
+    world: WorldSection,
+    #[serde(default)]
     teleprogram: Option<ProgramFile>,
     #[serde(default)]
     teleprogram_file: Option<PathBuf>,
@@ -209,6 +270,8 @@ pub struct Scenario {
     pub orbiter: OrbiterSection,
     /// `[mission]`.
     pub mission: MissionSection,
+    /// `[world]` (its `site_seed` always filled in).
+    pub world: WorldSection,
     /// The teleprogram the operator uploads.
     pub teleprogram: Teleprogram,
 }
@@ -269,6 +332,7 @@ impl Scenario {
             earth: file.earth,
             orbiter: file.orbiter,
             mission: file.mission,
+            world: WorldSection { site_seed: Some(file.world.site_seed.unwrap_or(file.seed)), ..file.world },
             teleprogram,
         };
         s.validate()?;
@@ -318,6 +382,7 @@ impl Scenario {
         positive("orbiter.gsd_m", self.orbiter.gsd_m)?;
         positive("mission.timeout_s", self.mission.timeout_s)?;
         non_negative("mission.linger_s", self.mission.linger_s)?;
+        self.world.check().map_err(|(field, reason)| ScenarioError::Invalid { field, reason })?;
         if self.mission.timeout_s <= self.earth.upload_at_s {
             return Err(invalid("mission.timeout_s", "must be later than earth.upload_at_s"));
         }
@@ -336,6 +401,7 @@ impl Scenario {
             earth: self.earth,
             orbiter: self.orbiter,
             mission: self.mission,
+            world: self.world,
             teleprogram: Some(ProgramFile::from(&self.teleprogram)),
             teleprogram_file: None,
         };
@@ -354,6 +420,10 @@ mod tests {
         assert_eq!(s.teleprogram.tasks.len(), 3);
         let again = Scenario::from_toml_str(&s.to_toml_string(), None).unwrap();
         assert_eq!(s, again);
+        // The site seed defaults to the scenario's seed and is written out.
+        assert_eq!(s.world.site_seed, Some(s.seed));
+        let other = Scenario::from_toml_str(&format!("seed = 9\n[world]\nsite_seed = 4\n{PROGRAM}"), None).unwrap();
+        assert_eq!((other.seed, other.world.site_seed), (9, Some(4)));
     }
 
     fn err(text: &str) -> String {
@@ -374,6 +444,12 @@ mod tests {
         assert!(e.contains("teleprogram") && e.contains("missing"), "{e}");
         let e = err(&format!("[link.uplink]\nbandwidth_bps = 0\n{PROGRAM}"));
         assert!(e.contains("link.uplink.bandwidth_bps"), "{e}");
+        let e = err(&format!("[world]\nstep_s = 0\n{PROGRAM}"));
+        assert_eq!(e, "scenario: world.step_s: must be a finite number > 0 (got 0)");
+        let e = err(&format!("[world]\nsensor_period_s = 0.05\n{PROGRAM}"));
+        assert!(e.starts_with("scenario: world.sensor_period_s: must be at least world.step_s"), "{e}");
+        let e = err(&format!("[world]\nsite_sed = 3\n{PROGRAM}"));
+        assert!(e.contains("site_sed"), "{e}");
         let e = err("[teleprogram]\nid = \"p\"\n[[teleprogram.tasks]]\ntype = \"wait\"\nduration_s = 0\n");
         assert!(e.contains("teleprogram") && e.contains("task 0"), "{e}");
     }

@@ -10,7 +10,7 @@ use vap_protocol::Teleprogram;
 
 use crate::link::LinkConfig;
 use crate::net::NetConfig;
-use crate::scenario::{OrbiterSection, RoverSection};
+use crate::scenario::{OrbiterSection, RoverSection, WorldSection};
 
 /// Why a segment configuration file is refused.
 #[derive(Debug, thiserror::Error)]
@@ -127,12 +127,17 @@ pub struct OrbiterConfig {
     pub net: NetConfig,
     /// Orbiter settings.
     pub orbiter: OrbiterSection,
+    /// The simulated site and the rover's chassis.
+    pub world: WorldSection,
+    /// Where the rover's chassis starts (the rover's own section: start pose).
+    pub rover: RoverSection,
 }
 
 impl SegmentConfig for OrbiterConfig {
     fn validate(&self) -> Result<(), String> {
         self.common.validate()?;
-        self.net.validate("net")
+        self.net.validate("net")?;
+        self.world.check().map_err(|(field, reason)| format!("{field}: {reason}"))
     }
 }
 

@@ -231,7 +231,13 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         link: s.link.clone(),
         stats_period_s: s.rover.telemetry_period_s.min(10.0),
     };
-    let orbiter_cfg = OrbiterConfig { common: common.clone(), net: member(orbiter, &mars_net), orbiter: s.orbiter };
+    let orbiter_cfg = OrbiterConfig {
+        common: common.clone(),
+        net: member(orbiter, &mars_net),
+        orbiter: s.orbiter,
+        world: s.world,
+        rover: s.rover,
+    };
     let rover_cfg = RoverConfig { common: common.clone(), net: member(rover, &mars_net), rover: s.rover };
     let earth_cfg = EarthConfig {
         common,
@@ -256,14 +262,16 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     let mission_clock = ScaledClock::new(clock)?;
     let wall = Stopwatch::start();
     let mut running: Vec<Running> = Vec::new();
+    // Start all four at once (each waits for the link on its own network), then
+    // wait for every READY line, in start order.
     let started = (|| -> anyhow::Result<()> {
         for (name, cfg) in PROCESSES.into_iter().zip(&configs) {
-            let mut r = spawn(name, &opts.bin_dir, cfg, &logs)?;
-            let ready = wait_ready(&mut r, Duration::from_secs_f64(opts.ready_timeout_s), &stop);
-            running.push(r);
-            ready?;
+            running.push(spawn(name, &opts.bin_dir, cfg, &logs)?);
+        }
+        for r in running.iter_mut() {
+            wait_ready(r, Duration::from_secs_f64(opts.ready_timeout_s), &stop)?;
             if opts.progress {
-                eprintln!("  {:>14}  {name} ready", mission_clock.now().to_string());
+                eprintln!("  {:>14}  {} ready", mission_clock.now().to_string(), r.name);
             }
         }
         Ok(())
@@ -278,6 +286,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         loop {
             if stop.load(Ordering::SeqCst) {
                 eprintln!("vap simulate: interrupted: stopping every process");
+                outcome = json!({ "outcome": "interrupted" });
                 break;
             }
             while let Ok(line) = earth.stdout_lines.try_recv() {

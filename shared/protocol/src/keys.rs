@@ -11,8 +11,20 @@
 //! | `vap/down/<kind>` | published on Mars | yes, Mars to Earth (downlink), republished on Earth under the same key |
 //! | `vap/link/stats` | both (published by the link on each) | no |
 //! | `vap/mars/hw/**` | Mars only: the rover's hardware, served by orbiter-sim with no light time | no |
-//! | `vap/mars/eval/**` | Mars only: ground truth for evaluation; the rover never subscribes to it | no |
+//! | `vap/mars/hw/drive` | Mars only: [`Drive`](crate::Message::Drive), rover to locomotion | no |
+//! | `vap/mars/hw/capture` | Mars only: [`CaptureRequest`](crate::Message::CaptureRequest), rover to mast | no |
+//! | `vap/mars/hw/image` | Mars only: [`CameraImage`](crate::Message::CameraImage), mast to rover | no |
+//! | `vap/mars/hw/sensors` | Mars only: [`Sensors`](crate::Message::Sensors) (odometry, IMU, mast, fault), chassis to rover | no |
+//! | `vap/mars/eval/**` | Mars only: ground truth for evaluation; **the rover never subscribes to it** | no |
+//! | `vap/mars/eval/pose` | Mars only: [`TruthPose`](crate::Message::TruthPose), the rover's true pose | no |
+//! | `vap/mars/eval/site` | Mars only: [`TruthSite`](crate::Message::TruthSite), the site | no |
 //! | `vap/earth/**` | Earth only | no |
+//!
+//! Invariant: the rover's code never subscribes to a key expression that
+//! [`intersects`] [`EVAL_ALL`] (the rover crate declares its subscriptions in
+//! one list, and a test checks it), and the rover crate does not depend on the
+//! simulator (`vap-terrain`, `orbiter-sim`). The rover knows where it is only
+//! from its own sensors.
 //!
 //! `<kind>` is [`MessageKind::name`]. A payload on a carried key must decode to
 //! one of the kinds [`carried_kinds`] allows for that direction; the link counts
@@ -30,6 +42,54 @@ pub const LINK_STATS: &str = "vap/link/stats";
 pub const MARS_HARDWARE: &str = "vap/mars/hw";
 /// Root of the evaluation (ground truth) keys (Mars network only).
 pub const MARS_EVAL: &str = "vap/mars/eval";
+/// Every evaluation (ground truth) key.
+pub const EVAL_ALL: &str = "vap/mars/eval/**";
+/// Drive commands, rover to locomotion.
+pub const HW_DRIVE: &str = "vap/mars/hw/drive";
+/// Capture requests, rover to mast.
+pub const HW_CAPTURE: &str = "vap/mars/hw/capture";
+/// Camera images, mast to rover.
+pub const HW_IMAGE: &str = "vap/mars/hw/image";
+/// Odometry, IMU, mast state and faults, chassis to rover.
+pub const HW_SENSORS: &str = "vap/mars/hw/sensors";
+/// The rover's true pose (evaluation only).
+pub const EVAL_POSE: &str = "vap/mars/eval/pose";
+/// The site (evaluation only).
+pub const EVAL_SITE: &str = "vap/mars/eval/site";
+
+/// The one kind each hardware or evaluation key carries.
+pub fn local_key_kind(key: &str) -> Option<MessageKind> {
+    match key {
+        HW_DRIVE => Some(MessageKind::Drive),
+        HW_CAPTURE => Some(MessageKind::CaptureRequest),
+        HW_IMAGE => Some(MessageKind::CameraImage),
+        HW_SENSORS => Some(MessageKind::Sensors),
+        EVAL_POSE => Some(MessageKind::TruthPose),
+        EVAL_SITE => Some(MessageKind::TruthSite),
+        _ => None,
+    }
+}
+
+/// Whether two key expressions can match a common key (zenoh's chunk rules:
+/// `*` is one chunk, `**` any number of chunks, including none; `$*` inside
+/// a chunk is treated as `*`, which errs on the side of intersecting).
+pub fn intersects(a: &str, b: &str) -> bool {
+    fn chunk_match(x: &str, y: &str) -> bool {
+        x == y || x == "*" || y == "*" || x.contains("$*") || y.contains("$*")
+    }
+    fn go(a: &[&str], b: &[&str]) -> bool {
+        match (a.first(), b.first()) {
+            (None, None) => true,
+            (Some(&"**"), _) => go(&a[1..], b) || (!b.is_empty() && go(a, &b[1..])),
+            (_, Some(&"**")) => go(a, &b[1..]) || (!a.is_empty() && go(&a[1..], b)),
+            (Some(x), Some(y)) => chunk_match(x, y) && go(&a[1..], &b[1..]),
+            _ => false,
+        }
+    }
+    let a: Vec<&str> = a.split('/').collect();
+    let b: Vec<&str> = b.split('/').collect();
+    go(&a, &b)
+}
 
 /// A direction across the link.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
@@ -114,6 +174,35 @@ mod tests {
         for d in [Direction::Uplink, Direction::Downlink] {
             for &k in carried_kinds(d) {
                 assert_eq!(parse_carried_key(&carried_key(d, k)), Some((d, k)));
+            }
+        }
+    }
+
+    #[test]
+    fn key_expressions_intersect_by_zenoh_chunk_rules() {
+        assert!(intersects(EVAL_ALL, EVAL_POSE));
+        assert!(intersects("vap/**", EVAL_ALL));
+        assert!(intersects("**", EVAL_ALL));
+        assert!(intersects("vap/mars/*/pose", EVAL_ALL));
+        assert!(intersects("vap/mars/eval", EVAL_ALL), "** matches zero chunks");
+        assert!(!intersects(HW_SENSORS, EVAL_ALL));
+        assert!(!intersects("vap/mars/hw/**", EVAL_ALL));
+        assert!(!intersects(UPLINK_ALL, EVAL_ALL));
+        assert!(!intersects(LINK_STATS, EVAL_ALL));
+        assert!(!intersects("vap/mars/*", EVAL_POSE));
+        assert!(intersects("vap/mars/*", MARS_EVAL));
+    }
+
+    #[test]
+    fn hardware_and_eval_keys_are_local_and_carry_one_kind() {
+        for key in [HW_DRIVE, HW_CAPTURE, HW_IMAGE, HW_SENSORS, EVAL_POSE, EVAL_SITE] {
+            assert_eq!(parse_carried_key(key), None, "{key}");
+            assert!(local_key_kind(key).is_some(), "{key}");
+            assert_eq!(key.starts_with("vap/mars/eval/"), intersects(key, EVAL_ALL), "{key}");
+        }
+        for d in Direction::ALL {
+            for &k in carried_kinds(d) {
+                assert!(!matches!(k, MessageKind::TruthPose | MessageKind::TruthSite), "truth never crosses the link");
             }
         }
     }

@@ -14,11 +14,14 @@
 //!
 //! [`keys`] documents which key expressions exist on the Earth and the Mars
 //! networks and which ones the link carries in which direction;
-//! [`teleprogram`] holds the task-level teleprogram and its validation.
+//! [`teleprogram`] holds the task-level teleprogram and its validation;
+//! [`hardware`] the rover's hardware messages (drive, mast and cameras,
+//! odometry and IMU) and the evaluation truth, which stay on the Mars network.
 
 use serde::{Deserialize, Serialize};
 use vap_clock::MissionTime;
 
+pub mod hardware;
 pub mod keys;
 pub mod message;
 pub mod teleprogram;
@@ -27,7 +30,7 @@ pub use message::*;
 pub use teleprogram::{Task, TaskAction, Teleprogram, TeleprogramError};
 
 /// The protocol version this build speaks. Bump it on any wire change.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Who sent a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

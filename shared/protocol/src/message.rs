@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 use vap_clock::MissionTime;
 
 use crate::Node;
+use crate::hardware::{DriveCommand, HardwareFault, ImuReading, Pose3};
 use crate::teleprogram::Teleprogram;
 
 /// The kind of a [`Message`], carried in the envelope header.
@@ -26,11 +27,23 @@ pub enum MessageKind {
     Heartbeat,
     /// [`Message::LinkStats`].
     LinkStats,
+    /// [`Message::Drive`].
+    Drive,
+    /// [`Message::CaptureRequest`].
+    CaptureRequest,
+    /// [`Message::CameraImage`].
+    CameraImage,
+    /// [`Message::Sensors`].
+    Sensors,
+    /// [`Message::TruthPose`].
+    TruthPose,
+    /// [`Message::TruthSite`].
+    TruthSite,
 }
 
 impl MessageKind {
     /// Every kind.
-    pub const ALL: [MessageKind; 8] = [
+    pub const ALL: [MessageKind; 14] = [
         MessageKind::TeleprogramUpload,
         MessageKind::TeleprogramAck,
         MessageKind::Telemetry,
@@ -39,6 +52,12 @@ impl MessageKind {
         MessageKind::DataProduct,
         MessageKind::Heartbeat,
         MessageKind::LinkStats,
+        MessageKind::Drive,
+        MessageKind::CaptureRequest,
+        MessageKind::CameraImage,
+        MessageKind::Sensors,
+        MessageKind::TruthPose,
+        MessageKind::TruthSite,
     ];
 
     /// The snake_case name used in keys, logs and `summary.json`.
@@ -52,6 +71,12 @@ impl MessageKind {
             MessageKind::DataProduct => "data_product",
             MessageKind::Heartbeat => "heartbeat",
             MessageKind::LinkStats => "link_stats",
+            MessageKind::Drive => "drive",
+            MessageKind::CaptureRequest => "capture_request",
+            MessageKind::CameraImage => "camera_image",
+            MessageKind::Sensors => "sensors",
+            MessageKind::TruthPose => "truth_pose",
+            MessageKind::TruthSite => "truth_site",
         }
     }
 
@@ -59,10 +84,17 @@ impl MessageKind {
     /// before events, events before telemetry, telemetry before bulk data.
     pub fn priority(self) -> Priority {
         match self {
-            MessageKind::TeleprogramUpload | MessageKind::TeleprogramAck => Priority::Command,
+            MessageKind::TeleprogramUpload
+            | MessageKind::TeleprogramAck
+            | MessageKind::Drive
+            | MessageKind::CaptureRequest => Priority::Command,
             MessageKind::TaskEvent | MessageKind::Heartbeat => Priority::Event,
-            MessageKind::Telemetry | MessageKind::LinkStats => Priority::Telemetry,
-            MessageKind::ImageProduct | MessageKind::DataProduct => Priority::Bulk,
+            MessageKind::Telemetry
+            | MessageKind::LinkStats
+            | MessageKind::Sensors
+            | MessageKind::TruthPose
+            | MessageKind::TruthSite => Priority::Telemetry,
+            MessageKind::ImageProduct | MessageKind::DataProduct | MessageKind::CameraImage => Priority::Bulk,
         }
     }
 }
@@ -254,6 +286,80 @@ pub enum Message {
         /// Payloads on carried keys that could not be decoded.
         malformed: u64,
     },
+    /// Rover to its locomotion (Mars network, [`crate::keys::HW_DRIVE`]): drive.
+    Drive {
+        /// The command (replaces the previous one).
+        command: DriveCommand,
+    },
+    /// Rover to its mast (Mars network, [`crate::keys::HW_CAPTURE`]): point the
+    /// pan-tilt head, then capture the three cameras.
+    CaptureRequest {
+        /// Chosen by the rover; echoed in the images.
+        request_id: u64,
+        /// Pan, degrees, left positive.
+        pan_deg: f64,
+        /// Tilt, degrees, down positive.
+        tilt_deg: f64,
+        /// Side of the square images, pixels.
+        size_px: u32,
+    },
+    /// Mast to rover (Mars network, [`crate::keys::HW_IMAGE`]): one camera's image of a capture.
+    CameraImage {
+        /// The request's id.
+        request_id: u64,
+        /// Which mast camera: 1 (reference), 2 (one baseline to its right), 3 (one baseline above it).
+        camera: u8,
+        /// Width, pixels.
+        width: u32,
+        /// Height, pixels.
+        height: u32,
+        /// Pan of the head at capture, degrees.
+        pan_deg: f64,
+        /// Tilt of the head at capture, degrees.
+        tilt_deg: f64,
+        /// 8-bit grey pixels, row-major.
+        pixels: Vec<u8>,
+    },
+    /// Chassis to rover (Mars network, [`crate::keys::HW_SENSORS`]): what the
+    /// rover's own sensors measured over the last period.
+    Sensors {
+        /// Mission seconds covered by this reading (the IMU is averaged over them).
+        period_s: f64,
+        /// Wheel odometry since power-on: distance the wheels travelled, metres
+        /// (slip included: the wheels turn, the rover does not).
+        wheel_distance_m: f64,
+        /// Wheel odometry since power-on: heading change from differential travel, radians.
+        wheel_heading_rad: f64,
+        /// The IMU.
+        imu: ImuReading,
+        /// The command being executed (zero when stopped or held out).
+        command: DriveCommand,
+        /// The mast head's (pan, tilt), degrees.
+        mast_deg: (f64, f64),
+        /// Set while the chassis is stopped on a fault.
+        fault: Option<HardwareFault>,
+    },
+    /// Simulator to evaluation (Mars network, [`crate::keys::EVAL_POSE`] only): the
+    /// rover's true pose. Never read by the rover.
+    TruthPose {
+        /// The true pose, site frame.
+        world_from_rover: Pose3,
+        /// The wheel slip of the last step.
+        slip: f64,
+        /// The distance the rover truly travelled since power-on, metres.
+        travelled_m: f64,
+        /// Set while the chassis is stopped on a fault.
+        fault: Option<HardwareFault>,
+    },
+    /// Simulator to evaluation (Mars network, [`crate::keys::EVAL_SITE`] only): the site.
+    TruthSite {
+        /// The site's seed.
+        seed: u64,
+        /// Side of the square site, metres.
+        size_m: f64,
+        /// The whole site configuration, JSON (the terrain crate's `SiteConfig`).
+        config_json: String,
+    },
 }
 
 impl Message {
@@ -268,6 +374,12 @@ impl Message {
             Message::DataProduct { .. } => MessageKind::DataProduct,
             Message::Heartbeat { .. } => MessageKind::Heartbeat,
             Message::LinkStats { .. } => MessageKind::LinkStats,
+            Message::Drive { .. } => MessageKind::Drive,
+            Message::CaptureRequest { .. } => MessageKind::CaptureRequest,
+            Message::CameraImage { .. } => MessageKind::CameraImage,
+            Message::Sensors { .. } => MessageKind::Sensors,
+            Message::TruthPose { .. } => MessageKind::TruthPose,
+            Message::TruthSite { .. } => MessageKind::TruthSite,
         }
     }
 }

@@ -117,8 +117,81 @@ fn message() -> impl Strategy<Value = Message> {
     ]
 }
 
+fn drive() -> impl Strategy<Value = hardware::DriveCommand> {
+    (-2.0..2.0f64, -1.0..1.0f64, 0.0..100.0f64)
+        .prop_map(|(speed_mps, turn_rate_radps, hold_s)| hardware::DriveCommand { speed_mps, turn_rate_radps, hold_s })
+}
+
+fn fault() -> impl Strategy<Value = Option<hardware::HardwareFault>> {
+    prop::option::of(prop_oneof![
+        (finite(), finite()).prop_map(|(roll_deg, pitch_deg)| hardware::HardwareFault::TipOver { roll_deg, pitch_deg }),
+        (0.0..3.0f64).prop_map(|height_m| hardware::HardwareFault::RockStrike { height_m }),
+        Just(hardware::HardwareFault::OutOfSite),
+    ])
+}
+
+fn vec3() -> impl Strategy<Value = [f64; 3]> {
+    prop::array::uniform3(finite())
+}
+
+fn hardware_message() -> impl Strategy<Value = Message> {
+    prop_oneof![
+        drive().prop_map(|command| Message::Drive { command }),
+        (any::<u64>(), finite(), finite(), 16..4096u32).prop_map(|(request_id, pan_deg, tilt_deg, size_px)| {
+            Message::CaptureRequest { request_id, pan_deg, tilt_deg, size_px }
+        }),
+        (any::<u64>(), 1..4u8, 0..4096u32, 0..4096u32, finite(), finite(), prop::collection::vec(any::<u8>(), 0..300))
+            .prop_map(|(request_id, camera, width, height, pan_deg, tilt_deg, pixels)| Message::CameraImage {
+                request_id,
+                camera,
+                width,
+                height,
+                pan_deg,
+                tilt_deg,
+                pixels
+            }),
+        (0.0..10.0f64, finite(), finite(), vec3(), vec3(), drive(), (finite(), finite()), fault()).prop_map(
+            |(period_s, wheel_distance_m, wheel_heading_rad, gyro_radps, accel_mps2, command, mast_deg, fault)| {
+                Message::Sensors {
+                    period_s,
+                    wheel_distance_m,
+                    wheel_heading_rad,
+                    imu: hardware::ImuReading { gyro_radps, accel_mps2 },
+                    command,
+                    mast_deg,
+                    fault,
+                }
+            }
+        ),
+        (vec3(), vec3(), 0.0..1.0f64, finite(), fault()).prop_map(|(p, a, slip, travelled_m, fault)| {
+            Message::TruthPose {
+                world_from_rover: hardware::Pose3 {
+                    x_m: p[0],
+                    y_m: p[1],
+                    z_m: p[2],
+                    roll_rad: a[0],
+                    pitch_rad: a[1],
+                    yaw_rad: a[2],
+                },
+                slip,
+                travelled_m,
+                fault,
+            }
+        }),
+        (any::<u64>(), 64.0..20000.0f64, ".{0,60}").prop_map(|(seed, size_m, config_json)| Message::TruthSite {
+            seed,
+            size_m,
+            config_json
+        }),
+    ]
+}
+
+fn any_message() -> impl Strategy<Value = Message> {
+    prop_oneof![8 => message(), 6 => hardware_message()]
+}
+
 fn envelope() -> impl Strategy<Value = Envelope> {
-    (node(), any::<u64>(), any::<i64>(), message())
+    (node(), any::<u64>(), any::<i64>(), any_message())
         .prop_map(|(sender, seq, t, body)| Envelope::new(sender, seq, MissionTime(t), body))
 }
 
@@ -157,7 +230,7 @@ fn every_kind_is_covered_by_the_generator() {
     let mut runner = proptest::test_runner::TestRunner::deterministic();
     let mut seen = std::collections::BTreeSet::new();
     for _ in 0..2000 {
-        let m = message().new_tree(&mut runner).unwrap().current();
+        let m = any_message().new_tree(&mut runner).unwrap().current();
         seen.insert(m.kind());
     }
     assert_eq!(seen.into_iter().collect::<Vec<_>>(), MessageKind::ALL.to_vec());

@@ -1,0 +1,734 @@
+//! The rover's hardware, simulated: a plain state machine over the terrain
+//! crate's vehicle physics, tested without a network.
+//!
+//! [`Hardware`] holds the chassis on the site ([`vap_terrain::vehicle::Vehicle`]:
+//! pose following the terrain from its wheel contacts, slip, odometry and IMU
+//! with seeded noise and bias, and the safety check) and steps it at a fixed
+//! mission-time step under the last [`DriveCommand`], which holds for its own
+//! `hold_s` (capped by the chassis) and then lapses to a stop. It produces:
+//!
+//! - a [`Message::Sensors`] every sensor period (and at once when a fault trips):
+//!   the wheels' cumulative distance and heading, the IMU averaged over the
+//!   period, the command in force, the mast, the fault. This is all the rover
+//!   learns about its motion;
+//! - a [`Message::TruthPose`] every truth period, for the evaluation keys only.
+//!
+//! [`Hardware::capture`] points the pan-tilt mast and renders the three mast
+//! cameras in an L with the terrain crate's ray caster; [`orbiter_pair`]
+//! renders the orbiter's two views of the rover's area.
+//!
+//! What the terrain crate's `vehicle.rs` does not provide and is written here:
+//! the fixed-step loop with command hold and lapse, the IMU averaged over a
+//! sensor period, the true travelled distance, the conversion of its `Fault`
+//! to the protocol's [`HardwareFault`] (without the rock's position, which
+//! would be truth), and the gyro: `vehicle.rs` gives body rates by a
+//! small-angle formula that leaves out the coupling of pitch rate and roll
+//! (on rough ground it made a dead-reckoned heading drift by 7 degrees in one
+//! 45 degree turn), so the gyro here is the exact mean body rate of each step
+//! (from the rotation between consecutive true attitudes) with its own seeded
+//! bias and white noise, of the sizes of `vehicle.rs`'s `SensorModel`. The
+//! accelerometer is `vehicle.rs`'s.
+
+use std::sync::Arc;
+
+use rand::{Rng as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+use vap_clock::{MissionDuration, MissionTime};
+use vap_config::WorldSection;
+use vap_config::scenario::OrbiterSection;
+use vap_protocol::hardware::{DriveCommand, HardwareFault, ImuReading, Pose3};
+use vap_protocol::keys;
+use vap_protocol::{ImageMeta, Message};
+use vap_terrain::render::render;
+use vap_terrain::scene::{self, TileLevel};
+use vap_terrain::vehicle::{self, Fault, Vehicle, VehicleConfig};
+use vap_terrain::{BodyPose, MastConfig, PanTilt, RenderSettings, Site, SiteConfig};
+
+/// Why the hardware could not be set up or could not serve a request.
+#[derive(Debug, thiserror::Error)]
+pub enum HardwareError {
+    /// The site configuration is invalid.
+    #[error("site: {0}")]
+    Site(#[from] vap_terrain::ConfigError),
+    /// The start pose is not safe (tips, sits on a rock, or is off the site).
+    #[error("the rover's start pose ({x:.2}, {y:.2}) is unsafe: {fault}")]
+    UnsafeStart {
+        /// East, metres.
+        x: f64,
+        /// North, metres.
+        y: f64,
+        /// What the safety check found.
+        fault: Fault,
+    },
+    /// A capture request asked for something the cameras cannot do.
+    #[error("capture request {request_id}: {reason}")]
+    BadCapture {
+        /// The request.
+        request_id: u64,
+        /// Why.
+        reason: String,
+    },
+    /// A camera model could not be built.
+    #[error("camera: {0}")]
+    Camera(#[from] vap_geometry::CameraError),
+}
+
+/// The protocol's view of a terrain fault: what the chassis' own sensors tell
+/// (the rock's height under the belly, the attitude it would reach), never where
+/// the rock or the rover is.
+pub fn to_protocol_fault(f: &Fault) -> HardwareFault {
+    match f {
+        Fault::TipOver { roll_deg, pitch_deg } => HardwareFault::TipOver { roll_deg: *roll_deg, pitch_deg: *pitch_deg },
+        Fault::RockStrike { height_m, .. } => HardwareFault::RockStrike { height_m: *height_m },
+        Fault::OutOfSite { .. } => HardwareFault::OutOfSite,
+    }
+}
+
+/// The site of a run: the terrain crate's default site with the run's site seed.
+pub fn site_for(world: &WorldSection, scenario_seed: u64) -> Result<Site, HardwareError> {
+    let seed = world.site_seed.unwrap_or(scenario_seed);
+    Ok(Site::new(SiteConfig { seed, ..SiteConfig::default() })?)
+}
+
+/// A body pose as the protocol's [`Pose3`].
+pub fn pose3(p: &BodyPose) -> Pose3 {
+    Pose3 { x_m: p.x, y_m: p.y, z_m: p.z, roll_rad: p.roll, pitch_rad: p.pitch, yaw_rad: p.yaw }
+}
+
+/// The mean body angular rate (body axes) that takes `before`'s attitude to `after`'s in `dt`.
+pub fn body_rate(before: &BodyPose, after: &BodyPose, dt: f64) -> [f64; 3] {
+    if dt <= 0.0 {
+        return [0.0; 3];
+    }
+    let delta = before.world_from_body().rotation.inverse() * after.world_from_body().rotation;
+    let w = delta.scaled_axis() / dt;
+    [w.x, w.y, w.z]
+}
+
+/// The chassis gyro: exact body rate plus a fixed bias (drawn once per seed) and white noise.
+#[derive(Debug, Clone)]
+struct Gyro {
+    rng: ChaCha8Rng,
+    bias: [f64; 3],
+    noise: f64,
+}
+
+impl Gyro {
+    fn new(seed: u64, bias: f64, noise: f64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x4759_524f);
+        let bias = [0; 3].map(|_| rng.random_range(-1.0..=1.0) * bias);
+        Gyro { rng, bias, noise }
+    }
+
+    fn gaussian(&mut self) -> f64 {
+        let u1: f64 = self.rng.random::<f64>().max(1e-300);
+        let u2: f64 = self.rng.random();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    fn read(&mut self, rate: [f64; 3]) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for k in 0..3 {
+            out[k] = rate[k] + self.bias[k] + self.noise * self.gaussian();
+        }
+        out
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct ImuAccumulator {
+    gyro: [f64; 3],
+    accel: [f64; 3],
+    steps: u32,
+    seconds: f64,
+}
+
+impl ImuAccumulator {
+    fn add(&mut self, gyro: [f64; 3], accel: [f64; 3], dt: f64) {
+        for k in 0..3 {
+            self.gyro[k] += gyro[k];
+            self.accel[k] += accel[k];
+        }
+        self.steps += 1;
+        self.seconds += dt;
+    }
+
+    fn take(&mut self) -> (f64, ImuReading) {
+        let n = self.steps.max(1) as f64;
+        let out =
+            (self.seconds, ImuReading { gyro_radps: self.gyro.map(|g| g / n), accel_mps2: self.accel.map(|a| a / n) });
+        *self = ImuAccumulator::default();
+        out
+    }
+}
+
+/// The rover's chassis, mast and cameras on the simulated site.
+#[derive(Debug)]
+pub struct Hardware {
+    site: Arc<Site>,
+    vehicle: Vehicle,
+    world: WorldSection,
+    t: MissionTime,
+    step: MissionDuration,
+    command: DriveCommand,
+    command_until: MissionTime,
+    in_force: DriveCommand,
+    imu: ImuAccumulator,
+    next_sensors: MissionTime,
+    next_truth: MissionTime,
+    travelled_m: f64,
+    last_slip: f64,
+    mast: PanTilt,
+    fault_reported: bool,
+    steps: u64,
+    odometry: vehicle::Odometry,
+    gyro: Gyro,
+}
+
+impl Hardware {
+    /// Places the chassis at `(x, y, yaw)` (metres, radians) at mission time `now`.
+    pub fn new(
+        site: Arc<Site>,
+        start: (f64, f64, f64),
+        world: WorldSection,
+        seed: u64,
+        now: MissionTime,
+    ) -> Result<Self, HardwareError> {
+        let (x, y, yaw) = start;
+        let cfg = VehicleConfig::default();
+        let gyro = Gyro::new(seed, cfg.sensors.gyro_bias, cfg.sensors.gyro_noise);
+        let vehicle =
+            Vehicle::new(&site, x, y, yaw, cfg, seed).map_err(|fault| HardwareError::UnsafeStart { x, y, fault })?;
+        Ok(Hardware {
+            site,
+            vehicle,
+            world,
+            t: now,
+            step: MissionDuration::from_secs_f64(world.step_s),
+            command: DriveCommand::stop(),
+            command_until: now,
+            in_force: DriveCommand::stop(),
+            imu: ImuAccumulator::default(),
+            next_sensors: now,
+            next_truth: now,
+            travelled_m: 0.0,
+            last_slip: 0.0,
+            mast: PanTilt::default(),
+            fault_reported: false,
+            steps: 0,
+            odometry: vehicle::Odometry::default(),
+            gyro,
+        })
+    }
+
+    /// The site.
+    pub fn site(&self) -> &Arc<Site> {
+        &self.site
+    }
+    /// The true pose (for evaluation and for the cameras, never for the rover).
+    pub fn truth(&self) -> BodyPose {
+        self.vehicle.pose()
+    }
+    /// The chassis' fault, if it is stopped on one.
+    pub fn fault(&self) -> Option<&Fault> {
+        self.vehicle.fault()
+    }
+    /// Mission time the physics has reached.
+    pub fn time(&self) -> MissionTime {
+        self.t
+    }
+    /// When the next sensor reading is due.
+    pub fn next_sensors(&self) -> MissionTime {
+        self.next_sensors
+    }
+    /// The true distance travelled, metres.
+    pub fn travelled_m(&self) -> f64 {
+        self.travelled_m
+    }
+    /// Physics steps run so far.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// A new drive command, received at `now`: the physics is first brought to
+    /// `now` (whose outputs are returned), then the command holds for its
+    /// `hold_s`, at most the chassis' `drive_hold_s`.
+    pub fn command(&mut self, command: DriveCommand, now: MissionTime) -> Vec<(&'static str, Message)> {
+        let out = self.advance(now);
+        let hold = if command.hold_s.is_finite() { command.hold_s.clamp(0.0, self.world.drive_hold_s) } else { 0.0 };
+        let finite = command.speed_mps.is_finite() && command.turn_rate_radps.is_finite();
+        self.command = if finite { command } else { DriveCommand::stop() };
+        self.command_until = self.t + MissionDuration::from_secs_f64(hold);
+        out
+    }
+
+    fn sensors(&mut self) -> Message {
+        let (period_s, imu) = self.imu.take();
+        let od = self.odometry;
+        Message::Sensors {
+            period_s,
+            wheel_distance_m: od.distance_m,
+            wheel_heading_rad: od.heading_rad,
+            imu,
+            command: self.in_force,
+            mast_deg: (self.mast.pan_deg, self.mast.tilt_deg),
+            fault: self.vehicle.fault().map(to_protocol_fault),
+        }
+    }
+
+    /// The truth message.
+    pub fn truth_pose(&self) -> Message {
+        Message::TruthPose {
+            world_from_rover: pose3(&self.vehicle.pose()),
+            slip: self.last_slip,
+            travelled_m: self.travelled_m,
+            fault: self.vehicle.fault().map(to_protocol_fault),
+        }
+    }
+
+    /// The site, for the evaluation keys.
+    pub fn truth_site(&self) -> Message {
+        let cfg = self.site.config();
+        Message::TruthSite {
+            seed: cfg.seed,
+            size_m: cfg.size_m,
+            config_json: serde_json::to_string(cfg).unwrap_or_default(),
+        }
+    }
+
+    /// Runs the physics up to `now` in fixed steps; returns the messages due, with their keys.
+    pub fn advance(&mut self, now: MissionTime) -> Vec<(&'static str, Message)> {
+        let mut out = Vec::new();
+        let sensor_period = MissionDuration::from_secs_f64(self.world.sensor_period_s);
+        let truth_period = MissionDuration::from_secs_f64(self.world.truth_period_s);
+        while self.t + self.step <= now {
+            let live = self.t < self.command_until;
+            self.in_force = if live && self.vehicle.fault().is_none() { self.command } else { DriveCommand::stop() };
+            let cmd =
+                vehicle::DriveCommand { speed: self.in_force.speed_mps, turn_rate: self.in_force.turn_rate_radps };
+            let before = self.vehicle.pose();
+            let dt = self.step.as_secs_f64();
+            let report = self.vehicle.step(&self.site, cmd, dt);
+            self.odometry = report.odometry;
+            self.steps += 1;
+            self.t += self.step;
+            self.travelled_m += (report.pose.x - before.x).hypot(report.pose.y - before.y);
+            self.last_slip = report.slip;
+            let gyro = self.gyro.read(body_rate(&before, &report.pose, dt));
+            self.imu.add(gyro, report.imu.accel, dt);
+            let new_fault = report.fault.is_some() && !self.fault_reported;
+            if new_fault {
+                self.fault_reported = true;
+                if let Some(f) = &report.fault {
+                    tracing::warn!(t = %self.t, fault = %f, pose = ?report.pose, "chassis stopped on a fault");
+                }
+            }
+            if new_fault || self.t >= self.next_sensors {
+                out.push((keys::HW_SENSORS, self.sensors()));
+                while self.next_sensors <= self.t {
+                    self.next_sensors += sensor_period;
+                }
+            }
+            if new_fault || self.t >= self.next_truth {
+                out.push((keys::EVAL_POSE, self.truth_pose()));
+                while self.next_truth <= self.t {
+                    self.next_truth += truth_period;
+                }
+            }
+        }
+        out
+    }
+
+    /// Points the mast and captures the three cameras (rendered on the terrain
+    /// around the rover's true pose): camera 1, 2 and 3 in that order.
+    pub fn capture(
+        &mut self,
+        request_id: u64,
+        pan_deg: f64,
+        tilt_deg: f64,
+        size_px: u32,
+    ) -> Result<CaptureJob, HardwareError> {
+        let bad = |reason: String| HardwareError::BadCapture { request_id, reason };
+        if !(16..=2048).contains(&size_px) {
+            return Err(bad(format!("size_px {size_px} is not in 16..=2048")));
+        }
+        if !(pan_deg.is_finite() && (-180.0..=180.0).contains(&pan_deg)) {
+            return Err(bad(format!("pan {pan_deg} deg is not in [-180, 180]")));
+        }
+        if !(tilt_deg.is_finite() && (-60.0..=80.0).contains(&tilt_deg)) {
+            return Err(bad(format!("tilt {tilt_deg} deg is not in [-60, 80]")));
+        }
+        self.mast = PanTilt { pan_deg, tilt_deg };
+        Ok(CaptureJob { site: self.site.clone(), body: self.vehicle.pose(), mast: self.mast, request_id, size_px })
+    }
+}
+
+/// A capture to render (off the physics loop: rendering takes a while).
+#[derive(Debug, Clone)]
+pub struct CaptureJob {
+    site: Arc<Site>,
+    body: BodyPose,
+    mast: PanTilt,
+    request_id: u64,
+    size_px: u32,
+}
+
+/// The nested tiles baked for a capture: 2 cm over 8 m around the rover, then
+/// coarser out to a kilometre (lighter than the terrain crate's `MAST_LEVELS`,
+/// whose 16 m of 2 cm posts a 512 px view does not need beyond 8 m).
+pub const CAPTURE_LEVELS: [TileLevel; 4] = [
+    TileLevel { spacing_m: 0.02, posts: 401 },
+    TileLevel { spacing_m: 0.08, posts: 401 },
+    TileLevel { spacing_m: 0.5, posts: 401 },
+    TileLevel { spacing_m: 2.0, posts: 513 },
+];
+
+impl CaptureJob {
+    /// Renders the three mast cameras: one [`Message::CameraImage`] each.
+    pub fn render(&self) -> Result<Vec<Message>, HardwareError> {
+        let mast = MastConfig { width: self.size_px, height: self.size_px, ..MastConfig::default() };
+        let cams = mast.cameras(&self.body, self.mast)?;
+        let terrain = scene::bake_around(&self.site, self.body.x, self.body.y, &CAPTURE_LEVELS);
+        let settings = RenderSettings { noise_seed: self.site.config().seed, ..RenderSettings::default() };
+        Ok(cams
+            .iter()
+            .enumerate()
+            .map(|(k, cam)| {
+                let r = render(&self.site, &terrain, cam, &settings, self.request_id * 3 + k as u64 + 1);
+                Message::CameraImage {
+                    request_id: self.request_id,
+                    camera: k as u8 + 1,
+                    width: r.width as u32,
+                    height: r.height as u32,
+                    pan_deg: self.mast.pan_deg,
+                    tilt_deg: self.mast.tilt_deg,
+                    pixels: r.image,
+                }
+            })
+            .collect())
+    }
+}
+
+/// The orbiter's stereo pair of the area around `(x, y)`: view 1 near nadir,
+/// view 2 off nadir (the terrain crate's orbiter rig, about 20 degrees of
+/// convergence), `image_size` pixels square at `gsd_m`, as image products.
+pub fn orbiter_pair(
+    site: &Site,
+    o: &OrbiterSection,
+    centre: (f64, f64),
+    product_prefix: &str,
+    acquired: MissionTime,
+) -> Result<Vec<Message>, HardwareError> {
+    let (x, y) = centre;
+    let rig = vap_terrain::OrbiterConfig { gsd_m: o.gsd_m, size_px: o.image_size, ..Default::default() };
+    // One tile at the ground sample distance, half as wide again as the footprint
+    // (the off-nadir view sees a little more).
+    let posts = ((o.image_size as f64 * 1.5) as usize) | 1;
+    let terrain = scene::bake_around(site, x, y, &[TileLevel { spacing_m: o.gsd_m, posts }]);
+    let cams = rig.cameras([x, y, site.height(x, y)])?;
+    let settings = RenderSettings { noise_seed: site.config().seed, ..RenderSettings::default() };
+    Ok(cams
+        .iter()
+        .enumerate()
+        .map(|(k, cam)| {
+            let r = render(site, &terrain, cam, &settings, 100 + k as u64);
+            let view = k as u8 + 1;
+            Message::ImageProduct {
+                meta: ImageMeta {
+                    product_id: format!("{product_prefix}-view{view}"),
+                    view,
+                    width: r.width as u32,
+                    height: r.height as u32,
+                    gsd_m: o.gsd_m,
+                    acquired,
+                },
+                pixels: r.image,
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rover::executor::{DriveParams, Executor, Output};
+    use rover::navigation::DeadReckoning;
+    use vap_config::Scenario;
+    use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
+
+    fn t(s: f64) -> MissionTime {
+        MissionTime::from_secs_f64(s)
+    }
+
+    fn world() -> WorldSection {
+        WorldSection { site_seed: Some(1), ..WorldSection::default() }
+    }
+
+    struct Loop {
+        events: Vec<TaskEventKind>,
+        estimate: Pose2,
+        truth: BodyPose,
+        executor: Executor,
+        sensors: usize,
+        truths: usize,
+    }
+
+    /// The rover's executor and dead reckoning driving this hardware, as the two
+    /// processes do over the Mars network, without the network.
+    fn closed_loop(hw: &mut Hardware, program: Teleprogram, speed: f64, start: Pose2, end_s: f64) -> Loop {
+        let period = hw.world.sensor_period_s;
+        let mut ex = Executor::new(program, DriveParams::at_speed(speed), hw.time());
+        let mut dr = DeadReckoning::new(start);
+        let mut fault = None;
+        let (mut sensors, mut truths) = (0, 0);
+        let mut events = Vec::new();
+        let mut now = hw.time().as_secs_f64();
+        let mut pending: Vec<(&'static str, Message)> = Vec::new();
+        while now < end_s && !ex.finished() {
+            now += period;
+            pending.extend(hw.advance(t(now)));
+            for (key, msg) in pending.drain(..) {
+                match msg {
+                    Message::Sensors { period_s, wheel_distance_m, imu, fault: f, .. } => {
+                        assert_eq!(key, keys::HW_SENSORS);
+                        sensors += 1;
+                        dr.update(period_s, wheel_distance_m, &imu);
+                        fault = f;
+                    }
+                    Message::TruthPose { .. } => {
+                        assert_eq!(key, keys::EVAL_POSE, "truth only on the evaluation keys");
+                        truths += 1;
+                    }
+                    other => panic!("unexpected {other:?} on {key}"),
+                }
+            }
+            for o in ex.advance(t(now), dr.pose(), fault.as_ref()) {
+                match o {
+                    Output::Drive(c) => pending.extend(hw.command(c, t(now))),
+                    Output::Event { event, .. } => events.push(event),
+                    Output::Transmit { .. } => {}
+                }
+            }
+        }
+        Loop { events, estimate: dr.pose(), truth: hw.truth(), executor: ex, sensors, truths }
+    }
+
+    fn error_m(l: &Loop) -> f64 {
+        (l.estimate.x_m - l.truth.x).hypot(l.estimate.y_m - l.truth.y)
+    }
+
+    #[test]
+    fn the_default_mission_drives_on_the_terrain_and_dead_reckoning_stays_near_the_truth() {
+        let s = Scenario::default_scenario();
+        let site = Arc::new(site_for(&s.world, s.seed).unwrap());
+        let st = s.rover.start;
+        let start = Pose2 { x_m: st.x_m, y_m: st.y_m, yaw_rad: st.yaw_deg.to_radians() };
+        let mut hw = Hardware::new(site, (start.x_m, start.y_m, start.yaw_rad), s.world, s.seed, t(0.0)).unwrap();
+        let l = closed_loop(&mut hw, s.teleprogram.clone(), s.rover.speed_mps, start, 3000.0);
+        let completed = TaskEventKind::ProgramCompleted { completed: 3, failed: 0 };
+        assert_eq!(l.events.last(), Some(&completed), "{:?}", l.events);
+        // Ends at the last waypoint (18, 6) by its own estimate, and truly near it.
+        let travelled = hw.travelled_m();
+        let err = error_m(&l);
+        eprintln!(
+            "default mission: travelled {travelled:.2} m, truth ({:.2}, {:.2}, z {:.2}), estimate ({:.2}, {:.2}), \
+             error {err:.3} m ({:.2} % of the distance), {} sensor readings, {} truths, {} steps",
+            l.truth.x,
+            l.truth.y,
+            l.truth.z,
+            l.estimate.x_m,
+            l.estimate.y_m,
+            100.0 * err / travelled,
+            l.sensors,
+            l.truths,
+            hw.steps()
+        );
+        eprintln!("yaw truth {:.4} estimate {:.4}", l.truth.yaw, l.estimate.yaw_rad);
+        assert!((l.estimate.x_m - 18.0).hypot(l.estimate.y_m - 6.0) <= 0.1);
+        // 12 m then 8.5 m, less the slip.
+        assert!(travelled > 18.5 && travelled < 20.6, "{travelled}");
+        // Slip (a few per cent) is not corrected by dead reckoning: allow 5 % of the distance.
+        assert!(err < 0.05 * travelled, "dead-reckoning error {err} m over {travelled} m");
+        assert!(err > 1e-4, "an estimate equal to the truth would mean it read the truth");
+        assert!(l.sensors > 100 && l.truths > 50);
+        assert_eq!(l.executor.state(), RoverState::Idle);
+    }
+
+    /// A tall rock near the site centre with a clear approach from the west.
+    fn tall_rock_approach(site: &Site) -> (f64, f64, f64) {
+        let mut rocks = Vec::new();
+        site.rocks_in(-150.0, -150.0, 150.0, 150.0, |r| {
+            if r.height > 0.6 {
+                rocks.push(r);
+            }
+        });
+        rocks.sort_by(|a, b| a.x.hypot(a.y).total_cmp(&b.x.hypot(b.y)));
+        for r in rocks {
+            let (x, y) = (r.x - 4.0, r.y);
+            if let Ok(v) = Vehicle::new(site, x, y, 0.0, VehicleConfig::default(), 1) {
+                // Nothing else in the way for the first 2 m.
+                let clear = (1..=20).all(|k| {
+                    let p = vehicle::settle(site, x + 0.1 * k as f64, y, 0.0, &v.config().geometry);
+                    vehicle::check_pose(site, &p, &v.config().geometry).is_ok()
+                });
+                if clear {
+                    return (x, y, r.height);
+                }
+            }
+        }
+        panic!("no tall rock with a clear approach near the centre");
+    }
+
+    fn move_to(x: f64, y: f64) -> Teleprogram {
+        Teleprogram {
+            id: "into-the-rock".into(),
+            tasks: vec![
+                Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[x, y]] } },
+                Task { id: "w".into(), action: TaskAction::Wait { duration_s: 10.0 } },
+            ],
+        }
+    }
+
+    #[test]
+    fn a_drive_into_a_tall_rock_raises_a_fault_and_stops_the_rover() {
+        let site = Arc::new(site_for(&world(), 1).unwrap());
+        let (x, y, height) = tall_rock_approach(&site);
+        let start = Pose2 { x_m: x, y_m: y, yaw_rad: 0.0 };
+        let mut hw = Hardware::new(site, (x, y, 0.0), world(), 1, t(0.0)).unwrap();
+        let l = closed_loop(&mut hw, move_to(x + 8.0, y), 0.1, start, 1000.0);
+        assert!(matches!(hw.fault(), Some(Fault::RockStrike { .. })), "{:?}", hw.fault());
+        let TaskEventKind::Failed { reason } = &l.events[1] else { panic!("{:?}", l.events) };
+        assert!(reason.contains("hardware fault: rock of"), "{reason}");
+        assert_eq!(l.events[2], TaskEventKind::ProgramCompleted { completed: 0, failed: 1 });
+        assert_eq!(l.executor.state(), RoverState::Fault);
+        // Stopped short of the rock's centre (4 m ahead), and it stays stopped.
+        let stopped = hw.truth();
+        assert!(stopped.x < x + 4.0, "{stopped:?}");
+        let out = hw.command(DriveCommand { speed_mps: 0.1, turn_rate_radps: 0.0, hold_s: 5.0 }, t(2000.0));
+        let later = hw.advance(t(2010.0));
+        assert_eq!(hw.truth(), stopped, "a faulted chassis does not move");
+        let faults = out
+            .iter()
+            .chain(&later)
+            .filter(|(_, m)| matches!(m, Message::Sensors { fault: Some(HardwareFault::RockStrike { .. }), .. }))
+            .count();
+        assert!(faults > 0, "the sensors keep reporting the fault");
+        eprintln!("rock of {height:.2} m: stopped at x {:.2}, rock at {:.2}", stopped.x, x + 4.0);
+    }
+
+    #[test]
+    fn a_drive_up_a_too_steep_slope_raises_a_tip_over_fault() {
+        // Relief of 60 m over 100 m wavelengths: slopes far beyond the 25 degree limits.
+        let cfg = SiteConfig {
+            seed: 3,
+            relief: vap_terrain::config::ReliefConfig { amplitude_m: 60.0, wavelength_m: 100.0, ..Default::default() },
+            ..SiteConfig::default()
+        };
+        let site = Arc::new(Site::new(cfg).unwrap());
+        let g = VehicleConfig::default().geometry;
+        // A safe start on the flattest of a few spots.
+        let start = (-20..=20)
+            .flat_map(|i| (-20..=20).map(move |j| (i as f64 * 5.0, j as f64 * 5.0)))
+            .find(|&(x, y)| {
+                let p = vehicle::settle(&site, x, y, 0.0, &g);
+                vehicle::check_pose(&site, &p, &g).is_ok() && p.pitch.abs() < 5f64.to_radians()
+            })
+            .expect("a safe start");
+        let mut hw = Hardware::new(site, (start.0, start.1, 0.0), world(), 1, t(0.0)).unwrap();
+        let p0 = Pose2 { x_m: start.0, y_m: start.1, yaw_rad: 0.0 };
+        let l = closed_loop(&mut hw, move_to(start.0 + 60.0, start.1), 0.2, p0, 3000.0);
+        assert!(matches!(hw.fault(), Some(Fault::TipOver { .. })), "{:?} after {:?}", hw.fault(), l.events);
+        let TaskEventKind::Failed { reason } = &l.events[1] else { panic!("{:?}", l.events) };
+        assert!(reason.contains("tip-over"), "{reason}");
+    }
+
+    #[test]
+    fn the_gyro_rate_is_the_exact_body_rate() {
+        let a = BodyPose { x: 0.0, y: 0.0, z: 0.0, roll: 0.1, pitch: -0.2, yaw: 0.3 };
+        let b = BodyPose { roll: 0.12, pitch: -0.15, yaw: 0.35, ..a };
+        let w = body_rate(&a, &b, 0.5);
+        // Integrating the rate for dt in the body frame gives back the second attitude.
+        let r = a.world_from_body().rotation
+            * nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(w[0], w[1], w[2]) * 0.5);
+        assert!(r.angle_to(&b.world_from_body().rotation) < 1e-12);
+    }
+
+    #[test]
+    fn a_command_lapses_after_its_hold() {
+        let site = Arc::new(site_for(&world(), 1).unwrap());
+        let mut hw = Hardware::new(site, (0.0, 0.0, 0.0), world(), 1, t(0.0)).unwrap();
+        hw.command(DriveCommand { speed_mps: 0.1, turn_rate_radps: 0.0, hold_s: 3.0 }, t(0.0));
+        hw.advance(t(10.0));
+        let after_hold = hw.travelled_m();
+        assert!(after_hold > 0.25 && after_hold < 0.31, "{after_hold}");
+        hw.advance(t(20.0));
+        assert_eq!(hw.travelled_m(), after_hold, "stopped once the hold ran out");
+        // The chassis caps the hold.
+        hw.command(DriveCommand { speed_mps: 0.1, turn_rate_radps: 0.0, hold_s: 1e6 }, t(20.0));
+        hw.advance(t(100.0));
+        let capped = hw.travelled_m() - after_hold;
+        assert!(capped < 0.1 * (hw.world.drive_hold_s + 0.2), "{capped}");
+    }
+
+    #[test]
+    fn sensors_come_every_period_with_the_imu_averaged_and_gravity_in_it() {
+        let site = Arc::new(site_for(&world(), 1).unwrap());
+        let mut hw = Hardware::new(site, (0.0, 0.0, 0.0), world(), 1, t(0.0)).unwrap();
+        let out = hw.advance(t(10.0));
+        let sensors: Vec<_> = out.iter().filter(|(k, _)| *k == keys::HW_SENSORS).collect();
+        assert!((19..=21).contains(&sensors.len()), "{}", sensors.len());
+        let Message::Sensors { period_s, imu, wheel_distance_m, .. } = &sensors[5].1 else { unreachable!() };
+        assert!((period_s - 0.5).abs() < 1e-9, "{period_s}");
+        let g = imu.accel_mps2.iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!((g - vehicle::MARS_GRAVITY).abs() < 0.01, "{g}");
+        assert!(imu.gyro_radps.iter().all(|w| w.abs() < 1e-3), "still: only bias and noise");
+        assert_eq!(*wheel_distance_m, 0.0);
+    }
+
+    #[test]
+    fn a_capture_renders_the_three_mast_cameras() {
+        let site = Arc::new(site_for(&world(), 1).unwrap());
+        let mut hw = Hardware::new(site, (0.0, 0.0, 0.0), world(), 1, t(0.0)).unwrap();
+        assert!(hw.capture(1, 0.0, 14.0, 8).is_err());
+        assert!(hw.capture(1, 0.0, f64::NAN, 64).is_err());
+        let job = hw.capture(7, 10.0, 14.0, 96).unwrap();
+        let images = job.render().unwrap();
+        assert_eq!(images.len(), 3);
+        let mut pixels = Vec::new();
+        for (k, m) in images.iter().enumerate() {
+            let Message::CameraImage { request_id, camera, width, height, pan_deg, pixels: p, .. } = m else {
+                panic!("{m:?}")
+            };
+            assert_eq!((*request_id, *camera as usize, *width, *height, *pan_deg), (7, k + 1, 96, 96, 10.0));
+            let mean = p.iter().map(|&v| v as f64).sum::<f64>() / p.len() as f64;
+            let var = p.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / p.len() as f64;
+            assert!(var.sqrt() > 5.0, "camera {camera}: a textured view (sd {})", var.sqrt());
+            pixels.push(p.clone());
+        }
+        assert_ne!(pixels[0], pixels[1]);
+        assert_ne!(pixels[0], pixels[2]);
+        let Message::Sensors { mast_deg, .. } = hw.sensors() else { unreachable!() };
+        assert_eq!(mast_deg, (10.0, 14.0), "the mast stays where it was pointed");
+    }
+
+    #[test]
+    fn the_orbiter_pair_is_rendered_at_the_requested_size() {
+        let site = site_for(&world(), 1).unwrap();
+        let o = OrbiterSection { image_size: 96, ..OrbiterSection::default() };
+        let products = orbiter_pair(&site, &o, (0.0, 0.0), "p", t(5.0)).unwrap();
+        assert_eq!(products.len(), 2);
+        let mut seen = Vec::new();
+        for (k, m) in products.iter().enumerate() {
+            let Message::ImageProduct { meta, pixels } = m else { panic!() };
+            assert_eq!((meta.view as usize, meta.width, meta.height), (k + 1, 96, 96));
+            assert_eq!(meta.product_id, format!("p-view{}", k + 1));
+            assert_eq!(pixels.len(), 96 * 96);
+            let dark = pixels.iter().filter(|&&v| v == 0).count();
+            assert!(dark < pixels.len() / 20, "view {}: {dark} black pixels (terrain missing?)", k + 1);
+            seen.push(pixels.clone());
+        }
+        assert_ne!(seen[0], seen[1], "two different views");
+        // Same inputs, same bytes.
+        assert_eq!(orbiter_pair(&site, &o, (0.0, 0.0), "p", t(5.0)).unwrap(), products);
+    }
+}

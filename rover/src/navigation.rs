@@ -1,0 +1,155 @@
+//! Dead reckoning: the rover's pose estimate from its own sensors only (wheel
+//! odometry for distance, the IMU for attitude and heading), never from the
+//! simulator's truth.
+//!
+//! Each [`Sensors`](vap_protocol::Message::Sensors) reading gives the wheels'
+//! cumulative distance and the IMU averaged over the period. Attitude comes
+//! from the accelerometer (gravity's reaction: the model has no other
+//! acceleration worth the name at rover speeds), heading from the gyro's rate
+//! about the world vertical, distance from the wheels projected on the
+//! horizontal by the pitch. Slip makes the wheels overstate the distance; it is
+//! not corrected here (a visual odometry comes later).
+
+use vap_protocol::Pose2;
+use vap_protocol::hardware::ImuReading;
+
+/// The dead-reckoned pose and what it was built from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DeadReckoning {
+    pose: Pose2,
+    roll_rad: f64,
+    pitch_rad: f64,
+    last_wheel_m: Option<f64>,
+    driven_m: f64,
+    readings: u64,
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+impl DeadReckoning {
+    /// Starts at a known pose (the landing site, given by Earth).
+    pub fn new(start: Pose2) -> Self {
+        DeadReckoning { pose: start, roll_rad: 0.0, pitch_rad: 0.0, last_wheel_m: None, driven_m: 0.0, readings: 0 }
+    }
+
+    /// The estimated planar pose, site frame.
+    pub fn pose(&self) -> Pose2 {
+        self.pose
+    }
+
+    /// Roll and pitch from the accelerometer, radians (roll > 0 left side up, pitch > 0 nose up).
+    pub fn attitude(&self) -> (f64, f64) {
+        (self.roll_rad, self.pitch_rad)
+    }
+
+    /// Wheel distance since the first reading, metres.
+    pub fn driven_m(&self) -> f64 {
+        self.driven_m
+    }
+
+    /// How many readings were integrated.
+    pub fn readings(&self) -> u64 {
+        self.readings
+    }
+
+    /// Integrates one sensor reading covering `period_s` mission seconds.
+    pub fn update(&mut self, period_s: f64, wheel_distance_m: f64, imu: &ImuReading) {
+        let first = self.readings == 0;
+        self.readings += 1;
+        let (r0, p0) = (self.roll_rad, self.pitch_rad);
+        let [ax, ay, az] = imu.accel_mps2;
+        if ax.is_finite() && ay.is_finite() && az.is_finite() && (ax, ay, az) != (0.0, 0.0, 0.0) {
+            // Specific force at rest is g (sin p, cos p sin r, cos p cos r) in the body frame.
+            self.roll_rad = ay.atan2(az);
+            self.pitch_rad = ax.atan2(ay.hypot(az));
+        }
+        let (r0, p0) = if first { (self.roll_rad, self.pitch_rad) } else { (r0, p0) };
+        // Attitude at mid-period.
+        let (r, p) = (0.5 * (r0 + self.roll_rad), 0.5 * (p0 + self.pitch_rad));
+        let [gx, gy, gz] = imu.gyro_radps;
+        let dyaw = if period_s.is_finite() && period_s > 0.0 {
+            // The body rate's component about the world vertical (the z row of
+            // world_from_body, which does not depend on yaw), less the part of it
+            // the roll rate contributes on a pitched body (yaw, -pitch, roll Euler angles).
+            let vertical = p.sin() * gx + p.cos() * (r.sin() * gy + r.cos() * gz);
+            vertical * period_s - (self.roll_rad - r0) * p.sin()
+        } else {
+            0.0
+        };
+        let ds = match self.last_wheel_m {
+            Some(last) if wheel_distance_m.is_finite() => wheel_distance_m - last,
+            _ => 0.0,
+        };
+        if wheel_distance_m.is_finite() {
+            self.last_wheel_m = Some(wheel_distance_m);
+        }
+        self.driven_m += ds.abs();
+        let mid = self.pose.yaw_rad + 0.5 * dyaw;
+        let horizontal = ds * p.cos();
+        self.pose.x_m += horizontal * mid.cos();
+        self.pose.y_m += horizontal * mid.sin();
+        self.pose.yaw_rad = wrap(self.pose.yaw_rad + dyaw);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const G: f64 = 3.711;
+
+    fn level(gz: f64) -> ImuReading {
+        ImuReading { gyro_radps: [0.0, 0.0, gz], accel_mps2: [0.0, 0.0, G] }
+    }
+
+    #[test]
+    fn straight_then_a_quarter_turn_then_straight() {
+        let mut dr = DeadReckoning::new(Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: 0.0 });
+        dr.update(0.5, 10.0, &level(0.0)); // first reading: the wheel baseline
+        assert_eq!(dr.pose(), Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: 0.0 });
+        for k in 1..=10 {
+            dr.update(0.5, 10.0 + 0.05 * k as f64, &level(0.0));
+        }
+        assert!((dr.pose().x_m - 1.5).abs() < 1e-9, "{:?}", dr.pose());
+        // Turn in place: pi/2 in 10 readings of 0.5 s.
+        for _ in 0..10 {
+            dr.update(0.5, 10.5, &level(std::f64::consts::FRAC_PI_2 / 5.0));
+        }
+        assert!((dr.pose().yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        for k in 1..=20 {
+            dr.update(0.5, 10.5 + 0.05 * k as f64, &level(0.0));
+        }
+        let p = dr.pose();
+        assert!((p.x_m - 1.5).abs() < 1e-9 && (p.y_m - 3.0).abs() < 1e-9, "{p:?}");
+        assert!((dr.driven_m() - 1.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn attitude_from_gravity_and_distance_on_the_horizontal() {
+        let (roll, pitch) = (0.1f64, 0.3f64);
+        let accel = [G * pitch.sin(), G * pitch.cos() * roll.sin(), G * pitch.cos() * roll.cos()];
+        let imu = ImuReading { gyro_radps: [0.0; 3], accel_mps2: accel };
+        let mut dr = DeadReckoning::new(Pose2::default());
+        dr.update(0.5, 0.0, &imu);
+        dr.update(0.5, 1.0, &imu);
+        let (r, p) = dr.attitude();
+        assert!((r - roll).abs() < 1e-12 && (p - pitch).abs() < 1e-12);
+        assert!((dr.pose().x_m - pitch.cos()).abs() < 1e-12, "a metre up a slope is less on the map");
+    }
+
+    #[test]
+    fn the_heading_rate_is_taken_about_the_vertical_on_a_slope() {
+        // Pitched 20 degrees, turning about the world vertical at w: the body sees
+        // w sin(p) about x and w cos(p) about z.
+        let (pitch, w) = (20f64.to_radians(), 0.1);
+        let imu = ImuReading {
+            gyro_radps: [w * pitch.sin(), 0.0, w * pitch.cos()],
+            accel_mps2: [G * pitch.sin(), 0.0, G * pitch.cos()],
+        };
+        let mut dr = DeadReckoning::new(Pose2::default());
+        dr.update(1.0, 0.0, &imu);
+        assert!((dr.pose().yaw_rad - w).abs() < 1e-12, "{}", dr.pose().yaw_rad);
+    }
+}

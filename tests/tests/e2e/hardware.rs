@@ -1,0 +1,282 @@
+//! The rover drives through its simulated hardware, across real processes.
+//!
+//! The test joins the Mars network as an evaluation observer (it may read the
+//! truth on `vap/mars/eval/**`; the rover may not): it connects to
+//! orbiter-sim's listener, found in the run folder's `config/orbiter-sim.toml`,
+//! and records the truth poses and the rover's telemetry (its dead-reckoned
+//! estimate) as they are published on Mars, before any light time.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use serde_json::Value;
+use vap::simulate::{SimulateOptions, simulate};
+use vap_config::net::NetConfig;
+use vap_config::{OrbiterConfig, Scenario, SegmentConfig};
+use vap_net::Inbox;
+use vap_protocol::hardware::{HardwareFault, Pose3};
+use vap_protocol::keys::{self, Direction};
+use vap_protocol::{Message, MessageKind, Pose2, RoverState};
+
+/// A truth pose as published, with its mission time of sending.
+#[derive(Debug, Clone)]
+struct Truth {
+    at_s: f64,
+    pose: Pose3,
+    travelled_m: f64,
+    fault: Option<HardwareFault>,
+}
+
+/// Rover telemetry as published on Mars.
+#[derive(Debug, Clone)]
+struct Estimate {
+    at_s: f64,
+    pose: Pose2,
+    state: RoverState,
+}
+
+#[derive(Debug, Default)]
+struct Observed {
+    truths: Vec<Truth>,
+    telemetry: Vec<Estimate>,
+}
+
+fn port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn wait_for_config(path: &Path) -> OrbiterConfig {
+    for _ in 0..1200 {
+        if let Ok(c) = OrbiterConfig::from_file(path) {
+            return c;
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    panic!("{} did not appear", path.display());
+}
+
+/// Runs a scenario while observing the Mars network.
+fn run_observed(name: &str, scenario_toml: &str) -> (tempfile::TempDir, Value, Observed) {
+    let scenario = Scenario::from_toml_str(scenario_toml, None).expect("test scenario");
+    let dir = vap_tests::scratch(name);
+    let out = dir.path().join("run");
+    let opts = SimulateOptions {
+        scenario,
+        out: out.clone(),
+        bin_dir: vap_tests::bin_dir(),
+        progress: false,
+        ready_timeout_s: 60.0,
+    };
+    let mission = std::thread::spawn(move || simulate(&opts, Arc::new(AtomicBool::new(false))));
+    let orbiter = wait_for_config(&out.join("config").join("orbiter-sim.toml"));
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let observed = rt.block_on(async {
+        let net = NetConfig { listen: vec![NetConfig::loopback(port())], connect: orbiter.net.listen.clone() };
+        let session = vap_net::open(&net).await.expect("joining the Mars network");
+        let mut truth = Inbox::subscribe(&session, keys::EVAL_POSE, &[MessageKind::TruthPose]).await.unwrap();
+        let telemetry_key = keys::carried_key(Direction::Downlink, MessageKind::Telemetry);
+        let mut telemetry = Inbox::subscribe(&session, &telemetry_key, &[MessageKind::Telemetry]).await.unwrap();
+        let mut seen = Observed::default();
+        while !mission.is_finished() {
+            tokio::select! {
+                Some(Ok((_, env))) = truth.recv() => {
+                    if let Message::TruthPose { world_from_rover, travelled_m, fault, .. } = env.body {
+                        seen.truths.push(Truth { at_s: env.sent.as_secs_f64(), pose: world_from_rover, travelled_m, fault });
+                    }
+                }
+                Some(Ok((_, env))) = telemetry.recv() => {
+                    if let Message::Telemetry { world_from_rover, state, .. } = env.body {
+                        seen.telemetry.push(Estimate { at_s: env.sent.as_secs_f64(), pose: world_from_rover, state });
+                    }
+                }
+                _ = tokio::time::sleep(Duration::from_millis(20)) => {}
+            }
+        }
+        session.close().await.ok();
+        seen
+    });
+    let summary = mission.join().expect("the mission thread").expect("simulation").summary;
+    (dir, summary, observed)
+}
+
+/// The truth published closest to mission time `t`.
+fn truth_at(o: &Observed, t: f64) -> &Truth {
+    o.truths.iter().min_by(|a, b| (a.at_s - t).abs().total_cmp(&(b.at_s - t).abs())).expect("some truth observed")
+}
+
+fn task_events(summary: &Value) -> Vec<Value> {
+    summary["earth"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["kind"] == "task_event" && r["event"] == "received")
+        .map(|r| r["body"]["TaskEvent"].clone())
+        .collect()
+}
+
+#[test]
+fn the_rover_drives_through_its_hardware_and_its_estimate_ends_near_the_truth() {
+    let (_dir, s, o) = run_observed(
+        "hw-drive",
+        r#"
+name = "hw-drive"
+seed = 1
+[clock]
+scale = 100
+[link.light_time]
+kind = "constant"
+seconds = 180
+[rover]
+speed_mps = 0.15
+telemetry_period_s = 10
+[earth]
+upload_at_s = 5
+[orbiter]
+image_at_s = 20
+image_size = 64
+[teleprogram]
+id = "hw"
+[[teleprogram.tasks]]
+id = "drive"
+type = "move_to"
+waypoints = [[6.0, 0.0], [9.0, 3.0]]
+[[teleprogram.tasks]]
+id = "rest"
+type = "wait"
+duration_s = 60
+"#,
+    );
+    assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
+    assert_eq!(s["outcome"]["failed"], 0, "{}", s["outcome"]);
+    assert!(o.truths.len() > 50, "{} truths observed", o.truths.len());
+    // The last estimate, sent while resting at the end of the drive, against the truth then.
+    let last = o.telemetry.iter().rev().find(|e| e.state == RoverState::Waiting).expect("telemetry while resting");
+    let truth = truth_at(&o, last.at_s);
+    assert!((truth.at_s - last.at_s).abs() <= 2.0, "truth at {} vs telemetry at {}", truth.at_s, last.at_s);
+    let err = (last.pose.x_m - truth.pose.x_m).hypot(last.pose.y_m - truth.pose.y_m);
+    let travelled = truth.travelled_m;
+    eprintln!(
+        "hw-drive: travelled {travelled:.2} m; truth ({:.2}, {:.2}), estimate ({:.2}, {:.2}): error {err:.3} m",
+        truth.pose.x_m, truth.pose.y_m, last.pose.x_m, last.pose.y_m
+    );
+    // The estimate says it reached the last waypoint; the truth is within the slip of it.
+    assert!((last.pose.x_m - 9.0).hypot(last.pose.y_m - 3.0) <= 0.15, "{:?}", last.pose);
+    assert!(travelled > 9.0 && travelled < 11.0, "{travelled}");
+    assert!(err <= 0.05 * travelled + 0.1, "dead-reckoning error {err:.3} m after {travelled:.2} m");
+    assert!(truth.fault.is_none());
+    // The orbiter's pair went to Earth with its pixels.
+    let images: Vec<&Value> = s["earth"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["kind"] == "image_product" && r["event"] == "received")
+        .collect();
+    assert_eq!(images.len(), 2, "both orbiter views on Earth");
+    for im in images {
+        assert_eq!(im["body"]["pixel_bytes"], 64 * 64, "{im}");
+    }
+}
+
+/// A tall rock on the terrain crate's default site with a clear, level approach
+/// from the west: (start x, start y, rock height), and that site's seed.
+fn tall_rock_approach() -> (f64, f64, f64, u64) {
+    let site = vap::cli::world::load_site(None).expect("the default site");
+    let mut candidates = Vec::new();
+    site.rocks_in(-200.0, -200.0, 200.0, 200.0, |r| {
+        if r.height > 0.6 {
+            candidates.push((r.x, r.y, r.height, r.radius));
+        }
+    });
+    candidates.sort_by(|a, b| a.0.hypot(a.1).total_cmp(&b.0.hypot(b.1)));
+    for (rx, ry, height, radius) in candidates {
+        let (x, y) = (rx - radius - 3.0, ry);
+        // Nothing taller than a pebble within 2 m of the start or along the first 2 m,
+        // and level ground under the wheels.
+        let mut clear = true;
+        site.rocks_in(x - 2.0, y - 2.0, x + 4.0, y + 2.0, |r| {
+            if r.height > 0.2 && (r.x, r.y) != (rx, ry) {
+                clear = false;
+            }
+        });
+        let slope = (site.height(x + 0.6, y) - site.height(x - 0.6, y))
+            .abs()
+            .max((site.height(x, y + 0.5) - site.height(x, y - 0.5)).abs());
+        if clear && slope < 0.15 {
+            return (x, y, height, site.config().seed);
+        }
+    }
+    panic!("no tall rock with a clear approach on the default site");
+}
+
+#[test]
+fn a_drive_into_a_tall_rock_raises_a_fault_event_and_stops_the_rover_short_of_it() {
+    let (x, y, height, site_seed) = tall_rock_approach();
+    let (_dir, s, o) = run_observed(
+        "hw-rock",
+        &format!(
+            r#"
+name = "hw-rock"
+[clock]
+scale = 100
+[link.light_time]
+kind = "constant"
+seconds = 180
+[rover]
+start = {{ x_m = {x}, y_m = {y}, yaw_deg = 0.0 }}
+speed_mps = 0.15
+telemetry_period_s = 10
+[earth]
+upload_at_s = 5
+[mission]
+linger_s = 60
+[world]
+site_seed = {site_seed}
+[teleprogram]
+id = "into-the-rock"
+[[teleprogram.tasks]]
+id = "drive"
+type = "move_to"
+to = [{}, {y}]
+[[teleprogram.tasks]]
+id = "rest"
+type = "wait"
+duration_s = 30
+"#,
+            x + 8.0
+        ),
+    );
+    eprintln!("hw-rock: rock of {height:.2} m ahead of ({x:.2}, {y:.2}) on site {site_seed}");
+    assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
+    assert_eq!((s["outcome"]["completed"].as_u64(), s["outcome"]["failed"].as_u64()), (Some(0), Some(1)));
+    let events = task_events(&s);
+    let failed =
+        events.iter().find(|e| e["task_id"] == "drive" && e["event"]["Failed"].is_object()).expect("a failure");
+    let reason = failed["event"]["Failed"]["reason"].as_str().unwrap();
+    // The wheels may climb the rock's flank and tip before the belly meets it: either stops the rover.
+    assert!(
+        reason.starts_with("hardware fault: rock of") || reason.starts_with("hardware fault: tip-over"),
+        "{reason}"
+    );
+    eprintln!("hw-rock: {reason}");
+    assert!(!events.iter().any(|e| e["task_id"] == "rest"), "nothing runs after the fault: {events:?}");
+    // The truth: a rock strike, and the rover stays where it stopped, short of the rock.
+    let faulted: Vec<&Truth> = o.truths.iter().filter(|t| t.fault.is_some()).collect();
+    assert!(faulted.len() >= 5, "{} truths with the fault", faulted.len());
+    assert!(
+        matches!(
+            faulted[0].fault,
+            Some(HardwareFault::RockStrike { height_m }) if height_m > 0.3
+        ) || matches!(faulted[0].fault, Some(HardwareFault::TipOver { pitch_deg, .. }) if pitch_deg.abs() > 25.0),
+        "{:?}",
+        faulted[0].fault
+    );
+    let stopped = faulted[0].pose;
+    for t in &faulted {
+        assert_eq!(t.pose, stopped, "the rover moved after its fault");
+    }
+    assert!(stopped.x_m > x + 0.5 && stopped.x_m < x + 8.0, "{stopped:?}");
+    // Telemetry reports the fault state.
+    assert_eq!(o.telemetry.last().map(|e| e.state), Some(RoverState::Fault));
+}
