@@ -13,11 +13,15 @@
 //!   normalisation is done in `f32`.
 //! - Rows are copied into zero-padded buffers whose width is a multiple of 16, so the
 //!   column updates and the scans run on whole vectors for every disparity.
-//! - A band of rows holds its column sums and one row of scores for all disparities
-//!   (`2 · D · width` words), never a cost volume. Bands run in parallel with rayon.
-//! - For one output row, the score of each (pixel, disparity) feeds in the same pass the
-//!   forward winner-take-all (image-1 pixel `x`) and the reverse one (image-2 pixel
-//!   `x - d`): the reverse matching costs no extra correlation.
+//! - A band of rows holds its column sums, their prefix scans and one row of scores for
+//!   all disparities (`3 · D · width` words), never a cost volume. Bands run in parallel
+//!   with rayon.
+//! - Forward winner-take-all: blocks of 16 image-1 pixels go through all disparities with
+//!   their state (best score, its disparity, the scores of its two neighbours for the
+//!   parabola) in vector registers; each score is stored once in the row of scores.
+//!   Reverse winner-take-all: blocks of 16 image-2 pixels read the same stored scores
+//!   (image-1 pixel `x + d` at disparity `d`), so the reverse matching costs no second
+//!   correlation.
 //! - The inner loops are plain slices the compiler vectorises (the prefix scan has
 //!   explicit AVX2 and AVX-512 versions); they are compiled three times (AVX-512,
 //!   AVX2+FMA, baseline) and the best one the CPU supports is chosen at run time
@@ -371,141 +375,290 @@ fn prefix_sums_avx512(v: &[i32], out: &mut [i32]) {
     }
 }
 
-/// The per-pixel inputs of a score, aligned with the centres of one disparity.
-struct ScoreIn<'a> {
-    /// `S1` of image 1 and image 2 (C3, C4).
-    a: &'a [i32],
-    b: &'a [i32],
-    /// Energy of image 1 and image 2 (C1, C3).
-    ea: &'a [i32],
-    eb: &'a [i32],
-    /// Normalising factors of image 1 and image 2.
-    nl: &'a [f32],
-    nr: &'a [f32],
-}
-
 const C1: u8 = 1;
 const C2: u8 = 2;
 const C3: u8 = 3;
 const C4: u8 = 4;
 
-/// The forward winner-take-all state of the centres of one disparity: best score, its
-/// disparity index, and the scores of the two neighbouring disparities (for the parabola).
-struct Fwd<'a> {
-    best: &'a mut [f32],
-    k: &'a mut [i32],
-    sm: &'a mut [f32],
-    sp: &'a mut [f32],
+/// Image-1 statistics of the current row (indexed by `x`) and image-2 statistics in
+/// padded rows (indexed by `pad + x`, NaN norms outside the image).
+struct RowIn<'a> {
+    a: &'a [i32],
+    ea: &'a [i32],
+    nl: &'a [f32],
+    b: &'a [i32],
+    eb: &'a [i32],
+    nr: &'a [f32],
+    pad: usize,
 }
 
-/// For `i` in `0..m`: `s12 = hi[i] - lo[i]` (the window sum), `g` = the score of
-/// criterion `C` (negated for C1/C3 so that larger is better), stored in `sc[i]`; kept if
-/// better in the forward winner-take-all (with `prev[i]`, the score at `k - 1`, as its left
-/// neighbour; `g` becomes the right neighbour of a winner at `k - 1`) and in the reverse one.
-/// Runs on whole blocks of `LANES`; a tail block overlaps the full ones, which is
-/// harmless because every step is idempotent (a score is stored again, a winner that is
-/// already kept is not better than itself, a neighbour is set to the same value).
+/// The score of criterion `C` from the window sums (negated for C1/C3 so that larger is
+/// better); NaN when a normalising factor is NaN (flat window, or outside the image).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn fused<const C: u8>(
-    lo: &[i32],
-    hi: &[i32],
-    inp: &ScoreIn<'_>,
+fn score<const C: u8>(n: i32, s12: i32, a: i32, b: i32, ea: i32, eb: i32, nl: f32, nr: f32) -> f32 {
+    match C {
+        C1 => -(ea.wrapping_add(eb).wrapping_sub(s12.wrapping_mul(2)) as f32) * nl * nr,
+        C2 => s12 as f32 * nl * nr,
+        C3 => {
+            let num = n.wrapping_mul(s12).wrapping_sub(a.wrapping_mul(b));
+            -(ea as f32 + eb as f32 - 2.0 * num as f32) * nl * nr
+        }
+        _ => {
+            let num = n.wrapping_mul(s12).wrapping_sub(a.wrapping_mul(b));
+            num as f32 * nl * nr
+        }
+    }
+}
+
+/// Forward winner-take-all of the image-1 pixels `x0..x0+len` over every disparity, the
+/// state (best score, its index, its two neighbours' scores) held in registers; every
+/// score is also stored in `gbuf` (row `k`, column `pad + x`) for the reverse pass.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn forward_block<const C: u8, const L: usize>(
+    prefix: &[i32],
+    wp1: usize,
+    x0: usize,
+    r: usize,
     n: i32,
-    prev: &[f32],
-    sc: &mut [f32],
-    fwd: &mut Fwd<'_>,
-    rev: (&mut [f32], &mut [i32]),
-    k: i32,
+    nd: usize,
+    dmin: i64,
+    inp: &RowIn<'_>,
+    gbuf: &mut [f32],
+    gw: usize,
+    out: (&mut [f32], &mut [i32], &mut [f32], &mut [f32]),
 ) {
-    let m = sc.len();
-    let (rb, rk) = rev;
-    // The slices go in as separate arguments: `&mut` arguments tell the compiler they do
-    // not alias, which a struct of slices would not (and it would add run-time checks).
-    let Fwd { best: fb, k: fk, sm, sp } = fwd;
+    // Fixed-size arrays: the compiler keeps them in vector registers across disparities.
+    let len = L;
+    let mut fb = [f32::NEG_INFINITY; L];
+    let mut fk = [-2i32; L];
+    let mut fsm = [f32::NAN; L];
+    let mut fsp = [f32::NAN; L];
+    let mut prev = [f32::NAN; L];
+    let (a, ea, nl) = (&inp.a[x0..x0 + len], &inp.ea[x0..x0 + len], &inp.nl[x0..x0 + len]);
+    let pad = inp.pad;
+    for k in 0..nd {
+        let kk = k as i32;
+        let d = dmin + k as i64;
+        let pk = &prefix[k * wp1..(k + 1) * wp1];
+        let lo = &pk[x0 - r..x0 - r + len];
+        let hi = &pk[x0 + r + 1..x0 + r + 1 + len];
+        let base = (x0 as i64 + pad as i64 - d) as usize;
+        let (b, eb, nr) = (&inp.b[base..base + len], &inp.eb[base..base + len], &inp.nr[base..base + len]);
+        let go = &mut gbuf[k * gw + pad + x0..k * gw + pad + x0 + len];
+        for i in 0..len {
+            let g = score::<C>(n, hi[i].wrapping_sub(lo[i]), a[i], b[i], ea[i], eb[i], nl[i], nr[i]);
+            go[i] = g;
+            // g is the right neighbour of a winner at k - 1.
+            let was = fk[i] == kk - 1;
+            let sp = if was { g } else { fsp[i] };
+            let better = g > fb[i];
+            fk[i] = if better { kk } else { fk[i] };
+            fb[i] = if better { g } else { fb[i] };
+            fsm[i] = if better { prev[i] } else { fsm[i] };
+            fsp[i] = if better { f32::NAN } else { sp };
+            prev[i] = g;
+        }
+    }
+    let (ob, ok, om, op) = out;
+    ob[x0..x0 + len].copy_from_slice(&fb);
+    ok[x0..x0 + len].copy_from_slice(&fk);
+    om[x0..x0 + len].copy_from_slice(&fsm);
+    op[x0..x0 + len].copy_from_slice(&fsp);
+}
+
+/// Reverse winner-take-all of the image-2 pixels `x0..x0+len` from the stored scores
+/// (image-1 pixel `x + d` at disparity `d`); writes the winning disparity index.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn reverse_block<const L: usize>(
+    gbuf: &[f32],
+    gw: usize,
+    pad: usize,
+    x0: usize,
+    nd: usize,
+    dmin: i64,
+    out: &mut [i32],
+) {
+    let len = L;
+    let mut rb = [f32::NEG_INFINITY; L];
+    let mut rk = [0i32; L];
+    for k in 0..nd {
+        let kk = k as i32;
+        let start = (k * gw) as i64 + pad as i64 + x0 as i64 + dmin + k as i64;
+        let g = &gbuf[start as usize..start as usize + len];
+        for i in 0..len {
+            let better = g[i] > rb[i];
+            rk[i] = if better { kk } else { rk[i] };
+            rb[i] = if better { g[i] } else { rb[i] };
+        }
+    }
+    out[x0..x0 + len].copy_from_slice(&rk);
+}
+
+/// [`forward_block`] with AVX-512 intrinsics for `B` blocks of 16 pixels at once (their
+/// dependency chains interleave): the winner-take-all state lives in registers across all
+/// disparities. Same operations in the same order as the generic code, so the results are
+/// bit-identical (a test checks it).
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f")]
+fn forward_blocks_avx512<const C: u8, const B: usize>(
+    prefix: &[i32],
+    wp1: usize,
+    x0s: [usize; B],
+    r: usize,
+    n: i32,
+    nd: usize,
+    dmin: i64,
+    inp: &RowIn<'_>,
+    gbuf: &mut [f32],
+    gw: usize,
+    out: (&mut [f32], &mut [i32], &mut [f32], &mut [f32]),
+) {
+    use std::arch::x86_64::*;
+    const L: usize = 16;
+    let pad = inp.pad;
+    // SAFETY (all loads and stores below): every pointer comes from a slice of exactly
+    // L = 16 elements taken with bounds-checked indexing just before.
+    unsafe {
+        let vn = _mm512_set1_epi32(n);
+        let nan = _mm512_set1_ps(f32::NAN);
+        let mut va = [_mm512_setzero_si512(); B];
+        let mut vea = [_mm512_setzero_si512(); B];
+        let mut vnl = [nan; B];
+        for j in 0..B {
+            let x0 = x0s[j];
+            va[j] = _mm512_loadu_si512(inp.a[x0..x0 + L].as_ptr() as *const _);
+            vea[j] = _mm512_loadu_si512(inp.ea[x0..x0 + L].as_ptr() as *const _);
+            vnl[j] = _mm512_loadu_ps(inp.nl[x0..x0 + L].as_ptr());
+        }
+        let mut fb = [_mm512_set1_ps(f32::NEG_INFINITY); B];
+        let mut fk = [_mm512_set1_epi32(-2); B];
+        let mut fsm = [nan; B];
+        let mut fsp = [nan; B];
+        let mut prev = [nan; B];
+        for k in 0..nd {
+            let kk = k as i32;
+            let d = dmin + k as i64;
+            let pk = &prefix[k * wp1..(k + 1) * wp1];
+            let vk = _mm512_set1_epi32(kk);
+            let vkm = _mm512_set1_epi32(kk - 1);
+            for j in 0..B {
+                let x0 = x0s[j];
+                let lo = &pk[x0 - r..x0 - r + L];
+                let hi = &pk[x0 + r + 1..x0 + r + 1 + L];
+                let base = (x0 as i64 + pad as i64 - d) as usize;
+                let (b, eb, nr) = (&inp.b[base..base + L], &inp.eb[base..base + L], &inp.nr[base..base + L]);
+                let s12 = _mm512_sub_epi32(
+                    _mm512_loadu_si512(hi.as_ptr() as *const _),
+                    _mm512_loadu_si512(lo.as_ptr() as *const _),
+                );
+                let vnr = _mm512_loadu_ps(nr.as_ptr());
+                let g = match C {
+                    C1 => {
+                        let veb = _mm512_loadu_si512(eb.as_ptr() as *const _);
+                        let ssd = _mm512_sub_epi32(_mm512_add_epi32(vea[j], veb), _mm512_slli_epi32::<1>(s12));
+                        let neg = _mm512_castsi512_ps(_mm512_xor_si512(
+                            _mm512_castps_si512(_mm512_cvtepi32_ps(ssd)),
+                            _mm512_set1_epi32(i32::MIN),
+                        ));
+                        _mm512_mul_ps(_mm512_mul_ps(neg, vnl[j]), vnr)
+                    }
+                    C2 => _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(s12), vnl[j]), vnr),
+                    C3 => {
+                        let vb = _mm512_loadu_si512(b.as_ptr() as *const _);
+                        let veb = _mm512_loadu_si512(eb.as_ptr() as *const _);
+                        let num = _mm512_sub_epi32(_mm512_mullo_epi32(vn, s12), _mm512_mullo_epi32(va[j], vb));
+                        let t = _mm512_sub_ps(
+                            _mm512_add_ps(_mm512_cvtepi32_ps(vea[j]), _mm512_cvtepi32_ps(veb)),
+                            _mm512_mul_ps(_mm512_set1_ps(2.0), _mm512_cvtepi32_ps(num)),
+                        );
+                        let neg =
+                            _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(t), _mm512_set1_epi32(i32::MIN)));
+                        _mm512_mul_ps(_mm512_mul_ps(neg, vnl[j]), vnr)
+                    }
+                    _ => {
+                        let vb = _mm512_loadu_si512(b.as_ptr() as *const _);
+                        let num = _mm512_sub_epi32(_mm512_mullo_epi32(vn, s12), _mm512_mullo_epi32(va[j], vb));
+                        _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(num), vnl[j]), vnr)
+                    }
+                };
+                let go = &mut gbuf[k * gw + pad + x0..k * gw + pad + x0 + L];
+                _mm512_storeu_ps(go.as_mut_ptr(), g);
+                let was = _mm512_cmpeq_epi32_mask(fk[j], vkm);
+                let sp = _mm512_mask_mov_ps(fsp[j], was, g);
+                let better = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(g, fb[j]);
+                fk[j] = _mm512_mask_mov_epi32(fk[j], better, vk);
+                fb[j] = _mm512_mask_mov_ps(fb[j], better, g);
+                fsm[j] = _mm512_mask_mov_ps(fsm[j], better, prev[j]);
+                fsp[j] = _mm512_mask_mov_ps(sp, better, nan);
+                prev[j] = g;
+            }
+        }
+        let (ob, ok, om, op) = out;
+        for j in 0..B {
+            let x0 = x0s[j];
+            _mm512_storeu_ps(ob[x0..x0 + L].as_mut_ptr(), fb[j]);
+            _mm512_storeu_si512(ok[x0..x0 + L].as_mut_ptr() as *mut _, fk[j]);
+            _mm512_storeu_ps(om[x0..x0 + L].as_mut_ptr(), fsm[j]);
+            _mm512_storeu_ps(op[x0..x0 + L].as_mut_ptr(), fsp[j]);
+        }
+    }
+}
+
+/// [`reverse_block`] for 16 image-2 pixels with AVX-512 intrinsics.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn reverse_block_avx512(gbuf: &[f32], gw: usize, pad: usize, x0: usize, nd: usize, dmin: i64, out: &mut [i32]) {
+    use std::arch::x86_64::*;
+    const L: usize = 16;
+    // SAFETY: each pointer comes from a bounds-checked slice of exactly 16 elements.
+    unsafe {
+        let mut rb = _mm512_set1_ps(f32::NEG_INFINITY);
+        let mut rk = _mm512_setzero_si512();
+        for k in 0..nd {
+            let start = ((k * gw) as i64 + pad as i64 + x0 as i64 + dmin + k as i64) as usize;
+            let g = _mm512_loadu_ps(gbuf[start..start + L].as_ptr());
+            let better = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(g, rb);
+            rk = _mm512_mask_mov_epi32(rk, better, _mm512_set1_epi32(k as i32));
+            rb = _mm512_mask_mov_ps(rb, better, g);
+        }
+        _mm512_storeu_si512(out[x0..x0 + L].as_mut_ptr() as *mut _, rk);
+    }
+}
+
+/// Blocks `(x0, len)` covering `lo..hi`: an overlapping tail block first, then whole
+/// blocks of `LANES` (the block functions are pure per pixel, so computing a pixel twice
+/// gives the same result). A plain list, so that the heavy loop bodies stay in the
+/// caller (closures would not be compiled with the caller's vector instructions).
+fn block_list(lo: usize, hi: usize) -> Vec<(usize, usize)> {
+    let m = hi.saturating_sub(lo);
+    let mut v = Vec::with_capacity(m / LANES + 2);
+    if m == 0 {
+        return v;
+    }
     if m < LANES {
-        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, 0, m);
-        return;
+        v.push((lo, m));
+        return v;
     }
-    // The overlapping tail block goes first, so that its stores have long retired when the
-    // full blocks load the same elements again (no store-to-load forwarding stall).
     if !m.is_multiple_of(LANES) {
-        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, m - LANES, LANES);
+        v.push((hi - LANES, LANES));
     }
-    let mut s = 0;
-    while s + LANES <= m {
-        fused_block::<C>(lo, hi, inp, n, prev, sc, fb, fk, sm, sp, rb, rk, k, s, LANES);
-        s += LANES;
+    let mut x = lo;
+    while x + LANES <= hi {
+        v.push((x, LANES));
+        x += LANES;
     }
-}
-
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn fused_block<const C: u8>(
-    lo: &[i32],
-    hi: &[i32],
-    inp: &ScoreIn<'_>,
-    n: i32,
-    prev: &[f32],
-    sc: &mut [f32],
-    fb: &mut [f32],
-    fk: &mut [i32],
-    fsm: &mut [f32],
-    fsp: &mut [f32],
-    rb: &mut [f32],
-    rk: &mut [i32],
-    k: i32,
-    s: usize,
-    len: usize,
-) {
-    let e = s + len;
-    let (lo, hi, sc, prev) = (&lo[s..e], &hi[s..e], &mut sc[s..e], &prev[s..e]);
-    let (fb, fk) = (&mut fb[s..e], &mut fk[s..e]);
-    let (fsm, fsp) = (&mut fsm[s..e], &mut fsp[s..e]);
-    let (rb, rk) = (&mut rb[s..e], &mut rk[s..e]);
-    let (nl, nr) = (&inp.nl[s..e], &inp.nr[s..e]);
-    let (a, b) = if C == C3 || C == C4 { (&inp.a[s..e], &inp.b[s..e]) } else { (lo, lo) };
-    let (ea, eb) = if C == C1 || C == C3 { (&inp.ea[s..e], &inp.eb[s..e]) } else { (lo, lo) };
-    let nan = f32::NAN.to_bits();
-    for i in 0..len {
-        let s12 = hi[i].wrapping_sub(lo[i]);
-        let g = match C {
-            C1 => -(ea[i].wrapping_add(eb[i]).wrapping_sub(s12.wrapping_mul(2)) as f32) * nl[i] * nr[i],
-            C2 => s12 as f32 * nl[i] * nr[i],
-            C3 => {
-                let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
-                -(ea[i] as f32 + eb[i] as f32 - 2.0 * num as f32) * nl[i] * nr[i]
-            }
-            _ => {
-                let num = n.wrapping_mul(s12).wrapping_sub(a[i].wrapping_mul(b[i]));
-                num as f32 * nl[i] * nr[i]
-            }
-        };
-        let gb = g.to_bits();
-        sc[i] = g;
-        // Right neighbour of a winner at k - 1.
-        let mw = -((fk[i] == k - 1) as i32) as u32;
-        let sp_old = (gb & mw) | (fsp[i].to_bits() & !mw);
-        let mf = -((g > fb[i]) as i32);
-        let mfu = mf as u32;
-        fk[i] = (k & mf) | (fk[i] & !mf);
-        fb[i] = f32::from_bits((gb & mfu) | (fb[i].to_bits() & !mfu));
-        fsm[i] = f32::from_bits((prev[i].to_bits() & mfu) | (fsm[i].to_bits() & !mfu));
-        fsp[i] = f32::from_bits((nan & mfu) | (sp_old & !mfu));
-        let mr = -((g > rb[i]) as i32);
-        rk[i] = (k & mr) | (rk[i] & !mr);
-        rb[i] = f32::from_bits((gb & mr as u32) | (rb[i].to_bits() & !mr as u32));
-    }
+    v
 }
 
 #[inline(always)]
 fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score_out: &mut [f32]) {
     let (p, r, w, h, wp) = (ctx.p, ctx.r, ctx.w, ctx.h, ctx.wp);
-    let wi = w as i64;
-    let ri = r as i64;
     let c = p.criterion;
     let n = ((2 * r + 1) * (2 * r + 1)) as i32;
-    let win = 2 * r + 1;
     let dmin = p.min_disparity as i64;
     let nd = p.disparity_count();
     // Rows whose windows fit.
@@ -514,29 +667,21 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
     if ya >= yb {
         return;
     }
-    // Per disparity k (d = dmin + k): the centres [xa, xb) whose two windows fit.
-    let ranges: Vec<(usize, usize)> = (0..nd)
-        .map(|k| {
-            let d = dmin + k as i64;
-            let xa = (ri + d).max(ri);
-            let xb = (wi - ri + d).min(wi - ri).max(xa);
-            (xa as usize, xb as usize)
-        })
-        .collect();
     let mut col = vec![0i32; nd * wp];
-    // Score rows: all disparities only for the uniqueness rejection; otherwise a ring of
-    // two (the previous disparity's row is the left neighbour of a new winner).
-    let full = p.uniqueness.is_some();
-    let srows = if full { nd } else { 2 };
-    let mut scores = vec![f32::NAN; srows * w];
-    let nan_row = vec![f32::NAN; w];
+    let wp1 = wp + 1;
+    let mut prefix = vec![0i32; nd * wp1];
+    // Scores of the row for every disparity, columns `pad + x` (NaN where not scored), and
+    // image-2 statistics in padded rows, so that `x - d` never leaves a buffer.
+    let pad = (dmin.unsigned_abs() as usize).max((dmin + nd as i64 - 1).unsigned_abs() as usize) + LANES;
+    let gw = w + 2 * pad;
+    let mut gbuf = vec![f32::NAN; nd * gw];
+    let (mut r1p, mut rep, mut rnp) = (vec![0i32; gw], vec![0i32; gw], vec![f32::NAN; gw]);
     let mut fsm = vec![f32::NAN; w];
     let mut fsp = vec![f32::NAN; w];
-    let mut prefix = vec![0i32; wp + 1];
     let mut best = vec![f32::NEG_INFINITY; w];
     let mut bestk = vec![0i32; w];
-    let mut rbest = vec![f32::NEG_INFINITY; w];
     let mut rbestk = vec![0i32; w];
+    let block_list_row = block_list(r, w - r);
     let mut ls = RowStats::new(wp, w);
     let mut rs = RowStats::new(wp, w);
     let zeros = vec![0u8; wp];
@@ -570,67 +715,105 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
         }
         ls.compute::<SIMD>(w, r, c);
         rs.compute::<SIMD>(w, r, c);
-        best.fill(f32::NEG_INFINITY);
-        bestk.fill(-2);
-        rbest.fill(f32::NEG_INFINITY);
-        let (ln, rn, l1, r1, le, re) = (&ls.norm, &rs.norm, &ls.s1, &rs.s1, &ls.energy, &rs.energy);
-        for (k, &(xa, xb)) in ranges.iter().enumerate() {
-            if xa >= xb {
-                continue;
-            }
-            let d = dmin + k as i64;
-            let m = xb - xa;
-            scan::<SIMD>(&col[k * wp..(k + 1) * wp], &mut prefix);
-            // Window sum at centre x: prefix[x + r + 1] - prefix[x - r].
-            let (lo, hi) = (&prefix[xa - r..xa - r + m], &prefix[xa - r + win..xa - r + win + m]);
-            let xra = (xa as i64 - d) as usize;
-            let row_k = if full { k } else { k % 2 };
-            let (prev, cur): (&[f32], &mut [f32]) = if k == 0 {
-                (&nan_row, &mut scores[row_k * w..(row_k + 1) * w])
-            } else if full {
-                let (before, after) = scores.split_at_mut(k * w);
-                (&before[(k - 1) * w..], &mut after[..w])
-            } else {
-                let (r0, r1) = scores.split_at_mut(w);
-                if row_k == 0 { (&*r1, r0) } else { (&*r0, r1) }
-            };
-            if !full {
-                // The ring row still holds the scores of disparity k - 2 (or, for the first
-                // two, of the previous image row): clear what this range does not overwrite.
-                if k < 2 {
-                    cur[..xa].fill(f32::NAN);
-                    cur[xb..].fill(f32::NAN);
-                } else {
-                    let (pa, pb) = ranges[k - 2];
-                    for v in &mut cur[pa..xa.clamp(pa, pb)] {
-                        *v = f32::NAN;
-                    }
-                    for v in &mut cur[xb.clamp(pa, pb)..pb] {
-                        *v = f32::NAN;
+        for k in 0..nd {
+            scan::<SIMD>(&col[k * wp..(k + 1) * wp], &mut prefix[k * wp1..(k + 1) * wp1]);
+        }
+        r1p[pad..pad + w].copy_from_slice(&rs.s1);
+        rep[pad..pad + w].copy_from_slice(&rs.energy);
+        rnp[pad..pad + w].copy_from_slice(&rs.norm);
+        let inp = RowIn { a: &ls.s1, ea: &ls.energy, nl: &ls.norm, b: &r1p, eb: &rep, nr: &rnp, pad };
+        // Forward: image-1 pixels in blocks, all disparities per block. Scores are NaN
+        // where the image-2 window leaves the image (its norm is NaN there).
+        #[cfg(target_arch = "x86_64")]
+        if SIMD == AVX512 && block_list_row.iter().all(|&(_, len)| len == LANES) {
+            // Two blocks at a time: their dependency chains interleave.
+            let mut i = 0;
+            while i < block_list_row.len() {
+                let out = (&mut best[..], &mut bestk[..], &mut fsm[..], &mut fsp[..]);
+                let g = &mut gbuf[..];
+                let xa = block_list_row[i].0;
+                // SAFETY: `SIMD == AVX512` only in the AVX-512 build of `process_band`,
+                // which runs only on CPUs with AVX-512F (checked by `simd_level`).
+                unsafe {
+                    if i + 1 < block_list_row.len() {
+                        let xs = [xa, block_list_row[i + 1].0];
+                        match c {
+                            Criterion::C1Nssd => {
+                                forward_blocks_avx512::<C1, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                            Criterion::C2Ncc => {
+                                forward_blocks_avx512::<C2, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                            Criterion::C3Znssd => {
+                                forward_blocks_avx512::<C3, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                            Criterion::C4Zncc => {
+                                forward_blocks_avx512::<C4, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                        }
+                    } else {
+                        let xs = [xa];
+                        match c {
+                            Criterion::C1Nssd => {
+                                forward_blocks_avx512::<C1, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                            Criterion::C2Ncc => {
+                                forward_blocks_avx512::<C2, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                            Criterion::C3Znssd => {
+                                forward_blocks_avx512::<C3, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                            Criterion::C4Zncc => {
+                                forward_blocks_avx512::<C4, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
+                            }
+                        }
                     }
                 }
+                i += 2;
             }
-            let prev = &prev[xa..xb];
-            let sc = &mut cur[xa..xb];
-            let inp = ScoreIn {
-                a: &l1[xa..xb],
-                b: &r1[xra..xra + m],
-                ea: &le[xa..xb],
-                eb: &re[xra..xra + m],
-                nl: &ln[xa..xb],
-                nr: &rn[xra..xra + m],
-            };
-            let kk = k as i32;
-            // One pass: the window sum S12, the score, and both winner-take-alls (image-1
-            // pixel x forward, image-2 pixel x - d reverse) from the same score.
-            let mut fwd =
-                Fwd { best: &mut best[xa..xb], k: &mut bestk[xa..xb], sm: &mut fsm[xa..xb], sp: &mut fsp[xa..xb] };
-            let rev = (&mut rbest[xra..xra + m], &mut rbestk[xra..xra + m]);
+        }
+        for &(x0, len) in &block_list_row {
+            #[cfg(target_arch = "x86_64")]
+            if SIMD == AVX512 && block_list_row.iter().all(|&(_, len)| len == LANES) {
+                break;
+            }
+            let g = &mut gbuf[..];
+            if len < LANES {
+                // A narrow image: one pixel at a time.
+                for x in x0..x0 + len {
+                    let out = (&mut best[..], &mut bestk[..], &mut fsm[..], &mut fsp[..]);
+                    let g = &mut *g;
+                    match c {
+                        Criterion::C1Nssd => forward_block::<C1, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
+                        Criterion::C2Ncc => forward_block::<C2, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
+                        Criterion::C3Znssd => forward_block::<C3, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
+                        Criterion::C4Zncc => forward_block::<C4, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
+                    }
+                }
+                continue;
+            }
+            let out = (&mut best[..], &mut bestk[..], &mut fsm[..], &mut fsp[..]);
             match c {
-                Criterion::C1Nssd => fused::<C1>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
-                Criterion::C2Ncc => fused::<C2>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
-                Criterion::C3Znssd => fused::<C3>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
-                Criterion::C4Zncc => fused::<C4>(lo, hi, &inp, n, prev, sc, &mut fwd, rev, kk),
+                Criterion::C1Nssd => forward_block::<C1, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
+                Criterion::C2Ncc => forward_block::<C2, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
+                Criterion::C3Znssd => forward_block::<C3, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
+                Criterion::C4Zncc => forward_block::<C4, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
+            }
+        }
+        // Reverse: image-2 pixels from the same scores.
+        for &(x0, len) in &block_list_row {
+            if len < LANES {
+                for x in x0..x0 + len {
+                    reverse_block::<1>(&gbuf, gw, pad, x, nd, dmin, &mut rbestk);
+                }
+            } else {
+                #[cfg(target_arch = "x86_64")]
+                if SIMD == AVX512 {
+                    // SAFETY: as above, the AVX-512 build runs only on AVX-512F CPUs.
+                    unsafe { reverse_block_avx512(&gbuf, gw, pad, x0, nd, dmin, &mut rbestk) };
+                    continue;
+                }
+                reverse_block::<LANES>(&gbuf, gw, pad, x0, nd, dmin, &mut rbestk);
             }
         }
         // Per-pixel decisions, branch-free so that the unpredictable validation outcome
@@ -673,7 +856,7 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
                     let cost = |g: f32| if c.maximised() { 1.0 - g } else { -g };
                     let limit = cost(g) * (1.0 + u);
                     reject |= (0..nd).filter(|&kk| kk + 1 < k || kk > k + 1).any(|kk| {
-                        let s = scores[kk * w + x];
+                        let s = gbuf[kk * gw + pad + x];
                         s.is_finite() && cost(s) < limit
                     });
                 }
@@ -720,5 +903,26 @@ mod tests {
             }
         }
         eprintln!("compared builds: {levels:?}");
+    }
+
+    /// Images narrower than one vector block take the pixel-at-a-time path: same result
+    /// as the reference.
+    #[test]
+    fn narrow_images_match_the_reference() {
+        let (l, r) = textured_pair(22, 40, 6, 4);
+        for c in Criterion::ALL {
+            let p = MatchParams { criterion: c, window: 9, max_disparity: 5, threads: 1, ..MatchParams::default() };
+            let fast = match_horizontal(&l, &r, &p);
+            let slow = crate::reference::match_pair_reference(&l, &r, &p).unwrap();
+            let same = fast
+                .disparity
+                .data
+                .iter()
+                .zip(&slow.disparity.data)
+                .filter(|(a, b)| (a.is_nan() && b.is_nan()) || (**a - **b).abs() < 1e-3)
+                .count();
+            assert!(same as f64 >= 0.995 * l.data.len() as f64, "{c}: {same} of {}", l.data.len());
+            assert!(fast.disparity.count_finite() > 50, "{c}: too few matched");
+        }
     }
 }
