@@ -685,12 +685,27 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
     let mut ls = RowStats::new(wp, w);
     let mut rs = RowStats::new(wp, w);
     let zeros = vec![0u8; wp];
+    // Per disparity, the columns where both pixels exist: [max(d, 0), min(w + d, w)).
+    // Outside them the column sums are never kept up to date; the scores that would use
+    // them are NaN anyway (the image-2 norm is NaN where its window leaves the image).
+    let cols: Vec<(usize, usize)> = (0..nd)
+        .map(|k| {
+            let d = dmin + k as i64;
+            let ca = d.clamp(0, w as i64) as usize;
+            let cb = (w as i64 + d).clamp(ca as i64, w as i64) as usize;
+            (ca, cb)
+        })
+        .collect();
     // Column sums for the first output row's window.
     for yy in ya - r..=ya + r {
         update_moments(&mut ls.c1, &mut ls.c11, ctx.lrow(yy), &zeros);
         update_moments(&mut rs.c1, &mut rs.c11, ctx.rrow(yy, 0), &zeros);
-        for k in 0..nd {
-            add_columns(&mut col[k * wp..(k + 1) * wp], ctx.lrow(yy), ctx.rrow(yy, dmin + k as i64));
+        for (k, &(ca, cb)) in cols.iter().enumerate() {
+            add_columns(
+                &mut col[k * wp + ca..k * wp + cb],
+                &ctx.lrow(yy)[ca..cb],
+                &ctx.rrow(yy, dmin + k as i64)[ca..cb],
+            );
         }
     }
     let (tolerance, min_texture, uniqueness, subpixel) = (p.tolerance, p.min_texture, p.uniqueness, p.subpixel);
@@ -702,21 +717,22 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
             let (yn, yo) = (y + r, y - r - 1);
             update_moments(&mut ls.c1, &mut ls.c11, ctx.lrow(yn), ctx.lrow(yo));
             update_moments(&mut rs.c1, &mut rs.c11, ctx.rrow(yn, 0), ctx.rrow(yo, 0));
-            for k in 0..nd {
+            for (k, &(ca, cb)) in cols.iter().enumerate() {
                 let d = dmin + k as i64;
                 update_columns(
-                    &mut col[k * wp..(k + 1) * wp],
-                    ctx.lrow(yn),
-                    ctx.rrow(yn, d),
-                    ctx.lrow(yo),
-                    ctx.rrow(yo, d),
+                    &mut col[k * wp + ca..k * wp + cb],
+                    &ctx.lrow(yn)[ca..cb],
+                    &ctx.rrow(yn, d)[ca..cb],
+                    &ctx.lrow(yo)[ca..cb],
+                    &ctx.rrow(yo, d)[ca..cb],
                 );
             }
         }
         ls.compute::<SIMD>(w, r, c);
         rs.compute::<SIMD>(w, r, c);
-        for k in 0..nd {
-            scan::<SIMD>(&col[k * wp..(k + 1) * wp], &mut prefix[k * wp1..(k + 1) * wp1]);
+        for (k, &(ca, cb)) in cols.iter().enumerate() {
+            // The prefix starts at `ca`: window sums are differences, so the offset cancels.
+            scan::<SIMD>(&col[k * wp + ca..k * wp + cb], &mut prefix[k * wp1 + ca..k * wp1 + cb + 1]);
         }
         r1p[pad..pad + w].copy_from_slice(&rs.s1);
         rep[pad..pad + w].copy_from_slice(&rs.energy);
