@@ -561,11 +561,45 @@ mod tests {
                 uniqueness: None,
                 threads: 1,
             },
-            out,
+            out: out.clone(),
             png: None,
             score: None,
         }));
         assert!(format!("{:#}", e.unwrap_err()).contains("c9"));
+        // Eval against the map itself: everything validated is exact.
+        run(Command::Eval(EvalArgs { disparity: out.clone(), truth: truth_opts(&out) })).unwrap();
+        // Sweep: CSV and the two plots, readable as images.
+        let sweep_dir = dir.join("sweep");
+        run(Command::Sweep(SweepArgs {
+            left: dir.join("l.png"),
+            right: dir.join("r.png"),
+            truth: truth_opts(&out),
+            opts: MatchOpts {
+                disparities: "0:11".into(),
+                tolerance: 1.0,
+                no_validation: false,
+                no_subpixel: false,
+                vertical: false,
+                min_texture: None,
+                uniqueness: None,
+                threads: 1,
+            },
+            windows: vec![3, 5],
+            out_dir: sweep_dir.clone(),
+            name: "gen".into(),
+        }))
+        .unwrap();
+        let csv = std::fs::read_to_string(sweep_dir.join("stereo-gen-sweep.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 1 + 4 * 2);
+        for plot in ["stereo-gen-correlated.png", "stereo-gen-error.png"] {
+            let img = io::read_gray(sweep_dir.join(plot)).unwrap();
+            assert_eq!((img.width, img.height), (800, 520));
+            assert!(img.data.iter().any(|&v| v < 128), "{plot} is blank");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn truth_opts(truth: &Path) -> TruthOpts {
+        TruthOpts { truth: truth.to_path_buf(), truth_scale: 1.0, mask: None, border: 4, k: 50, seed: 7 }
     }
 }
