@@ -175,8 +175,8 @@ pub fn encode(envelope: &Envelope) -> Result<Vec<u8>, EncodeError> {
     Ok(out)
 }
 
-/// Decodes an envelope, strictly: the one way in.
-pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
+/// Reads the version (refusing any other before reading further) and the header.
+fn read_header(bytes: &[u8]) -> Result<(u16, Header, &[u8]), DecodeError> {
     if bytes.is_empty() {
         return Err(DecodeError::Empty);
     }
@@ -187,6 +187,12 @@ pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
     }
     let (header, rest): (Header, &[u8]) = postcard::take_from_bytes(rest)
         .map_err(|e| DecodeError::Malformed { part: "header", detail: e.to_string() })?;
+    Ok((version, header, rest))
+}
+
+/// Decodes an envelope, strictly: the one way in.
+pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
+    let (version, header, rest) = read_header(bytes)?;
     let (body, rest): (Message, &[u8]) =
         postcard::take_from_bytes(rest).map_err(|e| DecodeError::Malformed { part: "body", detail: e.to_string() })?;
     if !rest.is_empty() {
@@ -208,18 +214,9 @@ pub fn decode_expect(bytes: &[u8], expected: &[MessageKind]) -> Result<Envelope,
 }
 
 /// Reads only the header of an encoded envelope (kind, seq, sender, sent),
-/// without decoding the body: what the link needs to schedule a message.
+/// without decoding the body.
 pub fn peek_header(bytes: &[u8]) -> Result<(MessageKind, u64, Node, MissionTime), DecodeError> {
-    if bytes.is_empty() {
-        return Err(DecodeError::Empty);
-    }
-    let (version, rest): (u16, &[u8]) =
-        postcard::take_from_bytes(bytes).map_err(|e| DecodeError::BadVersionField(e.to_string()))?;
-    if version != PROTOCOL_VERSION {
-        return Err(DecodeError::UnsupportedVersion { found: version, expected: PROTOCOL_VERSION });
-    }
-    let (h, _): (Header, &[u8]) = postcard::take_from_bytes(rest)
-        .map_err(|e| DecodeError::Malformed { part: "header", detail: e.to_string() })?;
+    let (_, h, _) = read_header(bytes)?;
     Ok((h.kind, h.seq, h.sender, h.sent))
 }
 
