@@ -40,7 +40,7 @@ use vap_protocol::hardware::{DriveCommand, HardwareFault, ImuReading, Pose3};
 use vap_protocol::keys;
 use vap_protocol::{ImageMeta, Message};
 use vap_terrain::render::render;
-use vap_terrain::scene::{self, TileLevel};
+use vap_terrain::scene::{self, MastTerrain, TileLevel};
 use vap_terrain::vehicle::{self, Fault, Vehicle, VehicleConfig};
 use vap_terrain::{BodyPose, MastConfig, PanTilt, RenderSettings, Site, SiteConfig};
 
@@ -183,6 +183,7 @@ pub struct Hardware {
     steps: u64,
     odometry: vehicle::Odometry,
     gyro: Gyro,
+    mast_terrain: MastCache,
 }
 
 impl Hardware {
@@ -218,6 +219,7 @@ impl Hardware {
             steps: 0,
             odometry: vehicle::Odometry::default(),
             gyro,
+            mast_terrain: MastCache::default(),
         })
     }
 
@@ -359,7 +361,14 @@ impl Hardware {
             return Err(bad(format!("tilt {tilt_deg} deg is not in [-60, 80]")));
         }
         self.mast = PanTilt { pan_deg, tilt_deg };
-        Ok(CaptureJob { site: self.site.clone(), body: self.vehicle.pose(), mast: self.mast, request_id, size_px })
+        Ok(CaptureJob {
+            site: self.site.clone(),
+            body: self.vehicle.pose(),
+            mast: self.mast,
+            request_id,
+            size_px,
+            cache: self.mast_terrain.clone(),
+        })
     }
 }
 
@@ -371,30 +380,29 @@ pub struct CaptureJob {
     mast: PanTilt,
     request_id: u64,
     size_px: u32,
+    cache: MastCache,
 }
 
-/// The nested tiles baked for a capture: 2 cm over 8 m around the rover, then
-/// coarser out to a kilometre (lighter than the terrain crate's `MAST_LEVELS`,
-/// whose 16 m of 2 cm posts a 512 px view does not need beyond 8 m).
-pub const CAPTURE_LEVELS: [TileLevel; 4] = [
-    TileLevel { spacing_m: 0.02, posts: 401 },
-    TileLevel { spacing_m: 0.08, posts: 401 },
-    TileLevel { spacing_m: 0.5, posts: 401 },
-    TileLevel { spacing_m: 2.0, posts: 513 },
-];
+/// Distance the rover may move before the mast's baked terrain is baked again, metres.
+pub const MAST_REBAKE_M: f64 = 2.0;
+
+/// The mast's baked terrain, shared by the captures (baked on the first one).
+pub type MastCache = Arc<std::sync::Mutex<Option<MastTerrain>>>;
 
 impl CaptureJob {
     /// Renders the three mast cameras: one [`Message::CameraImage`] each.
     pub fn render(&self) -> Result<Vec<Message>, HardwareError> {
         let mast = MastConfig { width: self.size_px, height: self.size_px, ..MastConfig::default() };
         let cams = mast.cameras(&self.body, self.mast)?;
-        let terrain = scene::bake_around(&self.site, self.body.x, self.body.y, &CAPTURE_LEVELS);
+        let mut cache = self.cache.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let (site, (x, y)) = (&self.site, (self.body.x, self.body.y));
+        let terrain = cache.get_or_insert_with(|| MastTerrain::new(site, x, y, MAST_REBAKE_M)).around(site, x, y);
         let settings = RenderSettings { noise_seed: self.site.config().seed, ..RenderSettings::default() };
         Ok(cams
             .iter()
             .enumerate()
             .map(|(k, cam)| {
-                let r = render(&self.site, &terrain, cam, &settings, self.request_id * 3 + k as u64 + 1);
+                let r = render(&self.site, terrain, cam, &settings, self.request_id * 3 + k as u64 + 1);
                 Message::CameraImage {
                     request_id: self.request_id,
                     camera: k as u8 + 1,
@@ -707,6 +715,12 @@ mod tests {
         }
         assert_ne!(pixels[0], pixels[1]);
         assert_ne!(pixels[0], pixels[2]);
+        // A second capture from the same place reuses the bake and differs only by the sensor noise.
+        let again = hw.capture(8, 10.0, 14.0, 96).unwrap().render().unwrap();
+        assert_eq!(hw.mast_terrain.lock().unwrap().as_ref().map(MastTerrain::bakes), Some(1));
+        let Message::CameraImage { pixels: p2, .. } = &again[0] else { unreachable!() };
+        let diff = p2.iter().zip(&pixels[0]).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / p2.len() as f64;
+        assert!(diff > 0.1 && diff < 3.0, "mean difference {diff}");
         let Message::Sensors { mast_deg, .. } = hw.sensors() else { unreachable!() };
         assert_eq!(mast_deg, (10.0, 14.0), "the mast stays where it was pointed");
     }

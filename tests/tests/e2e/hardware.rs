@@ -13,12 +13,13 @@ use std::time::Duration;
 
 use serde_json::Value;
 use vap::simulate::{SimulateOptions, simulate};
+use vap_clock::{ScaledClock, SharedClock};
 use vap_config::net::NetConfig;
 use vap_config::{OrbiterConfig, Scenario, SegmentConfig};
-use vap_net::Inbox;
+use vap_net::{Inbox, Outbox};
 use vap_protocol::hardware::{HardwareFault, Pose3};
 use vap_protocol::keys::{self, Direction};
-use vap_protocol::{Message, MessageKind, Pose2, RoverState};
+use vap_protocol::{Message, MessageKind, Node, Pose2, RoverState};
 
 /// A truth pose as published, with its mission time of sending.
 #[derive(Debug, Clone)]
@@ -41,7 +42,12 @@ struct Estimate {
 struct Observed {
     truths: Vec<Truth>,
     telemetry: Vec<Estimate>,
+    /// Mast images answering the test's capture request: (request id, camera, width, height, pixel bytes, grey spread).
+    images: Vec<(u64, u8, u32, u32, usize, u8)>,
 }
+
+/// The capture request the drive test sends on the rover's hardware key once it sees the truth flowing.
+const CAPTURE: (u64, f64, f64, u32) = (42, 20.0, 14.0, 128);
 
 fn port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
@@ -58,7 +64,7 @@ fn wait_for_config(path: &Path) -> OrbiterConfig {
 }
 
 /// Runs a scenario while observing the Mars network.
-fn run_observed(name: &str, scenario_toml: &str) -> (tempfile::TempDir, Value, Observed) {
+fn run_observed(name: &str, scenario_toml: &str, capture: bool) -> (tempfile::TempDir, Value, Observed) {
     let scenario = Scenario::from_toml_str(scenario_toml, None).expect("test scenario");
     let dir = vap_tests::scratch(name);
     let out = dir.path().join("run");
@@ -78,12 +84,29 @@ fn run_observed(name: &str, scenario_toml: &str) -> (tempfile::TempDir, Value, O
         let mut truth = Inbox::subscribe(&session, keys::EVAL_POSE, &[MessageKind::TruthPose]).await.unwrap();
         let telemetry_key = keys::carried_key(Direction::Downlink, MessageKind::Telemetry);
         let mut telemetry = Inbox::subscribe(&session, &telemetry_key, &[MessageKind::Telemetry]).await.unwrap();
+        let mut images = Inbox::subscribe(&session, keys::HW_IMAGE, &[MessageKind::CameraImage]).await.unwrap();
+        // The test asks the mast for a capture on the rover's behalf (the hardware serves whoever asks on board).
+        let clock: SharedClock = Arc::new(ScaledClock::new(orbiter.common.clock).unwrap());
+        let outbox = Outbox::new(session.clone(), Node::Rover, clock);
+        let mut asked = !capture;
         let mut seen = Observed::default();
         while !mission.is_finished() {
             tokio::select! {
                 Some(Ok((_, env))) = truth.recv() => {
                     if let Message::TruthPose { world_from_rover, travelled_m, fault, .. } = env.body {
                         seen.truths.push(Truth { at_s: env.sent.as_secs_f64(), pose: world_from_rover, travelled_m, fault });
+                    }
+                    if !asked {
+                        asked = true;
+                        let (request_id, pan_deg, tilt_deg, size_px) = CAPTURE;
+                        let body = Message::CaptureRequest { request_id, pan_deg, tilt_deg, size_px };
+                        outbox.send(keys::HW_CAPTURE, body).await.unwrap();
+                    }
+                }
+                Some(Ok((_, env))) = images.recv() => {
+                    if let Message::CameraImage { request_id, camera, width, height, pixels, .. } = env.body {
+                        let spread = pixels.iter().max().unwrap_or(&0) - pixels.iter().min().unwrap_or(&0);
+                        seen.images.push((request_id, camera, width, height, pixels.len(), spread));
                     }
                 }
                 Some(Ok((_, env))) = telemetry.recv() => {
@@ -147,6 +170,7 @@ id = "rest"
 type = "wait"
 duration_s = 60
 "#,
+        true,
     );
     assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
     assert_eq!(s["outcome"]["failed"], 0, "{}", s["outcome"]);
@@ -166,6 +190,15 @@ duration_s = 60
     assert!(travelled > 9.0 && travelled < 11.0, "{travelled}");
     assert!(err <= 0.05 * travelled + 0.1, "dead-reckoning error {err:.3} m after {travelled:.2} m");
     assert!(truth.fault.is_none());
+    // The mast answered the capture request with its three cameras.
+    let (request, _, _, size) = CAPTURE;
+    let mut cams: Vec<u8> = o.images.iter().map(|i| i.1).collect();
+    cams.sort();
+    assert_eq!(cams, [1, 2, 3], "{:?}", o.images);
+    for &(id, camera, w, h, bytes, spread) in &o.images {
+        assert_eq!((id, w, h, bytes), (request, size, size, (size * size) as usize), "camera {camera}");
+        assert!(spread > 40, "camera {camera}: a terrain view, not a flat image (spread {spread})");
+    }
     // The orbiter's pair went to Earth with its pixels.
     let images: Vec<&Value> = s["earth"]
         .as_array()
@@ -246,6 +279,7 @@ duration_s = 30
 "#,
             x + 8.0
         ),
+        false,
     );
     eprintln!("hw-rock: rock of {height:.2} m ahead of ({x:.2}, {y:.2}) on site {site_seed}");
     assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
