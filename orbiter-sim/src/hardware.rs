@@ -449,6 +449,7 @@ pub fn orbiter_pair(
                     height: r.height as u32,
                     gsd_m: o.gsd_m,
                     acquired,
+                    camera_json: cam.to_json_string(),
                 },
                 pixels: r.image,
             }
@@ -737,6 +738,11 @@ mod tests {
             assert_eq!((meta.view as usize, meta.width, meta.height), (k + 1, 96, 96));
             assert_eq!(meta.product_id, format!("p-view{}", k + 1));
             assert_eq!(pixels.len(), 96 * 96);
+            // The camera model travels with the pixels: it projects the view's centre to the image centre.
+            let cam = vap_geometry::Camera::from_json_str(&meta.camera_json).unwrap();
+            let centre = nalgebra::Point3::new(0.0, 0.0, site.height(0.0, 0.0));
+            let p = cam.project(&centre).unwrap();
+            assert!((p.x - 47.5).abs() < 0.5 && (p.y - 47.5).abs() < 0.5, "{p}");
             let dark = pixels.iter().filter(|&&v| v == 0).count();
             assert!(dark < pixels.len() / 20, "view {}: {dark} black pixels (terrain missing?)", k + 1);
             seen.push(pixels.clone());

@@ -60,6 +60,10 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
     let mut imaging_started = false;
     let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel::<(&'static str, anyhow::Result<Vec<Message>>)>();
     let down = |kind| keys::carried_key(Direction::Downlink, kind);
+    // One signal future for the whole run: a SIGTERM that arrives while the loop
+    // is busy (sensor traffic keeps it so) is not missed between two selects.
+    let shutdown = vap_net::shutdown_signal();
+    tokio::pin!(shutdown);
     loop {
         let now = clock.now();
         for (key, body) in hw.advance(now) {
@@ -137,7 +141,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
                 }
             }
             _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
-            _ = vap_net::shutdown_signal() => break,
+            _ = &mut shutdown => break,
         }
     }
     tracing::info!(now = %clock.now(), pose = ?hw.truth(), travelled_m = hw.travelled_m(), "orbiter-sim stopping on request");

@@ -145,6 +145,10 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     let mut next_heartbeat = started;
     let down = |kind| keys::carried_key(Direction::Downlink, kind);
 
+    // One signal future for the whole run: a SIGTERM that arrives while the loop
+    // is busy (sensor traffic keeps it so) is not missed between two selects.
+    let shutdown = vap_net::shutdown_signal();
+    tokio::pin!(shutdown);
     loop {
         let now = clock.now();
         // Execute up to now and report.
@@ -233,7 +237,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 }
             }
             _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
-            _ = vap_net::shutdown_signal() => {
+            _ = &mut shutdown => {
                 tracing::info!(now = %clock.now(), "rover stopping on request");
                 break;
             }

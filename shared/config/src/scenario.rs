@@ -156,8 +156,9 @@ pub struct WorldSection {
     pub sensor_period_s: f64,
     /// Mission seconds between truth publications on the evaluation keys.
     pub truth_period_s: f64,
-    /// Mission seconds a drive command holds before the chassis stops on its own
-    /// (the rover refreshes its command well before).
+    /// Longest a drive command may hold, mission seconds: the chassis stops on its
+    /// own when a command's `hold_s` (capped by this) runs out without a new one
+    /// (the rover refreshes its commands well before).
     pub drive_hold_s: f64,
 }
 

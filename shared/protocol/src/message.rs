@@ -196,7 +196,7 @@ pub struct DirectionStats {
     pub queue_bytes: u64,
 }
 
-/// Metadata of an orbiter image (the pixels follow with the world simulator).
+/// Metadata of an orbiter image.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ImageMeta {
     /// Product identifier.
@@ -211,6 +211,9 @@ pub struct ImageMeta {
     pub gsd_m: f64,
     /// Mission time of acquisition.
     pub acquired: MissionTime,
+    /// The view's camera model in the project's camera-file JSON (`vap_geometry::Camera`,
+    /// world frame: the site's), empty when unknown.
+    pub camera_json: String,
 }
 
 /// A message of the mission.
@@ -254,7 +257,7 @@ pub enum Message {
     ImageProduct {
         /// What the image is.
         meta: ImageMeta,
-        /// 8-bit grey pixels, row-major (empty when only announced).
+        /// 8-bit grey pixels, row-major (`width` x `height`; empty when only announced).
         pixels: Vec<u8>,
     },
     /// Rover to Earth: science or modelling data sent by a `transmit` task.

@@ -98,11 +98,12 @@ fn message() -> impl Strategy<Value = Message> {
             0..4096u32,
             0.1..2.0f64,
             any::<i64>(),
-            prop::collection::vec(any::<u8>(), 0..300)
+            prop::collection::vec(any::<u8>(), 0..300),
+            ".{0,40}"
         )
-            .prop_map(|(product_id, view, width, height, gsd_m, t, pixels)| {
+            .prop_map(|(product_id, view, width, height, gsd_m, t, pixels, camera_json)| {
                 Message::ImageProduct {
-                    meta: ImageMeta { product_id, view, width, height, gsd_m, acquired: MissionTime(t) },
+                    meta: ImageMeta { product_id, view, width, height, gsd_m, acquired: MissionTime(t), camera_json },
                     pixels,
                 }
             }),

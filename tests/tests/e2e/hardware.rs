@@ -174,6 +174,10 @@ duration_s = 60
     );
     assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
     assert_eq!(s["outcome"]["failed"], 0, "{}", s["outcome"]);
+    // Every process stopped on its SIGTERM (none had to be killed), sensor traffic notwithstanding.
+    for (name, code) in s["processes"].as_object().unwrap() {
+        assert_eq!(code.as_i64(), Some(0), "{name} exit code {code}");
+    }
     assert!(o.truths.len() > 50, "{} truths observed", o.truths.len());
     // The last estimate, sent while resting at the end of the drive, against the truth then.
     let last = o.telemetry.iter().rev().find(|e| e.state == RoverState::Waiting).expect("telemetry while resting");
