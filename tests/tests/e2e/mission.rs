@@ -161,15 +161,27 @@ duration_s = 400
             Some(other) => panic!("message dropped ({other}): {r}"),
         }
     }
-    // And what the link delivered, Earth received.
-    let delivered_down = s["link"]
+    // And what the link delivered while the Earth station was still listening, Earth received
+    // (a delivery in the last moments before the station's stop may race with it).
+    let earth = s["earth"].as_array().unwrap();
+    let end = earth.iter().find(|r| r["event"] == "end").map(|r| f(&r["at_s"])).expect("the station's end record");
+    let delivered_down: Vec<(u64, String)> = s["link"]
         .as_array()
         .unwrap()
         .iter()
         .filter(|r| r["direction"] == "downlink" && r["delivered_s"].is_number())
-        .count();
-    let received = s["earth"].as_array().unwrap().iter().filter(|r| r["event"] == "received").count();
-    assert_eq!(received, delivered_down);
+        .filter(|r| f(&r["delivered_s"]) < end - tolerance_s(SCALE))
+        .map(|r| (r["seq"].as_u64().unwrap(), r["sender"].as_str().unwrap().to_string()))
+        .collect();
+    assert!(delivered_down.len() >= 10, "{delivered_down:?}");
+    let received: std::collections::BTreeSet<(u64, String)> = earth
+        .iter()
+        .filter(|r| r["event"] == "received")
+        .map(|r| (r["seq"].as_u64().unwrap(), r["sender"].as_str().unwrap().to_string()))
+        .collect();
+    for m in &delivered_down {
+        assert!(received.contains(m), "delivered by the link but not received on Earth: {m:?}");
+    }
 }
 
 #[test]
