@@ -27,6 +27,9 @@
 //! [link.downlink]                       # Mars to Earth
 //! bandwidth_bps = 32000.0
 //! contact = { windows = [[0.0, 3600.0], [7200.0, 10800.0]], period_s = 88775.0 }
+//!
+//! [link.orbiter]                        # Mars to Earth, the orbiter's own products
+//! bandwidth_bps = 2000000.0             # its relay link: same fields as a direction
 //! ```
 //!
 //! Every table and field is optional (defaults below); unknown fields are
@@ -60,6 +63,11 @@ pub struct LinkConfig {
     /// Mars to Earth. Default: [`DirectionConfig::default_downlink`].
     #[serde(default = "DirectionConfig::default_downlink")]
     pub downlink: DirectionConfig,
+    /// Mars to Earth for the orbiter's own products (its stereo images): the
+    /// orbiter's relay link, with its own transmitter, bandwidth, queue and
+    /// windows, and the same light time. Default: [`DirectionConfig::default_orbiter`].
+    #[serde(default = "DirectionConfig::default_orbiter")]
+    pub orbiter: DirectionConfig,
 }
 
 impl Default for LinkConfig {
@@ -69,6 +77,7 @@ impl Default for LinkConfig {
             allow_unphysical_light_time: false,
             uplink: DirectionConfig::default_uplink(),
             downlink: DirectionConfig::default_downlink(),
+            orbiter: DirectionConfig::default_orbiter(),
         }
     }
 }
@@ -236,6 +245,11 @@ impl DirectionConfig {
             reorder_max_delay_s: default_reorder_max_delay_s(),
         }
     }
+    /// The orbiter relay's default: 2 Mbit/s (an orbiter's own high-gain link), always open.
+    pub fn default_orbiter() -> Self {
+        Self::with_bandwidth(Bandwidth::BitsPerSecond(2_000_000.0))
+    }
+
     /// Default uplink: 2 kbit/s (the order of a direct-from-Earth command uplink), always open.
     pub fn default_uplink() -> Self {
         Self::with_bandwidth(Bandwidth::BitsPerSecond(2_000.0))
@@ -319,6 +333,7 @@ impl LinkConfig {
         for d in Direction::ALL {
             self.direction(d).validate(&format!("link.{}", d.name()))?;
         }
+        self.orbiter.validate("link.orbiter")?;
         Ok(())
     }
 

@@ -22,6 +22,7 @@ fn link(light_time_s: f64, bandwidth: Bandwidth) -> LinkConfig {
         allow_unphysical_light_time: true,
         uplink: DirectionConfig::with_bandwidth(bandwidth),
         downlink: DirectionConfig::with_bandwidth(bandwidth),
+        orbiter: DirectionConfig::default_orbiter(),
     }
 }
 

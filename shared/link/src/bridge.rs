@@ -49,6 +49,8 @@ pub struct Carried {
 pub struct LinkRecord {
     /// `uplink` or `downlink`.
     pub direction: &'static str,
+    /// `rover` (the rover's link) or `orbiter` (the orbiter's relay).
+    pub channel: &'static str,
     /// The message kind (`malformed` for payloads that did not decode).
     pub kind: String,
     /// The sender's sequence number.
@@ -85,26 +87,108 @@ pub fn priority_of(kind: MessageKind) -> Priority {
     }
 }
 
-/// The bridge's state: the model and its bookkeeping, without the network.
+/// The two channels Mars has to Earth: the rover's own link (both
+/// directions) and the orbiter's relay link (downlink of the orbiter's products).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Channel {
+    /// Earth <-> rover (the scenario's `uplink` and `downlink`).
+    Rover,
+    /// Orbiter -> Earth (the scenario's `orbiter`).
+    Orbiter,
+}
+
+impl Channel {
+    /// `"rover"` or `"orbiter"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Channel::Rover => "rover",
+            Channel::Orbiter => "orbiter",
+        }
+    }
+}
+
+/// One channel's model and the records of what is in it.
 #[derive(Debug)]
-pub struct Bridge {
+struct ChannelState {
     model: LinkModel<Carried>,
-    malformed: u64,
     pending: std::collections::BTreeMap<u64, LinkRecord>,
 }
 
+impl ChannelState {
+    /// This channel's deliveries due at `now`, with their records. A duplicate
+    /// copy (a configured impairment) comes right after its original, in the
+    /// same poll, and gets a record of its own marked `duplicate`.
+    fn poll_into(&mut self, now: MissionTime, out: &mut Vec<(Direction, Carried, LinkRecord)>) {
+        let mut originals: std::collections::BTreeMap<u64, LinkRecord> = Default::default();
+        for d in self.model.poll(now) {
+            let base = if d.duplicate {
+                originals.get(&d.id.0).cloned()
+            } else {
+                let r = self.pending.remove(&d.id.0);
+                if let Some(r) = &r {
+                    originals.insert(d.id.0, r.clone());
+                }
+                r
+            };
+            let Some(base) = base else {
+                tracing::error!(frame = d.id.0, "delivery without a record: not forwarded");
+                continue;
+            };
+            let rec = LinkRecord {
+                tx_start_s: Some(d.timing.tx_start.as_secs_f64()),
+                tx_end_s: Some(d.timing.tx_end.as_secs_f64()),
+                delivered_s: Some(d.timing.delivered.as_secs_f64()),
+                duplicate: d.duplicate,
+                ..base
+            };
+            out.push((d.direction, d.payload, rec));
+        }
+    }
+}
+
+/// The bridge's state: the models and their bookkeeping, without the network.
+#[derive(Debug)]
+pub struct Bridge {
+    rover: ChannelState,
+    orbiter: ChannelState,
+    malformed: u64,
+}
+
 impl Bridge {
-    /// A bridge over a model of `config`.
+    /// A bridge over the models of `config`: the rover's link, and the orbiter's
+    /// relay (the same light time, `config.orbiter` as its downlink).
     pub fn new(config: &vap_config::link::LinkConfig, seed: u64) -> anyhow::Result<Bridge> {
-        Ok(Bridge { model: LinkModel::new(config, seed)?, malformed: 0, pending: Default::default() })
+        let relay = vap_config::link::LinkConfig { downlink: config.orbiter.clone(), ..config.clone() };
+        Ok(Bridge {
+            rover: ChannelState { model: LinkModel::new(config, seed)?, pending: Default::default() },
+            orbiter: ChannelState { model: LinkModel::new(&relay, seed.wrapping_add(1))?, pending: Default::default() },
+            malformed: 0,
+        })
+    }
+
+    /// Which channel carries a message: the orbiter's products go down its relay.
+    pub fn channel_of(direction: Direction, sender: Node, kind: MessageKind) -> Channel {
+        if direction == Direction::Downlink && sender == Node::OrbiterSim && kind == MessageKind::ImageProduct {
+            Channel::Orbiter
+        } else {
+            Channel::Rover
+        }
+    }
+
+    fn state(&mut self, c: Channel) -> &mut ChannelState {
+        match c {
+            Channel::Rover => &mut self.rover,
+            Channel::Orbiter => &mut self.orbiter,
+        }
     }
 
     /// A payload arrived on `key` from the side of `direction`. Returns the
     /// records of anything whose fate is known at once (malformed, dropped).
     pub fn accept(&mut self, now: MissionTime, direction: Direction, sample: RawSample) -> Vec<LinkRecord> {
-        let lt = self.model.light_time_at(now).as_secs_f64();
+        let lt = self.rover.model.light_time_at(now).as_secs_f64();
         let base = LinkRecord {
             direction: direction.name(),
+            channel: Channel::Rover.name(),
             kind: "malformed".into(),
             seq: None,
             sender: None,
@@ -137,19 +221,22 @@ impl Bridge {
                 return vec![LinkRecord { dropped: Some(format!("malformed: {e}")), ..base }];
             }
         };
+        let channel = Bridge::channel_of(direction, env.sender, kind);
         let record = LinkRecord {
+            channel: channel.name(),
             kind: kind.name().to_string(),
             seq: Some(env.seq),
             sender: Some(env.sender.name().to_string()),
             sent_s: Some(env.sent.as_secs_f64()),
-            light_time_s: self.model.light_time_at(env.sent.min(now)).as_secs_f64(),
+            light_time_s: self.rover.model.light_time_at(env.sent.min(now)).as_secs_f64(),
             ..base
         };
         let size_bytes = sample.bytes.len() as u64;
         let carried =
             Carried { key: sample.key, bytes: sample.bytes, kind, seq: env.seq, sender: env.sender, sent: env.sent };
         let frame = Frame { direction, priority: priority_of(kind), size_bytes, payload: carried };
-        let outcome = self.model.submit(now, frame);
+        let state = self.state(channel);
+        let outcome = state.model.submit(now, frame);
         match outcome.dropped() {
             Some(reason) => {
                 let rec = LinkRecord { dropped: Some(reason.name().to_string()), ..record };
@@ -162,7 +249,7 @@ impl Bridge {
                 vec![rec]
             }
             None => {
-                self.pending.insert(outcome.id().0, record);
+                state.pending.insert(outcome.id().0, record);
                 Vec::new()
             }
         }
@@ -172,50 +259,34 @@ impl Bridge {
     /// configured impairment) comes right after its original, in the same
     /// poll, and gets a record of its own marked `duplicate`.
     pub fn poll(&mut self, now: MissionTime) -> Vec<(Direction, Carried, LinkRecord)> {
-        let mut originals: std::collections::BTreeMap<u64, LinkRecord> = Default::default();
         let mut out = Vec::new();
-        for d in self.model.poll(now) {
-            let base = if d.duplicate {
-                originals.get(&d.id.0).cloned()
-            } else {
-                let r = self.pending.remove(&d.id.0);
-                if let Some(r) = &r {
-                    originals.insert(d.id.0, r.clone());
-                }
-                r
-            };
-            let Some(base) = base else {
-                tracing::error!(frame = d.id.0, "delivery without a record: not forwarded");
-                continue;
-            };
-            let rec = LinkRecord {
-                tx_start_s: Some(d.timing.tx_start.as_secs_f64()),
-                tx_end_s: Some(d.timing.tx_end.as_secs_f64()),
-                delivered_s: Some(d.timing.delivered.as_secs_f64()),
-                duplicate: d.duplicate,
-                ..base
-            };
-            out.push((d.direction, d.payload, rec));
+        for channel in [Channel::Rover, Channel::Orbiter] {
+            self.state(channel).poll_into(now, &mut out);
         }
+        // Both channels' deliveries, in delivery order.
+        out.sort_by(|a, b| a.2.delivered_s.unwrap_or(0.0).total_cmp(&b.2.delivered_s.unwrap_or(0.0)));
         out
     }
 
-    /// When the model next changes.
+    /// When a model next changes.
     pub fn next_event(&self) -> Option<MissionTime> {
-        self.model.next_event()
+        match (self.rover.model.next_event(), self.orbiter.model.next_event()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     /// Records of everything still queued or in flight (for the bridge's stop).
     pub fn undelivered(&mut self) -> Vec<LinkRecord> {
-        std::mem::take(&mut self.pending)
-            .into_values()
-            .map(|r| LinkRecord { dropped: Some("in_flight_at_stop".into()), ..r })
-            .collect()
+        let mut left: Vec<LinkRecord> = std::mem::take(&mut self.rover.pending).into_values().collect();
+        left.extend(std::mem::take(&mut self.orbiter.pending).into_values());
+        left.into_iter().map(|r| LinkRecord { dropped: Some("in_flight_at_stop".into()), ..r }).collect()
     }
 
     /// The statistics message.
     pub fn stats_message(&self, now: MissionTime) -> Message {
-        let s = self.model.stats();
+        let s = self.rover.model.stats();
+        let o = self.orbiter.model.stats();
         let conv = |d: &model::DirectionStats| DirectionStats {
             messages_in: d.submitted.messages,
             bytes_in: d.submitted.bytes,
@@ -228,10 +299,11 @@ impl Bridge {
         Message::LinkStats {
             uplink: conv(&s.uplink),
             downlink: conv(&s.downlink),
-            light_time_s: self.model.light_time_at(now).as_secs_f64(),
+            orbiter: conv(&o.downlink),
+            light_time_s: self.rover.model.light_time_at(now).as_secs_f64(),
             contact: (
-                self.model.contact_open(Direction::Uplink, now),
-                self.model.contact_open(Direction::Downlink, now),
+                self.rover.model.contact_open(Direction::Uplink, now),
+                self.rover.model.contact_open(Direction::Downlink, now),
             ),
             malformed: self.malformed,
         }
@@ -385,6 +457,43 @@ mod tests {
         assert!(!out[0].2.duplicate && out[1].2.duplicate);
         assert_eq!(out[0].2.delivered_s, Some(201.0));
         assert!(b.undelivered().is_empty());
+    }
+
+    #[test]
+    fn orbiter_images_go_down_the_orbiter_relay_and_rover_data_down_the_rover_link() {
+        let mut c = config();
+        c.downlink.bandwidth_bps = Bandwidth::BitsPerSecond(32_000.0);
+        let mut b = Bridge::new(&c, 1).unwrap();
+        let t = MissionTime::from_secs_f64(1.0);
+        let meta = vap_protocol::ImageMeta {
+            product_id: "o1".into(),
+            view: 1,
+            width: 256,
+            height: 256,
+            gsd_m: 0.5,
+            acquired: t,
+            camera_json: String::new(),
+        };
+        let image = Message::ImageProduct { meta, pixels: vec![7; 65_536] };
+        let env = Envelope::new(Node::OrbiterSim, 0, t, image);
+        let bytes = vap_protocol::encode(&env).unwrap();
+        let n = bytes.len() as f64;
+        let key = keys::carried_key(Direction::Downlink, MessageKind::ImageProduct);
+        assert!(b.accept(t, Direction::Downlink, RawSample { key, bytes }).is_empty());
+        let data = Message::DataProduct { product_id: "d".into(), description: "x".into(), data: vec![1; 4000] };
+        b.accept(t, Direction::Downlink, sample(Direction::Downlink, MessageKind::DataProduct, data, 1));
+        let out = b.poll(MissionTime::from_secs_f64(10_000.0));
+        assert_eq!(out.len(), 2);
+        let (image, data) = (&out[0].2, &out[1].2);
+        assert_eq!((image.kind.as_str(), image.channel), ("image_product", "orbiter"));
+        assert_eq!((data.kind.as_str(), data.channel), ("data_product", "rover"));
+        // 2 Mbit/s on the relay against 32 kbit/s on the rover's own link.
+        let relay = image.delivered_s.unwrap() - 1.0 - 200.0;
+        assert!((relay - n * 8.0 / 2.0e6).abs() < 1e-5, "{relay}");
+        let direct = data.delivered_s.unwrap() - 1.0 - 200.0;
+        assert!(direct > 1.0, "{direct}");
+        let Message::LinkStats { orbiter, downlink, .. } = b.stats_message(t) else { unreachable!() };
+        assert_eq!((orbiter.messages_delivered, downlink.messages_delivered), (1, 1));
     }
 
     #[test]

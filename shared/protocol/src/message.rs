@@ -282,6 +282,8 @@ pub enum Message {
         uplink: DirectionStats,
         /// Mars to Earth.
         downlink: DirectionStats,
+        /// Mars to Earth over the orbiter's own relay link (orbiter products).
+        orbiter: DirectionStats,
         /// One-way light time now, seconds.
         light_time_s: f64,
         /// Whether the contact window is open now, per direction (uplink, downlink).

@@ -110,9 +110,9 @@ fn message() -> impl Strategy<Value = Message> {
         (ident(), ".{0,30}", prop::collection::vec(any::<u8>(), 0..300))
             .prop_map(|(product_id, description, data)| Message::DataProduct { product_id, description, data }),
         (node(), any::<i64>()).prop_map(|(node, t)| Message::Heartbeat { node, started: MissionTime(t) }),
-        (stats(), stats(), 0.0..2000.0f64, any::<(bool, bool)>(), any::<u64>()).prop_map(
-            |(uplink, downlink, light_time_s, contact, malformed)| {
-                Message::LinkStats { uplink, downlink, light_time_s, contact, malformed }
+        (stats(), stats(), stats(), 0.0..2000.0f64, any::<(bool, bool)>(), any::<u64>()).prop_map(
+            |(uplink, downlink, orbiter, light_time_s, contact, malformed)| {
+                Message::LinkStats { uplink, downlink, orbiter, light_time_s, contact, malformed }
             }
         ),
     ]

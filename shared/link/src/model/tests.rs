@@ -16,6 +16,7 @@ fn config(light_time_s: f64) -> LinkConfig {
         allow_unphysical_light_time: true,
         uplink: DirectionConfig::with_bandwidth(Bandwidth::Unlimited),
         downlink: DirectionConfig::with_bandwidth(Bandwidth::Unlimited),
+        orbiter: DirectionConfig::default_orbiter(),
     }
 }
 
