@@ -29,6 +29,8 @@ pub struct HeightField {
     mip: Vec<f32>,
     mip_offset: Vec<usize>,
     mip_dims: Vec<(usize, usize)>,
+    /// Per level: (offset into `mip`, blocks per row), for the ray traversal.
+    mip_index: Vec<(usize, usize)>,
 }
 
 /// The post-spacing below which a feature is left out of a bake: features smaller than
@@ -141,6 +143,7 @@ impl HeightField {
             mip: Vec::new(),
             mip_offset: Vec::new(),
             mip_dims: Vec::new(),
+            mip_index: Vec::new(),
         };
         field.build_mip();
         field
@@ -186,6 +189,7 @@ impl HeightField {
             })
             .collect();
         self.mip = levels.concat();
+        self.mip_index = self.mip_offset.iter().zip(&self.mip_dims).map(|(&o, &(w, _))| (o, w)).collect();
     }
 
     /// Post spacing, metres.
@@ -260,6 +264,18 @@ impl HeightField {
     /// Smooth surface normal at (x, y): bilinear interpolation of the post gradients.
     pub fn normal_at(&self, x: f64, y: f64) -> [f64; 3] {
         let (i, j, u, w) = self.cell_of(x, y);
+        self.normal_in_cell(i, j, u, w)
+    }
+
+    /// Normal, base albedo, texture amplitude and surface class at (x, y): what
+    /// [`Self::normal_at`] and [`Self::material_at`] give, locating the cell once.
+    pub fn normal_and_material_at(&self, x: f64, y: f64) -> ([f64; 3], (f64, f64, Surface)) {
+        let (i, j, u, w) = self.cell_of(x, y);
+        (self.normal_in_cell(i, j, u, w), self.material_in_cell(i, j, u, w))
+    }
+
+    #[inline]
+    fn normal_in_cell(&self, i: usize, j: usize, u: f64, w: f64) -> [f64; 3] {
         let g00 = self.post_gradient(i, j);
         let g10 = self.post_gradient(i + 1, j);
         let g01 = self.post_gradient(i, j + 1);
@@ -276,6 +292,11 @@ impl HeightField {
     /// Base albedo, texture amplitude and surface class at (x, y).
     pub fn material_at(&self, x: f64, y: f64) -> (f64, f64, Surface) {
         let (i, j, u, w) = self.cell_of(x, y);
+        self.material_in_cell(i, j, u, w)
+    }
+
+    #[inline]
+    fn material_in_cell(&self, i: usize, j: usize, u: f64, w: f64) -> (f64, f64, Surface) {
         let a = Self::bilerp(&self.albedo, self.nx, i, j, u, w);
         let t = Self::bilerp(&self.texture, self.nx, i, j, u, w);
         let (ci, cj) = (i + usize::from(u >= 0.5), j + usize::from(w >= 0.5));
@@ -311,7 +332,20 @@ impl HeightField {
     /// bilinear surface. A ray starting below the surface hits at `t_min` when it is more
     /// than `inside_tolerance` metres below; otherwise it must first come out.
     pub fn intersect(&self, o: [f64; 3], d: [f64; 3], t_min: f64, t_max: f64, inside_tolerance: f64) -> Option<f64> {
-        let (c0, c1) = self.clip(o, d)?;
+        let clip = self.clip(o, d)?;
+        self.intersect_clipped(o, d, t_min, t_max, inside_tolerance, clip)
+    }
+
+    /// [`Self::intersect`] given the ray's [`Self::clip`] interval (computed once by the caller).
+    fn intersect_clipped(
+        &self,
+        o: [f64; 3],
+        d: [f64; 3],
+        t_min: f64,
+        t_max: f64,
+        inside_tolerance: f64,
+        (c0, c1): (f64, f64),
+    ) -> Option<f64> {
         let mut t = t_min.max(c0).max(0.0);
         let mut t_end = t_max.min(c1);
         // Above the highest point for the rest of the way: clip.
@@ -333,6 +367,7 @@ impl HeightField {
         let bias_x = 1e-9 * gdx.signum();
         let bias_y = 1e-9 * gdy.signum();
         let top = self.mip_dims.len() - 1;
+        let (index, mip) = (&self.mip_index[..=top], &self.mip[..]);
         let mut level = top;
         let mut first = true;
         let (inv_x, inv_y) = (1.0 / gdx, 1.0 / gdy);
@@ -361,47 +396,51 @@ impl HeightField {
             // Descend cheaply while the ray's current point is below the block's maximum:
             // the block cannot be skipped (no exit to compute).
             let z_now = o[2] + d[2] * t;
-            while level > 0 {
-                let (mw, _) = self.mip_dims[level];
-                if z_now > self.mip[self.mip_offset[level] + (cy >> level) * mw + (cx >> level)] as f64 {
+            // The levels tried at this point of the ray (t, and so the cell, fixed).
+            loop {
+                while level > 0 {
+                    let (mo, mw) = index[level];
+                    if z_now > mip[mo + (cy >> level) * mw + (cx >> level)] as f64 {
+                        break;
+                    }
+                    level -= 1;
+                }
+                let size = (1usize << level) as f64;
+                let (bx, by) = (cx >> level, cy >> level);
+                let tx = if gdx != 0.0 { ((bx + step_x) as f64 * size - gox) * inv_x } else { f64::INFINITY };
+                let ty = if gdy != 0.0 { ((by + step_y) as f64 * size - goy) * inv_y } else { f64::INFINITY };
+                let mut t_exit = tx.min(ty).min(t_end);
+                if t_exit <= t {
+                    t_exit = t + 1e-9 * (1.0 + t.abs());
+                }
+                let (mo, mw) = index[level];
+                let zblock = mip[mo + by * mw + bx] as f64;
+                let z_low = z_now.min(o[2] + d[2] * t_exit);
+                // A ray below the surface is never above the block's maximum, so skipping
+                // is safe even for a start inside the ground.
+                if z_low > zblock {
+                    t = t_exit;
+                    skipped = Some((bx, by));
                     break;
                 }
-                level -= 1;
-            }
-            let size = (1usize << level) as f64;
-            let (bx, by) = (cx >> level, cy >> level);
-            let tx = if gdx != 0.0 { ((bx + step_x) as f64 * size - gox) * inv_x } else { f64::INFINITY };
-            let ty = if gdy != 0.0 { ((by + step_y) as f64 * size - goy) * inv_y } else { f64::INFINITY };
-            let mut t_exit = tx.min(ty).min(t_end);
-            if t_exit <= t {
-                t_exit = t + 1e-9 * (1.0 + t.abs());
-            }
-            let (mw, _) = self.mip_dims[level];
-            let zblock = self.mip[self.mip_offset[level] + by * mw + bx] as f64;
-            let z_low = (o[2] + d[2] * t).min(o[2] + d[2] * t_exit);
-            // A ray below the surface is never above the block's maximum, so skipping
-            // is safe even for a start inside the ground.
-            if z_low > zblock {
+                if level > 0 {
+                    level -= 1;
+                    continue;
+                }
+                if let Some(th) = self.cell_hit(
+                    cx,
+                    cy,
+                    [px, py, z_now],
+                    [gdx, gdy, d[2]],
+                    t_exit - t,
+                    if first { inside_tolerance } else { f64::INFINITY },
+                ) {
+                    return Some(t + th);
+                }
+                first = false;
                 t = t_exit;
-                skipped = Some((bx, by));
-                continue;
+                break;
             }
-            if level > 0 {
-                level -= 1;
-                continue;
-            }
-            if let Some(th) = self.cell_hit(
-                cx,
-                cy,
-                [px, py, o[2] + d[2] * t],
-                [gdx, gdy, d[2]],
-                t_exit - t,
-                if first { inside_tolerance } else { f64::INFINITY },
-            ) {
-                return Some(t + th);
-            }
-            first = false;
-            t = t_exit;
         }
     }
 
@@ -472,6 +511,9 @@ fn index_range(xa: f64, xb: f64, x0: f64, spacing: f64, n: usize) -> (usize, usi
 #[derive(Debug, Clone)]
 pub struct Terrain {
     levels: Vec<HeightField>,
+    /// Per level: the highest point of that level and all coarser ones (a rising ray
+    /// above it can hit nothing more).
+    max_from: Vec<f64>,
 }
 
 /// A ray's hit on a [`Terrain`].
@@ -486,7 +528,16 @@ pub struct TerrainHit {
 impl Terrain {
     /// A terrain from levels ordered finest first.
     pub fn new(levels: Vec<HeightField>) -> Self {
-        Self { levels }
+        let mut max_from: Vec<f64> = levels
+            .iter()
+            .rev()
+            .scan(f64::NEG_INFINITY, |m, f| {
+                *m = m.max(f.max_height());
+                Some(*m)
+            })
+            .collect();
+        max_from.reverse();
+        Self { levels, max_from }
     }
     /// The levels, finest first.
     pub fn levels(&self) -> &[HeightField] {
@@ -515,6 +566,10 @@ impl Terrain {
         let mut t_done = t_min;
         let mut started = false;
         for (level, f) in self.levels.iter().enumerate() {
+            if d[2] > 0.0 && o[2] + d[2] * t_done.max(0.0) > self.max_from[level] {
+                // Rising and above everything left to trace.
+                break;
+            }
             let Some((a, b)) = f.clip(o, d) else {
                 continue;
             };
@@ -522,7 +577,7 @@ impl Terrain {
             let end = b.min(t_max);
             if start <= end {
                 let tol = if started { transition_tolerance } else { start_tolerance };
-                if let Some(t) = f.intersect(o, d, start, end, tol) {
+                if let Some(t) = f.intersect_clipped(o, d, start, end, tol, (a, b)) {
                     return Some(TerrainHit { t, level });
                 }
                 started = true;

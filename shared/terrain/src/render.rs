@@ -135,8 +135,7 @@ pub fn render(site: &Site, terrain: &Terrain, camera: &Camera, settings: &Render
                         dep[u] = hit.t as f32;
                         let p = [origin[0] + hit.t * d[0], origin[1] + hit.t * d[1], origin[2] + hit.t * d[2]];
                         let field = &terrain.levels()[hit.level];
-                        let n = field.normal_at(p[0], p[1]);
-                        let (base, amp, surface) = field.material_at(p[0], p[1]);
+                        let (n, (base, amp, surface)) = field.normal_and_material_at(p[0], p[1]);
                         // Ground footprint of the pixel: range / focal, stretched by incidence.
                         let cos_view = (-(n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) / norm).clamp(0.2, 1.0);
                         let footprint = hit.t * norm / fx / cos_view;
