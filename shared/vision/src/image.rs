@@ -14,31 +14,39 @@
 
 use crate::error::VisionError;
 
-/// An 8-bit grey image, row-major: pixel `(x, y)` is `data[y * width + x]`.
+/// A row-major grid of pixels: pixel `(x, y)` is `data[y * width + x]`.
+/// [`GrayImage`] and [`FloatMap`] are its two uses.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct GrayImage {
+pub struct Grid<T> {
     /// Width in pixels (columns).
     pub width: usize,
     /// Height in pixels (rows).
     pub height: usize,
-    /// `width * height` grey levels, row by row.
-    pub data: Vec<u8>,
+    /// `width * height` values, row by row.
+    pub data: Vec<T>,
 }
 
-impl GrayImage {
-    /// A `width x height` image filled with `value`.
-    pub fn filled(width: usize, height: usize, value: u8) -> Self {
+/// An 8-bit grey image.
+pub type GrayImage = Grid<u8>;
+
+/// A map of `f32` values (disparities, depths, scores). By convention NaN
+/// (and, when read from a PFM file, infinity) means "unknown".
+pub type FloatMap = Grid<f32>;
+
+impl<T: Copy> Grid<T> {
+    /// A `width x height` grid filled with `value`.
+    pub fn filled(width: usize, height: usize, value: T) -> Self {
         Self { width, height, data: vec![value; width * height] }
     }
 
     /// Wraps a buffer, checking its length.
-    pub fn from_vec(width: usize, height: usize, data: Vec<u8>) -> Result<Self, VisionError> {
+    pub fn from_vec(width: usize, height: usize, data: Vec<T>) -> Result<Self, VisionError> {
         check_len(width, height, data.len())?;
         Ok(Self { width, height, data })
     }
 
-    /// Builds an image from a function of `(x, y)`.
-    pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> u8) -> Self {
+    /// Builds a grid from a function of `(x, y)`.
+    pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> T) -> Self {
         let mut data = Vec::with_capacity(width * height);
         for y in 0..height {
             for x in 0..width {
@@ -48,25 +56,25 @@ impl GrayImage {
         Self { width, height, data }
     }
 
-    /// The grey level at `(x, y)`. Panics outside the image, like slice indexing.
+    /// The value at `(x, y)`. Panics outside the grid, like slice indexing.
     #[inline]
-    pub fn get(&self, x: usize, y: usize) -> u8 {
+    pub fn get(&self, x: usize, y: usize) -> T {
         self.data[y * self.width + x]
     }
 
-    /// Sets the grey level at `(x, y)`.
+    /// Sets the value at `(x, y)`.
     #[inline]
-    pub fn set(&mut self, x: usize, y: usize, value: u8) {
+    pub fn set(&mut self, x: usize, y: usize, value: T) {
         self.data[y * self.width + x] = value;
     }
 
     /// Row `y` as a slice.
     #[inline]
-    pub fn row(&self, y: usize) -> &[u8] {
+    pub fn row(&self, y: usize) -> &[T] {
         &self.data[y * self.width..(y + 1) * self.width]
     }
 
-    /// The transposed image (`(x, y)` becomes `(y, x)`): turns vertical epipolar lines
+    /// The transposed grid (`(x, y)` becomes `(y, x)`): turns vertical epipolar lines
     /// into horizontal ones.
     pub fn transposed(&self) -> Self {
         transpose(self.width, self.height, &self.data)
@@ -74,7 +82,7 @@ impl GrayImage {
             .unwrap_or_else(|| self.clone())
     }
 
-    /// A copy of the rectangle `x0..x0+width`, `y0..y0+height` (clipped to the image).
+    /// A copy of the rectangle `x0..x0+width`, `y0..y0+height` (clipped to the grid).
     pub fn crop(&self, x0: usize, y0: usize, width: usize, height: usize) -> Self {
         let x1 = (x0 + width).min(self.width);
         let y1 = (y0 + height).min(self.height);
@@ -84,60 +92,7 @@ impl GrayImage {
     }
 }
 
-/// A map of `f32` values (disparities, depths, scores), row-major. By convention NaN
-/// (and, when read from a PFM file, infinity) means "unknown".
-#[derive(Clone, Debug, PartialEq)]
-pub struct FloatMap {
-    /// Width in pixels.
-    pub width: usize,
-    /// Height in pixels.
-    pub height: usize,
-    /// `width * height` values, row by row.
-    pub data: Vec<f32>,
-}
-
-impl FloatMap {
-    /// A `width x height` map filled with `value`.
-    pub fn filled(width: usize, height: usize, value: f32) -> Self {
-        Self { width, height, data: vec![value; width * height] }
-    }
-
-    /// Wraps a buffer, checking its length.
-    pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Result<Self, VisionError> {
-        check_len(width, height, data.len())?;
-        Ok(Self { width, height, data })
-    }
-
-    /// Builds a map from a function of `(x, y)`.
-    pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> f32) -> Self {
-        let mut data = Vec::with_capacity(width * height);
-        for y in 0..height {
-            for x in 0..width {
-                data.push(f(x, y));
-            }
-        }
-        Self { width, height, data }
-    }
-
-    /// The value at `(x, y)`.
-    #[inline]
-    pub fn get(&self, x: usize, y: usize) -> f32 {
-        self.data[y * self.width + x]
-    }
-
-    /// Sets the value at `(x, y)`.
-    #[inline]
-    pub fn set(&mut self, x: usize, y: usize, value: f32) {
-        self.data[y * self.width + x] = value;
-    }
-
-    /// The transposed map.
-    pub fn transposed(&self) -> Self {
-        transpose(self.width, self.height, &self.data)
-            .map(|data| Self { width: self.height, height: self.width, data })
-            .unwrap_or_else(|| self.clone())
-    }
-
+impl Grid<f32> {
     /// The finite values' minimum and maximum, or `None` if there is none.
     pub fn finite_range(&self) -> Option<(f32, f32)> {
         let mut it = self.data.iter().copied().filter(|v| v.is_finite());
