@@ -513,6 +513,20 @@ mod tests {
         assert!(parse_range("a:b").is_err());
     }
 
+    /// The paper's method over disparities 0..11, one thread.
+    fn paper_opts() -> MatchOpts {
+        MatchOpts {
+            disparities: "0:11".into(),
+            tolerance: 1.0,
+            no_validation: false,
+            no_subpixel: false,
+            vertical: false,
+            min_texture: None,
+            uniqueness: None,
+            threads: 1,
+        }
+    }
+
     #[test]
     fn match_eval_sweep_round_trip() {
         let dir = std::env::temp_dir().join(format!("vap-stereo-cli-{}", std::process::id()));
@@ -527,16 +541,7 @@ mod tests {
             right: rp.clone(),
             criterion: "zncc".into(),
             window: 5,
-            opts: MatchOpts {
-                disparities: "0:11".into(),
-                tolerance: 1.0,
-                no_validation: false,
-                no_subpixel: false,
-                vertical: false,
-                min_texture: None,
-                uniqueness: None,
-                threads: 1,
-            },
+            opts: paper_opts(),
             out: out.clone(),
             png: Some(dir.join("d.png")),
             score: None,
@@ -551,16 +556,7 @@ mod tests {
             right: dir.join("missing.png"),
             criterion: "c9".into(),
             window: 5,
-            opts: MatchOpts {
-                disparities: "0:11".into(),
-                tolerance: 1.0,
-                no_validation: false,
-                no_subpixel: false,
-                vertical: false,
-                min_texture: None,
-                uniqueness: None,
-                threads: 1,
-            },
+            opts: paper_opts(),
             out: out.clone(),
             png: None,
             score: None,
@@ -574,16 +570,7 @@ mod tests {
             left: dir.join("l.png"),
             right: dir.join("r.png"),
             truth: truth_opts(&out),
-            opts: MatchOpts {
-                disparities: "0:11".into(),
-                tolerance: 1.0,
-                no_validation: false,
-                no_subpixel: false,
-                vertical: false,
-                min_texture: None,
-                uniqueness: None,
-                threads: 1,
-            },
+            opts: paper_opts(),
             windows: vec![3, 5],
             out_dir: sweep_dir.clone(),
             name: "gen".into(),
