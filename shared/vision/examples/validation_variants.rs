@@ -420,6 +420,7 @@ fn main() {
     let name_of = |v: &(Check, Ends, Fit)| variants.iter().position(|(u, _)| u == v).expect("variant in grid");
     let (paper_i, integer_i) =
         (name_of(&(Check::Int, Ends::Keep, Fit::Par)), name_of(&(Check::Int, Ends::Keep, Fit::None)));
+    let recommended_i = name_of(&(Check::Interp, Ends::Keep, Fit::Par));
     // results[variant][scene] = (density, bad-1, bad-2)
     let mut results = vec![Vec::new(); variants.len()];
     for s in &SCENES {
@@ -517,6 +518,33 @@ fn main() {
              integers but pushed past 1 px by the parabola: {pushed} ({:.2} %)",
             s.name,
             100.0 * pushed as f64 / validated.max(1) as f64
+        );
+        // What the recommended check changes: pixels only `paper` keeps, only `interp` keeps.
+        let interp = &maps[recommended_i];
+        let (mut only_paper, mut only_paper_bad, mut only_interp, mut only_interp_bad) =
+            (0usize, 0usize, 0usize, 0usize);
+        for y in 12..h - 12 {
+            for x in 12..w - 12 {
+                let t = truth.get(x, y);
+                if !t.is_finite() || mask.as_ref().is_some_and(|m| m.get(x, y) == 0) {
+                    continue;
+                }
+                let (a, b) = (paper.get(x, y), interp.get(x, y));
+                if a.is_finite() && b.is_nan() {
+                    only_paper += 1;
+                    only_paper_bad += ((a - t).abs() > 1.0) as usize;
+                } else if a.is_nan() && b.is_finite() {
+                    only_interp += 1;
+                    only_interp_bad += ((b - t).abs() > 1.0) as usize;
+                }
+            }
+        }
+        println!(
+            "{}: `interp/keep/par` rejects {only_paper} px that `paper` keeps ({:.1} % of them bad-1) and keeps \
+             {only_interp} px that `paper` rejects ({:.1} % bad-1)",
+            s.name,
+            100.0 * only_paper_bad as f64 / only_paper.max(1) as f64,
+            100.0 * only_interp_bad as f64 / only_interp.max(1) as f64
         );
         for (r, m) in results.iter_mut().zip(&maps) {
             let e = evaluate(m, &truth, &ep).expect("evaluate");
