@@ -2,30 +2,40 @@
 //!
 //! Layout and arithmetic (see the crate docs for the contract):
 //!
-//! - Everything streams row by row. For each output row, the window sums of image 1 and
-//!   image 2 (`S1 = ΣI`, `S11 = ΣI²`) and, per disparity `d`, the one sum that depends on
-//!   both (`S12 = ΣI1·I2`) are kept as running column sums over the window rows (one row
-//!   in, one row out) and turned into window sums by a prefix scan along the row: the cost
-//!   per pixel and disparity does not depend on the window.
-//! - For 8-bit images every sum is an exact integer. The zero-mean numerator
-//!   `n·S12 - S1·S2 = n²·cov` fits in `i32` for windows up to 19x19 (|n²·cov| <= 361² ·
-//!   127.5² < 2³¹), so it is computed exactly with wrapping arithmetic; only the final
-//!   normalisation is done in `f32`.
-//! - Rows are copied into zero-padded buffers whose width is a multiple of 16, so the
-//!   column updates and the scans run on whole vectors for every disparity.
-//! - A band of rows holds its column sums, their prefix scans and one row of scores for
-//!   all disparities (`3 · D · width` words), never a cost volume. Bands run in parallel
-//!   with rayon.
-//! - Forward winner-take-all: blocks of 16 image-1 pixels go through all disparities with
-//!   their state (best score, its disparity, the scores of its two neighbours for the
-//!   parabola) in vector registers; each score is stored once in the row of scores.
-//!   Reverse winner-take-all: blocks of 16 image-2 pixels read the same stored scores
-//!   (image-1 pixel `x + d` at disparity `d`), so the reverse matching costs no second
-//!   correlation.
-//! - The inner loops are plain slices the compiler vectorises (the prefix scan has
-//!   explicit AVX2 and AVX-512 versions); they are compiled three times (AVX-512,
-//!   AVX2+FMA, baseline) and the best one the CPU supports is chosen at run time
-//!   (`VAP_VISION_SIMD=avx2|baseline` caps it). The three builds agree bit for bit.
+//! - **Lanes are disparities.** A vector holds 16 disparities of one image-1 pixel, so
+//!   both running sums of a window are plain lane-wise additions: per column, the sum of
+//!   `I1·I2` over the window rows (one row in, one row out), and along the row, the sum of
+//!   the window's columns (one column in, one column out). The cost per pixel and
+//!   disparity does not depend on the window and no prefix scan is needed. Lanes are
+//!   ordered from the largest disparity down, so that lane `q` of pixel `x` compares with
+//!   image-2 pixel `x - dmax + q`: every image-2 operand is one contiguous load.
+//! - **Exact integers.** The new row's and the old row's grey levels are packed as 16-bit
+//!   pairs, and one `vpdpwssd` (AVX-512 VNNI) adds `I1n·I2n - I1o·I2o` to a column sum.
+//!   For the zero-mean criteria with windows up to 11x11, image 1 is pre-multiplied by
+//!   `n = w²` (it still fits 16 bits), so the column sums hold `n·ΣI1·I2` and one more
+//!   `vpdpwssd` gives the numerator `n·S12 - S1·S2 = n²·cov` exactly; larger windows use
+//!   two 32-bit multiplies. All of it is exact (wrapping) integer arithmetic; only the
+//!   normalisation is `f32`.
+//! - **Winner keys.** Each score becomes one sortable 32-bit key: the score in fixed
+//!   point (C2/C4, `|score| <= 1`, 2^30 per unit) or its IEEE bits made sortable (C1/C3),
+//!   with the low `ceil(log2 D)` bits replaced by the disparity code (larger for smaller
+//!   disparities). Winner-take-all is then a plain integer maximum that carries its
+//!   disparity, and ties (scores equal to 2^-30·2^bits) go to the smaller disparity.
+//!   The forward winner of a pixel is a maximum across its lanes; the reverse winner of
+//!   an image-2 pixel runs along a diagonal, which a chain of registers shifted by one
+//!   lane per pixel follows: the reverse matching costs two instructions per vector and
+//!   reuses the forward scores.
+//! - **Memory.** A band of rows keeps per column its running sums (`D · width` words),
+//!   one row of scores (`D · width` floats, for the sub-pixel parabola and the optional
+//!   rejections) and never a cost volume. Disparities are processed in chunks of 128
+//!   (eight vectors in registers); bands run in parallel with rayon.
+//! - **Builds.** The row kernel has an AVX-512 (F, BW, VL, DQ, VNNI) version with
+//!   intrinsics and a portable version (compiled twice: AVX2+FMA and baseline); the best
+//!   one the CPU supports is chosen at run time (`VAP_VISION_SIMD=avx2|baseline` caps
+//!   it). They perform the same operations and agree bit for bit (a test checks it).
+
+// Lane loops index several arrays with one counter: the clearest form for the kernels.
+#![allow(clippy::needless_range_loop)]
 
 use rayon::prelude::*;
 
@@ -33,75 +43,16 @@ use crate::image::{FloatMap, GrayImage};
 use crate::params::{Criterion, Disparity, MatchParams};
 
 const LANES: usize = 16;
+/// Vectors of disparities kept in registers at once (128 disparities).
+const CHUNK: usize = 8;
+/// Fixed-point scale of C2/C4 keys: `|score| <= 1` maps into `[-2^30, 2^30]`.
+const KEY_SCALE: f32 = (1u32 << 30) as f32;
+const INV_KEY_SCALE: f32 = 1.0 / KEY_SCALE;
 
-/// The pair copied into zero-padded rows, shared by all bands.
-struct Ctx<'a> {
-    p: &'a MatchParams,
-    w: usize,
-    h: usize,
-    r: usize,
-    /// Padded row width (a multiple of `LANES`, at least `w`).
-    wp: usize,
-    /// Image 1, `h` rows of `wp` bytes (zeros after `w`).
-    lpad: Vec<u8>,
-    /// Image 2, `h` rows of `rlen` bytes; pixel `x` at `off + x`, zeros around.
-    rpad: Vec<u8>,
-    rlen: usize,
-    off: usize,
-}
-
-impl Ctx<'_> {
-    #[inline(always)]
-    fn lrow(&self, y: usize) -> &[u8] {
-        &self.lpad[y * self.wp..(y + 1) * self.wp]
-    }
-    /// Image-2 row `y` shifted by `d`: element `x` is image-2 pixel `x - d` (0 outside).
-    #[inline(always)]
-    fn rrow(&self, y: usize, d: i64) -> &[u8] {
-        let start = y * self.rlen + (self.off as i64 - d) as usize;
-        &self.rpad[start..start + self.wp]
-    }
-}
-
-/// Matches a validated, same-size, horizontal pair.
-pub(crate) fn match_horizontal(left: &GrayImage, right: &GrayImage, p: &MatchParams) -> Disparity {
-    match_horizontal_at(left, right, p, simd_level())
-}
-
-/// The same with a given kernel build (tests compare the builds).
-fn match_horizontal_at(left: &GrayImage, right: &GrayImage, p: &MatchParams, level: SimdLevel) -> Disparity {
-    let (w, h) = (left.width, left.height);
-    let r = p.window / 2;
-    let wp = w.div_ceil(LANES) * LANES;
-    let off = p.max_disparity.max(0) as usize;
-    let rlen = off + wp + (-(p.min_disparity.min(0) as i64)) as usize + LANES;
-    let mut lpad = vec![0u8; h * wp];
-    let mut rpad = vec![0u8; h * rlen];
-    for y in 0..h {
-        lpad[y * wp..y * wp + w].copy_from_slice(left.row(y));
-        rpad[y * rlen + off..y * rlen + off + w].copy_from_slice(right.row(y));
-    }
-    let ctx = Ctx { p, w, h, r, wp, lpad, rpad, rlen, off };
-    let mut disparity = FloatMap::filled(w, h, f32::NAN);
-    let mut score = FloatMap::filled(w, h, f32::NAN);
-    let threads = if p.threads == 0 { rayon::current_num_threads() } else { p.threads };
-    // Bands: a few per thread smooth out the scheduling; each band restarts its column
-    // sums (w-1 extra rows).
-    let bands = if threads <= 1 { 1 } else { threads * 2 };
-    let band_rows = h.div_ceil(bands).max(1);
-    let run = |(b, (dchunk, schunk)): (usize, (&mut [f32], &mut [f32]))| {
-        let y0 = b * band_rows;
-        let y1 = (y0 + band_rows).min(h);
-        process_band_dispatch(level, &ctx, y0, y1, dchunk, schunk);
-    };
-    let chunk = band_rows * w;
-    if threads <= 1 {
-        disparity.data.chunks_mut(chunk).zip(score.data.chunks_mut(chunk)).enumerate().for_each(run);
-    } else {
-        disparity.data.par_chunks_mut(chunk).zip(score.data.par_chunks_mut(chunk)).enumerate().for_each(run);
-    }
-    Disparity { disparity, score }
-}
+/// One vector of 16 lanes, aligned for whole-vector loads.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct V16([i32; LANES]);
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum SimdLevel {
@@ -125,6 +76,7 @@ fn simd_level() -> SimdLevel {
             && is_x86_feature_detected!("avx512bw")
             && is_x86_feature_detected!("avx512vl")
             && is_x86_feature_detected!("avx512dq")
+            && is_x86_feature_detected!("avx512vnni")
         {
             return SimdLevel::Avx512;
         }
@@ -146,733 +98,1056 @@ pub fn simd_name() -> &'static str {
     }
 }
 
-fn process_band_dispatch(level: SimdLevel, ctx: &Ctx<'_>, y0: usize, y1: usize, disp: &mut [f32], score: &mut [f32]) {
-    match level {
-        SimdLevel::Baseline => process_band::<BASE>(ctx, y0, y1, disp, score),
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_level`).
-        SimdLevel::Avx2 => unsafe { process_band_avx2(ctx, y0, y1, disp, score) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the CPU supports these AVX-512 subsets (checked by `simd_level`).
-        SimdLevel::Avx512 => unsafe { process_band_avx512(ctx, y0, y1, disp, score) },
-    }
+/// How the score is formed from the sums (a const parameter of the kernels).
+const K_C1: u8 = 1;
+const K_C2: u8 = 2;
+/// C3 / C4 with the numerator from 16-bit pairs (windows up to 11x11).
+const K_C3P: u8 = 3;
+const K_C4P: u8 = 4;
+/// C3 / C4 with 32-bit multiplies (windows 13x13 and up).
+const K_C3W: u8 = 5;
+const K_C4W: u8 = 6;
+
+/// Everything about one match that does not change from row to row.
+struct Geo {
+    w: usize,
+    h: usize,
+    r: usize,
+    /// Window side `2r + 1`.
+    win: usize,
+    n: i32,
+    dmin: i64,
+    dmax: i64,
+    nd: usize,
+    /// Vectors of disparities, `ceil(nd / 16)`.
+    nv: usize,
+    kind: u8,
+    /// Multiplier of image 1 in the column sums (`n` for packed zero-mean, else 1).
+    s1_scale: i32,
+    /// Mask of the disparity-code bits of a key.
+    low: i32,
+    /// Offset of image-2 pixel 0 in the padded image-2 rows.
+    b2: usize,
+    /// Length of the padded image-2 rows.
+    len2: usize,
+    /// Per vector: the disparity code of each lane (`low - k`).
+    codes: Vec<V16>,
+    /// Per vector: the lanes that are real disparities (the last one may be padding).
+    valid: Vec<u16>,
+    criterion: Criterion,
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-unsafe fn process_band_avx2(ctx: &Ctx<'_>, y0: usize, y1: usize, d: &mut [f32], s: &mut [f32]) {
-    process_band::<AVX2>(ctx, y0, y1, d, s)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-unsafe fn process_band_avx512(ctx: &Ctx<'_>, y0: usize, y1: usize, d: &mut [f32], s: &mut [f32]) {
-    process_band::<AVX512>(ctx, y0, y1, d, s)
-}
-
-/// `col[i] += a_new[i]·b_new[i] - a_old[i]·b_old[i]` (products of 8-bit values fit `u16`).
-#[inline(always)]
-fn update_columns(col: &mut [i32], an: &[u8], bn: &[u8], ao: &[u8], bo: &[u8]) {
-    let n = col.len();
-    let (an, bn, ao, bo) = (&an[..n], &bn[..n], &ao[..n], &bo[..n]);
-    for i in 0..n {
-        let pn = (an[i] as u16 * bn[i] as u16) as i32;
-        let po = (ao[i] as u16 * bo[i] as u16) as i32;
-        col[i] = col[i].wrapping_add(pn - po);
-    }
-}
-
-/// `col[i] += a[i]·b[i]`.
-#[inline(always)]
-fn add_columns(col: &mut [i32], a: &[u8], b: &[u8]) {
-    let n = col.len();
-    let (a, b) = (&a[..n], &b[..n]);
-    for i in 0..n {
-        col[i] = col[i].wrapping_add((a[i] as u16 * b[i] as u16) as i32);
-    }
-}
-
-/// Column sums of `I` and `I²` of one image: `c1[i] += an[i] - ao[i]`, same for squares.
-#[inline(always)]
-fn update_moments(c1: &mut [i32], c11: &mut [i32], an: &[u8], ao: &[u8]) {
-    let n = c1.len();
-    let (c11, an, ao) = (&mut c11[..n], &an[..n], &ao[..n]);
-    for i in 0..n {
-        let (a, o) = (an[i] as i32, ao[i] as i32);
-        c1[i] += a - o;
-        c11[i] += a * a - o * o;
-    }
-}
-
-/// Prefix sums `out[0] = 0`, `out[i + 1] = out[i] + v[i]` (wrapping), scalar.
-#[inline(always)]
-fn prefix_sums(v: &[i32], out: &mut [i32]) {
-    let n = v.len();
-    let out = &mut out[..n + 1];
-    out[0] = 0;
-    let mut acc = 0i32;
-    for i in 0..n {
-        acc = acc.wrapping_add(v[i]);
-        out[i + 1] = acc;
-    }
-}
-
-/// The same prefix sums, 8 lanes at a time with an in-register scan (log-step shifts
-/// within each 128-bit half, then the low half's total added to the high half, then the
-/// running carry): O(1) work per element.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn prefix_sums_avx2(v: &[i32], out: &mut [i32]) {
-    use std::arch::x86_64::*;
-    let n = v.len();
-    assert!(out.len() > n);
-    out[0] = 0;
-    let mut carry = _mm256_setzero_si256();
-    let last = _mm256_set1_epi32(7);
-    let mut i = 0;
-    while i + 8 <= n {
-        // SAFETY: i + 8 <= n = v.len() and i + 9 <= out.len(): both accesses are in bounds.
-        unsafe {
-            let mut x = _mm256_loadu_si256(v.as_ptr().add(i) as *const __m256i);
-            x = _mm256_add_epi32(x, _mm256_slli_si256::<4>(x));
-            x = _mm256_add_epi32(x, _mm256_slli_si256::<8>(x));
-            let low_total = _mm256_shuffle_epi32::<0xFF>(x);
-            x = _mm256_add_epi32(x, _mm256_permute2x128_si256::<0x08>(low_total, low_total));
-            // The carry chain is one add per block; the broadcast is off the chain.
-            let total = _mm256_permutevar8x32_epi32(x, last);
-            _mm256_storeu_si256(out.as_mut_ptr().add(i + 1) as *mut __m256i, _mm256_add_epi32(x, carry));
-            carry = _mm256_add_epi32(carry, total);
+impl Geo {
+    fn new(w: usize, h: usize, p: &MatchParams) -> Self {
+        let r = p.window / 2;
+        let win = 2 * r + 1;
+        let n = (win * win) as i32;
+        let dmin = p.min_disparity as i64;
+        let dmax = p.max_disparity as i64;
+        let nd = p.disparity_count();
+        let nv = nd.div_ceil(LANES);
+        let c = p.criterion;
+        let packed = n <= 128;
+        let kind = match c {
+            Criterion::C1Nssd => K_C1,
+            Criterion::C2Ncc => K_C2,
+            Criterion::C3Znssd if packed => K_C3P,
+            Criterion::C3Znssd => K_C3W,
+            Criterion::C4Zncc if packed => K_C4P,
+            Criterion::C4Zncc => K_C4W,
+        };
+        let s1_scale = if c.zero_mean() && packed { n } else { 1 };
+        let bits = usize::BITS - (nd.max(2) - 1).leading_zeros();
+        let low = ((1u32 << bits) - 1) as i32;
+        let b2 = dmax.max(0) as usize;
+        let len2 = b2 + w + dmin.unsigned_abs() as usize + dmax.unsigned_abs() as usize + LANES * nv + 2 * LANES;
+        let mut codes = vec![V16::default(); nv];
+        let mut valid = vec![0u16; nv];
+        for (v, (cv, m)) in codes.iter_mut().zip(valid.iter_mut()).enumerate() {
+            for j in 0..LANES {
+                let q = v * LANES + j;
+                if q < nd {
+                    let k = (nd - 1 - q) as i32;
+                    cv.0[j] = low - k;
+                    *m |= 1 << j;
+                }
+            }
         }
-        i += 8;
+        Self { w, h, r, win, n, dmin, dmax, nd, nv, kind, s1_scale, low, b2, len2, codes, valid, criterion: c }
     }
-    let mut acc = out[i];
-    while i < n {
-        acc = acc.wrapping_add(v[i]);
-        out[i + 1] = acc;
-        i += 1;
+
+    /// Index in the padded image-2 rows of lane 0 of vector `v` for image-1 pixel or column
+    /// `x` (image-2 pixel `x - dmax + 16 v`).
+    #[inline(always)]
+    fn off2(&self, v: usize) -> usize {
+        (self.b2 as i64 - self.dmax + (LANES * v) as i64) as usize
     }
 }
 
-/// The window statistics of one image row, for centres `r..w-r`.
-struct RowStats {
-    /// Column sums of `I` and `I²` over the window rows (padded width).
-    c1: Vec<i32>,
-    c11: Vec<i32>,
-    /// `S1` at each centre.
+/// The pair, shared by all bands.
+struct Pair<'a> {
+    left: &'a GrayImage,
+    right: &'a GrayImage,
+}
+
+/// Per-row operands of the kernels. Image-1 arrays are indexed by `x`; image-2 arrays by
+/// `b2 + x2` (zero, or NaN norms, outside the image).
+struct RowData {
+    /// Image 1: `(s·I1[y+r][x], -s·I1[y-r-1][x])` as 16-bit pairs.
+    lp: Vec<i32>,
+    /// Image 1: `-S1` as a 16-bit pair with zero (packed) or `S1` (wide); C1: unused.
     s1: Vec<i32>,
-    /// C1: `S11`; C3: `n·S11 - S1²` (else unused).
-    energy: Vec<i32>,
-    /// `1/sqrt(S11)` (C1, C2) or `1/sqrt(n·S11 - S1²)` (C3, C4); NaN where zero.
-    norm: Vec<f32>,
-    /// `n·S11 - S1²` (n² times the variance), for the minimum-texture rejection.
+    /// Image 1: C1 `S11`, C3 `n·S11 - S1²`.
+    e1: Vec<i32>,
+    /// Image 1: the norm times the key scale (C2/C4) or minus the norm (C1/C3).
+    nls: Vec<f32>,
+    /// Image 1: `n·S11 - S1²` for the minimum-texture rejection.
     spread: Vec<i32>,
+    /// Image 2: `(I2[y+r][x2], I2[y-r-1][x2])` as 16-bit pairs.
+    r2p: Vec<i32>,
+    /// Image 2: `S2`.
+    s2: Vec<i32>,
+    /// Image 2: energies as `e1`.
+    e2: Vec<i32>,
+    /// Image 2: the norm, NaN where the window leaves the image or is flat.
+    n2: Vec<f32>,
+    /// Column sums of `I` and `I²` of both images over the window rows.
+    m1: Vec<i32>,
+    m11: Vec<i32>,
+    m2: Vec<i32>,
+    m22: Vec<i32>,
+    /// Prefix sums along the row (scratch).
     p1: Vec<i32>,
     p11: Vec<i32>,
+    p2: Vec<i32>,
+    p22: Vec<i32>,
+    /// A row of zeros (the row leaving the window before there is one).
+    zero: Vec<u8>,
 }
 
-impl RowStats {
-    fn new(wp: usize, w: usize) -> Self {
+impl RowData {
+    fn new(g: &Geo) -> Self {
+        let (w, l2) = (g.w, g.len2);
         Self {
-            c1: vec![0; wp],
-            c11: vec![0; wp],
+            lp: vec![0; w],
             s1: vec![0; w],
-            energy: vec![0; w],
-            norm: vec![f32::NAN; w],
+            e1: vec![0; w],
+            nls: vec![f32::NAN; w],
             spread: vec![0; w],
-            p1: vec![0; wp + 1],
-            p11: vec![0; wp + 1],
+            r2p: vec![0; l2],
+            s2: vec![0; l2],
+            e2: vec![0; l2],
+            n2: vec![f32::NAN; l2],
+            m1: vec![0; w],
+            m11: vec![0; w],
+            m2: vec![0; w],
+            m22: vec![0; w],
+            p1: vec![0; w + 1],
+            p11: vec![0; w + 1],
+            p2: vec![0; w + 1],
+            p22: vec![0; w + 1],
+            zero: vec![0; w],
         }
     }
 
-    /// From the column sums, the window statistics of the current row.
+    /// Row `yn` enters the window, row `yo` (if any) leaves it: the packed pairs and the
+    /// column moments.
     #[inline(always)]
-    fn compute<const SIMD: u8>(&mut self, w: usize, r: usize, c: Criterion) {
-        scan::<SIMD>(&self.c1, &mut self.p1);
-        scan::<SIMD>(&self.c11, &mut self.p11);
-        let n = ((2 * r + 1) * (2 * r + 1)) as i32;
+    fn load_rows(&mut self, g: &Geo, pair: &Pair<'_>, yn: usize, yo: Option<usize>) {
+        let w = g.w;
+        let s = g.s1_scale;
+        let (ln, rn) = (&pair.left.row(yn)[..w], &pair.right.row(yn)[..w]);
+        let (lo, ro) = match yo {
+            Some(y) => (&pair.left.row(y)[..w], &pair.right.row(y)[..w]),
+            None => (&self.zero[..w], &self.zero[..w]),
+        };
+        let (lp, m1, m11) = (&mut self.lp[..w], &mut self.m1[..w], &mut self.m11[..w]);
+        for x in 0..w {
+            let (a, ao) = (ln[x] as i32, lo[x] as i32);
+            lp[x] = pack(s * a, -s * ao);
+            m1[x] += a - ao;
+            m11[x] += a * a - ao * ao;
+        }
+        let (r2p, m2, m22) = (&mut self.r2p[g.b2..g.b2 + w], &mut self.m2[..w], &mut self.m22[..w]);
+        for x in 0..w {
+            let (b, bo) = (rn[x] as i32, ro[x] as i32);
+            r2p[x] = pack(b, bo);
+            m2[x] += b - bo;
+            m22[x] += b * b - bo * bo;
+        }
+    }
+
+    /// The window statistics of the current output row, from the column moments.
+    #[inline(always)]
+    fn stats(&mut self, g: &Geo) {
+        let (w, r, win, n) = (g.w, g.r, g.win, g.n);
         let m = w - 2 * r;
-        let win = 2 * r + 1;
-        let zero_mean = c.zero_mean();
-        let (lo1, hi1) = (&self.p1[..m], &self.p1[win..win + m]);
-        let (lo11, hi11) = (&self.p11[..m], &self.p11[win..win + m]);
-        let s1 = &mut self.s1[r..r + m];
-        let energy = &mut self.energy[r..r + m];
-        let norm = &mut self.norm[r..r + m];
-        let spread = &mut self.spread[r..r + m];
+        let zero_mean = g.criterion.zero_mean();
+        let packed = matches!(g.kind, K_C3P | K_C4P);
+        let key_scale = if g.criterion.maximised() { KEY_SCALE } else { -1.0 };
+        // The four prefix sums along the row in one pass (four independent chains).
+        let (mut a1, mut a11, mut a2, mut a22) = (0i32, 0i32, 0i32, 0i32);
+        let (m1, m11, m2, m22) = (&self.m1[..w], &self.m11[..w], &self.m2[..w], &self.m22[..w]);
+        let (p1, p11, p2, p22) =
+            (&mut self.p1[..w + 1], &mut self.p11[..w + 1], &mut self.p2[..w + 1], &mut self.p22[..w + 1]);
+        for i in 0..w {
+            p1[i] = a1;
+            p11[i] = a11;
+            p2[i] = a2;
+            p22[i] = a22;
+            a1 = a1.wrapping_add(m1[i]);
+            a11 = a11.wrapping_add(m11[i]);
+            a2 = a2.wrapping_add(m2[i]);
+            a22 = a22.wrapping_add(m22[i]);
+        }
+        (p1[w], p11[w], p2[w], p22[w]) = (a1, a11, a2, a22);
+        let (s1, e1, sp, nls) =
+            (&mut self.s1[r..r + m], &mut self.e1[r..r + m], &mut self.spread[r..r + m], &mut self.nls[r..r + m]);
         for i in 0..m {
-            let a = hi1[i].wrapping_sub(lo1[i]);
-            let b = hi11[i].wrapping_sub(lo11[i]);
-            s1[i] = a;
+            let a = p1[i + win].wrapping_sub(p1[i]);
+            let b = p11[i + win].wrapping_sub(p11[i]);
             // n²·variance < 2³¹: exact in wrapping i32 arithmetic.
             let v = n.wrapping_mul(b).wrapping_sub(a.wrapping_mul(a));
             let e = if zero_mean { v } else { b };
-            energy[i] = e;
-            spread[i] = v;
-            // Exact integers below 2^31: one f32 rounding, then a correctly rounded sqrt.
-            norm[i] = if e > 0 { 1.0 / (e as f32).sqrt() } else { f32::NAN };
+            s1[i] = if packed { pack(-a, 0) } else { a };
+            e1[i] = e;
+            sp[i] = v;
+            nls[i] = norm(e) * key_scale;
+        }
+        let j = g.b2 + r;
+        let (s2, e2, n2) = (&mut self.s2[j..j + m], &mut self.e2[j..j + m], &mut self.n2[j..j + m]);
+        for i in 0..m {
+            let a = p2[i + win].wrapping_sub(p2[i]);
+            let b = p22[i + win].wrapping_sub(p22[i]);
+            let v = n.wrapping_mul(b).wrapping_sub(a.wrapping_mul(a));
+            let e = if zero_mean { v } else { b };
+            s2[i] = a;
+            e2[i] = e;
+            n2[i] = norm(e);
         }
     }
 }
 
-/// Which build of the kernels: baseline, AVX2 or AVX-512.
-const BASE: u8 = 0;
-const AVX2: u8 = 1;
-const AVX512: u8 = 2;
-
-/// Prefix sums with the best instruction set of this build.
+/// `1/sqrt(e)` of an exact integer below 2^31 (one rounding to `f32`, then a correctly
+/// rounded square root and division); NaN when `e <= 0` (a flat window).
 #[inline(always)]
-fn scan<const SIMD: u8>(v: &[i32], out: &mut [i32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if SIMD == AVX512 {
-            // SAFETY: `SIMD == AVX512` only in the AVX-512 build of `process_band`, which
-            // runs only on CPUs with AVX-512F (checked by `simd_level`).
-            unsafe { prefix_sums_avx512(v, out) };
-            return;
-        }
-        if SIMD == AVX2 {
-            // SAFETY: `SIMD == AVX2` only in the AVX2 build of `process_band`, which runs
-            // only on CPUs that have AVX2.
-            unsafe { prefix_sums_avx2(v, out) };
-            return;
-        }
-    }
-    prefix_sums(v, out);
+fn norm(e: i32) -> f32 {
+    let v = 1.0 / (e as f32).sqrt();
+    if e > 0 { v } else { f32::NAN }
 }
 
-/// Prefix sums 16 lanes at a time: four lane shifts (`valignd` with zeros) and adds, then
-/// the running carry (one add per block on the dependency chain).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn prefix_sums_avx512(v: &[i32], out: &mut [i32]) {
-    use std::arch::x86_64::*;
-    let n = v.len();
-    assert!(out.len() > n);
-    out[0] = 0;
-    let zero = _mm512_setzero_si512();
-    let last = _mm512_set1_epi32(15);
-    let mut carry = zero;
-    let mut i = 0;
-    while i + 16 <= n {
-        // SAFETY: i + 16 <= n = v.len() and i + 17 <= out.len(): both accesses are in bounds.
-        unsafe {
-            let mut x = _mm512_loadu_si512(v.as_ptr().add(i) as *const _);
-            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<15>(x, zero));
-            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<14>(x, zero));
-            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<12>(x, zero));
-            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<8>(x, zero));
-            let total = _mm512_permutexvar_epi32(last, x);
-            _mm512_storeu_si512(out.as_mut_ptr().add(i + 1) as *mut _, _mm512_add_epi32(x, carry));
-            carry = _mm512_add_epi32(carry, total);
-        }
-        i += 16;
+/// Two 16-bit values in one 32-bit word (low, high), as `vpdpwssd` reads them.
+#[inline(always)]
+fn pack(lo: i32, hi: i32) -> i32 {
+    ((lo as u32 & 0xFFFF) | ((hi as u32) << 16)) as i32
+}
+
+/// `acc + lo(a)·lo(b) + hi(a)·hi(b)` with signed 16-bit halves, wrapping: `vpdpwssd`.
+#[inline(always)]
+fn dpwssd(acc: i32, a: i32, b: i32) -> i32 {
+    let (a0, a1) = (a as i16 as i32, (a >> 16) as i16 as i32);
+    let (b0, b1) = (b as i16 as i32, (b >> 16) as i16 as i32);
+    acc.wrapping_add(a0 * b0).wrapping_add(a1 * b1)
+}
+
+/// The key of a score before the disparity code goes in: fixed point (C2/C4; NaN gives
+/// `i32::MIN`, as `vcvtps2dq` does) or the IEEE bits made sortable (C1/C3; NaN gives
+/// `i32::MIN`).
+#[inline(always)]
+fn raw_key<const K: u8>(g: f32) -> i32 {
+    if g.is_nan() {
+        return i32::MIN;
     }
-    let mut acc = out[i];
-    while i < n {
-        acc = acc.wrapping_add(v[i]);
-        out[i + 1] = acc;
-        i += 1;
+    if matches!(K, K_C2 | K_C4P | K_C4W) {
+        // |g| <= 2^30 (1 + a few ulp): no overflow; rounding to nearest even like vcvtps2dq.
+        g.round_ties_even() as i32
+    } else {
+        let b = g.to_bits() as i32;
+        b ^ ((b >> 31) & 0x7FFF_FFFF)
     }
 }
 
-const C1: u8 = 1;
-const C2: u8 = 2;
-const C3: u8 = 3;
-const C4: u8 = 4;
-
-/// Image-1 statistics of the current row (indexed by `x`) and image-2 statistics in
-/// padded rows (indexed by `pad + x`, NaN norms outside the image).
-struct RowIn<'a> {
-    a: &'a [i32],
-    ea: &'a [i32],
-    nl: &'a [f32],
-    b: &'a [i32],
-    eb: &'a [i32],
-    nr: &'a [f32],
-    pad: usize,
+/// True when a key (or the best of several) came from a scored candidate.
+#[inline(always)]
+fn scored(key: i32, low: i32) -> bool {
+    (key & !low) != i32::MIN
 }
 
-/// The score of criterion `C` from the window sums (negated for C1/C3 so that larger is
-/// better); NaN when a normalising factor is NaN (flat window, or outside the image).
+/// The criterion's value from a stored (scaled, sign-flipped) score.
+#[inline(always)]
+fn value_of(g: f32, c: Criterion) -> f32 {
+    if c.maximised() { g * INV_KEY_SCALE } else { -g }
+}
+
+/// Per-band output buffers of one row.
+struct RowOut {
+    /// Best forward key per image-1 pixel.
+    fkey: Vec<i32>,
+    /// Best reverse key per image-2 pixel, indexed `b2 + x2`.
+    rkey: Vec<i32>,
+    /// Scores of the row: pixel `x`, lane `q` at `x · 16 nv + q` (16 spare at the end).
+    gbuf: Vec<f32>,
+}
+
+/// Where one chunk's kernel writes: its best forward key per image-1 pixel, its best
+/// reverse key per image-2 pixel (`b2 + x2`) and its lanes of the row of scores.
+struct ChunkOut<'a> {
+    fkey: &'a mut [i32],
+    rkey: &'a mut [i32],
+    gbuf: &'a mut [f32],
+}
+
+/// The portable row kernel for vectors `v0..v0 + nvc`: column update and, when `score`,
+/// scores, keys, forward and reverse winners. Same operations as the AVX-512 kernel.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn score<const C: u8>(n: i32, s12: i32, a: i32, b: i32, ea: i32, eb: i32, nl: f32, nr: f32) -> f32 {
-    match C {
-        C1 => -(ea.wrapping_add(eb).wrapping_sub(s12.wrapping_mul(2)) as f32) * nl * nr,
-        C2 => s12 as f32 * nl * nr,
-        C3 => {
-            let num = n.wrapping_mul(s12).wrapping_sub(a.wrapping_mul(b));
-            -(ea as f32 + eb as f32 - 2.0 * num as f32) * nl * nr
-        }
-        _ => {
-            let num = n.wrapping_mul(s12).wrapping_sub(a.wrapping_mul(b));
-            num as f32 * nl * nr
-        }
-    }
-}
-
-/// Forward winner-take-all of the image-1 pixels `x0..x0+len` over every disparity, the
-/// state (best score, its index, its two neighbours' scores) held in registers; every
-/// score is also stored in `gbuf` (row `k`, column `pad + x`) for the reverse pass.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn forward_block<const C: u8, const L: usize>(
-    prefix: &[i32],
-    wp1: usize,
-    x0: usize,
-    r: usize,
-    n: i32,
-    nd: usize,
-    dmin: i64,
-    inp: &RowIn<'_>,
-    gbuf: &mut [f32],
-    gw: usize,
-    out: (&mut [f32], &mut [i32], &mut [f32], &mut [f32]),
+fn chunk_row_portable<const K: u8>(
+    g: &Geo,
+    v0: usize,
+    nvc: usize,
+    rd: &RowData,
+    col: &mut [V16],
+    out: &mut ChunkOut<'_>,
+    score: bool,
 ) {
-    // Fixed-size arrays: the compiler keeps them in vector registers across disparities.
-    let len = L;
-    let mut fb = [f32::NEG_INFINITY; L];
-    let mut fk = [-2i32; L];
-    let mut fsm = [f32::NAN; L];
-    let mut fsp = [f32::NAN; L];
-    let mut prev = [f32::NAN; L];
-    let (a, ea, nl) = (&inp.a[x0..x0 + len], &inp.ea[x0..x0 + len], &inp.nl[x0..x0 + len]);
-    let pad = inp.pad;
-    for k in 0..nd {
-        let kk = k as i32;
-        let d = dmin + k as i64;
-        let pk = &prefix[k * wp1..(k + 1) * wp1];
-        let lo = &pk[x0 - r..x0 - r + len];
-        let hi = &pk[x0 + r + 1..x0 + r + 1 + len];
-        let base = (x0 as i64 + pad as i64 - d) as usize;
-        let (b, eb, nr) = (&inp.b[base..base + len], &inp.eb[base..base + len], &inp.nr[base..base + len]);
-        let go = &mut gbuf[k * gw + pad + x0..k * gw + pad + x0 + len];
-        for i in 0..len {
-            let g = score::<C>(n, hi[i].wrapping_sub(lo[i]), a[i], b[i], ea[i], eb[i], nl[i], nr[i]);
-            go[i] = g;
-            // g is the right neighbour of a winner at k - 1.
-            let was = fk[i] == kk - 1;
-            let sp = if was { g } else { fsp[i] };
-            let better = g > fb[i];
-            fk[i] = if better { kk } else { fk[i] };
-            fb[i] = if better { g } else { fb[i] };
-            fsm[i] = if better { prev[i] } else { fsm[i] };
-            fsp[i] = if better { f32::NAN } else { sp };
-            prev[i] = g;
-        }
-    }
-    let (ob, ok, om, op) = out;
-    ob[x0..x0 + len].copy_from_slice(&fb);
-    ok[x0..x0 + len].copy_from_slice(&fk);
-    om[x0..x0 + len].copy_from_slice(&fsm);
-    op[x0..x0 + len].copy_from_slice(&fsp);
-}
-
-/// Reverse winner-take-all of the image-2 pixels `x0..x0+len` from the stored scores
-/// (image-1 pixel `x + d` at disparity `d`); writes the winning disparity index.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn reverse_block<const L: usize>(
-    gbuf: &[f32],
-    gw: usize,
-    pad: usize,
-    x0: usize,
-    nd: usize,
-    dmin: i64,
-    out: &mut [i32],
-) {
-    let len = L;
-    let mut rb = [f32::NEG_INFINITY; L];
-    let mut rk = [0i32; L];
-    for k in 0..nd {
-        let kk = k as i32;
-        let start = (k * gw) as i64 + pad as i64 + x0 as i64 + dmin + k as i64;
-        let g = &gbuf[start as usize..start as usize + len];
-        for i in 0..len {
-            let better = g[i] > rb[i];
-            rk[i] = if better { kk } else { rk[i] };
-            rb[i] = if better { g[i] } else { rb[i] };
-        }
-    }
-    out[x0..x0 + len].copy_from_slice(&rk);
-}
-
-/// [`forward_block`] with AVX-512 intrinsics for `B` blocks of 16 pixels at once (their
-/// dependency chains interleave): the winner-take-all state lives in registers across all
-/// disparities. Same operations in the same order as the generic code, so the results are
-/// bit-identical (a test checks it).
-#[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx512f")]
-fn forward_blocks_avx512<const C: u8, const B: usize>(
-    prefix: &[i32],
-    wp1: usize,
-    x0s: [usize; B],
-    r: usize,
-    n: i32,
-    nd: usize,
-    dmin: i64,
-    inp: &RowIn<'_>,
-    gbuf: &mut [f32],
-    gw: usize,
-    out: (&mut [f32], &mut [i32], &mut [f32], &mut [f32]),
-) {
-    use std::arch::x86_64::*;
-    const L: usize = 16;
-    let pad = inp.pad;
-    // SAFETY (all loads and stores below): every pointer comes from a slice of exactly
-    // L = 16 elements taken with bounds-checked indexing just before.
-    unsafe {
-        let vn = _mm512_set1_epi32(n);
-        let nan = _mm512_set1_ps(f32::NAN);
-        let mut va = [_mm512_setzero_si512(); B];
-        let mut vea = [_mm512_setzero_si512(); B];
-        let mut vnl = [nan; B];
-        for j in 0..B {
-            let x0 = x0s[j];
-            va[j] = _mm512_loadu_si512(inp.a[x0..x0 + L].as_ptr() as *const _);
-            vea[j] = _mm512_loadu_si512(inp.ea[x0..x0 + L].as_ptr() as *const _);
-            vnl[j] = _mm512_loadu_ps(inp.nl[x0..x0 + L].as_ptr());
-        }
-        let mut fb = [_mm512_set1_ps(f32::NEG_INFINITY); B];
-        let mut fk = [_mm512_set1_epi32(-2); B];
-        let mut fsm = [nan; B];
-        let mut fsp = [nan; B];
-        let mut prev = [nan; B];
-        for k in 0..nd {
-            let kk = k as i32;
-            let d = dmin + k as i64;
-            let pk = &prefix[k * wp1..(k + 1) * wp1];
-            let vk = _mm512_set1_epi32(kk);
-            let vkm = _mm512_set1_epi32(kk - 1);
-            for j in 0..B {
-                let x0 = x0s[j];
-                let lo = &pk[x0 - r..x0 - r + L];
-                let hi = &pk[x0 + r + 1..x0 + r + 1 + L];
-                let base = (x0 as i64 + pad as i64 - d) as usize;
-                let (b, eb, nr) = (&inp.b[base..base + L], &inp.eb[base..base + L], &inp.nr[base..base + L]);
-                let s12 = _mm512_sub_epi32(
-                    _mm512_loadu_si512(hi.as_ptr() as *const _),
-                    _mm512_loadu_si512(lo.as_ptr() as *const _),
-                );
-                let vnr = _mm512_loadu_ps(nr.as_ptr());
-                let g = match C {
-                    C1 => {
-                        let veb = _mm512_loadu_si512(eb.as_ptr() as *const _);
-                        let ssd = _mm512_sub_epi32(_mm512_add_epi32(vea[j], veb), _mm512_slli_epi32::<1>(s12));
-                        let neg = _mm512_castsi512_ps(_mm512_xor_si512(
-                            _mm512_castps_si512(_mm512_cvtepi32_ps(ssd)),
-                            _mm512_set1_epi32(i32::MIN),
-                        ));
-                        _mm512_mul_ps(_mm512_mul_ps(neg, vnl[j]), vnr)
-                    }
-                    C2 => _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(s12), vnl[j]), vnr),
-                    C3 => {
-                        let vb = _mm512_loadu_si512(b.as_ptr() as *const _);
-                        let veb = _mm512_loadu_si512(eb.as_ptr() as *const _);
-                        let num = _mm512_sub_epi32(_mm512_mullo_epi32(vn, s12), _mm512_mullo_epi32(va[j], vb));
-                        let t = _mm512_sub_ps(
-                            _mm512_add_ps(_mm512_cvtepi32_ps(vea[j]), _mm512_cvtepi32_ps(veb)),
-                            _mm512_mul_ps(_mm512_set1_ps(2.0), _mm512_cvtepi32_ps(num)),
-                        );
-                        let neg =
-                            _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(t), _mm512_set1_epi32(i32::MIN)));
-                        _mm512_mul_ps(_mm512_mul_ps(neg, vnl[j]), vnr)
-                    }
-                    _ => {
-                        let vb = _mm512_loadu_si512(b.as_ptr() as *const _);
-                        let num = _mm512_sub_epi32(_mm512_mullo_epi32(vn, s12), _mm512_mullo_epi32(va[j], vb));
-                        _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(num), vnl[j]), vnr)
-                    }
-                };
-                let go = &mut gbuf[k * gw + pad + x0..k * gw + pad + x0 + L];
-                _mm512_storeu_ps(go.as_mut_ptr(), g);
-                let was = _mm512_cmpeq_epi32_mask(fk[j], vkm);
-                let sp = _mm512_mask_mov_ps(fsp[j], was, g);
-                let better = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(g, fb[j]);
-                fk[j] = _mm512_mask_mov_epi32(fk[j], better, vk);
-                fb[j] = _mm512_mask_mov_ps(fb[j], better, g);
-                fsm[j] = _mm512_mask_mov_ps(fsm[j], better, prev[j]);
-                fsp[j] = _mm512_mask_mov_ps(sp, better, nan);
-                prev[j] = g;
+    let (w, r, win) = (g.w, g.r, g.win);
+    let stride = LANES * g.nv;
+    let mut h = [V16::default(); CHUNK];
+    let mut rb = [V16([i32::MIN; LANES]); CHUNK];
+    let off = g.off2(v0);
+    let notlow = !g.low;
+    let last_x = if score { w - r } else { 0 };
+    for t in 0..w {
+        let a = rd.lp[t];
+        for v in 0..nvc {
+            let b = &rd.r2p[t + off + LANES * v..t + off + LANES * v + LANES];
+            let ci = (t + win) * nvc + v;
+            let oi = t * nvc + v;
+            let (old, c) = {
+                let old = col[oi];
+                let c = &mut col[ci].0;
+                for j in 0..LANES {
+                    c[j] = dpwssd(c[j], a, b[j]);
+                }
+                (old, *c)
+            };
+            for j in 0..LANES {
+                h[v].0[j] = h[v].0[j].wrapping_add(c[j].wrapping_sub(old.0[j]));
             }
         }
-        let (ob, ok, om, op) = out;
-        for j in 0..B {
-            let x0 = x0s[j];
-            _mm512_storeu_ps(ob[x0..x0 + L].as_mut_ptr(), fb[j]);
-            _mm512_storeu_si512(ok[x0..x0 + L].as_mut_ptr() as *mut _, fk[j]);
-            _mm512_storeu_ps(om[x0..x0 + L].as_mut_ptr(), fsm[j]);
-            _mm512_storeu_ps(op[x0..x0 + L].as_mut_ptr(), fsp[j]);
+        if !score || t + 1 < win {
+            continue;
+        }
+        let x = t - r;
+        let (sa, ea, nl) = (rd.s1[x], rd.e1[x], rd.nls[x]);
+        let mut f = i32::MIN;
+        for v in 0..nvc {
+            let i2 = x + off + LANES * v;
+            let (s2, e2, n2) = (&rd.s2[i2..i2 + LANES], &rd.e2[i2..i2 + LANES], &rd.n2[i2..i2 + LANES]);
+            let gv = &mut out.gbuf[x * stride + LANES * (v0 + v)..x * stride + LANES * (v0 + v) + LANES];
+            let (codes, valid) = (&g.codes[v0 + v].0, g.valid[v0 + v]);
+            for j in 0..LANES {
+                let hv = h[v].0[j];
+                let s = match K {
+                    K_C1 => (ea.wrapping_add(e2[j]).wrapping_sub(hv.wrapping_shl(1)) as f32 * n2[j]) * nl,
+                    K_C2 => (hv as f32 * n2[j]) * nl,
+                    K_C3P | K_C3W => {
+                        let num = if K == K_C3P {
+                            dpwssd(hv, sa, s2[j])
+                        } else {
+                            g.n.wrapping_mul(hv).wrapping_sub(sa.wrapping_mul(s2[j]))
+                        };
+                        ((ea as f32 + e2[j] as f32 - 2.0 * num as f32) * n2[j]) * nl
+                    }
+                    K_C4P => (dpwssd(hv, sa, s2[j]) as f32 * n2[j]) * nl,
+                    _ => (g.n.wrapping_mul(hv).wrapping_sub(sa.wrapping_mul(s2[j])) as f32 * n2[j]) * nl,
+                };
+                gv[j] = s;
+                let key = if valid >> j & 1 == 1 { (raw_key::<K>(s) & notlow) | codes[j] } else { i32::MIN };
+                f = f.max(key);
+                rb[v].0[j] = rb[v].0[j].max(key);
+            }
+        }
+        out.fkey[x] = f;
+        reverse_emit_shift(&mut rb, nvc, &mut out.rkey[x + off]);
+        if x + 1 == last_x {
+            // Flush the reverse chain: the image-2 pixels still in it.
+            for xf in last_x..last_x + LANES * nvc - 1 {
+                reverse_emit_shift(&mut rb, nvc, &mut out.rkey[xf + off]);
+            }
         }
     }
 }
 
-/// [`reverse_block`] for 16 image-2 pixels with AVX-512 intrinsics.
+/// Lane 0 of the chain is complete (its image-2 pixel has seen every disparity of the
+/// chunk): write it to `slot`, then shift the chain down by one lane.
+#[inline(always)]
+fn reverse_emit_shift(rb: &mut [V16; CHUNK], nvc: usize, slot: &mut i32) {
+    *slot = rb[0].0[0];
+    for v in 0..nvc {
+        let next = if v + 1 < nvc { rb[v + 1].0[0] } else { i32::MIN };
+        rb[v].0.copy_within(1.., 0);
+        rb[v].0[LANES - 1] = next;
+    }
+}
+
+/// The AVX-512 row kernel for `NV` vectors starting at `v0`: see [`chunk_row_portable`].
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx512vnni")]
+fn chunk_row_avx512<const NV: usize, const K: u8>(
+    g: &Geo,
+    v0: usize,
+    rd: &RowData,
+    col: &mut [V16],
+    out: &mut ChunkOut<'_>,
+) {
+    use std::arch::x86_64::*;
+    let (w, r, win) = (g.w, g.r, g.win);
+    let stride = LANES * g.nv;
+    let off = g.off2(v0);
+    // Every access below stays within these bounds (checked once here).
+    assert!(col.len() >= (w + win) * NV);
+    assert!(rd.lp.len() >= w && rd.s1.len() >= w && rd.e1.len() >= w && rd.nls.len() >= w);
+    let end2 = w + off + LANES * NV;
+    assert!(rd.r2p.len() >= end2 && rd.s2.len() >= end2 && rd.e2.len() >= end2 && rd.n2.len() >= end2);
+    assert!(out.rkey.len() >= end2 + LANES * NV && out.fkey.len() >= w);
+    assert!(out.gbuf.len() >= w * stride && LANES * (v0 + NV) <= stride);
+    assert!(g.codes.len() >= v0 + NV && w > 2 * r);
+    // SAFETY: the CPU has these AVX-512 subsets (the caller checked `simd_level`), and every
+    // pointer below is within the buffers by the assertions above.
+    unsafe {
+        let minv = _mm512_set1_epi32(i32::MIN);
+        let notlow = _mm512_set1_epi32(!g.low);
+        let vn = _mm512_set1_epi32(g.n);
+        let two = _mm512_set1_ps(2.0);
+        let mut codes = [minv; NV];
+        let mut valid = [0u16; NV];
+        for v in 0..NV {
+            codes[v] = _mm512_load_si512(g.codes.as_ptr().add(v0 + v) as *const _);
+            valid[v] = g.valid[v0 + v];
+        }
+        let colp = col.as_mut_ptr() as *mut __m512i;
+        let (r2p, s2p, e2p, n2p) = (rd.r2p.as_ptr(), rd.s2.as_ptr(), rd.e2.as_ptr(), rd.n2.as_ptr());
+        let rk = out.rkey.as_mut_ptr();
+        let mut h = [_mm512_setzero_si512(); NV];
+        let mut rb = [minv; NV];
+        let mut fbuf = [minv; 16];
+        let mut vmask = [0u16; NV];
+        vmask.copy_from_slice(&valid);
+        for t in 0..w {
+            let a = _mm512_set1_epi32(*rd.lp.get_unchecked(t));
+            for v in 0..NV {
+                let p = colp.add((t + win) * NV + v);
+                let b = _mm512_loadu_si512(r2p.add(t + off + LANES * v) as *const _);
+                let c = _mm512_dpwssd_epi32(_mm512_load_si512(p as *const _), a, b);
+                _mm512_store_si512(p as *mut _, c);
+                let old = _mm512_load_si512(colp.add(t * NV + v) as *const _);
+                h[v] = _mm512_add_epi32(h[v], _mm512_sub_epi32(c, old));
+            }
+            if t + 1 < win {
+                continue;
+            }
+            let x = t - r;
+            let sa = _mm512_set1_epi32(*rd.s1.get_unchecked(x));
+            let ea = _mm512_set1_epi32(*rd.e1.get_unchecked(x));
+            let nl = _mm512_set1_ps(*rd.nls.get_unchecked(x));
+            let mut f = minv;
+            for v in 0..NV {
+                let i2 = x + off + LANES * v;
+                let n2 = _mm512_loadu_ps(n2p.add(i2));
+                let s = match K {
+                    K_C1 => {
+                        let e2 = _mm512_loadu_si512(e2p.add(i2) as *const _);
+                        let ssd = _mm512_sub_epi32(_mm512_add_epi32(ea, e2), _mm512_slli_epi32::<1>(h[v]));
+                        _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(ssd), n2), nl)
+                    }
+                    K_C2 => _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(h[v]), n2), nl),
+                    K_C3P | K_C3W => {
+                        let s2 = _mm512_loadu_si512(s2p.add(i2) as *const _);
+                        let num = if K == K_C3P {
+                            _mm512_dpwssd_epi32(h[v], sa, s2)
+                        } else {
+                            _mm512_sub_epi32(_mm512_mullo_epi32(vn, h[v]), _mm512_mullo_epi32(sa, s2))
+                        };
+                        let e2 = _mm512_loadu_si512(e2p.add(i2) as *const _);
+                        let t = _mm512_sub_ps(
+                            _mm512_add_ps(_mm512_cvtepi32_ps(ea), _mm512_cvtepi32_ps(e2)),
+                            _mm512_mul_ps(two, _mm512_cvtepi32_ps(num)),
+                        );
+                        _mm512_mul_ps(_mm512_mul_ps(t, n2), nl)
+                    }
+                    K_C4P => {
+                        let s2 = _mm512_loadu_si512(s2p.add(i2) as *const _);
+                        let num = _mm512_dpwssd_epi32(h[v], sa, s2);
+                        _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(num), n2), nl)
+                    }
+                    _ => {
+                        let s2 = _mm512_loadu_si512(s2p.add(i2) as *const _);
+                        let num = _mm512_sub_epi32(_mm512_mullo_epi32(vn, h[v]), _mm512_mullo_epi32(sa, s2));
+                        _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(num), n2), nl)
+                    }
+                };
+                _mm512_storeu_ps(out.gbuf.as_mut_ptr().add(x * stride + LANES * (v0 + v)), s);
+                let raw = if matches!(K, K_C2 | K_C4P | K_C4W) {
+                    _mm512_cvtps_epi32(s)
+                } else {
+                    let b = _mm512_castps_si512(s);
+                    let sortable = _mm512_xor_si512(
+                        b,
+                        _mm512_and_si512(_mm512_srai_epi32::<31>(b), _mm512_set1_epi32(0x7FFF_FFFF)),
+                    );
+                    _mm512_mask_mov_epi32(sortable, _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(s, s), minv)
+                };
+                // (raw & !low) | code: one ternary-logic instruction (A&B | C = 0xEA).
+                let key = _mm512_ternarylogic_epi32::<0xEA>(raw, notlow, codes[v]);
+                let key = _mm512_mask_mov_epi32(minv, vmask[v], key);
+                f = _mm512_max_epi32(f, key);
+                rb[v] = _mm512_max_epi32(rb[v], key);
+            }
+            // The forward best of 16 pixels at once: one transposed reduction (the slot
+            // order makes output lane j pixel j).
+            let j = (x - r) & 15;
+            fbuf[((j & 3) << 2) | (j >> 2)] = f;
+            if j == 15 {
+                _mm512_storeu_si512(out.fkey.as_mut_ptr().add(x - 15) as *mut _, reduce16_max(&fbuf));
+            }
+            // Reverse: lane 0 of the chain is complete; write it, then shift by one lane.
+            _mm512_mask_storeu_epi32(rk.add(x + off), 1, rb[0]);
+            for v in 0..NV {
+                let next = if v + 1 < NV { rb[v + 1] } else { minv };
+                rb[v] = _mm512_alignr_epi32::<1>(next, rb[v]);
+            }
+        }
+        // The pixels after the last whole group of 16.
+        let m = w - 2 * r;
+        for x in r + m / 16 * 16..w - r {
+            let j = (x - r) & 15;
+            *out.fkey.get_unchecked_mut(x) = _mm512_reduce_max_epi32(fbuf[((j & 3) << 2) | (j >> 2)]);
+        }
+        // Flush the reverse chain: the image-2 pixels still in it.
+        for xf in w - r..w - r + LANES * NV - 1 {
+            _mm512_mask_storeu_epi32(rk.add(xf + off), 1, rb[0]);
+            for v in 0..NV {
+                let next = if v + 1 < NV { rb[v + 1] } else { minv };
+                rb[v] = _mm512_alignr_epi32::<1>(next, rb[v]);
+            }
+        }
+    }
+}
+
+/// Lane `i` of the result is the maximum of the 16 lanes of `v[slot(i)]`, where
+/// `slot(i) = (i % 4) * 4 + i / 4`: a transposed reduction in 46 instructions instead of
+/// 16 horizontal ones.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn reverse_block_avx512(gbuf: &[f32], gw: usize, pad: usize, x0: usize, nd: usize, dmin: i64, out: &mut [i32]) {
+#[inline]
+fn reduce16_max(v: &[std::arch::x86_64::__m512i; 16]) -> std::arch::x86_64::__m512i {
     use std::arch::x86_64::*;
-    const L: usize = 16;
-    // SAFETY: each pointer comes from a bounds-checked slice of exactly 16 elements.
-    unsafe {
-        let mut rb = _mm512_set1_ps(f32::NEG_INFINITY);
-        let mut rk = _mm512_setzero_si512();
-        for k in 0..nd {
-            let start = ((k * gw) as i64 + pad as i64 + x0 as i64 + dmin + k as i64) as usize;
-            let g = _mm512_loadu_ps(gbuf[start..start + L].as_ptr());
-            let better = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(g, rb);
-            rk = _mm512_mask_mov_epi32(rk, better, _mm512_set1_epi32(k as i32));
-            rb = _mm512_mask_mov_ps(rb, better, g);
+    let mut l1 = [_mm512_setzero_si512(); 8];
+    for j in 0..8 {
+        let (a, b) = (v[2 * j], v[2 * j + 1]);
+        l1[j] = _mm512_max_epi32(_mm512_shuffle_i32x4::<0x44>(a, b), _mm512_shuffle_i32x4::<0xEE>(a, b));
+    }
+    let mut l2 = [_mm512_setzero_si512(); 4];
+    for j in 0..4 {
+        let (a, b) = (l1[2 * j], l1[2 * j + 1]);
+        l2[j] = _mm512_max_epi32(_mm512_shuffle_i32x4::<0x88>(a, b), _mm512_shuffle_i32x4::<0xDD>(a, b));
+    }
+    let mut l3 = [_mm512_setzero_si512(); 2];
+    for j in 0..2 {
+        let (a, b) = (l2[2 * j], l2[2 * j + 1]);
+        l3[j] = _mm512_max_epi32(_mm512_unpacklo_epi64(a, b), _mm512_unpackhi_epi64(a, b));
+    }
+    let (a, b) = (_mm512_castsi512_ps(l3[0]), _mm512_castsi512_ps(l3[1]));
+    _mm512_max_epi32(
+        _mm512_castps_si512(_mm512_shuffle_ps::<0x88>(a, b)),
+        _mm512_castps_si512(_mm512_shuffle_ps::<0xDD>(a, b)),
+    )
+}
+
+/// One row of one chunk, with the kernel build of `level`.
+#[allow(clippy::too_many_arguments)]
+fn chunk_row(
+    level: SimdLevel,
+    g: &Geo,
+    v0: usize,
+    nvc: usize,
+    rd: &RowData,
+    col: &mut [V16],
+    out: &mut ChunkOut<'_>,
+    score: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if level == SimdLevel::Avx512 && score {
+        macro_rules! nv {
+            ($k:expr) => {
+                // SAFETY: `Avx512` is chosen only on CPUs with these subsets (`simd_level`).
+                unsafe {
+                    match nvc {
+                        1 => chunk_row_avx512::<1, $k>(g, v0, rd, col, out),
+                        2 => chunk_row_avx512::<2, $k>(g, v0, rd, col, out),
+                        3 => chunk_row_avx512::<3, $k>(g, v0, rd, col, out),
+                        4 => chunk_row_avx512::<4, $k>(g, v0, rd, col, out),
+                        5 => chunk_row_avx512::<5, $k>(g, v0, rd, col, out),
+                        6 => chunk_row_avx512::<6, $k>(g, v0, rd, col, out),
+                        7 => chunk_row_avx512::<7, $k>(g, v0, rd, col, out),
+                        _ => chunk_row_avx512::<8, $k>(g, v0, rd, col, out),
+                    }
+                }
+            };
         }
-        _mm512_storeu_si512(out[x0..x0 + L].as_mut_ptr() as *mut _, rk);
+        match g.kind {
+            K_C1 => nv!(K_C1),
+            K_C2 => nv!(K_C2),
+            K_C3P => nv!(K_C3P),
+            K_C3W => nv!(K_C3W),
+            K_C4P => nv!(K_C4P),
+            _ => nv!(K_C4W),
+        }
+        return;
+    }
+    macro_rules! portable {
+        ($f:ident) => {
+            match g.kind {
+                K_C1 => $f::<K_C1>(g, v0, nvc, rd, col, out, score),
+                K_C2 => $f::<K_C2>(g, v0, nvc, rd, col, out, score),
+                K_C3P => $f::<K_C3P>(g, v0, nvc, rd, col, out, score),
+                K_C3W => $f::<K_C3W>(g, v0, nvc, rd, col, out, score),
+                K_C4P => $f::<K_C4P>(g, v0, nvc, rd, col, out, score),
+                _ => $f::<K_C4W>(g, v0, nvc, rd, col, out, score),
+            }
+        };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if level != SimdLevel::Baseline {
+        // SAFETY: AVX2 and FMA are present (`simd_level` chose Avx2 or better).
+        unsafe { chunk_row_avx2(g, v0, nvc, rd, col, out, score) };
+        return;
+    }
+    let _ = level;
+    portable!(chunk_row_portable);
+}
+
+/// The portable kernel compiled with AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn chunk_row_avx2(g: &Geo, v0: usize, nvc: usize, rd: &RowData, col: &mut [V16], out: &mut ChunkOut<'_>, score: bool) {
+    match g.kind {
+        K_C1 => chunk_row_portable::<K_C1>(g, v0, nvc, rd, col, out, score),
+        K_C2 => chunk_row_portable::<K_C2>(g, v0, nvc, rd, col, out, score),
+        K_C3P => chunk_row_portable::<K_C3P>(g, v0, nvc, rd, col, out, score),
+        K_C3W => chunk_row_portable::<K_C3W>(g, v0, nvc, rd, col, out, score),
+        K_C4P => chunk_row_portable::<K_C4P>(g, v0, nvc, rd, col, out, score),
+        _ => chunk_row_portable::<K_C4W>(g, v0, nvc, rd, col, out, score),
     }
 }
 
-/// Blocks `(x0, len)` covering `lo..hi`: an overlapping tail block first, then whole
-/// blocks of `LANES` (the block functions are pure per pixel, so computing a pixel twice
-/// gives the same result). A plain list, so that the heavy loop bodies stay in the
-/// caller (closures would not be compiled with the caller's vector instructions).
-fn block_list(lo: usize, hi: usize) -> Vec<(usize, usize)> {
-    let m = hi.saturating_sub(lo);
-    let mut v = Vec::with_capacity(m / LANES + 2);
-    if m == 0 {
-        return v;
-    }
-    if m < LANES {
-        v.push((lo, m));
-        return v;
-    }
-    if !m.is_multiple_of(LANES) {
-        v.push((hi - LANES, LANES));
-    }
-    let mut x = lo;
-    while x + LANES <= hi {
-        v.push((x, LANES));
-        x += LANES;
-    }
-    v
-}
-
+/// The sub-pixel offset: the vertex of the parabola through the winner's score `s0` and
+/// its neighbours' (`sm` at disparity `k - 1`, `sp` at `k + 1`), clamped to half a pixel;
+/// 0 at the ends of the range, when a neighbour is not scored (NaN) or when the three are
+/// aligned.
 #[inline(always)]
-fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &mut [f32], score_out: &mut [f32]) {
-    let (p, r, w, h, wp) = (ctx.p, ctx.r, ctx.w, ctx.h, ctx.wp);
-    let c = p.criterion;
-    let n = ((2 * r + 1) * (2 * r + 1)) as i32;
-    let dmin = p.min_disparity as i64;
-    let nd = p.disparity_count();
+fn parabola_offset(s0: f32, sm: f32, sp: f32, k: i32, nd: i32, subpixel: bool) -> f32 {
+    let den = sm - 2.0 * s0 + sp;
+    let o = (sm - sp) / (2.0 * den);
+    let fit = subpixel & (k > 0) & (k + 1 < nd) & (den != 0.0) & o.is_finite();
+    if fit { o.clamp(-0.5, 0.5) } else { 0.0 }
+}
+
+/// The disparity code of a key, as an index `0..nd` (clamped: a key without a candidate
+/// gives some index whose values are not used).
+#[inline(always)]
+fn code_k(key: i32, low: i32, nd: i32) -> i32 {
+    (low - (key & low)).min(nd - 1)
+}
+
+/// Per-pixel decisions of one row, from the forward and reverse keys and the row of
+/// scores: the forward disparity refined by its parabola; the reverse disparity of every
+/// image-2 pixel refined the same way (along its diagonal of the scores); then the
+/// paper's validation: "the same process is applied the other way from image 2 to image 1
+/// and the result is validated only if the two disparity values are similar", with the
+/// two values taken as the matcher outputs them. The forward match `d = k + t` lands at
+/// image-2 position `x - d`, between pixels `u0 = x - dmin - k` and `u0 - sign(t)`; the
+/// reverse disparity there is interpolated linearly, `D = (1 - |t|) d'(u0) + |t| d'(u0 -
+/// sign t)`, and the pixel is kept iff `|d - D| <= tolerance`. Without sub-pixel this is
+/// the integer check `|k - k'| <= tolerance`.
+///
+/// Scalar here for the portable builds and the row tails; [`decide_row_avx512`] does the
+/// same operations 16 pixels at a time.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn decide_row(
+    level: SimdLevel,
+    g: &Geo,
+    p: &MatchParams,
+    out: &RowOut,
+    rev_d: &mut [f32],
+    disp_row: &mut [f32],
+    score_row: &mut [f32],
+) {
+    let (w, r) = (g.w, g.r);
+    let mut u_from = 0;
+    let mut x_from = r;
+    #[cfg(target_arch = "x86_64")]
+    if level == SimdLevel::Avx512 {
+        // SAFETY: `Avx512` is chosen only on CPUs with these subsets (`simd_level`).
+        (u_from, x_from) = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row) };
+    }
+    let _ = level;
+    let (low, nd, dmin) = (g.low, g.nd as i32, g.dmin as i32);
+    let stride = LANES * g.nv;
+    let gb = &out.gbuf[..];
+    let c = g.criterion;
+    // Reverse: image-2 pixel u, winner k' at image-1 pixel x' = u + dmin + k'.
+    for u in u_from..w {
+        let rk = out.rkey[g.b2 + u];
+        let k = code_k(rk, low, nd);
+        let xp = (u as i32 + dmin + k).clamp(r as i32, (w - r - 1) as i32) as usize;
+        let at = xp * stride + (nd - 1 - k) as usize;
+        let t = parabola_offset(gb[at], gb[at - stride + 1], gb[at + stride - 1], k, nd, p.subpixel);
+        rev_d[u + 1] = if scored(rk, low) { (dmin + k) as f32 + t } else { f32::NAN };
+    }
+    // Forward, and the validation.
+    let last = (w + 1) as i32;
+    for x in x_from..w - r {
+        let key = out.fkey[x];
+        let has = scored(key, low);
+        let k = code_k(key, low, nd);
+        let at = x * stride + (nd - 1 - k) as usize;
+        let s0 = gb[at];
+        let t = parabola_offset(s0, gb[at + 1], gb[at - 1], k, nd, p.subpixel);
+        score_row[x] = if has { value_of(s0, c) } else { f32::NAN };
+        let d = (dmin + k) as f32 + t;
+        let ok = match p.tolerance {
+            None => has,
+            Some(tol) => {
+                let u0 = x as i32 - dmin - k;
+                let u1 = u0 - ((t > 0.0) as i32 - (t < 0.0) as i32);
+                let d0 = rev_d[(u0 + 1).clamp(0, last) as usize];
+                let d1 = rev_d[(u1 + 1).clamp(0, last) as usize];
+                let a = t.abs();
+                let big_d = if t == 0.0 { d0 } else { (1.0 - a) * d0 + a * d1 };
+                has & ((d - big_d).abs() <= tol)
+            }
+        };
+        disp_row[x] = if ok { d } else { f32::NAN };
+    }
+}
+
+/// [`decide_row`] 16 pixels at a time (gathers for the data-dependent reads); returns
+/// where the scalar tails start (`u`, `x`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq")]
+fn decide_row_avx512(
+    g: &Geo,
+    p: &MatchParams,
+    out: &RowOut,
+    rev_d: &mut [f32],
+    disp_row: &mut [f32],
+    score_row: &mut [f32],
+) -> (usize, usize) {
+    use std::arch::x86_64::*;
+    let (w, r) = (g.w, g.r);
+    let (low, nd, dmin) = (g.low, g.nd as i32, g.dmin as i32);
+    let stride = (LANES * g.nv) as i32;
+    assert!(out.gbuf.len() >= w * stride as usize + LANES && out.rkey.len() >= g.b2 + w && out.fkey.len() >= w);
+    assert!(rev_d.len() >= w + 2 && disp_row.len() >= w && score_row.len() >= w && w > 2 * r);
+    assert!(w * stride as usize + LANES < i32::MAX as usize);
+    // SAFETY: the CPU has these subsets (the caller checked `simd_level`); loads and stores
+    // are within the buffers by the loop bounds and the assertions above; gather indices
+    // are clamped into the buffers exactly as in the scalar code.
+    unsafe {
+        let gb = out.gbuf.as_ptr();
+        let vlow = _mm512_set1_epi32(low);
+        let notlow = _mm512_set1_epi32(!low);
+        let minv = _mm512_set1_epi32(i32::MIN);
+        let ndm1 = _mm512_set1_epi32(nd - 1);
+        let vdmin = _mm512_set1_epi32(dmin);
+        let vstride = _mm512_set1_epi32(stride);
+        let iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let zero = _mm512_setzero_ps();
+        let nan = _mm512_set1_ps(f32::NAN);
+        let two = _mm512_set1_ps(2.0);
+        let (lo_c, hi_c) = (_mm512_set1_ps(-0.5), _mm512_set1_ps(0.5));
+        let sub_ok: u16 = if p.subpixel { 0xFFFF } else { 0 };
+        // The parabola offset of 16 lanes: same operations as `parabola_offset`.
+        let offset = |s0: __m512, sm: __m512, sp: __m512, k: __m512i| -> __m512 {
+            let den = _mm512_add_ps(_mm512_sub_ps(sm, _mm512_mul_ps(two, s0)), sp);
+            let o = _mm512_div_ps(_mm512_sub_ps(sm, sp), _mm512_mul_ps(two, den));
+            let inner = _mm512_cmpgt_epi32_mask(k, _mm512_setzero_si512()) & _mm512_cmplt_epi32_mask(k, ndm1);
+            // fpclass 0x99: QNaN | SNaN | +inf | -inf.
+            let finite = !_mm512_fpclass_ps_mask::<0x99>(o);
+            let fit = sub_ok & inner & _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(den, zero) & finite;
+            _mm512_maskz_mov_ps(fit, _mm512_min_ps(_mm512_max_ps(o, lo_c), hi_c))
+        };
+        let code = |key: __m512i| _mm512_min_epi32(_mm512_sub_epi32(vlow, _mm512_and_si512(key, vlow)), ndm1);
+        let has = |key: __m512i| _mm512_cmpneq_epi32_mask(_mm512_and_si512(key, notlow), minv);
+        // Reverse.
+        let (rlo, rhi) = (_mm512_set1_epi32(r as i32), _mm512_set1_epi32((w - r - 1) as i32));
+        let mut u = 0;
+        while u + LANES <= w {
+            let rk = _mm512_loadu_si512(out.rkey.as_ptr().add(g.b2 + u) as *const _);
+            let k = code(rk);
+            let uv = _mm512_add_epi32(iota, _mm512_set1_epi32(u as i32));
+            let xp = _mm512_min_epi32(_mm512_max_epi32(_mm512_add_epi32(_mm512_add_epi32(uv, vdmin), k), rlo), rhi);
+            let at = _mm512_add_epi32(_mm512_mullo_epi32(xp, vstride), _mm512_sub_epi32(ndm1, k));
+            let s0 = _mm512_i32gather_ps::<4>(at, gb);
+            let sm = _mm512_i32gather_ps::<4>(_mm512_add_epi32(at, _mm512_set1_epi32(1 - stride)), gb);
+            let sp = _mm512_i32gather_ps::<4>(_mm512_add_epi32(at, _mm512_set1_epi32(stride - 1)), gb);
+            let t = offset(s0, sm, sp, k);
+            let d = _mm512_add_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vdmin, k)), t);
+            _mm512_storeu_ps(rev_d.as_mut_ptr().add(u + 1), _mm512_mask_mov_ps(nan, has(rk), d));
+            u += LANES;
+        }
+        // The scalar tail of the reverse must run before the forward reads it.
+        let u_tail = u;
+        let last = (w + 1) as i32;
+        let (dlo, dhi) = (_mm512_setzero_si512(), _mm512_set1_epi32(last));
+        let sign_mask = _mm512_set1_epi32(i32::MIN);
+        let one = _mm512_set1_ps(1.0);
+        let tol = _mm512_set1_ps(p.tolerance.unwrap_or(0.0));
+        let validate = p.tolerance.is_some();
+        let maximised = g.criterion.maximised();
+        let inv = _mm512_set1_ps(INV_KEY_SCALE);
+        // Finish the reverse tail with the scalar code first (the forward needs all of it).
+        for u in u_tail..w {
+            let rk = out.rkey[g.b2 + u];
+            let k = code_k(rk, low, nd);
+            let xp = (u as i32 + dmin + k).clamp(r as i32, (w - r - 1) as i32) as usize;
+            let at = xp * stride as usize + (nd - 1 - k) as usize;
+            let t = parabola_offset(
+                out.gbuf[at],
+                out.gbuf[at - stride as usize + 1],
+                out.gbuf[at + stride as usize - 1],
+                k,
+                nd,
+                p.subpixel,
+            );
+            rev_d[u + 1] = if scored(rk, low) { (dmin + k) as f32 + t } else { f32::NAN };
+        }
+        let rd = rev_d.as_ptr();
+        let mut x = r;
+        while x + LANES <= w - r {
+            let key = _mm512_loadu_si512(out.fkey.as_ptr().add(x) as *const _);
+            let hm = has(key);
+            let k = code(key);
+            let xv = _mm512_add_epi32(iota, _mm512_set1_epi32(x as i32));
+            let at = _mm512_add_epi32(_mm512_mullo_epi32(xv, vstride), _mm512_sub_epi32(ndm1, k));
+            let s0 = _mm512_i32gather_ps::<4>(at, gb);
+            let sm = _mm512_i32gather_ps::<4>(_mm512_add_epi32(at, _mm512_set1_epi32(1)), gb);
+            let sp = _mm512_i32gather_ps::<4>(_mm512_sub_epi32(at, _mm512_set1_epi32(1)), gb);
+            let t = offset(s0, sm, sp, k);
+            let value = if maximised {
+                _mm512_mul_ps(s0, inv)
+            } else {
+                _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(s0), sign_mask))
+            };
+            _mm512_storeu_ps(score_row.as_mut_ptr().add(x), _mm512_mask_mov_ps(nan, hm, value));
+            let d = _mm512_add_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vdmin, k)), t);
+            let ok = if validate {
+                let u0 = _mm512_sub_epi32(_mm512_sub_epi32(xv, vdmin), k);
+                let pos = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(t, zero);
+                let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(t, zero);
+                let sgn = _mm512_sub_epi32(
+                    _mm512_maskz_mov_epi32(pos, _mm512_set1_epi32(1)),
+                    _mm512_maskz_mov_epi32(neg, _mm512_set1_epi32(1)),
+                );
+                let u1 = _mm512_sub_epi32(u0, sgn);
+                let i0 = _mm512_min_epi32(_mm512_max_epi32(_mm512_add_epi32(u0, _mm512_set1_epi32(1)), dlo), dhi);
+                let i1 = _mm512_min_epi32(_mm512_max_epi32(_mm512_add_epi32(u1, _mm512_set1_epi32(1)), dlo), dhi);
+                let d0 = _mm512_i32gather_ps::<4>(i0, rd);
+                let d1 = _mm512_i32gather_ps::<4>(i1, rd);
+                let a = _mm512_abs_ps(t);
+                let lerp = _mm512_add_ps(_mm512_mul_ps(_mm512_sub_ps(one, a), d0), _mm512_mul_ps(a, d1));
+                let big_d = _mm512_mask_mov_ps(lerp, _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(t, zero), d0);
+                let diff = _mm512_abs_ps(_mm512_sub_ps(d, big_d));
+                hm & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(diff, tol)
+            } else {
+                hm
+            };
+            _mm512_storeu_ps(disp_row.as_mut_ptr().add(x), _mm512_mask_mov_ps(nan, ok, d));
+            x += LANES;
+        }
+        (w, x)
+    }
+}
+
+/// Matches a validated, same-size, horizontal pair.
+pub(crate) fn match_horizontal(left: &GrayImage, right: &GrayImage, p: &MatchParams) -> Disparity {
+    match_horizontal_at(left, right, p, simd_level())
+}
+
+/// The same with a given kernel build (tests compare the builds).
+fn match_horizontal_at(left: &GrayImage, right: &GrayImage, p: &MatchParams, level: SimdLevel) -> Disparity {
+    let (w, h) = (left.width, left.height);
+    let g = Geo::new(w, h, p);
+    let pair = Pair { left, right };
+    let mut disparity = FloatMap::filled(w, h, f32::NAN);
+    let mut score = FloatMap::filled(w, h, f32::NAN);
+    let threads = if p.threads == 0 { rayon::current_num_threads() } else { p.threads };
+    // Bands: a few per thread smooth out the scheduling; each band restarts its column
+    // sums (2r extra rows).
+    let bands = if threads <= 1 { 1 } else { threads * 2 };
+    let band_rows = h.div_ceil(bands).max(1);
+    let run = |(b, (dchunk, schunk)): (usize, (&mut [f32], &mut [f32]))| {
+        let y0 = b * band_rows;
+        let y1 = (y0 + band_rows).min(h);
+        process_band_dispatch(level, &g, &pair, p, y0, y1, dchunk, schunk);
+    };
+    let chunk = band_rows * w;
+    if threads <= 1 {
+        disparity.data.chunks_mut(chunk).zip(score.data.chunks_mut(chunk)).enumerate().for_each(run);
+    } else {
+        disparity.data.par_chunks_mut(chunk).zip(score.data.par_chunks_mut(chunk)).enumerate().for_each(run);
+    }
+    Disparity { disparity, score }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn process_band_dispatch(
+    level: SimdLevel,
+    g: &Geo,
+    pair: &Pair<'_>,
+    p: &MatchParams,
+    y0: usize,
+    y1: usize,
+    disp: &mut [f32],
+    score: &mut [f32],
+) {
+    match level {
+        SimdLevel::Baseline => process_band(level, g, pair, p, y0, y1, disp, score),
+        // SAFETY: `simd_level` chose these levels only on CPUs that have the features.
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2 => unsafe { process_band_avx2(level, g, pair, p, y0, y1, disp, score) },
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512 => unsafe { process_band_avx512(level, g, pair, p, y0, y1, disp, score) },
+    }
+}
+
+/// The band driver compiled with AVX2 (row statistics and decisions vectorised).
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn process_band_avx2(
+    level: SimdLevel,
+    g: &Geo,
+    pair: &Pair<'_>,
+    p: &MatchParams,
+    y0: usize,
+    y1: usize,
+    disp: &mut [f32],
+    score: &mut [f32],
+) {
+    process_band(level, g, pair, p, y0, y1, disp, score)
+}
+
+/// The band driver compiled with AVX-512.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx512vnni,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn process_band_avx512(
+    level: SimdLevel,
+    g: &Geo,
+    pair: &Pair<'_>,
+    p: &MatchParams,
+    y0: usize,
+    y1: usize,
+    disp: &mut [f32],
+    score: &mut [f32],
+) {
+    process_band(level, g, pair, p, y0, y1, disp, score)
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn process_band(
+    level: SimdLevel,
+    g: &Geo,
+    pair: &Pair<'_>,
+    p: &MatchParams,
+    y0: usize,
+    y1: usize,
+    disp_out: &mut [f32],
+    score_out: &mut [f32],
+) {
+    let (r, w, h) = (g.r, g.w, g.h);
     // Rows whose windows fit.
     let ya = y0.max(r);
     let yb = y1.min(h.saturating_sub(r));
-    if ya >= yb {
+    if ya >= yb || w <= 2 * r {
         return;
     }
-    let mut col = vec![0i32; nd * wp];
-    let wp1 = wp + 1;
-    let mut prefix = vec![0i32; nd * wp1];
-    // Scores of the row for every disparity, columns `pad + x` (NaN where not scored), and
-    // image-2 statistics in padded rows, so that `x - d` never leaves a buffer.
-    let pad = (dmin.unsigned_abs() as usize).max((dmin + nd as i64 - 1).unsigned_abs() as usize) + LANES;
-    let gw = w + 2 * pad;
-    let mut gbuf = vec![f32::NAN; nd * gw];
-    let (mut r1p, mut rep, mut rnp) = (vec![0i32; gw], vec![0i32; gw], vec![f32::NAN; gw]);
-    let mut fsm = vec![f32::NAN; w];
-    let mut fsp = vec![f32::NAN; w];
-    let mut best = vec![f32::NEG_INFINITY; w];
-    let mut bestk = vec![0i32; w];
-    let mut rbestk = vec![0i32; w];
-    let block_list_row = block_list(r, w - r);
-    let mut ls = RowStats::new(wp, w);
-    let mut rs = RowStats::new(wp, w);
-    let zeros = vec![0u8; wp];
-    // Per disparity, the columns where both pixels exist: [max(d, 0), min(w + d, w)).
-    // Outside them the column sums are never kept up to date; the scores that would use
-    // them are NaN anyway (the image-2 norm is NaN where its window leaves the image).
-    let cols: Vec<(usize, usize)> = (0..nd)
-        .map(|k| {
-            let d = dmin + k as i64;
-            let ca = d.clamp(0, w as i64) as usize;
-            let cb = (w as i64 + d).clamp(ca as i64, w as i64) as usize;
-            (ca, cb)
-        })
-        .collect();
-    // Column sums for the first output row's window.
-    for yy in ya - r..=ya + r {
-        update_moments(&mut ls.c1, &mut ls.c11, ctx.lrow(yy), &zeros);
-        update_moments(&mut rs.c1, &mut rs.c11, ctx.rrow(yy, 0), &zeros);
-        for (k, &(ca, cb)) in cols.iter().enumerate() {
-            add_columns(
-                &mut col[k * wp + ca..k * wp + cb],
-                &ctx.lrow(yy)[ca..cb],
-                &ctx.rrow(yy, dmin + k as i64)[ca..cb],
-            );
+    let chunks: Vec<(usize, usize)> =
+        (0..g.nv.div_ceil(CHUNK)).map(|c| (c * CHUNK, (g.nv - c * CHUNK).min(CHUNK))).collect();
+    let mut cols: Vec<Vec<V16>> = chunks.iter().map(|&(_, nvc)| vec![V16::default(); (w + g.win) * nvc]).collect();
+    let mut rd = RowData::new(g);
+    let stride = LANES * g.nv;
+    let mut out = RowOut {
+        fkey: vec![i32::MIN; w],
+        rkey: vec![i32::MIN; g.len2 + LANES * CHUNK],
+        gbuf: vec![f32::NAN; w * stride + LANES],
+    };
+    // Chunks after the first write their best keys here; each row writes the same slots,
+    // so those never written stay MIN.
+    let fk_extra: Vec<Vec<i32>> = vec![vec![i32::MIN; w]; chunks.len() - 1];
+    let rk_extra: Vec<Vec<i32>> = vec![vec![i32::MIN; out.rkey.len()]; chunks.len() - 1];
+    let (mut fk_extra, mut rk_extra) = (fk_extra, rk_extra);
+    // Refined reverse disparities of the row, image-2 pixel `u` at `u + 1`, NaN at both ends.
+    let mut rev_d = vec![f32::NAN; w + 2];
+    // Column sums of the first output row's window, all but its last row.
+    for yy in ya - r..ya + r {
+        rd.load_rows(g, pair, yy, None);
+        for (&(v0, nvc), col) in chunks.iter().zip(cols.iter_mut()) {
+            let mut co = ChunkOut { fkey: &mut out.fkey, rkey: &mut out.rkey, gbuf: &mut out.gbuf };
+            chunk_row(level, g, v0, nvc, &rd, col, &mut co, false);
         }
     }
-    let (tolerance, min_texture, uniqueness, subpixel) = (p.tolerance, p.min_texture, p.uniqueness, p.subpixel);
-    let sign = if c.maximised() { 1.0f32 } else { -1.0 };
-    // Integer disparities agree within `tolerance` iff they differ by at most its floor.
-    let tol_k = tolerance.map_or(i32::MAX, |t| t.floor().min(1e9) as i32);
+    let (low, nd) = (g.low, g.nd as i32);
+    let c = g.criterion;
     for y in ya..yb {
-        if y > ya {
-            let (yn, yo) = (y + r, y - r - 1);
-            update_moments(&mut ls.c1, &mut ls.c11, ctx.lrow(yn), ctx.lrow(yo));
-            update_moments(&mut rs.c1, &mut rs.c11, ctx.rrow(yn, 0), ctx.rrow(yo, 0));
-            for (k, &(ca, cb)) in cols.iter().enumerate() {
-                let d = dmin + k as i64;
-                update_columns(
-                    &mut col[k * wp + ca..k * wp + cb],
-                    &ctx.lrow(yn)[ca..cb],
-                    &ctx.rrow(yn, d)[ca..cb],
-                    &ctx.lrow(yo)[ca..cb],
-                    &ctx.rrow(yo, d)[ca..cb],
-                );
-            }
-        }
-        ls.compute::<SIMD>(w, r, c);
-        rs.compute::<SIMD>(w, r, c);
-        for (k, &(ca, cb)) in cols.iter().enumerate() {
-            // The prefix starts at `ca`: window sums are differences, so the offset cancels.
-            scan::<SIMD>(&col[k * wp + ca..k * wp + cb], &mut prefix[k * wp1 + ca..k * wp1 + cb + 1]);
-        }
-        r1p[pad..pad + w].copy_from_slice(&rs.s1);
-        rep[pad..pad + w].copy_from_slice(&rs.energy);
-        rnp[pad..pad + w].copy_from_slice(&rs.norm);
-        let inp = RowIn { a: &ls.s1, ea: &ls.energy, nl: &ls.norm, b: &r1p, eb: &rep, nr: &rnp, pad };
-        // Forward: image-1 pixels in blocks, all disparities per block. Scores are NaN
-        // where the image-2 window leaves the image (its norm is NaN there).
-        #[cfg(target_arch = "x86_64")]
-        if SIMD == AVX512 && block_list_row.iter().all(|&(_, len)| len == LANES) {
-            // Two blocks at a time: their dependency chains interleave.
-            let mut i = 0;
-            while i < block_list_row.len() {
-                let out = (&mut best[..], &mut bestk[..], &mut fsm[..], &mut fsp[..]);
-                let g = &mut gbuf[..];
-                let xa = block_list_row[i].0;
-                // SAFETY: `SIMD == AVX512` only in the AVX-512 build of `process_band`,
-                // which runs only on CPUs with AVX-512F (checked by `simd_level`).
-                unsafe {
-                    if i + 1 < block_list_row.len() {
-                        let xs = [xa, block_list_row[i + 1].0];
-                        match c {
-                            Criterion::C1Nssd => {
-                                forward_blocks_avx512::<C1, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                            Criterion::C2Ncc => {
-                                forward_blocks_avx512::<C2, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                            Criterion::C3Znssd => {
-                                forward_blocks_avx512::<C3, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                            Criterion::C4Zncc => {
-                                forward_blocks_avx512::<C4, 2>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                        }
-                    } else {
-                        let xs = [xa];
-                        match c {
-                            Criterion::C1Nssd => {
-                                forward_blocks_avx512::<C1, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                            Criterion::C2Ncc => {
-                                forward_blocks_avx512::<C2, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                            Criterion::C3Znssd => {
-                                forward_blocks_avx512::<C3, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                            Criterion::C4Zncc => {
-                                forward_blocks_avx512::<C4, 1>(&prefix, wp1, xs, r, n, nd, dmin, &inp, g, gw, out)
-                            }
-                        }
-                    }
-                }
-                i += 2;
-            }
-        }
-        for &(x0, len) in &block_list_row {
-            #[cfg(target_arch = "x86_64")]
-            if SIMD == AVX512 && block_list_row.iter().all(|&(_, len)| len == LANES) {
-                break;
-            }
-            let g = &mut gbuf[..];
-            if len < LANES {
-                // A narrow image: one pixel at a time.
-                for x in x0..x0 + len {
-                    let out = (&mut best[..], &mut bestk[..], &mut fsm[..], &mut fsp[..]);
-                    let g = &mut *g;
-                    match c {
-                        Criterion::C1Nssd => forward_block::<C1, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
-                        Criterion::C2Ncc => forward_block::<C2, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
-                        Criterion::C3Znssd => forward_block::<C3, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
-                        Criterion::C4Zncc => forward_block::<C4, 1>(&prefix, wp1, x, r, n, nd, dmin, &inp, g, gw, out),
-                    }
-                }
-                continue;
-            }
-            let out = (&mut best[..], &mut bestk[..], &mut fsm[..], &mut fsp[..]);
-            match c {
-                Criterion::C1Nssd => forward_block::<C1, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
-                Criterion::C2Ncc => forward_block::<C2, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
-                Criterion::C3Znssd => forward_block::<C3, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
-                Criterion::C4Zncc => forward_block::<C4, LANES>(&prefix, wp1, x0, r, n, nd, dmin, &inp, g, gw, out),
-            }
-        }
-        // Reverse: image-2 pixels from the same scores.
-        for &(x0, len) in &block_list_row {
-            if len < LANES {
-                for x in x0..x0 + len {
-                    reverse_block::<1>(&gbuf, gw, pad, x, nd, dmin, &mut rbestk);
-                }
+        rd.load_rows(g, pair, y + r, (y > ya).then(|| y - r - 1));
+        rd.stats(g);
+        for (ci, (&(v0, nvc), col)) in chunks.iter().zip(cols.iter_mut()).enumerate() {
+            let mut co = if ci == 0 {
+                ChunkOut { fkey: &mut out.fkey, rkey: &mut out.rkey, gbuf: &mut out.gbuf }
             } else {
-                #[cfg(target_arch = "x86_64")]
-                if SIMD == AVX512 {
-                    // SAFETY: as above, the AVX-512 build runs only on AVX-512F CPUs.
-                    unsafe { reverse_block_avx512(&gbuf, gw, pad, x0, nd, dmin, &mut rbestk) };
-                    continue;
-                }
-                reverse_block::<LANES>(&gbuf, gw, pad, x0, nd, dmin, &mut rbestk);
-            }
+                ChunkOut { fkey: &mut fk_extra[ci - 1], rkey: &mut rk_extra[ci - 1], gbuf: &mut out.gbuf }
+            };
+            chunk_row(level, g, v0, nvc, &rd, col, &mut co, true);
         }
-        // Per-pixel decisions, branch-free so that the unpredictable validation outcome
-        // costs no mispredictions: validation on integer disparities (|k - k_rev| <=
-        // floor(tolerance)), then the parabola through the winner and its neighbours.
-        let out_row = (y - y0) * w;
-        let disp_row = &mut disp_out[out_row..out_row + w];
-        let score_row = &mut score_out[out_row..out_row + w];
-        let dmin32 = dmin as i32;
-        let rbk = &rbestk[..w];
-        let (bs, bk, sms, sps) = (&best[..w], &bestk[..w], &fsm[..w], &fsp[..w]);
-        for x in r..w - r {
-            let g = bs[x];
-            let has = g > f32::NEG_INFINITY;
-            let k = bk[x];
-            let xr = ((x as i32 - dmin32 - k).max(0) as usize).min(w - 1);
-            let ok = has & ((k - rbk[xr]).abs() <= tol_k);
-            let (sm, sp) = (sms[x], sps[x]);
-            let den = sm - 2.0 * g + sp;
-            let o = (sm - sp) / (2.0 * den);
-            // sm is NaN at k = 0 and sp at the last disparity: no parabola there.
-            let off = if subpixel && den != 0.0 && o.is_finite() { o.clamp(-0.5, 0.5) } else { 0.0 };
-            score_row[x] = if has { sign * g } else { f32::NAN };
-            disp_row[x] = if ok { (dmin32 + k) as f32 + off } else { f32::NAN };
+        // Several chunks: the best keys over all of them.
+        for (fe, re) in fk_extra.iter().zip(&rk_extra) {
+            out.fkey.iter_mut().zip(fe).for_each(|(a, b)| *a = (*a).max(*b));
+            out.rkey.iter_mut().zip(re).for_each(|(a, b)| *a = (*a).max(*b));
         }
+        let row = (y - y0) * w;
+        let disp_row = &mut disp_out[row..row + w];
+        let score_row = &mut score_out[row..row + w];
+        decide_row(level, g, p, &out, &mut rev_d, disp_row, score_row);
         // The optional rejections, only when asked for.
-        if min_texture.is_some() || uniqueness.is_some() {
+        if p.min_texture.is_some() || p.uniqueness.is_some() {
+            let n = g.n as f64;
             for x in r..w - r {
                 if !disp_row[x].is_finite() {
                     continue;
                 }
-                let g = best[x];
-                let k = bestk[x] as usize;
+                let k = low - (out.fkey[x] & low);
+                let gs = &out.gbuf[x * stride..x * stride + stride];
                 let mut reject = false;
-                if let Some(t) = min_texture {
-                    let thr = t as f64 * n as f64;
-                    reject |= (ls.spread[x] as f64) < thr * thr;
+                if let Some(t) = p.min_texture {
+                    let thr = t as f64 * n;
+                    reject |= (rd.spread[x] as f64) < thr * thr;
                 }
-                if let Some(u) = uniqueness {
-                    let cost = |g: f32| if c.maximised() { 1.0 - g } else { -g };
-                    let limit = cost(g) * (1.0 + u);
+                if let Some(u) = p.uniqueness {
+                    let cost = |s: f32| {
+                        let v = value_of(s, c);
+                        if c.maximised() { 1.0 - v } else { v }
+                    };
+                    let limit = cost(gs[(nd - 1 - k) as usize]) * (1.0 + u);
                     reject |= (0..nd).filter(|&kk| kk + 1 < k || kk > k + 1).any(|kk| {
-                        let s = gbuf[kk * gw + pad + x];
+                        let s = gs[(nd - 1 - kk) as usize];
                         s.is_finite() && cost(s) < limit
                     });
                 }
@@ -881,8 +1156,6 @@ fn process_band<const SIMD: u8>(ctx: &Ctx<'_>, y0: usize, y1: usize, disp_out: &
                 }
             }
         }
-        // Scores of a disparity at pixels its range does not reach stay NaN: only the
-        // ranges are ever written.
     }
 }
 
@@ -906,23 +1179,28 @@ mod tests {
         }
         let (l, r) = textured_pair(83, 61, 14, 21);
         for c in Criterion::ALL {
-            for w in [3, 9] {
-                let p =
-                    MatchParams { criterion: c, window: w, max_disparity: 13, threads: 1, ..MatchParams::default() };
+            for (w, dmin, dmax) in [(3, 0, 13), (9, -3, 20), (13, 0, 13), (5, 2, 150)] {
+                let p = MatchParams {
+                    criterion: c,
+                    window: w,
+                    min_disparity: dmin,
+                    max_disparity: dmax,
+                    threads: 1,
+                    ..MatchParams::default()
+                };
                 let base = match_horizontal_at(&l, &r, &p, SimdLevel::Baseline);
                 for &lv in &levels[1..] {
                     let other = match_horizontal_at(&l, &r, &p, lv);
                     let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(bits(&base.disparity), bits(&other.disparity), "{c} w{w} {lv:?}");
-                    assert_eq!(bits(&base.score), bits(&other.score), "{c} w{w} {lv:?}");
+                    assert_eq!(bits(&base.disparity), bits(&other.disparity), "{c} w{w} d{dmin}..{dmax} {lv:?}");
+                    assert_eq!(bits(&base.score), bits(&other.score), "{c} w{w} d{dmin}..{dmax} {lv:?}");
                 }
             }
         }
         eprintln!("compared builds: {levels:?}");
     }
 
-    /// Images narrower than one vector block take the pixel-at-a-time path: same result
-    /// as the reference.
+    /// Images narrower than one vector of disparities: same result as the reference.
     #[test]
     fn narrow_images_match_the_reference() {
         let (l, r) = textured_pair(22, 40, 6, 4);
@@ -940,5 +1218,28 @@ mod tests {
             assert!(same as f64 >= 0.995 * l.data.len() as f64, "{c}: {same} of {}", l.data.len());
             assert!(fast.disparity.count_finite() > 50, "{c}: too few matched");
         }
+    }
+
+    /// The packed 16-bit pair arithmetic is what `vpdpwssd` computes.
+    #[test]
+    fn pairs_multiply_as_vpdpwssd() {
+        let a = pack(12495, -12495);
+        let b = pack(255, 200);
+        assert_eq!(dpwssd(7, a, b), 7 + 12495 * 255 - 12495 * 200);
+        assert_eq!(dpwssd(0, pack(-5, 0), pack(32640, 0)), -5 * 32640);
+    }
+
+    /// Keys order as the scores do and carry the disparity code.
+    #[test]
+    fn keys_sort_like_scores() {
+        let s = [-1.0f32, -0.5, -1e-6, 0.0, 1e-6, 0.25, 1.0];
+        for pair in s.windows(2) {
+            assert!(raw_key::<K_C4P>(pair[0] * KEY_SCALE) < raw_key::<K_C4P>(pair[1] * KEY_SCALE));
+            assert!(raw_key::<K_C1>(pair[0]) < raw_key::<K_C1>(pair[1]));
+        }
+        assert_eq!(raw_key::<K_C4P>(f32::NAN), i32::MIN);
+        assert_eq!(raw_key::<K_C1>(f32::NAN), i32::MIN);
+        assert!(!scored(i32::MIN | 5, 7));
+        assert!(scored(raw_key::<K_C1>(-3000.0) | 5, 7));
     }
 }

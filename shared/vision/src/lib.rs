@@ -46,14 +46,24 @@
 //!   image-1 window gives NaN, a flat image-2 window is never chosen. Low but non-zero
 //!   texture is scored as it is (the paper's method); [`MatchParams::min_texture`]
 //!   rejects it if wanted.
-//! - **Winner-take-all**: the best score (max for C2/C4, min for C1/C3); on an exact tie
-//!   the smallest disparity wins.
-//! - **Validation** (the paper's): the reverse match finds, for image-2 pixel `x'`, the
-//!   best disparity over image-1 pixels `x' + d`; a pixel is kept only if
-//!   `|d_forward - d_reverse| <= tolerance` (integer disparities, default 1 px).
-//!   Otherwise it is "not correlated" (NaN).
+//! - **Winner-take-all**: the best score (max for C2/C4, min for C1/C3); on a tie the
+//!   smallest disparity wins (scores are compared as 32-bit keys whose low
+//!   `ceil(log2 D)` bits carry the disparity: scores closer than about `2^-30 · D` (C2/C4)
+//!   or `D` ulps (C1/C3) count as tied).
 //! - **Sub-pixel**: `d + (s₋ - s₊) / (2 (s₋ - 2 s₀ + s₊))` through the winner's score and
-//!   its two neighbours, when both are scored; otherwise the integer disparity.
+//!   its two neighbours, clamped to half a pixel, when both neighbours are scored;
+//!   otherwise the integer disparity.
+//! - **Validation** (the paper's: "the same process is applied the other way from image 2
+//!   to image 1 and the result is validated only if the two disparity values are
+//!   similar"): the reverse match finds, for image-2 pixel `u`, the best disparity `k'`
+//!   over image-1 pixels `u + k'`, refined by the same parabola along that diagonal of
+//!   scores. The forward match `d = k + t` lands at image-2 position `x - d`, between
+//!   pixels `x - k` and `x - k - sign(t)`; the reverse disparity there is interpolated
+//!   linearly, `D = (1 - |t|) d'(x - k) + |t| d'(x - k - sign t)`, and the pixel is kept
+//!   only if `|d - D| <= tolerance` (default 1 px). Without sub-pixel this is the integer
+//!   check `|k - k'(x - k)| <= tolerance`. Otherwise the pixel is "not correlated" (NaN).
+//!   Comparing the refined values (rather than the integer winners) rejects about 1 % of
+//!   pixels more, half of them wrong: see docs/stereo.md.
 //! - **Score map** ([`Disparity::score`]): the criterion's value at the forward winner.
 //! - **Optional rejections**, off by default: [`MatchParams::min_texture`],
 //!   [`MatchParams::uniqueness`].

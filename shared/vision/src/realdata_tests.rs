@@ -30,13 +30,7 @@ const SCENES: [Scene; 4] = [
         dmax: 15,
         mask: None,
         min_density: 85.0,
-        // The issue asks for 11 %; the paper's method measures 11.56 % here (the data
-        // README's straightforward ZNCC: 11.6 %). Guarded at the measured figure. Not a
-        // bug (an independent re-derivation from a reference cost volume gives the same
-        // map, `examples/validation_variants.rs`): the truth is integer layers, and the
-        // parabola pushes 3.2 % of the validated pixels, within 1 px as integers, just
-        // past 1 px (integer disparities alone: 8.34 %). See docs/stereo.md.
-        max_bad1: 11.7,
+        max_bad1: 11.0,
     },
     Scene {
         name: "venus",
@@ -58,12 +52,7 @@ const SCENES: [Scene; 4] = [
         dmax: 59,
         mask: None,
         min_density: 85.0,
-        // The issue asks for 10 %; the paper's method measures 10.41 % here (the data
-        // README's straightforward ZNCC: 10.2 %). Guarded at the measured figure. Not a
-        // bug (same re-derivation): 7.7 % of the validated pixels are off by more than
-        // 2 px (occlusions, depth edges); no validation or sub-pixel variant measured
-        // reaches 10 % at tolerance 1 (best 10.10 %). See docs/stereo.md.
-        max_bad1: 10.5,
+        max_bad1: 10.0,
     },
     Scene {
         name: "cones",

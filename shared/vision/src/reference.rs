@@ -102,19 +102,49 @@ pub fn match_pair_reference(
                 continue;
             };
             score_map.set(x as usize, y as usize, s as f32);
-            if let Some(tol) = params.tolerance {
-                // Reverse match of right pixel xr: best over d of score(xr + d, d).
-                let xr = x - d;
-                let mut rev: Option<(i64, f64)> = None;
-                for dd in dmin..=dmax {
-                    if let Some(s2) = score(left, right, xr + dd, y, dd, c, win)
-                        && rev.is_none_or(|(_, b)| better(c, s2, b))
-                    {
-                        rev = Some((dd, s2));
-                    }
+            // The sub-pixel offset of a winner at disparity `d` with score `s` on a line of
+            // candidates, where `at(dd)` scores disparity `dd` on that line.
+            let refine = |d: i64, s: f64, at: &dyn Fn(i64) -> Option<f64>| -> f64 {
+                if !params.subpixel {
+                    return 0.0;
                 }
-                match rev {
-                    Some((dr, _)) if ((d - dr).abs() as f32) <= tol => {}
+                let sm = at(d - 1).filter(|_| d > dmin);
+                let sp = at(d + 1).filter(|_| d < dmax);
+                match (sm, sp) {
+                    (Some(sm), Some(sp)) => parabola(sm, s, sp) as f64,
+                    _ => 0.0,
+                }
+            };
+            let t = refine(d, s, &|dd| score(left, right, x, y, dd, c, win));
+            if let Some(tol) = params.tolerance {
+                // The reverse match of image-2 pixel u (best over image-1 pixels u + dd),
+                // refined along its diagonal; None when u has no candidate.
+                let reverse = |u: i64| -> Option<f64> {
+                    if u < 0 || u >= w as i64 {
+                        return None;
+                    }
+                    let mut rev: Option<(i64, f64)> = None;
+                    for dd in dmin..=dmax {
+                        if let Some(s2) = score(left, right, u + dd, y, dd, c, win)
+                            && rev.is_none_or(|(_, b)| better(c, s2, b))
+                        {
+                            rev = Some((dd, s2));
+                        }
+                    }
+                    let (dr, s2) = rev?;
+                    Some(dr as f64 + refine(dr, s2, &|dd| score(left, right, u + dd, y, dd, c, win)))
+                };
+                // The forward match lands at x - d - t: the reverse disparity there,
+                // interpolated between its two pixels (see the crate docs).
+                let u0 = x - d;
+                let back = if t == 0.0 {
+                    reverse(u0)
+                } else {
+                    let a = t.abs();
+                    reverse(u0).zip(reverse(u0 - t.signum() as i64)).map(|(d0, d1)| (1.0 - a) * d0 + a * d1)
+                };
+                match back {
+                    Some(b) if ((d as f64 + t - b).abs() as f32) <= tol => {}
                     _ => continue,
                 }
             }
@@ -143,14 +173,7 @@ pub fn match_pair_reference(
                     continue;
                 }
             }
-            let mut value = d as f64;
-            if params.subpixel {
-                let sm = score(left, right, x, y, d - 1, c, win).filter(|_| d > dmin);
-                let sp = score(left, right, x, y, d + 1, c, win).filter(|_| d < dmax);
-                if let (Some(sm), Some(sp)) = (sm, sp) {
-                    value += parabola(sm, s, sp) as f64;
-                }
-            }
+            let value = d as f64 + t;
             disparity.set(x as usize, y as usize, value as f32);
         }
     }
