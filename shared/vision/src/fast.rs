@@ -279,28 +279,41 @@ impl RowData {
 
     /// The window statistics of the current output row, from the column moments.
     #[inline(always)]
-    fn stats(&mut self, g: &Geo) {
+    fn stats(&mut self, g: &Geo, level: SimdLevel) {
         let (w, r, win, n) = (g.w, g.r, g.win, g.n);
         let m = w - 2 * r;
         let zero_mean = g.criterion.zero_mean();
         let packed = matches!(g.kind, K_C3P | K_C4P);
         let key_scale = if g.criterion.maximised() { KEY_SCALE } else { -1.0 };
-        // The four prefix sums along the row in one pass (four independent chains).
-        let (mut a1, mut a11, mut a2, mut a22) = (0i32, 0i32, 0i32, 0i32);
         let (m1, m11, m2, m22) = (&self.m1[..w], &self.m11[..w], &self.m2[..w], &self.m22[..w]);
         let (p1, p11, p2, p22) =
             (&mut self.p1[..w + 1], &mut self.p11[..w + 1], &mut self.p2[..w + 1], &mut self.p22[..w + 1]);
-        for i in 0..w {
-            p1[i] = a1;
-            p11[i] = a11;
-            p2[i] = a2;
-            p22[i] = a22;
-            a1 = a1.wrapping_add(m1[i]);
-            a11 = a11.wrapping_add(m11[i]);
-            a2 = a2.wrapping_add(m2[i]);
-            a22 = a22.wrapping_add(m22[i]);
+        #[cfg(target_arch = "x86_64")]
+        let vector = level == SimdLevel::Avx512;
+        #[cfg(not(target_arch = "x86_64"))]
+        let vector = false;
+        let _ = level;
+        if vector {
+            #[cfg(target_arch = "x86_64")]
+            for (v, out) in [(m1, &mut *p1), (m11, &mut *p11), (m2, &mut *p2), (m22, &mut *p22)] {
+                // SAFETY: only in the AVX-512 build (`level` is Avx512 only on such CPUs).
+                unsafe { prefix_sums_avx512(v, out) };
+            }
+        } else {
+            // The four prefix sums along the row in one pass (four independent chains).
+            let (mut a1, mut a11, mut a2, mut a22) = (0i32, 0i32, 0i32, 0i32);
+            for i in 0..w {
+                p1[i] = a1;
+                p11[i] = a11;
+                p2[i] = a2;
+                p22[i] = a22;
+                a1 = a1.wrapping_add(m1[i]);
+                a11 = a11.wrapping_add(m11[i]);
+                a2 = a2.wrapping_add(m2[i]);
+                a22 = a22.wrapping_add(m22[i]);
+            }
+            (p1[w], p11[w], p2[w], p22[w]) = (a1, a11, a2, a22);
         }
-        (p1[w], p11[w], p2[w], p22[w]) = (a1, a11, a2, a22);
         let (s1, e1, sp, nls) =
             (&mut self.s1[r..r + m], &mut self.e1[r..r + m], &mut self.spread[r..r + m], &mut self.nls[r..r + m]);
         for i in 0..m {
@@ -325,6 +338,42 @@ impl RowData {
             e2[i] = e;
             n2[i] = norm(e);
         }
+    }
+}
+
+/// Prefix sums `out[0] = 0`, `out[i + 1] = out[i] + v[i]` (wrapping), 16 lanes at a time:
+/// four lane shifts (`valignd` with zeros) and adds, then the running carry (one add per
+/// block on the dependency chain). The same integers as the scalar loop.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn prefix_sums_avx512(v: &[i32], out: &mut [i32]) {
+    use std::arch::x86_64::*;
+    let n = v.len();
+    assert!(out.len() > n);
+    out[0] = 0;
+    let zero = _mm512_setzero_si512();
+    let last = _mm512_set1_epi32(15);
+    let mut carry = zero;
+    let mut i = 0;
+    while i + 16 <= n {
+        // SAFETY: i + 16 <= n = v.len() and i + 17 <= out.len(): both accesses are in bounds.
+        unsafe {
+            let mut x = _mm512_loadu_si512(v.as_ptr().add(i) as *const _);
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<15>(x, zero));
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<14>(x, zero));
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<12>(x, zero));
+            x = _mm512_add_epi32(x, _mm512_alignr_epi32::<8>(x, zero));
+            let total = _mm512_permutexvar_epi32(last, x);
+            _mm512_storeu_si512(out.as_mut_ptr().add(i + 1) as *mut _, _mm512_add_epi32(x, carry));
+            carry = _mm512_add_epi32(carry, total);
+        }
+        i += 16;
+    }
+    let mut acc = out[i];
+    while i < n {
+        acc = acc.wrapping_add(v[i]);
+        out[i + 1] = acc;
+        i += 1;
     }
 }
 
@@ -533,8 +582,11 @@ fn chunk_row_avx512<const NV: usize, const K: u8>(
         let mut h = [_mm512_setzero_si512(); NV];
         let mut rb = [minv; NV];
         let mut fbuf = [minv; 16];
-        let mut vmask = [0u16; NV];
-        vmask.copy_from_slice(&valid);
+        let mut keeps = [notlow; NV];
+        for v in 0..NV {
+            keeps[v] = _mm512_maskz_mov_epi32(valid[v], notlow);
+            codes[v] = _mm512_mask_mov_epi32(minv, valid[v], codes[v]);
+        }
         for t in 0..w {
             let a = _mm512_set1_epi32(*rd.lp.get_unchecked(t));
             for v in 0..NV {
@@ -599,9 +651,9 @@ fn chunk_row_avx512<const NV: usize, const K: u8>(
                     );
                     _mm512_mask_mov_epi32(sortable, _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(s, s), minv)
                 };
-                // (raw & !low) | code: one ternary-logic instruction (A&B | C = 0xEA).
-                let key = _mm512_ternarylogic_epi32::<0xEA>(raw, notlow, codes[v]);
-                let key = _mm512_mask_mov_epi32(minv, vmask[v], key);
+                // (raw & keep) | code: one ternary-logic instruction (A&B | C = 0xEA); on
+                // padding lanes keep = 0 and code = MIN.
+                let key = _mm512_ternarylogic_epi32::<0xEA>(raw, keeps[v], codes[v]);
                 f = _mm512_max_epi32(f, key);
                 rb[v] = _mm512_max_epi32(rb[v], key);
             }
@@ -1108,7 +1160,7 @@ fn process_band(
     let c = g.criterion;
     for y in ya..yb {
         rd.load_rows(g, pair, y + r, (y > ya).then(|| y - r - 1));
-        rd.stats(g);
+        rd.stats(g, level);
         for (ci, (&(v0, nvc), col)) in chunks.iter().zip(cols.iter_mut()).enumerate() {
             let mut co = if ci == 0 {
                 ChunkOut { fkey: &mut out.fkey, rkey: &mut out.rkey, gbuf: &mut out.gbuf }
