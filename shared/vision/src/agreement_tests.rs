@@ -194,3 +194,12 @@ fn bad_input_is_an_error() {
     let far = match_pair(&l, &r, &MatchParams { min_disparity: 100, max_disparity: 120, ..p }).unwrap();
     assert_eq!(far.disparity.count_finite(), 0);
 }
+
+/// More than 128 disparities: the kernel works in chunks of 128 and merges their winners.
+#[test]
+fn fast_agrees_with_reference_over_several_chunks() {
+    let (l, r) = textured_pair(320, 48, 24, 17);
+    check_wta(&l, &r, Criterion::C4Zncc, 7, 0, 149);
+    check_wta(&l, &r, Criterion::C1Nssd, 3, -3, 146);
+    check_full(&l, &r, Criterion::C4Zncc, 7, 149);
+}
