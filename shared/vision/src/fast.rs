@@ -938,8 +938,14 @@ fn decide_row_avx512(
         let has = |key: __m512i| _mm512_cmpneq_epi32_mask(_mm512_and_si512(key, notlow), minv);
         // Reverse.
         let (rlo, rhi) = (_mm512_set1_epi32(r as i32), _mm512_set1_epi32((w - r - 1) as i32));
-        let mut u = 0;
-        while u + LANES <= w {
+        // Whole blocks of 16, the last one overlapping when the count is not a multiple of
+        // 16 (every pixel's result depends only on its inputs, so computing one twice is
+        // harmless); scalar code only for rows narrower than 16.
+        let blocks = |lo: usize, hi: usize| {
+            let n = hi.saturating_sub(lo);
+            (0..n / LANES).map(move |i| lo + LANES * i).chain((n >= LANES && n % LANES != 0).then(|| hi - LANES))
+        };
+        for u in blocks(0, w) {
             let rk = _mm512_loadu_si512(out.rkey.as_ptr().add(g.b2 + u) as *const _);
             let k = code(rk);
             let uv = _mm512_add_epi32(iota, _mm512_set1_epi32(u as i32));
@@ -951,10 +957,9 @@ fn decide_row_avx512(
             let t = offset(s0, sm, sp, k);
             let d = _mm512_add_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vdmin, k)), t);
             _mm512_storeu_ps(rev_d.as_mut_ptr().add(u + 1), _mm512_mask_mov_ps(nan, has(rk), d));
-            u += LANES;
         }
-        // The scalar tail of the reverse must run before the forward reads it.
-        let u_tail = u;
+        // The scalar tail of the reverse (narrow rows) must run before the forward reads it.
+        let u_tail = if w >= LANES { w } else { 0 };
         let last = (w + 1) as i32;
         let (dlo, dhi) = (_mm512_setzero_si512(), _mm512_set1_epi32(last));
         let sign_mask = _mm512_set1_epi32(i32::MIN);
@@ -980,8 +985,7 @@ fn decide_row_avx512(
             rev_d[u + 1] = if scored(rk, low) { (dmin + k) as f32 + t } else { f32::NAN };
         }
         let rd = rev_d.as_ptr();
-        let mut x = r;
-        while x + LANES <= w - r {
+        for x in blocks(r, w - r) {
             let key = _mm512_loadu_si512(out.fkey.as_ptr().add(x) as *const _);
             let hm = has(key);
             let k = code(key);
@@ -1020,9 +1024,8 @@ fn decide_row_avx512(
                 hm
             };
             _mm512_storeu_ps(disp_row.as_mut_ptr().add(x), _mm512_mask_mov_ps(nan, ok, d));
-            x += LANES;
         }
-        (w, x)
+        (w, if w - 2 * r >= LANES { w - r } else { r })
     }
 }
 
