@@ -943,7 +943,9 @@ fn decide_row_avx512(
         // harmless); scalar code only for rows narrower than 16.
         let blocks = |lo: usize, hi: usize| {
             let n = hi.saturating_sub(lo);
-            (0..n / LANES).map(move |i| lo + LANES * i).chain((n >= LANES && n % LANES != 0).then(|| hi - LANES))
+            (0..n / LANES)
+                .map(move |i| lo + LANES * i)
+                .chain((n >= LANES && !n.is_multiple_of(LANES)).then(|| hi - LANES))
         };
         for u in blocks(0, w) {
             let rk = _mm512_loadu_si512(out.rkey.as_ptr().add(g.b2 + u) as *const _);
