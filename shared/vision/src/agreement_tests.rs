@@ -203,3 +203,22 @@ fn fast_agrees_with_reference_over_several_chunks() {
     check_wta(&l, &r, Criterion::C1Nssd, 3, -3, 146);
     check_full(&l, &r, Criterion::C4Zncc, 7, 149);
 }
+
+/// Extreme but valid parameters: no panic, and the same answer as the reference where it
+/// is cheap to compute.
+#[test]
+fn extreme_parameters_are_handled() {
+    let (l, r) = textured_pair(40, 24, 6, 23);
+    // Only negative disparities, and a range wider than the image.
+    check_wta(&l, &r, Criterion::C4Zncc, 3, -12, -1);
+    check_wta(&l, &r, Criterion::C2Ncc, 3, -30, 45);
+    // The widest range allowed (4096 disparities, 32 chunks) and the largest window on an
+    // image barely larger than it.
+    let p = MatchParams { min_disparity: -2000, max_disparity: 2095, window: 19, threads: 1, ..MatchParams::default() };
+    let (l2, r2) = textured_pair(21, 20, 4, 29);
+    let fast = match_pair(&l2, &r2, &p).unwrap();
+    let slow = match_pair_reference(&l2, &r2, &p).unwrap();
+    let same = |a: f32, b: f32| (a.is_nan() && b.is_nan()) || (a - b).abs() < 1e-3;
+    assert!(fast.disparity.data.iter().zip(&slow.disparity.data).all(|(a, b)| same(*a, *b)));
+    assert!(fast.score.data.iter().zip(&slow.score.data).all(|(a, b)| a.is_nan() == b.is_nan()));
+}
