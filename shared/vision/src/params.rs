@@ -111,8 +111,9 @@ pub struct MatchParams {
     /// Largest disparity tested (inclusive).
     pub max_disparity: i32,
     /// Left-right validation tolerance in pixels: a pixel is kept only if the reverse match
-    /// (image 2 to image 1) finds a disparity within this of the forward one. `None`
-    /// disables validation (every pixel with a candidate keeps its winner).
+    /// (image 2 to image 1) finds a disparity within this of the forward one (the refined
+    /// values when `subpixel` is on: see the crate docs). `None` disables validation (every
+    /// pixel with a candidate keeps its winner).
     pub tolerance: Option<f32>,
     /// Parabolic sub-pixel refinement through the best score and its two neighbours.
     pub subpixel: bool,
