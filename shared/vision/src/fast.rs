@@ -759,18 +759,6 @@ fn chunk_row(
         }
         return;
     }
-    macro_rules! portable {
-        ($f:ident) => {
-            match g.kind {
-                K_C1 => $f::<K_C1>(g, v0, nvc, rd, col, out, score),
-                K_C2 => $f::<K_C2>(g, v0, nvc, rd, col, out, score),
-                K_C3P => $f::<K_C3P>(g, v0, nvc, rd, col, out, score),
-                K_C3W => $f::<K_C3W>(g, v0, nvc, rd, col, out, score),
-                K_C4P => $f::<K_C4P>(g, v0, nvc, rd, col, out, score),
-                _ => $f::<K_C4W>(g, v0, nvc, rd, col, out, score),
-            }
-        };
-    }
     #[cfg(target_arch = "x86_64")]
     if level != SimdLevel::Baseline {
         // SAFETY: AVX2 and FMA are present (`simd_level` chose Avx2 or better).
@@ -778,14 +766,20 @@ fn chunk_row(
         return;
     }
     let _ = level;
-    portable!(chunk_row_portable);
+    chunk_row_portable_any(g, v0, nvc, rd, col, out, score);
 }
 
-/// The portable kernel compiled with AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-fn chunk_row_avx2(g: &Geo, v0: usize, nvc: usize, rd: &RowData, col: &mut [V16], out: &mut ChunkOut<'_>, score: bool) {
+/// [`chunk_row_portable`] for the criterion of `g`.
+#[inline(always)]
+fn chunk_row_portable_any(
+    g: &Geo,
+    v0: usize,
+    nvc: usize,
+    rd: &RowData,
+    col: &mut [V16],
+    out: &mut ChunkOut<'_>,
+    score: bool,
+) {
     match g.kind {
         K_C1 => chunk_row_portable::<K_C1>(g, v0, nvc, rd, col, out, score),
         K_C2 => chunk_row_portable::<K_C2>(g, v0, nvc, rd, col, out, score),
@@ -794,6 +788,14 @@ fn chunk_row_avx2(g: &Geo, v0: usize, nvc: usize, rd: &RowData, col: &mut [V16],
         K_C4P => chunk_row_portable::<K_C4P>(g, v0, nvc, rd, col, out, score),
         _ => chunk_row_portable::<K_C4W>(g, v0, nvc, rd, col, out, score),
     }
+}
+
+/// The portable kernel compiled with AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn chunk_row_avx2(g: &Geo, v0: usize, nvc: usize, rd: &RowData, col: &mut [V16], out: &mut ChunkOut<'_>, score: bool) {
+    chunk_row_portable_any(g, v0, nvc, rd, col, out, score)
 }
 
 /// The sub-pixel offset: the vertex of the parabola through the winner's score `s0` and
@@ -840,19 +842,25 @@ fn decide_row(
     score_row: &mut [f32],
 ) {
     let (w, r) = (g.w, g.r);
-    let mut u_from = 0;
-    let mut x_from = r;
-    #[cfg(target_arch = "x86_64")]
-    if level == SimdLevel::Avx512 {
-        // SAFETY: `Avx512` is chosen only on CPUs with these subsets (`simd_level`).
-        (u_from, x_from) = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row) };
-    }
-    let _ = level;
     let (low, nd, dmin) = (g.low, g.nd as i32, g.dmin as i32);
     let stride = LANES * g.nv;
-    let gb = &out.gbuf[..];
     let c = g.criterion;
-    // Reverse: image-2 pixel u, winner k' at image-1 pixel x' = u + dmin + k'.
+    let avx512 = {
+        #[cfg(target_arch = "x86_64")]
+        let v = level == SimdLevel::Avx512;
+        #[cfg(not(target_arch = "x86_64"))]
+        let v = false;
+        v
+    };
+    // Reverse: image-2 pixel u, winner k' at image-1 pixel x' = u + dmin + k'. All of it
+    // before the forward pass, which reads it.
+    let mut u_from = 0;
+    #[cfg(target_arch = "x86_64")]
+    if avx512 {
+        // SAFETY: `Avx512` is chosen only on CPUs with these subsets (`simd_level`).
+        u_from = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row, false) };
+    }
+    let gb = &out.gbuf[..];
     for u in u_from..w {
         let rk = out.rkey[g.b2 + u];
         let k = code_k(rk, low, nd);
@@ -860,6 +868,12 @@ fn decide_row(
         let at = xp * stride + (nd - 1 - k) as usize;
         let t = parabola_offset(gb[at], gb[at - stride + 1], gb[at + stride - 1], k, nd, p.subpixel);
         rev_d[u + 1] = if scored(rk, low) { (dmin + k) as f32 + t } else { f32::NAN };
+    }
+    let mut x_from = r;
+    #[cfg(target_arch = "x86_64")]
+    if avx512 {
+        // SAFETY: as above.
+        x_from = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row, true) };
     }
     // Forward, and the validation.
     let last = (w + 1) as i32;
@@ -888,8 +902,9 @@ fn decide_row(
     }
 }
 
-/// [`decide_row`] 16 pixels at a time (gathers for the data-dependent reads); returns
-/// where the scalar tails start (`u`, `x`).
+/// One pass of [`decide_row`] (the reverse one, or with `forward` the forward one and the
+/// validation) 16 pixels at a time, with gathers for the data-dependent reads; returns
+/// where the scalar tail starts (`u` or `x`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq")]
 fn decide_row_avx512(
@@ -899,7 +914,8 @@ fn decide_row_avx512(
     rev_d: &mut [f32],
     disp_row: &mut [f32],
     score_row: &mut [f32],
-) -> (usize, usize) {
+    forward: bool,
+) -> usize {
     use std::arch::x86_64::*;
     let (w, r) = (g.w, g.r);
     let (low, nd, dmin) = (g.low, g.nd as i32, g.dmin as i32);
@@ -947,21 +963,22 @@ fn decide_row_avx512(
                 .map(move |i| lo + LANES * i)
                 .chain((n >= LANES && !n.is_multiple_of(LANES)).then(|| hi - LANES))
         };
-        for u in blocks(0, w) {
-            let rk = _mm512_loadu_si512(out.rkey.as_ptr().add(g.b2 + u) as *const _);
-            let k = code(rk);
-            let uv = _mm512_add_epi32(iota, _mm512_set1_epi32(u as i32));
-            let xp = _mm512_min_epi32(_mm512_max_epi32(_mm512_add_epi32(_mm512_add_epi32(uv, vdmin), k), rlo), rhi);
-            let at = _mm512_add_epi32(_mm512_mullo_epi32(xp, vstride), _mm512_sub_epi32(ndm1, k));
-            let s0 = _mm512_i32gather_ps::<4>(at, gb);
-            let sm = _mm512_i32gather_ps::<4>(_mm512_add_epi32(at, _mm512_set1_epi32(1 - stride)), gb);
-            let sp = _mm512_i32gather_ps::<4>(_mm512_add_epi32(at, _mm512_set1_epi32(stride - 1)), gb);
-            let t = offset(s0, sm, sp, k);
-            let d = _mm512_add_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vdmin, k)), t);
-            _mm512_storeu_ps(rev_d.as_mut_ptr().add(u + 1), _mm512_mask_mov_ps(nan, has(rk), d));
+        if !forward {
+            for u in blocks(0, w) {
+                let rk = _mm512_loadu_si512(out.rkey.as_ptr().add(g.b2 + u) as *const _);
+                let k = code(rk);
+                let uv = _mm512_add_epi32(iota, _mm512_set1_epi32(u as i32));
+                let xp = _mm512_min_epi32(_mm512_max_epi32(_mm512_add_epi32(_mm512_add_epi32(uv, vdmin), k), rlo), rhi);
+                let at = _mm512_add_epi32(_mm512_mullo_epi32(xp, vstride), _mm512_sub_epi32(ndm1, k));
+                let s0 = _mm512_i32gather_ps::<4>(at, gb);
+                let sm = _mm512_i32gather_ps::<4>(_mm512_add_epi32(at, _mm512_set1_epi32(1 - stride)), gb);
+                let sp = _mm512_i32gather_ps::<4>(_mm512_add_epi32(at, _mm512_set1_epi32(stride - 1)), gb);
+                let t = offset(s0, sm, sp, k);
+                let d = _mm512_add_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vdmin, k)), t);
+                _mm512_storeu_ps(rev_d.as_mut_ptr().add(u + 1), _mm512_mask_mov_ps(nan, has(rk), d));
+            }
+            return if w >= LANES { w } else { 0 };
         }
-        // The scalar tail of the reverse (narrow rows) must run before the forward reads it.
-        let u_tail = if w >= LANES { w } else { 0 };
         let last = (w + 1) as i32;
         let (dlo, dhi) = (_mm512_setzero_si512(), _mm512_set1_epi32(last));
         let sign_mask = _mm512_set1_epi32(i32::MIN);
@@ -970,22 +987,6 @@ fn decide_row_avx512(
         let validate = p.tolerance.is_some();
         let maximised = g.criterion.maximised();
         let inv = _mm512_set1_ps(INV_KEY_SCALE);
-        // Finish the reverse tail with the scalar code first (the forward needs all of it).
-        for u in u_tail..w {
-            let rk = out.rkey[g.b2 + u];
-            let k = code_k(rk, low, nd);
-            let xp = (u as i32 + dmin + k).clamp(r as i32, (w - r - 1) as i32) as usize;
-            let at = xp * stride as usize + (nd - 1 - k) as usize;
-            let t = parabola_offset(
-                out.gbuf[at],
-                out.gbuf[at - stride as usize + 1],
-                out.gbuf[at + stride as usize - 1],
-                k,
-                nd,
-                p.subpixel,
-            );
-            rev_d[u + 1] = if scored(rk, low) { (dmin + k) as f32 + t } else { f32::NAN };
-        }
         let rd = rev_d.as_ptr();
         for x in blocks(r, w - r) {
             let key = _mm512_loadu_si512(out.fkey.as_ptr().add(x) as *const _);
@@ -1027,7 +1028,7 @@ fn decide_row_avx512(
             };
             _mm512_storeu_ps(disp_row.as_mut_ptr().add(x), _mm512_mask_mov_ps(nan, ok, d));
         }
-        (w, if w - 2 * r >= LANES { w - r } else { r })
+        if w - 2 * r >= LANES { w - r } else { r }
     }
 }
 
@@ -1051,7 +1052,7 @@ fn match_horizontal_at(left: &GrayImage, right: &GrayImage, p: &MatchParams, lev
     let run = |(b, (dchunk, schunk)): (usize, (&mut [f32], &mut [f32]))| {
         let y0 = b * band_rows;
         let y1 = (y0 + band_rows).min(h);
-        process_band_dispatch(level, &g, &pair, p, y0, y1, dchunk, schunk);
+        process_band_dispatch(level, &g, &pair, p, Band { y0, y1, disp: dchunk, score: schunk });
     };
     let chunk = band_rows * w;
     if threads <= 1 {
@@ -1062,73 +1063,42 @@ fn match_horizontal_at(left: &GrayImage, right: &GrayImage, p: &MatchParams, lev
     Disparity { disparity, score }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn process_band_dispatch(
-    level: SimdLevel,
-    g: &Geo,
-    pair: &Pair<'_>,
-    p: &MatchParams,
+/// Output rows `y0..y1` of one band and their slices of the disparity and score maps.
+struct Band<'a> {
     y0: usize,
     y1: usize,
-    disp: &mut [f32],
-    score: &mut [f32],
-) {
+    disp: &'a mut [f32],
+    score: &'a mut [f32],
+}
+
+fn process_band_dispatch(level: SimdLevel, g: &Geo, pair: &Pair<'_>, p: &MatchParams, band: Band<'_>) {
     match level {
-        SimdLevel::Baseline => process_band(level, g, pair, p, y0, y1, disp, score),
+        SimdLevel::Baseline => process_band(level, g, pair, p, band),
         // SAFETY: `simd_level` chose these levels only on CPUs that have the features.
         #[cfg(target_arch = "x86_64")]
-        SimdLevel::Avx2 => unsafe { process_band_avx2(level, g, pair, p, y0, y1, disp, score) },
+        SimdLevel::Avx2 => unsafe { process_band_avx2(level, g, pair, p, band) },
         #[cfg(target_arch = "x86_64")]
-        SimdLevel::Avx512 => unsafe { process_band_avx512(level, g, pair, p, y0, y1, disp, score) },
+        SimdLevel::Avx512 => unsafe { process_band_avx512(level, g, pair, p, band) },
     }
 }
 
 /// The band driver compiled with AVX2 (row statistics and decisions vectorised).
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-fn process_band_avx2(
-    level: SimdLevel,
-    g: &Geo,
-    pair: &Pair<'_>,
-    p: &MatchParams,
-    y0: usize,
-    y1: usize,
-    disp: &mut [f32],
-    score: &mut [f32],
-) {
-    process_band(level, g, pair, p, y0, y1, disp, score)
+fn process_band_avx2(level: SimdLevel, g: &Geo, pair: &Pair<'_>, p: &MatchParams, band: Band<'_>) {
+    process_band(level, g, pair, p, band)
 }
 
 /// The band driver compiled with AVX-512.
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx512vnni,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-fn process_band_avx512(
-    level: SimdLevel,
-    g: &Geo,
-    pair: &Pair<'_>,
-    p: &MatchParams,
-    y0: usize,
-    y1: usize,
-    disp: &mut [f32],
-    score: &mut [f32],
-) {
-    process_band(level, g, pair, p, y0, y1, disp, score)
+fn process_band_avx512(level: SimdLevel, g: &Geo, pair: &Pair<'_>, p: &MatchParams, band: Band<'_>) {
+    process_band(level, g, pair, p, band)
 }
 
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn process_band(
-    level: SimdLevel,
-    g: &Geo,
-    pair: &Pair<'_>,
-    p: &MatchParams,
-    y0: usize,
-    y1: usize,
-    disp_out: &mut [f32],
-    score_out: &mut [f32],
-) {
+fn process_band(level: SimdLevel, g: &Geo, pair: &Pair<'_>, p: &MatchParams, band: Band<'_>) {
+    let Band { y0, y1, disp: disp_out, score: score_out } = band;
     let (r, w, h) = (g.r, g.w, g.h);
     // Rows whose windows fit.
     let ya = y0.max(r);
@@ -1148,9 +1118,8 @@ fn process_band(
     };
     // Chunks after the first write their best keys here; each row writes the same slots,
     // so those never written stay MIN.
-    let fk_extra: Vec<Vec<i32>> = vec![vec![i32::MIN; w]; chunks.len() - 1];
-    let rk_extra: Vec<Vec<i32>> = vec![vec![i32::MIN; out.rkey.len()]; chunks.len() - 1];
-    let (mut fk_extra, mut rk_extra) = (fk_extra, rk_extra);
+    let mut fk_extra = vec![vec![i32::MIN; w]; chunks.len() - 1];
+    let mut rk_extra = vec![vec![i32::MIN; out.rkey.len()]; chunks.len() - 1];
     // Refined reverse disparities of the row, image-2 pixel `u` at `u + 1`, NaN at both ends.
     let mut rev_d = vec![f32::NAN; w + 2];
     // Column sums of the first output row's window, all but its last row.
