@@ -62,7 +62,7 @@
 //!   linearly, `D = (1 - |t|) d'(x - k) + |t| d'(x - k - sign t)`, and the pixel is kept
 //!   only if `|d - D| <= tolerance` (default 1 px). Without sub-pixel this is the integer
 //!   check `|k - k'(x - k)| <= tolerance`. Otherwise the pixel is "not correlated" (NaN).
-//!   Comparing the refined values (rather than the integer winners) rejects about 1 % of
+//!   Comparing the refined values (rather than the integer winners) rejects about 1-2 % of
 //!   pixels more, half of them wrong: see docs/stereo.md.
 //! - **Score map** ([`Disparity::score`]): the criterion's value at the forward winner.
 //! - **Optional rejections**, off by default: [`MatchParams::min_texture`],
