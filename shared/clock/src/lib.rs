@@ -229,6 +229,43 @@ impl Clock for ManualClock {
     }
 }
 
+/// A periodic deadline on mission time: telemetry, heartbeats, statistics.
+///
+/// The first occurrence is at `first`; after each one the next is the first
+/// multiple of `period` after `first` that lies strictly after the time it was
+/// taken at, so a loop that wakes late skips the missed occurrences instead of
+/// firing them in a burst. A period of zero or less fires at every call.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Periodic {
+    next: MissionTime,
+    period: MissionDuration,
+}
+
+impl Periodic {
+    /// Occurrences at `first`, `first + period`, ...
+    pub fn new(first: MissionTime, period: MissionDuration) -> Self {
+        Periodic { next: first, period }
+    }
+
+    /// The next occurrence.
+    pub fn next(&self) -> MissionTime {
+        self.next
+    }
+
+    /// Whether an occurrence is due at `now`; if so, moves past `now`.
+    pub fn take(&mut self, now: MissionTime) -> bool {
+        if now < self.next {
+            return false;
+        }
+        if self.period.0 <= 0 {
+            return true;
+        }
+        let missed = (now - self.next).0 / self.period.0 + 1;
+        self.next += MissionDuration(missed * self.period.0);
+        true
+    }
+}
+
 /// Sleeps (in wall time) until mission time `t` on `clock`.
 ///
 /// The wall duration is recomputed after each wake-up, so a clock that jumps
@@ -293,6 +330,22 @@ mod tests {
         c.advance(MissionDuration::from_secs(5));
         assert_eq!(c.now().as_secs_f64(), 15.0);
         assert_eq!(c.wall_until(MissionTime::from_secs_f64(20.0)), std::time::Duration::from_secs(5));
+    }
+
+    #[test]
+    fn periodic_fires_once_per_period_and_skips_missed_occurrences() {
+        let s = MissionTime::from_secs_f64;
+        let mut p = Periodic::new(s(10.0), MissionDuration::from_secs(60));
+        assert!(!p.take(s(9.9)));
+        assert!(p.take(s(10.0)));
+        assert_eq!(p.next(), s(70.0));
+        assert!(!p.take(s(69.0)));
+        // Woken 2.5 periods late: one occurrence, the next is after now.
+        assert!(p.take(s(200.0)));
+        assert_eq!(p.next(), s(250.0));
+        assert!(!p.take(s(200.0)));
+        let mut every = Periodic::new(s(0.0), MissionDuration::ZERO);
+        assert!(every.take(s(1.0)) && every.take(s(1.0)));
     }
 
     proptest::proptest! {

@@ -3,10 +3,12 @@
 //! No zenoh and no tokio here: the launcher (`vap`) and every process read the
 //! same types.
 
+pub mod lines;
 pub mod link;
 pub mod net;
 pub mod scenario;
 pub mod segments;
 
+pub use lines::ProcessLine;
 pub use scenario::{Scenario, ScenarioError, WorldSection};
 pub use segments::{Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RoverConfig, SegmentConfig};

@@ -2,7 +2,11 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The zenoh endpoints of one session: explicit, loopback, no scouting.
+/// The zenoh endpoints of one session: explicit, loopback, no multicast scouting.
+///
+/// A listener on port 0 (`tcp/127.0.0.1:0`, [`NetConfig::ANY_LOOPBACK_PORT`])
+/// gets a free port from the OS when the session opens; the process reports
+/// it (`vap_net::join`). This is how every run gets ports no other run holds.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NetConfig {
@@ -13,6 +17,9 @@ pub struct NetConfig {
 }
 
 impl NetConfig {
+    /// A loopback listener on whatever port the OS gives.
+    pub const ANY_LOOPBACK_PORT: &'static str = "tcp/127.0.0.1:0";
+
     /// A loopback TCP endpoint on `port`.
     pub fn loopback(port: u16) -> String {
         format!("tcp/127.0.0.1:{port}")
@@ -31,9 +38,13 @@ impl NetConfig {
                 if !loopback {
                     return Err(format!("{field}.{name}[{i}] = {e:?}: only loopback addresses are allowed"));
                 }
-                let port_ok = addr.rsplit_once(':').and_then(|(_, p)| p.parse::<u16>().ok()).is_some();
-                if !port_ok {
-                    return Err(format!("{field}.{name}[{i}] = {e:?}: needs an explicit port"));
+                let port = addr.rsplit_once(':').and_then(|(_, p)| p.parse::<u16>().ok());
+                match port {
+                    None => return Err(format!("{field}.{name}[{i}] = {e:?}: needs an explicit port")),
+                    Some(0) if name == "connect" => {
+                        return Err(format!("{field}.{name}[{i}] = {e:?}: cannot connect to port 0"));
+                    }
+                    Some(_) => {}
                 }
             }
         }
@@ -58,5 +69,9 @@ mod tests {
         assert!(bad.validate("net").unwrap_err().contains("tcp"));
         let bad = NetConfig { listen: vec!["tcp/127.0.0.1".into()], connect: vec![] };
         assert!(bad.validate("net").unwrap_err().contains("port"));
+        let any = NetConfig { listen: vec![NetConfig::ANY_LOOPBACK_PORT.into()], connect: vec![] };
+        assert!(any.validate("net").is_ok());
+        let bad = NetConfig { listen: vec![], connect: vec![NetConfig::ANY_LOOPBACK_PORT.into()] };
+        assert!(bad.validate("net").unwrap_err().contains("port 0"));
     }
 }

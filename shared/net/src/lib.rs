@@ -8,11 +8,24 @@
 //! with the sender, a per-sender sequence number and the mission time) and come
 //! in through an [`Inbox`] (which decodes strictly, counts and logs what it
 //! cannot decode, and keeps going).
+//!
+//! The skeleton every process of a run shares, in order:
+//! 1. [`join`] a network: open the session and print its `LISTENING` line
+//!    ([`vap_config::lines`]), the
+//!    endpoints the OS actually gave (a process listens on port 0, so two runs
+//!    can never be handed the same port; the launcher reads the line and tells
+//!    the next processes where to connect);
+//! 2. [`await_link`]: wait for the link's statistics on that network;
+//! 3. [`announce_ready`]: print the `READY` line the launcher waits for;
+//! 4. the process's loop, with its periodic duties as [`vap_clock::Periodic`]
+//!    deadlines, ended by the one [`Shutdown`] future made at the start;
+//! 5. [`leave`]: close the session.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use vap_clock::SharedClock;
+use vap_config::ProcessLine;
 use vap_config::net::NetConfig;
 use vap_protocol::{DecodeError, Envelope, Message, MessageKind, Node};
 use zenoh::qos::{CongestionControl, Priority as ZPriority};
@@ -39,6 +52,14 @@ pub enum NetError {
         connect: Vec<String>,
         /// What zenoh said.
         detail: String,
+    },
+    /// No link statistics arrived: the link emulator is not on this network.
+    #[error("{who}: no link statistics within {timeout_s:.0} s: is the link emulator up?")]
+    NoLink {
+        /// The process waiting.
+        who: String,
+        /// How long it waited, wall seconds.
+        timeout_s: f64,
     },
     /// A message could not be encoded.
     #[error(transparent)]
@@ -91,6 +112,53 @@ pub async fn open(net: &NetConfig) -> Result<Session, NetError> {
         connect: net.connect.clone(),
         detail: e.to_string(),
     })
+}
+
+/// The endpoints `session` listens on, as the OS bound them (a listener asked
+/// for port 0 shows the port it got), sorted.
+pub async fn listening(session: &Session) -> Vec<String> {
+    let mut endpoints: Vec<String> =
+        session.info().locators().await.iter().map(|l| format!("{}/{}", l.protocol(), l.address())).collect();
+    endpoints.sort();
+    endpoints
+}
+
+/// Opens the session of process `who` on `network` and prints its
+/// `LISTENING` line ([`vap_config::ProcessLine`]), so that whoever started the
+/// process learns the ports.
+pub async fn join(who: &str, network: &str, net: &NetConfig) -> Result<Session, NetError> {
+    let session = open(net).await?;
+    let endpoints = listening(&session).await;
+    if endpoints.is_empty() && !net.listen.is_empty() {
+        return Err(NetError::Open {
+            listen: net.listen.clone(),
+            connect: net.connect.clone(),
+            detail: format!("{who}: the session listens on nothing"),
+        });
+    }
+    tracing::info!(network, ?endpoints, "{who} joined the {network} network");
+    println!("{}", ProcessLine::Listening { network: network.to_string(), endpoints });
+    Ok(session)
+}
+
+/// Waits for the first message on `stats` (an inbox on [`vap_protocol::keys::LINK_STATS`]):
+/// the link emulator is up on this network. Fails after `timeout` of wall time.
+pub async fn await_link(stats: &mut Inbox, who: &str, timeout: std::time::Duration) -> Result<(), NetError> {
+    match tokio::time::timeout(timeout, stats.recv()).await {
+        Ok(Some(_)) => Ok(()),
+        _ => Err(NetError::NoLink { who: who.to_string(), timeout_s: timeout.as_secs_f64() }),
+    }
+}
+
+/// Prints the `READY <who> <mission time>` line the launcher waits for.
+pub fn announce_ready(who: &str, now: vap_clock::MissionTime) {
+    println!("{}", ProcessLine::Ready { process: who.to_string(), at: now.to_string() });
+    tracing::info!(%now, "{who} ready");
+}
+
+/// Closes a session at the end of a run.
+pub async fn leave(session: Session, who: &str) -> Result<(), NetError> {
+    session.close().await.map_err(|e| NetError::Zenoh { op: "close", key: who.to_string(), detail: e.to_string() })
 }
 
 fn zenoh_priority(kind: MessageKind) -> ZPriority {
@@ -227,6 +295,16 @@ pub async fn wait_for(session: &Session, key_expr: &str, timeout: std::time::Dur
     Ok(tokio::time::timeout(timeout, inbox.recv()).await.ok().flatten().is_some())
 }
 
+/// The one shutdown future of a process: make it once at the start and poll
+/// it by `&mut` in every `select!`, so that a signal arriving between two
+/// turns of the loop is not missed (a new future per turn would be).
+pub type Shutdown = std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>;
+
+/// The process's [`Shutdown`] future (Ctrl-C or SIGTERM).
+pub fn shutdown() -> Shutdown {
+    Box::pin(shutdown_signal())
+}
+
 /// Resolves on Ctrl-C or SIGTERM: how every process is asked to stop.
 pub async fn shutdown_signal() {
     #[cfg(unix)]
@@ -251,4 +329,38 @@ pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_listener_on_port_zero_reports_the_port_it_got_and_two_sessions_never_share_one() {
+        let net = NetConfig { listen: vec![NetConfig::loopback(0)], connect: vec![] };
+        let a = open(&net).await.unwrap();
+        let b = open(&net).await.unwrap();
+        let (ea, eb) = (listening(&a).await, listening(&b).await);
+        assert_eq!(ea.len(), 1, "{ea:?}");
+        assert!(ea[0].starts_with("tcp/127.0.0.1:") && !ea[0].ends_with(":0"), "{ea:?}");
+        assert_ne!(ea, eb);
+        // A third session reaches the first through the reported endpoint.
+        let c = open(&NetConfig { listen: vec![], connect: ea.clone() }).await.unwrap();
+        let mut inbox = RawInbox::subscribe(&a, "vap/test/**").await.unwrap();
+        let deadline = std::time::Duration::from_secs(20);
+        let got = tokio::time::timeout(deadline, async {
+            loop {
+                c.put("vap/test/x", vec![1u8, 2, 3]).await.unwrap();
+                if let Ok(Some(s)) = tokio::time::timeout(std::time::Duration::from_millis(100), inbox.recv()).await {
+                    return s;
+                }
+            }
+        })
+        .await
+        .expect("the reported endpoint is reachable");
+        assert_eq!(got.bytes, vec![1, 2, 3]);
+        for s in [a, b, c] {
+            s.close().await.unwrap();
+        }
+    }
 }
