@@ -4,14 +4,15 @@
 //! teleprogram (before it leaves Earth), uploads it at the planned mission
 //! time, and records everything that comes back (the acknowledgement, task
 //! events, telemetry, data, heartbeats) with its mission time of sending and
-//! of arrival, until the program's completion arrives or the mission times out.
+//! of arrival. It announces the mission's outcome as soon as it is known and
+//! records until it is stopped.
 
 pub mod record;
 
 use std::sync::Arc;
 
 use anyhow::Context as _;
-use vap_clock::{MissionDuration, MissionTime, ScaledClock, SharedClock};
+use vap_clock::{MissionTime, ScaledClock, SharedClock};
 use vap_config::EarthConfig;
 use vap_net::{Inbox, Outbox};
 use vap_protocol::keys::{self, Direction};
@@ -19,26 +20,35 @@ use vap_protocol::{AckOutcome, Message, MessageKind, Node, TaskEventKind};
 
 use record::{Outcome, Recorder};
 
-/// Runs the Earth station until the program completes, is rejected, or the mission times out.
-/// Returns how it ended.
+/// Runs the Earth station until it is asked to stop (SIGTERM or Ctrl-C).
+///
+/// As soon as the mission's outcome is known (the program's completion or
+/// its rejection reached Earth, or the mission timed out) it prints one line
+/// `OUTCOME <json>` on standard output and goes on recording: what the rover
+/// and the orbiter sent before the end of the mission is still on its way,
+/// and the launcher stops the station only once the link has delivered it.
+/// Returns the outcome (`Stopped` if none was known at the stop).
 pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     config.teleprogram.validate().context("the teleprogram is invalid: not uploaded")?;
     let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("earth-station clock")?);
-    let session = vap_net::open(&config.net).await.context("earth-station: joining the Earth network")?;
+    let session = vap_net::join("earth-station", "earth", &config.net)
+        .await
+        .context("earth-station: joining the Earth network")?;
     let outbox = Outbox::new(session.clone(), Node::EarthStation, clock.clone());
     let mut downlink = Inbox::subscribe(&session, keys::DOWNLINK_ALL, keys::carried_kinds(Direction::Downlink))
         .await
         .context("earth-station: subscribing to the downlink")?;
-    let linked = vap_net::wait_for(&session, keys::LINK_STATS, std::time::Duration::from_secs(30)).await?;
-    anyhow::ensure!(linked, "earth-station: no link statistics on the Earth network within 30 s");
-    println!("READY earth-station {}", clock.now());
+    let mut stats = Inbox::subscribe(&session, keys::LINK_STATS, &[MessageKind::LinkStats]).await?;
+    vap_net::await_link(&mut stats, "earth-station", std::time::Duration::from_secs(30)).await?;
+    drop(stats);
+    vap_net::announce_ready("earth-station", clock.now());
 
     let mut recorder = Recorder::create(&config.common.run_dir.join("earth-records.jsonl"))?;
     let upload_at = MissionTime::from_secs_f64(config.upload_at_s);
     let deadline = MissionTime::from_secs_f64(config.timeout_s);
     let mut uploaded = false;
-    let mut done_at: Option<MissionTime> = None;
-    let mut outcome = Outcome::Timeout;
+    let mut outcome: Option<Outcome> = None;
+    let mut shutdown = vap_net::shutdown();
 
     loop {
         let now = clock.now();
@@ -54,19 +64,13 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
             recorder.sent(&env)?;
             uploaded = true;
         }
-        if done_at.is_some_and(|t| now >= t + MissionDuration::from_secs_f64(config.linger_s)) {
-            break;
-        }
-        if now >= deadline {
+        if outcome.is_none() && now >= deadline {
             tracing::warn!(%now, "mission timed out before the program completed");
-            break;
+            outcome = Some(announce(Outcome::Timeout)?);
         }
-        let mut wake = deadline;
+        let mut wake = if outcome.is_none() { deadline } else { MissionTime(i64::MAX) };
         if !uploaded {
             wake = wake.min(upload_at);
-        }
-        if let Some(t) = done_at {
-            wake = wake.min(t + MissionDuration::from_secs_f64(config.linger_s));
         }
         tokio::select! {
             received = downlink.recv() => {
@@ -80,33 +84,46 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                     }
                 };
                 recorder.received(&env, arrived)?;
-                match &env.body {
+                let concluded = match &env.body {
                     Message::TeleprogramAck { program_id, outcome: AckOutcome::Rejected { task_index, reason } } => {
                         tracing::warn!(%program_id, ?task_index, %reason, "teleprogram rejected on board");
-                        outcome = Outcome::Rejected { reason: reason.clone() };
-                        done_at.get_or_insert(arrived);
+                        Some(Outcome::Rejected { reason: reason.clone() })
                     }
                     Message::TeleprogramAck { program_id, outcome: AckOutcome::Accepted } => {
                         tracing::info!(%program_id, sent = %env.sent, %arrived, "teleprogram accepted on board");
+                        None
                     }
                     Message::TaskEvent { event: TaskEventKind::ProgramCompleted { completed, failed }, program_id, .. } => {
                         tracing::info!(%program_id, completed, failed, sent = %env.sent, %arrived, "program completed");
-                        outcome = Outcome::Completed { completed: *completed, failed: *failed };
-                        done_at.get_or_insert(arrived);
+                        Some(Outcome::Completed { completed: *completed, failed: *failed })
                     }
-                    Message::TaskEvent { task_id, event, .. } => tracing::info!(%task_id, ?event, sent = %env.sent, %arrived, "task event"),
-                    _ => {}
+                    Message::TaskEvent { task_id, event, .. } => {
+                        tracing::info!(%task_id, ?event, sent = %env.sent, %arrived, "task event");
+                        None
+                    }
+                    _ => None,
+                };
+                if let Some(o) = concluded
+                    && outcome.is_none()
+                {
+                    outcome = Some(announce(o)?);
                 }
             }
             _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
-            _ = vap_net::shutdown_signal() => {
-                tracing::info!("earth-station stopping on request");
-                outcome = Outcome::Stopped;
+            _ = &mut shutdown => {
+                tracing::info!(now = %clock.now(), "earth-station stopping on request");
                 break;
             }
         }
     }
+    let outcome = outcome.unwrap_or(Outcome::Stopped);
     recorder.finish(&outcome, downlink.malformed(), clock.now())?;
-    session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    vap_net::leave(session, "earth-station").await?;
+    Ok(outcome)
+}
+
+/// Prints the `OUTCOME <json>` line the launcher follows.
+fn announce(outcome: Outcome) -> anyhow::Result<Outcome> {
+    println!("{}", vap_config::ProcessLine::Outcome(serde_json::to_string(&outcome)?));
     Ok(outcome)
 }

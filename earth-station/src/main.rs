@@ -18,6 +18,6 @@ async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let config = EarthConfig::from_file(&args.config).context("reading the earth-station configuration")?;
     let outcome = earth_station::run(config).await?;
-    println!("OUTCOME {}", serde_json::to_string(&outcome)?);
+    tracing::info!(?outcome, "earth-station stopped");
     Ok(())
 }

@@ -17,7 +17,7 @@ pub mod hardware;
 use std::sync::Arc;
 
 use anyhow::Context as _;
-use vap_clock::{MissionDuration, MissionTime, ScaledClock, SharedClock};
+use vap_clock::{MissionDuration, MissionTime, Periodic, ScaledClock, SharedClock};
 use vap_config::OrbiterConfig;
 use vap_net::{Inbox, Outbox};
 use vap_protocol::keys::{self, Direction};
@@ -39,47 +39,40 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
     )
     .context("orbiter-sim: placing the rover")?;
 
-    let session = vap_net::open(&config.net).await.context("orbiter-sim: joining the Mars network")?;
+    let session =
+        vap_net::join("orbiter-sim", "mars", &config.net).await.context("orbiter-sim: joining the Mars network")?;
     let outbox = Outbox::new(session.clone(), Node::OrbiterSim, clock.clone());
     let mut drives = Inbox::subscribe(&session, keys::HW_DRIVE, &[MessageKind::Drive]).await?;
     let mut captures = Inbox::subscribe(&session, keys::HW_CAPTURE, &[MessageKind::CaptureRequest]).await?;
-    let linked = vap_net::wait_for(&session, keys::LINK_STATS, std::time::Duration::from_secs(30)).await?;
-    anyhow::ensure!(linked, "orbiter-sim: no link statistics on the Mars network within 30 s");
+    let mut stats = Inbox::subscribe(&session, keys::LINK_STATS, &[MessageKind::LinkStats]).await?;
+    vap_net::await_link(&mut stats, "orbiter-sim", std::time::Duration::from_secs(30)).await?;
+    drop(stats);
     let started = clock.now();
     // The physics starts now: nothing happened before the run began.
     hw.advance(started);
-    println!("READY orbiter-sim {started}");
+    vap_net::announce_ready("orbiter-sim", started);
     tracing::info!(%started, pose = ?hw.truth(), site_seed = site.config().seed, "orbiter-sim ready");
 
     let o = config.orbiter;
-    let heartbeat_period = MissionDuration::from_secs_f64(o.heartbeat_period_s);
-    let site_period = MissionDuration::from_secs_f64(60.0);
+    let mut heartbeat = Periodic::new(started, MissionDuration::from_secs_f64(o.heartbeat_period_s));
+    let mut site_truth = Periodic::new(started, MissionDuration::from_secs_f64(60.0));
     let image_at = MissionTime::from_secs_f64(o.image_at_s);
-    let mut next_heartbeat = started;
-    let mut next_site = started;
     let mut imaging_started = false;
     let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel::<(&'static str, anyhow::Result<Vec<Message>>)>();
     let down = |kind| keys::carried_key(Direction::Downlink, kind);
     // One signal future for the whole run: a SIGTERM that arrives while the loop
     // is busy (sensor traffic keeps it so) is not missed between two selects.
-    let shutdown = vap_net::shutdown_signal();
-    tokio::pin!(shutdown);
+    let mut shutdown = vap_net::shutdown();
     loop {
         let now = clock.now();
         for (key, body) in hw.advance(now) {
             outbox.send(key, body).await?;
         }
-        if now >= next_heartbeat {
+        if heartbeat.take(now) {
             outbox.send(&down(MessageKind::Heartbeat), Message::Heartbeat { node: Node::OrbiterSim, started }).await?;
-            while next_heartbeat <= now {
-                next_heartbeat += heartbeat_period;
-            }
         }
-        if now >= next_site {
+        if site_truth.take(now) {
             outbox.send(keys::EVAL_SITE, hw.truth_site()).await?;
-            while next_site <= now {
-                next_site += site_period;
-            }
         }
         if !imaging_started && now >= image_at {
             imaging_started = true;
@@ -92,7 +85,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
             });
             tracing::info!(%now, size = o.image_size, gsd_m = o.gsd_m, "orbiter acquiring its stereo pair");
         }
-        let mut wake = next_heartbeat.min(next_site).min(hw.next_sensors());
+        let mut wake = heartbeat.next().min(site_truth.next()).min(hw.next_sensors());
         if !imaging_started {
             wake = wake.min(image_at);
         }
@@ -145,6 +138,6 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
         }
     }
     tracing::info!(now = %clock.now(), pose = ?hw.truth(), travelled_m = hw.travelled_m(), "orbiter-sim stopping on request");
-    session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    vap_net::leave(session, "orbiter-sim").await?;
     Ok(())
 }

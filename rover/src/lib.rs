@@ -24,7 +24,7 @@ pub mod navigation;
 use std::sync::Arc;
 
 use anyhow::Context as _;
-use vap_clock::{MissionDuration, ScaledClock, SharedClock};
+use vap_clock::{MissionDuration, Periodic, ScaledClock, SharedClock};
 use vap_config::RoverConfig;
 use vap_net::{Inbox, Outbox, Session};
 use vap_protocol::hardware::HardwareFault;
@@ -58,6 +58,18 @@ impl Subscription {
         }
     }
 
+    /// The only senders accepted on it: the link forwards what the Earth
+    /// station sent (the header is kept end to end); the chassis is served by
+    /// the simulated hardware; the statistics come from the link. Anything
+    /// else on these keys is refused, logged and counted ([`admit`]).
+    pub fn senders(self) -> &'static [Node] {
+        match self {
+            Subscription::Uplink => &[Node::EarthStation],
+            Subscription::Sensors => &[Node::OrbiterSim],
+            Subscription::LinkStats => &[Node::Link],
+        }
+    }
+
     /// The kinds accepted on it.
     pub fn kinds(self) -> &'static [MessageKind] {
         match self {
@@ -74,6 +86,53 @@ pub async fn subscribe(session: &Session, s: Subscription) -> anyhow::Result<Inb
     Inbox::subscribe(session, s.key_expr(), s.kinds())
         .await
         .with_context(|| format!("rover: subscribing to {}", s.key_expr()))
+}
+
+/// Why a decoded envelope is refused on one of the rover's subscriptions.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{kind} from {sender} refused on {key}: only {expected} may send there")]
+pub struct Refused {
+    /// The message kind.
+    pub kind: &'static str,
+    /// Who the header says sent it.
+    pub sender: &'static str,
+    /// The subscription's key expression.
+    pub key: &'static str,
+    /// Who may.
+    pub expected: String,
+}
+
+/// Admits an envelope received on `s` only from one of [`Subscription::senders`].
+pub fn admit(s: Subscription, env: vap_protocol::Envelope) -> Result<vap_protocol::Envelope, Refused> {
+    if s.senders().contains(&env.sender) {
+        return Ok(env);
+    }
+    Err(Refused {
+        kind: env.kind.name(),
+        sender: env.sender.name(),
+        key: s.key_expr(),
+        expected: s.senders().iter().map(|n| n.name()).collect::<Vec<_>>().join(" or "),
+    })
+}
+
+/// Receives the next envelope admitted on `s`: undecodable payloads are
+/// counted and logged by the inbox, envelopes from a sender not allowed there
+/// are logged and counted in `refused`; both are skipped. None when the session closed.
+async fn next_admitted(
+    inbox: &mut Inbox,
+    s: Subscription,
+    refused: &std::cell::Cell<u64>,
+) -> Option<vap_protocol::Envelope> {
+    loop {
+        let Ok((_key, env)) = inbox.recv().await? else { continue };
+        match admit(s, env) {
+            Ok(env) => return Some(env),
+            Err(e) => {
+                refused.set(refused.get() + 1);
+                tracing::warn!(error = %e, refused = refused.get(), "message refused");
+            }
+        }
+    }
 }
 
 /// The rover's state between messages.
@@ -116,20 +175,15 @@ pub fn product_bytes(seed: u64, product: &str, bytes: u64) -> Vec<u8> {
 /// Runs the rover until the process is asked to stop.
 pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("rover clock")?);
-    let session = vap_net::open(&config.net).await.context("rover: joining the Mars network")?;
+    let session = vap_net::join("rover", "mars", &config.net).await.context("rover: joining the Mars network")?;
     let outbox = Outbox::new(session.clone(), Node::Rover, clock.clone());
     let mut uploads = subscribe(&session, Subscription::Uplink).await?;
     let mut sensors = subscribe(&session, Subscription::Sensors).await?;
     let mut stats = subscribe(&session, Subscription::LinkStats).await?;
-    let linked = tokio::time::timeout(std::time::Duration::from_secs(30), stats.recv()).await.ok().flatten();
-    anyhow::ensure!(
-        linked.is_some(),
-        "rover: no link statistics on the Mars network within 30 s: is the link emulator up?"
-    );
+    vap_net::await_link(&mut stats, "rover", std::time::Duration::from_secs(30)).await?;
     drop(stats);
     let started = clock.now();
-    println!("READY rover {started}");
-    tracing::info!(%started, "rover ready");
+    vap_net::announce_ready("rover", started);
 
     let start = config.rover.start;
     let mut rcs = Rcs {
@@ -139,16 +193,14 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         executor: None,
         config,
     };
-    let telemetry_period = MissionDuration::from_secs_f64(rcs.config.rover.telemetry_period_s);
-    let heartbeat_period = MissionDuration::from_secs_f64(rcs.config.rover.heartbeat_period_s);
-    let mut next_telemetry = started;
-    let mut next_heartbeat = started;
+    let mut telemetry = Periodic::new(started, MissionDuration::from_secs_f64(rcs.config.rover.telemetry_period_s));
+    let mut heartbeat = Periodic::new(started, MissionDuration::from_secs_f64(rcs.config.rover.heartbeat_period_s));
     let down = |kind| keys::carried_key(Direction::Downlink, kind);
+    let refused = std::cell::Cell::new(0u64);
 
     // One signal future for the whole run: a SIGTERM that arrives while the loop
     // is busy (sensor traffic keeps it so) is not missed between two selects.
-    let shutdown = vap_net::shutdown_signal();
-    tokio::pin!(shutdown);
+    let mut shutdown = vap_net::shutdown();
     loop {
         let now = clock.now();
         // Execute up to now and report.
@@ -185,7 +237,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 rcs.executor = None;
             }
         }
-        if now >= next_telemetry {
+        if telemetry.take(now) {
             let body = Message::Telemetry {
                 world_from_rover: rcs.nav.pose(),
                 current_task: rcs.executor.as_ref().and_then(|e| e.current_task().map(str::to_string)),
@@ -193,25 +245,18 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 odometry_m: rcs.nav.driven_m(),
             };
             outbox.send(&down(MessageKind::Telemetry), body).await?;
-            while next_telemetry <= now {
-                next_telemetry += telemetry_period;
-            }
         }
-        if now >= next_heartbeat {
+        if heartbeat.take(now) {
             outbox.send(&down(MessageKind::Heartbeat), Message::Heartbeat { node: Node::Rover, started }).await?;
-            while next_heartbeat <= now {
-                next_heartbeat += heartbeat_period;
-            }
         }
 
-        let mut wake = next_telemetry.min(next_heartbeat);
+        let mut wake = telemetry.next().min(heartbeat.next());
         if let Some(d) = rcs.executor.as_ref().and_then(Executor::next_deadline) {
             wake = wake.min(d.max(now + MissionDuration::from_millis(1)));
         }
         tokio::select! {
-            received = uploads.recv() => {
-                let Some(received) = received else { anyhow::bail!("rover: the Mars network session closed") };
-                let Ok((_key, env)) = received else { continue }; // counted and logged by the inbox
+            received = next_admitted(&mut uploads, Subscription::Uplink, &refused) => {
+                let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
                 if let Message::TeleprogramUpload { program } = env.body {
                     let outcome = accept(&rcs, &program);
                     tracing::info!(program = %program.id, sent = %env.sent, ?outcome, "teleprogram received");
@@ -225,9 +270,8 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     }
                 }
             }
-            received = sensors.recv() => {
-                let Some(received) = received else { anyhow::bail!("rover: the Mars network session closed") };
-                let Ok((_key, env)) = received else { continue };
+            received = next_admitted(&mut sensors, Subscription::Sensors, &refused) => {
+                let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
                 if let Message::Sensors { period_s, wheel_distance_m, imu, fault, .. } = env.body {
                     rcs.nav.update(period_s, wheel_distance_m, &imu);
                     if fault.is_some() && rcs.chassis_fault.is_none() {
@@ -243,7 +287,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
             }
         }
     }
-    session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    vap_net::leave(session, "rover").await?;
     Ok(())
 }
 
@@ -264,6 +308,31 @@ fn accept(rcs: &Rcs, program: &vap_protocol::Teleprogram) -> AckOutcome {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_the_earth_station_may_command_and_only_the_hardware_report_the_chassis() {
+        use vap_clock::MissionTime;
+        let program = vap_protocol::Teleprogram { id: "p".into(), tasks: vec![] };
+        let upload = |sender| {
+            vap_protocol::Envelope::new(
+                sender,
+                0,
+                MissionTime(1),
+                Message::TeleprogramUpload { program: program.clone() },
+            )
+        };
+        assert!(admit(Subscription::Uplink, upload(Node::EarthStation)).is_ok());
+        for sender in [Node::Rover, Node::OrbiterSim, Node::Link] {
+            let e = admit(Subscription::Uplink, upload(sender)).unwrap_err();
+            assert_eq!(e.sender, sender.name());
+            assert!(e.to_string().contains("only earth-station may send there"), "{e}");
+        }
+        for s in SUBSCRIPTIONS {
+            assert!(!s.senders().is_empty(), "{s:?} admits no one");
+            assert!(!s.senders().contains(&Node::Rover), "{s:?} would admit the rover's own messages");
+        }
+        assert_eq!(Subscription::Sensors.senders(), &[Node::OrbiterSim]);
+    }
 
     #[test]
     fn the_rover_never_subscribes_to_the_truth() {

@@ -12,14 +12,10 @@ pub fn bin_dir() -> PathBuf {
         let exe = std::env::current_exe().expect("test executable path");
         let dir = exe.parent().and_then(|d| d.parent()).expect("target profile folder").to_path_buf();
         let release = dir.file_name().is_some_and(|n| n == "release");
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = std::process::Command::new(cargo);
-        cmd.arg("build");
-        if release {
-            cmd.arg("--release");
-        }
-        for p in ["rover", "earth-station", "orbiter-sim", "vap-link"] {
-            cmd.args(["-p", p]);
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let mut cmd = vap::simulate::segments_build_command(&cargo, release);
+        if let Some(target) = dir.parent() {
+            cmd.env("CARGO_TARGET_DIR", target);
         }
         let status = cmd.status().expect("running cargo build for the segment binaries");
         assert!(status.success(), "building the segment binaries failed");

@@ -9,7 +9,7 @@
 //! [earth]           upload_at_s                      # mission time of the upload
 //! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
 //! [world]           site_seed, step_s, sensor_period_s, truth_period_s, drive_hold_s
-//! [mission]         timeout_s, linger_s
+//! [mission]         timeout_s, linger_s, drain_max_s
 //! [teleprogram]     id, [[teleprogram.tasks]] ...    # or: teleprogram_file = "sol-1.toml"
 //! ```
 //!
@@ -207,13 +207,19 @@ impl WorldSection {
 pub struct MissionSection {
     /// Give up (and report it) if the program has not completed by this mission time.
     pub timeout_s: f64,
-    /// Mission seconds to keep running after completion reaches Earth (late telemetry, stats).
+    /// Mission seconds the segments keep running after the outcome reaches
+    /// Earth (more telemetry, a last look). The end of the mission is then.
     pub linger_s: f64,
+    /// Mission seconds, after the end of the mission, that the launcher waits
+    /// for the link to deliver what was sent before the end (the rover and
+    /// orbiter-sim are stopped at the end, so nothing new enters the link).
+    /// A message still in flight after that is recorded as `in_flight_at_stop`.
+    pub drain_max_s: f64,
 }
 
 impl Default for MissionSection {
     fn default() -> Self {
-        MissionSection { timeout_s: 7200.0, linger_s: 0.0 }
+        MissionSection { timeout_s: 7200.0, linger_s: 0.0, drain_max_s: 7200.0 }
     }
 }
 
@@ -383,6 +389,7 @@ impl Scenario {
         positive("orbiter.gsd_m", self.orbiter.gsd_m)?;
         positive("mission.timeout_s", self.mission.timeout_s)?;
         non_negative("mission.linger_s", self.mission.linger_s)?;
+        non_negative("mission.drain_max_s", self.mission.drain_max_s)?;
         self.world.check().map_err(|(field, reason)| ScenarioError::Invalid { field, reason })?;
         if self.mission.timeout_s <= self.earth.upload_at_s {
             return Err(invalid("mission.timeout_s", "must be later than earth.upload_at_s"));

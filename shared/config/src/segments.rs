@@ -103,10 +103,8 @@ pub struct EarthConfig {
     pub teleprogram: Teleprogram,
     /// Mission time of the upload.
     pub upload_at_s: f64,
-    /// Mission time at which to give up waiting for completion.
+    /// Mission time at which to give up waiting for completion (the outcome is then `timeout`).
     pub timeout_s: f64,
-    /// Mission seconds to keep recording after completion.
-    pub linger_s: f64,
 }
 
 impl SegmentConfig for EarthConfig {

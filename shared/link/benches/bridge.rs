@@ -21,10 +21,6 @@ use vap_net::Outbox;
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::{Message, MessageKind, Node};
 
-fn port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
 struct Rig {
     earth: vap_net::Session,
     mars: vap_net::Session,
@@ -35,8 +31,10 @@ struct Rig {
 
 async fn rig(delay_s: f64) -> Rig {
     let dir = tempfile::tempdir().unwrap();
-    let (le, lm, e, m) = (port(), port(), port(), port());
-    let ep = NetConfig::loopback;
+    // The two sessions listen on ports the OS gives; the bridge connects to them.
+    let any = || NetConfig { listen: vec![NetConfig::ANY_LOOPBACK_PORT.into()], connect: vec![] };
+    let earth = vap_net::open(&any()).await.unwrap();
+    let mars = vap_net::open(&any()).await.unwrap();
     let mut link = LinkConfig {
         allow_unphysical_light_time: true,
         light_time: LightTimeConfig::Constant { seconds: delay_s },
@@ -50,8 +48,8 @@ async fn rig(delay_s: f64) -> Rig {
     let clock_cfg = ClockConfig::starting_now(1.0, 0.0);
     let config = LinkProcessConfig {
         common: Common { clock: clock_cfg, seed: 1, run_dir: dir.path().to_path_buf() },
-        earth: NetConfig { listen: vec![ep(le)], connect: vec![ep(e)] },
-        mars: NetConfig { listen: vec![ep(lm)], connect: vec![ep(m)] },
+        earth: NetConfig { listen: any().listen, connect: vap_net::listening(&earth).await },
+        mars: NetConfig { listen: any().listen, connect: vap_net::listening(&mars).await },
         link,
         stats_period_s: 0.5,
     };
@@ -60,8 +58,6 @@ async fn rig(delay_s: f64) -> Rig {
     let bridge = tokio::spawn(vap_link::bridge::run_with_clock(config, clock, async move {
         let _ = rx.await;
     }));
-    let earth = vap_net::open(&NetConfig { listen: vec![ep(e)], connect: vec![ep(le)] }).await.unwrap();
-    let mars = vap_net::open(&NetConfig { listen: vec![ep(m)], connect: vec![ep(lm)] }).await.unwrap();
     assert!(vap_net::wait_for(&earth, keys::LINK_STATS, Duration::from_secs(20)).await.unwrap());
     assert!(vap_net::wait_for(&mars, keys::LINK_STATS, Duration::from_secs(20)).await.unwrap());
     Rig { earth, mars, stop: Some(tx), bridge, _dir: dir }

@@ -19,7 +19,7 @@ use std::sync::Arc;
 
 use anyhow::Context as _;
 use serde::Serialize;
-use vap_clock::{MissionDuration, MissionTime, ScaledClock, SharedClock};
+use vap_clock::{MissionDuration, MissionTime, Periodic, ScaledClock, SharedClock};
 use vap_config::LinkProcessConfig;
 use vap_net::{Outbox, RawInbox, RawSample, Session};
 use vap_protocol::keys::{self, Direction};
@@ -309,6 +309,11 @@ impl Bridge {
         }
     }
 
+    /// Messages taken and not yet delivered nor dropped (queued or in flight), both channels.
+    pub fn in_flight(&self) -> usize {
+        self.rover.pending.len() + self.orbiter.pending.len()
+    }
+
     /// Payloads refused as malformed so far.
     pub fn malformed(&self) -> u64 {
         self.malformed
@@ -345,8 +350,8 @@ pub async fn run_with_clock(
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<()> {
     let mut bridge = Bridge::new(&config.link, config.common.seed)?;
-    let earth = vap_net::open(&config.earth).await.context("link: joining the Earth network")?;
-    let mars = vap_net::open(&config.mars).await.context("link: joining the Mars network")?;
+    let earth = vap_net::join("link", "earth", &config.earth).await.context("link: joining the Earth network")?;
+    let mars = vap_net::join("link", "mars", &config.mars).await.context("link: joining the Mars network")?;
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Direction, RawSample)>();
     let mut up = RawInbox::subscribe(&earth, keys::UPLINK_ALL).await?;
     let mut down = RawInbox::subscribe(&mars, keys::DOWNLINK_ALL).await?;
@@ -368,21 +373,21 @@ pub async fn run_with_clock(
     let earth_out = Outbox::new(earth.clone(), Node::Link, clock.clone());
     let mars_out = Outbox::new(mars.clone(), Node::Link, clock.clone());
     let mut records = RecordFile::create(&config.common.run_dir.join("link-records.jsonl"))?;
-    let stats_period = MissionDuration::from_secs_f64(config.stats_period_s);
-    let mut next_stats = clock.now();
-    println!("READY link {}", clock.now());
+    let mut stats = Periodic::new(clock.now(), MissionDuration::from_secs_f64(config.stats_period_s));
+    vap_net::announce_ready("link", clock.now());
     tokio::pin!(stop);
+    // What the launcher reads to know the link has drained: `IN_FLIGHT <n>` on
+    // standard output whenever the number of messages taken but not yet
+    // delivered (nor dropped) changes.
+    let mut reported_in_flight = None;
 
     loop {
         let now = clock.now();
-        if now >= next_stats {
+        if stats.take(now) {
             let m = bridge.stats_message(now);
             earth_out.send(keys::LINK_STATS, m.clone()).await?;
             mars_out.send(keys::LINK_STATS, m).await?;
             records.flush()?;
-            while next_stats <= now {
-                next_stats += stats_period;
-            }
         }
         for (direction, carried, rec) in bridge.poll(now) {
             let target: &Session = match direction {
@@ -392,7 +397,12 @@ pub async fn run_with_clock(
             vap_net::put_bytes(target, &carried.key, carried.kind, carried.bytes).await?;
             records.write(&rec)?;
         }
-        let wake = bridge.next_event().map_or(next_stats, |t| t.min(next_stats));
+        if reported_in_flight != Some(bridge.in_flight()) {
+            records.flush()?;
+            println!("{}", vap_config::ProcessLine::InFlight(bridge.in_flight() as u64));
+            reported_in_flight = Some(bridge.in_flight());
+        }
+        let wake = bridge.next_event().map_or(stats.next(), |t| t.min(stats.next()));
         tokio::select! {
             biased;
             _ = &mut stop => break,
@@ -416,8 +426,8 @@ pub async fn run_with_clock(
     }
     records.flush()?;
     tracing::info!(now = %clock.now(), malformed = bridge.malformed(), "link stopping");
-    earth.close().await.map_err(|e| anyhow::anyhow!("closing the Earth session: {e}"))?;
-    mars.close().await.map_err(|e| anyhow::anyhow!("closing the Mars session: {e}"))?;
+    vap_net::leave(earth, "link (Earth)").await?;
+    vap_net::leave(mars, "link (Mars)").await?;
     Ok(())
 }
 

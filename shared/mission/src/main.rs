@@ -30,7 +30,13 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Simulate(a) => vap::cli::simulate::run(a),
+        Command::Simulate(a) => {
+            let code = vap::cli::simulate::run(a)?;
+            if code != 0 {
+                std::process::exit(code);
+            }
+            Ok(())
+        }
         Command::Stereo(c) => vap::cli::stereo::run(c),
         Command::Rectify(a) => vap::cli::rectify::run(a),
         Command::World(c) => vap::cli::world::run(c),

@@ -1,20 +1,38 @@
 //! `vap simulate`: runs a whole mission as separate OS processes.
 //!
-//! From one scenario, the launcher allocates loopback ports for the two zenoh
-//! networks, writes each process's configuration into the run folder, starts
-//! the link emulator, orbiter-sim, the rover and the Earth station (each waits
-//! for the one before to say `READY`), follows the mission until the Earth
-//! station ends it (completion received, rejection, or timeout), stops every
-//! process cleanly (SIGTERM, then SIGKILL after a grace period; Ctrl-C does the
-//! same), and writes `summary.json`.
+//! From one scenario, the launcher writes each process's configuration into
+//! the run folder and starts the processes in turn, each listening on a port
+//! the OS gives it (port 0) and reporting it on a `LISTENING` line, so that
+//! two runs on one machine can never meet:
+//! 1. the link emulator, alone on both networks;
+//! 2. orbiter-sim (connecting to the link's Mars listener) and the Earth
+//!    station (connecting to the link's Earth listener);
+//! 3. the rover, connecting to the link and to orbiter-sim on Mars;
+//!
+//! then it waits for every `READY` line and follows the mission:
+//! - the Earth station prints `OUTCOME <json>` once the outcome is known
+//!   (completion or rejection received, or the mission's timeout);
+//! - `mission.linger_s` later the mission ends: the launcher stops the rover
+//!   and orbiter-sim, so nothing new enters the link;
+//! - the link reports `IN_FLIGHT <n>`; the launcher waits until it has
+//!   delivered everything (at most `mission.drain_max_s` of mission time), then
+//!   stops the Earth station and the link. Nothing sent before the end is
+//!   missing from the record, unless the drain limit cut it (then it is
+//!   recorded as `in_flight_at_stop`);
+//! - a process that exits before its time stops the mission at once, named in
+//!   the summary's `failure`; Ctrl-C stops everything (SIGTERM, then SIGKILL
+//!   after a grace period).
 //!
 //! Run folder:
 //! - `scenario.toml`: the effective scenario, every default filled in;
 //! - `config/<process>.toml`: what each process was given;
+//! - `endpoints.json`: where each process of each network listens (for outside
+//!   observers), written once every process has reported it;
 //! - `logs/<process>.log`: each process's log (stderr) and `logs/<process>.out` (stdout);
 //! - `link-records.jsonl`, `earth-records.jsonl`: the raw records;
-//! - `summary.json`: `scenario`, `link` (one record per message that crossed
-//!   or tried to cross the link), `earth` (what Earth saw), `outcome`, `processes`.
+//! - `summary.json`: `scenario`, `outcome`, `failure`, `end`, `link` (one
+//!   record per message that crossed or tried to cross the link), `earth`
+//!   (what Earth saw), `processes`, `endpoints`.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead as _, BufReader};
@@ -27,11 +45,14 @@ use std::time::Duration;
 
 use anyhow::{Context as _, bail};
 use serde_json::{Value, json};
-use vap_clock::{Clock as _, ClockConfig, ScaledClock, Stopwatch};
+use vap_clock::{Clock as _, ClockConfig, MissionTime, ScaledClock, Stopwatch};
 use vap_config::net::NetConfig;
-use vap_config::{Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RoverConfig, Scenario, SegmentConfig};
+use vap_config::{
+    Common, EarthConfig, LinkProcessConfig, OrbiterConfig, ProcessLine, RoverConfig, Scenario, SegmentConfig,
+};
 
-/// The processes of a run, in start order.
+/// The segment processes of a run, in start order. Each is the binary of the
+/// workspace package of the same name.
 pub const PROCESSES: [&str; 4] = ["vap-link", "orbiter-sim", "rover", "earth-station"];
 
 /// How to run a simulation.
@@ -58,16 +79,88 @@ pub struct RunResult {
     pub summary: Value,
 }
 
+/// How a run went, for the exit status of `vap simulate`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// The program completed with no failed task, and every process exited 0.
+    Success,
+    /// The processes ran to the end, but the mission did not succeed (rejected,
+    /// timed out, interrupted, or tasks failed).
+    MissionFailed(String),
+    /// A process failed: exited early, or with a non-zero status.
+    ProcessFailed(String),
+}
+
+impl Verdict {
+    /// The exit status of `vap simulate`: 0, 2 (mission) or 3 (process).
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Verdict::Success => 0,
+            Verdict::MissionFailed(_) => 2,
+            Verdict::ProcessFailed(_) => 3,
+        }
+    }
+}
+
+impl RunResult {
+    /// How the run went.
+    pub fn verdict(&self) -> Verdict {
+        verdict_of(&self.summary)
+    }
+}
+
+/// The verdict of a `summary.json`.
+pub fn verdict_of(summary: &Value) -> Verdict {
+    if let Some(f) = summary["failure"].as_str() {
+        return Verdict::ProcessFailed(f.to_string());
+    }
+    if let Some(procs) = summary["processes"].as_object() {
+        let bad: Vec<String> = procs
+            .iter()
+            .filter(|(_, code)| code.as_i64() != Some(0))
+            .map(|(name, code)| format!("{name} exited with {code}"))
+            .collect();
+        if !bad.is_empty() {
+            return Verdict::ProcessFailed(bad.join(", "));
+        }
+    }
+    let o = &summary["outcome"];
+    match o["outcome"].as_str() {
+        Some("completed") if o["failed"].as_u64() == Some(0) => Verdict::Success,
+        Some("completed") => Verdict::MissionFailed(format!("{} task(s) failed", o["failed"])),
+        Some(other) => Verdict::MissionFailed(format!("outcome {other}: {o}")),
+        None => Verdict::MissionFailed(format!("no outcome ({o})")),
+    }
+}
+
 struct Running {
     name: &'static str,
     child: Child,
     stdout_lines: mpsc::Receiver<String>,
+    /// The endpoints it reported, by network.
+    listening: BTreeMap<String, Vec<String>>,
+    ready: bool,
+    /// Lines read while waiting for something else, to be looked at later.
+    backlog: Vec<ProcessLine>,
 }
 
-/// A free loopback TCP port (bound then released; the OS does not hand it out again at once).
-fn free_port() -> anyhow::Result<u16> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
-    Ok(l.local_addr()?.port())
+/// The cargo command that builds the segment binaries (`--release` when
+/// `release`), with the same `--locked`ness, target folder and manifest as the
+/// cargo that is running us, so that it reuses what that build compiled.
+pub fn segments_build_command(cargo: &std::ffi::OsStr, release: bool) -> Command {
+    let mut cmd = Command::new(cargo);
+    cmd.arg("build");
+    if release {
+        cmd.arg("--release");
+    }
+    for p in PROCESSES {
+        cmd.args(["-p", p]);
+    }
+    // Run from the workspace (the manifest this crate was built from), so that
+    // `cargo run --manifest-path .../Cargo.toml` from elsewhere builds the same
+    // workspace into the same target folder.
+    cmd.arg("--manifest-path").arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../Cargo.toml"));
+    cmd
 }
 
 /// Finds the process binaries: beside this executable, building them first
@@ -75,15 +168,12 @@ fn free_port() -> anyhow::Result<u16> {
 pub fn locate_binaries(progress: bool) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the vap executable")?;
     let dir = exe.parent().context("the vap executable has no folder")?.to_path_buf();
-    if let Ok(cargo) = std::env::var("CARGO") {
+    if let Some(cargo) = std::env::var_os("CARGO") {
         let release = dir.file_name().is_some_and(|n| n == "release");
-        let mut cmd = Command::new(cargo);
-        cmd.arg("build");
-        if release {
-            cmd.arg("--release");
-        }
-        for p in ["rover", "earth-station", "orbiter-sim", "vap-link"] {
-            cmd.args(["-p", p]);
+        let mut cmd = segments_build_command(&cargo, release);
+        // The same target folder as the build that made us: `target/<profile>/vap`.
+        if let Some(target) = dir.parent() {
+            cmd.env("CARGO_TARGET_DIR", target);
         }
         if progress {
             eprintln!("vap simulate: building the segment binaries ({cmd:?})");
@@ -140,30 +230,70 @@ fn spawn(name: &'static str, bin_dir: &Path, config: &Path, logs: &Path) -> anyh
             }
         }
     });
-    Ok(Running { name, child, stdout_lines: rx })
+    Ok(Running { name, child, stdout_lines: rx, listening: BTreeMap::new(), ready: false, backlog: Vec::new() })
 }
 
-fn wait_ready(r: &mut Running, timeout: Duration, stop: &AtomicBool) -> anyhow::Result<()> {
-    let watch = Stopwatch::start();
-    loop {
-        if stop.load(Ordering::SeqCst) {
-            bail!("interrupted while waiting for {}", r.name);
-        }
-        match r.stdout_lines.recv_timeout(Duration::from_millis(100)) {
-            Ok(line) if line.starts_with("READY") => return Ok(()),
-            Ok(_) => {}
-            Err(mpsc::RecvTimeoutError::Timeout) => {
-                if let Some(status) = r.child.try_wait()? {
-                    bail!("{} exited before it was ready ({status}); see logs/{}.log", r.name, r.name);
+impl Running {
+    /// Reads lines until `done` says so, keeping the `LISTENING` and `READY`
+    /// facts and putting every other line in the backlog. Fails if the process
+    /// exits, closes its output, the launcher is interrupted, or `timeout` passes.
+    fn wait_until(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        stop: &AtomicBool,
+        done: impl Fn(&Running) -> bool,
+    ) -> anyhow::Result<()> {
+        let watch = Stopwatch::start();
+        while !done(self) {
+            if stop.load(Ordering::SeqCst) {
+                bail!("interrupted while waiting for {} to be {what}", self.name);
+            }
+            match self.stdout_lines.recv_timeout(Duration::from_millis(100)) {
+                Ok(line) => self.take_line(line),
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    if let Some(status) = self.child.try_wait()? {
+                        bail!("{} exited before it was {what} ({status}); see logs/{}.log", self.name, self.name);
+                    }
+                    if watch.elapsed() > timeout {
+                        bail!(
+                            "{} was not {what} within {:.0} s; see logs/{}.log",
+                            self.name,
+                            timeout.as_secs_f64(),
+                            self.name
+                        );
+                    }
                 }
-                if watch.elapsed() > timeout {
-                    bail!("{} was not ready within {:.0} s; see logs/{}.log", r.name, timeout.as_secs_f64(), r.name);
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    bail!("{} closed its output before it was {what}; see logs/{}.log", self.name, self.name)
                 }
             }
-            Err(mpsc::RecvTimeoutError::Disconnected) => {
-                bail!("{} closed its output before it was ready; see logs/{}.log", r.name, r.name)
-            }
         }
+        Ok(())
+    }
+
+    fn take_line(&mut self, line: String) {
+        match ProcessLine::parse(&line) {
+            ProcessLine::Listening { network, endpoints } => {
+                self.listening.insert(network, endpoints);
+            }
+            ProcessLine::Ready { .. } => self.ready = true,
+            other => self.backlog.push(other),
+        }
+    }
+
+    /// Every line that arrived since the last call (backlog first).
+    fn lines(&mut self) -> Vec<ProcessLine> {
+        let mut out = std::mem::take(&mut self.backlog);
+        while let Ok(line) = self.stdout_lines.try_recv() {
+            self.take_line(line);
+            out.append(&mut self.backlog);
+        }
+        out
+    }
+
+    fn endpoints(&self, network: &str) -> anyhow::Result<Vec<String>> {
+        self.listening.get(network).cloned().with_context(|| format!("{} reported no {network} listener", self.name))
     }
 }
 
@@ -199,6 +329,28 @@ fn read_jsonl(path: &Path) -> anyhow::Result<Vec<Value>> {
         .collect()
 }
 
+/// Where the mission is, as the launcher follows it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Phase {
+    /// Waiting for the Earth station's outcome.
+    Running,
+    /// The outcome is known; the segments run until the end of the mission.
+    Lingering { end: MissionTime },
+    /// The rover and orbiter-sim are stopped; the link delivers what it holds.
+    Draining { end: MissionTime, limit: MissionTime },
+}
+
+/// Wall time given to a message already handed over (by a process that just
+/// stopped, or by the link to the Earth station) to cross the loopback.
+const SETTLE: Duration = Duration::from_millis(300);
+
+fn write_config(cfg_dir: &Path, name: &str, text: Result<String, String>) -> anyhow::Result<PathBuf> {
+    let p = cfg_dir.join(format!("{name}.toml"));
+    std::fs::write(&p, text.map_err(|e| anyhow::anyhow!("writing the {name} configuration: {e}"))?)
+        .with_context(|| format!("writing {}", p.display()))?;
+    Ok(std::fs::canonicalize(p)?)
+}
+
 /// Runs the mission. `stop` is raised by Ctrl-C.
 pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunResult> {
     let s = &opts.scenario;
@@ -212,64 +364,63 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     let run_dir = std::fs::canonicalize(&opts.out)?;
     std::fs::write(run_dir.join("scenario.toml"), s.to_toml_string())?;
 
-    let ports: Vec<u16> = (0..5).map(|_| free_port()).collect::<anyhow::Result<_>>()?;
-    let ep = |i: usize| NetConfig::loopback(ports[i]);
-    let (earth_station, link_earth, rover, orbiter, link_mars) = (0, 1, 2, 3, 4);
-    let member = |me: usize, network: &[usize]| NetConfig {
-        listen: vec![ep(me)],
-        connect: network.iter().filter(|&&o| o != me).map(|&o| ep(o)).collect(),
-    };
-    let earth_net = [earth_station, link_earth];
-    let mars_net = [rover, orbiter, link_mars];
-
+    let any_port = || vec![NetConfig::ANY_LOOPBACK_PORT.to_string()];
     let clock = ClockConfig::starting_now(s.clock.scale, 0.0);
     let common = Common { clock, seed: s.seed, run_dir: run_dir.clone() };
-    let link_cfg = LinkProcessConfig {
-        common: common.clone(),
-        earth: member(link_earth, &earth_net),
-        mars: member(link_mars, &mars_net),
-        link: s.link.clone(),
-        stats_period_s: s.rover.telemetry_period_s.min(10.0),
-    };
-    let orbiter_cfg = OrbiterConfig {
-        common: common.clone(),
-        net: member(orbiter, &mars_net),
-        orbiter: s.orbiter,
-        world: s.world,
-        rover: s.rover,
-    };
-    let rover_cfg = RoverConfig { common: common.clone(), net: member(rover, &mars_net), rover: s.rover };
-    let earth_cfg = EarthConfig {
-        common,
-        net: member(earth_station, &earth_net),
-        teleprogram: s.teleprogram.clone(),
-        upload_at_s: s.earth.upload_at_s,
-        timeout_s: s.mission.timeout_s,
-        linger_s: s.mission.linger_s,
-    };
-    let write = |name: &str, text: Result<String, String>| -> anyhow::Result<PathBuf> {
-        let p = cfg_dir.join(format!("{name}.toml"));
-        std::fs::write(&p, text.map_err(|e| anyhow::anyhow!("writing the {name} configuration: {e}"))?)?;
-        Ok(std::fs::canonicalize(p)?)
-    };
-    let configs = [
-        write("vap-link", link_cfg.to_toml_string())?,
-        write("orbiter-sim", orbiter_cfg.to_toml_string())?,
-        write("rover", rover_cfg.to_toml_string())?,
-        write("earth-station", earth_cfg.to_toml_string())?,
-    ];
-
+    let ready_timeout = Duration::from_secs_f64(opts.ready_timeout_s);
     let mission_clock = ScaledClock::new(clock)?;
     let wall = Stopwatch::start();
     let mut running: Vec<Running> = Vec::new();
-    // Start all four at once (each waits for the link on its own network), then
-    // wait for every READY line, in start order.
+
+    // Start in turn: each process's connect list names listeners already bound.
     let started = (|| -> anyhow::Result<()> {
-        for (name, cfg) in PROCESSES.into_iter().zip(&configs) {
-            running.push(spawn(name, &opts.bin_dir, cfg, &logs)?);
-        }
+        let link_cfg = LinkProcessConfig {
+            common: common.clone(),
+            earth: NetConfig { listen: any_port(), connect: vec![] },
+            mars: NetConfig { listen: any_port(), connect: vec![] },
+            link: s.link.clone(),
+            stats_period_s: s.rover.telemetry_period_s.min(10.0),
+        };
+        let path = write_config(&cfg_dir, "vap-link", link_cfg.to_toml_string())?;
+        running.push(spawn("vap-link", &opts.bin_dir, &path, &logs)?);
+        running[0].wait_until("listening", ready_timeout, &stop, |r| r.listening.len() == 2)?;
+        let (link_earth, link_mars) = (running[0].endpoints("earth")?, running[0].endpoints("mars")?);
+
+        let orbiter_cfg = OrbiterConfig {
+            common: common.clone(),
+            net: NetConfig { listen: any_port(), connect: link_mars.clone() },
+            orbiter: s.orbiter,
+            world: s.world,
+            rover: s.rover,
+        };
+        let path = write_config(&cfg_dir, "orbiter-sim", orbiter_cfg.to_toml_string())?;
+        running.push(spawn("orbiter-sim", &opts.bin_dir, &path, &logs)?);
+        let earth_cfg = EarthConfig {
+            common: common.clone(),
+            net: NetConfig { listen: any_port(), connect: link_earth },
+            teleprogram: s.teleprogram.clone(),
+            upload_at_s: s.earth.upload_at_s,
+            timeout_s: s.mission.timeout_s,
+        };
+        let path = write_config(&cfg_dir, "earth-station", earth_cfg.to_toml_string())?;
+        let earth = spawn("earth-station", &opts.bin_dir, &path, &logs)?;
+        running[1].wait_until("listening", ready_timeout, &stop, |r| r.listening.contains_key("mars"))?;
+        let mut rover_connect = link_mars;
+        rover_connect.extend(running[1].endpoints("mars")?);
+        let rover_cfg = RoverConfig {
+            common: common.clone(),
+            net: NetConfig { listen: any_port(), connect: rover_connect },
+            rover: s.rover,
+        };
+        let path = write_config(&cfg_dir, "rover", rover_cfg.to_toml_string())?;
+        running.push(spawn("rover", &opts.bin_dir, &path, &logs)?);
+        running.push(earth);
         for r in running.iter_mut() {
-            wait_ready(r, Duration::from_secs_f64(opts.ready_timeout_s), &stop)?;
+            r.wait_until("listening", ready_timeout, &stop, |r| !r.listening.is_empty())?;
+        }
+        write_endpoints(&run_dir, &running)?;
+        for r in running.iter_mut() {
+            r.wait_until("ready", ready_timeout, &stop, |r| r.ready)?;
             if opts.progress {
                 eprintln!("  {:>14}  {} ready", mission_clock.now().to_string(), r.name);
             }
@@ -278,31 +429,106 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     })();
 
     let mut outcome = Value::Null;
+    let mut failure: Option<String> = None;
+    let mut end_info = json!(null);
+    // Exit codes of the processes stopped during the mission (the Mars side, at its end).
+    let mut exits: BTreeMap<&'static str, Option<i32>> = BTreeMap::new();
     if started.is_ok() {
-        // Follow the mission until the Earth station ends it.
+        let index = |name: &str| running.iter().position(|r| r.name == name).expect("every process is running");
+        let (link, orbiter, rover, earth) =
+            (index("vap-link"), index("orbiter-sim"), index("rover"), index("earth-station"));
+        let mut phase = Phase::Running;
+        let mut in_flight: Option<u64> = None;
         let mut last_progress = Stopwatch::start();
+        let mut settle_since: Option<Stopwatch> = None;
         let earth_records = run_dir.join("earth-records.jsonl");
-        let earth = running.last_mut().context("no earth-station")?;
+        let outcome_deadline = Duration::from_secs_f64(30.0);
+        let mut outcome_overdue: Option<Stopwatch> = None;
         loop {
             if stop.load(Ordering::SeqCst) {
                 eprintln!("vap simulate: interrupted: stopping every process");
-                outcome = json!({ "outcome": "interrupted" });
+                if outcome.is_null() {
+                    outcome = json!({ "outcome": "interrupted" });
+                }
                 break;
             }
-            while let Ok(line) = earth.stdout_lines.try_recv() {
-                if let Some(o) = line.strip_prefix("OUTCOME ") {
-                    outcome = serde_json::from_str(o).unwrap_or(Value::String(o.to_string()));
-                }
-            }
-            if earth.child.try_wait()?.is_some() {
-                // Take the last lines.
-                std::thread::sleep(Duration::from_millis(50));
-                while let Ok(line) = earth.stdout_lines.try_recv() {
-                    if let Some(o) = line.strip_prefix("OUTCOME ") {
-                        outcome = serde_json::from_str(o).unwrap_or(Value::String(o.to_string()));
+            for line in running[earth].lines() {
+                if let ProcessLine::Outcome(o) = line {
+                    outcome = serde_json::from_str(&o).unwrap_or(Value::String(o.clone()));
+                    if phase == Phase::Running {
+                        let end = mission_clock.now() + vap_clock::MissionDuration::from_secs_f64(s.mission.linger_s);
+                        phase = Phase::Lingering { end };
+                        if opts.progress {
+                            eprintln!("  {:>14}  outcome on Earth: {o}", mission_clock.now().to_string());
+                        }
                     }
                 }
+            }
+            for line in running[link].lines() {
+                if let ProcessLine::InFlight(n) = line {
+                    in_flight = Some(n);
+                }
+            }
+            // A process that exits before the launcher stops it fails the mission.
+            let mut early = None;
+            for r in running.iter_mut() {
+                if exits.contains_key(r.name) {
+                    continue;
+                }
+                if let Some(status) = r.child.try_wait()? {
+                    early = Some(format!("{} exited early ({status}); see logs/{}.log", r.name, r.name));
+                    break;
+                }
+            }
+            if let Some(f) = early {
+                eprintln!("vap simulate: {f}: stopping the mission");
+                failure = Some(f);
                 break;
+            }
+            let now = mission_clock.now();
+            match phase {
+                Phase::Running => {
+                    // The Earth station announces a timeout itself at `timeout_s`; past that it is overdue.
+                    if now.as_secs_f64() > s.mission.timeout_s {
+                        let watch = outcome_overdue.get_or_insert_with(Stopwatch::start);
+                        if watch.elapsed() > outcome_deadline {
+                            failure = Some("earth-station reported no outcome by the mission's timeout".into());
+                            break;
+                        }
+                    }
+                }
+                Phase::Lingering { end } if now >= end => {
+                    // The end of the mission: nothing new enters the link from now on.
+                    for i in [rover, orbiter] {
+                        let code = terminate(&mut running[i], Duration::from_secs(10))?;
+                        exits.insert(running[i].name, code);
+                    }
+                    let limit = end + vap_clock::MissionDuration::from_secs_f64(s.mission.drain_max_s);
+                    phase = Phase::Draining { end, limit };
+                    settle_since = Some(Stopwatch::start());
+                    if opts.progress {
+                        eprintln!(
+                            "  {:>14}  end of mission: rover and orbiter-sim stopped, draining the link",
+                            now.to_string()
+                        );
+                    }
+                }
+                Phase::Lingering { .. } => {}
+                Phase::Draining { end, limit } => {
+                    let settled = settle_since.as_ref().is_some_and(|w| w.elapsed() > SETTLE);
+                    let drained = settled && in_flight == Some(0);
+                    if drained || now >= limit {
+                        // Let the last deliveries reach the Earth station's recorder.
+                        std::thread::sleep(SETTLE);
+                        end_info = json!({
+                            "mission_end_s": end.as_secs_f64(),
+                            "drained": drained,
+                            "drain_s": (now - end).as_secs_f64(),
+                            "in_flight_at_stop": in_flight,
+                        });
+                        break;
+                    }
+                }
             }
             if opts.progress && last_progress.elapsed() > Duration::from_secs(2) {
                 last_progress = Stopwatch::start();
@@ -311,28 +537,40 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
                     r["kind"] == "task_event" || r["kind"] == "teleprogram_ack" || r["kind"] == "teleprogram_upload"
                 });
                 let what = last.map(describe_record).unwrap_or_else(|| "waiting for the upload".into());
-                eprintln!("  {:>14}  {} records on Earth; last: {what}", mission_clock.now().to_string(), recs.len());
+                let draining = match (phase, in_flight) {
+                    (Phase::Draining { .. }, Some(n)) => format!("; {n} messages still on the link"),
+                    _ => String::new(),
+                };
+                eprintln!("  {:>14}  {} records on Earth; last: {what}{draining}", now.to_string(), recs.len());
             }
             std::thread::sleep(Duration::from_millis(50));
         }
     }
 
-    // Stop in reverse order, the link last, so that nothing in flight is unaccounted for.
-    let mut exits = BTreeMap::new();
+    // Stop what is left in reverse start order, the link last, so that nothing
+    // in flight is unaccounted for.
     for r in running.iter_mut().rev() {
+        if exits.contains_key(r.name) {
+            continue;
+        }
         let code = terminate(r, Duration::from_secs(10))?;
         exits.insert(r.name, code);
     }
     started?;
 
+    let endpoints: BTreeMap<&str, &BTreeMap<String, Vec<String>>> =
+        running.iter().map(|r| (r.name, &r.listening)).collect();
     let link: Vec<Value> = read_jsonl(&run_dir.join("link-records.jsonl"))?;
     let earth: Vec<Value> = read_jsonl(&run_dir.join("earth-records.jsonl"))?;
     let summary = json!({
         "scenario": s,
         "outcome": outcome,
+        "failure": failure,
+        "end": end_info,
         "wall_s": wall.elapsed_s(),
         "mission_end_s": mission_clock.now().as_secs_f64(),
         "processes": exits,
+        "endpoints": endpoints,
         "link": link,
         "earth": earth,
     });
@@ -340,6 +578,21 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(RunResult { out: run_dir, summary })
+}
+
+/// `endpoints.json`: `{ "<network>": { "<process>": ["tcp/127.0.0.1:port", ...] } }`,
+/// written whole (through a temporary file) so a reader never sees half of it.
+fn write_endpoints(run_dir: &Path, running: &[Running]) -> anyhow::Result<()> {
+    let mut by_network: BTreeMap<&str, BTreeMap<&str, &Vec<String>>> = BTreeMap::new();
+    for r in running {
+        for (network, eps) in &r.listening {
+            by_network.entry(network.as_str()).or_default().insert(r.name, eps);
+        }
+    }
+    let tmp = run_dir.join("endpoints.json.tmp");
+    std::fs::write(&tmp, serde_json::to_string_pretty(&by_network)?)?;
+    std::fs::rename(&tmp, run_dir.join("endpoints.json")).context("writing endpoints.json")?;
+    Ok(())
 }
 
 fn describe_record(r: &Value) -> String {

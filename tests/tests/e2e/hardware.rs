@@ -1,9 +1,8 @@
 //! The rover drives through its simulated hardware, across real processes.
 //!
 //! The test joins the Mars network as an evaluation observer (it may read the
-//! truth on `vap/mars/eval/**`; the rover may not): it connects to
-//! orbiter-sim's listener, found in the run folder's `config/orbiter-sim.toml`,
-//! and records the truth poses and the rover's telemetry (its dead-reckoned
+//! truth on `vap/mars/eval/**`; the rover may not): it connects to every Mars
+//! listener of the run, found in the run folder's `endpoints.json`, and records the truth poses and the rover's telemetry (its dead-reckoned
 //! estimate) as they are published on Mars, before any light time.
 
 use std::path::Path;
@@ -49,14 +48,18 @@ struct Observed {
 /// The capture request the drive test sends on the rover's hardware key once it sees the truth flowing.
 const CAPTURE: (u64, f64, f64, u32) = (42, 20.0, 14.0, 128);
 
-fn port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-fn wait_for_config(path: &Path) -> OrbiterConfig {
-    for _ in 0..1200 {
-        if let Ok(c) = OrbiterConfig::from_file(path) {
-            return c;
+/// The run's Mars listeners (`endpoints.json`, written by the launcher once every process listens).
+fn wait_for_mars_endpoints(run: &Path) -> Vec<String> {
+    let path = run.join("endpoints.json");
+    for _ in 0..2400 {
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            let v: Value = serde_json::from_str(&text).expect("endpoints.json is JSON");
+            let mars = v["mars"].as_object().expect("a mars network");
+            return mars
+                .values()
+                .flat_map(|eps| eps.as_array().unwrap().iter())
+                .map(|e| e.as_str().unwrap().into())
+                .collect();
         }
         std::thread::sleep(Duration::from_millis(25));
     }
@@ -76,10 +79,11 @@ fn run_observed(name: &str, scenario_toml: &str, capture: bool) -> (tempfile::Te
         ready_timeout_s: 60.0,
     };
     let mission = std::thread::spawn(move || simulate(&opts, Arc::new(AtomicBool::new(false))));
-    let orbiter = wait_for_config(&out.join("config").join("orbiter-sim.toml"));
+    let mars_endpoints = wait_for_mars_endpoints(&out);
+    let orbiter = OrbiterConfig::from_file(&out.join("config").join("orbiter-sim.toml")).expect("orbiter-sim's config");
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let observed = rt.block_on(async {
-        let net = NetConfig { listen: vec![NetConfig::loopback(port())], connect: orbiter.net.listen.clone() };
+        let net = NetConfig { listen: vec![], connect: mars_endpoints };
         let session = vap_net::open(&net).await.expect("joining the Mars network");
         let mut truth = Inbox::subscribe(&session, keys::EVAL_POSE, &[MessageKind::TruthPose]).await.unwrap();
         let telemetry_key = keys::carried_key(Direction::Downlink, MessageKind::Telemetry);

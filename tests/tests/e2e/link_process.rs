@@ -10,15 +10,13 @@ use vap_net::{Inbox, Outbox};
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::{Message, MessageKind, Node};
 
-fn port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_payloads_are_counted_and_the_link_keeps_running() {
     let dir = vap_tests::scratch("malformed");
-    let (link_earth, link_mars, earth, mars) = (port(), port(), port(), port());
-    let ep = NetConfig::loopback;
+    // The test's two sessions listen on ports the OS gives; the link connects to them.
+    let any = || NetConfig { listen: vec![NetConfig::ANY_LOOPBACK_PORT.into()], connect: vec![] };
+    let earth_s = vap_net::open(&any()).await.unwrap();
+    let mars_s = vap_net::open(&any()).await.unwrap();
     let link = vap_config::link::LinkConfig {
         allow_unphysical_light_time: true,
         light_time: vap_config::link::LightTimeConfig::Constant { seconds: 0.0 },
@@ -26,8 +24,8 @@ async fn malformed_payloads_are_counted_and_the_link_keeps_running() {
     };
     let config = LinkProcessConfig {
         common: Common { clock: ClockConfig::starting_now(1.0, 0.0), seed: 3, run_dir: dir.path().to_path_buf() },
-        earth: NetConfig { listen: vec![ep(link_earth)], connect: vec![ep(earth)] },
-        mars: NetConfig { listen: vec![ep(link_mars)], connect: vec![ep(mars)] },
+        earth: NetConfig { listen: any().listen, connect: vap_net::listening(&earth_s).await },
+        mars: NetConfig { listen: any().listen, connect: vap_net::listening(&mars_s).await },
         link,
         stats_period_s: 0.2,
     };
@@ -41,8 +39,6 @@ async fn malformed_payloads_are_counted_and_the_link_keeps_running() {
         .spawn()
         .unwrap();
 
-    let earth_s = vap_net::open(&NetConfig { listen: vec![ep(earth)], connect: vec![ep(link_earth)] }).await.unwrap();
-    let mars_s = vap_net::open(&NetConfig { listen: vec![ep(mars)], connect: vec![ep(link_mars)] }).await.unwrap();
     let mut on_mars =
         Inbox::subscribe(&mars_s, keys::UPLINK_ALL, keys::carried_kinds(Direction::Uplink)).await.unwrap();
     let mut stats = Inbox::subscribe(&earth_s, keys::LINK_STATS, &[MessageKind::LinkStats]).await.unwrap();

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Context as _;
 use vap_config::Scenario;
 
-use crate::simulate::{SimulateOptions, human_summary, locate_binaries, simulate};
+use crate::simulate::{SimulateOptions, Verdict, human_summary, locate_binaries, simulate};
 
 /// `vap simulate` arguments.
 #[derive(Debug, clap::Args)]
@@ -28,15 +28,18 @@ pub struct Args {
     pub quiet: bool,
 }
 
-/// Runs `vap simulate`.
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// Runs `vap simulate`. Returns the exit status: 0 when the program completed
+/// with no failed task and every process exited cleanly, 2 when the mission did
+/// not succeed (rejected, timed out, interrupted, tasks failed), 3 when a
+/// process failed (see [`crate::simulate::Verdict`]).
+pub fn run(args: Args) -> anyhow::Result<i32> {
     let scenario = match &args.scenario {
         Some(p) => Scenario::from_file(p)?,
         None => Scenario::default_scenario(),
     };
     if args.print_scenario {
         print!("{}", scenario.to_toml_string());
-        return Ok(());
+        return Ok(0);
     }
     let out = match args.out {
         Some(o) => o,
@@ -67,7 +70,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if stop.load(Ordering::SeqCst) {
         anyhow::bail!("interrupted (the run folder holds what was recorded until then)");
     }
-    Ok(())
+    let verdict = result.verdict();
+    match &verdict {
+        Verdict::Success => {}
+        Verdict::MissionFailed(why) => eprintln!("vap simulate: the mission did not succeed: {why}"),
+        Verdict::ProcessFailed(why) => eprintln!("vap simulate: a process failed: {why}"),
+    }
+    Ok(verdict.exit_code())
 }
 
 fn describe_light_time(s: &Scenario) -> String {
