@@ -1,22 +1,23 @@
 //! `vap world`: the simulated Mars.
 //!
-//! - `vap world render [--scenario S] --view mast|pair|orbiter [--pose x,y,yaw]
+//! - `vap world render [--site S] --view mast|pair|orbiter [--pose x,y,yaw]
 //!   [--sun az,el] --out DIR` renders views with their exact depth and camera files:
 //!   `mast`: `cam1.png`..`cam3.png`, `depth1.pfm`..`depth3.pfm`, `cam1.json`..`cam3.json`;
 //!   `pair`: `left.png`, `right.png`, `disparity.pfm` (exact disparity of the left image,
 //!   unknown where there is none: sky, or hidden from the right camera), `left.json`,
 //!   `right.json`; `orbiter`: `orbiter1.png`, `orbiter2.png`, `orbiter1.json`,
 //!   `orbiter2.json`, and their depths `orbiter-depth1.pfm`, `orbiter-depth2.pfm`.
-//!   Every view also writes `view.json` (scenario seed, rover pose on the ground, sun).
+//!   Every view also writes `view.json` (site seed, rover pose on the ground, sun).
 //!   `yaw` is in degrees counter-clockwise from east; the sun's azimuth in degrees
 //!   clockwise from north, its elevation above the horizon.
-//! - `vap world dem [--scenario S] --spacing M --out dem.tif [--ortho ortho.tif]
+//! - `vap world dem [--site S] --spacing M --out dem.tif [--ortho ortho.tif]
 //!   [--picture dem.png]` writes the truth DEM (32-bit float GeoTIFF), optionally the
 //!   albedo ortho-image and a shaded-relief picture.
 //!
-//! Without `--scenario` the embedded default site is used; a scenario is a TOML or JSON
-//! file of [`vap_terrain::SiteConfig`] fields (missing ones take their defaults).
-//! Outputs are byte-identical for the same scenario and arguments.
+//! Without `--site` the embedded default site is used; a site file is a TOML or JSON
+//! file of [`vap_terrain::SiteConfig`] fields (missing ones take their defaults). It is
+//! not a mission scenario (`vap simulate`'s file): only the terrain.
+//! Outputs are byte-identical for the same site file and arguments.
 
 use std::path::{Path, PathBuf};
 
@@ -52,9 +53,9 @@ pub enum Command {
 /// Arguments of `vap world render`.
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
-    /// Scenario file (TOML or JSON site configuration); default: the embedded site.
+    /// Site file (TOML or JSON site configuration); default: the embedded site.
     #[arg(long)]
-    pub scenario: Option<PathBuf>,
+    pub site: Option<PathBuf>,
     /// The view.
     #[arg(long, value_enum)]
     pub view: View,
@@ -86,9 +87,9 @@ pub struct RenderArgs {
 /// Arguments of `vap world dem`.
 #[derive(Debug, clap::Args)]
 pub struct DemArgs {
-    /// Scenario file (TOML or JSON site configuration); default: the embedded site.
+    /// Site file (TOML or JSON site configuration); default: the embedded site.
     #[arg(long)]
-    pub scenario: Option<PathBuf>,
+    pub site: Option<PathBuf>,
     /// Post spacing in metres.
     #[arg(long)]
     pub spacing: f64,
@@ -131,18 +132,18 @@ pub fn run(command: Command) -> anyhow::Result<()> {
     }
 }
 
-/// Reads a scenario file (TOML, or JSON by extension) or takes the embedded default.
-pub fn load_site(scenario: Option<&Path>) -> anyhow::Result<Site> {
-    let cfg = match scenario {
+/// Reads a site file (TOML, or JSON by extension) or takes the embedded default.
+pub fn load_site(site: Option<&Path>) -> anyhow::Result<Site> {
+    let cfg = match site {
         None => SiteConfig::default(),
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading scenario {}", p.display()))?;
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading site file {}", p.display()))?;
             let parsed = if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
                 SiteConfig::from_json_str(&text)
             } else {
                 SiteConfig::from_toml_str(&text)
             };
-            parsed.with_context(|| format!("scenario {}", p.display()))?
+            parsed.with_context(|| format!("site file {}", p.display()))?
         }
     };
     Ok(Site::new(cfg)?)
@@ -177,7 +178,7 @@ fn write_view(
 }
 
 fn render_views(a: &RenderArgs) -> anyhow::Result<()> {
-    let site = load_site(a.scenario.as_deref())?;
+    let site = load_site(a.site.as_deref())?;
     let mut settings = RenderSettings::default();
     if let Some([az, el]) = a.sun {
         if !(-90.0..=90.0).contains(&el) {
@@ -302,7 +303,7 @@ fn write_view_json(
 }
 
 fn write_dem(a: &DemArgs) -> anyhow::Result<()> {
-    let site = load_site(a.scenario.as_deref())?;
+    let site = load_site(a.site.as_deref())?;
     if !(a.spacing.is_finite() && a.spacing >= 0.01) {
         bail!("--spacing: {} must be a number >= 0.01 m", a.spacing);
     }
@@ -388,7 +389,7 @@ mod tests {
 
     fn pair_args(out: &Path) -> RenderArgs {
         RenderArgs {
-            scenario: None,
+            site: None,
             view: View::Pair,
             pose: None,
             sun: Some([250.0, 30.0]),
@@ -401,7 +402,7 @@ mod tests {
     }
 
     #[test]
-    fn same_scenario_gives_byte_identical_files() {
+    fn same_site_gives_byte_identical_files() {
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("a"), dir.path().join("b"));
         run(Command::Render(pair_args(&a))).unwrap();
@@ -417,7 +418,7 @@ mod tests {
     }
 
     #[test]
-    fn bad_arguments_and_scenarios_are_named() {
+    fn bad_arguments_and_site_files_are_named() {
         let dir = tempfile::tempdir().unwrap();
         assert!(parse_triple("1,2").unwrap_err().contains("3 comma-separated"));
         assert!(parse_pair("1,x").unwrap_err().contains("\"x\""));
@@ -430,7 +431,7 @@ mod tests {
         let e = load_site(Some(&bad)).unwrap_err();
         assert!(format!("{e:#}").contains("craters.exponent"), "{e:#}");
         let e = run(Command::Dem(DemArgs {
-            scenario: None,
+            site: None,
             spacing: 0.0,
             out: dir.path().join("d.tif"),
             ortho: None,
@@ -438,6 +439,28 @@ mod tests {
         }))
         .unwrap_err();
         assert!(format!("{e:#}").contains("--spacing"), "{e:#}");
+    }
+
+    /// The site file is given with `--site` (it is not a mission scenario: the old
+    /// `--scenario` spelling is refused).
+    #[test]
+    fn the_site_file_flag_is_site() {
+        use clap::Parser;
+        #[derive(Debug, clap::Parser)]
+        struct World {
+            #[command(subcommand)]
+            command: Command,
+        }
+        let w =
+            World::try_parse_from(["world", "dem", "--site", "s.toml", "--spacing", "1", "--out", "d.tif"]).unwrap();
+        let Command::Dem(a) = w.command else { panic!("parsed {:?}", w.command) };
+        assert_eq!(a.site.as_deref(), Some(Path::new("s.toml")));
+        let w = World::try_parse_from(["world", "render", "--site", "s.json", "--view", "pair", "--out", "o"]).unwrap();
+        let Command::Render(a) = w.command else { panic!("parsed {:?}", w.command) };
+        assert_eq!(a.site.as_deref(), Some(Path::new("s.json")));
+        let e = World::try_parse_from(["world", "dem", "--scenario", "s.toml", "--spacing", "1", "--out", "d.tif"])
+            .unwrap_err();
+        assert!(e.to_string().contains("--scenario"), "{e}");
     }
 
     #[test]
@@ -448,7 +471,7 @@ mod tests {
         let out = dir.path().join("dem.tif");
         let ortho = dir.path().join("ortho.tif");
         run(Command::Dem(DemArgs {
-            scenario: Some(scen.clone()),
+            site: Some(scen.clone()),
             spacing: 2.0,
             out: out.clone(),
             ortho: Some(ortho.clone()),
