@@ -37,7 +37,6 @@
 //! hangs on the precision. It ends with
 //! the variants that reach the floors of issue 3 on all four scenes.
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 
 use vap_vision::eval::{EvalParams, evaluate, truth_from_gray};
 use vap_vision::image::{FloatMap, GrayImage};
@@ -411,7 +410,7 @@ fn main() {
     if as_f32 {
         println!("scores rounded to f32 (--f32)");
     }
-    let dir = PathBuf::from(std::env::var("VAP_STEREO_DATA").unwrap_or_else(|_| "../shared/data/stereo".into()));
+    let dir = vap_vision::data::stereo_data_dir();
     if !dir.is_dir() {
         println!("no stereo data at {} (set VAP_STEREO_DATA): nothing to do", dir.display());
         return;

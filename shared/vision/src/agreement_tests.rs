@@ -1,9 +1,10 @@
 //! The fast matcher against the naive reference, for every criterion and window size.
 
+use crate::data::stereo_data_or_skip;
 use crate::image::GrayImage;
 use crate::params::{Criterion, Direction, MatchParams};
 use crate::reference::{match_pair_reference, score};
-use crate::testutil::{stereo_data, textured_pair};
+use crate::testutil::textured_pair;
 use crate::{io, match_pair};
 
 fn close(a: f64, b: f64) -> bool {
@@ -105,7 +106,7 @@ fn full_pipeline_agrees_with_reference() {
 
 #[test]
 fn fast_agrees_with_reference_on_real_images() {
-    let Some(dir) = stereo_data() else { return };
+    let Some(dir) = stereo_data_or_skip() else { return };
     let l = io::read_gray(dir.join("tsukuba/scene1.row3.col3.ppm")).unwrap();
     let r = io::read_gray(dir.join("tsukuba/scene1.row3.col4.ppm")).unwrap();
     // A textured crop (the lamp and the head), to keep the reference quick.

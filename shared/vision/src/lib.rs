@@ -7,6 +7,7 @@
 //! - [`reference`]: the naive implementation straight from the formulas, for tests.
 //! - [`eval`]: density, bad-1/bad-2, errors, and the paper's K reference points.
 //! - [`depth`]: disparity to depth and 3D points; [`colour`]: false-colour maps.
+//! - [`data`]: where the real stereo data is, and how real-data tests skip or fail without it.
 //!
 //! # Matching
 //!
@@ -78,6 +79,7 @@
 //! thread, never a cost volume) and runs bands in parallel ([`MatchParams::threads`]).
 
 pub mod colour;
+pub mod data;
 pub mod depth;
 pub mod error;
 pub mod eval;

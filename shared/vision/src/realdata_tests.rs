@@ -2,10 +2,10 @@
 //! of the data folder's README (7x7, C4, tolerance 1, validated pixels away from a 12-px
 //! border; Cones on non-occluded pixels).
 
+use crate::data::stereo_data_or_skip;
 use crate::eval::{EvalParams, evaluate, truth_from_gray};
 use crate::io::read_gray;
 use crate::params::{Criterion, MatchParams};
-use crate::testutil::stereo_data;
 use crate::{GrayImage, match_pair};
 
 struct Scene {
@@ -68,7 +68,7 @@ const SCENES: [Scene; 4] = [
 ];
 
 fn check_scene(s: &Scene) {
-    let Some(dir) = stereo_data() else { return };
+    let Some(dir) = stereo_data_or_skip() else { return };
     let left = read_gray(dir.join(s.left)).unwrap();
     let right = read_gray(dir.join(s.right)).unwrap();
     let truth = truth_from_gray(&read_gray(dir.join(s.truth)).unwrap(), s.scale).unwrap();
@@ -119,7 +119,7 @@ fn cones_non_occluded_meets_the_floor() {
 
 #[test]
 fn occlusion_mask_reads_as_zero_and_non_zero() {
-    let Some(dir) = stereo_data() else { return };
+    let Some(dir) = stereo_data_or_skip() else { return };
     let m: GrayImage = read_gray(dir.join("cones/pandora/occlusion.png")).unwrap();
     let visible = m.data.iter().filter(|&&v| v != 0).count();
     let share = visible as f64 / m.data.len() as f64;
@@ -128,7 +128,7 @@ fn occlusion_mask_reads_as_zero_and_non_zero() {
 
 #[test]
 fn navcam_pair_matches_with_plausible_density() {
-    let Some(dir) = stereo_data() else { return };
+    let Some(dir) = stereo_data_or_skip() else { return };
     let d = dir.join("msl_navcam_sol1431");
     let left = read_gray(d.join("NLB_524534514EDR_F0562034NCAM00280M_.jpeg")).unwrap();
     let right = read_gray(d.join("NRB_524534514EDR_F0562034NCAM00280M_.jpeg")).unwrap();

@@ -1,4 +1,5 @@
-//! Helpers shared by the unit tests: seeded images and the real-data folder.
+//! Helpers shared by the unit tests: seeded images (the real-data folder is
+//! [`crate::data::stereo_data_or_skip`]).
 
 use crate::image::GrayImage;
 
@@ -45,19 +46,4 @@ pub(crate) fn textured_pair(w: usize, h: usize, dmax: usize, seed: u64) -> (Gray
         v.round().clamp(0.0, 255.0) as u8
     });
     (left, right)
-}
-
-/// The real stereo data folder (`VAP_STEREO_DATA`, default `../shared/data/stereo` from
-/// the repository root), or `None` (with a message) when it is absent.
-pub(crate) fn stereo_data() -> Option<std::path::PathBuf> {
-    let dir = match std::env::var_os("VAP_STEREO_DATA") {
-        Some(d) => std::path::PathBuf::from(d),
-        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/stereo"),
-    };
-    if dir.join("README.md").is_file() {
-        Some(dir)
-    } else {
-        eprintln!("SKIPPED: real stereo data not found at {} (set VAP_STEREO_DATA)", dir.display());
-        None
-    }
 }

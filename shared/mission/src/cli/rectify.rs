@@ -657,22 +657,11 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 
-    /// The stereo data folder: `VAP_STEREO_DATA`, default `../shared/data/stereo` from the
-    /// repository root.
-    fn stereo_data() -> PathBuf {
-        std::env::var_os("VAP_STEREO_DATA")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/stereo"))
-    }
-
     #[test]
     fn real_navcam_frame_through_a_tilted_distorted_rig() {
         use vap_geometry::nalgebra::{Isometry3, Point2, UnitQuaternion, Vector3};
-        let path = stereo_data().join("msl_navcam_sol1431/NLB_524534514EDR_F0562034NCAM00280M_.jpeg");
-        if !path.exists() {
-            println!("skipping: {} not found (set VAP_STEREO_DATA)", path.display());
-            return;
-        }
+        let Some(dir) = vap_vision::data::stereo_data_or_skip() else { return };
+        let path = dir.join("msl_navcam_sol1431/NLB_524534514EDR_F0562034NCAM00280M_.jpeg");
         let raw = vap_vision::io::read_gray(&path).unwrap();
         assert_eq!((raw.width, raw.height), (1024, 1024));
         let cams = l_rig(1024, 1562.0, 0.4).unwrap();
