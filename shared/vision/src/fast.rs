@@ -71,20 +71,32 @@ fn simd_level() -> SimdLevel {
         if cap == "baseline" {
             return SimdLevel::Baseline;
         }
-        if cap != "avx2"
-            && is_x86_feature_detected!("avx512f")
-            && is_x86_feature_detected!("avx512bw")
-            && is_x86_feature_detected!("avx512vl")
-            && is_x86_feature_detected!("avx512dq")
-            && is_x86_feature_detected!("avx512vnni")
-        {
+        if cap != "avx2" && cpu_lacks(SimdLevel::Avx512).is_empty() {
             return SimdLevel::Avx512;
         }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        if cpu_lacks(SimdLevel::Avx2).is_empty() {
             return SimdLevel::Avx2;
         }
     }
     SimdLevel::Baseline
+}
+
+/// The CPU features a kernel build needs that this CPU does not have (empty: it runs).
+fn cpu_lacks(level: SimdLevel) -> Vec<&'static str> {
+    let needs: Vec<(&'static str, bool)> = match level {
+        SimdLevel::Baseline => Vec::new(),
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2 => vec![("avx2", is_x86_feature_detected!("avx2")), ("fma", is_x86_feature_detected!("fma"))],
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512 => vec![
+            ("avx512f", is_x86_feature_detected!("avx512f")),
+            ("avx512bw", is_x86_feature_detected!("avx512bw")),
+            ("avx512vl", is_x86_feature_detected!("avx512vl")),
+            ("avx512dq", is_x86_feature_detected!("avx512dq")),
+            ("avx512vnni", is_x86_feature_detected!("avx512vnni")),
+        ],
+    };
+    needs.into_iter().filter(|&(_, has)| !has).map(|(name, _)| name).collect()
 }
 
 /// The vector instruction set the fast matcher uses on this CPU.
@@ -1190,19 +1202,34 @@ mod tests {
     use super::*;
     use crate::testutil::textured_pair;
 
-    /// Every kernel build this CPU can run gives bit-identical results.
-    #[test]
-    fn simd_builds_agree_bit_for_bit() {
-        let mut levels = vec![SimdLevel::Baseline];
+    /// The kernel builds this CPU can run (whatever `VAP_VISION_SIMD` says), baseline
+    /// first, and for each build it cannot run, its name and why.
+    fn runnable_levels() -> (Vec<SimdLevel>, Vec<(&'static str, String)>) {
+        let mut run = vec![SimdLevel::Baseline];
+        let mut not_run = Vec::new();
         #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                levels.push(SimdLevel::Avx2);
-            }
-            if simd_level() == SimdLevel::Avx512 {
-                levels.push(SimdLevel::Avx512);
+        for (level, name) in [(SimdLevel::Avx2, "avx2"), (SimdLevel::Avx512, "avx512")] {
+            let lacks = cpu_lacks(level);
+            if lacks.is_empty() {
+                run.push(level);
+            } else {
+                not_run.push((name, format!("this CPU lacks {}", lacks.join(", "))));
             }
         }
+        #[cfg(not(target_arch = "x86_64"))]
+        for name in ["avx2", "avx512"] {
+            not_run.push((name, "not an x86_64 build".to_string()));
+        }
+        (run, not_run)
+    }
+
+    /// Every kernel build this CPU can run gives bit-identical results. Which builds were
+    /// compared, and which could not be and why, is printed past the test harness's
+    /// output capture, so a plain `cargo test` shows it (on a CPU without AVX2 only the
+    /// baseline runs, and the test then checks nothing across builds).
+    #[test]
+    fn simd_builds_agree_bit_for_bit() {
+        let (levels, not_run) = runnable_levels();
         let (l, r) = textured_pair(83, 61, 14, 21);
         for c in Criterion::ALL {
             for (w, dmin, dmax) in [(3, 0, 13), (9, -3, 20), (13, 0, 13), (5, 2, 150)] {
@@ -1223,7 +1250,21 @@ mod tests {
                 }
             }
         }
-        eprintln!("compared builds: {levels:?}");
+        let compared = if levels.len() > 1 {
+            format!("{levels:?} agree bit for bit")
+        } else {
+            "only Baseline ran: NO other build was compared".to_string()
+        };
+        let skipped: Vec<String> = not_run.iter().map(|(name, why)| format!("{name} ({why})")).collect();
+        let skipped = if skipped.is_empty() { "none".to_string() } else { skipped.join("; ") };
+        crate::data::tell(&format!("SIMD bit-identity: {compared}; not compared: {skipped}\n"));
+    }
+
+    /// The build the matcher picks needs nothing this CPU lacks.
+    #[test]
+    fn the_chosen_build_runs_on_this_cpu() {
+        assert!(cpu_lacks(simd_level()).is_empty(), "{:?} lacks {:?}", simd_level(), cpu_lacks(simd_level()));
+        assert!(cpu_lacks(SimdLevel::Baseline).is_empty());
     }
 
     /// Images narrower than one vector of disparities: same result as the reference.
