@@ -1250,6 +1250,11 @@ mod tests {
                 }
             }
         }
+        crate::data::tell(&bit_identity_report(&levels, &not_run));
+    }
+
+    /// The line [`simd_builds_agree_bit_for_bit`] prints.
+    fn bit_identity_report(levels: &[SimdLevel], not_run: &[(&str, String)]) -> String {
         let compared = if levels.len() > 1 {
             format!("{levels:?} agree bit for bit")
         } else {
@@ -1257,7 +1262,31 @@ mod tests {
         };
         let skipped: Vec<String> = not_run.iter().map(|(name, why)| format!("{name} ({why})")).collect();
         let skipped = if skipped.is_empty() { "none".to_string() } else { skipped.join("; ") };
-        crate::data::tell(&format!("SIMD bit-identity: {compared}; not compared: {skipped}\n"));
+        format!("SIMD bit-identity: {compared}; not compared: {skipped}\n")
+    }
+
+    #[test]
+    fn the_report_says_what_was_not_compared() {
+        let only = bit_identity_report(
+            &[SimdLevel::Baseline],
+            &[("avx2", "this CPU lacks avx2".into()), ("avx512", "this CPU lacks avx512f, avx512vnni".into())],
+        );
+        assert_eq!(
+            only,
+            "SIMD bit-identity: only Baseline ran: NO other build was compared; not compared: avx2 (this CPU lacks \
+             avx2); avx512 (this CPU lacks avx512f, avx512vnni)\n"
+        );
+        #[cfg(target_arch = "x86_64")]
+        {
+            let two = bit_identity_report(
+                &[SimdLevel::Baseline, SimdLevel::Avx2],
+                &[("avx512", "this CPU lacks avx512vnni".into())],
+            );
+            assert_eq!(
+                two,
+                "SIMD bit-identity: [Baseline, Avx2] agree bit for bit; not compared: avx512 (this CPU lacks avx512vnni)\n"
+            );
+        }
     }
 
     /// The build the matcher picks needs nothing this CPU lacks.
