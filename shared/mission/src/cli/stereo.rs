@@ -325,17 +325,25 @@ const CURVE_COLOURS: [plotters::style::RGBColor; 4] = [
     plotters::style::RGBColor(150, 60, 170),
 ];
 
+/// The plots' font, DejaVu Sans 2.37, bundled (`assets/fonts/`, with its licence,
+/// `LICENSE-DejaVu.txt`): plotters draws text with it in pure Rust (its `ab_glyph`
+/// feature), so no system font, fontconfig or FreeType is needed to build or to plot.
+static PLOT_FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+
+/// Registers [`PLOT_FONT`] as plotters' `sans-serif` (the family the plots name), once.
+fn register_plot_font() -> Result<()> {
+    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, PLOT_FONT).is_ok()
+    });
+    anyhow::ensure!(ok, "the bundled plot font (DejaVuSans.ttf) is not a font plotters can read");
+    Ok(())
+}
+
 /// One curve per criterion of `value` against window size, like the paper's Figure 7.
-/// Text needs a system font; without one the plot is drawn without labels (and says so).
 fn plot(path: &Path, rows: &[SweepRow], title: &str, ylabel: &str, value: impl Fn(&SweepRow) -> f64) -> Result<()> {
-    match draw(path, rows, title, ylabel, &value, true) {
-        Ok(()) => Ok(()),
-        Err(e) => {
-            eprintln!("warning: plot with labels failed ({e}); drawing {} without text", path.display());
-            draw(path, rows, title, ylabel, &value, false)
-                .map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))
-        }
-    }
+    register_plot_font()?;
+    draw(path, rows, title, ylabel, &value).map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))
 }
 
 fn draw(
@@ -344,7 +352,6 @@ fn draw(
     title: &str,
     ylabel: &str,
     value: &dyn Fn(&SweepRow) -> f64,
-    text: bool,
 ) -> std::result::Result<(), Box<dyn std::error::Error>> {
     use plotters::prelude::*;
     let finite: Vec<f64> = rows.iter().map(value).filter(|v| v.is_finite()).collect();
@@ -361,10 +368,7 @@ fn draw(
     let root = BitMapBackend::new(path, (800, 520)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut builder = ChartBuilder::on(&root);
-    builder.margin(20);
-    if text {
-        builder.caption(title, ("sans-serif", 22)).x_label_area_size(45).y_label_area_size(65);
-    }
+    builder.margin(20).caption(title, ("sans-serif", 22)).x_label_area_size(45).y_label_area_size(65);
     let mut chart = builder.build_cartesian_2d((wmin - 0.5)..(wmax + 0.5), lo..hi)?;
     let mut mesh = chart.configure_mesh();
     mesh.light_line_style(RGBColor(235, 235, 235));
@@ -372,14 +376,10 @@ fn draw(
         let w = v.round() as i64;
         if (v - w as f64).abs() < 0.01 && w % 2 == 1 { format!("{w}x{w}") } else { String::new() }
     };
-    if text {
-        mesh.x_desc("window size (pixels)")
-            .y_desc(ylabel)
-            .x_labels(((wmax - wmin) + 2.0) as usize)
-            .x_label_formatter(&window_label);
-    } else {
-        mesh.disable_x_axis().disable_y_axis();
-    }
+    mesh.x_desc("window size (pixels)")
+        .y_desc(ylabel)
+        .x_labels(((wmax - wmin) + 2.0) as usize)
+        .x_label_formatter(&window_label);
     mesh.draw()?;
     for (i, c) in Criterion::ALL.iter().enumerate() {
         let colour = CURVE_COLOURS[i];
@@ -388,17 +388,13 @@ fn draw(
             .filter(|r| r.criterion == c.number() && value(r).is_finite())
             .map(|r| (r.window as f64, value(r)))
             .collect();
-        let series = chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?;
-        if text {
-            series
-                .label(format!("C{} {}", c.number(), c.name()))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
-        }
+        chart
+            .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
+            .label(format!("C{} {}", c.number(), c.name()))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
         chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
     }
-    if text {
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw()?;
-    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw()?;
     root.present()?;
     Ok(())
 }
@@ -582,6 +578,10 @@ mod tests {
             let img = io::read_gray(sweep_dir.join(plot)).unwrap();
             assert_eq!((img.width, img.height), (800, 520));
             assert!(img.data.iter().any(|&v| v < 128), "{plot} is blank");
+            // The title is drawn in the band above the chart (20 px margin, 22 px text),
+            // where nothing else is: dark pixels there are its glyphs.
+            let title_ink = img.data[20 * 800..44 * 800].iter().filter(|&&v| v < 100).count();
+            assert!(title_ink > 200, "{plot}: no title text ({title_ink} dark pixels)");
         }
         std::fs::remove_dir_all(&dir).unwrap();
     }
