@@ -18,31 +18,24 @@
 //! renders the orbiter's two views of the rover's area.
 //!
 //! What the terrain crate's `vehicle.rs` does not provide and is written here:
-//! the fixed-step loop with command hold and lapse, the IMU averaged over a
-//! sensor period, the true travelled distance, the conversion of its `Fault`
-//! to the protocol's [`HardwareFault`] (without the rock's position, which
-//! would be truth), and the gyro: `vehicle.rs` gives body rates by a
-//! small-angle formula that leaves out the coupling of pitch rate and roll
-//! (on rough ground it made a dead-reckoned heading drift by 7 degrees in one
-//! 45 degree turn), so the gyro here is the exact mean body rate of each step
-//! (from the rotation between consecutive true attitudes) with its own seeded
-//! bias and white noise, of the sizes of `vehicle.rs`'s `SensorModel`. The
-//! accelerometer is `vehicle.rs`'s.
+//! the fixed-step loop with command hold and lapse, the IMU (`vehicle.rs`'s
+//! per-step readings) averaged over a sensor period, the true travelled
+//! distance, and the conversion of its `Fault` (the simulator's truth) to the
+//! protocol's [`HardwareFault`]: what the chassis felt and what it was
+//! commanded, never the rock's height or position.
 
 use std::sync::Arc;
 
-use rand::{Rng as _, SeedableRng as _};
-use rand_chacha::ChaCha8Rng;
 use vap_clock::{MissionDuration, MissionTime};
 use vap_config::WorldSection;
 use vap_config::scenario::OrbiterSection;
-use vap_protocol::hardware::{DriveCommand, HardwareFault, ImuReading, Pose3};
+use vap_protocol::hardware::{DriveCommand, HardwareFault, ImuReading, Pose3, WheelOdometry};
 use vap_protocol::keys;
 use vap_protocol::{ImageMeta, Message};
 use vap_terrain::render::render;
 use vap_terrain::scene::{self, MastTerrain, TileLevel};
-use vap_terrain::vehicle::{self, Fault, Vehicle, VehicleConfig};
-use vap_terrain::{BodyPose, MastConfig, PanTilt, RenderSettings, Site, SiteConfig};
+use vap_terrain::vehicle::{Fault, Vehicle, VehicleConfig};
+use vap_terrain::{MastConfig, OrbiterRig, PanTilt, RenderSettings, Site, SiteConfig};
 
 /// Why the hardware could not be set up or could not serve a request.
 #[derive(Debug, thiserror::Error)]
@@ -73,13 +66,19 @@ pub enum HardwareError {
     Camera(#[from] vap_geometry::CameraError),
 }
 
-/// The protocol's view of a terrain fault: what the chassis' own sensors tell
-/// (the rock's height under the belly, the attitude it would reach), never where
-/// the rock or the rover is.
-pub fn to_protocol_fault(f: &Fault) -> HardwareFault {
+/// The protocol's view of a terrain fault tripped under `commanded`: what the
+/// chassis' own sensors tell (the attitude the move would reach; which part of
+/// the belly pan touched, and the motion commanded then), never where the rock
+/// or the rover is, nor how tall the rock is.
+pub fn to_protocol_fault(f: &Fault, commanded: &DriveCommand) -> HardwareFault {
     match f {
         Fault::TipOver { roll_deg, pitch_deg } => HardwareFault::TipOver { roll_deg: *roll_deg, pitch_deg: *pitch_deg },
-        Fault::RockStrike { height_m, .. } => HardwareFault::RockStrike { height_m: *height_m },
+        Fault::RockStrike { along, side, .. } => HardwareFault::BellyContact {
+            along: *along,
+            side: *side,
+            commanded_speed_mps: commanded.speed_mps,
+            commanded_turn_rate_radps: commanded.turn_rate_radps,
+        },
         Fault::OutOfSite { .. } => HardwareFault::OutOfSite,
     }
 }
@@ -88,51 +87,6 @@ pub fn to_protocol_fault(f: &Fault) -> HardwareFault {
 pub fn site_for(world: &WorldSection, scenario_seed: u64) -> Result<Site, HardwareError> {
     let seed = world.site_seed.unwrap_or(scenario_seed);
     Ok(Site::new(SiteConfig { seed, ..SiteConfig::default() })?)
-}
-
-/// A body pose as the protocol's [`Pose3`].
-pub fn pose3(p: &BodyPose) -> Pose3 {
-    Pose3 { x_m: p.x, y_m: p.y, z_m: p.z, roll_rad: p.roll, pitch_rad: p.pitch, yaw_rad: p.yaw }
-}
-
-/// The mean body angular rate (body axes) that takes `before`'s attitude to `after`'s in `dt`.
-pub fn body_rate(before: &BodyPose, after: &BodyPose, dt: f64) -> [f64; 3] {
-    if dt <= 0.0 {
-        return [0.0; 3];
-    }
-    let delta = before.world_from_body().rotation.inverse() * after.world_from_body().rotation;
-    let w = delta.scaled_axis() / dt;
-    [w.x, w.y, w.z]
-}
-
-/// The chassis gyro: exact body rate plus a fixed bias (drawn once per seed) and white noise.
-#[derive(Debug, Clone)]
-struct Gyro {
-    rng: ChaCha8Rng,
-    bias: [f64; 3],
-    noise: f64,
-}
-
-impl Gyro {
-    fn new(seed: u64, bias: f64, noise: f64) -> Self {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x4759_524f);
-        let bias = [0; 3].map(|_| rng.random_range(-1.0..=1.0) * bias);
-        Gyro { rng, bias, noise }
-    }
-
-    fn gaussian(&mut self) -> f64 {
-        let u1: f64 = self.rng.random::<f64>().max(1e-300);
-        let u2: f64 = self.rng.random();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-
-    fn read(&mut self, rate: [f64; 3]) -> [f64; 3] {
-        let mut out = [0.0; 3];
-        for k in 0..3 {
-            out[k] = rate[k] + self.bias[k] + self.noise * self.gaussian();
-        }
-        out
-    }
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -179,10 +133,10 @@ pub struct Hardware {
     travelled_m: f64,
     last_slip: f64,
     mast: PanTilt,
-    fault_reported: bool,
+    /// The chassis' fault as its sensors report it, set when it trips.
+    sensed_fault: Option<HardwareFault>,
     steps: u64,
-    odometry: vehicle::Odometry,
-    gyro: Gyro,
+    odometry: WheelOdometry,
     mast_terrain: MastCache,
 }
 
@@ -197,7 +151,6 @@ impl Hardware {
     ) -> Result<Self, HardwareError> {
         let (x, y, yaw) = start;
         let cfg = VehicleConfig::default();
-        let gyro = Gyro::new(seed, cfg.sensors.gyro_bias, cfg.sensors.gyro_noise);
         let vehicle =
             Vehicle::new(&site, x, y, yaw, cfg, seed).map_err(|fault| HardwareError::UnsafeStart { x, y, fault })?;
         Ok(Hardware {
@@ -215,10 +168,9 @@ impl Hardware {
             travelled_m: 0.0,
             last_slip: 0.0,
             mast: PanTilt::default(),
-            fault_reported: false,
+            sensed_fault: None,
             steps: 0,
-            odometry: vehicle::Odometry::default(),
-            gyro,
+            odometry: WheelOdometry::default(),
             mast_terrain: MastCache::default(),
         })
     }
@@ -228,7 +180,7 @@ impl Hardware {
         &self.site
     }
     /// The true pose (for evaluation and for the cameras, never for the rover).
-    pub fn truth(&self) -> BodyPose {
+    pub fn truth(&self) -> Pose3 {
         self.vehicle.pose()
     }
     /// The chassis' fault, if it is stopped on one.
@@ -266,25 +218,23 @@ impl Hardware {
 
     fn sensors(&mut self) -> Message {
         let (period_s, imu) = self.imu.take();
-        let od = self.odometry;
         Message::Sensors {
             period_s,
-            wheel_distance_m: od.distance_m,
-            wheel_heading_rad: od.heading_rad,
+            wheels: self.odometry,
             imu,
             command: self.in_force,
             mast_deg: (self.mast.pan_deg, self.mast.tilt_deg),
-            fault: self.vehicle.fault().map(to_protocol_fault),
+            fault: self.sensed_fault.clone(),
         }
     }
 
     /// The truth message.
     pub fn truth_pose(&self) -> Message {
         Message::TruthPose {
-            world_from_rover: pose3(&self.vehicle.pose()),
+            world_from_rover: self.vehicle.pose(),
             slip: self.last_slip,
             travelled_m: self.travelled_m,
-            fault: self.vehicle.fault().map(to_protocol_fault),
+            fault: self.sensed_fault.clone(),
         }
     }
 
@@ -306,24 +256,19 @@ impl Hardware {
         while self.t + self.step <= now {
             let live = self.t < self.command_until;
             self.in_force = if live && self.vehicle.fault().is_none() { self.command } else { DriveCommand::stop() };
-            let cmd =
-                vehicle::DriveCommand { speed: self.in_force.speed_mps, turn_rate: self.in_force.turn_rate_radps };
             let before = self.vehicle.pose();
             let dt = self.step.as_secs_f64();
-            let report = self.vehicle.step(&self.site, cmd, dt);
+            let report = self.vehicle.step(&self.site, self.in_force, dt);
             self.odometry = report.odometry;
             self.steps += 1;
             self.t += self.step;
-            self.travelled_m += (report.pose.x - before.x).hypot(report.pose.y - before.y);
+            self.travelled_m += (report.pose.x_m - before.x_m).hypot(report.pose.y_m - before.y_m);
             self.last_slip = report.slip;
-            let gyro = self.gyro.read(body_rate(&before, &report.pose, dt));
-            self.imu.add(gyro, report.imu.accel, dt);
-            let new_fault = report.fault.is_some() && !self.fault_reported;
-            if new_fault {
-                self.fault_reported = true;
-                if let Some(f) = &report.fault {
-                    tracing::warn!(t = %self.t, fault = %f, pose = ?report.pose, "chassis stopped on a fault");
-                }
+            self.imu.add(report.imu.gyro_radps, report.imu.accel_mps2, dt);
+            let new_fault = report.fault.is_some() && self.sensed_fault.is_none();
+            if let Some(f) = report.fault.as_ref().filter(|_| new_fault) {
+                self.sensed_fault = Some(to_protocol_fault(f, &self.in_force));
+                tracing::warn!(t = %self.t, fault = %f, pose = ?report.pose, "chassis stopped on a fault");
             }
             if new_fault || self.t >= self.next_sensors {
                 out.push((keys::HW_SENSORS, self.sensors()));
@@ -376,7 +321,7 @@ impl Hardware {
 #[derive(Debug, Clone)]
 pub struct CaptureJob {
     site: Arc<Site>,
-    body: BodyPose,
+    body: Pose3,
     mast: PanTilt,
     request_id: u64,
     size_px: u32,
@@ -395,7 +340,7 @@ impl CaptureJob {
         let mast = MastConfig { width: self.size_px, height: self.size_px, ..MastConfig::default() };
         let cams = mast.cameras(&self.body, self.mast)?;
         let mut cache = self.cache.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        let (site, (x, y)) = (&self.site, (self.body.x, self.body.y));
+        let (site, (x, y)) = (&self.site, (self.body.x_m, self.body.y_m));
         let terrain = cache.get_or_insert_with(|| MastTerrain::new(site, x, y, MAST_REBAKE_M)).around(site, x, y);
         let settings = RenderSettings { noise_seed: self.site.config().seed, ..RenderSettings::default() };
         Ok(cams
@@ -428,7 +373,7 @@ pub fn orbiter_pair(
     acquired: MissionTime,
 ) -> Result<Vec<Message>, HardwareError> {
     let (x, y) = centre;
-    let rig = vap_terrain::OrbiterConfig { gsd_m: o.gsd_m, size_px: o.image_size, ..Default::default() };
+    let rig = OrbiterRig { gsd_m: o.gsd_m, size_px: o.image_size, ..OrbiterRig::default() };
     // One tile at the ground sample distance, half as wide again as the footprint
     // (the off-nadir view sees a little more).
     let posts = ((o.image_size as f64 * 1.5) as usize) | 1;
@@ -464,6 +409,7 @@ mod tests {
     use rover::navigation::DeadReckoning;
     use vap_config::Scenario;
     use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
+    use vap_terrain::vehicle;
 
     fn t(s: f64) -> MissionTime {
         MissionTime::from_secs_f64(s)
@@ -476,7 +422,7 @@ mod tests {
     struct Loop {
         events: Vec<TaskEventKind>,
         estimate: Pose2,
-        truth: BodyPose,
+        truth: Pose3,
         executor: Executor,
         sensors: usize,
         truths: usize,
@@ -498,10 +444,10 @@ mod tests {
             pending.extend(hw.advance(t(now)));
             for (key, msg) in pending.drain(..) {
                 match msg {
-                    Message::Sensors { period_s, wheel_distance_m, imu, fault: f, .. } => {
+                    Message::Sensors { period_s, wheels, imu, fault: f, .. } => {
                         assert_eq!(key, keys::HW_SENSORS);
                         sensors += 1;
-                        dr.update(period_s, wheel_distance_m, &imu);
+                        dr.update(period_s, wheels.distance_m, &imu);
                         fault = f;
                     }
                     Message::TruthPose { .. } => {
@@ -523,7 +469,7 @@ mod tests {
     }
 
     fn error_m(l: &Loop) -> f64 {
-        (l.estimate.x_m - l.truth.x).hypot(l.estimate.y_m - l.truth.y)
+        (l.estimate.x_m - l.truth.x_m).hypot(l.estimate.y_m - l.truth.y_m)
     }
 
     #[test]
@@ -542,9 +488,9 @@ mod tests {
         eprintln!(
             "default mission: travelled {travelled:.2} m, truth ({:.2}, {:.2}, z {:.2}), estimate ({:.2}, {:.2}), \
              error {err:.3} m ({:.2} % of the distance), {} sensor readings, {} truths, {} steps",
-            l.truth.x,
-            l.truth.y,
-            l.truth.z,
+            l.truth.x_m,
+            l.truth.y_m,
+            l.truth.z_m,
             l.estimate.x_m,
             l.estimate.y_m,
             100.0 * err / travelled,
@@ -552,7 +498,7 @@ mod tests {
             l.truths,
             hw.steps()
         );
-        eprintln!("yaw truth {:.4} estimate {:.4}", l.truth.yaw, l.estimate.yaw_rad);
+        eprintln!("yaw truth {:.4} estimate {:.4}", l.truth.yaw_rad, l.estimate.yaw_rad);
         assert!((l.estimate.x_m - 18.0).hypot(l.estimate.y_m - 6.0) <= 0.1);
         // 12 m then 8.5 m, less the slip.
         assert!(travelled > 18.5 && travelled < 20.6, "{travelled}");
@@ -607,22 +553,34 @@ mod tests {
         let l = closed_loop(&mut hw, move_to(x + 8.0, y), 0.1, start, 1000.0);
         assert!(matches!(hw.fault(), Some(Fault::RockStrike { .. })), "{:?}", hw.fault());
         let TaskEventKind::Failed { reason } = &l.events[1] else { panic!("{:?}", l.events) };
-        assert!(reason.contains("hardware fault: rock of"), "{reason}");
+        // What the rover learns: its belly pan touched at the front while it drove ahead,
+        // nothing of the rock's height or place.
+        assert!(reason.starts_with("hardware fault: belly contact at the front"), "{reason}");
+        assert!(!reason.contains(&format!("{height:.2}")), "the rock's height leaked: {reason}");
         assert_eq!(l.events[2], TaskEventKind::ProgramCompleted { completed: 0, failed: 1 });
         assert_eq!(l.executor.state(), RoverState::Fault);
         // Stopped short of the rock's centre (4 m ahead), and it stays stopped.
         let stopped = hw.truth();
-        assert!(stopped.x < x + 4.0, "{stopped:?}");
+        assert!(stopped.x_m < x + 4.0, "{stopped:?}");
         let out = hw.command(DriveCommand { speed_mps: 0.1, turn_rate_radps: 0.0, hold_s: 5.0 }, t(2000.0));
         let later = hw.advance(t(2010.0));
         assert_eq!(hw.truth(), stopped, "a faulted chassis does not move");
-        let faults = out
+        let faults: Vec<&HardwareFault> = out
             .iter()
             .chain(&later)
-            .filter(|(_, m)| matches!(m, Message::Sensors { fault: Some(HardwareFault::RockStrike { .. }), .. }))
-            .count();
-        assert!(faults > 0, "the sensors keep reporting the fault");
-        eprintln!("rock of {height:.2} m: stopped at x {:.2}, rock at {:.2}", stopped.x, x + 4.0);
+            .filter_map(|(_, m)| match m {
+                Message::Sensors { fault: Some(f), .. } => Some(f),
+                _ => None,
+            })
+            .collect();
+        assert!(!faults.is_empty(), "the sensors keep reporting the fault");
+        for f in faults {
+            let HardwareFault::BellyContact { along, commanded_speed_mps, .. } = f else { panic!("{f:?}") };
+            assert_eq!(*along, vap_protocol::hardware::BodyAlong::Front, "{f:?}");
+            // The executor's cruise speed (it slows down only on the last metre, 4 m past the rock).
+            assert!((commanded_speed_mps - 0.1).abs() < 0.01, "{f:?}");
+        }
+        eprintln!("rock of {height:.2} m: stopped at x {:.2}, rock at {:.2}", stopped.x_m, x + 4.0);
     }
 
     #[test]
@@ -640,7 +598,7 @@ mod tests {
             .flat_map(|i| (-20..=20).map(move |j| (i as f64 * 5.0, j as f64 * 5.0)))
             .find(|&(x, y)| {
                 let p = vehicle::settle(&site, x, y, 0.0, &g);
-                vehicle::check_pose(&site, &p, &g).is_ok() && p.pitch.abs() < 5f64.to_radians()
+                vehicle::check_pose(&site, &p, &g).is_ok() && p.pitch_rad.abs() < 5f64.to_radians()
             })
             .expect("a safe start");
         let mut hw = Hardware::new(site, (start.0, start.1, 0.0), world(), 1, t(0.0)).unwrap();
@@ -649,17 +607,6 @@ mod tests {
         assert!(matches!(hw.fault(), Some(Fault::TipOver { .. })), "{:?} after {:?}", hw.fault(), l.events);
         let TaskEventKind::Failed { reason } = &l.events[1] else { panic!("{:?}", l.events) };
         assert!(reason.contains("tip-over"), "{reason}");
-    }
-
-    #[test]
-    fn the_gyro_rate_is_the_exact_body_rate() {
-        let a = BodyPose { x: 0.0, y: 0.0, z: 0.0, roll: 0.1, pitch: -0.2, yaw: 0.3 };
-        let b = BodyPose { roll: 0.12, pitch: -0.15, yaw: 0.35, ..a };
-        let w = body_rate(&a, &b, 0.5);
-        // Integrating the rate for dt in the body frame gives back the second attitude.
-        let r = a.world_from_body().rotation
-            * nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(w[0], w[1], w[2]) * 0.5);
-        assert!(r.angle_to(&b.world_from_body().rotation) < 1e-12);
     }
 
     #[test]
@@ -686,12 +633,12 @@ mod tests {
         let out = hw.advance(t(10.0));
         let sensors: Vec<_> = out.iter().filter(|(k, _)| *k == keys::HW_SENSORS).collect();
         assert!((19..=21).contains(&sensors.len()), "{}", sensors.len());
-        let Message::Sensors { period_s, imu, wheel_distance_m, .. } = &sensors[5].1 else { unreachable!() };
+        let Message::Sensors { period_s, imu, wheels, .. } = &sensors[5].1 else { unreachable!() };
         assert!((period_s - 0.5).abs() < 1e-9, "{period_s}");
         let g = imu.accel_mps2.iter().map(|a| a * a).sum::<f64>().sqrt();
         assert!((g - vehicle::MARS_GRAVITY).abs() < 0.01, "{g}");
         assert!(imu.gyro_radps.iter().all(|w| w.abs() < 1e-3), "still: only bias and noise");
-        assert_eq!(*wheel_distance_m, 0.0);
+        assert_eq!(*wheels, WheelOdometry::default());
     }
 
     #[test]

@@ -14,6 +14,7 @@
 //! waiting for Earth. A move that does not arrive in time fails the same way.
 
 use vap_clock::{MissionDuration, MissionTime};
+use vap_protocol::angle::wrap_pi;
 use vap_protocol::hardware::{DriveCommand, HardwareFault};
 use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
 
@@ -79,10 +80,6 @@ impl DriveParams {
             time_margin: 3.0,
         }
     }
-}
-
-fn wrap(a: f64) -> f64 {
-    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -187,7 +184,7 @@ impl Executor {
         let p = &self.params;
         let (dx, dy) = (to[0] - pose.x_m, to[1] - pose.y_m);
         let dist = dx.hypot(dy);
-        let err = wrap(dy.atan2(dx) - pose.yaw_rad);
+        let err = wrap_pi(dy.atan2(dx) - pose.yaw_rad);
         let turn = (p.heading_gain * err).clamp(-p.max_turn_radps, p.max_turn_radps);
         if err.abs() > p.turn_in_place_rad {
             return DriveCommand { speed_mps: 0.0, turn_rate_radps: turn, hold_s: p.hold_s };
@@ -320,7 +317,7 @@ impl Executor {
 mod tests {
     use super::*;
     use crate::navigation::DeadReckoning;
-    use vap_protocol::hardware::ImuReading;
+    use vap_protocol::hardware::{BodyAlong, BodySide, ImuReading};
 
     fn program() -> Teleprogram {
         Teleprogram {
@@ -358,7 +355,12 @@ mod tests {
             let mid = self.truth.yaw_rad + 0.5 * w * dt;
             let next_x = self.truth.x_m + v * dt * mid.cos();
             if self.fault_at_x.is_some_and(|fx| next_x >= fx) {
-                self.fault = Some(HardwareFault::RockStrike { height_m: 0.5 });
+                self.fault = Some(HardwareFault::BellyContact {
+                    along: BodyAlong::Front,
+                    side: BodySide::Centre,
+                    commanded_speed_mps: v,
+                    commanded_turn_rate_radps: w,
+                });
                 return ImuReading { gyro_radps: [0.0; 3], accel_mps2: [0.0, 0.0, 3.711] };
             }
             self.truth.x_m = next_x;
@@ -475,10 +477,16 @@ mod tests {
         let ev = events(&out);
         assert_eq!(ev.len(), 3, "{ev:?}");
         assert_eq!(ev[0], "m:Started");
-        assert!(ev[1].starts_with("m:Failed") && ev[1].contains("hardware fault: rock of 0.50 m"), "{}", ev[1]);
+        assert!(
+            ev[1].starts_with("m:Failed")
+                && ev[1].contains("hardware fault: belly contact at the front centre of the body pan")
+                && ev[1].contains("commanded 0.50 m/s"),
+            "{}",
+            ev[1]
+        );
         assert_eq!(ev[2], ":ProgramCompleted { completed: 0, failed: 1 }");
         assert_eq!(ex.state(), RoverState::Fault);
-        assert!(ex.fault().unwrap().contains("rock"));
+        assert!(ex.fault().unwrap().contains("belly contact"));
         assert_eq!(ex.last_drive(), Some(DriveCommand::stop()));
         assert!(c.truth.x_m < 1.0);
     }

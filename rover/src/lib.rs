@@ -228,8 +228,8 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
             received = sensors.recv() => {
                 let Some(received) = received else { anyhow::bail!("rover: the Mars network session closed") };
                 let Ok((_key, env)) = received else { continue };
-                if let Message::Sensors { period_s, wheel_distance_m, imu, fault, .. } = env.body {
-                    rcs.nav.update(period_s, wheel_distance_m, &imu);
+                if let Message::Sensors { period_s, wheels, imu, fault, .. } = env.body {
+                    rcs.nav.update(period_s, wheels.distance_m, &imu);
                     if fault.is_some() && rcs.chassis_fault.is_none() {
                         tracing::warn!(fault = ?fault, pose = ?rcs.nav.pose(), "chassis fault");
                     }

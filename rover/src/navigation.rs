@@ -11,6 +11,7 @@
 //! not corrected here (a visual odometry comes later).
 
 use vap_protocol::Pose2;
+use vap_protocol::angle::wrap_pi;
 use vap_protocol::hardware::ImuReading;
 
 /// The dead-reckoned pose and what it was built from.
@@ -22,10 +23,6 @@ pub struct DeadReckoning {
     last_wheel_m: Option<f64>,
     driven_m: f64,
     readings: u64,
-}
-
-fn wrap(a: f64) -> f64 {
-    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 impl DeadReckoning {
@@ -90,7 +87,7 @@ impl DeadReckoning {
         let horizontal = ds * p.cos();
         self.pose.x_m += horizontal * mid.cos();
         self.pose.y_m += horizontal * mid.sin();
-        self.pose.yaw_rad = wrap(self.pose.yaw_rad + dyaw);
+        self.pose.yaw_rad = wrap_pi(self.pose.yaw_rad + dyaw);
     }
 }
 

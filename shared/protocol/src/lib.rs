@@ -16,11 +16,13 @@
 //! networks and which ones the link carries in which direction;
 //! [`teleprogram`] holds the task-level teleprogram and its validation;
 //! [`hardware`] the rover's hardware messages (drive, mast and cameras,
-//! odometry and IMU) and the evaluation truth, which stay on the Mars network.
+//! odometry and IMU) and the evaluation truth, which stay on the Mars network;
+//! [`angle`] the one angle helper the rover and the simulator share.
 
 use serde::{Deserialize, Serialize};
 use vap_clock::MissionTime;
 
+pub mod angle;
 pub mod hardware;
 pub mod keys;
 pub mod message;
@@ -30,7 +32,7 @@ pub use message::*;
 pub use teleprogram::{Task, TaskAction, Teleprogram, TeleprogramError};
 
 /// The protocol version this build speaks. Bump it on any wire change.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Who sent a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

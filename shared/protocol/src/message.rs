@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 use vap_clock::MissionTime;
 
 use crate::Node;
-use crate::hardware::{DriveCommand, HardwareFault, ImuReading, Pose3};
+use crate::hardware::{DriveCommand, HardwareFault, ImuReading, Pose3, WheelOdometry};
 use crate::teleprogram::Teleprogram;
 
 /// The kind of a [`Message`], carried in the envelope header.
@@ -330,11 +330,8 @@ pub enum Message {
     Sensors {
         /// Mission seconds covered by this reading (the IMU is averaged over them).
         period_s: f64,
-        /// Wheel odometry since power-on: distance the wheels travelled, metres
-        /// (slip included: the wheels turn, the rover does not).
-        wheel_distance_m: f64,
-        /// Wheel odometry since power-on: heading change from differential travel, radians.
-        wheel_heading_rad: f64,
+        /// The wheel encoders' odometry since power-on.
+        wheels: WheelOdometry,
         /// The IMU.
         imu: ImuReading,
         /// The command being executed (zero when stopped or held out).

@@ -126,7 +126,16 @@ fn drive() -> impl Strategy<Value = hardware::DriveCommand> {
 fn fault() -> impl Strategy<Value = Option<hardware::HardwareFault>> {
     prop::option::of(prop_oneof![
         (finite(), finite()).prop_map(|(roll_deg, pitch_deg)| hardware::HardwareFault::TipOver { roll_deg, pitch_deg }),
-        (0.0..3.0f64).prop_map(|height_m| hardware::HardwareFault::RockStrike { height_m }),
+        (0..3usize, 0..3usize, finite(), finite()).prop_map(
+            |(a, b, commanded_speed_mps, commanded_turn_rate_radps)| {
+                hardware::HardwareFault::BellyContact {
+                    along: [hardware::BodyAlong::Front, hardware::BodyAlong::Middle, hardware::BodyAlong::Rear][a],
+                    side: [hardware::BodySide::Left, hardware::BodySide::Centre, hardware::BodySide::Right][b],
+                    commanded_speed_mps,
+                    commanded_turn_rate_radps,
+                }
+            }
+        ),
         Just(hardware::HardwareFault::OutOfSite),
     ])
 }
@@ -152,11 +161,10 @@ fn hardware_message() -> impl Strategy<Value = Message> {
                 pixels
             }),
         (0.0..10.0f64, finite(), finite(), vec3(), vec3(), drive(), (finite(), finite()), fault()).prop_map(
-            |(period_s, wheel_distance_m, wheel_heading_rad, gyro_radps, accel_mps2, command, mast_deg, fault)| {
+            |(period_s, distance_m, heading_rad, gyro_radps, accel_mps2, command, mast_deg, fault)| {
                 Message::Sensors {
                     period_s,
-                    wheel_distance_m,
-                    wheel_heading_rad,
+                    wheels: hardware::WheelOdometry { distance_m, heading_rad },
                     imu: hardware::ImuReading { gyro_radps, accel_mps2 },
                     command,
                     mast_deg,

@@ -14,7 +14,7 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use vap_terrain::render::{pair_disparity, render};
 use vap_terrain::vehicle::{RoverGeometry, settle};
-use vap_terrain::{MastConfig, OrbiterConfig, PanTilt, RenderSettings, Site, SiteConfig, scene};
+use vap_terrain::{MastConfig, OrbiterRig, PanTilt, RenderSettings, Site, SiteConfig, scene};
 
 const MAST_TARGET_MS: f64 = 100.0;
 const ORBITER_TARGET_S: f64 = 5.0;
@@ -48,7 +48,7 @@ fn benches(c: &mut Criterion) {
     });
     g.finish();
 
-    let orb = OrbiterConfig::default();
+    let orb = OrbiterRig::default();
     let ocams = orb.cameras([0.0, 0.0, site.height(0.0, 0.0)]).expect("orbiter cameras");
     let mut g = c.benchmark_group("orbiter");
     g.sample_size(10);

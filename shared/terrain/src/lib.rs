@@ -5,12 +5,14 @@
 //! - [`heightfield`]: tiles baked from the site, with exact ray intersection.
 //! - [`scene`]: which tiles a mast or orbiter view needs.
 //! - [`render`]: the ray caster, shading, shadows, noise, depth and disparity.
-//! - [`rig`]: the mast's three cameras, the ideal pair and the orbiter's views.
+//! - [`rig`]: the mast's three cameras, the ideal pair, the orbiter's views, and a
+//!   rover pose ([`vap_protocol::hardware::Pose3`]) as a rigid transform.
 //! - [`export`]: truth DEM and ortho-image as GeoTIFF grids.
 //! - [`vehicle`]: the rover on the terrain: contacts, slip, odometry, IMU, safety.
 //!
 //! Frames: the site frame is x east, y north, z up, metres, origin at the site centre.
-//! No networking here: this crate is plain computation.
+//! No networking here: this crate is plain computation. The vehicle's commands and
+//! readings are the protocol's own types ([`vap_protocol::hardware`]).
 
 pub mod config;
 pub mod export;
@@ -25,5 +27,5 @@ pub mod vehicle;
 pub use config::{ConfigError, SiteConfig};
 pub use heightfield::{HeightField, Terrain};
 pub use render::{RenderSettings, Rendered, Sun};
-pub use rig::{BodyPose, MastConfig, OrbiterConfig, PanTilt};
+pub use rig::{MastConfig, OrbiterRig, PanTilt, world_from_body};
 pub use site::Site;

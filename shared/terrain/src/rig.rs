@@ -4,36 +4,18 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use vap_geometry::{Camera, CameraError, Intrinsics};
+use vap_protocol::hardware::Pose3;
 
 use crate::noise::CellRng;
 
-/// The rover's full pose in the site frame: position of the body origin (on the ground
-/// between the wheels) and attitude (roll > 0 left side up, pitch > 0 nose up, yaw from
-/// +x counter-clockwise), radians.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct BodyPose {
-    /// East, metres.
-    pub x: f64,
-    /// North, metres.
-    pub y: f64,
-    /// Up, metres.
-    pub z: f64,
-    /// Roll, radians.
-    pub roll: f64,
-    /// Pitch, radians.
-    pub pitch: f64,
-    /// Yaw, radians.
-    pub yaw: f64,
-}
-
-impl BodyPose {
-    /// `world_from_body`: body axes x forward, y left, z up.
-    pub fn world_from_body(&self) -> Isometry3<f64> {
-        let r = Rotation3::from_axis_angle(&Vector3::z_axis(), self.yaw)
-            * Rotation3::from_axis_angle(&Vector3::y_axis(), -self.pitch)
-            * Rotation3::from_axis_angle(&Vector3::x_axis(), self.roll);
-        Isometry3::from_parts(Translation3::new(self.x, self.y, self.z), UnitQuaternion::from_rotation_matrix(&r))
-    }
+/// `world_from_body` of a rover pose: the body axes (x forward, y left, z up)
+/// rotated by `Rz(yaw) * Ry(-pitch) * Rx(roll)` (see [`Pose3`]) and placed at
+/// the body origin.
+pub fn world_from_body(pose: &Pose3) -> Isometry3<f64> {
+    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), pose.yaw_rad)
+        * Rotation3::from_axis_angle(&Vector3::y_axis(), -pose.pitch_rad)
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), pose.roll_rad);
+    Isometry3::from_parts(Translation3::new(pose.x_m, pose.y_m, pose.z_m), UnitQuaternion::from_rotation_matrix(&r))
 }
 
 /// The mast: where the pan-tilt head sits, and the three cameras in an L on it.
@@ -103,19 +85,19 @@ impl MastConfig {
     }
 
     /// `world_from_head` with the head's x along the (tilted) viewing direction.
-    pub fn world_from_head(&self, body: &BodyPose, pt: PanTilt) -> Isometry3<f64> {
+    pub fn world_from_head(&self, body: &Pose3, pt: PanTilt) -> Isometry3<f64> {
         let [hx, hy, hz] = self.head_body_m;
         let head = Isometry3::from_parts(
             Translation3::new(hx, hy, hz),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), pt.pan_deg.to_radians())
                 * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pt.tilt_deg.to_radians()),
         );
-        body.world_from_body() * head
+        world_from_body(body) * head
     }
 
     /// The three cameras in an L: camera 1, camera 2 one baseline to its right, camera 3
     /// one baseline above it, each with its small fixed mounting error.
-    pub fn cameras(&self, body: &BodyPose, pt: PanTilt) -> Result<[Camera; 3], CameraError> {
+    pub fn cameras(&self, body: &Pose3, pt: PanTilt) -> Result<[Camera; 3], CameraError> {
         let head = self.world_from_head(body, pt);
         let axes = camera_axes_in_forward_frame();
         let b = self.baseline_m;
@@ -139,7 +121,7 @@ impl MastConfig {
 
     /// The ideal rectified pair: two exactly parallel cameras, the left one where camera
     /// 1 is (without mounting error) and the right one a baseline along its x axis.
-    pub fn ideal_pair(&self, body: &BodyPose, pt: PanTilt) -> Result<[Camera; 2], CameraError> {
+    pub fn ideal_pair(&self, body: &Pose3, pt: PanTilt) -> Result<[Camera; 2], CameraError> {
         let head = self.world_from_head(body, pt);
         let axes = camera_axes_in_forward_frame();
         let left = Camera::new(self.width, self.height, self.intrinsics(), head * iso(axes, Vector3::zeros()), None)?;
@@ -154,10 +136,12 @@ impl MastConfig {
     }
 }
 
-/// The orbiter's stereo pair: two pinhole views of the site centre from orbit.
+/// The orbiter's camera rig: two pinhole views of a ground target from orbit
+/// (the stereo pair). The orbiter-sim process's own configuration is
+/// `vap_config::OrbiterConfig`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct OrbiterConfig {
+pub struct OrbiterRig {
     /// Distance from the site centre to the camera, metres.
     pub altitude_m: f64,
     /// Ground sample distance at nadir, metres per pixel (0.25 to 1).
@@ -170,13 +154,13 @@ pub struct OrbiterConfig {
     pub view2_off_nadir_deg: f64,
 }
 
-impl Default for OrbiterConfig {
+impl Default for OrbiterRig {
     fn default() -> Self {
         Self { altitude_m: 12_000.0, gsd_m: 0.5, size_px: 2048, view1_off_nadir_deg: 1.0, view2_off_nadir_deg: 19.0 }
     }
 }
 
-impl OrbiterConfig {
+impl OrbiterRig {
     /// The two cameras, both aimed at `target` (the site centre on the ground), images
     /// north-up (camera x east, y south at nadir).
     pub fn cameras(&self, target: [f64; 3]) -> Result<[Camera; 2], CameraError> {
@@ -204,7 +188,7 @@ mod tests {
 
     #[test]
     fn mast_is_an_l_of_forty_centimetres_looking_forward_and_down() {
-        let body = BodyPose { x: 10.0, y: -3.0, z: 2.0, roll: 0.0, pitch: 0.0, yaw: 0.0 };
+        let body = Pose3 { x_m: 10.0, y_m: -3.0, z_m: 2.0, ..Pose3::default() };
         let cfg = MastConfig::default();
         let [c1, c2, c3] = cfg.cameras(&body, PanTilt::default()).unwrap();
         let (p1, p2, p3) = (c1.centre_world(), c2.centre_world(), c3.centre_world());
@@ -227,7 +211,7 @@ mod tests {
 
     #[test]
     fn orbiter_views_converge_by_twenty_degrees_at_the_requested_resolution() {
-        let cfg = OrbiterConfig::default();
+        let cfg = OrbiterRig::default();
         let [a, b] = cfg.cameras([0.0, 0.0, 5.0]).unwrap();
         let za = a.rotation_world_from_camera().column(2).into_owned();
         let zb = b.rotation_world_from_camera().column(2).into_owned();

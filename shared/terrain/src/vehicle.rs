@@ -2,13 +2,25 @@
 //! following the ground from the wheel contacts, wheel slip, odometry and an IMU with
 //! seeded noise and bias, and the safety check that stops the rover with a fault.
 //!
-//! Conventions as in [`BodyPose`]: body x forward, y left, z up; roll > 0 left side up,
+//! Commands, readings and poses are the protocol's own types
+//! ([`vap_protocol::hardware`]: [`DriveCommand`], [`WheelOdometry`], [`ImuReading`],
+//! [`Pose3`]), so what the simulator serves is what this module computes.
+//! Conventions as in [`Pose3`]: body x forward, y left, z up; roll > 0 left side up,
 //! pitch > 0 nose up; yaw counter-clockwise from east.
+//!
+//! The gyro reads the exact mean body rate of each step: the rotation vector
+//! between the attitudes before and after the step, over its duration
+//! ([`body_rate`]), so integrating its noise-free readings gives back the true
+//! attitude, on any ground. Bias (drawn once per seed) and white noise come on
+//! top; the Gaussian draws are `rand_distr`'s standard normal on a seeded ChaCha8.
 
+use rand::{Rng as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
+use vap_protocol::hardware::{BodyAlong, BodySide, DriveCommand, ImuReading, Pose3, WheelOdometry};
 
-use crate::noise::CellRng;
-use crate::rig::BodyPose;
+use crate::rig::world_from_body;
 use crate::site::{Site, Surface};
 
 /// Martian gravity, m/s^2.
@@ -69,21 +81,27 @@ impl Default for SlipModel {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorModel {
-    /// Odometry: relative error of the wheel distance (scale), 1 sigma.
-    pub odometry_noise: f64,
-    /// Gyro white noise, rad/s, 1 sigma per reading.
-    pub gyro_noise: f64,
-    /// Gyro bias magnitude, rad/s (each axis drawn once in +-).
-    pub gyro_bias: f64,
-    /// Accelerometer white noise, m/s^2.
-    pub accel_noise: f64,
-    /// Accelerometer bias magnitude, m/s^2.
-    pub accel_bias: f64,
+    /// Odometry: relative error of the wheel travel of each step (scale), 1 sigma.
+    pub odometry_scale_sigma: f64,
+    /// Gyro white noise, rad/s, 1 sigma per step reading.
+    pub gyro_noise_radps: f64,
+    /// Gyro bias bound, rad/s (each axis drawn once, uniform in +-).
+    pub gyro_bias_radps: f64,
+    /// Accelerometer white noise, m/s^2, 1 sigma per step reading.
+    pub accel_noise_mps2: f64,
+    /// Accelerometer bias bound, m/s^2 (each axis drawn once, uniform in +-).
+    pub accel_bias_mps2: f64,
 }
 
 impl Default for SensorModel {
     fn default() -> Self {
-        Self { odometry_noise: 0.01, gyro_noise: 2e-4, gyro_bias: 5e-5, accel_noise: 5e-3, accel_bias: 2e-3 }
+        Self {
+            odometry_scale_sigma: 0.01,
+            gyro_noise_radps: 2e-4,
+            gyro_bias_radps: 5e-5,
+            accel_noise_mps2: 5e-3,
+            accel_bias_mps2: 2e-3,
+        }
     }
 }
 
@@ -99,7 +117,9 @@ pub struct VehicleConfig {
     pub sensors: SensorModel,
 }
 
-/// Why the rover stopped.
+/// Why the rover stopped, as the simulator's truth (the rock's height and
+/// position are truth: the rover's sensors only feel where on the belly it
+/// pressed, see [`vap_protocol::hardware::HardwareFault`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, thiserror::Error)]
 pub enum Fault {
     /// The pose would tip beyond a limit.
@@ -111,22 +131,29 @@ pub enum Fault {
         pitch_deg: f64,
     },
     /// A rock under the body is taller than the clearance.
-    #[error("rock of {height_m:.2} m at ({x:.2}, {y:.2}) is taller than the clearance")]
+    #[error(
+        "rock of {height_m:.2} m at ({x_m:.2}, {y_m:.2}) is taller than the clearance \
+         (under the {along} {side} of the belly)"
+    )]
     RockStrike {
         /// The rock's height, metres.
         height_m: f64,
-        /// Where, site frame.
-        x: f64,
-        /// Where, site frame.
-        y: f64,
+        /// The rock's centre, site frame, east, metres.
+        x_m: f64,
+        /// The rock's centre, site frame, north, metres.
+        y_m: f64,
+        /// Which third of the belly pan, along the body, it is under.
+        along: BodyAlong,
+        /// Which third of the belly pan, across the body, it is under.
+        side: BodySide,
     },
     /// The move would leave the site.
-    #[error("position ({x:.1}, {y:.1}) is outside the site")]
+    #[error("position ({x_m:.1}, {y_m:.1}) is outside the site")]
     OutOfSite {
-        /// Where.
-        x: f64,
-        /// Where.
-        y: f64,
+        /// Where, site frame, east, metres.
+        x_m: f64,
+        /// Where, site frame, north, metres.
+        y_m: f64,
     },
 }
 
@@ -150,7 +177,7 @@ pub fn wheel_contact(site: &Site, x: f64, y: f64, yaw: f64, radius: f64) -> f64 
 
 /// The pose of the rover at (x, y, yaw) resting on its four wheel contacts: z the mean
 /// contact height, pitch from front against rear, roll from left against right.
-pub fn settle(site: &Site, x: f64, y: f64, yaw: f64, g: &RoverGeometry) -> BodyPose {
+pub fn settle(site: &Site, x: f64, y: f64, yaw: f64, g: &RoverGeometry) -> Pose3 {
     let (s, c) = yaw.sin_cos();
     let z: Vec<f64> = wheel_offsets(g)
         .iter()
@@ -160,36 +187,64 @@ pub fn settle(site: &Site, x: f64, y: f64, yaw: f64, g: &RoverGeometry) -> BodyP
     let rear = 0.5 * (z[2] + z[3]);
     let left = 0.5 * (z[0] + z[2]);
     let right = 0.5 * (z[1] + z[3]);
-    BodyPose {
-        x,
-        y,
-        z: 0.25 * (z[0] + z[1] + z[2] + z[3]),
-        roll: ((left - right) / g.track_m).atan(),
-        pitch: ((front - rear) / g.wheelbase_m).atan(),
-        yaw,
+    Pose3 {
+        x_m: x,
+        y_m: y,
+        z_m: 0.25 * (z[0] + z[1] + z[2] + z[3]),
+        roll_rad: ((left - right) / g.track_m).atan(),
+        pitch_rad: ((front - rear) / g.wheelbase_m).atan(),
+        yaw_rad: yaw,
     }
+}
+
+/// Half-length and half-width of the belly pan, metres: from the front wheels'
+/// leading edge to the rear wheels' trailing edge, between the wheel tracks.
+fn belly_half_extent_m(g: &RoverGeometry) -> (f64, f64) {
+    (0.5 * g.wheelbase_m + g.wheel_radius_m, 0.5 * g.track_m)
+}
+
+/// Which thirds of the belly pan (along, across) a point at body coordinates
+/// (`forward_m`, `left_m`) presses on; outside the pan, the nearest third.
+pub fn belly_zone(forward_m: f64, left_m: f64, g: &RoverGeometry) -> (BodyAlong, BodySide) {
+    let (a, b) = belly_half_extent_m(g);
+    let along = if forward_m > a / 3.0 {
+        BodyAlong::Front
+    } else if forward_m < -a / 3.0 {
+        BodyAlong::Rear
+    } else {
+        BodyAlong::Middle
+    };
+    let side = if left_m > b / 3.0 {
+        BodySide::Left
+    } else if left_m < -b / 3.0 {
+        BodySide::Right
+    } else {
+        BodySide::Centre
+    };
+    (along, side)
 }
 
 /// The safety check of a pose: tip limits, rocks under the body taller than the
 /// clearance, staying on the site.
-pub fn check_pose(site: &Site, pose: &BodyPose, g: &RoverGeometry) -> Result<(), Fault> {
+pub fn check_pose(site: &Site, pose: &Pose3, g: &RoverGeometry) -> Result<(), Fault> {
     let half = site.half_size() - g.wheelbase_m;
-    if pose.x.abs() > half || pose.y.abs() > half {
-        return Err(Fault::OutOfSite { x: pose.x, y: pose.y });
+    if pose.x_m.abs() > half || pose.y_m.abs() > half {
+        return Err(Fault::OutOfSite { x_m: pose.x_m, y_m: pose.y_m });
     }
-    if pose.roll.abs().to_degrees() > g.max_roll_deg || pose.pitch.abs().to_degrees() > g.max_pitch_deg {
-        return Err(Fault::TipOver { roll_deg: pose.roll.to_degrees(), pitch_deg: pose.pitch.to_degrees() });
+    if pose.roll_rad.abs().to_degrees() > g.max_roll_deg || pose.pitch_rad.abs().to_degrees() > g.max_pitch_deg {
+        return Err(Fault::TipOver { roll_deg: pose.roll_rad.to_degrees(), pitch_deg: pose.pitch_rad.to_degrees() });
     }
-    // Rocks whose centre lies within the wheel footprint (between and under the wheels).
-    let (s, c) = pose.yaw.sin_cos();
-    let (a, b) = (0.5 * g.wheelbase_m + g.wheel_radius_m, 0.5 * g.track_m);
+    // Rocks whose centre lies under the belly pan (between and under the wheels).
+    let (s, c) = pose.yaw_rad.sin_cos();
+    let (a, b) = belly_half_extent_m(g);
     let r = a.hypot(b);
     let mut hit: Option<Fault> = None;
-    site.rocks_in(pose.x - r, pose.y - r, pose.x + r, pose.y + r, |rock| {
-        let (dx, dy) = (rock.x - pose.x, rock.y - pose.y);
+    site.rocks_in(pose.x_m - r, pose.y_m - r, pose.x_m + r, pose.y_m + r, |rock| {
+        let (dx, dy) = (rock.x - pose.x_m, rock.y - pose.y_m);
         let (fwd, left) = (dx * c + dy * s, -dx * s + dy * c);
         if fwd.abs() <= a && left.abs() <= b && rock.height > g.clearance_m && hit.is_none() {
-            hit = Some(Fault::RockStrike { height_m: rock.height, x: rock.x, y: rock.y });
+            let (along, side) = belly_zone(fwd, left, g);
+            hit = Some(Fault::RockStrike { height_m: rock.height, x_m: rock.x, y_m: rock.y, along, side });
         }
     });
     match hit {
@@ -198,54 +253,16 @@ pub fn check_pose(site: &Site, pose: &BodyPose, g: &RoverGeometry) -> Result<(),
     }
 }
 
-/// A drive command: forward speed (m/s) and turn rate (rad/s, left positive).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct DriveCommand {
-    /// Forward speed, m/s.
-    pub speed: f64,
-    /// Turn rate, rad/s.
-    pub turn_rate: f64,
-}
-
-impl DriveCommand {
-    /// The command that drives an arc of `radius` metres (left positive) at `speed`.
-    pub fn arc(speed: f64, radius: f64) -> Self {
-        Self { speed, turn_rate: if radius.is_finite() && radius != 0.0 { speed / radius } else { 0.0 } }
-    }
-}
-
-/// An IMU reading in the body frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ImuReading {
-    /// Angular rate, rad/s, body axes.
-    pub gyro: [f64; 3],
-    /// Specific force, m/s^2, body axes (gravity reaction when still).
-    pub accel: [f64; 3],
-}
-
-/// Odometry since the start: what the wheel encoders say.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct Odometry {
-    /// Distance travelled by the wheels, metres (includes slip: wheels turn, rover does not).
-    pub distance_m: f64,
-    /// Heading change from differential wheel travel, radians.
-    pub heading_rad: f64,
-    /// Dead-reckoned position in the start frame (x forward at start), metres.
-    pub x_m: f64,
-    /// Dead-reckoned position in the start frame, metres.
-    pub y_m: f64,
-}
-
 /// The result of one step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepReport {
     /// The true pose after the step.
-    pub pose: BodyPose,
+    pub pose: Pose3,
     /// The slip applied during the step.
     pub slip: f64,
-    /// Odometry after the step.
-    pub odometry: Odometry,
-    /// The IMU reading at the end of the step.
+    /// The wheel odometry after the step (cumulative since the rover was placed).
+    pub odometry: WheelOdometry,
+    /// The IMU over the step: the gyro's mean body rate, the accelerometer at its end.
     pub imu: ImuReading,
     /// Set when the step was refused: the rover stays where it was.
     pub fault: Option<Fault>,
@@ -255,34 +272,47 @@ pub struct StepReport {
 #[derive(Debug, Clone)]
 pub struct Vehicle {
     cfg: VehicleConfig,
-    pose: BodyPose,
-    odometry: Odometry,
-    rng: CellRng,
-    gyro_bias: [f64; 3],
-    accel_bias: [f64; 3],
+    pose: Pose3,
+    odometry: WheelOdometry,
+    rng: ChaCha8Rng,
+    gyro_bias_radps: [f64; 3],
+    accel_bias_mps2: [f64; 3],
     fault: Option<Fault>,
 }
 
-fn gaussian(rng: &mut CellRng) -> f64 {
-    let u1 = rng.unit().max(1e-300);
-    let u2 = rng.unit();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+/// The mean body angular rate, rad/s about the body axes, that takes
+/// `before`'s attitude to `after`'s in `dt_s` seconds: the rotation vector of
+/// `world_from_body(before)^-1 * world_from_body(after)` over `dt_s` (zero if
+/// `dt_s` is not positive). Exact for a constant body rate over the interval.
+pub fn body_rate(before: &Pose3, after: &Pose3, dt_s: f64) -> [f64; 3] {
+    if dt_s <= 0.0 {
+        return [0.0; 3];
+    }
+    let delta = world_from_body(before).rotation.inverse() * world_from_body(after).rotation;
+    let w = delta.scaled_axis() / dt_s;
+    [w.x, w.y, w.z]
 }
 
 impl Vehicle {
     /// Places the rover at (x, y, yaw); fails if that pose is already unsafe.
+    /// The seed selects the slip jitter, the sensor biases and the noise.
     pub fn new(site: &Site, x: f64, y: f64, yaw: f64, cfg: VehicleConfig, seed: u64) -> Result<Self, Fault> {
         let pose = settle(site, x, y, yaw, &cfg.geometry);
         check_pose(site, &pose, &cfg.geometry)?;
-        let mut rng = CellRng::new(seed, 0x5645_4849, 0, 0);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ VEHICLE_STREAM);
         let sm = &cfg.sensors;
-        let gyro_bias = [0; 3].map(|_| rng.range(-1.0, 1.0) * sm.gyro_bias);
-        let accel_bias = [0; 3].map(|_| rng.range(-1.0, 1.0) * sm.accel_bias);
-        Ok(Self { cfg, pose, odometry: Odometry::default(), rng, gyro_bias, accel_bias, fault: None })
+        let gyro_bias_radps = [0; 3].map(|_| rng.random_range(-1.0..=1.0) * sm.gyro_bias_radps);
+        let accel_bias_mps2 = [0; 3].map(|_| rng.random_range(-1.0..=1.0) * sm.accel_bias_mps2);
+        Ok(Self { cfg, pose, odometry: WheelOdometry::default(), rng, gyro_bias_radps, accel_bias_mps2, fault: None })
+    }
+
+    /// A standard normal draw from the vehicle's seeded stream.
+    fn normal(&mut self) -> f64 {
+        self.rng.sample(StandardNormal)
     }
 
     /// The true pose.
-    pub fn pose(&self) -> BodyPose {
+    pub fn pose(&self) -> Pose3 {
         self.pose
     }
     /// The last fault, if the rover is stopped.
@@ -301,31 +331,34 @@ impl Vehicle {
     /// The slip the rover would have at its pose driving forward (sign of speed).
     pub fn slip_at(&self, site: &Site, forward: bool) -> f64 {
         let m = &self.cfg.slip;
-        let uphill = if forward { self.pose.pitch } else { -self.pose.pitch };
-        let sand = if site.ground_material(self.pose.x, self.pose.y).surface == Surface::Sand { m.sand } else { 0.0 };
+        let uphill = if forward { self.pose.pitch_rad } else { -self.pose.pitch_rad };
+        let sand =
+            if site.ground_material(self.pose.x_m, self.pose.y_m).surface == Surface::Sand { m.sand } else { 0.0 };
         (m.base + m.per_uphill_deg * uphill.to_degrees().max(0.0) + sand).clamp(0.0, 0.95)
     }
 
-    /// Advances by `dt` seconds under `cmd`. A faulted rover does not move until the
-    /// fault is cleared; a step that would be unsafe is refused and raises a fault.
+    /// Advances by `dt` seconds under `cmd`'s speed and turn rate (its `hold_s`
+    /// is the caller's business: the step applies the command for `dt`). A faulted
+    /// rover does not move until the fault is cleared; a step that would be unsafe
+    /// is refused and raises a fault.
     pub fn step(&mut self, site: &Site, cmd: DriveCommand, dt: f64) -> StepReport {
         let before = self.pose;
         let mut slip = 0.0;
         let (mut wheel_dist, mut wheel_turn) = (0.0, 0.0);
-        if self.fault.is_none() && dt > 0.0 && (cmd.speed != 0.0 || cmd.turn_rate != 0.0) {
-            let nominal = self.slip_at(site, cmd.speed >= 0.0);
-            let jitter = 1.0 + self.cfg.slip.jitter * gaussian(&mut self.rng).clamp(-2.5, 2.5);
+        if self.fault.is_none() && dt > 0.0 && cmd.moves() {
+            let nominal = self.slip_at(site, cmd.speed_mps >= 0.0);
+            let jitter = 1.0 + self.cfg.slip.jitter * self.normal().clamp(-2.5, 2.5);
             slip = (nominal * jitter).clamp(0.0, 0.95);
-            let ds = cmd.speed * dt * (1.0 - slip);
-            let dyaw = cmd.turn_rate * dt * (1.0 - 0.5 * slip);
-            let mid = before.yaw + 0.5 * dyaw;
-            let (x, y) = (before.x + ds * mid.cos(), before.y + ds * mid.sin());
-            let next = settle(site, x, y, before.yaw + dyaw, &self.cfg.geometry);
+            let ds = cmd.speed_mps * dt * (1.0 - slip);
+            let dyaw = cmd.turn_rate_radps * dt * (1.0 - 0.5 * slip);
+            let mid = before.yaw_rad + 0.5 * dyaw;
+            let (x, y) = (before.x_m + ds * mid.cos(), before.y_m + ds * mid.sin());
+            let next = settle(site, x, y, before.yaw_rad + dyaw, &self.cfg.geometry);
             match check_pose(site, &next, &self.cfg.geometry) {
                 Ok(()) => {
                     self.pose = next;
-                    wheel_dist = cmd.speed * dt;
-                    wheel_turn = cmd.turn_rate * dt;
+                    wheel_dist = cmd.speed_mps * dt;
+                    wheel_turn = cmd.turn_rate_radps * dt;
                 }
                 Err(f) => {
                     self.fault = Some(f);
@@ -333,53 +366,41 @@ impl Vehicle {
                 }
             }
         }
-        // Odometry: wheel travel with a scale error, integrated in the start frame.
-        let scale = 1.0 + self.cfg.sensors.odometry_noise * gaussian(&mut self.rng);
-        let od = &mut self.odometry;
-        let mid = od.heading_rad + 0.5 * wheel_turn;
-        od.distance_m += wheel_dist * scale;
-        od.x_m += wheel_dist * scale * mid.cos();
-        od.y_m += wheel_dist * scale * mid.sin();
-        od.heading_rad += wheel_turn * scale;
+        // Odometry: wheel travel with a scale error.
+        let scale = 1.0 + self.cfg.sensors.odometry_scale_sigma * self.normal();
+        self.odometry.distance_m += wheel_dist * scale;
+        self.odometry.heading_rad += wheel_turn * scale;
         let imu = self.imu(&before, dt);
         StepReport { pose: self.pose, slip, odometry: self.odometry, imu, fault: self.fault.clone() }
     }
 
-    /// IMU reading: body rates from the pose change over `dt` plus gravity's reaction,
-    /// with bias and white noise.
-    fn imu(&mut self, before: &BodyPose, dt: f64) -> ImuReading {
-        let r = self.pose.world_from_body().rotation;
-        let rate = |a: f64, b: f64| {
-            if dt > 0.0 { wrap(b - a) / dt } else { 0.0 }
-        };
-        // Small-angle body rates: roll and pitch rates about body x and y (pitch up is
-        // a negative rotation about y), yaw rate about world z seen in the body.
-        let yaw_body = r.inverse() * nalgebra::Vector3::new(0.0, 0.0, rate(before.yaw, self.pose.yaw));
-        let gyro_true = [
-            rate(before.roll, self.pose.roll) + yaw_body.x,
-            -rate(before.pitch, self.pose.pitch) + yaw_body.y,
-            yaw_body.z,
-        ];
+    /// IMU reading over a step of `dt` seconds from `before`: the gyro the exact
+    /// mean body rate ([`body_rate`]), the accelerometer gravity's reaction at the
+    /// step's end, each with its bias and white noise.
+    fn imu(&mut self, before: &Pose3, dt: f64) -> ImuReading {
+        let rate = body_rate(before, &self.pose, dt);
+        let r = world_from_body(&self.pose).rotation;
         let g_body = r.inverse() * nalgebra::Vector3::new(0.0, 0.0, MARS_GRAVITY);
-        let sm = self.cfg.sensors.clone();
-        let mut gyro = [0.0; 3];
-        let mut accel = [0.0; 3];
+        let (gyro_noise, accel_noise) = (self.cfg.sensors.gyro_noise_radps, self.cfg.sensors.accel_noise_mps2);
+        let mut gyro_radps = [0.0; 3];
+        let mut accel_mps2 = [0.0; 3];
         for k in 0..3 {
-            gyro[k] = gyro_true[k] + self.gyro_bias[k] + sm.gyro_noise * gaussian(&mut self.rng);
-            accel[k] = g_body[k] + self.accel_bias[k] + sm.accel_noise * gaussian(&mut self.rng);
+            gyro_radps[k] = rate[k] + self.gyro_bias_radps[k] + gyro_noise * self.normal();
+            accel_mps2[k] = g_body[k] + self.accel_bias_mps2[k] + accel_noise * self.normal();
         }
-        ImuReading { gyro, accel }
+        ImuReading { gyro_radps, accel_mps2 }
     }
 }
 
-fn wrap(a: f64) -> f64 {
-    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
-}
+/// Separates the vehicle's random stream from other users of the run's seed.
+const VEHICLE_STREAM: u64 = 0x5645_4849_434c_4531;
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::config::{CraterConfig, ReliefConfig, RockConfig, SandConfig, SiteConfig};
+    use nalgebra::{UnitQuaternion, Vector3};
+    use vap_protocol::angle::wrap_pi;
 
     /// Smooth rolling ground: relief only, no craters, rocks, sand or roughness.
     fn smooth_site(amplitude: f64) -> Site {
@@ -409,7 +430,7 @@ mod tests {
         let g = RoverGeometry::default();
         let flat = smooth_site(0.0);
         let p = settle(&flat, 3.0, 4.0, 0.7, &g);
-        assert!(p.z.abs() < 1e-12 && p.roll.abs() < 1e-12 && p.pitch.abs() < 1e-12);
+        assert!(p.z_m.abs() < 1e-12 && p.roll_rad.abs() < 1e-12 && p.pitch_rad.abs() < 1e-12);
         let hilly = smooth_site(4.0);
         let mut max_pitch: f64 = 0.0;
         for k in 0..50 {
@@ -422,10 +443,10 @@ mod tests {
             let b = 0.5 * g.track_m;
             let pitch = ((h(a, 0.0) - h(-a, 0.0)) / g.wheelbase_m).atan();
             let roll = ((h(0.0, b) - h(0.0, -b)) / g.track_m).atan();
-            assert!((p.pitch - pitch).abs() < 0.01, "{} vs {pitch}", p.pitch);
-            assert!((p.roll - roll).abs() < 0.01, "{} vs {roll}", p.roll);
-            assert!((p.z - hilly.height(x, y)).abs() < 0.05);
-            max_pitch = max_pitch.max(p.pitch.abs());
+            assert!((p.pitch_rad - pitch).abs() < 0.01, "{} vs {pitch}", p.pitch_rad);
+            assert!((p.roll_rad - roll).abs() < 0.01, "{} vs {roll}", p.roll_rad);
+            assert!((p.z_m - hilly.height(x, y)).abs() < 0.05);
+            max_pitch = max_pitch.max(p.pitch_rad.abs());
         }
         assert!(max_pitch > 0.05, "the test ground is not flat: {max_pitch}");
     }
@@ -438,11 +459,11 @@ mod tests {
         let start = v.pose();
         let mut slips = Vec::new();
         for _ in 0..20 {
-            let r = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY), 1.0);
+            let r = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY, 1.0), 1.0);
             assert!(r.fault.is_none(), "{:?}", r.fault);
             slips.push(r.slip);
         }
-        let true_dist = (v.pose().x - start.x).hypot(v.pose().y - start.y);
+        let true_dist = (v.pose().x_m - start.x_m).hypot(v.pose().y_m - start.y_m);
         let odo = v.odometry.distance_m;
         let mean_slip = slips.iter().sum::<f64>() / slips.len() as f64;
         assert!((odo - 2.0).abs() < 0.1, "{odo}");
@@ -455,13 +476,13 @@ mod tests {
         // The model: more slip uphill, more on sand.
         let m = SlipModel::default();
         let mut flat = v.clone();
-        flat.pose.pitch = 0.0;
+        flat.pose.pitch_rad = 0.0;
         let mut up = v.clone();
-        up.pose.pitch = 15f64.to_radians();
+        up.pose.pitch_rad = 15f64.to_radians();
         let (sx, sy) = (0..400).map(|i| (i as f64 * 3.0 - 600.0, 17.0)).find(|&(a, b)| site.sand(a, b) > 0.9).unwrap();
         let mut on_sand = flat.clone();
-        on_sand.pose.x = sx;
-        on_sand.pose.y = sy;
+        on_sand.pose.x_m = sx;
+        on_sand.pose.y_m = sy;
         let firm = flat.slip_at(&site, true);
         assert!(up.slip_at(&site, true) > firm + 15.0 * m.per_uphill_deg - 1e-9);
         assert!(on_sand.slip_at(&site, true) > firm + m.sand - 1e-9 || firm > 0.9);
@@ -481,7 +502,8 @@ mod tests {
         });
         let rock = big.expect("a large rock near the rover");
         let e = Vehicle::new(&site, rock.x, rock.y, 0.0, VehicleConfig::default(), 1).unwrap_err();
-        assert!(matches!(e, Fault::RockStrike { .. }), "{e}");
+        // Sitting on it: the rock is under the middle of the belly.
+        assert!(matches!(e, Fault::RockStrike { along: BodyAlong::Middle, side: BodySide::Centre, .. }), "{e}");
         // Driving at it from 4 m away: the rover stops before and stays stopped.
         let (sx, sy) = (rock.x - 4.0, rock.y);
         {
@@ -489,15 +511,21 @@ mod tests {
                 .expect("4 m west of the rock is a safe start");
             let mut stopped_at = None;
             for k in 0..100 {
-                let r = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY), 1.0);
+                let r = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY, 1.0), 1.0);
                 if let Some(f) = r.fault {
                     stopped_at = Some((k, r.pose, f));
                     break;
                 }
             }
-            let (_, pose, _) = stopped_at.expect("the rover must stop");
-            assert!((pose.x - rock.x).abs() > 0.1 || (pose.y - rock.y).abs() > 0.1);
-            let after = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY), 1.0);
+            let (_, pose, fault) = stopped_at.expect("the rover must stop");
+            assert!((pose.x_m - rock.x).abs() > 0.1 || (pose.y_m - rock.y).abs() > 0.1);
+            // Driving east into it: felt at the front of the belly, unless a wheel climbed
+            // its flank first and tipped the body.
+            assert!(
+                matches!(fault, Fault::RockStrike { along: BodyAlong::Front, .. } | Fault::TipOver { .. }),
+                "{fault}"
+            );
+            let after = v.step(&site, DriveCommand::arc(0.1, f64::INFINITY, 1.0), 1.0);
             assert_eq!(after.pose, pose, "a faulted rover does not move");
             assert!(after.fault.is_some());
         }
@@ -521,7 +549,7 @@ mod tests {
         let mut a = Vehicle::new(&site, 0.0, 0.0, 0.0, cfg.clone(), 5).unwrap();
         let mut b = Vehicle::new(&site, 0.0, 0.0, 0.0, cfg.clone(), 5).unwrap();
         let mut c = Vehicle::new(&site, 0.0, 0.0, 0.0, cfg.clone(), 6).unwrap();
-        let turn = DriveCommand { speed: 0.0, turn_rate: 0.1 };
+        let turn = DriveCommand { speed_mps: 0.0, turn_rate_radps: 0.1, hold_s: 1.0 };
         let (mut gz, mut az) = (0.0, 0.0);
         let n = 200;
         for _ in 0..n {
@@ -530,8 +558,8 @@ mod tests {
             let rc = c.step(&site, turn, 0.1);
             assert_eq!(ra, rb, "same seed, same readings");
             assert_ne!(ra.imu, rc.imu, "another seed, other noise");
-            gz += ra.imu.gyro[2];
-            az += ra.imu.accel[2];
+            gz += ra.imu.gyro_radps[2];
+            az += ra.imu.accel_mps2[2];
         }
         let (gz, az) = (gz / n as f64, az / n as f64);
         // Turning in place on firm flat ground: base slip halves the turn.
@@ -540,5 +568,91 @@ mod tests {
         assert!((az - MARS_GRAVITY).abs() < 0.01, "{az}");
         // Odometry heading from the wheels: the commanded turn (no slip seen by wheels).
         assert!((a.odometry.heading_rad - 0.1 * 0.1 * n as f64).abs() < 0.1);
+    }
+
+    #[test]
+    fn belly_zones_are_thirds_of_the_pan() {
+        // Default chassis: the pan is 2 x (0.6 + 0.2) = 1.6 m long, 1.0 m wide.
+        let g = RoverGeometry::default();
+        assert_eq!(belly_zone(0.0, 0.0, &g), (BodyAlong::Middle, BodySide::Centre));
+        assert_eq!(belly_zone(0.79, 0.0, &g), (BodyAlong::Front, BodySide::Centre));
+        assert_eq!(belly_zone(0.27, 0.17, &g), (BodyAlong::Front, BodySide::Left));
+        assert_eq!(belly_zone(0.26, -0.16, &g), (BodyAlong::Middle, BodySide::Centre));
+        assert_eq!(belly_zone(-0.27, -0.17, &g), (BodyAlong::Rear, BodySide::Right));
+    }
+
+    #[test]
+    fn the_body_rate_is_the_rotation_between_attitudes_over_the_time() {
+        // A yaw of 0.05 rad in 0.5 s at a constant 20 degree pitch: 0.1 rad/s about the
+        // world vertical, which the pitched body sees as (sin 20 deg, 0, cos 20 deg) x 0.1.
+        let p = 20f64.to_radians();
+        let a = Pose3 { pitch_rad: p, yaw_rad: 0.3, ..Pose3::default() };
+        let b = Pose3 { yaw_rad: 0.35, ..a };
+        let w = body_rate(&a, &b, 0.5);
+        let want = [0.1 * p.sin(), 0.0, 0.1 * p.cos()];
+        for k in 0..3 {
+            assert!((w[k] - want[k]).abs() < 1e-12, "{w:?} vs {want:?}");
+        }
+        // Any attitude change: rotating the first attitude by the rate for dt gives the second.
+        let a = Pose3 { roll_rad: 0.1, pitch_rad: -0.2, yaw_rad: 0.3, ..Pose3::default() };
+        let b = Pose3 { roll_rad: 0.12, pitch_rad: -0.15, yaw_rad: 0.35, ..a };
+        let w = body_rate(&a, &b, 0.5);
+        let r = world_from_body(&a).rotation * UnitQuaternion::from_scaled_axis(Vector3::from(w) * 0.5);
+        assert!(r.angle_to(&world_from_body(&b).rotation) < 1e-12);
+        assert_eq!(body_rate(&a, &b, 0.0), [0.0; 3]);
+    }
+
+    /// Drives an arc over rolling ground for `steps` steps of 0.1 s and integrates
+    /// the gyro's readings from the start attitude: (integrated attitude, true end pose,
+    /// start pose, spread of roll and of pitch along the way).
+    fn integrate_gyro_over_an_arc(sensors: SensorModel, steps: usize) -> (UnitQuaternion<f64>, Pose3, Pose3, f64, f64) {
+        let site = smooth_site(2.0);
+        let cfg = VehicleConfig { sensors, ..VehicleConfig::default() };
+        let mut v = Vehicle::new(&site, 10.0, -20.0, 0.3, cfg, 3).unwrap();
+        let start = v.pose();
+        let mut r = world_from_body(&start).rotation;
+        let (mut roll, mut pitch) = ((f64::MAX, f64::MIN), (f64::MAX, f64::MIN));
+        let arc = DriveCommand { speed_mps: 0.2, turn_rate_radps: 0.05, hold_s: 1.0 };
+        for _ in 0..steps {
+            let rep = v.step(&site, arc, 0.1);
+            assert!(rep.fault.is_none(), "{:?}", rep.fault);
+            r *= UnitQuaternion::from_scaled_axis(Vector3::from(rep.imu.gyro_radps) * 0.1);
+            let p = rep.pose;
+            roll = (roll.0.min(p.roll_rad), roll.1.max(p.roll_rad));
+            pitch = (pitch.0.min(p.pitch_rad), pitch.1.max(p.pitch_rad));
+        }
+        (r, v.pose(), start, roll.1 - roll.0, pitch.1 - pitch.0)
+    }
+
+    #[test]
+    fn the_noise_free_gyro_integrates_to_the_true_attitude_over_a_turn_on_rolling_ground() {
+        let quiet = SensorModel { gyro_noise_radps: 0.0, gyro_bias_radps: 0.0, ..SensorModel::default() };
+        let (r, end, start, roll_spread, pitch_spread) = integrate_gyro_over_an_arc(quiet, 400);
+        // The ground rolls and pitches the body while it turns: this is where body rates
+        // taken from Euler-angle differences go wrong (they leave out the coupling of the
+        // pitch rate and the roll; that model was off here by milliradians).
+        assert!(roll_spread > 0.02 && pitch_spread > 0.02, "roll {roll_spread}, pitch {pitch_spread}");
+        let turned = wrap_pi(end.yaw_rad - start.yaw_rad);
+        assert!(turned > 1.5 && turned < 2.0, "{turned}");
+        let truth = world_from_body(&end).rotation;
+        assert!(r.angle_to(&truth) < 1e-9, "integrated attitude off by {} rad", r.angle_to(&truth));
+        // So the heading: yaw of the integrated attitude (R = Rz(yaw) Ry(-pitch) Rx(roll)).
+        let (_, _, yaw) = r.euler_angles();
+        assert!(wrap_pi(yaw - end.yaw_rad).abs() < 1e-9, "{yaw} vs {}", end.yaw_rad);
+    }
+
+    #[test]
+    fn the_gyro_heading_drifts_only_by_its_bias_and_noise() {
+        let sm = SensorModel::default();
+        let (steps, dt) = (400, 0.1);
+        let (r, end, _, _, _) = integrate_gyro_over_an_arc(sm.clone(), steps);
+        let (_, _, yaw) = r.euler_angles();
+        let drift = wrap_pi(yaw - end.yaw_rad).abs();
+        // Bias at most gyro_bias_radps per axis over 40 s, noise a random walk of
+        // sigma gyro_noise_radps x dt x sqrt(steps): 3.5e-3 + 4 x 4e-4 rad in all.
+        let bound = 3f64.sqrt() * sm.gyro_bias_radps * steps as f64 * dt
+            + 4.0 * 3f64.sqrt() * sm.gyro_noise_radps * dt * (steps as f64).sqrt();
+        assert!(drift < bound, "drift {drift} rad over bound {bound}");
+        assert!(drift > 1e-7, "a noisy gyro does not integrate exactly");
     }
 }

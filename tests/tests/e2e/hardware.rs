@@ -17,7 +17,7 @@ use vap_clock::{ScaledClock, SharedClock};
 use vap_config::net::NetConfig;
 use vap_config::{OrbiterConfig, Scenario, SegmentConfig};
 use vap_net::{Inbox, Outbox};
-use vap_protocol::hardware::{HardwareFault, Pose3};
+use vap_protocol::hardware::{BodyAlong, HardwareFault, Pose3};
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::{Message, MessageKind, Node, Pose2, RoverState};
 
@@ -294,7 +294,8 @@ duration_s = 30
     let reason = failed["event"]["Failed"]["reason"].as_str().unwrap();
     // The wheels may climb the rock's flank and tip before the belly meets it: either stops the rover.
     assert!(
-        reason.starts_with("hardware fault: rock of") || reason.starts_with("hardware fault: tip-over"),
+        reason.starts_with("hardware fault: belly contact at the front")
+            || reason.starts_with("hardware fault: tip-over"),
         "{reason}"
     );
     eprintln!("hw-rock: {reason}");
@@ -303,10 +304,8 @@ duration_s = 30
     let faulted: Vec<&Truth> = o.truths.iter().filter(|t| t.fault.is_some()).collect();
     assert!(faulted.len() >= 5, "{} truths with the fault", faulted.len());
     assert!(
-        matches!(
-            faulted[0].fault,
-            Some(HardwareFault::RockStrike { height_m }) if height_m > 0.3
-        ) || matches!(faulted[0].fault, Some(HardwareFault::TipOver { pitch_deg, .. }) if pitch_deg.abs() > 25.0),
+        matches!(faulted[0].fault, Some(HardwareFault::BellyContact { along: BodyAlong::Front, .. }))
+            || matches!(faulted[0].fault, Some(HardwareFault::TipOver { pitch_deg, .. }) if pitch_deg.abs() > 25.0),
         "{:?}",
         faulted[0].fault
     );

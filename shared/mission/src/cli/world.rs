@@ -22,11 +22,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use vap_geometry::Camera;
+use vap_protocol::hardware::Pose3;
 use vap_terrain::render::{pair_disparity, render};
 use vap_terrain::vehicle::{RoverGeometry, settle};
-use vap_terrain::{
-    BodyPose, MastConfig, OrbiterConfig, PanTilt, RenderSettings, Rendered, Site, SiteConfig, Sun, Terrain, scene,
-};
+use vap_terrain::{MastConfig, OrbiterRig, PanTilt, RenderSettings, Rendered, Site, SiteConfig, Sun, Terrain, scene};
 use vap_vision::{FloatMap, GrayImage};
 
 /// Which view to render.
@@ -234,7 +233,7 @@ fn render_views(a: &RenderArgs) -> anyhow::Result<()> {
             }
         }
         View::Orbiter => {
-            let mut orb = OrbiterConfig::default();
+            let mut orb = OrbiterRig::default();
             if let Some(s) = a.size {
                 orb.size_px = s;
             }
@@ -260,7 +259,7 @@ fn render_pair(
     site: &Site,
     terrain: &Terrain,
     mast: &MastConfig,
-    body: &BodyPose,
+    body: &Pose3,
     pt: PanTilt,
     settings: &RenderSettings,
     out: &Path,
@@ -284,7 +283,7 @@ fn render_pair(
 fn write_view_json(
     out: &Path,
     site: &Site,
-    body: &BodyPose,
+    body: &Pose3,
     pt: PanTilt,
     settings: &RenderSettings,
 ) -> anyhow::Result<()> {
