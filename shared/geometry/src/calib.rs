@@ -394,13 +394,7 @@ mod tests {
     use crate::camera::look_at;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-
-    fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-        // Box-Muller.
-        let u1: f64 = rng.random::<f64>().max(1e-300);
-        let u2: f64 = rng.random();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
+    use rand_distr::StandardNormal;
 
     /// A 12.5 mm lens on a 512x512 CCD of 16 um pixels: f = 781 px, looking at the target
     /// from about 1.6 m.
@@ -414,9 +408,9 @@ mod tests {
         marks
             .iter()
             .map(|m| {
-                cam.project(m)
-                    .filter(|p| cam.contains(*p))
-                    .map(|p| p + nalgebra::Vector2::new(sigma * gaussian(rng), sigma * gaussian(rng)))
+                cam.project(m).filter(|p| cam.contains(*p)).map(|p| {
+                    p + sigma * nalgebra::Vector2::<f64>::new(rng.sample(StandardNormal), rng.sample(StandardNormal))
+                })
             })
             .collect()
     }
@@ -430,7 +424,7 @@ mod tests {
                 continue;
             };
             let q = got.project(&x).unwrap();
-            let noisy = p + nalgebra::Vector2::new(0.2 * gaussian(rng), 0.2 * gaussian(rng));
+            let noisy = p + 0.2 * nalgebra::Vector2::<f64>::new(rng.sample(StandardNormal), rng.sample(StandardNormal));
             sum_truth += (q - p).norm_squared();
             sum_noisy += (q - noisy).norm_squared();
             n += 1;
