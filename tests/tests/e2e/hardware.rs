@@ -20,6 +20,7 @@ use vap_net::{Inbox, Outbox};
 use vap_protocol::hardware::{BodyAlong, HardwareFault, Pose3};
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::{Message, MessageKind, Node, Pose2, RoverState};
+use vap_terrain::vehicle::RoverGeometry;
 
 /// A truth pose as published, with its mission time of sending.
 #[derive(Debug, Clone)]
@@ -217,17 +218,29 @@ duration_s = 60
 }
 
 /// A tall rock on the terrain crate's default site with a clear, level approach
-/// from the west: (start x, start y, rock height), and that site's seed.
-fn tall_rock_approach() -> (f64, f64, f64, u64) {
+/// from the west.
+struct RockApproach {
+    /// Start, site frame, metres: west of the rock, facing east.
+    start_m: (f64, f64),
+    /// The rock's centre, site frame, metres.
+    rock_m: (f64, f64),
+    /// The rock's height and the radius of its bounding circle, metres.
+    height_m: f64,
+    bound_m: f64,
+    /// The site's seed.
+    site_seed: u64,
+}
+
+fn tall_rock_approach() -> RockApproach {
     let site = vap::cli::world::load_site(None).expect("the default site");
     let mut candidates = Vec::new();
     site.rocks_in(-200.0, -200.0, 200.0, 200.0, |r| {
         if r.height > 0.6 {
-            candidates.push((r.x, r.y, r.height, r.radius));
+            candidates.push((r.x, r.y, r.height, r.radius, r.bound()));
         }
     });
     candidates.sort_by(|a, b| a.0.hypot(a.1).total_cmp(&b.0.hypot(b.1)));
-    for (rx, ry, height, radius) in candidates {
+    for (rx, ry, height, radius, bound) in candidates {
         let (x, y) = (rx - radius - 3.0, ry);
         // Nothing taller than a pebble within 2 m of the start or along the first 2 m,
         // and level ground under the wheels.
@@ -241,7 +254,13 @@ fn tall_rock_approach() -> (f64, f64, f64, u64) {
             .abs()
             .max((site.height(x, y + 0.5) - site.height(x, y - 0.5)).abs());
         if clear && slope < 0.15 {
-            return (x, y, height, site.config().seed);
+            return RockApproach {
+                start_m: (x, y),
+                rock_m: (rx, ry),
+                height_m: height,
+                bound_m: bound,
+                site_seed: site.config().seed,
+            };
         }
     }
     panic!("no tall rock with a clear approach on the default site");
@@ -249,7 +268,9 @@ fn tall_rock_approach() -> (f64, f64, f64, u64) {
 
 #[test]
 fn a_drive_into_a_tall_rock_raises_a_fault_event_and_stops_the_rover_short_of_it() {
-    let (x, y, height, site_seed) = tall_rock_approach();
+    let approach = tall_rock_approach();
+    let ((x, y), (rock_x, rock_y), height, site_seed) =
+        (approach.start_m, approach.rock_m, approach.height_m, approach.site_seed);
     let (_dir, s, o) = run_observed(
         "hw-rock",
         &format!(
@@ -298,14 +319,19 @@ duration_s = 30
             || reason.starts_with("hardware fault: tip-over"),
         "{reason}"
     );
+    assert!(!reason.contains(&format!("{height:.2}")), "the rock's height leaked to the rover: {reason}");
     eprintln!("hw-rock: {reason}");
     assert!(!events.iter().any(|e| e["task_id"] == "rest"), "nothing runs after the fault: {events:?}");
-    // The truth: a rock strike, and the rover stays where it stopped, short of the rock.
+    // The truth: the belly met the rock driving ahead (or the nose tipped up its flank),
+    // and the rover stays where it stopped, short of the rock.
     let faulted: Vec<&Truth> = o.truths.iter().filter(|t| t.fault.is_some()).collect();
     assert!(faulted.len() >= 5, "{} truths with the fault", faulted.len());
     assert!(
-        matches!(faulted[0].fault, Some(HardwareFault::BellyContact { along: BodyAlong::Front, .. }))
-            || matches!(faulted[0].fault, Some(HardwareFault::TipOver { pitch_deg, .. }) if pitch_deg.abs() > 25.0),
+        matches!(
+            faulted[0].fault,
+            Some(HardwareFault::BellyContact { along: BodyAlong::Front, commanded_speed_mps, .. })
+                if commanded_speed_mps > 0.0
+        ) || matches!(faulted[0].fault, Some(HardwareFault::TipOver { pitch_deg, .. }) if pitch_deg.abs() > 25.0),
         "{:?}",
         faulted[0].fault
     );
@@ -313,7 +339,23 @@ duration_s = 30
     for t in &faulted {
         assert_eq!(t.pose, stopped, "the rover moved after its fault");
     }
-    assert!(stopped.x_m > x + 0.5 && stopped.x_m < x + 8.0, "{stopped:?}");
+    assert!(stopped.x_m > x + 0.5, "the rover drove towards the rock: {stopped:?}");
+    // Still facing the drive direction (east), so the body's forward axis is that direction.
+    assert!(stopped.yaw_rad.abs() < 0.1, "{stopped:?}");
+    // The rock's centre in the stopped rover's body frame (x forward, y left): ahead of
+    // the belly pan's front edge (so neither under the rover nor behind it), within the
+    // track (the rock is in the path, which is why the rover stopped), and no farther
+    // ahead than the rock's footprint reaches past that edge (it stopped on meeting it).
+    let g = RoverGeometry::default();
+    let front_edge_m = 0.5 * g.wheelbase_m + g.wheel_radius_m;
+    let (s, c) = stopped.yaw_rad.sin_cos();
+    let (dx, dy) = (rock_x - stopped.x_m, rock_y - stopped.y_m);
+    let (ahead_m, left_m) = (dx * c + dy * s, -dx * s + dy * c);
+    eprintln!("hw-rock: stopped with the rock's centre {ahead_m:.3} m ahead, {left_m:.3} m left");
+    assert!(ahead_m > front_edge_m, "the rock is under or behind the rover: {ahead_m:.3} m ahead, {stopped:?}");
+    assert!(left_m.abs() < 0.5 * g.track_m, "the rock is beside the rover's path: {left_m:.3} m");
+    assert!(ahead_m < front_edge_m + approach.bound_m, "stopped before reaching the rock: {ahead_m:.3} m ahead");
+
     // Telemetry reports the fault state.
     assert_eq!(o.telemetry.last().map(|e| e.state), Some(RoverState::Fault));
 }
