@@ -207,21 +207,21 @@ fn belly_half_extent_m(g: &RoverGeometry) -> (f64, f64) {
 /// (`forward_m`, `left_m`) presses on; outside the pan, the nearest third.
 pub fn belly_zone(forward_m: f64, left_m: f64, g: &RoverGeometry) -> (BodyAlong, BodySide) {
     let (a, b) = belly_half_extent_m(g);
-    let along = if forward_m > a / 3.0 {
-        BodyAlong::Front
-    } else if forward_m < -a / 3.0 {
-        BodyAlong::Rear
-    } else {
-        BodyAlong::Middle
-    };
-    let side = if left_m > b / 3.0 {
-        BodySide::Left
-    } else if left_m < -b / 3.0 {
-        BodySide::Right
-    } else {
-        BodySide::Centre
-    };
+    let along = third(forward_m, a, [BodyAlong::Front, BodyAlong::Middle, BodyAlong::Rear]);
+    let side = third(left_m, b, [BodySide::Left, BodySide::Centre, BodySide::Right]);
     (along, side)
+}
+
+/// The third of `[-half, half]` that `v` falls in: `[high, middle, low]`, the
+/// middle one closed (`|v| <= half / 3`).
+fn third<T>(v: f64, half: f64, [high, middle, low]: [T; 3]) -> T {
+    if v > half / 3.0 {
+        high
+    } else if v < -half / 3.0 {
+        low
+    } else {
+        middle
+    }
 }
 
 /// The safety check of a pose: tip limits, rocks under the body taller than the
