@@ -210,6 +210,22 @@ mod tests {
     }
 
     #[test]
+    fn world_from_body_raises_the_nose_for_pitch_and_the_left_side_for_roll() {
+        let (r, p, y) = (0.2f64, 0.3f64, 0.5f64);
+        let pose = Pose3 { x_m: 1.0, y_m: 2.0, z_m: 3.0, roll_rad: r, pitch_rad: p, yaw_rad: y };
+        let t = world_from_body(&pose);
+        assert!((t * Point3::origin() - Point3::new(1.0, 2.0, 3.0)).norm() < 1e-12);
+        // Forward: Rz(y) Ry(-p) x = (cos p cos y, cos p sin y, sin p): the nose up by the pitch.
+        let fwd = t.rotation * Vector3::x();
+        assert!((fwd - Vector3::new(p.cos() * y.cos(), p.cos() * y.sin(), p.sin())).norm() < 1e-12, "{fwd}");
+        // Left: Ry(-p) Rx(r) y = (-sin r sin p, cos r, sin r cos p) before the yaw: the left side up by the roll.
+        let left = t.rotation * Vector3::y();
+        let l0 = Vector3::new(-r.sin() * p.sin(), r.cos(), r.sin() * p.cos());
+        let want = Vector3::new(l0.x * y.cos() - l0.y * y.sin(), l0.x * y.sin() + l0.y * y.cos(), l0.z);
+        assert!((left - want).norm() < 1e-12, "{left} vs {want}");
+    }
+
+    #[test]
     fn orbiter_views_converge_by_twenty_degrees_at_the_requested_resolution() {
         let cfg = OrbiterRig::default();
         let [a, b] = cfg.cameras([0.0, 0.0, 5.0]).unwrap();
