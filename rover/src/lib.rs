@@ -272,8 +272,8 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
             }
             received = next_admitted(&mut sensors, Subscription::Sensors, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
-                if let Message::Sensors { period_s, wheel_distance_m, imu, fault, .. } = env.body {
-                    rcs.nav.update(period_s, wheel_distance_m, &imu);
+                if let Message::Sensors { period_s, wheels, imu, fault, .. } = env.body {
+                    rcs.nav.update(period_s, wheels.distance_m, &imu);
                     if fault.is_some() && rcs.chassis_fault.is_none() {
                         tracing::warn!(fault = ?fault, pose = ?rcs.nav.pose(), "chassis fault");
                     }
