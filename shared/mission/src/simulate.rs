@@ -118,7 +118,10 @@ pub fn verdict_of(summary: &Value) -> Verdict {
         let bad: Vec<String> = procs
             .iter()
             .filter(|(_, code)| code.as_i64() != Some(0))
-            .map(|(name, code)| format!("{name} exited with {code}"))
+            .map(|(name, code)| match code.as_i64() {
+                Some(c) => format!("{name} exited with status {c}"),
+                None => format!("{name} was killed by a signal"),
+            })
             .collect();
         if !bad.is_empty() {
             return Verdict::ProcessFailed(bad.join(", "));
@@ -429,7 +432,8 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     })();
 
     let mut outcome = Value::Null;
-    let mut failure: Option<String> = None;
+    // A process that could not start, or exited early, fails the run: said in the summary.
+    let mut failure: Option<String> = started.as_ref().err().map(|e| format!("{e:#}"));
     let mut end_info = json!(null);
     // Exit codes of the processes stopped during the mission (the Mars side, at its end).
     let mut exits: BTreeMap<&'static str, Option<i32>> = BTreeMap::new();
@@ -481,7 +485,9 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
                 }
             }
             if let Some(f) = early {
-                eprintln!("vap simulate: {f}: stopping the mission");
+                if opts.progress {
+                    eprintln!("vap simulate: {f}: stopping the mission");
+                }
                 failure = Some(f);
                 break;
             }
@@ -556,7 +562,9 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         let code = terminate(r, Duration::from_secs(10))?;
         exits.insert(r.name, code);
     }
-    started?;
+    if let Some(f) = &failure {
+        tracing::warn!(failure = %f, "the run failed");
+    }
 
     let endpoints: BTreeMap<&str, &BTreeMap<String, Vec<String>>> =
         running.iter().map(|r| (r.name, &r.listening)).collect();
@@ -661,4 +669,36 @@ pub fn human_summary(r: &RunResult) -> String {
     }
     out.push_str(&format!("  run folder: {}\n", r.out.display()));
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(outcome: Value, processes: Value, failure: Value) -> Value {
+        json!({ "outcome": outcome, "processes": processes, "failure": failure })
+    }
+
+    #[test]
+    fn the_verdict_says_success_only_for_a_clean_complete_run() {
+        let clean = json!({ "vap-link": 0, "orbiter-sim": 0, "rover": 0, "earth-station": 0 });
+        let done = json!({ "outcome": "completed", "completed": 3, "failed": 0 });
+        assert_eq!(verdict_of(&summary(done.clone(), clean.clone(), Value::Null)), Verdict::Success);
+        assert_eq!(verdict_of(&summary(done.clone(), clean.clone(), Value::Null)).exit_code(), 0);
+
+        let failed_task = json!({ "outcome": "completed", "completed": 2, "failed": 1 });
+        let v = verdict_of(&summary(failed_task, clean.clone(), Value::Null));
+        assert_eq!(v, Verdict::MissionFailed("1 task(s) failed".into()));
+        assert_eq!(v.exit_code(), 2);
+        for o in [json!({ "outcome": "timeout" }), json!({ "outcome": "rejected", "reason": "x" }), Value::Null] {
+            assert_eq!(verdict_of(&summary(o.clone(), clean.clone(), Value::Null)).exit_code(), 2, "{o}");
+        }
+
+        let crashed = json!({ "vap-link": 0, "orbiter-sim": 0, "rover": null, "earth-station": 0 });
+        let v = verdict_of(&summary(done.clone(), crashed, Value::Null));
+        assert_eq!(v, Verdict::ProcessFailed("rover was killed by a signal".into()));
+        assert_eq!(v.exit_code(), 3);
+        let v = verdict_of(&summary(done, clean, json!("rover exited early (signal: 9)")));
+        assert_eq!(v, Verdict::ProcessFailed("rover exited early (signal: 9)".into()));
+    }
 }

@@ -8,21 +8,131 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use serde_json::Value;
-use vap::simulate::{SimulateOptions, simulate};
+use vap::simulate::{RunResult, SimulateOptions, Verdict, simulate};
 use vap_config::Scenario;
 
 fn run(name: &str, scenario_toml: &str) -> (tempfile::TempDir, Value) {
     let scenario = Scenario::from_toml_str(scenario_toml, None).expect("test scenario");
-    let dir = vap_tests::scratch(name);
-    let opts = SimulateOptions {
+    let (dir, result) = run_scenario(name, scenario);
+    (dir, result.summary)
+}
+
+fn options(dir: &tempfile::TempDir, scenario: Scenario) -> SimulateOptions {
+    SimulateOptions {
         scenario,
         out: dir.path().join("run"),
         bin_dir: vap_tests::bin_dir(),
         progress: false,
         ready_timeout_s: 60.0,
+    }
+}
+
+fn run_scenario(name: &str, scenario: Scenario) -> (tempfile::TempDir, RunResult) {
+    let dir = vap_tests::scratch(name);
+    let result = simulate(&options(&dir, scenario), Arc::new(AtomicBool::new(false))).expect("simulation");
+    (dir, result)
+}
+
+/// Every message the link took was delivered (no loss is configured), and
+/// Earth received every one the link delivered to it.
+fn assert_nothing_lost(s: &Value) {
+    assert_eq!(s["end"]["drained"], true, "the link did not drain: {}", s["end"]);
+    assert_eq!(s["end"]["in_flight_at_stop"], 0, "{}", s["end"]);
+    let link = s["link"].as_array().unwrap();
+    for r in link {
+        assert!(r["dropped"].is_null() && r["delivered_s"].is_number(), "not delivered: {r}");
+    }
+    let received: std::collections::BTreeSet<(u64, String)> = s["earth"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["event"] == "received")
+        .map(|r| (r["seq"].as_u64().unwrap(), r["sender"].as_str().unwrap().to_string()))
+        .collect();
+    for r in link.iter().filter(|r| r["direction"] == "downlink") {
+        let m = (r["seq"].as_u64().unwrap(), r["sender"].as_str().unwrap().to_string());
+        assert!(received.contains(&m), "delivered by the link but not received on Earth: {m:?}");
+    }
+}
+
+#[test]
+fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_nothing() {
+    // What the README's first command runs, two at once on one machine.
+    let runs: Vec<_> = (0..2)
+        .map(|i| std::thread::spawn(move || run_scenario(&format!("default-{i}"), Scenario::default_scenario())))
+        .collect();
+    let runs: Vec<(tempfile::TempDir, RunResult)> = runs.into_iter().map(|h| h.join().expect("a run")).collect();
+    let mut ports = std::collections::BTreeSet::new();
+    for (_dir, r) in &runs {
+        let s = &r.summary;
+        assert_eq!(r.verdict(), Verdict::Success, "{}", s["outcome"]);
+        assert_eq!(s["outcome"], serde_json::json!({ "outcome": "completed", "completed": 3, "failed": 0 }));
+        assert_nothing_lost(s);
+        // One upload on each link and one acknowledgement on each Earth: no run heard the other.
+        assert_eq!(records(s, "teleprogram_upload").len(), 1);
+        let acks = s["earth"].as_array().unwrap().iter().filter(|e| e["kind"] == "teleprogram_ack").count();
+        assert_eq!(acks, 1, "Earth received another run's acknowledgement");
+        assert!(records(s, "data_product").iter().any(|d| d["delivered_s"].is_number()), "the soil data came home");
+        for (process, networks) in s["endpoints"].as_object().unwrap() {
+            for eps in networks.as_object().unwrap().values() {
+                for e in eps.as_array().unwrap() {
+                    assert!(!e.as_str().unwrap().ends_with(":0"), "{process} reported {e}");
+                    assert!(ports.insert(e.as_str().unwrap().to_string()), "two listeners on {e}");
+                }
+            }
+        }
+    }
+    assert_eq!(ports.len(), 10, "five listeners per run: {ports:?}");
+}
+
+/// The pid of the process started with `config`, found in /proc by its command line.
+fn pid_of(config: &std::path::Path) -> Option<i32> {
+    let wanted = config.to_str()?;
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+        cmdline.split(|&b| b == 0).any(|arg| arg == wanted.as_bytes()).then_some(pid)
+    })
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_segment_that_dies_stops_the_mission_at_once_and_is_named() {
+    let scenario = Scenario::from_toml_str(
+        "name = \"dies\"\n[clock]\nscale = 50\n[mission]\ntimeout_s = 100000\n[teleprogram]\nid = \"w\"\n[[teleprogram.tasks]]\ntype = \"wait\"\nduration_s = 50000\n",
+        None,
+    )
+    .unwrap();
+    let dir = vap_tests::scratch("dies");
+    let opts = options(&dir, scenario);
+    let run = opts.out.clone();
+    let mission = std::thread::spawn(move || simulate(&opts, Arc::new(AtomicBool::new(false))));
+    // Once the rover is ready, kill it as a crash would.
+    let config = loop {
+        let out = std::fs::read_to_string(run.join("logs").join("rover.out")).unwrap_or_default();
+        if out.lines().any(|l| l.starts_with("READY")) {
+            break std::fs::canonicalize(run.join("config").join("rover.toml")).unwrap();
+        }
+        assert!(!mission.is_finished(), "the mission ended before it started");
+        std::thread::sleep(std::time::Duration::from_millis(20));
     };
-    let result = simulate(&opts, Arc::new(AtomicBool::new(false))).expect("simulation");
-    (dir, result.summary)
+    let pid = pid_of(&config).expect("the rover's process");
+    // SAFETY: kill(2) on a process this test's launcher started.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    let result = mission.join().unwrap().expect("the launcher reports, not fails");
+    let s = &result.summary;
+    let failure = s["failure"].as_str().expect("a failure");
+    assert!(failure.starts_with("rover exited early"), "{failure}");
+    match result.verdict() {
+        Verdict::ProcessFailed(why) => assert!(why.contains("rover"), "{why}"),
+        v => panic!("{v:?}"),
+    }
+    assert_eq!(result.verdict().exit_code(), 3);
+    // Stopped long before the 100000 s timeout (50x: 2000 s of wall time).
+    assert!(s["mission_end_s"].as_f64().unwrap() < 5000.0, "{}", s["mission_end_s"]);
+    for p in ["vap-link", "orbiter-sim", "earth-station"] {
+        assert!(s["processes"][p].is_number() || s["processes"][p].is_null(), "{p}: {}", s["processes"][p]);
+    }
 }
 
 fn records<'a>(summary: &'a Value, kind: &str) -> Vec<&'a Value> {
@@ -153,35 +263,11 @@ duration_s = 400
         assert!(d > last, "blackout telemetry out of order");
         last = d;
     }
-    // Nothing lost: with no configured loss, every message either arrived or was still in flight at the stop.
-    for r in s["link"].as_array().unwrap() {
-        match r["dropped"].as_str() {
-            None => assert!(r["delivered_s"].is_number(), "{r}"),
-            Some("in_flight_at_stop") => {}
-            Some(other) => panic!("message dropped ({other}): {r}"),
-        }
-    }
-    // And what the link delivered while the Earth station was still listening, Earth received
-    // (a delivery in the last moments before the station's stop may race with it).
-    let earth = s["earth"].as_array().unwrap();
-    let end = earth.iter().find(|r| r["event"] == "end").map(|r| f(&r["at_s"])).expect("the station's end record");
-    let delivered_down: Vec<(u64, String)> = s["link"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|r| r["direction"] == "downlink" && r["delivered_s"].is_number())
-        .filter(|r| f(&r["delivered_s"]) < end - tolerance_s(SCALE))
-        .map(|r| (r["seq"].as_u64().unwrap(), r["sender"].as_str().unwrap().to_string()))
-        .collect();
-    assert!(delivered_down.len() >= 10, "{delivered_down:?}");
-    let received: std::collections::BTreeSet<(u64, String)> = earth
-        .iter()
-        .filter(|r| r["event"] == "received")
-        .map(|r| (r["seq"].as_u64().unwrap(), r["sender"].as_str().unwrap().to_string()))
-        .collect();
-    for m in &delivered_down {
-        assert!(received.contains(m), "delivered by the link but not received on Earth: {m:?}");
-    }
+    // Nothing lost: with no configured loss every message the link took arrived (the
+    // launcher drains the link before it stops the Earth station), and Earth has each one.
+    assert_nothing_lost(&s);
+    let delivered_down = records(&s, "telemetry").iter().filter(|r| r["delivered_s"].is_number()).count();
+    assert!(delivered_down >= 10, "{delivered_down} telemetry messages delivered");
 }
 
 #[test]
