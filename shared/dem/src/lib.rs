@@ -1,4 +1,7 @@
-//! The DEM grid type shared by Earth, rover and simulator.
+//! The DEM grid type: the simulator's truth export and the map pipeline
+//! (`vap-mapping`) use it today; the Earth station and the rover come to it
+//! through `vap-mapping` (issues 10-13). It depends on nothing of the project,
+//! so every segment can share it.
 //!
 //! A [`Dem`] is a regular grid of height posts in a local metric site frame
 //! (x east, y north, z up, metres). Post `(col, row)` sits at

@@ -80,14 +80,13 @@ fn cpu_ms() -> Option<f64> {
     Some(ticks * 10.0) // USER_HZ is 100 on Linux
 }
 
-/// Mean wall time of `f` over `runs` runs, milliseconds. Benchmarks may read the wall clock.
-#[allow(clippy::disallowed_methods)]
+/// Mean wall time of `f` over `runs` runs, milliseconds (vap_clock's Stopwatch, for benchmarks only).
 fn mean_ms(runs: usize, mut f: impl FnMut()) -> f64 {
-    let start = std::time::Instant::now();
+    let start = vap_clock::Stopwatch::start();
     for _ in 0..runs {
         f();
     }
-    start.elapsed().as_secs_f64() * 1e3 / runs as f64
+    start.elapsed_s() * 1e3 / runs as f64
 }
 
 fn bench(c: &mut Criterion) {

@@ -399,8 +399,7 @@ fn draw(
     Ok(())
 }
 
-// Wall time is what a benchmark measures; this is the bench command, not library code.
-#[allow(clippy::disallowed_methods)]
+// Wall time is what a benchmark measures (vap_clock's Stopwatch, for benchmarks only).
 fn time_runs(l: &GrayImage, r: &GrayImage, p: &MatchParams, warmup: usize, runs: usize) -> Result<(Vec<f64>, f64)> {
     let mut density = 0.0;
     for _ in 0..warmup {
@@ -408,9 +407,9 @@ fn time_runs(l: &GrayImage, r: &GrayImage, p: &MatchParams, warmup: usize, runs:
     }
     let mut times = Vec::with_capacity(runs);
     for i in 0..runs {
-        let t0 = std::time::Instant::now();
+        let t0 = vap_clock::Stopwatch::start();
         let d = match_pair(l, r, p)?;
-        times.push(t0.elapsed().as_secs_f64() * 1e3);
+        times.push(t0.elapsed_s() * 1e3);
         density = d.density_percent();
         if runs >= 10 && (i + 1) % (runs / 5).max(1) == 0 {
             eprintln!("  run {}/{}: {:.3} ms", i + 1, runs, times[i]);
