@@ -609,7 +609,10 @@ fn describe_record(r: &Value) -> String {
     let what = match r["kind"].as_str() {
         Some("task_event") => {
             let ev = &body["TaskEvent"];
-            format!("task {} {}", ev["task_id"].as_str().unwrap_or(""), event_name(&ev["event"]))
+            match ev["task_id"].as_str().filter(|t| !t.is_empty()) {
+                Some(task) => format!("task {task} {}", event_name(&ev["event"])),
+                None => format!("program {}", event_name(&ev["event"])),
+            }
         }
         Some("teleprogram_ack") => format!("acknowledgement {}", event_name(&body["TeleprogramAck"]["outcome"])),
         Some("teleprogram_upload") => "teleprogram uploaded".to_string(),
@@ -655,9 +658,27 @@ pub fn human_summary(r: &RunResult) -> String {
             delivered(dir)
         ));
     }
-    let dropped: Vec<_> = link.iter().filter(|l| !l["dropped"].is_null()).collect();
-    if !dropped.is_empty() {
-        out.push_str(&format!("  not delivered: {}\n", dropped.len()));
+    let mut not_delivered: BTreeMap<&str, usize> = BTreeMap::new();
+    for l in &link {
+        if let Some(reason) = l["dropped"].as_str() {
+            *not_delivered.entry(reason).or_default() += 1;
+        }
+    }
+    if !not_delivered.is_empty() {
+        let reasons: Vec<String> = not_delivered.iter().map(|(r, n)| format!("{n} {r}")).collect();
+        out.push_str(&format!("  not delivered: {}\n", reasons.join(", ")));
+    }
+    let end = &s["end"];
+    if let (Some(end_s), Some(drain_s)) = (end["mission_end_s"].as_f64(), end["drain_s"].as_f64()) {
+        let how = if end["drained"] == true {
+            "everything sent had arrived".to_string()
+        } else {
+            format!("stopped at drain_max_s with {} still on the link", end["in_flight_at_stop"])
+        };
+        out.push_str(&format!("  end of mission T+{end_s:.0} s; link drained {drain_s:.0} s later: {how}\n"));
+    }
+    if let Some(f) = s["failure"].as_str() {
+        out.push_str(&format!("  FAILURE: {f}\n"));
     }
     if let Some(up) = link.iter().find(|l| l["kind"] == "teleprogram_upload" && !l["delivered_s"].is_null()) {
         out.push_str(&format!(
