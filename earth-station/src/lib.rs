@@ -109,7 +109,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                     outcome = Some(announce(o)?);
                 }
             }
-            _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
+            _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
             _ = &mut shutdown => {
                 tracing::info!(now = %clock.now(), "earth-station stopping on request");
                 break;

@@ -133,7 +133,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
                     Err(e) => tracing::error!(what, error = %format!("{e:#}"), "rendering failed"),
                 }
             }
-            _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
+            _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
             _ = &mut shutdown => break,
         }
     }

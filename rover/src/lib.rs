@@ -280,7 +280,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     rcs.chassis_fault = fault;
                 }
             }
-            _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
+            _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
             _ = &mut shutdown => {
                 tracing::info!(now = %clock.now(), "rover stopping on request");
                 break;

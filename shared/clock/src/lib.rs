@@ -266,28 +266,6 @@ impl Periodic {
     }
 }
 
-/// Sleeps (in wall time) until mission time `t` on `clock`.
-///
-/// The wall duration is recomputed after each wake-up, so a clock that jumps
-/// is followed; the sleep is chunked to at most 250 ms of wall time.
-#[cfg(feature = "tokio")]
-pub async fn sleep_until(clock: &dyn Clock, t: MissionTime) {
-    loop {
-        let wait = clock.wall_until(t);
-        if wait.is_zero() {
-            return;
-        }
-        tokio::time::sleep(wait.min(std::time::Duration::from_millis(250))).await;
-    }
-}
-
-/// Sleeps (in wall time) for mission duration `d` on `clock`.
-#[cfg(feature = "tokio")]
-pub async fn sleep_for(clock: &dyn Clock, d: MissionDuration) {
-    let t = clock.now() + d;
-    sleep_until(clock, t).await;
-}
-
 /// Unix time in microseconds: the one wall-clock read of the workspace.
 #[allow(clippy::disallowed_methods)]
 pub fn unix_now_us() -> i64 {

@@ -418,7 +418,7 @@ pub async fn run_with_clock(
                     }
                 }
             }
-            _ = vap_clock::sleep_until(clock.as_ref(), wake) => {}
+            _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
         }
     }
     for rec in bridge.undelivered() {

@@ -156,6 +156,21 @@ pub fn announce_ready(who: &str, now: vap_clock::MissionTime) {
     tracing::info!(%now, "{who} ready");
 }
 
+/// Sleeps (in wall time) until mission time `t` on `clock`: the one way a
+/// process waits for a mission-time deadline.
+///
+/// The wall duration is recomputed after each wake-up, so a clock that jumps
+/// is followed; the sleep is chunked to at most 250 ms of wall time.
+pub async fn sleep_until(clock: &dyn vap_clock::Clock, t: vap_clock::MissionTime) {
+    loop {
+        let wait = clock.wall_until(t);
+        if wait.is_zero() {
+            return;
+        }
+        tokio::time::sleep(wait.min(std::time::Duration::from_millis(250))).await;
+    }
+}
+
 /// Closes a session at the end of a run.
 pub async fn leave(session: Session, who: &str) -> Result<(), NetError> {
     session.close().await.map_err(|e| NetError::Zenoh { op: "close", key: who.to_string(), detail: e.to_string() })
