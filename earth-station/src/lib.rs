@@ -5,8 +5,10 @@
 //! time, and records everything that comes back (the acknowledgement, task
 //! events, telemetry, data, heartbeats) with its mission time of sending and
 //! of arrival. It announces the mission's outcome as soon as it is known and
-//! records until it is stopped.
+//! records until it is stopped. The decisions are in [`core`], a state machine
+//! driven by mission time and arrivals, with no network.
 
+pub mod core;
 pub mod record;
 
 use std::sync::Arc;
@@ -18,6 +20,7 @@ use vap_net::{Inbox, Outbox};
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::{AckOutcome, Message, MessageKind, Node, TaskEventKind};
 
+use crate::core::{Action, Plan, Station};
 use record::{Outcome, Recorder};
 
 /// Runs the Earth station until it is asked to stop (SIGTERM or Ctrl-C).
@@ -44,34 +47,19 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     vap_net::announce_ready("earth-station", clock.now());
 
     let mut recorder = Recorder::create(&config.common.run_dir.join("earth-records.jsonl"))?;
-    let upload_at = MissionTime::from_secs_f64(config.upload_at_s);
-    let deadline = MissionTime::from_secs_f64(config.timeout_s);
-    let mut uploaded = false;
-    let mut outcome: Option<Outcome> = None;
+    let mut station = Station::new(Plan {
+        program: config.teleprogram.clone(),
+        upload_at: MissionTime::from_secs_f64(config.upload_at_s),
+        deadline: MissionTime::from_secs_f64(config.timeout_s),
+    });
     let mut shutdown = vap_net::shutdown();
 
     loop {
         let now = clock.now();
-        if !uploaded && now >= upload_at {
-            let program = config.teleprogram.clone();
-            let env = outbox
-                .send(
-                    &keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload),
-                    Message::TeleprogramUpload { program },
-                )
-                .await?;
-            tracing::info!(sent = %env.sent, program = %config.teleprogram.id, "teleprogram uploaded");
-            recorder.sent(&env)?;
-            uploaded = true;
+        for action in station.tick(now) {
+            act(action, &outbox, &mut recorder).await?;
         }
-        if outcome.is_none() && now >= deadline {
-            tracing::warn!(%now, "mission timed out before the program completed");
-            outcome = Some(announce(Outcome::Timeout)?);
-        }
-        let mut wake = if outcome.is_none() { deadline } else { MissionTime(i64::MAX) };
-        if !uploaded {
-            wake = wake.min(upload_at);
-        }
+        let wake = station.next_deadline().unwrap_or(MissionTime(i64::MAX));
         tokio::select! {
             received = downlink.recv() => {
                 let Some(received) = received else { anyhow::bail!("earth-station: the Earth network session closed") };
@@ -84,29 +72,9 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                     }
                 };
                 recorder.received(&env, arrived)?;
-                let concluded = match &env.body {
-                    Message::TeleprogramAck { program_id, outcome: AckOutcome::Rejected { task_index, reason } } => {
-                        tracing::warn!(%program_id, ?task_index, %reason, "teleprogram rejected on board");
-                        Some(Outcome::Rejected { reason: reason.clone() })
-                    }
-                    Message::TeleprogramAck { program_id, outcome: AckOutcome::Accepted } => {
-                        tracing::info!(%program_id, sent = %env.sent, %arrived, "teleprogram accepted on board");
-                        None
-                    }
-                    Message::TaskEvent { event: TaskEventKind::ProgramCompleted { completed, failed }, program_id, .. } => {
-                        tracing::info!(%program_id, completed, failed, sent = %env.sent, %arrived, "program completed");
-                        Some(Outcome::Completed { completed: *completed, failed: *failed })
-                    }
-                    Message::TaskEvent { task_id, event, .. } => {
-                        tracing::info!(%task_id, ?event, sent = %env.sent, %arrived, "task event");
-                        None
-                    }
-                    _ => None,
-                };
-                if let Some(o) = concluded
-                    && outcome.is_none()
-                {
-                    outcome = Some(announce(o)?);
+                log_received(&env, arrived);
+                for action in station.received(&env) {
+                    act(action, &outbox, &mut recorder).await?;
                 }
             }
             _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
@@ -116,14 +84,53 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
             }
         }
     }
-    let outcome = outcome.unwrap_or(Outcome::Stopped);
+    let outcome = station.outcome().cloned().unwrap_or(Outcome::Stopped);
     recorder.finish(&outcome, downlink.malformed(), clock.now())?;
     vap_net::leave(session, "earth-station").await?;
     Ok(outcome)
 }
 
+/// Carries out one of the core's actions.
+async fn act(action: Action, outbox: &Outbox, recorder: &mut Recorder) -> anyhow::Result<()> {
+    match action {
+        Action::Upload(program) => {
+            let id = program.id.clone();
+            let key = keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload);
+            let env = outbox.send(&key, Message::TeleprogramUpload { program }).await?;
+            tracing::info!(sent = %env.sent, program = %id, "teleprogram uploaded");
+            recorder.sent(&env)?;
+        }
+        Action::Announce(outcome) => {
+            if outcome == Outcome::Timeout {
+                tracing::warn!("mission timed out before the program completed");
+            }
+            announce(outcome)?;
+        }
+    }
+    Ok(())
+}
+
+/// The log line of a message from the downlink.
+fn log_received(env: &vap_protocol::Envelope, arrived: MissionTime) {
+    match &env.body {
+        Message::TeleprogramAck { program_id, outcome: AckOutcome::Rejected { task_index, reason } } => {
+            tracing::warn!(%program_id, ?task_index, %reason, "teleprogram rejected on board");
+        }
+        Message::TeleprogramAck { program_id, outcome: AckOutcome::Accepted } => {
+            tracing::info!(%program_id, sent = %env.sent, %arrived, "teleprogram accepted on board");
+        }
+        Message::TaskEvent { event: TaskEventKind::ProgramCompleted { completed, failed }, program_id, .. } => {
+            tracing::info!(%program_id, completed, failed, sent = %env.sent, %arrived, "program completed");
+        }
+        Message::TaskEvent { task_id, event, .. } => {
+            tracing::info!(%task_id, ?event, sent = %env.sent, %arrived, "task event");
+        }
+        _ => {}
+    }
+}
+
 /// Prints the `OUTCOME <json>` line the launcher follows.
-fn announce(outcome: Outcome) -> anyhow::Result<Outcome> {
+fn announce(outcome: Outcome) -> anyhow::Result<()> {
     println!("{}", vap_config::ProcessLine::Outcome(serde_json::to_string(&outcome)?));
-    Ok(outcome)
+    Ok(())
 }

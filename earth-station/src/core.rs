@@ -1,0 +1,168 @@
+//! The Earth station's pure core: what the station decides, driven by mission
+//! time and by what arrives, with no network (the tests drive it directly;
+//! [`crate::run`] wires it to zenoh, the recorder and standard output).
+//!
+//! - At `upload_at` it uploads the teleprogram, once.
+//! - The mission's outcome is the first of: the program's rejection on board,
+//!   its completion (with the counts the rover reports), or the deadline
+//!   passing with neither. It is announced once and never changes after.
+//! - Everything else that arrives (telemetry, events, data, heartbeats) only
+//!   gets recorded by the caller.
+
+use vap_clock::MissionTime;
+use vap_protocol::{AckOutcome, Envelope, Message, TaskEventKind, Teleprogram};
+
+use crate::record::Outcome;
+
+/// What the station does, for the caller to carry out.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Action {
+    /// Send the teleprogram up.
+    Upload(Teleprogram),
+    /// The mission's outcome is known: say it (once).
+    Announce(Outcome),
+}
+
+/// The station's plan: the program and when to upload it, and the deadline.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// The teleprogram (validated before the station starts).
+    pub program: Teleprogram,
+    /// Mission time of the upload.
+    pub upload_at: MissionTime,
+    /// Mission time after which the outcome is `timeout` if nothing concluded.
+    pub deadline: MissionTime,
+}
+
+/// The Earth station's state.
+#[derive(Clone, Debug)]
+pub struct Station {
+    plan: Plan,
+    uploaded: bool,
+    outcome: Option<Outcome>,
+}
+
+impl Station {
+    /// A station that has done nothing yet.
+    pub fn new(plan: Plan) -> Self {
+        Station { plan, uploaded: false, outcome: None }
+    }
+
+    /// What is due at `now`.
+    pub fn tick(&mut self, now: MissionTime) -> Vec<Action> {
+        let mut out = Vec::new();
+        if !self.uploaded && now >= self.plan.upload_at {
+            self.uploaded = true;
+            out.push(Action::Upload(self.plan.program.clone()));
+        }
+        if self.outcome.is_none() && now >= self.plan.deadline {
+            out.extend(self.conclude(Outcome::Timeout));
+        }
+        out
+    }
+
+    /// A message from the downlink.
+    pub fn received(&mut self, env: &Envelope) -> Vec<Action> {
+        let concluded = match &env.body {
+            Message::TeleprogramAck { outcome: AckOutcome::Rejected { reason, .. }, .. } => {
+                Some(Outcome::Rejected { reason: reason.clone() })
+            }
+            Message::TaskEvent { event: TaskEventKind::ProgramCompleted { completed, failed }, .. } => {
+                Some(Outcome::Completed { completed: *completed, failed: *failed })
+            }
+            _ => None,
+        };
+        concluded.and_then(|o| self.conclude(o)).into_iter().collect()
+    }
+
+    fn conclude(&mut self, outcome: Outcome) -> Option<Action> {
+        if self.outcome.is_some() {
+            return None;
+        }
+        self.outcome = Some(outcome.clone());
+        Some(Action::Announce(outcome))
+    }
+
+    /// The next mission time at which [`Station::tick`] has something to do (None: nothing planned).
+    pub fn next_deadline(&self) -> Option<MissionTime> {
+        let upload = (!self.uploaded).then_some(self.plan.upload_at);
+        let deadline = self.outcome.is_none().then_some(self.plan.deadline);
+        [upload, deadline].into_iter().flatten().min()
+    }
+
+    /// The outcome, once known.
+    pub fn outcome(&self) -> Option<&Outcome> {
+        self.outcome.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vap_protocol::Node;
+
+    fn s(t: f64) -> MissionTime {
+        MissionTime::from_secs_f64(t)
+    }
+
+    fn station() -> Station {
+        let program = Teleprogram { id: "p".into(), tasks: vec![] };
+        Station::new(Plan { program, upload_at: s(30.0), deadline: s(1000.0) })
+    }
+
+    fn from_rover(body: Message) -> Envelope {
+        Envelope::new(Node::Rover, 0, s(1.0), body)
+    }
+
+    fn completed(completed: u32, failed: u32) -> Message {
+        Message::TaskEvent {
+            program_id: "p".into(),
+            task_id: String::new(),
+            task_index: 0,
+            event: TaskEventKind::ProgramCompleted { completed, failed },
+        }
+    }
+
+    #[test]
+    fn uploads_once_at_its_time() {
+        let mut st = station();
+        assert_eq!(st.next_deadline(), Some(s(30.0)));
+        assert!(st.tick(s(29.9)).is_empty());
+        assert!(matches!(st.tick(s(30.0)).as_slice(), [Action::Upload(p)] if p.id == "p"));
+        assert!(st.tick(s(31.0)).is_empty());
+        assert_eq!(st.next_deadline(), Some(s(1000.0)));
+    }
+
+    #[test]
+    fn the_first_conclusion_is_the_outcome_and_is_announced_once() {
+        let mut st = station();
+        st.tick(s(30.0));
+        let ack = Message::TeleprogramAck { program_id: "p".into(), outcome: AckOutcome::Accepted };
+        assert!(st.received(&from_rover(ack)).is_empty());
+        let a = st.received(&from_rover(completed(3, 1)));
+        assert_eq!(a, vec![Action::Announce(Outcome::Completed { completed: 3, failed: 1 })]);
+        // A late duplicate, a rejection, or the deadline change nothing.
+        assert!(st.received(&from_rover(completed(3, 0))).is_empty());
+        assert!(st.tick(s(2000.0)).is_empty());
+        assert_eq!(st.outcome(), Some(&Outcome::Completed { completed: 3, failed: 1 }));
+        assert_eq!(st.next_deadline(), None);
+    }
+
+    #[test]
+    fn a_rejection_or_the_deadline_concludes() {
+        let mut st = station();
+        let rejected = Message::TeleprogramAck {
+            program_id: "p".into(),
+            outcome: AckOutcome::Rejected { task_index: Some(0), reason: "no".into() },
+        };
+        assert_eq!(
+            st.received(&from_rover(rejected)),
+            vec![Action::Announce(Outcome::Rejected { reason: "no".into() })]
+        );
+        let mut st = station();
+        let a = st.tick(s(1000.0));
+        assert_eq!(a.len(), 2, "{a:?}");
+        assert!(matches!(a[0], Action::Upload(_)));
+        assert_eq!(a[1], Action::Announce(Outcome::Timeout));
+    }
+}
