@@ -18,7 +18,10 @@
 //! Rectified pixel conventions are those of [`crate::camera`]; all rectified images have the
 //! size of image 1 and the focal length `focal_px` (the mean of the original focal lengths).
 //! With the shared and binocular choices they also share one principal point (centring the
-//! images on average), so that disparities carry no offset.
+//! images on average), so that disparities carry no offset; a binocular rig whose views
+//! converge on a distant target (an orbiter's pair) is instead centred on each image
+//! ([`Rectification::binocular_centred_on_each`]), and its disparities carry the offset
+//! [`Rectification::disparity_offset_12`].
 //! Disparities: `a2 = a1 - focal_px * baseline_12 / Z` (rows) and
 //! `b3 = b1 + focal_px * baseline_13 / Z` (columns), `Z = n . (X - C1)` the depth in the
 //! rectified frame.
@@ -246,7 +249,20 @@ impl Rectification {
         let v = v0.normalize();
         let n = u.cross(&v);
         let m = Matrix3::from_rows(&[u.transpose(), v.transpose(), n.transpose()]);
-        Self::build(ReferenceChoice::Binocular, &[c1, c2], [m, m], (u, v, n))
+        Self::build(ReferenceChoice::Binocular, &[c1, c2], [m, m], (u, v, n), false)
+    }
+
+    /// Binocular rectification with each rectified image centred on its own image centre
+    /// (rows still shared): for views that converge on a distant target, such as an
+    /// orbiter's stereo pair, where centring both images on average would leave each one
+    /// outside the frame. Disparities then carry the offset
+    /// [`Rectification::disparity_offset_12`]: `a2 = a1 - focal_px * baseline_12 / Z +
+    /// offset`.
+    pub fn binocular_centred_on_each(c1: &Camera, c2: &Camera) -> Result<Self, RectifyError> {
+        let r = Self::binocular(c1, c2)?;
+        let (u, v, n) = (r.u, r.v, r.n);
+        let ms = [r.views[0].m, r.views[1].m];
+        Self::build(ReferenceChoice::Binocular, &[c1, c2], ms, (u, v, n), true)
     }
 
     /// Trinocular rectification of an L rig: image 2 beside image 1 (rows), image 3 above or
@@ -294,7 +310,7 @@ impl Rectification {
             ReferenceChoice::Binocular => ReferenceChoice::Shared,
             c => c,
         };
-        Self::build(choice, &[c1, c2, c3], ms, (u, v, n))
+        Self::build(choice, &[c1, c2, c3], ms, (u, v, n), false)
     }
 
     fn build<const N: usize>(
@@ -302,6 +318,7 @@ impl Rectification {
         cams: &[&Camera; N],
         ms: [Matrix3<f64>; N],
         (u, v, n): (Vector3<f64>, Vector3<f64>, Vector3<f64>),
+        centre_each: bool,
     ) -> Result<Self, RectifyError> {
         let (width, height) = (cams[0].width(), cams[0].height());
         // Every image corner must see the rectification plane (n . d > 0).
@@ -343,6 +360,11 @@ impl Rectification {
             pp[0] = Vector2::new(cx13, cy12);
             pp[1] = Vector2::new(s, cy12);
             pp[2] = Vector2::new(cx13, s);
+        } else if centre_each {
+            // Rows shared (one cy'), each image's centre at the frame's centre along them.
+            for (p, c) in pp.iter_mut().zip(&centres) {
+                *p = Vector2::new(target.x - c.x, target.y - mean_centre.y);
+            }
         } else {
             // One principal point for all images, centring them on average: the rectified
             // cameras then differ only by their centres and disparities are exactly
@@ -413,9 +435,16 @@ impl Rectification {
         self.baseline_13
     }
 
-    /// Depth `Z` in the rectified frame from a 1-2 disparity `a1 - a2` (pixels).
+    /// Offset of the 1-2 disparities, pixels: `cx'_2 - cx'_1`, zero unless the images are
+    /// centred on each ([`Rectification::binocular_centred_on_each`]).
+    pub fn disparity_offset_12(&self) -> f64 {
+        self.views.get(1).map_or(0.0, |v| v.k_rect[(0, 2)] - self.views[0].k_rect[(0, 2)])
+    }
+
+    /// Depth `Z` in the rectified frame from a 1-2 disparity `a1 - a2` (pixels), the
+    /// offset [`Rectification::disparity_offset_12`] included.
     pub fn depth_from_disparity_12(&self, disparity: f64) -> f64 {
-        self.focal_px * self.baseline_12 / disparity
+        self.focal_px * self.baseline_12 / (disparity + self.disparity_offset_12())
     }
 
     /// Depth `Z` in the rectified frame from a 1-3 disparity `b3 - b1` (pixels).
@@ -1013,6 +1042,44 @@ mod tests {
                 assert!((a.y - b.y).abs() < 0.01);
                 assert!(a.x > b.x, "camera 2 is to the right: positive disparity");
             }
+        }
+    }
+
+    /// Two views of a target 12 km below, 1 deg south and 19 deg north of nadir (the
+    /// orbiter's geometry): centred on average, both images would leave the frame (the
+    /// target's disparity is about f B / Z = 8300 px); centred on each, the target is at
+    /// the centre of both, rows agree and the offset gives the depth back.
+    #[test]
+    fn converging_views_centred_on_each_keep_the_target_in_frame() {
+        let f = 24_000.0;
+        let k = Intrinsics::new(f, 511.5, 511.5);
+        let target = Point3::new(0.0, 0.0, 0.0);
+        let cam = |deg: f64| {
+            let a = f64::to_radians(deg);
+            let c = target + Vector3::new(0.0, a.sin(), a.cos()) * 12_000.0;
+            let z = (target - c).normalize();
+            let x = Vector3::x();
+            let r = Matrix3::from_columns(&[x, z.cross(&x), z]);
+            Camera::new(1024, 1024, k, pose_from_rotation_and_centre(&r, &c).unwrap(), None).unwrap()
+        };
+        let (c1, c2) = (cam(-1.0), cam(19.0));
+        let mean = Rectification::binocular(&c1, &c2).unwrap();
+        let each = Rectification::binocular_centred_on_each(&c1, &c2).unwrap();
+        assert_eq!(mean.disparity_offset_12(), 0.0);
+        let (m1, e1, e2) =
+            (mean.project(1, &target).unwrap(), each.project(1, &target).unwrap(), each.project(2, &target).unwrap());
+        assert!(m1.x.abs() > 3000.0, "centred on average, the target is off the frame: {m1}");
+        for p in [e1, e2] {
+            assert!((p.x - 511.5).abs() < 1e-6 && (p.y - 511.5).abs() < 1e-6, "{p}");
+        }
+        for x in [Point3::new(100.0, -80.0, 30.0), Point3::new(-200.0, 150.0, -40.0)] {
+            let (a, b) = (each.project(1, &x).unwrap(), each.project(2, &x).unwrap());
+            assert!((a.y - b.y).abs() < 1e-6, "rows: {a} {b}");
+            let z = each.normal().dot(&(x - c1.centre_world()));
+            assert!((each.depth_from_disparity_12(a.x - b.x) - z).abs() < 1e-6 * z);
+            // The rectified cameras project like the rectification.
+            let q = each.rectified_camera(2).unwrap().project(&x).unwrap();
+            assert!((q - b).norm() < 1e-6, "{q} {b}");
         }
     }
 

@@ -25,6 +25,9 @@ enum Command {
     /// The simulated Mars: render views, export the truth DEM.
     #[command(subcommand)]
     World(vap::cli::world::Command),
+    /// Maps from the orbiter's images: the orbital DEM, its evaluation against a truth DEM.
+    #[command(subcommand)]
+    Map(vap::cli::map::Command),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -40,5 +43,6 @@ fn main() -> anyhow::Result<()> {
         Command::Stereo(c) => vap::cli::stereo::run(c),
         Command::Rectify(a) => vap::cli::rectify::run(a),
         Command::World(c) => vap::cli::world::run(c),
+        Command::Map(c) => vap::cli::map::run(c),
     }
 }

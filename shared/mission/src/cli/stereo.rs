@@ -419,7 +419,7 @@ fn time_runs(l: &GrayImage, r: &GrayImage, p: &MatchParams, warmup: usize, runs:
     Ok((times, density))
 }
 
-fn peak_rss_mb() -> Option<f64> {
+pub(crate) fn peak_rss_mb() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;

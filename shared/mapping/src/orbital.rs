@@ -1,0 +1,628 @@
+//! The orbital DEM: heights from the orbiter's stereo pair and its two camera models.
+//!
+//! The pipeline ([`build_dem`]), each step with the project's own types:
+//!
+//! 1. **Checks.** Each image has its camera's size; the views overlap (some ground of
+//!    image 1, at mid height of the searched range, is inside image 2).
+//! 2. **Rectification** ([`Rectification::binocular_centred_on_each`]): the plane parallel
+//!    to the baseline, each image centred on its own centre (both views converge on the
+//!    target from 12 km: centred on average they would both leave the frame). Rows of the
+//!    two rectified images are epipolar lines.
+//! 3. **Search range and window, from the cameras and the height range.** Rectified
+//!    image-1 pixels on a 33x33 grid are cast to the ground at the lowest and highest
+//!    height searched and projected into rectified image 2: the disparities span the
+//!    search range (plus one pixel each way). The same grid at mid height gives the
+//!    foreshortening `delta`, the largest change of disparity per pixel of a horizontal
+//!    ground (the rectified plane is tilted from the ground, and so are slopes); the
+//!    window is the largest odd `w` with `delta * (w - 1) / 2 <= 0.25 px` (a quarter
+//!    pixel of misregistration at the window's edge), within 5..=11.
+//! 4. **Correlation** ([`vap_vision::match_pair`]): C4 (ZNCC) by default, the paper's
+//!    left-right validation at 1 px, parabolic sub-pixel. Pixels whose window (in either
+//!    image) touches the outside of the rectified footprint are dropped.
+//! 5. **Refinement** ([`Refinement::Affine`], the default): least-squares matching of
+//!    each window with an affine warp of image 2 and a gain and offset (see [`lsm`]),
+//!    which knows that the window is foreshortened; it also measures the shift across the
+//!    epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
+//!    matcher's parabola (rays then meet exactly: the gap is zero up to rounding).
+//! 6. **Triangulation**: the rays of both rectified pixels (rectified cameras,
+//!    [`Rectification::rectified_camera`]), their closest points' midpoint, and the gap
+//!    between them (metres) kept as a quality measure.
+//! 7. **Outliers**: points whose ray gap exceeds `gap_factor` (3) times the gap's 75th
+//!    percentile (with a floor of 1 % of a ground pixel, below which rays are as good as
+//!    coplanar), then small isolated components of the disparity map (4-connected,
+//!    neighbours within 1 px of disparity) of fewer than `min_component_px` pixels
+//!    (default: one window's area).
+//! 8. **Rasterisation** into a [`Dem`] at `spacing_m` (default 2 x the ground sample
+//!    distance), posts at integer multiples of the spacing: each post takes the points in
+//!    its cell (`+- spacing / 2`), fits a plane `z = a + b dx + c dy` by least squares
+//!    and keeps `a`, its height at the post (the mean when fewer than 3 points or a
+//!    degenerate spread); the layers `count` (points per post) and `spread_m` (standard
+//!    deviation of the points' heights) sit beside it. Posts without points stay NaN;
+//!    the optional [`OrbitalDem::filled`] layer is a separate grid, never the DEM.
+//!
+//! Frames: the site frame of the camera files (x east, y north, z up, metres). Heights
+//! are the z of the triangulated points.
+
+pub mod eval;
+pub mod lsm;
+mod raster;
+
+use nalgebra::{Point2, Point3};
+use rayon::prelude::*;
+use serde::Serialize;
+use vap_dem::{Dem, DemError};
+use vap_geometry::{Camera, Rectification, RectifyError, RectifyMaps};
+use vap_vision::{Criterion, Direction, FloatMap, GrayImage, MatchParams, VisionError};
+
+pub use raster::fill_gaps;
+
+/// Errors of the orbital DEM pipeline, each naming the problem.
+#[derive(Debug, thiserror::Error)]
+pub enum OrbitalError {
+    /// An image does not have its camera's size.
+    #[error("image {view} is {width}x{height} pixels but its camera is {camera_width}x{camera_height}")]
+    ImageSize {
+        /// 1 or 2.
+        view: usize,
+        /// Image width.
+        width: usize,
+        /// Image height.
+        height: usize,
+        /// Camera width.
+        camera_width: u32,
+        /// Camera height.
+        camera_height: u32,
+    },
+    /// The two views see no common ground.
+    #[error(
+        "the views do not overlap: none of image 1's ground at {height_m:.1} m (mid height of the search) is inside image 2"
+    )]
+    NoOverlap {
+        /// The height tested.
+        height_m: f64,
+    },
+    /// A parameter is out of range.
+    #[error("{name}: {reason}")]
+    Parameter {
+        /// The parameter.
+        name: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Rectification failed.
+    #[error("rectification: {0}")]
+    Rectify(#[from] RectifyError),
+    /// Matching failed.
+    #[error("matching: {0}")]
+    Vision(#[from] VisionError),
+    /// A grid could not be built.
+    #[error("DEM: {0}")]
+    Dem(#[from] DemError),
+    /// A camera file is missing or malformed.
+    #[error("{0}")]
+    Camera(#[from] vap_geometry::CameraError),
+    /// An image file is missing or cannot be decoded.
+    #[error("image file {path}: {reason}")]
+    Image {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Nothing survived: the DEM would be all NaN.
+    #[error("no height could be measured: {0}")]
+    Empty(String),
+}
+
+fn parameter(name: &'static str, reason: impl Into<String>) -> OrbitalError {
+    OrbitalError::Parameter { name, reason: reason.into() }
+}
+
+/// How the correlator's disparities are refined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Refinement {
+    /// The matcher's parabola through the best score and its neighbours.
+    Parabola,
+    /// Least-squares matching with an affine warp of image 2 (see [`lsm`]).
+    Affine,
+}
+
+/// Parameters of [`build_dem`]; `OrbitalParams::new(min, max)` has the defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OrbitalParams {
+    /// Lowest ground height searched, metres (site frame z).
+    pub min_height_m: f64,
+    /// Highest ground height searched, metres.
+    pub max_height_m: f64,
+    /// DEM post spacing, metres; `None`: twice the ground sample distance.
+    pub spacing_m: Option<f64>,
+    /// Correlation criterion (C4 by default).
+    pub criterion: Criterion,
+    /// Window side; `None`: derived from the foreshortening (module documentation).
+    pub window: Option<usize>,
+    /// Left-right validation tolerance, pixels.
+    pub tolerance_px: f32,
+    /// Sub-pixel refinement.
+    pub refinement: Refinement,
+    /// Points whose ray gap exceeds this many times the gap's 75th percentile are dropped.
+    pub gap_factor: f64,
+    /// Components of the disparity map smaller than this are dropped; `None`: the window's
+    /// area.
+    pub min_component_px: Option<usize>,
+    /// Also compute the [`OrbitalDem::filled`] layer.
+    pub fill: bool,
+    /// Worker threads for the correlator (0: all).
+    pub threads: usize,
+}
+
+impl OrbitalParams {
+    /// The defaults for a height range.
+    pub fn new(min_height_m: f64, max_height_m: f64) -> Self {
+        Self {
+            min_height_m,
+            max_height_m,
+            spacing_m: None,
+            criterion: Criterion::C4Zncc,
+            window: None,
+            tolerance_px: 1.0,
+            refinement: Refinement::Affine,
+            gap_factor: 3.0,
+            min_component_px: None,
+            fill: false,
+            threads: 0,
+        }
+    }
+}
+
+/// What the pipeline chose and how many pixels each step kept.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OrbitalReport {
+    /// Ground sample distance of rectified image 1 at its centre, metres.
+    pub gsd_m: f64,
+    /// Convergence angle of the optical axes, degrees.
+    pub convergence_deg: f64,
+    /// Post spacing used, metres.
+    pub spacing_m: f64,
+    /// Window side used.
+    pub window: usize,
+    /// Foreshortening of horizontal ground, pixels of disparity per pixel.
+    pub foreshortening: f64,
+    /// Disparity range searched (matcher convention, `a2 = a1 - d`).
+    pub disparities: [i32; 2],
+    /// Pixels of rectified image 1 inside both footprints (windows included).
+    pub footprint_px: usize,
+    /// Pixels validated by the correlator (within the footprint).
+    pub matched_px: usize,
+    /// Pixels kept by the refinement (converged, inside the images).
+    pub refined_px: usize,
+    /// Ray-gap threshold, metres.
+    pub gap_threshold_m: f64,
+    /// Pixels dropped by the ray gap.
+    pub gap_rejected_px: usize,
+    /// Pixels dropped as small isolated components.
+    pub speckle_rejected_px: usize,
+    /// Points rasterised.
+    pub points: usize,
+    /// Median ray gap of the kept points, metres.
+    pub median_gap_m: f64,
+    /// DEM posts with a height.
+    pub known_posts: usize,
+    /// DEM posts.
+    pub posts: usize,
+}
+
+/// The orbital DEM and its layers (all on the same grid).
+#[derive(Debug, Clone)]
+pub struct OrbitalDem {
+    /// Heights, metres; NaN where no point fell.
+    pub dem: Dem,
+    /// Points per post (0 where none).
+    pub count: Dem,
+    /// Standard deviation of the points' heights per post, metres (NaN below 2 points).
+    pub spread_m: Dem,
+    /// With [`OrbitalParams::fill`]: the DEM with its gaps filled by [`fill_gaps`]
+    /// (marked as filled: a separate layer, never the DEM itself).
+    pub filled: Option<Dem>,
+    /// What was chosen and kept.
+    pub report: OrbitalReport,
+}
+
+/// One triangulated point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundPoint {
+    /// Site frame, metres.
+    pub position: Point3<f64>,
+    /// Distance between the two rays, metres.
+    pub gap_m: f64,
+}
+
+/// Progress of the long steps, for a caller that wants to show it.
+pub type Progress<'a> = &'a mut dyn FnMut(&str);
+
+/// Ground point of a ray on the horizontal plane `z = h`.
+fn ray_at_height(cam: &Camera, pixel: Point2<f64>, h: f64) -> Option<Point3<f64>> {
+    let ray = cam.unproject(pixel)?;
+    if ray.direction.z.abs() < 1e-12 {
+        return None;
+    }
+    let t = (h - ray.origin.z) / ray.direction.z;
+    (t > 0.0).then(|| ray.at(t))
+}
+
+/// Midpoint of the closest points of two rays and their distance.
+pub fn triangulate(c1: &Camera, p1: Point2<f64>, c2: &Camera, p2: Point2<f64>) -> Option<GroundPoint> {
+    let (r1, r2) = (c1.unproject(p1)?, c2.unproject(p2)?);
+    let (d1, d2) = (r1.direction, r2.direction);
+    let w0 = r1.origin - r2.origin;
+    let b = d1.dot(&d2);
+    let denom = d1.dot(&d1) * d2.dot(&d2) - b * b;
+    if denom.abs() < 1e-15 {
+        return None;
+    }
+    let (d, e) = (d1.dot(&w0), d2.dot(&w0));
+    let s = (b * e - d2.dot(&d2) * d) / denom;
+    let t = (d1.dot(&d1) * e - b * d) / denom;
+    if s <= 0.0 || t <= 0.0 {
+        return None;
+    }
+    let (q1, q2) = (r1.at(s), r2.at(t));
+    Some(GroundPoint { position: Point3::from((q1.coords + q2.coords) * 0.5), gap_m: (q1 - q2).norm() })
+}
+
+/// The search geometry of a rectified pair: disparity range, foreshortening, window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Search {
+    disparities: [i32; 2],
+    foreshortening: f64,
+}
+
+fn search_geometry(rect: &Rectification, rc1: &Camera, mask1: &[u8], lo: f64, hi: f64) -> Search {
+    let (w, h) = (rect.width() as usize, rect.height() as usize);
+    let n = 33;
+    let mid = 0.5 * (lo + hi);
+    let disparity = |p: Point2<f64>, z: f64| -> Option<f64> {
+        let g = ray_at_height(rc1, p, z)?;
+        let q = rect.project(2, &g).ok()?;
+        Some(p.x - q.x)
+    };
+    let (mut dmin, mut dmax, mut delta) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+    for j in 0..n {
+        for i in 0..n {
+            let x = ((w - 1) * i / (n - 1)) as f64;
+            let y = ((h - 1) * j / (n - 1)) as f64;
+            if mask1[y as usize * w + x as usize] == 0 {
+                continue;
+            }
+            let p = Point2::new(x, y);
+            for z in [lo, hi] {
+                if let Some(d) = disparity(p, z) {
+                    dmin = dmin.min(d);
+                    dmax = dmax.max(d);
+                }
+            }
+            if let (Some(d0), Some(dx), Some(dy)) =
+                (disparity(p, mid), disparity(Point2::new(x + 1.0, y), mid), disparity(Point2::new(x, y + 1.0), mid))
+            {
+                delta = delta.max((dx - d0).abs()).max((dy - d0).abs());
+            }
+        }
+    }
+    Search { disparities: [dmin.floor() as i32 - 1, dmax.ceil() as i32 + 1], foreshortening: delta }
+}
+
+/// The window for a foreshortening: the largest odd side with a quarter pixel of
+/// misregistration at its edge, within 5..=11.
+pub fn window_for_foreshortening(delta: f64) -> usize {
+    let half = if delta > 0.0 { (0.25 / delta).floor().min(5.0) as usize } else { 5 };
+    2 * half.clamp(2, 5) + 1
+}
+
+/// `ok[i]` is true when the `w x w` window centred on pixel `i` lies where `mask` is
+/// non-zero (and inside the image).
+fn window_inside(mask: &[u8], width: usize, height: usize, w: usize) -> Vec<bool> {
+    // Integral image of the invalid pixels.
+    let (iw, r) = (width + 1, w / 2);
+    let mut sum = vec![0u32; iw * (height + 1)];
+    for y in 0..height {
+        let mut row = 0u32;
+        for x in 0..width {
+            row += u32::from(mask[y * width + x] == 0);
+            sum[(y + 1) * iw + x + 1] = sum[y * iw + x + 1] + row;
+        }
+    }
+    let mut ok = vec![false; width * height];
+    for y in r..height.saturating_sub(r) {
+        for x in r..width.saturating_sub(r) {
+            let (x0, y0, x1, y1) = (x - r, y - r, x + r + 1, y + r + 1);
+            let bad = sum[y1 * iw + x1] + sum[y0 * iw + x0] - sum[y0 * iw + x1] - sum[y1 * iw + x0];
+            ok[y * width + x] = bad == 0;
+        }
+    }
+    ok
+}
+
+/// Removes 4-connected components (neighbours within 1 px of disparity) smaller than
+/// `min_size` pixels; returns how many pixels were removed.
+fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> usize {
+    let (w, h) = (disp.width, disp.height);
+    let mut label = vec![u32::MAX; w * h];
+    let mut stack = Vec::new();
+    let mut members = Vec::new();
+    let mut removed = 0;
+    for start in 0..w * h {
+        if label[start] != u32::MAX || !disp.data[start].is_finite() {
+            continue;
+        }
+        label[start] = 0;
+        stack.push(start);
+        members.clear();
+        while let Some(i) = stack.pop() {
+            members.push(i);
+            let (x, y) = (i % w, i / w);
+            let d = disp.data[i];
+            let mut visit = |j: usize| {
+                if label[j] == u32::MAX && disp.data[j].is_finite() && (disp.data[j] - d).abs() <= 1.0 {
+                    label[j] = 0;
+                    stack.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        if members.len() < min_size {
+            for &i in &members {
+                disp.data[i] = f32::NAN;
+            }
+            removed += members.len();
+        }
+    }
+    removed
+}
+
+/// Value at a quantile `q` in `[0, 1]` of unsorted values (nearest rank); NaN when empty.
+pub fn quantile(values: &mut [f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let k = ((values.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+    let (_, v, _) = values.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    *v
+}
+
+/// Angle between the optical axes, degrees.
+pub fn convergence_deg(c1: &Camera, c2: &Camera) -> f64 {
+    let a = c1.rotation_world_from_camera().column(2).into_owned();
+    let b = c2.rotation_world_from_camera().column(2).into_owned();
+    a.angle(&b).to_degrees()
+}
+
+/// Checks an image against its camera.
+fn check_size(view: usize, img: &GrayImage, cam: &Camera) -> Result<(), OrbitalError> {
+    if (img.width, img.height) != (cam.width() as usize, cam.height() as usize)
+        || img.data.len() != img.width * img.height
+    {
+        return Err(OrbitalError::ImageSize {
+            view,
+            width: img.width,
+            height: img.height,
+            camera_width: cam.width(),
+            camera_height: cam.height(),
+        });
+    }
+    Ok(())
+}
+
+/// Fails unless some ground of image 1 at height `h` is inside image 2.
+fn check_overlap(c1: &Camera, c2: &Camera, h: f64) -> Result<(), OrbitalError> {
+    let n = 17;
+    let (w, hh) = (c1.width() as f64, c1.height() as f64);
+    let seen = (0..n * n).any(|k| {
+        let p = Point2::new((w - 1.0) * (k % n) as f64 / (n - 1) as f64, (hh - 1.0) * (k / n) as f64 / (n - 1) as f64);
+        ray_at_height(c1, p, h).and_then(|g| c2.project(&g)).is_some_and(|q| c2.contains(q))
+    });
+    if seen { Ok(()) } else { Err(OrbitalError::NoOverlap { height_m: h }) }
+}
+
+/// The DEM from a pair of images and their cameras: see the module documentation.
+pub fn build_dem(
+    images: [&GrayImage; 2],
+    cameras: [&Camera; 2],
+    params: &OrbitalParams,
+    progress: Progress<'_>,
+) -> Result<OrbitalDem, OrbitalError> {
+    let [i1, i2] = images;
+    let [c1, c2] = cameras;
+    check_size(1, i1, c1)?;
+    check_size(2, i2, c2)?;
+    let (lo, hi) = (params.min_height_m, params.max_height_m);
+    if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+        return Err(parameter("height range", format!("{lo}..{hi} m must be finite and increasing")));
+    }
+    if let Some(s) = params.spacing_m
+        && !(s.is_finite() && s > 0.0)
+    {
+        return Err(parameter("spacing", format!("{s} m must be a finite number > 0")));
+    }
+    if !(params.gap_factor.is_finite() && params.gap_factor > 0.0) {
+        return Err(parameter("gap factor", format!("{} must be > 0", params.gap_factor)));
+    }
+    check_overlap(c1, c2, 0.5 * (lo + hi))?;
+
+    progress("rectifying");
+    let rect = Rectification::binocular_centred_on_each(c1, c2)?;
+    let (rc1, rc2) = (rect.rectified_camera(1)?, rect.rectified_camera(2)?);
+    let maps = RectifyMaps::new(&rect)?;
+    let mut rectified = maps.remap_u8(&[&i1.data, &i2.data])?;
+    let (w, h) = (rect.width() as usize, rect.height() as usize);
+    let r2 = GrayImage::from_vec(w, h, rectified.pop().unwrap_or_default())?;
+    let r1 = GrayImage::from_vec(w, h, rectified.pop().unwrap_or_default())?;
+    let (mask1, mask2) = (maps.maps[0].mask(), maps.maps[1].mask());
+
+    let search = search_geometry(&rect, &rc1, mask1, lo, hi);
+    if search.disparities[0] > search.disparities[1] {
+        return Err(OrbitalError::NoOverlap { height_m: 0.5 * (lo + hi) });
+    }
+    let window = params.window.unwrap_or_else(|| window_for_foreshortening(search.foreshortening));
+    let centre = Point2::new(0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0));
+    let gsd_m = match (
+        ray_at_height(&rc1, centre, 0.5 * (lo + hi)),
+        ray_at_height(&rc1, centre + nalgebra::Vector2::new(1.0, 0.0), 0.5 * (lo + hi)),
+    ) {
+        (Some(a), Some(b)) => (b - a).norm(),
+        _ => return Err(OrbitalError::NoOverlap { height_m: 0.5 * (lo + hi) }),
+    };
+    let spacing_m = params.spacing_m.unwrap_or(2.0 * gsd_m);
+
+    progress(&format!(
+        "matching {w}x{h}, C{} {window}x{window}, disparities {}..={}",
+        params.criterion.number(),
+        search.disparities[0],
+        search.disparities[1]
+    ));
+    let mp = MatchParams {
+        criterion: params.criterion,
+        window,
+        min_disparity: search.disparities[0],
+        max_disparity: search.disparities[1],
+        tolerance: Some(params.tolerance_px),
+        subpixel: true,
+        direction: Direction::Horizontal,
+        threads: params.threads,
+        ..MatchParams::default()
+    };
+    let matched = vap_vision::match_pair(&r1, &r2, &mp)?;
+    let mut disp = matched.disparity;
+    let in1 = window_inside(mask1, w, h, window);
+    let in2 = window_inside(mask2, w, h, window);
+    let mut footprint_px = 0;
+    let mut matched_px = 0;
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            // Where image 2's window would sit for a disparity in the range's middle.
+            let dm = 0.5 * (search.disparities[0] + search.disparities[1]) as f32;
+            let x2 = (x as f32 - dm).round();
+            let foot = in1[i] && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+            footprint_px += usize::from(foot);
+            let d = disp.data[i];
+            let x2 = (x as f32 - d).round();
+            let keep = in1[i] && d.is_finite() && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+            if keep {
+                matched_px += 1;
+            } else {
+                disp.data[i] = f32::NAN;
+            }
+        }
+    }
+
+    // Refinement: the shift along (dx) and across (dy) the epipolar line.
+    let mut dy = FloatMap::filled(w, h, 0.0f32);
+    if params.refinement == Refinement::Affine {
+        progress("least-squares refinement");
+        lsm::refine(&r1, &r2, &mut disp, &mut dy, window, mask2);
+    }
+    let refined_px = disp.count_finite();
+
+    progress("triangulating");
+    let points: Vec<Option<GroundPoint>> = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let d = disp.data[i];
+            if !d.is_finite() {
+                return None;
+            }
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            triangulate(&rc1, Point2::new(x, y), &rc2, Point2::new(x - d as f64, y + dy.data[i] as f64))
+        })
+        .collect();
+    let mut gaps: Vec<f64> = points.iter().flatten().map(|p| p.gap_m).collect();
+    let p75 = quantile(&mut gaps, 0.75);
+    let gap_threshold_m = (params.gap_factor * p75).max(0.01 * gsd_m);
+    let mut gap_rejected_px = 0;
+    for (i, p) in points.iter().enumerate() {
+        match p {
+            Some(p) if p.gap_m <= gap_threshold_m => {}
+            Some(_) => {
+                gap_rejected_px += 1;
+                disp.data[i] = f32::NAN;
+            }
+            None => disp.data[i] = f32::NAN,
+        }
+    }
+    let min_component = params.min_component_px.unwrap_or(window * window);
+    let speckle_rejected_px = remove_small_components(&mut disp, min_component);
+    let kept: Vec<GroundPoint> =
+        points.iter().zip(&disp.data).filter(|(_, d)| d.is_finite()).filter_map(|(p, _)| *p).collect();
+    if kept.is_empty() {
+        return Err(OrbitalError::Empty(format!(
+            "of {footprint_px} footprint pixels, {matched_px} matched, {refined_px} refined, none survived the outlier removal"
+        )));
+    }
+    let mut kept_gaps: Vec<f64> = kept.iter().map(|p| p.gap_m).collect();
+    let median_gap_m = quantile(&mut kept_gaps, 0.5);
+
+    progress(&format!("rasterising {} points at {spacing_m:.3} m", kept.len()));
+    let grids = raster::rasterise(&kept, spacing_m)?;
+    let known_posts = grids.dem.known_count();
+    if known_posts == 0 {
+        return Err(OrbitalError::Empty("every post is NaN".into()));
+    }
+    let filled = params.fill.then(|| fill_gaps(&grids.dem));
+    let posts = grids.dem.width() * grids.dem.height();
+    Ok(OrbitalDem {
+        dem: grids.dem,
+        count: grids.count,
+        spread_m: grids.spread,
+        filled,
+        report: OrbitalReport {
+            gsd_m,
+            convergence_deg: convergence_deg(c1, c2),
+            spacing_m,
+            window,
+            foreshortening: search.foreshortening,
+            disparities: search.disparities,
+            footprint_px,
+            matched_px,
+            refined_px,
+            gap_threshold_m,
+            gap_rejected_px,
+            speckle_rejected_px,
+            points: kept.len(),
+            median_gap_m,
+            known_posts,
+            posts,
+        },
+    })
+}
+
+/// Reads what `vap world render --view orbiter --out DIR` writes: `orbiter1.png`,
+/// `orbiter2.png` and their cameras `orbiter1.json`, `orbiter2.json`.
+pub fn read_pair_dir(dir: &std::path::Path) -> Result<([GrayImage; 2], [Camera; 2]), OrbitalError> {
+    let image = |n: usize| {
+        let path = dir.join(format!("orbiter{n}.png"));
+        vap_vision::io::read_gray(&path)
+            .map_err(|e| OrbitalError::Image { path: path.display().to_string(), reason: e.to_string() })
+    };
+    let camera = |n: usize| Camera::read(dir.join(format!("orbiter{n}.json")));
+    Ok(([image(1)?, image(2)?], [camera(1)?, camera(2)?]))
+}
+
+/// The height where the two optical axes pass closest (the target both views aim at).
+pub fn target_height_m(c1: &Camera, c2: &Camera) -> Option<f64> {
+    let centre = |c: &Camera| Point2::new(0.5 * (c.width() as f64 - 1.0), 0.5 * (c.height() as f64 - 1.0));
+    triangulate(c1, centre(c1), c2, centre(c2)).map(|p| p.position.z)
+}
+
+#[cfg(test)]
+mod tests;

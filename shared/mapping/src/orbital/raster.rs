@@ -1,0 +1,207 @@
+//! Points to posts: a least-squares plane per post cell, with count and spread layers.
+
+use vap_dem::{Dem, DemError};
+
+use super::GroundPoint;
+
+/// The DEM and its layers on one grid.
+#[derive(Debug, Clone)]
+pub(super) struct Grids {
+    pub dem: Dem,
+    pub count: Dem,
+    pub spread: Dem,
+}
+
+/// Sums of one post cell, in coordinates relative to the post.
+#[derive(Debug, Clone, Copy, Default)]
+struct Cell {
+    n: f64,
+    x: f64,
+    y: f64,
+    z: f64,
+    xx: f64,
+    xy: f64,
+    yy: f64,
+    xz: f64,
+    yz: f64,
+    zz: f64,
+}
+
+impl Cell {
+    fn add(&mut self, x: f64, y: f64, z: f64) {
+        self.n += 1.0;
+        self.x += x;
+        self.y += y;
+        self.z += z;
+        self.xx += x * x;
+        self.xy += x * y;
+        self.yy += y * y;
+        self.xz += x * z;
+        self.yz += y * z;
+        self.zz += z * z;
+    }
+
+    /// Height of the least-squares plane at the post (x = y = 0); the mean when fewer
+    /// than 3 points or when they are (nearly) collinear.
+    fn height(&self) -> f64 {
+        let mean = self.z / self.n;
+        if self.n < 3.0 {
+            return mean;
+        }
+        let m = nalgebra::Matrix3::new(self.n, self.x, self.y, self.x, self.xx, self.xy, self.y, self.xy, self.yy);
+        let r = nalgebra::Vector3::new(self.z, self.xz, self.yz);
+        // Conditioning of the in-plane spread, relative to the cell's own scale.
+        let (cx, cy) = (self.x / self.n, self.y / self.n);
+        let (vxx, vxy, vyy) = (self.xx / self.n - cx * cx, self.xy / self.n - cx * cy, self.yy / self.n - cy * cy);
+        let det = vxx * vyy - vxy * vxy;
+        let scale = (vxx + vyy).max(1e-300);
+        if det < 1e-3 * scale * scale {
+            return mean;
+        }
+        match m.lu().solve(&r) {
+            Some(s) if s[0].is_finite() => s[0],
+            _ => mean,
+        }
+    }
+
+    fn spread(&self) -> f64 {
+        if self.n < 2.0 {
+            return f64::NAN;
+        }
+        let mean = self.z / self.n;
+        (self.zz / self.n - mean * mean).max(0.0).sqrt()
+    }
+}
+
+/// Rasterises points at `spacing`: posts at integer multiples of the spacing covering the
+/// points' extent; each point goes to the post whose cell (`+- spacing / 2`) holds it.
+pub(super) fn rasterise(points: &[GroundPoint], spacing: f64) -> Result<Grids, DemError> {
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+    for p in points {
+        x0 = x0.min(p.position.x);
+        y0 = y0.min(p.position.y);
+        x1 = x1.max(p.position.x);
+        y1 = y1.max(p.position.y);
+    }
+    if points.is_empty() {
+        return Err(DemError::EmptyGrid { width: 0, height: 0 });
+    }
+    let (c0, r0) = ((x0 / spacing).round() as i64, (y0 / spacing).round() as i64);
+    let (c1, r1) = ((x1 / spacing).round() as i64, (y1 / spacing).round() as i64);
+    let (w, h) = ((c1 - c0 + 1) as usize, (r1 - r0 + 1) as usize);
+    let (ox, oy) = (c0 as f64 * spacing, r0 as f64 * spacing);
+    let mut cells = vec![Cell::default(); w * h];
+    // Heights relative to a reference, for the sums' precision.
+    let z_ref = points[0].position.z;
+    for p in points {
+        let c = ((p.position.x / spacing).round() as i64 - c0) as usize;
+        let r = ((p.position.y / spacing).round() as i64 - r0) as usize;
+        let (px, py) = (ox + c as f64 * spacing, oy + r as f64 * spacing);
+        cells[r * w + c].add(p.position.x - px, p.position.y - py, p.position.z - z_ref);
+    }
+    let mut dem = Dem::new(ox, oy, spacing, w, h)?;
+    let mut count = Dem::from_heights(ox, oy, spacing, w, h, vec![0.0; w * h])?;
+    let mut spread = Dem::new(ox, oy, spacing, w, h)?;
+    for (i, cell) in cells.iter().enumerate() {
+        if cell.n > 0.0 {
+            dem.heights_mut()[i] = (cell.height() + z_ref) as f32;
+            count.heights_mut()[i] = cell.n as f32;
+            spread.heights_mut()[i] = cell.spread() as f32;
+        }
+    }
+    Ok(Grids { dem, count, spread })
+}
+
+/// A copy of `dem` with every NaN post filled by repeated averaging of its known
+/// neighbours (8-connected), from the edges of the gaps inwards. A separate layer: the
+/// DEM's own NaN posts are never filled.
+pub fn fill_gaps(dem: &Dem) -> Dem {
+    let mut out = dem.clone();
+    let (w, h) = (dem.width(), dem.height());
+    loop {
+        let z = out.heights().to_vec();
+        let mut changed = false;
+        for r in 0..h {
+            for c in 0..w {
+                if !z[r * w + c].is_nan() {
+                    continue;
+                }
+                let (mut s, mut n) = (0.0f64, 0u32);
+                for dr in -1i64..=1 {
+                    for dc in -1i64..=1 {
+                        let (rr, cc) = (r as i64 + dr, c as i64 + dc);
+                        if rr >= 0 && cc >= 0 && (rr as usize) < h && (cc as usize) < w {
+                            let v = z[rr as usize * w + cc as usize];
+                            if !v.is_nan() {
+                                s += v as f64;
+                                n += 1;
+                            }
+                        }
+                    }
+                }
+                if n > 0 {
+                    out.heights_mut()[r * w + c] = (s / n as f64) as f32;
+                    changed = true;
+                }
+            }
+        }
+        if !changed {
+            return out;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    fn pt(x: f64, y: f64, z: f64) -> GroundPoint {
+        GroundPoint { position: Point3::new(x, y, z), gap_m: 0.0 }
+    }
+
+    #[test]
+    fn a_plane_is_recovered_at_the_post_even_from_off_centre_points() {
+        // z = 10 + 0.5 x - 0.25 y, points only in the north-east quarter of each 1 m cell.
+        let f = |x: f64, y: f64| 10.0 + 0.5 * x - 0.25 * y;
+        let mut pts = Vec::new();
+        for i in 0..8 {
+            for j in 0..8 {
+                for (dx, dy) in [(0.1, 0.1), (0.4, 0.15), (0.2, 0.45)] {
+                    let (x, y) = (i as f64 + dx, j as f64 + dy);
+                    pts.push(pt(x, y, f(x, y)));
+                }
+            }
+        }
+        let g = rasterise(&pts, 1.0).unwrap();
+        assert_eq!((g.dem.width(), g.dem.height()), (8, 8));
+        assert_eq!(g.dem.origin(), (0.0, 0.0));
+        for r in 0..8 {
+            for c in 0..8 {
+                let (x, y) = g.dem.post_xy(c, r);
+                let z = g.dem.get(c, r).unwrap() as f64;
+                assert!((z - f(x, y)).abs() < 1e-4, "post ({c}, {r}): {z} vs {}", f(x, y));
+                assert_eq!(g.count.get(c, r), Some(3.0));
+                // The mean of the three points would be off by the plane at their centroid.
+                assert!(g.spread.get(c, r).unwrap() > 0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn counts_spread_and_unknown_posts() {
+        // Two points in post (0, 0) at heights 1 and 3: mean 2, spread 1; post (2, 0) empty.
+        let pts = [pt(0.1, 0.0, 1.0), pt(-0.1, 0.0, 3.0), pt(4.0, 0.0, 7.0)];
+        let g = rasterise(&pts, 2.0).unwrap();
+        assert_eq!((g.dem.width(), g.dem.height()), (3, 1));
+        assert_eq!(g.dem.get(0, 0), Some(2.0));
+        assert_eq!(g.spread.get(0, 0), Some(1.0));
+        assert_eq!(g.count.get(0, 0), Some(2.0));
+        assert!(g.dem.get(1, 0).unwrap().is_nan());
+        assert_eq!(g.count.get(1, 0), Some(0.0));
+        assert!(g.spread.get(2, 0).unwrap().is_nan(), "one point has no spread");
+        let filled = fill_gaps(&g.dem);
+        assert_eq!(filled.get(1, 0), Some(4.5), "mean of its neighbours 2 and 7");
+        assert!(g.dem.get(1, 0).unwrap().is_nan(), "the DEM itself is not filled");
+    }
+}

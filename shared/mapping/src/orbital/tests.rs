@@ -1,0 +1,105 @@
+use super::*;
+use nalgebra::{Matrix3, Vector3};
+use vap_geometry::Intrinsics;
+use vap_geometry::camera::pose_from_rotation_and_centre;
+
+/// An orbiter-like camera 12 km from the origin, `deg` north of nadir, looking at it.
+fn camera(deg: f64, size: u32) -> Camera {
+    let a = deg.to_radians();
+    let c = Point3::new(0.0, a.sin(), a.cos()) * 12_000.0;
+    let z = (Point3::origin() - c).normalize();
+    let x = Vector3::x();
+    let r = Matrix3::from_columns(&[x, z.cross(&x), z]);
+    let half = 0.5 * (size as f64 - 1.0);
+    Camera::new(size, size, Intrinsics::new(24_000.0, half, half), pose_from_rotation_and_centre(&r, &c).unwrap(), None)
+        .unwrap()
+}
+
+#[test]
+fn rays_meet_at_the_point_both_cameras_see() {
+    let (c1, c2) = (camera(-1.0, 64), camera(19.0, 64));
+    let x = Point3::new(3.0, -7.0, 12.5);
+    let p = triangulate(&c1, c1.project(&x).unwrap(), &c2, c2.project(&x).unwrap()).unwrap();
+    assert!((p.position - x).norm() < 1e-6 && p.gap_m < 1e-6, "{p:?}");
+    // One pixel across the epipolar line in image 2: the rays miss each other by about
+    // a ground pixel (0.5 m at 12 km with f = 24000 px) times the cosine of the angle.
+    let q = c2.project(&x).unwrap() + nalgebra::Vector2::new(0.0, 1.0);
+    let p = triangulate(&c1, c1.project(&x).unwrap(), &c2, q).unwrap();
+    assert!(p.gap_m > 0.4 && p.gap_m < 0.55, "{}", p.gap_m);
+    assert!((convergence_deg(&c1, &c2) - 20.0).abs() < 1e-9);
+    assert!(target_height_m(&c1, &c2).unwrap().abs() < 1e-4);
+}
+
+#[test]
+fn the_window_follows_the_foreshortening() {
+    // A quarter pixel at the window's edge: delta = 0.055 (the orbiter's) gives 9x9.
+    assert_eq!(window_for_foreshortening(0.055), 9);
+    assert_eq!(window_for_foreshortening(0.25 / 3.0), 7);
+    assert_eq!(window_for_foreshortening(0.0), 11);
+    assert_eq!(window_for_foreshortening(1.0), 5);
+}
+
+#[test]
+fn quantiles_by_nearest_rank() {
+    let mut v = vec![4.0, 1.0, 3.0, 2.0, 5.0];
+    assert_eq!(quantile(&mut v, 0.5), 3.0);
+    assert_eq!(quantile(&mut v, 0.75), 4.0);
+    assert!(quantile(&mut [], 0.5).is_nan());
+}
+
+#[test]
+fn small_components_go_and_large_ones_stay() {
+    let mut d = FloatMap::filled(10, 10, f32::NAN);
+    for y in 0..5 {
+        for x in 0..5 {
+            d.set(x, y, 3.0 + 0.1 * x as f32);
+        }
+    }
+    d.set(8, 8, 3.0);
+    d.set(8, 9, 3.5);
+    // A jump of more than 1 px splits a component.
+    d.set(4, 4, 9.0);
+    let removed = remove_small_components(&mut d, 5);
+    assert_eq!(removed, 3);
+    assert_eq!(d.count_finite(), 24);
+}
+
+#[test]
+fn windows_touching_the_outside_are_refused() {
+    let mut mask = vec![255u8; 8 * 6];
+    mask[2 * 8 + 5] = 0;
+    let ok = window_inside(&mask, 8, 6, 3);
+    assert!(ok[2 * 8 + 2] && !ok[2 * 8 + 4] && !ok[3 * 8 + 6] && !ok[0], "{ok:?}");
+}
+
+#[test]
+fn bad_inputs_are_named() {
+    let (c1, c2) = (camera(-1.0, 64), camera(19.0, 64));
+    let img = GrayImage::filled(64, 64, 100);
+    let small = GrayImage::filled(32, 64, 100);
+    let p = OrbitalParams::new(-10.0, 10.0);
+    let run = |i1: &GrayImage, i2: &GrayImage, a: &Camera, b: &Camera, p: &OrbitalParams| {
+        build_dem([i1, i2], [a, b], p, &mut |_| {}).unwrap_err().to_string()
+    };
+    let e = run(&img, &small, &c1, &c2, &p);
+    assert!(e.contains("image 2 is 32x64 pixels but its camera is 64x64"), "{e}");
+    let e = run(&img, &img, &c1, &c2, &OrbitalParams { spacing_m: Some(0.0), ..p.clone() });
+    assert!(e.contains("spacing"), "{e}");
+    let e = run(&img, &img, &c1, &c2, &OrbitalParams::new(5.0, 5.0));
+    assert!(e.contains("height range"), "{e}");
+    // A 64-pixel view (32 m) 19 deg north sees ground 4 km from the nadir view's.
+    let far = {
+        let a = 19f64.to_radians();
+        let c = Point3::new(0.0, 4000.0 + a.sin() * 12_000.0, a.cos() * 12_000.0);
+        let t = Point3::new(0.0, 4000.0, 0.0);
+        let z = (t - c).normalize();
+        let x = Vector3::x();
+        let r = Matrix3::from_columns(&[x, z.cross(&x), z]);
+        Camera::new(64, 64, *c1.intrinsics(), pose_from_rotation_and_centre(&r, &c).unwrap(), None).unwrap()
+    };
+    let e = run(&img, &img, &c1, &far, &p);
+    assert!(e.contains("do not overlap"), "{e}");
+    // Textureless images: nothing is matched, the DEM would be all NaN.
+    let e = run(&img, &img, &c1, &c2, &p);
+    assert!(e.contains("no height could be measured"), "{e}");
+}

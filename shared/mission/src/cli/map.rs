@@ -1,0 +1,257 @@
+//! `vap map`: maps from the orbiter's images (library: `vap_mapping`).
+//!
+//! - `vap map dem --pair DIR [--spacing M] --out dem.tif [--png FILE] [--heights LO,HI]
+//!   [--window W] [--refinement affine|parabola] [--layers] [--fill] [--threads N]
+//!   [--bench]`: the orbital DEM from what `vap world render --view orbiter --out DIR`
+//!   writes (`orbiter1.png`, `orbiter2.png`, `orbiter1.json`, `orbiter2.json`), as a
+//!   32-bit float GeoTIFF with NaN nodata, optionally a hillshade PNG; `--layers` also
+//!   writes `<out>-count.tif` and `<out>-spread.tif` (and `<out>-filled.tif` with
+//!   `--fill`, the gaps filled: a separate, marked layer). Prints the pipeline's report as
+//!   one JSON line; `--bench` adds the wall time of each step and the peak memory.
+//!   Without `--heights` the search spans the height where the optical axes meet
+//!   +- [`DEFAULT_HALF_HEIGHT_RANGE_M`].
+//! - `vap map eval --dem dem.tif --truth truth.tif [--region x0,y0,x1,y1]
+//!   [--central F]`: one JSON line, `rmse_m`, `median_abs_m`, `p95_abs_m`, `bias_m`,
+//!   `valid_fraction` (and the post counts) over the common footprint
+//!   (`vap_mapping::orbital::eval`); `--central 0.5` keeps the central half of the
+//!   truth's extent in each direction.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use vap_clock::Stopwatch;
+use vap_dem::Dem;
+use vap_mapping::orbital::eval::{self, Region};
+use vap_mapping::orbital::{self, OrbitalParams, Refinement};
+
+/// Half the height range searched by default around the height where the optical axes
+/// meet, metres: the default site's relief spans about 120 m over 1 km.
+pub const DEFAULT_HALF_HEIGHT_RANGE_M: f64 = 80.0;
+
+/// `vap map` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// The orbital DEM from the orbiter's stereo pair and its two camera models.
+    Dem(DemArgs),
+    /// A DEM against a truth DEM (e.g. `vap world dem`): RMSE, median, 95 %, bias, valid fraction.
+    Eval(EvalArgs),
+}
+
+/// Sub-pixel refinement (command-line form of [`Refinement`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RefinementArg {
+    /// Least-squares matching with an affine warp (knows the foreshortening).
+    Affine,
+    /// The correlator's parabola.
+    Parabola,
+}
+
+/// Arguments of `vap map dem`.
+#[derive(Debug, clap::Args)]
+pub struct DemArgs {
+    /// Folder with orbiter1.png, orbiter2.png, orbiter1.json, orbiter2.json.
+    #[arg(long)]
+    pub pair: PathBuf,
+    /// Post spacing, metres (default: twice the ground sample distance).
+    #[arg(long)]
+    pub spacing: Option<f64>,
+    /// Output GeoTIFF.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write a hillshade of the DEM (PNG, north up, unknown posts black).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Height range searched, `lo,hi` metres.
+    #[arg(long, value_parser = parse_pair, allow_hyphen_values = true)]
+    pub heights: Option<[f64; 2]>,
+    /// Correlation window (default: derived from the foreshortening).
+    #[arg(long)]
+    pub window: Option<usize>,
+    /// Sub-pixel refinement.
+    #[arg(long, value_enum, default_value = "affine")]
+    pub refinement: RefinementArg,
+    /// Also write the count and spread layers beside the DEM.
+    #[arg(long)]
+    pub layers: bool,
+    /// Also write a gap-filled copy (`<out>-filled.tif`, with --layers).
+    #[arg(long)]
+    pub fill: bool,
+    /// Worker threads (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Print each step's wall time and the peak memory in the JSON line.
+    #[arg(long)]
+    pub bench: bool,
+}
+
+/// Arguments of `vap map eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The DEM to evaluate (GeoTIFF).
+    #[arg(long)]
+    pub dem: PathBuf,
+    /// The truth DEM (GeoTIFF, e.g. from `vap world dem`).
+    #[arg(long)]
+    pub truth: PathBuf,
+    /// Only posts inside `x_min,y_min,x_max,y_max` (metres).
+    #[arg(long, value_parser = parse_region, allow_hyphen_values = true, conflicts_with = "central")]
+    pub region: Option<Region>,
+    /// Only the central fraction (per side) of the truth's extent, e.g. 0.5.
+    #[arg(long)]
+    pub central: Option<f64>,
+}
+
+fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(format!("expected {N} comma-separated numbers, got {s:?}"));
+    }
+    let mut out = [0.0; N];
+    for (o, p) in out.iter_mut().zip(&parts) {
+        *o = p.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("{p:?} is not a finite number"))?;
+    }
+    Ok(out)
+}
+
+fn parse_pair(s: &str) -> Result<[f64; 2], String> {
+    parse_floats::<2>(s)
+}
+
+fn parse_region(s: &str) -> Result<Region, String> {
+    let [x_min, y_min, x_max, y_max] = parse_floats::<4>(s)?;
+    if x_max <= x_min || y_max <= y_min {
+        return Err(format!("region {s:?} is empty: use x_min,y_min,x_max,y_max with x_max > x_min, y_max > y_min"));
+    }
+    Ok(Region { x_min, y_min, x_max, y_max })
+}
+
+/// Runs a `vap map` subcommand.
+pub fn run(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Dem(a) => {
+            let line = dem(&a)?;
+            println!("{line}");
+            Ok(())
+        }
+        Command::Eval(a) => {
+            println!("{}", serde_json::to_string(&evaluate(&a)?)?);
+            Ok(())
+        }
+    }
+}
+
+/// `<out>-<suffix>.tif` beside `out`.
+fn beside(out: &Path, suffix: &str) -> PathBuf {
+    let stem = out.file_stem().map_or_else(|| "dem".into(), |s| s.to_string_lossy().into_owned());
+    out.with_file_name(format!("{stem}-{suffix}.tif"))
+}
+
+/// `vap map dem`: builds and writes the DEM; returns the JSON line.
+pub fn dem(a: &DemArgs) -> anyhow::Result<String> {
+    if let Some(s) = a.spacing
+        && !(s.is_finite() && s > 0.0)
+    {
+        bail!("--spacing: {s} must be a number > 0 (metres)");
+    }
+    let clock = Stopwatch::start();
+    let ([i1, i2], [c1, c2]) =
+        orbital::read_pair_dir(&a.pair).with_context(|| format!("--pair {}", a.pair.display()))?;
+    let t_read = clock.elapsed_s();
+    let [lo, hi] = match a.heights {
+        Some(h) => h,
+        None => {
+            let t =
+                orbital::target_height_m(&c1, &c2).context("the optical axes do not meet in front of the cameras")?;
+            [t - DEFAULT_HALF_HEIGHT_RANGE_M, t + DEFAULT_HALF_HEIGHT_RANGE_M]
+        }
+    };
+    let params = OrbitalParams {
+        spacing_m: a.spacing,
+        window: a.window,
+        refinement: match a.refinement {
+            RefinementArg::Affine => Refinement::Affine,
+            RefinementArg::Parabola => Refinement::Parabola,
+        },
+        fill: a.fill,
+        threads: a.threads,
+        ..OrbitalParams::new(lo, hi)
+    };
+    let mut steps: Vec<(String, f64)> = Vec::new();
+    let start = clock.elapsed_s();
+    let mut last = start;
+    let mut progress = |s: &str| {
+        let now = clock.elapsed_s();
+        if let Some(prev) = steps.last_mut() {
+            prev.1 = now - last;
+        }
+        last = now;
+        eprintln!("map: {s} ...");
+        steps.push((s.split_whitespace().next().unwrap_or(s).to_string(), 0.0));
+    };
+    let out = orbital::build_dem([&i1, &i2], [&c1, &c2], &params, &mut progress)?;
+    let end = clock.elapsed_s();
+    if let Some(prev) = steps.last_mut() {
+        prev.1 = end - last;
+    }
+    out.dem.write_geotiff(&a.out).with_context(|| format!("writing {}", a.out.display()))?;
+    if a.layers {
+        out.count.write_geotiff(&beside(&a.out, "count"))?;
+        out.spread_m.write_geotiff(&beside(&a.out, "spread"))?;
+        if let Some(f) = &out.filled {
+            f.write_geotiff(&beside(&a.out, "filled"))?;
+        }
+    }
+    if let Some(p) = &a.png {
+        let (w, h, rgb) = crate::cli::world::dem_picture(&out.dem);
+        vap_vision::io::write_rgb_png(p, w, h, &rgb).with_context(|| format!("writing {}", p.display()))?;
+    }
+    eprintln!(
+        "map: wrote {} ({} x {} posts at {:.3} m, {:.1} % known)",
+        a.out.display(),
+        out.dem.width(),
+        out.dem.height(),
+        out.report.spacing_m,
+        100.0 * out.report.known_posts as f64 / out.report.posts as f64
+    );
+    let mut v = serde_json::to_value(&out.report)?;
+    v["heights_m"] = serde_json::json!([lo, hi]);
+    if a.bench {
+        v["bench"] = serde_json::json!({
+            "read_s": t_read,
+            "dem_s": end - start,
+            "steps_s": steps.iter().map(|(k, t)| serde_json::json!({k: t})).collect::<Vec<_>>(),
+            "threads": if a.threads == 0 { rayon_threads() } else { a.threads },
+            "peak_rss_mb": crate::cli::stereo::peak_rss_mb(),
+        });
+    }
+    Ok(serde_json::to_string(&v)?)
+}
+
+fn rayon_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// `vap map eval`.
+pub fn evaluate(a: &EvalArgs) -> anyhow::Result<eval::DemErrors> {
+    let dem = Dem::read_geotiff(&a.dem).with_context(|| format!("--dem {}", a.dem.display()))?;
+    let truth = Dem::read_geotiff(&a.truth).with_context(|| format!("--truth {}", a.truth.display()))?;
+    let region = match (a.region, a.central) {
+        (Some(r), _) => Some(r),
+        (None, Some(f)) => {
+            if !(f > 0.0 && f <= 1.0) {
+                bail!("--central: {f} must be in (0, 1]");
+            }
+            Some(central_region(&truth, f))
+        }
+        (None, None) => None,
+    };
+    Ok(eval::evaluate(&dem, &truth, region.as_ref())?)
+}
+
+/// The central `fraction` (per side) of a DEM's extent.
+pub fn central_region(dem: &Dem, fraction: f64) -> Region {
+    let (x0, y0) = dem.origin();
+    let (x1, y1) = dem.post_xy(dem.width() - 1, dem.height() - 1);
+    let (cx, cy, hx, hy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * fraction * (x1 - x0), 0.5 * fraction * (y1 - y0));
+    Region { x_min: cx - hx, y_min: cy - hy, x_max: cx + hx, y_max: cy + hy }
+}
