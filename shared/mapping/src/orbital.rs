@@ -21,7 +21,8 @@
 //!    image) touches the outside of the rectified footprint are dropped.
 //! 5. **Refinement** ([`Refinement::Affine`], the default): least-squares matching of
 //!    each window with an affine warp of image 2 and a gain and offset (see [`lsm`]),
-//!    which knows that the window is foreshortened; it also measures the shift across the
+//!    which knows that the window is foreshortened, in a window [`REFINE_WINDOW_GROWTH`]
+//!    pixels wider than the correlator's; it also measures the shift across the
 //!    epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
 //!    matcher's parabola (rays then meet exactly: the gap is zero up to rounding).
 //! 6. **Triangulation**: the rays of both rectified pixels (rectified cameras,
@@ -118,6 +119,13 @@ fn parameter(name: &'static str, reason: impl Into<String>) -> OrbitalError {
     OrbitalError::Parameter { name, reason: reason.into() }
 }
 
+/// How much wider (pixels) the least-squares window is than the correlation window by
+/// default. The affine warp models the foreshortening that limits the correlation window,
+/// so the refinement can afford a wider one, which averages more texture (sand): on the
+/// 512x512 test pair (default sun, 1 m posts) RMSE 0.126 / 0.113 / 0.125 m and median
+/// 0.061 / 0.054 / 0.056 m for refinement windows of 9, 13 and 17 after a 9x9 correlation.
+pub const REFINE_WINDOW_GROWTH: usize = 4;
+
 /// How the correlator's disparities are refined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -141,6 +149,9 @@ pub struct OrbitalParams {
     pub criterion: Criterion,
     /// Window side; `None`: derived from the foreshortening (module documentation).
     pub window: Option<usize>,
+    /// Window side of the least-squares refinement; `None`: the correlation window plus
+    /// [`REFINE_WINDOW_GROWTH`].
+    pub refine_window: Option<usize>,
     /// Left-right validation tolerance, pixels.
     pub tolerance_px: f32,
     /// Sub-pixel refinement.
@@ -165,6 +176,7 @@ impl OrbitalParams {
             spacing_m: None,
             criterion: Criterion::C4Zncc,
             window: None,
+            refine_window: None,
             tolerance_px: 1.0,
             refinement: Refinement::Affine,
             gap_factor: 3.0,
@@ -184,8 +196,10 @@ pub struct OrbitalReport {
     pub convergence_deg: f64,
     /// Post spacing used, metres.
     pub spacing_m: f64,
-    /// Window side used.
+    /// Window side used by the correlator.
     pub window: usize,
+    /// Window side used by the least-squares refinement.
+    pub refine_window: usize,
     /// Foreshortening of horizontal ground, pixels of disparity per pixel.
     pub foreshortening: f64,
     /// Disparity range searched (matcher convention, `a2 = a1 - d`).
@@ -474,6 +488,10 @@ pub fn build_dem(
         return Err(OrbitalError::NoOverlap { height_m: 0.5 * (lo + hi) });
     }
     let window = params.window.unwrap_or_else(|| window_for_foreshortening(search.foreshortening));
+    let refine_window = params.refine_window.unwrap_or(window + REFINE_WINDOW_GROWTH);
+    if !(refine_window % 2 == 1 && (3..=31).contains(&refine_window)) {
+        return Err(parameter("refine window", format!("{refine_window} must be odd, 3 to 31")));
+    }
     let centre = Point2::new(0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0));
     let gsd_m = match (
         ray_at_height(&rc1, centre, 0.5 * (lo + hi)),
@@ -530,7 +548,7 @@ pub fn build_dem(
     let mut dy = FloatMap::filled(w, h, 0.0f32);
     if params.refinement == Refinement::Affine {
         progress("least-squares refinement");
-        lsm::refine(&r1, &r2, &mut disp, &mut dy, window, mask2);
+        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, mask2);
     }
     let refined_px = disp.count_finite();
 
@@ -590,6 +608,7 @@ pub fn build_dem(
             convergence_deg: convergence_deg(c1, c2),
             spacing_m,
             window,
+            refine_window,
             foreshortening: search.foreshortening,
             disparities: search.disparities,
             footprint_px,

@@ -13,14 +13,23 @@
 //! `b0` (zero for a perfect match of a perfect rectification: it is what the ray gap
 //! measures), and a gain and offset `g, o`. Image 2 and its gradients (central
 //! differences) are sampled bilinearly. The warp starts from the local disparity gradient
-//! (`a1 = -dd/dx`, `a2 = -dd/dy` from the neighbours' disparities), iterates up to 10
-//! times until the shifts change by less than 0.005 px, and the pixel is dropped when it
+//! (`a1 = -dd/dx`, `a2 = -dd/dy` from the neighbours' disparities), iterates up to
+//! [`MAX_ITERATIONS`] times until the shifts change by less than [`CONVERGED_PX`] (or by
+//! less than [`SETTLED_PX`] at the last iteration), and the pixel is dropped when it
 //! does not converge, moves more than 1.5 px along or 1 px across the line, needs a warp
 //! beyond +-0.5, a non-positive gain, or leaves image 2's footprint. The result: the
 //! disparity `d = d0 - a0` and the cross shift `b0`.
 
 use rayon::prelude::*;
 use vap_vision::{FloatMap, GrayImage};
+
+/// Most Gauss-Newton iterations per pixel.
+pub const MAX_ITERATIONS: usize = 10;
+/// Converged when both shifts change by less than this, pixels.
+pub const CONVERGED_PX: f64 = 0.01;
+/// After the last iteration, a pixel whose shifts still change by less than this is kept
+/// (f32 sums leave the last steps jittering at a few thousandths to hundredths of a pixel).
+pub const SETTLED_PX: f64 = 0.05;
 
 /// Bilinear sample of a row-major `f32` image at `(x, y)`, inside `[0, w-1] x [0, h-1]`.
 #[inline]
@@ -88,7 +97,7 @@ fn refine_pixel(
     let n = (window * window) as f32;
     // Initial gain and offset from the window means and deviations.
     let inside = |xs: f32, ys: f32| xs >= 0.0 && ys >= 0.0 && xs < (w - 1) as f32 && ys < (h - 1) as f32;
-    for it in 0..10 {
+    for it in 0..MAX_ITERATIONS {
         let (cx, cy) = (x as f32 - d0 + p[0], y as f32 + p[3]);
         // The warped window's corners must stay inside image 2's footprint.
         for (u, v) in [(-r, -r), (r, -r), (-r, r), (r, r)] {
@@ -160,7 +169,8 @@ fn refine_pixel(
         {
             return None;
         }
-        if dp[0].abs() < 0.005 && dp[3].abs() < 0.005 {
+        let step = dp[0].abs().max(dp[3].abs());
+        if step < CONVERGED_PX || (it + 1 == MAX_ITERATIONS && step < SETTLED_PX) {
             return Some(Refined { disparity: d0 - p[0], dy: p[3] });
         }
     }

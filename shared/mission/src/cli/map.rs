@@ -255,3 +255,105 @@ pub fn central_region(dem: &Dem, fraction: f64) -> Region {
     let (cx, cy, hx, hy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * fraction * (x1 - x0), 0.5 * fraction * (y1 - y0));
     Region { x_min: cx - hx, y_min: cy - hy, x_max: cx + hx, y_max: cy + hy }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::world;
+
+    fn dem_args(pair: &Path, out: &Path) -> DemArgs {
+        DemArgs {
+            pair: pair.to_path_buf(),
+            spacing: Some(1.0),
+            out: out.to_path_buf(),
+            png: Some(out.with_extension("png")),
+            heights: None,
+            window: None,
+            refinement: RefinementArg::Affine,
+            layers: true,
+            fill: true,
+            threads: 0,
+            bench: true,
+        }
+    }
+
+    /// `vap world render --view orbiter` then `vap map dem` then `vap map eval` against
+    /// `vap world dem`, on a small site (256 m, a 256-pixel pair covering 128 m).
+    #[test]
+    fn render_then_map_then_evaluate_against_the_truth() {
+        let dir = tempfile::tempdir().unwrap();
+        let site = dir.path().join("site.toml");
+        std::fs::write(&site, "seed = 4\nsize_m = 256\n[craters]\nmax_diameter_m = 40\n").unwrap();
+        let pair = dir.path().join("pair");
+        world::run(world::Command::Render(world::RenderArgs {
+            site: Some(site.clone()),
+            view: world::View::Orbiter,
+            pose: None,
+            sun: None,
+            pan_tilt: None,
+            size: Some(256),
+            noise: None,
+            pictures: false,
+            out: pair.clone(),
+        }))
+        .unwrap();
+        let truth = dir.path().join("truth.tif");
+        world::run(world::Command::Dem(world::DemArgs {
+            site: Some(site),
+            spacing: 1.0,
+            out: truth.clone(),
+            ortho: None,
+            picture: None,
+        }))
+        .unwrap();
+        let out = dir.path().join("dem.tif");
+        let line = dem(&dem_args(&pair, &out)).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert_eq!(v["spacing_m"], 1.0);
+        assert!(v["bench"]["dem_s"].as_f64().unwrap() > 0.0, "{line}");
+        for f in ["dem.tif", "dem.png", "dem-count.tif", "dem-spread.tif", "dem-filled.tif"] {
+            assert!(dir.path().join(f).exists(), "{f}");
+        }
+        let e =
+            evaluate(&EvalArgs { dem: out.clone(), truth: truth.clone(), region: None, central: Some(0.25) }).unwrap();
+        eprintln!("{}", serde_json::to_string(&e).unwrap());
+        // Measured: RMSE 0.1 m, median 0.05 m, all posts valid in the central 64 m.
+        assert!(e.rmse_m < 0.2 && e.median_abs_m < 0.1 && e.bias_m.abs() < 0.05, "{e:?}");
+        assert!(e.valid_fraction > 0.97, "{e:?}");
+        let filled = Dem::read_geotiff(&dir.path().join("dem-filled.tif")).unwrap();
+        assert_eq!(filled.known_count(), filled.width() * filled.height(), "the filled layer has no gap");
+    }
+
+    #[test]
+    fn bad_inputs_name_the_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let msg = |e: anyhow::Error| format!("{e:#}");
+        let out = dir.path().join("d.tif");
+        // Missing files.
+        let e = msg(dem(&dem_args(dir.path(), &out)).unwrap_err());
+        assert!(e.contains("orbiter1.png"), "{e}");
+        // A malformed camera file, then images that do not match their cameras.
+        let img = vap_vision::GrayImage::filled(32, 32, 7);
+        for n in [1, 2] {
+            vap_vision::io::write_png(dir.path().join(format!("orbiter{n}.png")), &img).unwrap();
+        }
+        std::fs::write(dir.path().join("orbiter1.json"), "{\"width\": 32}").unwrap();
+        std::fs::write(dir.path().join("orbiter2.json"), "{}").unwrap();
+        let e = msg(dem(&dem_args(dir.path(), &out)).unwrap_err());
+        assert!(e.contains("orbiter1.json") && e.contains("not a camera"), "{e}");
+        let [c1, c2] = vap_terrain::OrbiterRig { size_px: 64, ..Default::default() }.cameras([0.0; 3]).unwrap();
+        c1.write(dir.path().join("orbiter1.json")).unwrap();
+        c2.write(dir.path().join("orbiter2.json")).unwrap();
+        let e = msg(dem(&dem_args(dir.path(), &out)).unwrap_err());
+        assert!(e.contains("image 1 is 32x32 pixels but its camera is 64x64"), "{e}");
+        let e = msg(dem(&DemArgs { spacing: Some(-1.0), ..dem_args(dir.path(), &out) }).unwrap_err());
+        assert!(e.contains("--spacing"), "{e}");
+        // An all-NaN DEM against a truth.
+        let truth = dir.path().join("t.tif");
+        Dem::from_heights(0.0, 0.0, 1.0, 4, 4, vec![1.0; 16]).unwrap().write_geotiff(&truth).unwrap();
+        Dem::new(0.0, 0.0, 1.0, 4, 4).unwrap().write_geotiff(&out).unwrap();
+        let e = msg(evaluate(&EvalArgs { dem: out, truth, region: None, central: None }).unwrap_err());
+        assert!(e.contains("all NaN"), "{e}");
+        assert!(parse_region("1,1,0,2").unwrap_err().contains("empty"));
+    }
+}
