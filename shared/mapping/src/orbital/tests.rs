@@ -21,9 +21,10 @@ fn rays_meet_at_the_point_both_cameras_see() {
     let x = Point3::new(3.0, -7.0, 12.5);
     let p = triangulate(&c1, c1.project(&x).unwrap(), &c2, c2.project(&x).unwrap()).unwrap();
     assert!((p.position - x).norm() < 1e-6 && p.gap_m < 1e-6, "{p:?}");
-    // One pixel across the epipolar line in image 2: the rays miss each other by about
-    // a ground pixel (0.5 m at 12 km with f = 24000 px) times the cosine of the angle.
-    let q = c2.project(&x).unwrap() + nalgebra::Vector2::new(0.0, 1.0);
+    // One pixel across the epipolar line in image 2 (the baseline runs north-south, so
+    // the raw images' epipolar lines are their columns): the rays miss each other by
+    // about a ground pixel (0.5 m at 12 km with f = 24000 px).
+    let q = c2.project(&x).unwrap() + nalgebra::Vector2::new(1.0, 0.0);
     let p = triangulate(&c1, c1.project(&x).unwrap(), &c2, q).unwrap();
     assert!(p.gap_m > 0.4 && p.gap_m < 0.55, "{}", p.gap_m);
     assert!((convergence_deg(&c1, &c2) - 20.0).abs() < 1e-9);
