@@ -42,7 +42,7 @@ fn bilinear(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
     top * (1.0 - fy) + bottom * fy
 }
 
-/// Image 2 and its gradients as `f32`.
+/// An image and its gradients (central differences) as `f32`.
 struct Image2 {
     w: usize,
     h: usize,
@@ -79,9 +79,15 @@ pub struct Refined {
 
 /// Refines one pixel: see the module documentation. `a_init` is the starting warp
 /// `(a1, a2)`; `mask2` (image 2's footprint, 0 outside) may be empty (no footprint).
+///
+/// The Gauss-Newton normal matrix is built once from image 1's own gradients and grey
+/// levels (the warped image 2 matches them at the solution: `g grad I2(T) ~ grad I1`,
+/// `g I2(T) + o ~ I1`), so each iteration only resamples image 2 once per window pixel;
+/// the approximation changes the path to the solution (by about the foreshortening,
+/// 5 %), not the solution, which zeroes `J^T r` for the residuals of the exact model.
 #[allow(clippy::too_many_arguments)]
 fn refine_pixel(
-    i1: &GrayImage,
+    i1: &Image2,
     im2: &Image2,
     mask2: &[u8],
     x: usize,
@@ -92,11 +98,38 @@ fn refine_pixel(
 ) -> Option<Refined> {
     let r = (window / 2) as i32;
     let (w, h) = (im2.w, im2.h);
+    let n = (window * window) as f32;
+    // Fixed normal matrix from image 1: J = [gx, gx u, gx v, gy, I1, 1] (the gain column
+    // is I1 = g I2 + o, a recombination of the gain and offset columns, undone below).
+    let mut a = [[0.0f32; 6]; 6];
+    let (mut s1, mut s11) = (0.0f32, 0.0f32);
+    for v in -r..=r {
+        let row = (y as i32 + v) as usize * i1.w;
+        let vf = v as f32;
+        for u in -r..=r {
+            let k = row + (x as i32 + u) as usize;
+            let (gx, gy, val) = (i1.gx[k], i1.gy[k], i1.i[k]);
+            let uf = u as f32;
+            let j = [gx, gx * uf, gx * vf, gy, val, 1.0];
+            for k in 0..6 {
+                for l in k..6 {
+                    a[k][l] += j[k] * j[l];
+                }
+            }
+            s1 += val;
+            s11 += val * val;
+        }
+    }
+    let m = nalgebra::Matrix6::from_fn(|k, l| a[k.min(l)][k.max(l)] as f64);
+    let chol = m.cholesky()?;
+    let (m1, v1) = (s1 / n, (s11 / n - (s1 / n) * (s1 / n)).max(0.0));
+    if v1 <= 1e-6 {
+        return None;
+    }
     // Parameters: a0, a1, a2, b0, g, o.
     let mut p = [0.0f32, a_init.0, a_init.1, 0.0, 1.0, 0.0];
-    let n = (window * window) as f32;
-    // Initial gain and offset from the window means and deviations.
     let inside = |xs: f32, ys: f32| xs >= 0.0 && ys >= 0.0 && xs < (w - 1) as f32 && ys < (h - 1) as f32;
+    let mut samples = vec![0.0f32; window * window];
     for it in 0..MAX_ITERATIONS {
         let (cx, cy) = (x as f32 - d0 + p[0], y as f32 + p[3]);
         // The warped window's corners must stay inside image 2's footprint.
@@ -110,56 +143,59 @@ fn refine_pixel(
                 return None;
             }
         }
+        let mut k = 0;
+        for v in -r..=r {
+            let vf = v as f32;
+            let (x0, ys) = (cx + p[2] * vf, cy + vf);
+            for u in -r..=r {
+                samples[k] = bilinear(&im2.i, w, x0 + (1.0 + p[1]) * u as f32, ys);
+                k += 1;
+            }
+        }
         if it == 0 {
             // Gain and offset that match the windows' means and deviations.
-            let (mut s1, mut s11, mut s2, mut s22) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
-            for v in -r..=r {
-                for u in -r..=r {
-                    let a = i1.data[(y as i32 + v) as usize * i1.width + (x as i32 + u) as usize] as f32;
-                    let (uf, vf) = (u as f32, v as f32);
-                    let b = bilinear(&im2.i, w, cx + (1.0 + p[1]) * uf + p[2] * vf, cy + vf);
-                    s1 += a;
-                    s11 += a * a;
-                    s2 += b;
-                    s22 += b * b;
-                }
-            }
-            let (m1, m2) = (s1 / n, s2 / n);
-            let (v1, v2) = ((s11 / n - m1 * m1).max(0.0), (s22 / n - m2 * m2).max(0.0));
-            if v2 <= 1e-6 || v1 <= 1e-6 {
+            let s2: f32 = samples.iter().sum();
+            let s22: f32 = samples.iter().map(|b| b * b).sum();
+            let m2 = s2 / n;
+            let v2 = (s22 / n - m2 * m2).max(0.0);
+            if v2 <= 1e-6 {
                 return None;
             }
             p[4] = (v1 / v2).sqrt();
             p[5] = m1 - p[4] * m2;
         }
-        // Normal equations (upper triangle) J^T J dp = J^T r.
-        let mut a = [[0.0f32; 6]; 6];
         let mut b = [0.0f32; 6];
+        let mut k = 0;
         for v in -r..=r {
             let vf = v as f32;
-            let row = (y as i32 + v) as usize * i1.width;
+            let row = (y as i32 + v) as usize * i1.w;
             for u in -r..=r {
-                let uf = u as f32;
-                let (xs, ys) = (cx + (1.0 + p[1]) * uf + p[2] * vf, cy + vf);
-                let val = bilinear(&im2.i, w, xs, ys);
-                let gx = p[4] * bilinear(&im2.gx, w, xs, ys);
-                let gy = p[4] * bilinear(&im2.gy, w, xs, ys);
-                let res = i1.data[row + (x as i32 + u) as usize] as f32 - (p[4] * val + p[5]);
-                let j = [gx, gx * uf, gx * vf, gy, val, 1.0];
-                for k in 0..6 {
-                    b[k] += j[k] * res;
-                    for l in k..6 {
-                        a[k][l] += j[k] * j[l];
-                    }
-                }
+                let q = row + (x as i32 + u) as usize;
+                let (gx, gy, val) = (i1.gx[q], i1.gy[q], i1.i[q]);
+                let res = val - (p[4] * samples[k] + p[5]);
+                let gr = gx * res;
+                b[0] += gr;
+                b[1] += gr * u as f32;
+                b[2] += gr * vf;
+                b[3] += gy * res;
+                b[4] += val * res;
+                b[5] += res;
+                k += 1;
             }
         }
-        let m = nalgebra::Matrix6::from_fn(|k, l| a[k.min(l)][k.max(l)] as f64);
         let rhs = nalgebra::Vector6::from_fn(|k, _| b[k] as f64);
-        let dp = m.cholesky()?.solve(&rhs);
-        for (pk, dk) in p.iter_mut().zip(dp.iter()) {
-            *pk += *dk as f32;
-        }
+        let dp = chol.solve(&rhs);
+        // Geometric steps: image 1's gradient stands for g grad I2, so they are in image 2's
+        // pixels directly. Radiometric: the step along I1 is a step of g times gain and o
+        // times offset on top of the offset step.
+        let (dg, doff) = (dp[4] as f32, dp[5] as f32);
+        p[0] += dp[0] as f32;
+        p[1] += dp[1] as f32;
+        p[2] += dp[2] as f32;
+        p[3] += dp[3] as f32;
+        let (g, o) = (p[4], p[5]);
+        p[4] = g + g * dg;
+        p[5] = o + o * dg + doff;
         if !p.iter().all(|v| v.is_finite())
             || p[0].abs() > 1.5
             || p[3].abs() > 1.0
@@ -180,9 +216,11 @@ fn refine_pixel(
 /// Refines every finite disparity of `disp` in place (NaN where refinement fails) and
 /// writes the cross shift into `dy`. `mask2`: image 2's footprint (0 outside).
 pub fn refine(i1: &GrayImage, i2: &GrayImage, disp: &mut FloatMap, dy: &mut FloatMap, window: usize, mask2: &[u8]) {
+    let im1 = Image2::new(i1);
     let im2 = Image2::new(i2);
     let (w, h) = (disp.width, disp.height);
-    let r = window / 2;
+    // Image 1's gradients need one more pixel around the window.
+    let r = window / 2 + 1;
     let d0 = disp.clone();
     let grad = |x: usize, y: usize| -> (f32, f32) {
         let at = |xx: usize, yy: usize| d0.data[yy * w + xx];
@@ -204,7 +242,7 @@ pub fn refine(i1: &GrayImage, i2: &GrayImage, disp: &mut FloatMap, dy: &mut Floa
                 if !d.is_finite() {
                     continue;
                 }
-                if let Some(res) = refine_pixel(i1, &im2, mask2, x, y, d, grad(x, y), window) {
+                if let Some(res) = refine_pixel(&im1, &im2, mask2, x, y, d, grad(x, y), window) {
                     out_d[x] = res.disparity;
                     out_y[x] = res.dy;
                 }
@@ -252,7 +290,7 @@ mod tests {
         let (x, y) = (50usize, 30usize);
         let truth = (x as f64 - x2(x as f64)) as f32;
         let im2 = Image2::new(&i2);
-        let got = refine_pixel(&i1, &im2, &[], x, y, truth.round(), (0.0, 0.0), 11).unwrap();
+        let got = refine_pixel(&Image2::new(&i1), &im2, &[], x, y, truth.round(), (0.0, 0.0), 11).unwrap();
         assert!((got.disparity - truth).abs() < 0.02, "{} vs {truth}", got.disparity);
         assert!(got.dy.abs() < 0.02, "{}", got.dy);
         // Through refine(): the map and the cross shift.
@@ -269,6 +307,6 @@ mod tests {
     fn flat_windows_are_dropped() {
         let i1 = GrayImage::filled(40, 40, 90);
         let im2 = Image2::new(&GrayImage::filled(40, 40, 90));
-        assert_eq!(refine_pixel(&i1, &im2, &[], 20, 20, 3.0, (0.0, 0.0), 7), None);
+        assert_eq!(refine_pixel(&Image2::new(&i1), &im2, &[], 20, 20, 3.0, (0.0, 0.0), 7), None);
     }
 }
