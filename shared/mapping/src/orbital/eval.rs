@@ -127,6 +127,25 @@ pub fn error_map(dem: &Dem, reference: &Dem) -> Dem {
     out
 }
 
+/// The posts of `dem` inside `region` (the smallest sub-grid holding them), `None` when
+/// none is.
+pub fn crop(dem: &Dem, region: &Region) -> Option<Dem> {
+    let s = dem.spacing();
+    let (ox, oy) = dem.origin();
+    let c0 = ((region.x_min - ox) / s).ceil().max(0.0) as usize;
+    let r0 = ((region.y_min - oy) / s).ceil().max(0.0) as usize;
+    let c1 = (((region.x_max - ox) / s).floor() as i64).min(dem.width() as i64 - 1);
+    let r1 = (((region.y_max - oy) / s).floor() as i64).min(dem.height() as i64 - 1);
+    if c1 < c0 as i64 || r1 < r0 as i64 {
+        return None;
+    }
+    let (w, h) = (c1 as usize - c0 + 1, r1 as usize - r0 + 1);
+    let (x0, y0) = dem.post_xy(c0, r0);
+    let heights =
+        (0..h).flat_map(|r| (0..w).map(move |c| (c, r))).map(|(c, r)| dem.get(c0 + c, r0 + r).unwrap_or(f32::NAN));
+    Dem::from_heights(x0, y0, s, w, h, heights.collect()).ok()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -154,6 +173,9 @@ mod tests {
         assert!(matches!(evaluate(&far, &reference, None), Err(EvalError::NoFootprint(_))));
         let none = Dem::new(0.0, 0.0, 1.0, 3, 3).unwrap();
         assert_eq!(evaluate(&none, &reference, None), Err(EvalError::AllNan(9)));
+        let c = crop(&dem, &south).unwrap();
+        assert_eq!((c.width(), c.height(), c.heights()), (3, 1, &[11.0, 9.0, 12.0][..]));
+        assert!(crop(&dem, &Region { x_min: 5.0, y_min: 0.0, x_max: 6.0, y_max: 1.0 }).is_none());
         let map = error_map(&dem, &reference);
         assert_eq!(map.get(2, 0), Some(2.0));
         assert!(map.get(1, 1).unwrap().is_nan());

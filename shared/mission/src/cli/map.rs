@@ -14,7 +14,8 @@
 //!   [--central F]`: one JSON line, `rmse_m`, `median_abs_m`, `p95_abs_m`, `bias_m`,
 //!   `valid_fraction` (and the post counts) over the common footprint
 //!   (`vap_mapping::orbital::eval`); `--central 0.5` keeps the central half of the
-//!   truth's extent in each direction.
+//!   truth's extent in each direction; `--error-png` and `--dem-png` draw the error map
+//!   and the hillshade of the evaluated posts.
 
 use std::path::{Path, PathBuf};
 
@@ -99,7 +100,17 @@ pub struct EvalArgs {
     /// Only the central fraction (per side) of the truth's extent, e.g. 0.5.
     #[arg(long)]
     pub central: Option<f64>,
+    /// Also write the error map `dem - truth` over the evaluated posts (PNG, north up,
+    /// false colour from -0.5 m (violet) to +0.5 m (red), unknown black).
+    #[arg(long)]
+    pub error_png: Option<PathBuf>,
+    /// Also write the hillshade of the evaluated posts (PNG, north up).
+    #[arg(long)]
+    pub dem_png: Option<PathBuf>,
 }
+
+/// Half the range of the error map's colours, metres.
+pub const ERROR_PICTURE_HALF_RANGE_M: f32 = 0.5;
 
 fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
@@ -245,7 +256,26 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<eval::DemErrors> {
         }
         (None, None) => None,
     };
-    Ok(eval::evaluate(&dem, &truth, region.as_ref())?)
+    let errors = eval::evaluate(&dem, &truth, region.as_ref())?;
+    let part = match &region {
+        Some(r) => eval::crop(&dem, r).context("the region holds no post of the DEM")?,
+        None => dem,
+    };
+    if let Some(p) = &a.dem_png {
+        let (w, h, rgb) = crate::cli::world::dem_picture(&part);
+        vap_vision::io::write_rgb_png(p, w, h, &rgb).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &a.error_png {
+        let e = eval::error_map(&part, &truth);
+        let (w, h) = (e.width(), e.height());
+        // Picture rows run north to south.
+        let data =
+            (0..h).flat_map(|r| (0..w).map(move |c| (c, h - 1 - r))).map(|(c, r)| e.get(c, r).unwrap_or(f32::NAN));
+        let map = vap_vision::FloatMap::from_vec(w, h, data.collect())?;
+        let rgb = vap_vision::colour::colourise(&map, -ERROR_PICTURE_HALF_RANGE_M, ERROR_PICTURE_HALF_RANGE_M);
+        vap_vision::io::write_rgb_png(p, w, h, &rgb).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(errors)
 }
 
 /// The central `fraction` (per side) of a DEM's extent.
@@ -314,10 +344,19 @@ mod tests {
         for f in ["dem.tif", "dem.png", "dem-count.tif", "dem-spread.tif", "dem-filled.tif"] {
             assert!(dir.path().join(f).exists(), "{f}");
         }
-        let e =
-            evaluate(&EvalArgs { dem: out.clone(), truth: truth.clone(), region: None, central: Some(0.25) }).unwrap();
+        let pictures = (dir.path().join("err.png"), dir.path().join("shade.png"));
+        let e = evaluate(&EvalArgs {
+            dem: out.clone(),
+            truth: truth.clone(),
+            region: None,
+            central: Some(0.25),
+            error_png: Some(pictures.0.clone()),
+            dem_png: Some(pictures.1.clone()),
+        })
+        .unwrap();
+        assert!(pictures.0.exists() && pictures.1.exists());
         eprintln!("{}", serde_json::to_string(&e).unwrap());
-        // Measured: RMSE 0.1 m, median 0.05 m, all posts valid in the central 64 m.
+        // Measured: RMSE 0.10 m, median 0.053 m, 98.7 % valid in the central 64 m.
         assert!(e.rmse_m < 0.2 && e.median_abs_m < 0.1 && e.bias_m.abs() < 0.05, "{e:?}");
         assert!(e.valid_fraction > 0.97, "{e:?}");
         let filled = Dem::read_geotiff(&dir.path().join("dem-filled.tif")).unwrap();
@@ -352,7 +391,9 @@ mod tests {
         let truth = dir.path().join("t.tif");
         Dem::from_heights(0.0, 0.0, 1.0, 4, 4, vec![1.0; 16]).unwrap().write_geotiff(&truth).unwrap();
         Dem::new(0.0, 0.0, 1.0, 4, 4).unwrap().write_geotiff(&out).unwrap();
-        let e = msg(evaluate(&EvalArgs { dem: out, truth, region: None, central: None }).unwrap_err());
+        let e =
+            msg(evaluate(&EvalArgs { dem: out, truth, region: None, central: None, error_png: None, dem_png: None })
+                .unwrap_err());
         assert!(e.contains("all NaN"), "{e}");
         assert!(parse_region("1,1,0,2").unwrap_err().contains("empty"));
     }
