@@ -21,6 +21,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use vap_clock::Stopwatch;
+
+use crate::cli::world::parse_floats;
 use vap_dem::Dem;
 use vap_mapping::orbital::eval::{self, Region};
 use vap_mapping::orbital::{self, OrbitalParams, Refinement};
@@ -111,18 +113,6 @@ pub struct EvalArgs {
 
 /// Half the range of the error map's colours, metres.
 pub const ERROR_PICTURE_HALF_RANGE_M: f32 = 0.5;
-
-fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    if parts.len() != N {
-        return Err(format!("expected {N} comma-separated numbers, got {s:?}"));
-    }
-    let mut out = [0.0; N];
-    for (o, p) in out.iter_mut().zip(&parts) {
-        *o = p.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("{p:?} is not a finite number"))?;
-    }
-    Ok(out)
-}
 
 fn parse_pair(s: &str) -> Result<[f64; 2], String> {
     parse_floats::<2>(s)

@@ -103,7 +103,8 @@ pub struct DemArgs {
     pub picture: Option<PathBuf>,
 }
 
-fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
+/// `N` comma-separated finite numbers (the command line's `x,y` forms).
+pub(crate) fn parse_floats<const N: usize>(s: &str) -> Result<[f64; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != N {
         return Err(format!("expected {N} comma-separated numbers, got {s:?}"));
