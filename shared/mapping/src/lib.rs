@@ -5,3 +5,5 @@
 //! pair and its two camera models), `layers` (slope, roughness, step height,
 //! traversability on any DEM) and `landmarks` (crater rims and rocks with
 //! descriptors a rover can match).
+
+pub mod layers;
