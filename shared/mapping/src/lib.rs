@@ -6,4 +6,5 @@
 //! traversability on any DEM) and `landmarks` (crater rims and rocks with
 //! descriptors a rover can match).
 
+pub mod landmarks;
 pub mod layers;
