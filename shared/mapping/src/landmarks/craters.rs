@@ -64,8 +64,8 @@ impl Default for CraterParams {
             extent: 1.5,
             depth_ratio: 0.15,
             rim_ratio: 0.03,
-            min_score: 0.75,
-            min_freshness: 0.15,
+            min_score: 0.6,
+            min_freshness: 0.2,
         }
     }
 }
@@ -237,6 +237,13 @@ fn polar_fit(dem: &Dem, p: &CraterParams, x: f64, y: f64, radius_m: f64) -> Opti
     }
     let (score, amp) = fit.solve()?;
     Some((score, amp))
+}
+
+/// The fit of a crater of diameter `diameter_m` centred at (x, y) (the refinement's polar
+/// fit, see the module documentation): `(score, freshness)`, `None` when too few of its
+/// samples are known.
+pub fn crater_fit_at(dem: &Dem, p: &CraterParams, x: f64, y: f64, diameter_m: f64) -> Option<(f64, f64)> {
+    polar_fit(dem, p, x, y, 0.5 * diameter_m)
 }
 
 /// Refines (x, y, R) by a pattern search on the polar fit's score.
