@@ -38,6 +38,10 @@ pub enum Command {
     Dem(DemArgs),
     /// A DEM against a truth DEM (e.g. `vap world dem`): RMSE, median, 95 %, bias, valid fraction.
     Eval(EvalArgs),
+    /// Map layers on a DEM: slope, roughness, step height, traversability for a rover.
+    Layers(crate::cli::map_layers::LayersArgs),
+    /// Landmarks on a DEM: crater rims and rocks, with descriptors a rover can match.
+    Landmarks(crate::cli::map_layers::LandmarksArgs),
 }
 
 /// Sub-pixel refinement (command-line form of [`Refinement`]).
@@ -138,6 +142,8 @@ pub fn run(command: Command) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&evaluate(&a)?)?);
             Ok(())
         }
+        Command::Layers(a) => crate::cli::map_layers::run_layers(&a),
+        Command::Landmarks(a) => crate::cli::map_layers::run_landmarks(&a),
     }
 }
 

@@ -2,6 +2,7 @@
 //! a `run` function returning `anyhow::Result<()>`.
 
 pub mod map;
+pub mod map_layers;
 pub mod rectify;
 pub mod simulate;
 pub mod stereo;
