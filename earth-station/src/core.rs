@@ -6,11 +6,16 @@
 //! - The mission's outcome is the first of: the program's rejection on board,
 //!   its completion (with the counts the rover reports), or the deadline
 //!   passing with neither. It is announced once and never changes after.
+//! - When both views of one acquisition of the orbiter's stereo pair have
+//!   arrived (two `ImageProduct`s, views 1 and 2, the same acquisition time),
+//!   it asks for the site map to be built from them, once per mission.
 //! - Everything else that arrives (telemetry, events, data, heartbeats) only
 //!   gets recorded by the caller.
 
+use std::collections::BTreeMap;
+
 use vap_clock::MissionTime;
-use vap_protocol::{AckOutcome, Envelope, Message, TaskEventKind, Teleprogram};
+use vap_protocol::{AckOutcome, Envelope, ImageMeta, Message, TaskEventKind, Teleprogram};
 
 use crate::record::Outcome;
 
@@ -21,6 +26,15 @@ pub enum Action {
     Upload(Teleprogram),
     /// The mission's outcome is known: say it (once).
     Announce(Outcome),
+    /// Both views of the orbiter's pair are here: build the site map (once).
+    BuildMap(OrbiterPair),
+}
+
+/// One acquisition of the orbiter's stereo pair, as it arrived: views 1 and 2.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OrbiterPair {
+    /// Each view's metadata (camera model included) and grey pixels, row-major.
+    pub views: [(ImageMeta, Vec<u8>); 2],
 }
 
 /// The station's plan: the program and when to upload it, and the deadline.
@@ -40,12 +54,15 @@ pub struct Station {
     plan: Plan,
     uploaded: bool,
     outcome: Option<Outcome>,
+    /// Orbiter views waiting for their other half, by (acquisition, view).
+    views: BTreeMap<(MissionTime, u8), (ImageMeta, Vec<u8>)>,
+    map_requested: bool,
 }
 
 impl Station {
     /// A station that has done nothing yet.
     pub fn new(plan: Plan) -> Self {
-        Station { plan, uploaded: false, outcome: None }
+        Station { plan, uploaded: false, outcome: None, views: BTreeMap::new(), map_requested: false }
     }
 
     /// What is due at `now`.
@@ -63,6 +80,9 @@ impl Station {
 
     /// A message from the downlink.
     pub fn received(&mut self, env: &Envelope) -> Vec<Action> {
+        if let Message::ImageProduct { meta, pixels } = &env.body {
+            return self.orbiter_view(meta, pixels).into_iter().collect();
+        }
         let concluded = match &env.body {
             Message::TeleprogramAck { outcome: AckOutcome::Rejected { reason, .. }, .. } => {
                 Some(Outcome::Rejected { reason: reason.clone() })
@@ -73,6 +93,26 @@ impl Station {
             _ => None,
         };
         concluded.and_then(|o| self.conclude(o)).into_iter().collect()
+    }
+
+    fn orbiter_view(&mut self, meta: &ImageMeta, pixels: &[u8]) -> Option<Action> {
+        if self.map_requested || !(meta.view == 1 || meta.view == 2) {
+            return None;
+        }
+        self.views.insert((meta.acquired, meta.view), (meta.clone(), pixels.to_vec()));
+        let v1 = self.views.remove(&(meta.acquired, 1))?;
+        let Some(v2) = self.views.remove(&(meta.acquired, 2)) else {
+            self.views.insert((meta.acquired, 1), v1);
+            return None;
+        };
+        self.map_requested = true;
+        self.views.clear();
+        Some(Action::BuildMap(OrbiterPair { views: [v1, v2] }))
+    }
+
+    /// Whether the site map was asked for.
+    pub fn map_requested(&self) -> bool {
+        self.map_requested
     }
 
     fn conclude(&mut self, outcome: Outcome) -> Option<Action> {
@@ -146,6 +186,39 @@ mod tests {
         assert!(st.tick(s(2000.0)).is_empty());
         assert_eq!(st.outcome(), Some(&Outcome::Completed { completed: 3, failed: 1 }));
         assert_eq!(st.next_deadline(), None);
+    }
+
+    fn view(view: u8, acquired_s: f64) -> Envelope {
+        let meta = ImageMeta {
+            product_id: format!("orbiter-1-view{view}"),
+            view,
+            width: 2,
+            height: 1,
+            gsd_m: 0.5,
+            acquired: s(acquired_s),
+            camera_json: String::new(),
+        };
+        Envelope::new(Node::OrbiterSim, view as u64, s(60.0), Message::ImageProduct { meta, pixels: vec![view, view] })
+    }
+
+    #[test]
+    fn the_map_is_asked_for_once_both_views_of_one_acquisition_are_here() {
+        let mut st = station();
+        assert!(st.received(&view(2, 60.0)).is_empty());
+        // View 1 of another acquisition does not make a pair with it.
+        assert!(st.received(&view(1, 90.0)).is_empty());
+        let a = st.received(&view(1, 60.0));
+        match a.as_slice() {
+            [Action::BuildMap(pair)] => {
+                assert_eq!((pair.views[0].0.view, pair.views[1].0.view), (1, 2));
+                assert_eq!(pair.views[0].0.acquired, pair.views[1].0.acquired);
+                assert_eq!((pair.views[0].1.clone(), pair.views[1].1.clone()), (vec![1, 1], vec![2, 2]));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(st.map_requested());
+        // Later views (a second acquisition) ask for nothing more.
+        assert!(st.received(&view(2, 90.0)).is_empty());
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! driven by mission time and arrivals, with no network.
 
 pub mod core;
+pub mod map;
 pub mod record;
 
 use std::sync::Arc;
@@ -22,6 +23,7 @@ use vap_protocol::{AckOutcome, Message, MessageKind, Node, TaskEventKind};
 
 use crate::core::{Action, Plan, Station};
 use record::{Outcome, Recorder};
+use vap_mapping::site_map::SiteMapReport;
 
 /// Runs the Earth station until it is asked to stop (SIGTERM or Ctrl-C).
 ///
@@ -53,11 +55,15 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         deadline: MissionTime::from_secs_f64(config.timeout_s),
     });
     let mut shutdown = vap_net::shutdown();
+    // The site map is built on a blocking thread; its result comes back here.
+    let (map_tx, mut map_rx) = tokio::sync::mpsc::unbounded_channel::<anyhow::Result<SiteMapReport>>();
+    let mut map_status = "missing";
+    let mut ctx = Ctx { outbox: &outbox, map_tx: &map_tx, run_dir: &config.common.run_dir, clock: &clock };
 
     loop {
         let now = clock.now();
         for action in station.tick(now) {
-            act(action, &outbox, &mut recorder).await?;
+            act(action, &mut ctx, &mut recorder, &mut map_status).await?;
         }
         let wake = station.next_deadline().unwrap_or(MissionTime(i64::MAX));
         tokio::select! {
@@ -74,7 +80,22 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                 recorder.received(&env, arrived)?;
                 log_received(&env, arrived);
                 for action in station.received(&env) {
-                    act(action, &outbox, &mut recorder).await?;
+                    act(action, &mut ctx, &mut recorder, &mut map_status).await?;
+                }
+            }
+            Some(result) = map_rx.recv() => {
+                let now = clock.now();
+                match result {
+                    Ok(report) => {
+                        tracing::info!(%now, craters = report.craters, rocks = report.rocks, known = report.known_fraction, "site map ready");
+                        recorder.map("ready", now, serde_json::to_value(&report)?)?;
+                        map_status = "ready";
+                    }
+                    Err(e) => {
+                        tracing::error!(%now, error = %format!("{e:#}"), "the site map could not be built");
+                        recorder.map("failed", now, serde_json::json!({ "error": format!("{e:#}") }))?;
+                        map_status = "failed";
+                    }
                 }
             }
             _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
@@ -85,18 +106,40 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         }
     }
     let outcome = station.outcome().cloned().unwrap_or(Outcome::Stopped);
-    recorder.finish(&outcome, downlink.malformed(), clock.now())?;
+    if map_status == "missing" {
+        tracing::warn!("no site map: the orbiter's pair never arrived whole");
+    }
+    recorder.finish(&outcome, map_status, downlink.malformed(), clock.now())?;
     vap_net::leave(session, "earth-station").await?;
     Ok(outcome)
 }
 
+/// What the actions act on.
+struct Ctx<'a> {
+    outbox: &'a Outbox,
+    map_tx: &'a tokio::sync::mpsc::UnboundedSender<anyhow::Result<SiteMapReport>>,
+    run_dir: &'a std::path::Path,
+    clock: &'a SharedClock,
+}
+
 /// Carries out one of the core's actions.
-async fn act(action: Action, outbox: &Outbox, recorder: &mut Recorder) -> anyhow::Result<()> {
+async fn act(action: Action, ctx: &mut Ctx<'_>, recorder: &mut Recorder, map_status: &mut &str) -> anyhow::Result<()> {
     match action {
+        Action::BuildMap(pair) => {
+            let now = ctx.clock.now();
+            let views: Vec<&str> = pair.views.iter().map(|(m, _)| m.product_id.as_str()).collect();
+            tracing::info!(%now, ?views, "orbiter pair received: building the site map");
+            recorder.map("pair_received", now, serde_json::json!({ "views": views }))?;
+            *map_status = "building";
+            let (tx, dir) = (ctx.map_tx.clone(), ctx.run_dir.to_path_buf());
+            tokio::task::spawn_blocking(move || {
+                let _ = tx.send(map::build(&pair, &dir));
+            });
+        }
         Action::Upload(program) => {
             let id = program.id.clone();
             let key = keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload);
-            let env = outbox.send(&key, Message::TeleprogramUpload { program }).await?;
+            let env = ctx.outbox.send(&key, Message::TeleprogramUpload { program }).await?;
             tracing::info!(sent = %env.sent, program = %id, "teleprogram uploaded");
             recorder.sent(&env)?;
         }

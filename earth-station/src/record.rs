@@ -83,8 +83,17 @@ impl Recorder {
         self.write(json!({ "event": "malformed", "key": key, "error": error, "received_s": arrived.as_secs_f64() }))
     }
 
-    /// The last line: how it ended.
-    pub fn finish(&mut self, outcome: &Outcome, malformed: u64, at: MissionTime) -> anyhow::Result<()> {
-        self.write(json!({ "event": "end", "result": outcome, "malformed": malformed, "at_s": at.as_secs_f64() }))
+    /// What became of the site map: `pair_received` (building it), `ready` (with the
+    /// pipeline's report) or `failed` (with the reason).
+    pub fn map(&mut self, status: &str, at: MissionTime, detail: serde_json::Value) -> anyhow::Result<()> {
+        self.write(json!({ "event": "map", "status": status, "at_s": at.as_secs_f64(), "detail": detail }))
+    }
+
+    /// The last line: how it ended, and the map's state (`ready`, `failed`, `building`,
+    /// or `missing`: no orbiter pair arrived).
+    pub fn finish(&mut self, outcome: &Outcome, map: &str, malformed: u64, at: MissionTime) -> anyhow::Result<()> {
+        self.write(json!({
+            "event": "end", "result": outcome, "map": map, "malformed": malformed, "at_s": at.as_secs_f64(),
+        }))
     }
 }

@@ -677,6 +677,29 @@ pub fn human_summary(r: &RunResult) -> String {
         };
         out.push_str(&format!("  end of mission T+{end_s:.0} s; link drained {drain_s:.0} s later: {how}\n"));
     }
+    let earth = s["earth"].as_array().cloned().unwrap_or_default();
+    if let Some(end) = earth.iter().find(|e| e["event"] == "end") {
+        let map = earth.iter().rev().find(|e| e["event"] == "map");
+        let line = match (end["map"].as_str(), map) {
+            (Some("ready"), Some(m)) => {
+                let d = &m["detail"];
+                format!(
+                    "ready T+{:.0} s: DEM {}x{} posts at {:.2} m, {:.1} % known, {} craters, {} rocks",
+                    m["at_s"].as_f64().unwrap_or(0.0),
+                    d["posts"][0],
+                    d["posts"][1],
+                    d["dem"]["spacing_m"].as_f64().unwrap_or(0.0),
+                    100.0 * d["known_fraction"].as_f64().unwrap_or(0.0),
+                    d["craters"],
+                    d["rocks"]
+                )
+            }
+            (Some("failed"), Some(m)) => format!("FAILED: {}", m["detail"]["error"].as_str().unwrap_or("?")),
+            (Some(status), _) => status.to_string(),
+            (None, _) => "?".into(),
+        };
+        out.push_str(&format!("  map on Earth: {line}\n"));
+    }
     if let Some(f) = s["failure"].as_str() {
         out.push_str(&format!("  FAILURE: {f}\n"));
     }

@@ -73,6 +73,16 @@ fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_no
         let acks = s["earth"].as_array().unwrap().iter().filter(|e| e["kind"] == "teleprogram_ack").count();
         assert_eq!(acks, 1, "Earth received another run's acknowledgement");
         assert!(records(s, "data_product").iter().any(|d| d["delivered_s"].is_number()), "the soil data came home");
+        // The Earth station built its map from the orbiter's pair, into the run folder.
+        let earth = s["earth"].as_array().unwrap();
+        let map = earth.iter().find(|e| e["event"] == "map" && e["status"] == "ready").expect("the site map on Earth");
+        assert!(map["detail"]["known_fraction"].as_f64().unwrap() > 0.5, "{map}");
+        assert_eq!(earth.iter().find(|e| e["event"] == "end").unwrap()["map"], "ready");
+        for f in ["dem.tif", "dem-count.tif", "hillshade.png", "landmarks.json", "layers"] {
+            assert!(r.out.join(f).exists(), "{f} missing from the run folder");
+        }
+        let dem = vap_dem::Dem::read_geotiff(&r.out.join("dem.tif")).unwrap();
+        assert!(dem.known_count() > dem.width() * dem.height() / 2);
         for (process, networks) in s["endpoints"].as_object().unwrap() {
             for eps in networks.as_object().unwrap().values() {
                 for e in eps.as_array().unwrap() {

@@ -9,7 +9,7 @@
 //!   `--fill`, the gaps filled: a separate, marked layer). Prints the pipeline's report as
 //!   one JSON line; `--bench` adds the wall time of each step and the peak memory.
 //!   Without `--heights` the search spans the height where the optical axes meet
-//!   +- [`DEFAULT_HALF_HEIGHT_RANGE_M`].
+//!   +- [`vap_mapping::site_map::DEFAULT_HALF_HEIGHT_RANGE_M`].
 //! - `vap map eval --dem dem.tif --truth truth.tif [--region x0,y0,x1,y1]
 //!   [--central F]`: one JSON line, `rmse_m`, `median_abs_m`, `p95_abs_m`, `bias_m`,
 //!   `valid_fraction` (and the post counts) over the common footprint
@@ -26,10 +26,6 @@ use crate::cli::world::parse_floats;
 use vap_dem::Dem;
 use vap_mapping::orbital::eval::{self, Region};
 use vap_mapping::orbital::{self, OrbitalParams, Refinement};
-
-/// Half the height range searched by default around the height where the optical axes
-/// meet, metres: the default site's relief spans about 120 m over 1 km.
-pub const DEFAULT_HALF_HEIGHT_RANGE_M: f64 = 80.0;
 
 /// `vap map` subcommands.
 #[derive(Debug, clap::Subcommand)]
@@ -166,11 +162,8 @@ pub fn dem(a: &DemArgs) -> anyhow::Result<String> {
     let t_read = clock.elapsed_s();
     let [lo, hi] = match a.heights {
         Some(h) => h,
-        None => {
-            let t =
-                orbital::target_height_m(&c1, &c2).context("the optical axes do not meet in front of the cameras")?;
-            [t - DEFAULT_HALF_HEIGHT_RANGE_M, t + DEFAULT_HALF_HEIGHT_RANGE_M]
-        }
+        None => vap_mapping::site_map::default_heights(&c1, &c2)
+            .context("the optical axes do not meet in front of the cameras")?,
     };
     let params = OrbitalParams {
         spacing_m: a.spacing,

@@ -350,37 +350,10 @@ fn truth_dem_with_progress(site: &Site, spacing: f64) -> anyhow::Result<vap_dem:
     Ok(dem)
 }
 
-/// Shaded relief (sun from the north-west, 45 degrees up) tinted by height, north up.
+/// Shaded relief (sun from the north-west, 45 degrees up) tinted by height, north up
+/// (`vap_mapping::site_map::hillshade_rgb`).
 pub fn dem_picture(dem: &vap_dem::Dem) -> (usize, usize, Vec<u8>) {
-    let (w, h) = (dem.width(), dem.height());
-    let (lo, hi) = dem.min_max().unwrap_or((0.0, 1.0));
-    let span = (hi - lo).max(1e-3);
-    let s = dem.spacing();
-    let light = [-0.5f64, 0.5, std::f64::consts::FRAC_1_SQRT_2];
-    let mut rgb = vec![0u8; w * h * 3];
-    for row in 0..h {
-        // Picture rows run north to south.
-        let img_row = h - 1 - row;
-        for col in 0..w {
-            let z = |c: usize, r: usize| dem.get(c.min(w - 1), r.min(h - 1)).unwrap_or(f32::NAN) as f64;
-            let (cl, cr) = (col.saturating_sub(1), (col + 1).min(w - 1));
-            let (rd, ru) = (row.saturating_sub(1), (row + 1).min(h - 1));
-            let gx = (z(cr, row) - z(cl, row)) / ((cr - cl).max(1) as f64 * s);
-            let gy = (z(col, ru) - z(col, rd)) / ((ru - rd).max(1) as f64 * s);
-            let n = (gx * gx + gy * gy + 1.0).sqrt();
-            let shade = ((-gx * light[0] - gy * light[1] + light[2]) / n).clamp(0.0, 1.0);
-            let k = (img_row * w + col) * 3;
-            let here = z(col, row);
-            if here.is_nan() {
-                continue;
-            }
-            let tint = vap_vision::colour::rainbow(((here as f32 - lo) / span).clamp(0.0, 1.0));
-            for c in 0..3 {
-                rgb[k + c] = ((0.35 + 0.65 * shade) * tint[c] as f64).round().clamp(0.0, 255.0) as u8;
-            }
-        }
-    }
-    (w, h, rgb)
+    vap_mapping::site_map::hillshade_rgb(dem)
 }
 
 #[cfg(test)]
