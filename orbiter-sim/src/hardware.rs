@@ -85,8 +85,7 @@ pub fn to_protocol_fault(f: &Fault, commanded: &DriveCommand) -> HardwareFault {
 
 /// The site of a run: the terrain crate's default site with the run's site seed.
 pub fn site_for(world: &WorldSection, scenario_seed: u64) -> Result<Site, HardwareError> {
-    let seed = world.site_seed.unwrap_or(scenario_seed);
-    Ok(Site::new(SiteConfig { seed, ..SiteConfig::default() })?)
+    Ok(Site::new(SiteConfig { seed: world.site_seed_for(scenario_seed), ..SiteConfig::default() })?)
 }
 
 #[derive(Clone, Copy, Debug, Default)]

@@ -169,6 +169,13 @@ impl Default for WorldSection {
 }
 
 impl WorldSection {
+    /// The seed of the simulated site of a scenario seeded `scenario_seed`: `site_seed`,
+    /// or the scenario's own seed when it is absent (the one rule, for the simulator and
+    /// for the launcher's evaluation against the truth).
+    pub fn site_seed_for(&self, scenario_seed: u64) -> u64 {
+        self.site_seed.unwrap_or(scenario_seed)
+    }
+
     /// Checks the fields; the error is (field, reason).
     pub fn check(&self) -> Result<(), (String, String)> {
         let bad = |f: &str, r: String| Err((format!("world.{f}"), r));

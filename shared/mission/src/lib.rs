@@ -1,5 +1,6 @@
 //! The `vap` command: the mission launcher (`vap simulate`) and the science tools
-//! (`vap stereo`, `vap rectify`, `vap world`).
+//! (`vap stereo`, `vap rectify`, `vap world`, `vap map`), and the evaluation of a
+//! run against the simulator's truth (`evaluation`).
 //!
 //! `main.rs` only parses arguments; every subcommand is a library function here so
 //! that tests can drive it without a shell.
@@ -8,4 +9,5 @@
 //! networked processes as separate OS processes.
 
 pub mod cli;
+pub mod evaluation;
 pub mod simulate;

@@ -585,6 +585,14 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     let path = run_dir.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("writing {}", path.display()))?;
+    // Against the truth, outside every segment.
+    let evaluation =
+        crate::evaluation::evaluate_run(s, &run_dir).unwrap_or_else(|e| json!({ "error": format!("{e:#}") }));
+    let path = run_dir.join("evaluation.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&evaluation)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    let mut summary = summary;
+    summary["evaluation"] = evaluation;
     Ok(RunResult { out: run_dir, summary })
 }
 
@@ -699,6 +707,16 @@ pub fn human_summary(r: &RunResult) -> String {
             (None, _) => "?".into(),
         };
         out.push_str(&format!("  map on Earth: {line}\n"));
+    }
+    let e = &s["evaluation"]["map"];
+    if let Some(rmse) = e["rmse_m"].as_f64() {
+        out.push_str(&format!(
+            "  map against the truth: RMSE {rmse:.3} m, median |error| {:.3} m, p95 {:.3} m, bias {:+.3} m, {:.1} % valid\n",
+            e["median_abs_m"].as_f64().unwrap_or(f64::NAN),
+            e["p95_abs_m"].as_f64().unwrap_or(f64::NAN),
+            e["bias_m"].as_f64().unwrap_or(f64::NAN),
+            100.0 * e["valid_fraction"].as_f64().unwrap_or(f64::NAN)
+        ));
     }
     if let Some(f) = s["failure"].as_str() {
         out.push_str(&format!("  FAILURE: {f}\n"));

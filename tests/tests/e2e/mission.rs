@@ -83,6 +83,20 @@ fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_no
         }
         let dem = vap_dem::Dem::read_geotiff(&r.out.join("dem.tif")).unwrap();
         assert!(dem.known_count() > dem.width() * dem.height() / 2);
+        // The launcher scored it against the truth (evaluation.json). Measured on the
+        // default mission (256 px pair at 0.5 m, 1 m posts): RMSE 0.110 m, median 0.052 m,
+        // p95 0.217 m, bias +0.013 m, 98.8 % valid; the bounds leave room, not a pass.
+        let e = &s["evaluation"]["map"];
+        let on_disk: Value =
+            serde_json::from_str(&std::fs::read_to_string(r.out.join("evaluation.json")).unwrap()).unwrap();
+        let close = |k: &str| (on_disk["map"][k].as_f64().unwrap() - e[k].as_f64().unwrap()).abs() < 1e-9;
+        assert!(
+            ["rmse_m", "median_abs_m", "p95_abs_m", "bias_m", "valid_fraction"].iter().all(|k| close(k)),
+            "{on_disk}"
+        );
+        eprintln!("default mission: the map against the truth: {e}");
+        assert!(e["rmse_m"].as_f64().unwrap() < 0.2 && e["valid_fraction"].as_f64().unwrap() > 0.95, "{e}");
+        assert!(e["bias_m"].as_f64().unwrap().abs() < 0.05 && e["median_abs_m"].as_f64().unwrap() < 0.1, "{e}");
         for (process, networks) in s["endpoints"].as_object().unwrap() {
             for eps in networks.as_object().unwrap().values() {
                 for e in eps.as_array().unwrap() {
