@@ -109,6 +109,45 @@ fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_no
     assert_eq!(ports.len(), 10, "five listeners per run: {ports:?}");
 }
 
+#[test]
+fn a_mission_whose_orbiter_pair_is_lost_still_runs_and_says_the_map_is_missing() {
+    let (_dir, s) = run(
+        "no-map",
+        &format!(
+            r#"
+name = "no-map"
+[clock]
+scale = {SCALE}
+[link]
+allow_unphysical_light_time = true
+[link.light_time]
+kind = "constant"
+seconds = 20
+[link.orbiter]
+bandwidth_bps = 2000000.0
+loss_probability = 1.0
+[orbiter]
+image_at_s = 5
+[earth]
+upload_at_s = 5
+[teleprogram]
+id = "nm"
+[[teleprogram.tasks]]
+type = "wait"
+duration_s = 60
+"#
+        ),
+    );
+    assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
+    let lost: Vec<_> = records(&s, "image_product");
+    assert_eq!(lost.len(), 2, "both orbiter views went down the relay");
+    assert!(lost.iter().all(|r| r["dropped"] == "loss" && r["channel"] == "orbiter"), "{lost:?}");
+    let earth = s["earth"].as_array().unwrap();
+    assert!(earth.iter().all(|e| e["event"] != "map"), "no map record without a pair");
+    assert_eq!(earth.iter().find(|e| e["event"] == "end").unwrap()["map"], "missing");
+    assert!(s["evaluation"]["map"].is_null() && s["evaluation"]["map_missing"].is_string(), "{}", s["evaluation"]);
+}
+
 /// The pid of the process started with `config`, found in /proc by its command line.
 fn pid_of(config: &std::path::Path) -> Option<i32> {
     let wanted = config.to_str()?;
