@@ -21,8 +21,14 @@
 //!    image) touches the outside of the rectified footprint are dropped.
 //! 5. **Refinement** ([`Refinement::Affine`], the default): least-squares matching of
 //!    each window with an affine warp of image 2 and a gain and offset (see [`lsm`]),
-//!    which knows that the window is foreshortened, in a window [`REFINE_WINDOW_GROWTH`]
-//!    pixels wider than the correlator's; it also measures the shift across the
+//!    which knows that the window is foreshortened. The affine warp takes the
+//!    foreshortening that limited the correlation window, so the refinement affords a wider
+//!    one, which averages more texture (sand): Gaussian weights of standard deviation the
+//!    correlation window's half-width (4 px after 9x9), truncated at two of them (17x17).
+//!    Measured on the 512x512 test pair at 1 m posts (default sun / low sun, RMSE and
+//!    median): uniform 9x9 0.126 / - and 0.061 / -; uniform 13x13 0.114 / 0.114 and
+//!    0.054 / 0.058; Gaussian 4 px in 17x17 0.110 / 0.110 and 0.051 / 0.055; Gaussian 5.5 px
+//!    in 17x17 0.114 / 0.115; Gaussian 6 px in 21x21 0.124 / 0.125. It also measures the shift across the
 //!    epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
 //!    matcher's parabola (rays then meet exactly: the gap is zero up to rounding).
 //! 6. **Triangulation**: the rays of both rectified pixels (rectified cameras,
@@ -119,13 +125,6 @@ fn parameter(name: &'static str, reason: impl Into<String>) -> OrbitalError {
     OrbitalError::Parameter { name, reason: reason.into() }
 }
 
-/// How much wider (pixels) the least-squares window is than the correlation window by
-/// default. The affine warp models the foreshortening that limits the correlation window,
-/// so the refinement can afford a wider one, which averages more texture (sand): on the
-/// 512x512 test pair (default sun, 1 m posts) RMSE 0.126 / 0.113 / 0.125 m and median
-/// 0.061 / 0.054 / 0.056 m for refinement windows of 9, 13 and 17 after a 9x9 correlation.
-pub const REFINE_WINDOW_GROWTH: usize = 4;
-
 /// How the correlator's disparities are refined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -149,8 +148,11 @@ pub struct OrbitalParams {
     pub criterion: Criterion,
     /// Window side; `None`: derived from the foreshortening (module documentation).
     pub window: Option<usize>,
-    /// Window side of the least-squares refinement; `None`: the correlation window plus
-    /// [`REFINE_WINDOW_GROWTH`].
+    /// Standard deviation of the least-squares refinement's Gaussian weights, pixels (0:
+    /// uniform); `None`: the correlation window's half-width.
+    pub refine_sigma_px: Option<f64>,
+    /// Window side of the least-squares refinement; `None`: the Gaussian truncated at two
+    /// standard deviations, `2 round(2 sigma) + 1`.
     pub refine_window: Option<usize>,
     /// Left-right validation tolerance, pixels.
     pub tolerance_px: f32,
@@ -176,6 +178,7 @@ impl OrbitalParams {
             spacing_m: None,
             criterion: Criterion::C4Zncc,
             window: None,
+            refine_sigma_px: None,
             refine_window: None,
             tolerance_px: 1.0,
             refinement: Refinement::Affine,
@@ -200,6 +203,8 @@ pub struct OrbitalReport {
     pub window: usize,
     /// Window side used by the least-squares refinement.
     pub refine_window: usize,
+    /// Gaussian weights' standard deviation of the refinement, pixels.
+    pub refine_sigma_px: f64,
     /// Foreshortening of horizontal ground, pixels of disparity per pixel.
     pub foreshortening: f64,
     /// Disparity range searched (matcher convention, `a2 = a1 - d`).
@@ -488,7 +493,11 @@ pub fn build_dem(
         return Err(OrbitalError::NoOverlap { height_m: 0.5 * (lo + hi) });
     }
     let window = params.window.unwrap_or_else(|| window_for_foreshortening(search.foreshortening));
-    let refine_window = params.refine_window.unwrap_or(window + REFINE_WINDOW_GROWTH);
+    let refine_sigma_px = params.refine_sigma_px.unwrap_or(0.5 * (window as f64 - 1.0));
+    if !(refine_sigma_px.is_finite() && refine_sigma_px >= 0.0) {
+        return Err(parameter("refine sigma", format!("{refine_sigma_px} px must be a finite number >= 0")));
+    }
+    let refine_window = params.refine_window.unwrap_or(2 * (2.0 * refine_sigma_px).round() as usize + 1);
     if !(refine_window % 2 == 1 && (3..=31).contains(&refine_window)) {
         return Err(parameter("refine window", format!("{refine_window} must be odd, 3 to 31")));
     }
@@ -548,7 +557,7 @@ pub fn build_dem(
     let mut dy = FloatMap::filled(w, h, 0.0f32);
     if params.refinement == Refinement::Affine {
         progress("least-squares refinement");
-        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, mask2);
+        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, refine_sigma_px as f32, mask2);
     }
     let refined_px = disp.count_finite();
 
@@ -609,6 +618,7 @@ pub fn build_dem(
             spacing_m,
             window,
             refine_window,
+            refine_sigma_px,
             foreshortening: search.foreshortening,
             disparities: search.disparities,
             footprint_px,

@@ -64,23 +64,24 @@ fn print(name: &str, s: &Scored) {
     eprintln!("{name} shadow: {}", serde_json::to_string(&s.shadow).unwrap());
 }
 
-// Measured (13x13 refinement after 9x9 C4, 2026-12-15): default sun RMSE 0.113 m,
-// median 0.054, p95 0.226, bias +0.009, 99.5 % valid; low sun 0.112 / 0.057 / 0.216 /
-// +0.016 / 99.1 %; the parabola alone 0.166 / 0.091 / 0.336 / +0.010 / 100 %.
+// Measured (9x9 C4, then the refinement with 4 px Gaussian weights in 17x17,
+// 2026-12-15): default sun RMSE 0.110 m, median 0.051, p95 0.217, bias +0.009, 99.3 %
+// valid (sand 0.136 / 0.073, lit regolith 0.095 / 0.044); low sun 0.110 / 0.055 / 0.207 /
+// +0.017 / 99.1 %; the parabola alone 0.166 / 0.091 / 0.336 / +0.010 / 100 %.
 
 #[test]
 fn default_sun_affine_refinement_meets_its_measured_figures() {
     let s = score(Sun::default(), Refinement::Affine);
     print("default sun, affine", &s);
     let a = s.all;
-    assert!(a.rmse_m < 0.13, "{a:?}");
-    assert!(a.median_abs_m < 0.065, "{a:?}");
-    assert!(a.p95_abs_m < 0.26, "{a:?}");
+    assert!(a.rmse_m < 0.125, "{a:?}");
+    assert!(a.median_abs_m < 0.06, "{a:?}");
+    assert!(a.p95_abs_m < 0.245, "{a:?}");
     assert!(a.bias_m.abs() < 0.03, "{a:?}");
     assert!(a.valid_fraction > 0.98, "{a:?}");
     let sand = s.sand.expect("the central half has sand");
-    assert!(sand.footprint_posts > 1000 && sand.rmse_m < 0.17, "{sand:?}");
-    assert!(s.lit_regolith.rmse_m < 0.12, "{:?}", s.lit_regolith);
+    assert!(sand.footprint_posts > 1000 && sand.rmse_m < 0.155, "{sand:?}");
+    assert!(s.lit_regolith.rmse_m < 0.11, "{:?}", s.lit_regolith);
 }
 
 #[test]
@@ -88,9 +89,9 @@ fn low_sun_from_another_azimuth() {
     let s = score(Sun { azimuth_deg: 250.0, elevation_deg: 15.0 }, Refinement::Affine);
     print("low sun, affine", &s);
     let a = s.all;
-    assert!(a.rmse_m < 0.13, "{a:?}");
-    assert!(a.median_abs_m < 0.065, "{a:?}");
-    assert!(a.p95_abs_m < 0.25, "{a:?}");
+    assert!(a.rmse_m < 0.125, "{a:?}");
+    assert!(a.median_abs_m < 0.062, "{a:?}");
+    assert!(a.p95_abs_m < 0.235, "{a:?}");
     assert!(a.bias_m.abs() < 0.03, "{a:?}");
     assert!(a.valid_fraction > 0.98, "{a:?}");
     let shadow = s.shadow.expect("a low sun casts shadows in the central half");
@@ -98,7 +99,7 @@ fn low_sun_from_another_azimuth() {
 }
 
 /// The parabola alone (the naive pipeline's refinement) on the same pair: denser, and
-/// measurably less precise than the least-squares refinement (RMSE 0.113 m).
+/// measurably less precise than the least-squares refinement (RMSE 0.110 m).
 #[test]
 fn the_parabola_alone_is_less_precise() {
     let p = score(Sun::default(), Refinement::Parabola);

@@ -7,7 +7,8 @@
 //! `x2 = x - d0 + a0 + (1 + a1) u + a2 v`, `y2 = y + b0 + v`,
 //! `I1(x + u, y + v) = g I2(x2, y2) + o`,
 //!
-//! six parameters found by Gauss-Newton on the sum of squared residuals: the shift along
+//! six parameters found by Gauss-Newton on the sum of squared residuals, weighted by a
+//! Gaussian of the window position ([`gaussian_weights`]): the shift along
 //! the epipolar line `a0`, the foreshortening along it (`a1`, its change with `u`) and the
 //! shear `a2` (its change with `v`, a slope across the rows), the shift across the line
 //! `b0` (zero for a perfect match of a perfect rectification: it is what the ray gap
@@ -95,10 +96,12 @@ fn refine_pixel(
     d0: f32,
     a_init: (f32, f32),
     window: usize,
+    weights: &[f32],
 ) -> Option<Refined> {
     let r = (window / 2) as i32;
     let (w, h) = (im2.w, im2.h);
     let n = (window * window) as f32;
+    let weight = |u: i32, v: i32| weights[((v + r) * (2 * r + 1) + u + r) as usize];
     // Fixed normal matrix from image 1: J = [gx, gx u, gx v, gy, I1, 1] (the gain column
     // is I1 = g I2 + o, a recombination of the gain and offset columns, undone below).
     let mut a = [[0.0f32; 6]; 6];
@@ -110,10 +113,11 @@ fn refine_pixel(
             let k = row + (x as i32 + u) as usize;
             let (gx, gy, val) = (i1.gx[k], i1.gy[k], i1.i[k]);
             let uf = u as f32;
+            let wt = weight(u, v);
             let j = [gx, gx * uf, gx * vf, gy, val, 1.0];
             for k in 0..6 {
                 for l in k..6 {
-                    a[k][l] += j[k] * j[l];
+                    a[k][l] += wt * j[k] * j[l];
                 }
             }
             s1 += val;
@@ -172,7 +176,7 @@ fn refine_pixel(
             for u in -r..=r {
                 let q = row + (x as i32 + u) as usize;
                 let (gx, gy, val) = (i1.gx[q], i1.gy[q], i1.i[q]);
-                let res = val - (p[4] * samples[k] + p[5]);
+                let res = weights[k] * (val - (p[4] * samples[k] + p[5]));
                 let gr = gx * res;
                 b[0] += gr;
                 b[1] += gr * u as f32;
@@ -213,9 +217,31 @@ fn refine_pixel(
     None
 }
 
+/// Gaussian weights of a `window x window` window, row-major, `exp(-(u^2 + v^2) / (2
+/// sigma^2))`; uniform when `sigma_px` is not positive.
+pub fn gaussian_weights(window: usize, sigma_px: f32) -> Vec<f32> {
+    let r = (window / 2) as f32;
+    (0..window * window)
+        .map(|k| {
+            let (u, v) = ((k % window) as f32 - r, (k / window) as f32 - r);
+            if sigma_px > 0.0 { (-(u * u + v * v) / (2.0 * sigma_px * sigma_px)).exp() } else { 1.0 }
+        })
+        .collect()
+}
+
 /// Refines every finite disparity of `disp` in place (NaN where refinement fails) and
-/// writes the cross shift into `dy`. `mask2`: image 2's footprint (0 outside).
-pub fn refine(i1: &GrayImage, i2: &GrayImage, disp: &mut FloatMap, dy: &mut FloatMap, window: usize, mask2: &[u8]) {
+/// writes the cross shift into `dy`, with Gaussian weights of `sigma_px` (0: uniform).
+/// `mask2`: image 2's footprint (0 outside).
+pub fn refine(
+    i1: &GrayImage,
+    i2: &GrayImage,
+    disp: &mut FloatMap,
+    dy: &mut FloatMap,
+    window: usize,
+    sigma_px: f32,
+    mask2: &[u8],
+) {
+    let weights = gaussian_weights(window, sigma_px);
     let im1 = Image2::new(i1);
     let im2 = Image2::new(i2);
     let (w, h) = (disp.width, disp.height);
@@ -242,7 +268,7 @@ pub fn refine(i1: &GrayImage, i2: &GrayImage, disp: &mut FloatMap, dy: &mut Floa
                 if !d.is_finite() {
                     continue;
                 }
-                if let Some(res) = refine_pixel(&im1, &im2, mask2, x, y, d, grad(x, y), window) {
+                if let Some(res) = refine_pixel(&im1, &im2, mask2, x, y, d, grad(x, y), window, &weights) {
                     out_d[x] = res.disparity;
                     out_y[x] = res.dy;
                 }
@@ -290,14 +316,16 @@ mod tests {
         let (x, y) = (50usize, 30usize);
         let truth = (x as f64 - x2(x as f64)) as f32;
         let im2 = Image2::new(&i2);
-        let got = refine_pixel(&Image2::new(&i1), &im2, &[], x, y, truth.round(), (0.0, 0.0), 11).unwrap();
+        let got =
+            refine_pixel(&Image2::new(&i1), &im2, &[], x, y, truth.round(), (0.0, 0.0), 11, &gaussian_weights(11, 2.5))
+                .unwrap();
         assert!((got.disparity - truth).abs() < 0.02, "{} vs {truth}", got.disparity);
         assert!(got.dy.abs() < 0.02, "{}", got.dy);
         // Through refine(): the map and the cross shift.
         let mut disp = FloatMap::filled(w, h, f32::NAN);
         disp.set(x, y, truth.round());
         let mut dy = FloatMap::filled(w, h, 0.0);
-        refine(&i1, &i2, &mut disp, &mut dy, 11, &vec![255; w * h]);
+        refine(&i1, &i2, &mut disp, &mut dy, 11, 0.0, &vec![255; w * h]);
         assert!((disp.get(x, y) - truth).abs() < 0.02);
         assert!(disp.get(x + 1, y).is_nan(), "untouched pixels stay unknown");
     }
@@ -307,6 +335,9 @@ mod tests {
     fn flat_windows_are_dropped() {
         let i1 = GrayImage::filled(40, 40, 90);
         let im2 = Image2::new(&GrayImage::filled(40, 40, 90));
-        assert_eq!(refine_pixel(&Image2::new(&i1), &im2, &[], 20, 20, 3.0, (0.0, 0.0), 7), None);
+        assert_eq!(
+            refine_pixel(&Image2::new(&i1), &im2, &[], 20, 20, 3.0, (0.0, 0.0), 7, &gaussian_weights(7, 0.0)),
+            None
+        );
     }
 }
