@@ -557,7 +557,8 @@ pub fn build_dem(
     let mut dy = FloatMap::filled(w, h, 0.0f32);
     if params.refinement == Refinement::Affine {
         progress("least-squares refinement");
-        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, refine_sigma_px as f32, mask2);
+        let mut report = |f: f64| progress(&format!("least-squares refinement {:3.0} %", 100.0 * f));
+        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, refine_sigma_px as f32, mask2, &mut report);
     }
     let refined_px = disp.count_finite();
 

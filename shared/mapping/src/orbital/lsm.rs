@@ -231,7 +231,8 @@ pub fn gaussian_weights(window: usize, sigma_px: f32) -> Vec<f32> {
 
 /// Refines every finite disparity of `disp` in place (NaN where refinement fails) and
 /// writes the cross shift into `dy`, with Gaussian weights of `sigma_px` (0: uniform).
-/// `mask2`: image 2's footprint (0 outside).
+/// `mask2`: image 2's footprint (0 outside); `progress` gets the fraction of rows done.
+#[allow(clippy::too_many_arguments)]
 pub fn refine(
     i1: &GrayImage,
     i2: &GrayImage,
@@ -240,6 +241,7 @@ pub fn refine(
     window: usize,
     sigma_px: f32,
     mask2: &[u8],
+    progress: &mut dyn FnMut(f64),
 ) {
     let weights = gaussian_weights(window, sigma_px);
     let im1 = Image2::new(i1);
@@ -255,32 +257,39 @@ pub fn refine(
         let clamp = |g: f32| if g.is_finite() { (-g).clamp(-0.3, 0.3) } else { 0.0 };
         (clamp(gx), clamp(gy))
     };
-    let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let mut out_d = vec![f32::NAN; w];
-            let mut out_y = vec![0.0f32; w];
-            if y < r || y + r >= h {
-                return (out_d, out_y);
+    let refine_row = |y: usize| {
+        let mut out_d = vec![f32::NAN; w];
+        let mut out_y = vec![0.0f32; w];
+        if y < r || y + r >= h {
+            return (out_d, out_y);
+        }
+        for x in r..w - r {
+            let d = d0.data[y * w + x];
+            if !d.is_finite() {
+                continue;
             }
-            for x in r..w - r {
-                let d = d0.data[y * w + x];
-                if !d.is_finite() {
-                    continue;
-                }
-                if let Some(res) = refine_pixel(&im1, &im2, mask2, x, y, d, grad(x, y), window, &weights) {
-                    out_d[x] = res.disparity;
-                    out_y[x] = res.dy;
-                }
+            if let Some(res) = refine_pixel(&im1, &im2, mask2, x, y, d, grad(x, y), window, &weights) {
+                out_d[x] = res.disparity;
+                out_y[x] = res.dy;
             }
-            (out_d, out_y)
-        })
-        .collect();
-    for (y, (rd, ry)) in rows.into_iter().enumerate() {
-        disp.data[y * w..(y + 1) * w].copy_from_slice(&rd);
-        dy.data[y * w..(y + 1) * w].copy_from_slice(&ry);
+        }
+        (out_d, out_y)
+    };
+    // Bands of rows in turn (rows of a band in parallel), the progress after each band.
+    let band = h.div_ceil(PROGRESS_STEPS).max(1);
+    for y0 in (0..h).step_by(band) {
+        let y1 = (y0 + band).min(h);
+        let rows: Vec<(Vec<f32>, Vec<f32>)> = (y0..y1).into_par_iter().map(refine_row).collect();
+        for (y, (rd, ry)) in (y0..y1).zip(rows) {
+            disp.data[y * w..(y + 1) * w].copy_from_slice(&rd);
+            dy.data[y * w..(y + 1) * w].copy_from_slice(&ry);
+        }
+        progress(y1 as f64 / h as f64);
     }
 }
+
+/// How many progress reports [`refine`] makes.
+pub const PROGRESS_STEPS: usize = 10;
 
 #[cfg(test)]
 mod tests {
@@ -325,7 +334,10 @@ mod tests {
         let mut disp = FloatMap::filled(w, h, f32::NAN);
         disp.set(x, y, truth.round());
         let mut dy = FloatMap::filled(w, h, 0.0);
-        refine(&i1, &i2, &mut disp, &mut dy, 11, 0.0, &vec![255; w * h]);
+        let mut done = Vec::new();
+        refine(&i1, &i2, &mut disp, &mut dy, 11, 0.0, &vec![255; w * h], &mut |f| done.push(f));
+        assert_eq!(done.len(), PROGRESS_STEPS);
+        assert_eq!(done.last(), Some(&1.0));
         assert!((disp.get(x, y) - truth).abs() < 0.02);
         assert!(disp.get(x + 1, y).is_nan(), "untouched pixels stay unknown");
     }

@@ -180,14 +180,20 @@ pub fn dem(a: &DemArgs) -> anyhow::Result<String> {
     let mut steps: Vec<(String, f64)> = Vec::new();
     let start = clock.elapsed_s();
     let mut last = start;
+    // A step is named by the first word of its messages; repeated messages (a long step's
+    // progress) extend it.
     let mut progress = |s: &str| {
         let now = clock.elapsed_s();
+        eprintln!("map: {s} ...");
+        let key = s.split_whitespace().next().unwrap_or(s).to_string();
+        if steps.last().is_some_and(|(k, _)| *k == key) {
+            return;
+        }
         if let Some(prev) = steps.last_mut() {
             prev.1 = now - last;
         }
         last = now;
-        eprintln!("map: {s} ...");
-        steps.push((s.split_whitespace().next().unwrap_or(s).to_string(), 0.0));
+        steps.push((key, 0.0));
     };
     let out = orbital::build_dem([&i1, &i2], [&c1, &c2], &params, &mut progress)?;
     let end = clock.elapsed_s();
