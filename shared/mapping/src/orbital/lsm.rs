@@ -26,8 +26,10 @@ use vap_vision::{FloatMap, GrayImage};
 
 /// Most Gauss-Newton iterations per pixel.
 pub const MAX_ITERATIONS: usize = 10;
-/// Converged when both shifts change by less than this, pixels.
-pub const CONVERGED_PX: f64 = 0.01;
+/// Converged when both shifts change by less than this, pixels. On the 512x512 test pair
+/// 0.01 px gives the same figures (RMSE 0.1098 m both) and 0.05 px slightly worse ones
+/// (0.1101 m).
+pub const CONVERGED_PX: f64 = 0.02;
 /// After the last iteration, a pixel whose shifts still change by less than this is kept
 /// (f32 sums leave the last steps jittering at a few thousandths to hundredths of a pixel).
 pub const SETTLED_PX: f64 = 0.05;
