@@ -54,7 +54,7 @@ pub mod eval;
 pub mod lsm;
 mod raster;
 
-use nalgebra::{Point2, Point3};
+use nalgebra::{Point2, Point3, Vector3};
 use rayon::prelude::*;
 use serde::Serialize;
 use vap_dem::{Dem, DemError};
@@ -272,20 +272,25 @@ fn ray_at_height(cam: &Camera, pixel: Point2<f64>, h: f64) -> Option<Point3<f64>
 /// Midpoint of the closest points of two rays and their distance.
 pub fn triangulate(c1: &Camera, p1: Point2<f64>, c2: &Camera, p2: Point2<f64>) -> Option<GroundPoint> {
     let (r1, r2) = (c1.unproject(p1)?, c2.unproject(p2)?);
-    let (d1, d2) = (r1.direction, r2.direction);
-    let w0 = r1.origin - r2.origin;
-    let b = d1.dot(&d2);
-    let denom = d1.dot(&d1) * d2.dot(&d2) - b * b;
-    if denom.abs() < 1e-15 {
+    midpoint(r1.origin, r1.direction, r2.origin, r2.direction)
+}
+
+/// Midpoint and gap of the rays `o1 + s d1`, `o2 + t d2` (`s, t > 0`; directions of any
+/// length).
+fn midpoint(o1: Point3<f64>, d1: Vector3<f64>, o2: Point3<f64>, d2: Vector3<f64>) -> Option<GroundPoint> {
+    let w0 = o1 - o2;
+    let (a, b, c) = (d1.dot(&d1), d1.dot(&d2), d2.dot(&d2));
+    let denom = a * c - b * b;
+    if denom.abs() < 1e-15 * a * c {
         return None;
     }
     let (d, e) = (d1.dot(&w0), d2.dot(&w0));
-    let s = (b * e - d2.dot(&d2) * d) / denom;
-    let t = (d1.dot(&d1) * e - b * d) / denom;
+    let s = (b * e - c * d) / denom;
+    let t = (a * e - b * d) / denom;
     if s <= 0.0 || t <= 0.0 {
         return None;
     }
-    let (q1, q2) = (r1.at(s), r2.at(t));
+    let (q1, q2) = (o1 + d1 * s, o2 + d2 * t);
     Some(GroundPoint { position: Point3::from((q1.coords + q2.coords) * 0.5), gap_m: (q1 - q2).norm() })
 }
 
@@ -563,6 +568,8 @@ pub fn build_dem(
     let refined_px = disp.count_finite();
 
     progress("triangulating");
+    // The rectified cameras have no distortion: their rays are affine in the pixel.
+    let (rays1, rays2) = (rc1.pixel_rays(), rc2.pixel_rays());
     let points: Vec<Option<GroundPoint>> = (0..w * h)
         .into_par_iter()
         .map(|i| {
@@ -571,7 +578,8 @@ pub fn build_dem(
                 return None;
             }
             let (x, y) = ((i % w) as f64, (i / w) as f64);
-            triangulate(&rc1, Point2::new(x, y), &rc2, Point2::new(x - d as f64, y + dy.data[i] as f64))
+            let d2 = rays2.direction(x - d as f64, y + dy.data[i] as f64);
+            midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
         })
         .collect();
     let mut gaps: Vec<f64> = points.iter().flatten().map(|p| p.gap_m).collect();
