@@ -21,8 +21,14 @@
 //!    image) touches the outside of the rectified footprint are dropped.
 //! 5. **Refinement** ([`Refinement::Affine`], the default): least-squares matching of
 //!    each window with an affine warp of image 2 and a gain and offset (see [`lsm`]),
-//!    which knows that the window is foreshortened, in a window [`REFINE_WINDOW_GROWTH`]
-//!    pixels wider than the correlator's; it also measures the shift across the
+//!    which knows that the window is foreshortened. The affine warp takes the
+//!    foreshortening that limited the correlation window, so the refinement affords a wider
+//!    one, which averages more texture (sand): Gaussian weights of standard deviation the
+//!    correlation window's half-width (4 px after 9x9), truncated at two of them (17x17).
+//!    Measured on the 512x512 test pair at 1 m posts (default sun / low sun, RMSE and
+//!    median): uniform 9x9 0.126 / - and 0.061 / -; uniform 13x13 0.114 / 0.114 and
+//!    0.054 / 0.058; Gaussian 4 px in 17x17 0.110 / 0.110 and 0.051 / 0.055; Gaussian 5.5 px
+//!    in 17x17 0.114 / 0.115; Gaussian 6 px in 21x21 0.124 / 0.125. It also measures the shift across the
 //!    epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
 //!    matcher's parabola (rays then meet exactly: the gap is zero up to rounding).
 //! 6. **Triangulation**: the rays of both rectified pixels (rectified cameras,
@@ -48,7 +54,7 @@ pub mod eval;
 pub mod lsm;
 mod raster;
 
-use nalgebra::{Point2, Point3};
+use nalgebra::{Point2, Point3, Vector3};
 use rayon::prelude::*;
 use serde::Serialize;
 use vap_dem::{Dem, DemError};
@@ -119,13 +125,6 @@ fn parameter(name: &'static str, reason: impl Into<String>) -> OrbitalError {
     OrbitalError::Parameter { name, reason: reason.into() }
 }
 
-/// How much wider (pixels) the least-squares window is than the correlation window by
-/// default. The affine warp models the foreshortening that limits the correlation window,
-/// so the refinement can afford a wider one, which averages more texture (sand): on the
-/// 512x512 test pair (default sun, 1 m posts) RMSE 0.126 / 0.113 / 0.125 m and median
-/// 0.061 / 0.054 / 0.056 m for refinement windows of 9, 13 and 17 after a 9x9 correlation.
-pub const REFINE_WINDOW_GROWTH: usize = 4;
-
 /// How the correlator's disparities are refined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -149,8 +148,11 @@ pub struct OrbitalParams {
     pub criterion: Criterion,
     /// Window side; `None`: derived from the foreshortening (module documentation).
     pub window: Option<usize>,
-    /// Window side of the least-squares refinement; `None`: the correlation window plus
-    /// [`REFINE_WINDOW_GROWTH`].
+    /// Standard deviation of the least-squares refinement's Gaussian weights, pixels (0:
+    /// uniform); `None`: the correlation window's half-width.
+    pub refine_sigma_px: Option<f64>,
+    /// Window side of the least-squares refinement; `None`: the Gaussian truncated at two
+    /// standard deviations, `2 round(2 sigma) + 1`.
     pub refine_window: Option<usize>,
     /// Left-right validation tolerance, pixels.
     pub tolerance_px: f32,
@@ -176,6 +178,7 @@ impl OrbitalParams {
             spacing_m: None,
             criterion: Criterion::C4Zncc,
             window: None,
+            refine_sigma_px: None,
             refine_window: None,
             tolerance_px: 1.0,
             refinement: Refinement::Affine,
@@ -200,6 +203,8 @@ pub struct OrbitalReport {
     pub window: usize,
     /// Window side used by the least-squares refinement.
     pub refine_window: usize,
+    /// Gaussian weights' standard deviation of the refinement, pixels.
+    pub refine_sigma_px: f64,
     /// Foreshortening of horizontal ground, pixels of disparity per pixel.
     pub foreshortening: f64,
     /// Disparity range searched (matcher convention, `a2 = a1 - d`).
@@ -267,20 +272,25 @@ fn ray_at_height(cam: &Camera, pixel: Point2<f64>, h: f64) -> Option<Point3<f64>
 /// Midpoint of the closest points of two rays and their distance.
 pub fn triangulate(c1: &Camera, p1: Point2<f64>, c2: &Camera, p2: Point2<f64>) -> Option<GroundPoint> {
     let (r1, r2) = (c1.unproject(p1)?, c2.unproject(p2)?);
-    let (d1, d2) = (r1.direction, r2.direction);
-    let w0 = r1.origin - r2.origin;
-    let b = d1.dot(&d2);
-    let denom = d1.dot(&d1) * d2.dot(&d2) - b * b;
-    if denom.abs() < 1e-15 {
+    midpoint(r1.origin, r1.direction, r2.origin, r2.direction)
+}
+
+/// Midpoint and gap of the rays `o1 + s d1`, `o2 + t d2` (`s, t > 0`; directions of any
+/// length).
+fn midpoint(o1: Point3<f64>, d1: Vector3<f64>, o2: Point3<f64>, d2: Vector3<f64>) -> Option<GroundPoint> {
+    let w0 = o1 - o2;
+    let (a, b, c) = (d1.dot(&d1), d1.dot(&d2), d2.dot(&d2));
+    let denom = a * c - b * b;
+    if denom.abs() < 1e-15 * a * c {
         return None;
     }
     let (d, e) = (d1.dot(&w0), d2.dot(&w0));
-    let s = (b * e - d2.dot(&d2) * d) / denom;
-    let t = (d1.dot(&d1) * e - b * d) / denom;
+    let s = (b * e - c * d) / denom;
+    let t = (a * e - b * d) / denom;
     if s <= 0.0 || t <= 0.0 {
         return None;
     }
-    let (q1, q2) = (r1.at(s), r2.at(t));
+    let (q1, q2) = (o1 + d1 * s, o2 + d2 * t);
     Some(GroundPoint { position: Point3::from((q1.coords + q2.coords) * 0.5), gap_m: (q1 - q2).norm() })
 }
 
@@ -488,7 +498,11 @@ pub fn build_dem(
         return Err(OrbitalError::NoOverlap { height_m: 0.5 * (lo + hi) });
     }
     let window = params.window.unwrap_or_else(|| window_for_foreshortening(search.foreshortening));
-    let refine_window = params.refine_window.unwrap_or(window + REFINE_WINDOW_GROWTH);
+    let refine_sigma_px = params.refine_sigma_px.unwrap_or(0.5 * (window as f64 - 1.0));
+    if !(refine_sigma_px.is_finite() && refine_sigma_px >= 0.0) {
+        return Err(parameter("refine sigma", format!("{refine_sigma_px} px must be a finite number >= 0")));
+    }
+    let refine_window = params.refine_window.unwrap_or(2 * (2.0 * refine_sigma_px).round() as usize + 1);
     if !(refine_window % 2 == 1 && (3..=31).contains(&refine_window)) {
         return Err(parameter("refine window", format!("{refine_window} must be odd, 3 to 31")));
     }
@@ -548,11 +562,14 @@ pub fn build_dem(
     let mut dy = FloatMap::filled(w, h, 0.0f32);
     if params.refinement == Refinement::Affine {
         progress("least-squares refinement");
-        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, mask2);
+        let mut report = |f: f64| progress(&format!("least-squares refinement {:3.0} %", 100.0 * f));
+        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, refine_sigma_px as f32, mask2, &mut report);
     }
     let refined_px = disp.count_finite();
 
     progress("triangulating");
+    // The rectified cameras have no distortion: their rays are affine in the pixel.
+    let (rays1, rays2) = (rc1.pixel_rays(), rc2.pixel_rays());
     let points: Vec<Option<GroundPoint>> = (0..w * h)
         .into_par_iter()
         .map(|i| {
@@ -561,7 +578,8 @@ pub fn build_dem(
                 return None;
             }
             let (x, y) = ((i % w) as f64, (i / w) as f64);
-            triangulate(&rc1, Point2::new(x, y), &rc2, Point2::new(x - d as f64, y + dy.data[i] as f64))
+            let d2 = rays2.direction(x - d as f64, y + dy.data[i] as f64);
+            midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
         })
         .collect();
     let mut gaps: Vec<f64> = points.iter().flatten().map(|p| p.gap_m).collect();
@@ -609,6 +627,7 @@ pub fn build_dem(
             spacing_m,
             window,
             refine_window,
+            refine_sigma_px,
             foreshortening: search.foreshortening,
             disparities: search.disparities,
             footprint_px,
