@@ -126,6 +126,35 @@ pub enum RectifyError {
     /// A rectified camera could not be built.
     #[error(transparent)]
     Camera(#[from] CameraError),
+    /// A rig of neither two nor three cameras.
+    #[error("need 2 or 3 cameras, got {count}")]
+    CameraCount {
+        /// Cameras given.
+        count: usize,
+    },
+    /// A key of an [`ImagePoints`](crate::files::ImagePoints) set that names no image of the
+    /// rig.
+    #[error("unknown key {key:?} (expected image1..image{count})")]
+    UnknownImageKey {
+        /// The key as written.
+        key: String,
+        /// Images in the rig.
+        count: usize,
+    },
+    /// One point of an [`ImagePoints`](crate::files::ImagePoints) set could not be rectified.
+    #[error("{key} point {index} ({x}, {y}): {error}")]
+    Point {
+        /// The image's key (`image1`...).
+        key: String,
+        /// The point's index in that image's list (0-based).
+        index: usize,
+        /// The raw pixel.
+        x: f64,
+        /// The raw pixel.
+        y: f64,
+        /// Why it could not be rectified.
+        error: Box<RectifyError>,
+    },
 }
 
 /// The choice of in-plane reference vectors for trinocular rectification.
@@ -221,6 +250,16 @@ fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
 }
 
 impl Rectification {
+    /// The rectification of a rig of two cameras ([`Rectification::binocular`]; `choice`
+    /// is not used) or three ([`Rectification::trinocular`] with `choice`).
+    pub fn from_cameras(cameras: &[Camera], choice: ReferenceChoice) -> Result<Self, RectifyError> {
+        match cameras {
+            [c1, c2] => Self::binocular(c1, c2),
+            [c1, c2, c3] => Self::trinocular([c1, c2, c3], choice),
+            _ => Err(RectifyError::CameraCount { count: cameras.len() }),
+        }
+    }
+
     /// Binocular rectification of cameras 1 and 2: horizontal epipolar lines.
     pub fn binocular(c1: &Camera, c2: &Camera) -> Result<Self, RectifyError> {
         let (p1, r1) = centre_and_axes(c1);
@@ -541,6 +580,33 @@ impl Rectification {
             mean_area_scale: mean.abs(),
             mirrored: det_h < 0.0 || hl.perp(&vl) < 0.0,
         })
+    }
+}
+
+/// The distortion of each rectified image of a three-camera rig for both choices of
+/// reference vectors (the comparison of `docs/rectification.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DistortionReport {
+    /// The paper's shared reference vectors, images 1, 2, 3.
+    pub shared: Vec<DistortionMeasure>,
+    /// Ayache-Hansen (V3 = U2), images 1, 2, 3.
+    pub ayache_hansen: Vec<DistortionMeasure>,
+    /// Angle between C1C2 and C1C3, degrees.
+    pub angle_uv_deg: f64,
+}
+
+impl DistortionReport {
+    /// Rectifies the rig with both choices and measures every image
+    /// ([`Rectification::distortion`]).
+    pub fn of_rig(cameras: [&Camera; 3]) -> Result<Self, RectifyError> {
+        let measure = |choice| -> Result<(Vec<DistortionMeasure>, f64), RectifyError> {
+            let rect = Rectification::trinocular(cameras, choice)?;
+            let d = (1..=3).map(|i| rect.distortion(i)).collect::<Result<_, _>>()?;
+            Ok((d, rect.geometry().angle_uv_deg))
+        };
+        let (shared, angle_uv_deg) = measure(ReferenceChoice::Shared)?;
+        let (ayache_hansen, _) = measure(ReferenceChoice::AyacheHansen)?;
+        Ok(Self { shared, ayache_hansen, angle_uv_deg })
     }
 }
 

@@ -38,6 +38,9 @@ pub enum VisionError {
     /// A parameter is outside what is supported.
     #[error("invalid parameter: {0}")]
     InvalidParameter(String),
+    /// Raw views could not be rectified (cameras, rig, buffers).
+    #[error(transparent)]
+    Rectify(#[from] vap_geometry::RectifyError),
     /// Pixel data does not match the declared size.
     #[error("image data has {len} values but {width}x{height} needs {expected}")]
     BadData {

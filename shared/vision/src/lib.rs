@@ -7,6 +7,9 @@
 //! - [`reference`]: the naive implementation straight from the formulas, for tests.
 //! - [`eval`]: density, bad-1/bad-2, errors, and the paper's K reference points.
 //! - [`depth`]: disparity to depth and 3D points; [`colour`]: false-colour maps.
+//! - [`trinocular`]: matching 1-2 along rows and 1-3 along columns, fused depths.
+//! - [`perception`]: the pipeline from raw views (cameras and images): rectification,
+//!   trinocular matching, the true depth in the rectified frame.
 //! - [`data`]: where the real stereo data is, and how real-data tests skip or fail without it.
 //!
 //! # Matching
@@ -88,6 +91,7 @@ pub mod image;
 pub mod io;
 mod matching;
 pub mod params;
+pub mod perception;
 pub mod reference;
 pub mod sweep;
 pub mod synthetic;
@@ -105,5 +109,5 @@ pub use fast::simd_name;
 pub use image::{FloatMap, GrayImage};
 pub use matching::match_pair;
 pub use params::{Criterion, Direction, Disparity, MatchParams};
-/// The camera models, calibration and rectification (from `vap-geometry`).
-pub use vap_geometry::{calib, camera, rectify};
+/// The camera models, calibration, rectification and their files (from `vap-geometry`).
+pub use vap_geometry::{calib, camera, files, rectify};

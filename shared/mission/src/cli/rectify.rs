@@ -15,13 +15,14 @@
 //! - `vap rectify l-rig --out DIR` writes the camera files of an ideal L rig (the paper's
 //!   mast) to start from.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail, ensure};
-use vap_geometry::rectify::{DistortionMeasure, RectifiedGeometry, l_rig};
-use vap_geometry::{Camera, Rectification, RectifyMaps, ReferenceChoice};
+use anyhow::{Context, ensure};
+use vap_geometry::calib::DistortionModel;
+use vap_geometry::rectify::l_rig;
+use vap_geometry::{Camera, DistortionReport, ImagePoints, MarksFile, Rectification, ReferenceChoice};
 use vap_vision::GrayImage;
+use vap_vision::perception::{rectified_truth, rectify_and_match_trinocular, rectify_views};
 
 /// Reference vectors on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -108,42 +109,6 @@ pub struct TrinocularArgs {
     pub truth: Option<PathBuf>,
 }
 
-/// The true depth of raw image 1 brought into rectified image 1: for each rectified pixel,
-/// the raw pixel it samples, the truth there (nearest pixel), the 3D point on that ray,
-/// and its depth along the rectification normal.
-pub fn rectified_truth(rect: &Rectification, raw_depth: &vap_vision::FloatMap) -> anyhow::Result<vap_vision::FloatMap> {
-    use vap_geometry::nalgebra::Point2;
-    let cam = rect.original(1)?;
-    ensure!(
-        (raw_depth.width, raw_depth.height) == (cam.width() as usize, cam.height() as usize),
-        "truth depth is {}x{} but camera 1 is {}x{}",
-        raw_depth.width,
-        raw_depth.height,
-        cam.width(),
-        cam.height()
-    );
-    let (w, h) = (rect.width() as usize, rect.height() as usize);
-    let (c1, n) = (cam.centre_world(), rect.normal());
-    let mut out = vap_vision::FloatMap::filled(w, h, f32::NAN);
-    for y in 0..h {
-        for x in 0..w {
-            let Some(s) = rect.source_pixel(1, Point2::new(x as f64, y as f64))? else { continue };
-            let (u, v) = (s.x.round(), s.y.round());
-            if u < 0.0 || v < 0.0 || u >= raw_depth.width as f64 || v >= raw_depth.height as f64 {
-                continue;
-            }
-            let z = raw_depth.get(u as usize, v as usize);
-            if !(z.is_finite() && z > 0.0) {
-                continue;
-            }
-            if let Some(p) = cam.unproject_at_depth(s, z as f64) {
-                out.set(x, y, n.dot(&(p - c1)) as f32);
-            }
-        }
-    }
-    Ok(out)
-}
-
 /// `vap rectify` subcommands.
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
@@ -226,7 +191,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
-                print!("{}", report.table());
+                print!("{}", distortion_table(&report));
             }
             Ok(())
         }
@@ -253,25 +218,13 @@ fn read_cameras(paths: &[PathBuf]) -> anyhow::Result<Vec<Camera>> {
     paths.iter().map(|p| Camera::read(p).map_err(anyhow::Error::from)).collect()
 }
 
-/// Rectifies two or three cameras.
-pub fn rectification(cameras: &[Camera], choice: ReferenceChoice) -> anyhow::Result<Rectification> {
-    Ok(match cameras {
-        [c1, c2] => Rectification::binocular(c1, c2)?,
-        [c1, c2, c3] => Rectification::trinocular([c1, c2, c3], choice)?,
-        _ => bail!("need 2 or 3 cameras, got {}", cameras.len()),
-    })
+fn read_images(paths: &[PathBuf]) -> anyhow::Result<Vec<GrayImage>> {
+    paths.iter().map(|p| vap_vision::io::read_gray(p).map_err(anyhow::Error::from)).collect()
 }
 
-/// What `vap rectify` writes into `geometry.json`.
-#[derive(Debug, serde::Serialize, serde::Deserialize)]
-pub struct GeometryFile {
-    /// The rectified geometry.
-    #[serde(flatten)]
-    pub geometry: RectifiedGeometry,
-    /// Distortion of each rectified image.
-    pub distortion: Vec<DistortionMeasure>,
-    /// Valid pixels of each rectified image, fraction.
-    pub valid_fraction: Vec<f64>,
+/// "a.json, b.json": the files named in an error's context.
+fn file_list(paths: &[PathBuf]) -> String {
+    paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
 }
 
 /// `vap rectify --cameras ... --images ... --out DIR`.
@@ -281,59 +234,27 @@ pub fn rectify_images(
     out: &Path,
     choice: ReferenceChoice,
 ) -> anyhow::Result<()> {
-    ensure!(
-        camera_paths.len() == image_paths.len(),
-        "{} cameras but {} images: give one image per camera",
-        camera_paths.len(),
-        image_paths.len()
-    );
     let cameras = read_cameras(camera_paths)?;
-    let images: Vec<GrayImage> = image_paths
-        .iter()
-        .map(|p| vap_vision::io::read_gray(p).map_err(anyhow::Error::from))
-        .collect::<anyhow::Result<_>>()?;
-    for (i, (c, img)) in cameras.iter().zip(&images).enumerate() {
-        ensure!(
-            (img.width, img.height) == (c.width() as usize, c.height() as usize),
-            "image {} ({}) is {}x{} but its camera file {} says {}x{}",
-            i + 1,
-            image_paths[i].display(),
-            img.width,
-            img.height,
-            camera_paths[i].display(),
-            c.width(),
-            c.height()
-        );
-    }
-    let rect = rectification(&cameras, choice)?;
-    let maps = RectifyMaps::new(&rect)?;
-    let srcs: Vec<&[u8]> = images.iter().map(|i| i.data.as_slice()).collect();
-    let rectified = maps.remap_u8(&srcs)?;
+    let images = read_images(image_paths)?;
+    let views = rectify_views(&cameras, &images, choice).with_context(|| {
+        format!("rectifying images {} with cameras {}", file_list(image_paths), file_list(camera_paths))
+    })?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let (w, h) = (rect.width() as usize, rect.height() as usize);
-    let mut distortion = Vec::new();
-    let mut valid_fraction = Vec::new();
-    for (i, img) in rectified.into_iter().enumerate() {
+    for (i, (img, mask)) in views.images.iter().zip(&views.masks).enumerate() {
         let n = i + 1;
-        valid_fraction.push(maps.maps[i].valid_count() as f64 / (w * h) as f64);
-        let img = GrayImage::from_vec(w, h, img)?;
-        let mask = GrayImage::from_vec(w, h, maps.maps[i].mask().to_vec())?;
-        vap_vision::io::write_png(out.join(format!("rect{n}.png")), &img)?;
-        vap_vision::io::write_png(out.join(format!("mask{n}.png")), &mask)?;
-        match rect.rectified_camera(n) {
+        vap_vision::io::write_png(out.join(format!("rect{n}.png")), img)?;
+        vap_vision::io::write_png(out.join(format!("mask{n}.png")), mask)?;
+        match views.rectification.rectified_camera(n) {
             Ok(c) => c.write(out.join(format!("rect{n}.json")))?,
             Err(e) => eprintln!("rect{n}.json not written: {e}"),
         }
-        distortion.push(rect.distortion(n)?);
     }
-    let file = GeometryFile { geometry: rect.geometry(), distortion, valid_fraction };
-    let path = out.join("geometry.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&file)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
+    let file = views.geometry_file()?;
+    file.write(out.join("geometry.json"))?;
     let g = &file.geometry;
     println!(
         "rectified {} images ({:?}) into {}: {}x{}, focal {:.2} px, baseline 1-2 {:.4} m{}, valid {}",
-        rect.len(),
+        views.rectification.len(),
         g.choice,
         out.display(),
         g.width,
@@ -365,75 +286,21 @@ pub fn map_points(
         }
     );
     let cameras = read_cameras(camera_paths)?;
-    let rect = rectification(&cameras, choice)?;
-    let text = std::fs::read_to_string(points).with_context(|| format!("reading points file {}", points.display()))?;
-    let input: BTreeMap<String, Vec<[f64; 2]>> = serde_json::from_str(&text)
-        .with_context(|| format!("points file {}: expected {{\"image1\": [[x, y], ...], ...}}", points.display()))?;
-    let mut output = BTreeMap::new();
-    for (key, pts) in input {
-        let camera = key
-            .strip_prefix("image")
-            .and_then(|n| n.parse::<usize>().ok())
-            .filter(|n| (1..=expected).contains(n))
-            .with_context(|| {
-                format!("points file {}: unknown key {key:?} (expected image1..image{expected})", points.display())
-            })?;
-        let mapped = pts
-            .iter()
-            .enumerate()
-            .map(|(j, p)| {
-                let q = rect
-                    .rectify_pixel(camera, vap_geometry::nalgebra::Point2::new(p[0], p[1]))
-                    .with_context(|| format!("{key} point {j} ({}, {})", p[0], p[1]))?;
-                Ok([q.x, q.y])
-            })
-            .collect::<anyhow::Result<Vec<[f64; 2]>>>()?;
-        output.insert(key, mapped);
-    }
-    Ok(serde_json::to_string_pretty(&output)?)
-}
-
-/// A calibration marks file.
-#[derive(Debug, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MarksFile {
-    /// Image width, pixels.
-    pub width: u32,
-    /// Image height, pixels.
-    pub height: u32,
-    /// Known mark positions (world frame), metres.
-    pub world: Vec<[f64; 3]>,
-    /// Observed pixels, one per mark.
-    pub pixels: Vec<[f64; 2]>,
-}
-
-type Marks = (Vec<vap_geometry::nalgebra::Point3<f64>>, Vec<vap_geometry::nalgebra::Point2<f64>>);
-
-fn read_marks(path: &Path) -> anyhow::Result<(MarksFile, Marks)> {
-    use vap_geometry::nalgebra::{Point2, Point3};
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading marks file {}", path.display()))?;
-    let file: MarksFile = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "marks file {}: expected {{\"width\", \"height\", \"world\": [[x, y, z], ...], \"pixels\": [[u, v], ...]}}",
-            path.display()
-        )
-    })?;
-    let world = file.world.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
-    let pixels = file.pixels.iter().map(|p| Point2::new(p[0], p[1])).collect();
-    Ok((file, (world, pixels)))
+    let rect = Rectification::from_cameras(&cameras, choice)?;
+    let mapped =
+        ImagePoints::read(points)?.rectified(&rect).with_context(|| format!("points file {}", points.display()))?;
+    Ok(mapped.to_json_string())
 }
 
 /// `vap rectify calibrate`: the report printed.
 pub fn calibrate(marks: &Path, distortion: bool, check: Option<&Path>, out: &Path) -> anyhow::Result<String> {
-    use vap_geometry::calib::{DistortionModel, calibrate, reprojection_error};
-    let (file, (world, pixels)) = read_marks(marks)?;
+    let file = MarksFile::read(marks)?;
     let model = if distortion { DistortionModel::RadialTangential } else { DistortionModel::None };
-    let cal = calibrate(&world, &pixels, file.width, file.height, model)
-        .with_context(|| format!("calibrating from {}", marks.display()))?;
+    let cal = file.calibrate(model).with_context(|| format!("calibrating from {}", marks.display()))?;
     cal.camera.write(out)?;
     let mut text = format!(
         "{} marks: DLT RMS {:.3} px, refined RMS {:.3} px (max {:.3} px, {} evaluations); camera written to {}",
-        world.len(),
+        file.world.len(),
         cal.dlt_rms_px,
         cal.rms_px,
         cal.max_px,
@@ -441,12 +308,17 @@ pub fn calibrate(marks: &Path, distortion: bool, check: Option<&Path>, out: &Pat
         out.display()
     );
     if let Some(check) = check {
-        let (_, (w, p)) = read_marks(check)?;
-        ensure!(w.len() == p.len(), "held-out file {}: {} marks but {} pixels", check.display(), w.len(), p.len());
-        let (rms, max) = reprojection_error(&cal.camera, &w, &p);
-        text += &format!("\n{} held-out marks: RMS {rms:.3} px, max {max:.3} px", w.len());
+        let held_out = MarksFile::read(check)?;
+        let (rms, max) =
+            held_out.reprojection_error(&cal.camera).with_context(|| format!("held-out file {}", check.display()))?;
+        text += &format!("\n{} held-out marks: RMS {rms:.3} px, max {max:.3} px", held_out.world.len());
     }
     Ok(text)
+}
+
+/// The three cameras or images of a trinocular rig.
+fn three<'a, T>(items: &'a [T], what: &str) -> anyhow::Result<&'a [T; 3]> {
+    items.try_into().map_err(|_| anyhow::anyhow!("trinocular matching takes three {what}, got {}", items.len()))
 }
 
 /// `vap rectify trinocular`.
@@ -463,46 +335,28 @@ pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
         tolerance_px: args.tolerance,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let (images, mask1, geometry, truth) = if args.demo {
+    let (out, truth) = if args.demo {
         let scene = OcclusionScene::standard();
         let (images, truth) = scene.render();
         for (i, img) in images.iter().enumerate() {
             vap_vision::io::write_png(args.out.join(format!("rect{}.png", i + 1)), img)?;
         }
-        (images.to_vec(), None, scene.geometry(), Some(truth))
+        let out = match_trinocular([&images[0], &images[1], &images[2]], None, &scene.geometry(), &params)?;
+        (out, Some(truth))
     } else {
         let cameras = read_cameras(&args.cameras)?;
-        let raw: Vec<GrayImage> = args
-            .images
-            .iter()
-            .map(|p| vap_vision::io::read_gray(p).map_err(anyhow::Error::from))
-            .collect::<anyhow::Result<_>>()?;
-        for (i, (c, img)) in cameras.iter().zip(&raw).enumerate() {
-            ensure!(
-                (img.width, img.height) == (c.width() as usize, c.height() as usize),
-                "image {} ({}) is {}x{} but its camera says {}x{}",
-                i + 1,
-                args.images[i].display(),
-                img.width,
-                img.height,
-                c.width(),
-                c.height()
-            );
-        }
-        let rect = rectification(&cameras, ReferenceChoice::Shared)?;
-        let maps = RectifyMaps::new(&rect)?;
-        let srcs: Vec<&[u8]> = raw.iter().map(|i| i.data.as_slice()).collect();
-        let (w, h) = (rect.width() as usize, rect.height() as usize);
-        let images =
-            maps.remap_u8(&srcs)?.into_iter().map(|d| GrayImage::from_vec(w, h, d)).collect::<Result<Vec<_>, _>>()?;
-        let mask1 = GrayImage::from_vec(w, h, maps.maps[0].mask().to_vec())?;
-        let truth = match &args.truth {
-            Some(p) => Some(rectified_truth(&rect, &vap_vision::io::read_pfm(p)?)?),
+        let raw = read_images(&args.images)?;
+        let raw_truth = args.truth.as_ref().map(vap_vision::io::read_pfm).transpose()?;
+        let matched = rectify_and_match_trinocular(three(&cameras, "cameras")?, three(&raw, "images")?, &params)
+            .with_context(|| {
+                format!("matching images {} with cameras {}", file_list(&args.images), file_list(&args.cameras))
+            })?;
+        let truth = match raw_truth {
+            Some(t) => Some(rectified_truth(&matched.views.rectification, &t).context("--truth")?),
             None => None,
         };
-        (images, Some(mask1), rect.geometry(), truth)
+        (matched.depth, truth)
     };
-    let out = match_trinocular([&images[0], &images[1], &images[2]], mask1.as_ref(), &geometry, &params)?;
     let dir = &args.out;
     vap_vision::io::write_pfm(dir.join("depth.pfm"), &out.depth)?;
     vap_vision::io::write_pfm(dir.join("depth12.pfm"), &out.depth_12)?;
@@ -547,58 +401,41 @@ pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The distortion of each image for both choices.
-#[derive(Debug, serde::Serialize)]
-pub struct DistortionReport {
-    /// The paper's shared reference vectors.
-    pub shared: Vec<DistortionMeasure>,
-    /// Ayache-Hansen (V3 = U2).
-    pub ayache_hansen: Vec<DistortionMeasure>,
-    /// Angle between C1C2 and C1C3, degrees.
-    pub angle_uv_deg: f64,
-}
-
-impl DistortionReport {
-    /// A plain-text table.
-    pub fn table(&self) -> String {
-        let mut s = format!(
-            "angle C2-C1-C3 = {:.2} deg\nchoice         image  skew(deg)  aspect  area max/min  mean area  mirrored\n",
-            self.angle_uv_deg
-        );
-        for (name, rows) in [("shared", &self.shared), ("ayache-hansen", &self.ayache_hansen)] {
-            for (i, d) in rows.iter().enumerate() {
-                s += &format!(
-                    "{name:<14} {:>5}  {:>9.3}  {:>6.4}  {:>12.4}  {:>9.4}  {}\n",
-                    i + 1,
-                    d.skew_deg,
-                    d.aspect_change,
-                    d.area_scale_ratio,
-                    d.mean_area_scale,
-                    if d.mirrored { "yes" } else { "no" }
-                );
-            }
-        }
-        s
-    }
-}
-
-/// `vap rectify distortion`.
+/// `vap rectify distortion`: the report of three camera files.
 pub fn distortion_report(camera_paths: &[PathBuf]) -> anyhow::Result<DistortionReport> {
     ensure!(camera_paths.len() == 3, "the distortion comparison takes three cameras, got {}", camera_paths.len());
     let cameras = read_cameras(camera_paths)?;
-    let measure = |choice| -> anyhow::Result<(Vec<DistortionMeasure>, f64)> {
-        let rect = rectification(&cameras, choice)?;
-        let d = (1..=3).map(|i| rect.distortion(i)).collect::<Result<_, _>>()?;
-        Ok((d, rect.geometry().angle_uv_deg))
-    };
-    let (shared, angle_uv_deg) = measure(ReferenceChoice::Shared)?;
-    let (ayache_hansen, _) = measure(ReferenceChoice::AyacheHansen)?;
-    Ok(DistortionReport { shared, ayache_hansen, angle_uv_deg })
+    Ok(DistortionReport::of_rig(three(&cameras, "cameras")?.each_ref())?)
+}
+
+/// The distortion report as the plain-text table `vap rectify distortion` prints.
+pub fn distortion_table(report: &DistortionReport) -> String {
+    let mut s = format!(
+        "angle C2-C1-C3 = {:.2} deg\nchoice         image  skew(deg)  aspect  area max/min  mean area  mirrored\n",
+        report.angle_uv_deg
+    );
+    for (name, rows) in [("shared", &report.shared), ("ayache-hansen", &report.ayache_hansen)] {
+        for (i, d) in rows.iter().enumerate() {
+            s += &format!(
+                "{name:<14} {:>5}  {:>9.3}  {:>6.4}  {:>12.4}  {:>9.4}  {}\n",
+                i + 1,
+                d.skew_deg,
+                d.aspect_change,
+                d.area_scale_ratio,
+                d.mean_area_scale,
+                if d.mirrored { "yes" } else { "no" }
+            );
+        }
+    }
+    s
 }
 
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeMap;
+
     use super::*;
+    use vap_geometry::GeometryFile;
 
     fn tmp(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("vap-rectify-{name}-{}", std::process::id()));
@@ -653,59 +490,8 @@ mod tests {
 
         let report = distortion_report(&cam_paths).unwrap();
         assert!(report.shared[1].skew_deg < report.ayache_hansen[1].skew_deg);
-        assert!(report.table().contains("ayache-hansen"));
+        assert!(distortion_table(&report).contains("ayache-hansen"));
         std::fs::remove_dir_all(&dir).ok();
-    }
-
-    #[test]
-    fn real_navcam_frame_through_a_tilted_distorted_rig() {
-        use vap_geometry::nalgebra::{Isometry3, Point2, UnitQuaternion, Vector3};
-        let Some(dir) = vap_vision::data::stereo_data_or_skip() else { return };
-        let path = dir.join("msl_navcam_sol1431/NLB_524534514EDR_F0562034NCAM00280M_.jpeg");
-        let raw = vap_vision::io::read_gray(&path).unwrap();
-        assert_eq!((raw.width, raw.height), (1024, 1024));
-        let cams = l_rig(1024, 1562.0, 0.4).unwrap();
-        let tilts =
-            [Vector3::new(0.01, 0.03, -0.01), Vector3::new(-0.02, -0.04, 0.02), Vector3::new(0.03, 0.02, 0.015)];
-        let d = vap_geometry::Distortion { k1: -0.08, k2: 0.01, p1: 0.0005, p2: -0.0003, k3: 0.0 };
-        let cams: Vec<Camera> = cams
-            .iter()
-            .zip(tilts)
-            .map(|(c, t)| {
-                let pose =
-                    Isometry3::from_parts(c.world_from_camera().translation, UnitQuaternion::from_scaled_axis(t));
-                Camera::new(1024, 1024, *c.intrinsics(), pose, Some(d)).unwrap()
-            })
-            .collect();
-        let rect = rectification(&cams, ReferenceChoice::Shared).unwrap();
-        let maps = RectifyMaps::new(&rect).unwrap();
-        let out = maps.remap_u8(&[&raw.data, &raw.data, &raw.data]).unwrap();
-        let at = |x: usize, y: usize| raw.data[y * 1024 + x] as f64;
-        let (mut checked, mut worst) = (0usize, 0.0f64);
-        for (i, img) in out.iter().enumerate() {
-            let mask = maps.maps[i].mask();
-            let valid = maps.maps[i].valid_count() as f64 / (1024.0 * 1024.0);
-            assert!(valid > 0.85, "image {}: {valid} valid", i + 1);
-            for y in (0..1024).step_by(5) {
-                for x in (0..1024).step_by(3) {
-                    if mask[y * 1024 + x] == 0 {
-                        continue;
-                    }
-                    let s = rect.source_pixel(i + 1, Point2::new(x as f64, y as f64)).unwrap().unwrap();
-                    let (ix, iy) = ((s.x as usize).min(1022), (s.y as usize).min(1022));
-                    let (fx, fy) = (s.x - ix as f64, s.y - iy as f64);
-                    let top = at(ix, iy) * (1.0 - fx) + at(ix + 1, iy) * fx;
-                    let bottom = at(ix, iy + 1) * (1.0 - fx) + at(ix + 1, iy + 1) * fx;
-                    let want = top * (1.0 - fy) + bottom * fy;
-                    worst = worst.max((img[y * 1024 + x] as f64 - want).abs());
-                    checked += 1;
-                }
-            }
-        }
-        println!(
-            "Navcam frame: {checked} rectified pixels checked, worst difference from exact bilinear {worst:.2} grey levels"
-        );
-        assert!(worst <= 2.0, "{worst}");
     }
 
     #[test]
@@ -739,36 +525,6 @@ mod tests {
         let e = calibrate(&marks, false, None, &out).unwrap_err();
         assert!(format!("{e:#}").contains("1 world points but 0 pixels"), "{e:#}");
         std::fs::remove_dir_all(&dir).ok();
-    }
-
-    #[test]
-    fn truth_follows_the_rectification() {
-        use vap_geometry::nalgebra::{Isometry3, UnitQuaternion, Vector3};
-        let scene = vap_vision::trinocular::OcclusionScene { size: 64, focal_px: 80.0, ..Default::default() };
-        let (_, depth) = scene.render();
-        let cams = l_rig(64, 80.0, 0.4).unwrap();
-        // Ideal rig: the rectification is the identity and so is the truth.
-        let rect = rectification(&cams, ReferenceChoice::Shared).unwrap();
-        let t = rectified_truth(&rect, &depth).unwrap();
-        for (a, b) in t.data.iter().zip(&depth.data) {
-            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
-        }
-        // Camera 1 turned by 5 degrees about its y axis: the rectified depth of a pixel is
-        // the depth along the rectified normal of the 3D point it samples.
-        let turned = cams[0].with_pose(Isometry3::from_parts(
-            cams[0].world_from_camera().translation,
-            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0873, 0.0)),
-        ));
-        let rig = [turned.clone(), cams[1].clone(), cams[2].clone()];
-        let rect = rectification(&rig, ReferenceChoice::Shared).unwrap();
-        let flat = vap_vision::FloatMap::filled(64, 64, 5.0);
-        let t = rectified_truth(&rect, &flat).unwrap();
-        let p = vap_geometry::nalgebra::Point2::new(32.0, 32.0);
-        let s = rect.source_pixel(1, p).unwrap().unwrap();
-        let x = turned.unproject_at_depth(s, 5.0).unwrap();
-        let want = rect.normal().dot(&(x - turned.centre_world())) as f32;
-        assert!((t.get(32, 32) - want).abs() < 0.05, "{} vs {want}", t.get(32, 32));
-        assert!(rectified_truth(&rect, &vap_vision::FloatMap::filled(8, 8, 1.0)).is_err());
     }
 
     #[test]
