@@ -316,7 +316,9 @@ fn write_dem(a: &DemArgs) -> anyhow::Result<()> {
         );
     }
     eprintln!("world: evaluating the truth DEM, {posts} x {posts} posts ...");
-    let dem = truth_dem_with_progress(&site, a.spacing)?;
+    let dem = vap_terrain::export::truth_dem_in_bands(&site, a.spacing, 20, |done| {
+        eprintln!("world: truth DEM {:3.0} %", 100.0 * done);
+    })?;
     dem.write_geotiff(&a.out).with_context(|| format!("writing {}", a.out.display()))?;
     if let Some(o) = &a.ortho {
         eprintln!("world: evaluating the ortho-image ...");
@@ -329,24 +331,6 @@ fn write_dem(a: &DemArgs) -> anyhow::Result<()> {
     }
     eprintln!("world: wrote {}", a.out.display());
     Ok(())
-}
-
-/// The truth DEM over the site, evaluated by bands of rows with progress on stderr.
-fn truth_dem_with_progress(site: &Site, spacing: f64) -> anyhow::Result<vap_dem::Dem> {
-    let n = (site.config().size_m / spacing).floor() as usize + 1;
-    let origin = -0.5 * (n - 1) as f64 * spacing;
-    let mut dem = vap_dem::Dem::new(origin, origin, spacing, n, n)?;
-    let bands = 20.min(n);
-    let mut row = 0;
-    for b in 0..bands {
-        let rows = (n - row) / (bands - b);
-        let part =
-            vap_terrain::export::truth_dem_region(site, origin, origin + row as f64 * spacing, spacing, n, rows)?;
-        dem.heights_mut()[row * n..(row + rows) * n].copy_from_slice(part.heights());
-        row += rows;
-        eprintln!("world: truth DEM {:3.0} %", 100.0 * row as f64 / n as f64);
-    }
-    Ok(dem)
 }
 
 /// Shaded relief (sun from the north-west, 45 degrees up) tinted by height, north up.
@@ -482,7 +466,7 @@ mod tests {
         let site = load_site(Some(&scen)).unwrap();
         let (x, y) = dem.post_xy(10, 20);
         let z = dem.get(10, 20).unwrap() as f64;
-        // The banded evaluation (with progress) is the whole-site export, post for post.
+        // The command writes the whole-site export, post for post.
         let whole = vap_terrain::export::truth_dem(&site, 2.0).unwrap();
         assert_eq!(whole.heights(), dem.heights());
         assert_eq!(whole.origin(), dem.origin());
