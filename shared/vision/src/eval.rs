@@ -33,6 +33,26 @@ pub fn truth_from_gray(img: &GrayImage, scale: f32) -> Result<FloatMap, VisionEr
     })
 }
 
+/// Reads a ground-truth disparity file: PFM (disparities in pixels, divided by `scale`
+/// unless it is 1), or any other image read as 8-bit grey ([`truth_from_gray`]: `value /
+/// scale`, 0 = unknown). The extension `.pfm` (any case) chooses PFM. `scale` must be a
+/// positive number.
+pub fn read_truth(path: impl AsRef<std::path::Path>, scale: f32) -> Result<FloatMap, VisionError> {
+    let path = path.as_ref();
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(VisionError::InvalidParameter(format!("truth scale {scale} must be a positive number")));
+    }
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("pfm")) {
+        let mut m = crate::io::read_pfm(path)?;
+        if scale != 1.0 {
+            m.data.iter_mut().for_each(|v| *v /= scale);
+        }
+        Ok(m)
+    } else {
+        truth_from_gray(&crate::io::read_gray(path)?, scale)
+    }
+}
+
 /// How to score.
 #[derive(Clone, Debug)]
 pub struct EvalParams {
@@ -179,6 +199,25 @@ pub fn evaluate(disparity: &FloatMap, truth: &FloatMap, params: &EvalParams) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn truth_files_pfm_or_eight_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        let pfm = dir.path().join("t.PFM");
+        crate::io::write_pfm(&pfm, &FloatMap::filled(4, 3, 6.0)).unwrap();
+        let t = read_truth(&pfm, 2.0).unwrap();
+        assert_eq!((t.width, t.height, t.get(1, 1)), (4, 3, 3.0));
+        assert_eq!(read_truth(&pfm, 1.0).unwrap().get(0, 0), 6.0);
+        let png = dir.path().join("t.png");
+        let mut g = GrayImage::filled(4, 3, 40);
+        g.data[0] = 0;
+        crate::io::write_png(&png, &g).unwrap();
+        let t = read_truth(&png, 4.0).unwrap();
+        assert!(t.get(0, 0).is_nan() && t.get(1, 0) == 10.0);
+        assert!(read_truth(&pfm, 0.0).unwrap_err().to_string().contains("truth scale 0"));
+        let e = read_truth(dir.path().join("missing.pfm"), 1.0).unwrap_err();
+        assert!(e.to_string().contains("missing.pfm"), "{e}");
+    }
 
     #[test]
     fn measures_on_a_known_map() {

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use vap_vision::eval::{EvalParams, evaluate, truth_from_gray};
+use vap_vision::eval::{EvalParams, evaluate, read_truth};
 use vap_vision::sweep::{SweepRow, sweep, to_csv};
 use vap_vision::{Criterion, Direction, FloatMap, GrayImage, MatchParams, colour, io, match_pair};
 
@@ -260,17 +260,7 @@ fn run_match(a: MatchArgs) -> Result<()> {
 }
 
 fn load_truth(t: &TruthOpts) -> Result<(FloatMap, EvalParams)> {
-    let is_pfm = t.truth.extension().is_some_and(|e| e.eq_ignore_ascii_case("pfm"));
-    let truth = if is_pfm {
-        let mut m = io::read_pfm(&t.truth).context("reading the ground truth")?;
-        if t.truth_scale != 1.0 {
-            m.data.iter_mut().for_each(|v| *v /= t.truth_scale);
-        }
-        m
-    } else {
-        let g = io::read_gray(&t.truth).context("reading the ground truth")?;
-        truth_from_gray(&g, t.truth_scale)?
-    };
+    let truth = read_truth(&t.truth, t.truth_scale).context("reading the ground truth")?;
     let mask = t.mask.as_ref().map(|m| io::read_gray(m).context("reading the mask")).transpose()?;
     Ok((truth, EvalParams { border: t.border, mask, reference_points: t.k, seed: t.seed }))
 }
