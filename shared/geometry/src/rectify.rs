@@ -8,7 +8,7 @@
 //! - [`ReferenceChoice::Shared`] (the paper's): `M = [U V n]^-1` for all three images, with
 //!   `U` along `C1C2` and `V` along `C1C3` (not orthogonalised). A point of image 1 has its
 //!   match on the same row in image 2 and on the same column in image 3.
-//! - [`ReferenceChoice::AyacheHansen`] (the original method of the paper's reference [8]):
+//! - [`ReferenceChoice::AyacheHansen`] (the original method of the paper's reference \[8\]):
 //!   as well, a point on column `c` of image 2 matches a point on row `c` of image 3
 //!   ("V3 = U2", taken for the coordinate vectors in which that condition is stated). Image 1
 //!   keeps `(U*, V*)`, image 2 gets `(U2*, V*)` and image 3 `(U*, U2*)` with `U2*` in the

@@ -38,6 +38,14 @@ pub enum VisionError {
     /// A parameter is outside what is supported.
     #[error("invalid parameter: {0}")]
     InvalidParameter(String),
+    /// Raw views given with a different number of cameras and images.
+    #[error("{cameras} cameras but {images} images: give one image per camera")]
+    ViewCount {
+        /// Cameras given.
+        cameras: usize,
+        /// Images given.
+        images: usize,
+    },
     /// Raw views could not be rectified (cameras, rig, buffers).
     #[error(transparent)]
     Rectify(#[from] vap_geometry::RectifyError),

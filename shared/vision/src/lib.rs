@@ -4,7 +4,7 @@
 //! - [`io`]: reading PNG/PGM/PPM/JPEG as grey, writing PNG, reading and writing PFM.
 //! - [`match_pair`]: dense matching of a rectified pair with one of the paper's four
 //!   criteria ([`Criterion`]), left-right validation, sub-pixel, a score map.
-//! - [`reference`]: the naive implementation straight from the formulas, for tests.
+//! - [`reference`](mod@reference): the naive implementation straight from the formulas, for tests.
 //! - [`eval`]: density, bad-1/bad-2, errors, and the paper's K reference points.
 //! - [`depth`]: disparity to depth and 3D points; [`colour`]: false-colour maps.
 //! - [`trinocular`]: matching 1-2 along rows and 1-3 along columns, fused depths.
@@ -75,7 +75,7 @@
 //! ## Exactness and speed
 //!
 //! The fast matcher computes every window sum as an exact integer and only normalises in
-//! `f32`; it agrees with [`reference`] to 1e-4 in score (tests check it for every criterion
+//! `f32`; it agrees with [`reference`](mod@reference) to 1e-4 in score (tests check it for every criterion
 //! and window size on random and real images). Its cost per pixel and disparity does not
 //! depend on the window (running sums), it uses AVX-512 or AVX2 when the CPU has them
 //! (runtime detection), streams the image by bands of rows (memory `O(D · width)` per

@@ -46,11 +46,7 @@ pub fn rectify_views(
     choice: ReferenceChoice,
 ) -> Result<RectifiedViews, VisionError> {
     if cameras.len() != images.len() {
-        return Err(VisionError::InvalidParameter(format!(
-            "{} cameras but {} images: give one image per camera",
-            cameras.len(),
-            images.len()
-        )));
+        return Err(VisionError::ViewCount { cameras: cameras.len(), images: images.len() });
     }
     for (i, (c, img)) in cameras.iter().zip(images).enumerate() {
         let (width, height) = (c.width() as usize, c.height() as usize);

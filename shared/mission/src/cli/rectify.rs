@@ -346,13 +346,20 @@ pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
     } else {
         let cameras = read_cameras(&args.cameras)?;
         let raw = read_images(&args.images)?;
-        let raw_truth = args.truth.as_ref().map(vap_vision::io::read_pfm).transpose()?;
+        // Read before matching, so that a missing file stops the command at once.
+        let raw_truth = match &args.truth {
+            Some(path) => Some((path, vap_vision::io::read_pfm(path)?)),
+            None => None,
+        };
         let matched = rectify_and_match_trinocular(three(&cameras, "cameras")?, three(&raw, "images")?, &params)
             .with_context(|| {
                 format!("matching images {} with cameras {}", file_list(&args.images), file_list(&args.cameras))
             })?;
         let truth = match raw_truth {
-            Some(t) => Some(rectified_truth(&matched.views.rectification, &t).context("--truth")?),
+            Some((path, t)) => Some(
+                rectified_truth(&matched.views.rectification, &t)
+                    .with_context(|| format!("--truth {}", path.display()))?,
+            ),
             None => None,
         };
         (matched.depth, truth)
