@@ -370,6 +370,27 @@ pub struct DepthScore {
     pub good_density: f64,
 }
 
+/// The depth of the 1-2 pair alone (binocular) and the fused depth (trinocular), scored
+/// against the same truth ([`score_depth`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct TrinocularScore {
+    /// [`TrinocularDepth::depth_12`] against the truth.
+    pub binocular: DepthScore,
+    /// [`TrinocularDepth::depth`] against the truth.
+    pub trinocular: DepthScore,
+}
+
+impl TrinocularDepth {
+    /// Scores the binocular and the fused depth against `truth` (camera 1's rectified frame,
+    /// same size), ignoring a border of `border` pixels.
+    pub fn score(&self, truth: &FloatMap, border: usize) -> TrinocularScore {
+        TrinocularScore {
+            binocular: score_depth(&self.depth_12, truth, border),
+            trinocular: score_depth(&self.depth, truth, border),
+        }
+    }
+}
+
 /// Scores `depth` against `truth`, ignoring a border of `border` pixels.
 pub fn score_depth(depth: &FloatMap, truth: &FloatMap, border: usize) -> DepthScore {
     let (mut total, mut with, mut bad) = (0usize, 0usize, 0usize);
@@ -409,6 +430,7 @@ mod tests {
         let border = 8;
         let bino = score_depth(&out.depth_12, &truth, border);
         let tri = score_depth(&out.depth, &truth, border);
+        assert_eq!(out.score(&truth, border), TrinocularScore { binocular: bino, trinocular: tri });
         println!("binocular (1-2): {bino:?}\ntrinocular (fused): {tri:?}\n{:?}", out.stats);
         // The square occludes a band beside it along each baseline: the fused map recovers
         // most of the 1-2 occlusion from the 1-3 pair.

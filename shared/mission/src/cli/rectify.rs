@@ -14,6 +14,11 @@
 //!   depths; `vap rectify calibrate` calibrates a camera from known marks.
 //! - `vap rectify l-rig --out DIR` writes the camera files of an ideal L rig (the paper's
 //!   mast) to start from.
+//!
+//! This module reads the arguments and the files, calls the libraries and writes and
+//! prints what they return: the geometry and its JSON files are `vap_geometry`'s
+//! (`Rectification`, `DistortionReport`, `files`), the pipeline from raw views is
+//! `vap_vision::perception`'s, the matching `vap_vision::trinocular`'s.
 
 use std::path::{Path, PathBuf};
 
@@ -323,7 +328,7 @@ fn three<'a, T>(items: &'a [T], what: &str) -> anyhow::Result<&'a [T; 3]> {
 
 /// `vap rectify trinocular`.
 pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
-    use vap_vision::trinocular::{OcclusionScene, TrinocularParams, match_trinocular, score_depth};
+    use vap_vision::trinocular::{OcclusionScene, TrinocularParams, TrinocularScore, match_trinocular};
     let params = TrinocularParams {
         matching: vap_vision::MatchParams {
             criterion: args.criterion,
@@ -388,7 +393,7 @@ pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
     );
     let mut report = serde_json::json!({ "stats": s });
     if let Some(truth) = truth {
-        let (b, t) = (score_depth(&out.depth_12, &truth, 8), score_depth(&out.depth, &truth, 8));
+        let TrinocularScore { binocular: b, trinocular: t } = out.score(&truth, 8);
         println!(
             "against the true depth (8-px border): binocular density {:.1} %, bad (>5 %) {:.2} %, good {:.1} %; trinocular density {:.1} %, bad {:.2} %, good {:.1} %",
             100.0 * b.density,
