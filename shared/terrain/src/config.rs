@@ -1,6 +1,8 @@
 //! The site's parameters: a world "scenario" (serde, with embedded defaults) and its
 //! validation, whose errors name the offending field.
 
+use std::path::{Path, PathBuf};
+
 use serde::{Deserialize, Serialize};
 
 /// A field of the configuration failed validation.
@@ -11,6 +13,27 @@ pub struct ConfigError {
     pub field: String,
     /// What is wrong with it.
     pub reason: String,
+}
+
+/// A site file that cannot be read, or does not hold a valid site.
+#[derive(Debug, thiserror::Error)]
+pub enum SiteFileError {
+    /// The file could not be read.
+    #[error("reading site file {path}: {error}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's error.
+        error: std::io::Error,
+    },
+    /// The file does not parse, or a field fails validation.
+    #[error("site file {path}: {error}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field and what is wrong with it.
+        error: ConfigError,
+    },
 }
 
 fn err(field: &str, reason: impl Into<String>) -> ConfigError {
@@ -223,6 +246,19 @@ fn ordered(field: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), ConfigError
 }
 
 impl SiteConfig {
+    /// Reads a site file: JSON when its extension is `json` (any case), TOML otherwise;
+    /// missing fields take their defaults, and the site is validated.
+    pub fn read(path: impl AsRef<Path>) -> Result<Self, SiteFileError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|error| SiteFileError::Read { path: path.into(), error })?;
+        let parsed = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+            Self::from_json_str(&text)
+        } else {
+            Self::from_toml_str(&text)
+        };
+        parsed.map_err(|error| SiteFileError::Invalid { path: path.into(), error })
+    }
+
     /// Parses a scenario from TOML text (missing fields take their defaults) and validates it.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         let cfg: Self = toml::from_str(text).map_err(|e| err("<toml>", e.to_string()))?;
@@ -297,6 +333,23 @@ impl SiteConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn site_files_are_toml_or_json_by_extension_and_errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let toml = dir.path().join("s.toml");
+        std::fs::write(&toml, "seed = 3\n").unwrap();
+        assert_eq!(SiteConfig::read(&toml).unwrap(), SiteConfig { seed: 3, ..SiteConfig::default() });
+        let json = dir.path().join("s.JSON");
+        std::fs::write(&json, r#"{"seed": 4}"#).unwrap();
+        assert_eq!(SiteConfig::read(&json).unwrap().seed, 4);
+        let bad = dir.path().join("bad.toml");
+        std::fs::write(&bad, "[craters]\nexponent = 9\n").unwrap();
+        let e = SiteConfig::read(&bad).unwrap_err().to_string();
+        assert!(e.contains("bad.toml") && e.contains("craters.exponent"), "{e}");
+        let e = SiteConfig::read(dir.path().join("missing.toml")).unwrap_err().to_string();
+        assert!(e.starts_with("reading site file") && e.contains("missing.toml"), "{e}");
+    }
 
     #[test]
     fn defaults_are_valid_and_round_trip_through_toml_and_json() {

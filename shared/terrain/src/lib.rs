@@ -24,7 +24,7 @@ pub mod scene;
 pub mod site;
 pub mod vehicle;
 
-pub use config::{ConfigError, SiteConfig};
+pub use config::{ConfigError, SiteConfig, SiteFileError};
 pub use heightfield::{HeightField, Terrain};
 pub use render::{RenderSettings, Rendered, Sun};
 pub use rig::{MastConfig, OrbiterRig, PanTilt, world_from_body};

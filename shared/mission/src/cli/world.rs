@@ -135,15 +135,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
 pub fn load_site(site: Option<&Path>) -> anyhow::Result<Site> {
     let cfg = match site {
         None => SiteConfig::default(),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading site file {}", p.display()))?;
-            let parsed = if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
-                SiteConfig::from_json_str(&text)
-            } else {
-                SiteConfig::from_toml_str(&text)
-            };
-            parsed.with_context(|| format!("site file {}", p.display()))?
-        }
+        Some(p) => SiteConfig::read(p)?,
     };
     Ok(Site::new(cfg)?)
 }
