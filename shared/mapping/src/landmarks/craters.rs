@@ -23,7 +23,17 @@
 //! score >= `min_score` and freshness >= `min_freshness`. Candidates are refined by a
 //! pattern search on (x, y, R) of the same fit with bilinear samples on a polar grid (12
 //! radii x 32 angles, area-weighted), then kept in order of score unless one already
-//! kept is within half the larger radius with radii within a factor 1.6.
+//! kept is within half the larger radius with radii within a factor 1.6. The centre is
+//! then taken from the **rim**: on 48 rays the crest (highest point, the fit's plane
+//! removed) between 0.7 and 1.3 radii, a least-squares circle through the crests,
+//! refitted without those more than 0.1 radius off it (where a neighbour disturbs the
+//! rim); it replaces the template's centre when 60 % of the rays agree and it lies
+//! within 0.15 D of it.
+//!
+//! Two rounds: after the search on the DEM, the fitted relief of the craters found
+//! (their templates, no background) is subtracted and the search runs again on that
+//! residual (craters hidden by an overlapping one); then every crater is refitted once
+//! on the DEM with its overlapping neighbours' relief subtracted.
 //!
 //! Samples on unknown posts are left out of a fit (never filled); a fit needs 90 % of
 //! its samples known, and its centre's post known.
@@ -154,6 +164,11 @@ impl Fit {
 
     /// (score, amplitude of `t`) or `None` if too few samples or a singular system.
     fn solve(&self) -> Option<(f64, f64)> {
+        self.solve_full().map(|(score, c)| (score, c[4]))
+    }
+
+    /// (score, the full fit's coefficients `a, b, c, e, A`).
+    fn solve_full(&self) -> Option<(f64, SVector<f64, 5>)> {
         if self.known < 0.9 * self.total || self.known <= 0.0 {
             return None;
         }
@@ -172,7 +187,7 @@ impl Fit {
         let amp = full[4];
         // A dome (negative amplitude) is not a crater.
         let score = if amp > 0.0 { r2.sqrt() } else { -r2.sqrt() };
-        Some((score, amp))
+        Some((score, full))
     }
 }
 
@@ -218,9 +233,9 @@ fn coarse_fit(dem: &Dem, c: &Coarse, col: i64, row: i64) -> Option<(f64, f64)> {
     fit.solve()
 }
 
-/// The polar fit at (x, y, R) with bilinear samples: (score, freshness). The template
-/// column is `D t(rho)`, so its amplitude is the freshness.
-fn polar_fit(dem: &Dem, p: &CraterParams, x: f64, y: f64, radius_m: f64) -> Option<(f64, f64)> {
+/// The polar fit at (x, y, R) with bilinear samples: (score, the full fit's
+/// coefficients). The template column is `D t(rho)`, so its amplitude is the freshness.
+fn polar_fit_full(dem: &Dem, p: &CraterParams, x: f64, y: f64, radius_m: f64) -> Option<(f64, SVector<f64, 5>)> {
     const NR: usize = 12;
     const NA: usize = 32;
     let (cc, rr) = dem.grid_coords(x, y);
@@ -235,8 +250,78 @@ fn polar_fit(dem: &Dem, p: &CraterParams, x: f64, y: f64, radius_m: f64) -> Opti
             fit.add(rho, dx, dy, rho * rho, t, dem.sample(x + dx, y + dy));
         }
     }
-    let (score, amp) = fit.solve()?;
-    Some((score, amp))
+    fit.solve_full()
+}
+
+/// (score, freshness) of the polar fit.
+fn polar_fit(dem: &Dem, p: &CraterParams, x: f64, y: f64, radius_m: f64) -> Option<(f64, f64)> {
+    polar_fit_full(dem, p, x, y, radius_m).map(|(s, c)| (s, c[4]))
+}
+
+/// The rim circle of a fitted crater: on 48 rays from its centre, the crest (highest
+/// point once the fit's plane is removed) between 0.7 and 1.3 radii, refined by a
+/// parabola; a least-squares circle through the crests, refitted without the crests
+/// more than 0.1 radius off it (a neighbouring crater's, say). `None` when under 60 %
+/// of the rays give a crest kept.
+fn rim_circle(dem: &Dem, p: &CraterParams, f: &CraterFit) -> Option<(f64, f64, f64)> {
+    const RAYS: usize = 48;
+    const STEPS: usize = 31;
+    let r = 0.5 * f.diameter_m;
+    let (_, coef) = polar_fit_full(dem, p, f.x_m, f.y_m, r)?;
+    let (gx, gy) = (coef[1], coef[2]);
+    let mut crests = Vec::with_capacity(RAYS);
+    for k in 0..RAYS {
+        let (sa, ca) = (k as f64 * std::f64::consts::TAU / RAYS as f64).sin_cos();
+        let prof: Vec<Option<f64>> = (0..STEPS)
+            .map(|i| {
+                let rho = 0.7 + 0.6 * i as f64 / (STEPS - 1) as f64;
+                let (dx, dy) = (rho * r * ca, rho * r * sa);
+                dem.sample(f.x_m + dx, f.y_m + dy).map(|z| z - gx * dx - gy * dy)
+            })
+            .collect();
+        let Some(prof) = prof.into_iter().collect::<Option<Vec<f64>>>() else { continue };
+        let (imax, _) = prof.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+        if imax == 0 || imax == STEPS - 1 {
+            continue;
+        }
+        let (zm, z0, zp) = (prof[imax - 1], prof[imax], prof[imax + 1]);
+        let den = zm - 2.0 * z0 + zp;
+        let off = if den < 0.0 { (0.5 * (zm - zp) / den).clamp(-0.5, 0.5) } else { 0.0 };
+        let rho = 0.7 + 0.6 * (imax as f64 + off) / (STEPS - 1) as f64;
+        crests.push((f.x_m + rho * r * ca, f.y_m + rho * r * sa));
+    }
+    let mut kept = crests.clone();
+    let mut circle = None;
+    for _ in 0..3 {
+        if (kept.len() as f64) < 0.6 * RAYS as f64 {
+            return None;
+        }
+        let c = fit_circle(&kept)?;
+        kept = crests.iter().copied().filter(|&(x, y)| ((x - c.0).hypot(y - c.1) - c.2).abs() <= 0.1 * r).collect();
+        circle = Some(c);
+    }
+    if (kept.len() as f64) < 0.6 * RAYS as f64 {
+        return None;
+    }
+    circle
+}
+
+/// Least-squares circle (Kasa) through points: (x, y, radius).
+fn fit_circle(pts: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
+    let n = pts.len() as f64;
+    let (mx, my) = pts.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + x / n, a.1 + y / n));
+    let mut ata = nalgebra::Matrix3::<f64>::zeros();
+    let mut atb = nalgebra::Vector3::<f64>::zeros();
+    for &(x, y) in pts {
+        let (u, v) = (x - mx, y - my);
+        let row = nalgebra::Vector3::new(u, v, 1.0);
+        ata += row * row.transpose();
+        atb += row * (u * u + v * v);
+    }
+    let sol = ata.cholesky()?.solve(&atb);
+    let (cu, cv) = (0.5 * sol[0], 0.5 * sol[1]);
+    let r2 = sol[2] + cu * cu + cv * cv;
+    (r2 > 0.0).then(|| (mx + cu, my + cv, r2.sqrt()))
 }
 
 /// The fit of a crater of diameter `diameter_m` centred at (x, y) (the refinement's polar
@@ -277,7 +362,16 @@ fn refine(dem: &Dem, p: &CraterParams, start: CraterFit, step_m: f64) -> Option<
             }
         }
     }
-    Some(CraterFit { x_m: x, y_m: y, diameter_m: d, score: best, freshness: fresh })
+    let fit = CraterFit { x_m: x, y_m: y, diameter_m: d, score: best, freshness: fresh };
+    // The rim circle, when it agrees with the template's fit, gives the centre (its
+    // radius is biased outwards by the crest's sampling: the diameter stays the fit's).
+    match rim_circle(dem, p, &fit) {
+        Some((cx, cy, cr)) if (cx - x).hypot(cy - y) <= 0.15 * d && (2.0 * cr / d - 1.0).abs() <= 0.15 => {
+            let (score, fresh) = polar_fit(dem, p, cx, cy, 0.5 * d)?;
+            Some(CraterFit { x_m: cx, y_m: cy, diameter_m: d, score, freshness: fresh })
+        }
+        _ => Some(fit),
+    }
 }
 
 /// Keeps fits in order of score, dropping one near a kept fit of similar size.
@@ -297,11 +391,9 @@ fn suppress(mut fits: Vec<CraterFit>) -> Vec<CraterFit> {
     kept
 }
 
-/// Finds the craters of a DEM (see the module documentation), best score first.
-pub fn find_craters(dem: &Dem, p: &CraterParams) -> Result<Vec<CraterFit>, InputError> {
+/// One search of the DEM: candidates, refinement, suppression.
+fn search(dem: &Dem, p: &CraterParams) -> Vec<CraterFit> {
     use rayon::prelude::*;
-    p.validate()?;
-    crate::layers::require_known(dem)?;
     let s = dem.spacing();
     let side = (dem.width().min(dem.height()) - 1) as f64 * s;
     let max_r = (0.5 * p.max_diameter_m).min(side / (2.0 * p.extent));
@@ -353,7 +445,81 @@ pub fn find_craters(dem: &Dem, p: &CraterParams) -> Result<Vec<CraterFit>, Input
         .filter_map(|&(c, step)| refine(dem, p, c, step))
         .filter(|f| f.score >= p.min_score && f.freshness >= p.min_freshness)
         .collect();
-    Ok(suppress(refined))
+    suppress(refined)
+}
+
+/// The fitted template of `f` (its crater's own relief, no background) at (x, y).
+fn crater_relief(p: &CraterParams, f: &CraterFit, x: f64, y: f64) -> f64 {
+    let r = 0.5 * f.diameter_m;
+    f.freshness * f.diameter_m * p.template((x - f.x_m).hypot(y - f.y_m) / r)
+}
+
+/// The posts of `dem` within `half` metres of (x, y), with the relief of `others`
+/// removed (unknown posts stay unknown).
+fn residual_crop(dem: &Dem, p: &CraterParams, x: f64, y: f64, half: f64, others: &[&CraterFit]) -> Option<Dem> {
+    let s = dem.spacing();
+    let (gc, gr) = dem.grid_coords(x, y);
+    let n = (half / s).ceil();
+    let c0 = (gc - n).floor().max(0.0) as usize;
+    let r0 = (gr - n).floor().max(0.0) as usize;
+    let c1 = ((gc + n).ceil() as usize).min(dem.width() - 1);
+    let r1 = ((gr + n).ceil() as usize).min(dem.height() - 1);
+    if c1 <= c0 || r1 <= r0 {
+        return None;
+    }
+    let (ox, oy) = dem.post_xy(c0, r0);
+    let mut heights = Vec::with_capacity((c1 - c0 + 1) * (r1 - r0 + 1));
+    for row in r0..=r1 {
+        for col in c0..=c1 {
+            let (px, py) = dem.post_xy(col, row);
+            let z = f64::from(dem.get(col, row)?);
+            heights.push((z - others.iter().map(|o| crater_relief(p, o, px, py)).sum::<f64>()) as f32);
+        }
+    }
+    Dem::from_heights(ox, oy, s, c1 - c0 + 1, r1 - r0 + 1, heights).ok()
+}
+
+/// Finds the craters of a DEM (see the module documentation), best score first.
+///
+/// Two rounds: the search on the DEM, then the search on the DEM with the relief of the
+/// craters found removed (craters hidden by overlapping ones); then every crater is
+/// refitted once on the DEM with the relief of its overlapping neighbours removed.
+pub fn find_craters(dem: &Dem, p: &CraterParams) -> Result<Vec<CraterFit>, InputError> {
+    use rayon::prelude::*;
+    p.validate()?;
+    crate::layers::require_known(dem)?;
+    let first = search(dem, p);
+    let mut residual = dem.clone();
+    let w = dem.width();
+    residual.heights_mut().par_chunks_mut(w).enumerate().for_each(|(row, line)| {
+        for (col, z) in line.iter_mut().enumerate() {
+            let (x, y) = dem.post_xy(col, row);
+            *z -= first.iter().map(|f| crater_relief(p, f, x, y)).sum::<f64>() as f32;
+        }
+    });
+    let mut all = first;
+    all.extend(search(&residual, p));
+    let all = suppress(all);
+    let refitted: Vec<CraterFit> = all
+        .par_iter()
+        .enumerate()
+        .filter_map(|(k, f)| {
+            let reach = p.extent * 0.5 * f.diameter_m * 1.3;
+            let others: Vec<&CraterFit> = all
+                .iter()
+                .enumerate()
+                .filter(|&(j, o)| j != k && (o.x_m - f.x_m).hypot(o.y_m - f.y_m) < reach + o.diameter_m)
+                .map(|(_, o)| o)
+                .collect();
+            if others.is_empty() {
+                return Some(*f);
+            }
+            let crop = residual_crop(dem, p, f.x_m, f.y_m, reach + dem.spacing(), &others)?;
+            refine(&crop, p, *f, 0.1 * f.diameter_m)
+        })
+        .filter(|f| f.score >= p.min_score && f.freshness >= p.min_freshness)
+        .collect();
+    Ok(suppress(refitted))
 }
 
 #[cfg(test)]
