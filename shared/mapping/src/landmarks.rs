@@ -160,6 +160,16 @@ pub struct LandmarkFile {
     pub landmarks: Vec<Landmark>,
 }
 
+/// The known height of post (col, row), `None` outside the grid or unknown.
+pub(crate) fn known_post(dem: &Dem, col: i64, row: i64) -> Option<f64> {
+    let (w, h) = (dem.width() as i64, dem.height() as i64);
+    if col < 0 || row < 0 || col >= w || row >= h {
+        return None;
+    }
+    let v = dem.heights()[(row * w + col) as usize];
+    (!v.is_nan()).then_some(f64::from(v))
+}
+
 /// The radial descriptor at (x, y); see the module documentation.
 pub fn radial_descriptor(dem: &Dem, x: f64, y: f64, radius_m: f64, size_m: f64) -> Vec<Option<f64>> {
     const DIRECTIONS: usize = 32;

@@ -217,14 +217,7 @@ fn coarse(p: &CraterParams, spacing: f64, radius_m: f64) -> Coarse {
 }
 
 fn coarse_fit(dem: &Dem, c: &Coarse, col: i64, row: i64) -> Option<(f64, f64)> {
-    let (w, h) = (dem.width() as i64, dem.height() as i64);
-    let z = |cc: i64, rr: i64| -> Option<f64> {
-        if cc < 0 || rr < 0 || cc >= w || rr >= h {
-            return None;
-        }
-        let v = dem.heights()[(rr * w + cc) as usize];
-        (!v.is_nan()).then_some(f64::from(v))
-    };
+    let z = |cc: i64, rr: i64| super::known_post(dem, cc, rr);
     z(col, row)?;
     let mut fit = Fit::default();
     for &(dc, dr, dx, dy, q, t) in &c.samples {

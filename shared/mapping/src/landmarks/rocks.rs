@@ -126,13 +126,7 @@ pub fn find_rocks(dem: &Dem, p: &RockParams) -> Result<Vec<RockFit>, InputError>
         }
     }
     let (w, h) = (dem.width() as i64, dem.height() as i64);
-    let z = |c: i64, r: i64| -> Option<f64> {
-        if c < 0 || r < 0 || c >= w || r >= h {
-            return None;
-        }
-        let v = dem.heights()[(r * w + c) as usize];
-        (!v.is_nan()).then_some(f64::from(v))
-    };
+    let z = |c: i64, r: i64| super::known_post(dem, c, r);
     let mut rocks: Vec<RockFit> = (0..h)
         .into_par_iter()
         .flat_map_iter(|row| {
