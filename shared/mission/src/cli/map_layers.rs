@@ -155,10 +155,33 @@ mod tests {
             run_layers(&LayersArgs { dem: dem.clone(), rover: Some(rover), out: dir.path().join("l3") }).unwrap_err();
         assert!(format!("{e:#}").contains("clearance"), "{e:#}");
         let json = dir.path().join("landmarks.json");
-        run_landmarks(&LandmarksArgs { dem, pair: None, out: json.clone() }).unwrap();
+        run_landmarks(&LandmarksArgs { dem: dem.clone(), pair: None, out: json.clone() }).unwrap();
         let file = LandmarkFile::read(&json).unwrap();
         assert_eq!(file.dem.width, 121);
+        assert!(!file.landmarks.is_empty());
         assert!(file.landmarks.iter().all(|l| l.orbiter_px.is_none()));
+        // With the orbiter's camera files (as `vap world render --view orbiter` writes
+        // them), every landmark gets its pixel in both views.
+        let pair = dir.path().join("orbiter");
+        std::fs::create_dir_all(&pair).unwrap();
+        let cams = vap_terrain::OrbiterRig::default().cameras([0.0, 0.0, 0.0]).unwrap();
+        for (k, cam) in cams.iter().enumerate() {
+            cam.write(pair.join(format!("orbiter{}.json", k + 1))).unwrap();
+        }
+        let e = run_landmarks(&LandmarksArgs { dem: dem.clone(), pair: Some(dir.path().into()), out: json.clone() })
+            .unwrap_err();
+        assert!(format!("{e:#}").contains("orbiter1.json"), "{e:#}");
+        run_landmarks(&LandmarksArgs { dem, pair: Some(pair), out: json.clone() }).unwrap();
+        let file = LandmarkFile::read(&json).unwrap();
+        for l in &file.landmarks {
+            let px = l.orbiter_px.as_ref().expect("orbiter pixels");
+            assert_eq!(px.len(), 2);
+            for (cam, uv) in cams.iter().zip(px) {
+                let want = cam.project(&vap_geometry::nalgebra::Point3::new(l.x_m, l.y_m, l.z_m)).unwrap();
+                let uv = uv.expect("the site centre is in both views");
+                assert!((uv[0] - want.x).abs() < 1e-6 && (uv[1] - want.y).abs() < 1e-6, "{l:?}");
+            }
+        }
     }
 
     #[test]
