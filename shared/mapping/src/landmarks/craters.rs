@@ -478,21 +478,37 @@ fn residual_crop(dem: &Dem, p: &CraterParams, x: f64, y: f64, half: f64, others:
 /// craters found removed (craters hidden by overlapping ones); then every crater is
 /// refitted once on the DEM with the relief of its overlapping neighbours removed.
 pub fn find_craters(dem: &Dem, p: &CraterParams) -> Result<Vec<CraterFit>, InputError> {
-    use rayon::prelude::*;
     p.validate()?;
     crate::layers::require_known(dem)?;
-    let first = search(dem, p);
+    let mut all = search(dem, p);
+    for _ in 0..ROUNDS - 1 {
+        let mut more = all.clone();
+        more.extend(search(&without_relief(dem, p, &all), p));
+        all = refit(dem, p, &suppress(more));
+    }
+    Ok(all)
+}
+
+/// Search rounds: the first on the DEM, each next on the DEM without the relief found.
+const ROUNDS: usize = 2;
+
+/// The DEM with the relief of `craters` removed.
+fn without_relief(dem: &Dem, p: &CraterParams, craters: &[CraterFit]) -> Dem {
+    use rayon::prelude::*;
     let mut residual = dem.clone();
     let w = dem.width();
     residual.heights_mut().par_chunks_mut(w).enumerate().for_each(|(row, line)| {
         for (col, z) in line.iter_mut().enumerate() {
             let (x, y) = dem.post_xy(col, row);
-            *z -= first.iter().map(|f| crater_relief(p, f, x, y)).sum::<f64>() as f32;
+            *z -= craters.iter().map(|f| crater_relief(p, f, x, y)).sum::<f64>() as f32;
         }
     });
-    let mut all = first;
-    all.extend(search(&residual, p));
-    let all = suppress(all);
+    residual
+}
+
+/// Every crater refitted once on the DEM without its overlapping neighbours' relief.
+fn refit(dem: &Dem, p: &CraterParams, all: &[CraterFit]) -> Vec<CraterFit> {
+    use rayon::prelude::*;
     let refitted: Vec<CraterFit> = all
         .par_iter()
         .enumerate()
@@ -512,7 +528,7 @@ pub fn find_craters(dem: &Dem, p: &CraterParams) -> Result<Vec<CraterFit>, Input
         })
         .filter(|f| f.score >= p.min_score && f.freshness >= p.min_freshness)
         .collect();
-    Ok(suppress(refitted))
+    suppress(refitted)
 }
 
 #[cfg(test)]
