@@ -83,7 +83,9 @@ pub fn default_heights(c1: &Camera, c2: &Camera) -> Option<[f64; 2]> {
 
 /// The hillshade of a DEM as RGB (north up, row 0 the northern row; unknown posts
 /// black): light from the north-west at 45 degrees, tinted by height from low (blue) to
-/// high (red). Returns (width, height, pixels).
+/// high (red). The gradient at a post is the central difference, one-sided beside an
+/// unknown post (flat when both neighbours are unknown), so a hole does not grow.
+/// Returns (width, height, pixels).
 pub fn hillshade_rgb(dem: &Dem) -> (usize, usize, Vec<u8>) {
     let (w, h) = (dem.width(), dem.height());
     let (lo, hi) = dem.min_max().unwrap_or((0.0, 1.0));
@@ -96,17 +98,29 @@ pub fn hillshade_rgb(dem: &Dem) -> (usize, usize, Vec<u8>) {
         let img_row = h - 1 - row;
         for col in 0..w {
             let z = |c: usize, r: usize| dem.get(c.min(w - 1), r.min(h - 1)).unwrap_or(f32::NAN) as f64;
-            let (cl, cr) = (col.saturating_sub(1), (col + 1).min(w - 1));
-            let (rd, ru) = (row.saturating_sub(1), (row + 1).min(h - 1));
-            let gx = (z(cr, row) - z(cl, row)) / ((cr - cl).max(1) as f64 * s);
-            let gy = (z(col, ru) - z(col, rd)) / ((ru - rd).max(1) as f64 * s);
-            let n = (gx * gx + gy * gy + 1.0).sqrt();
-            let shade = ((-gx * light[0] - gy * light[1] + light[2]) / n).clamp(0.0, 1.0);
-            let k = (img_row * w + col) * 3;
             let here = z(col, row);
             if here.is_nan() {
                 continue;
             }
+            // A neighbour that is unknown (or off the grid) is replaced by this post.
+            let side = |c: usize, r: usize, steps: usize| {
+                let v = z(c, r);
+                if v.is_finite() { (v, steps) } else { (here, 0) }
+            };
+            let slope = |(a, da): (f64, usize), (b, db): (f64, usize)| {
+                if da + db == 0 { 0.0 } else { (b - a) / ((da + db) as f64 * s) }
+            };
+            let gx = slope(
+                side(col.saturating_sub(1), row, usize::from(col > 0)),
+                side(col + 1, row, usize::from(col + 1 < w)),
+            );
+            let gy = slope(
+                side(col, row.saturating_sub(1), usize::from(row > 0)),
+                side(col, row + 1, usize::from(row + 1 < h)),
+            );
+            let n = (gx * gx + gy * gy + 1.0).sqrt();
+            let shade = ((-gx * light[0] - gy * light[1] + light[2]) / n).clamp(0.0, 1.0);
+            let k = (img_row * w + col) * 3;
             let tint = vap_vision::colour::rainbow(((here as f32 - lo) / span).clamp(0.0, 1.0));
             for c in 0..3 {
                 rgb[k + c] = ((0.35 + 0.65 * shade) * tint[c] as f64).round().clamp(0.0, 255.0) as u8;
