@@ -1,0 +1,105 @@
+//! Decoders that never panic: every parser of outside input (the scenario and
+//! teleprogram TOML, the camera JSON, PFM and grey images, the DEM GeoTIFF) is
+//! fed arbitrary bytes and damaged copies of valid files (bytes overwritten,
+//! truncated), and must answer `Ok` or an error, never panic. The message
+//! decoder's own property tests are in `vap-protocol` (`arbitrary_bytes_never_panic`).
+//!
+//! Cases: 256 per property in the suite (proptest's default; `PROPTEST_CASES` raises
+//! it). Measured once with `PROPTEST_CASES=20000 cargo test -p vap-tests --test
+//! decoders`: 20,000 cases per property, no panic, 17 s on this 2-core machine.
+
+use proptest::prelude::*;
+
+/// A damaged copy of `valid`: up to 8 bytes overwritten, then cut at `cut` (a fraction).
+fn damaged(valid: &[u8], edits: &[(usize, u8)], cut: f64) -> Vec<u8> {
+    let mut b = valid.to_vec();
+    for &(at, v) in edits {
+        if !b.is_empty() {
+            let i = at % b.len();
+            b[i] = v;
+        }
+    }
+    let keep = ((b.len() as f64) * cut.clamp(0.0, 1.0)).round() as usize;
+    b.truncate(keep.max(1).min(b.len()));
+    b
+}
+
+fn edits() -> impl Strategy<Value = Vec<(usize, u8)>> {
+    prop::collection::vec((any::<usize>(), any::<u8>()), 0..8)
+}
+
+fn default_scenario_toml() -> String {
+    vap_config::Scenario::default_scenario().to_toml_string()
+}
+
+fn camera_json() -> String {
+    vap_geometry::rectify::l_rig(256, 200.0, 0.3).expect("the L rig")[0].to_json_string()
+}
+
+fn dem_tiff() -> Vec<u8> {
+    let dem = vap_dem::Dem::from_fn(0.0, 0.0, 1.0, 9, 7, |x, y| (x * 0.1 + y * 0.2) as f32).unwrap();
+    let mut out = std::io::Cursor::new(Vec::new());
+    dem.write_geotiff_to(&mut out).unwrap();
+    out.into_inner()
+}
+
+fn pfm() -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.pfm");
+    let map = vap_vision::FloatMap::from_vec(5, 3, (0..15).map(|v| v as f32).collect()).unwrap();
+    vap_vision::io::write_pfm(&path, &map).unwrap();
+    std::fs::read(path).unwrap()
+}
+
+fn png() -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g.png");
+    let img = vap_vision::GrayImage::from_vec(6, 4, (0..24).collect()).unwrap();
+    vap_vision::io::write_png(&path, &img).unwrap();
+    std::fs::read(path).unwrap()
+}
+
+proptest! {
+    #[test]
+    fn scenario_and_teleprogram_text_never_panic(text in ".{0,400}") {
+        let _ = vap_config::Scenario::from_toml_str(&text, None);
+        let _ = vap_protocol::Teleprogram::from_toml_str(&text);
+    }
+
+    #[test]
+    fn a_damaged_scenario_never_panics(e in edits(), cut in 0.0..1.0f64) {
+        let bytes = damaged(default_scenario_toml().as_bytes(), &e, cut);
+        let text = String::from_utf8_lossy(&bytes);
+        let _ = vap_config::Scenario::from_toml_str(&text, None);
+    }
+
+    #[test]
+    fn a_damaged_camera_file_never_panics(e in edits(), cut in 0.0..1.0f64) {
+        let bytes = damaged(camera_json().as_bytes(), &e, cut);
+        let _ = vap_geometry::Camera::from_json_str(&String::from_utf8_lossy(&bytes));
+    }
+
+    #[test]
+    fn a_damaged_dem_geotiff_never_panics(e in edits(), cut in 0.0..1.0f64) {
+        let bytes = damaged(&dem_tiff(), &e, cut);
+        let _ = vap_dem::Dem::read_geotiff_from(std::io::Cursor::new(bytes));
+    }
+
+    #[test]
+    fn damaged_pfm_and_png_images_never_panic(e in edits(), cut in 0.0..1.0f64, raw in prop::collection::vec(any::<u8>(), 0..64)) {
+        let _ = vap_vision::io::decode_pfm(&damaged(&pfm(), &e, cut));
+        let _ = vap_vision::io::decode_gray(&damaged(&png(), &e, cut));
+        let _ = vap_vision::io::decode_pfm(&raw);
+        let _ = vap_vision::io::decode_gray(&raw);
+    }
+}
+
+#[test]
+fn the_valid_files_decode() {
+    // The damaged copies start from files that do decode: the properties above test damage.
+    assert!(vap_config::Scenario::from_toml_str(&default_scenario_toml(), None).is_ok());
+    assert!(vap_geometry::Camera::from_json_str(&camera_json()).is_ok());
+    assert_eq!(vap_dem::Dem::read_geotiff_from(std::io::Cursor::new(dem_tiff())).unwrap().width(), 9);
+    assert_eq!(vap_vision::io::decode_pfm(&pfm()).unwrap().width, 5);
+    assert_eq!(vap_vision::io::decode_gray(&png()).unwrap().width, 6);
+}
