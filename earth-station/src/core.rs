@@ -100,14 +100,14 @@ impl Station {
             return None;
         }
         self.views.insert((meta.acquired, meta.view), (meta.clone(), pixels.to_vec()));
-        let v1 = self.views.remove(&(meta.acquired, 1))?;
-        let Some(v2) = self.views.remove(&(meta.acquired, 2)) else {
-            self.views.insert((meta.acquired, 1), v1);
+        let (k1, k2) = ((meta.acquired, 1), (meta.acquired, 2));
+        if !(self.views.contains_key(&k1) && self.views.contains_key(&k2)) {
             return None;
-        };
+        }
+        let views = [self.views.remove(&k1)?, self.views.remove(&k2)?];
         self.map_requested = true;
         self.views.clear();
-        Some(Action::BuildMap(OrbiterPair { views: [v1, v2] }))
+        Some(Action::BuildMap(OrbiterPair { views }))
     }
 
     /// Whether the site map was asked for.

@@ -398,7 +398,6 @@ pub async fn run_with_clock(
             records.write(&rec)?;
         }
         if reported_in_flight != Some(bridge.in_flight()) {
-            records.flush()?;
             println!("{}", vap_config::ProcessLine::InFlight(bridge.in_flight() as u64));
             reported_in_flight = Some(bridge.in_flight());
         }

@@ -566,8 +566,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         tracing::warn!(failure = %f, "the run failed");
     }
 
-    let endpoints: BTreeMap<&str, &BTreeMap<String, Vec<String>>> =
-        running.iter().map(|r| (r.name, &r.listening)).collect();
+    let endpoints = endpoints_by_network(&running);
     let link: Vec<Value> = read_jsonl(&run_dir.join("link-records.jsonl"))?;
     let earth: Vec<Value> = read_jsonl(&run_dir.join("earth-records.jsonl"))?;
     let summary = json!({
@@ -596,17 +595,23 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     Ok(RunResult { out: run_dir, summary })
 }
 
-/// `endpoints.json`: `{ "<network>": { "<process>": ["tcp/127.0.0.1:port", ...] } }`,
-/// written whole (through a temporary file) so a reader never sees half of it.
-fn write_endpoints(run_dir: &Path, running: &[Running]) -> anyhow::Result<()> {
-    let mut by_network: BTreeMap<&str, BTreeMap<&str, &Vec<String>>> = BTreeMap::new();
+/// Where every process listens: `{ "<network>": { "<process>": ["tcp/127.0.0.1:port", ...] } }`
+/// (the form of `endpoints.json` and of the summary's `endpoints`).
+fn endpoints_by_network(running: &[Running]) -> BTreeMap<&str, BTreeMap<&'static str, &Vec<String>>> {
+    let mut by_network: BTreeMap<&str, BTreeMap<&'static str, &Vec<String>>> = BTreeMap::new();
     for r in running {
         for (network, eps) in &r.listening {
             by_network.entry(network.as_str()).or_default().insert(r.name, eps);
         }
     }
+    by_network
+}
+
+/// `endpoints.json` ([`endpoints_by_network`]), written whole (through a temporary
+/// file) so a reader never sees half of it.
+fn write_endpoints(run_dir: &Path, running: &[Running]) -> anyhow::Result<()> {
     let tmp = run_dir.join("endpoints.json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(&by_network)?)?;
+    std::fs::write(&tmp, serde_json::to_string_pretty(&endpoints_by_network(running))?)?;
     std::fs::rename(&tmp, run_dir.join("endpoints.json")).context("writing endpoints.json")?;
     Ok(())
 }

@@ -208,7 +208,7 @@ pub fn dem(a: &DemArgs) -> anyhow::Result<String> {
         }
     }
     if let Some(p) = &a.png {
-        let (w, h, rgb) = crate::cli::world::dem_picture(&out.dem);
+        let (w, h, rgb) = vap_mapping::site_map::hillshade_rgb(&out.dem);
         vap_vision::io::write_rgb_png(p, w, h, &rgb).with_context(|| format!("writing {}", p.display()))?;
     }
     eprintln!(
@@ -257,7 +257,7 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<eval::DemErrors> {
         None => dem,
     };
     if let Some(p) = &a.dem_png {
-        let (w, h, rgb) = crate::cli::world::dem_picture(&part);
+        let (w, h, rgb) = vap_mapping::site_map::hillshade_rgb(&part);
         vap_vision::io::write_rgb_png(p, w, h, &rgb).with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(p) = &a.error_png {

@@ -319,17 +319,11 @@ fn write_dem(a: &DemArgs) -> anyhow::Result<()> {
         ortho.write_geotiff(o).with_context(|| format!("writing {}", o.display()))?;
     }
     if let Some(p) = &a.picture {
-        let (w, h, rgb) = dem_picture(&dem);
+        let (w, h, rgb) = vap_mapping::site_map::hillshade_rgb(&dem);
         vap_vision::io::write_rgb_png(p, w, h, &rgb)?;
     }
     eprintln!("world: wrote {}", a.out.display());
     Ok(())
-}
-
-/// Shaded relief (sun from the north-west, 45 degrees up) tinted by height, north up
-/// (`vap_mapping::site_map::hillshade_rgb`).
-pub fn dem_picture(dem: &vap_dem::Dem) -> (usize, usize, Vec<u8>) {
-    vap_mapping::site_map::hillshade_rgb(dem)
 }
 
 #[cfg(test)]
