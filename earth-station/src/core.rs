@@ -146,7 +146,7 @@ mod tests {
     }
 
     fn station() -> Station {
-        let program = Teleprogram { id: "p".into(), tasks: vec![] };
+        let program = Teleprogram { id: "p".into(), tasks: vec![], network: None };
         Station::new(Plan { program, upload_at: s(30.0), deadline: s(1000.0) })
     }
 

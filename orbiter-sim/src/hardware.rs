@@ -540,6 +540,7 @@ mod tests {
                 Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[x, y]] } },
                 Task { id: "w".into(), action: TaskAction::Wait { duration_s: 10.0 } },
             ],
+            network: None,
         }
     }
 

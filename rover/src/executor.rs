@@ -6,12 +6,18 @@
 //! to send home, and [`DriveCommand`]s for the locomotion. A `move_to` steers
 //! towards each waypoint in turn (turn in place when the heading error is
 //! large, then drive arcs that null it, slowing down on the last metre) until
-//! the estimate is within [`DriveParams::arrive_m`] of it.
+//! the estimate is within [`DriveParams::arrive_m`] of it. A `follow_route`
+//! drives the named route of the program's network the same way, vertex by
+//! vertex, from the vertex nearest the rover to the route's end (its
+//! alternatives are carried for on-board re-routing; this executor does not
+//! switch yet).
 //!
 //! A hardware fault during a move stops the rover: the move fails with the
 //! fault's reason, the rest of the program is not run (the program completes
 //! with the failure counted) and the rover stays in [`RoverState::Fault`],
 //! waiting for Earth. A move that does not arrive in time fails the same way.
+
+use std::sync::Arc;
 
 use vap_clock::{MissionDuration, MissionTime};
 use vap_protocol::angle::wrap_pi;
@@ -86,8 +92,8 @@ impl DriveParams {
 enum Phase {
     /// The task at `index` has not started yet.
     Pending,
-    /// Driving towards waypoint `next`; fails if not there by `deadline`.
-    Driving { next: usize, deadline: MissionTime },
+    /// Driving towards `path[next]`; fails if not there by `deadline`.
+    Driving { path: Arc<[[f64; 2]]>, next: usize, deadline: MissionTime },
     /// Busy until `until`.
     Busy { until: MissionTime },
 }
@@ -153,7 +159,7 @@ impl Executor {
             return RoverState::Idle;
         }
         match self.program.tasks.get(self.index).map(|t| &t.action) {
-            Some(TaskAction::MoveTo { .. }) => RoverState::Moving,
+            Some(TaskAction::MoveTo { .. } | TaskAction::FollowRoute { .. }) => RoverState::Moving,
             Some(TaskAction::Wait { .. }) => RoverState::Waiting,
             Some(TaskAction::Experiment { .. }) => RoverState::Experimenting,
             Some(TaskAction::Transmit { .. }) => RoverState::Transmitting,
@@ -227,7 +233,19 @@ impl Executor {
                     });
                     self.phase = match &task.action {
                         TaskAction::MoveTo { waypoints } => {
-                            Phase::Driving { next: 0, deadline: self.leg_deadline(pose, waypoints[0], self.clock) }
+                            let deadline = self.leg_deadline(pose, waypoints[0], self.clock);
+                            Phase::Driving { path: waypoints.as_slice().into(), next: 0, deadline }
+                        }
+                        TaskAction::FollowRoute { route, .. } => {
+                            let Some(r) = self.program.network.as_ref().and_then(|n| n.route(route)) else {
+                                // Validation refuses this; never drive an unknown route.
+                                self.abort(&mut out, format!("route {route:?} is not in the program's network"), now);
+                                break;
+                            };
+                            let path = r.points_m();
+                            let next = nearest_vertex(&path, pose);
+                            let deadline = self.leg_deadline(pose, path[next], self.clock);
+                            Phase::Driving { path: path.into(), next, deadline }
                         }
                         TaskAction::Wait { duration_s } | TaskAction::Experiment { duration_s, .. } => {
                             Phase::Busy { until: self.clock + MissionDuration::from_secs_f64(*duration_s) }
@@ -250,10 +268,7 @@ impl Executor {
                     self.clock = until;
                     self.finish_task(&mut out, TaskEventKind::Completed);
                 }
-                Phase::Driving { next, deadline } => {
-                    let TaskAction::MoveTo { waypoints } = &task.action else {
-                        unreachable!("driving a non-move task")
-                    };
+                Phase::Driving { path: waypoints, next, deadline } => {
                     self.clock = now;
                     if let Some(f) = fault {
                         self.abort(&mut out, format!("hardware fault: {f}"), now);
@@ -263,7 +278,7 @@ impl Executor {
                     if (to[0] - pose.x_m).hypot(to[1] - pose.y_m) <= self.params.arrive_m {
                         if next + 1 < waypoints.len() {
                             let deadline = self.leg_deadline(pose, waypoints[next + 1], now);
-                            self.phase = Phase::Driving { next: next + 1, deadline };
+                            self.phase = Phase::Driving { path: waypoints, next: next + 1, deadline };
                             continue;
                         }
                         self.drive(&mut out, DriveCommand::stop(), now);
@@ -313,6 +328,18 @@ impl Executor {
     }
 }
 
+/// Index of the vertex of `path` nearest the pose (the first of equals).
+fn nearest_vertex(path: &[[f64; 2]], pose: Pose2) -> usize {
+    let d2 = |p: &[f64; 2]| (p[0] - pose.x_m).powi(2) + (p[1] - pose.y_m).powi(2);
+    let mut best = 0;
+    for (i, p) in path.iter().enumerate() {
+        if d2(p) < d2(&path[best]) {
+            best = i;
+        }
+    }
+    best
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -327,6 +354,7 @@ mod tests {
                 Task { id: "e".into(), action: TaskAction::Experiment { name: "x".into(), duration_s: 100.0 } },
                 Task { id: "s".into(), action: TaskAction::Transmit { product: "x".into(), bytes: 10 } },
             ],
+            network: None,
         }
     }
 
@@ -414,6 +442,41 @@ mod tests {
     }
 
     #[test]
+    fn follows_the_named_route_of_the_network_from_its_nearest_vertex() {
+        use vap_protocol::route::{Route, RouteNetwork};
+        let route = |id: &str, pts: &[[i32; 2]]| Route { id: id.into(), points_cm: pts.to_vec() };
+        let program = Teleprogram {
+            id: "r".into(),
+            tasks: vec![Task {
+                id: "go".into(),
+                action: TaskAction::FollowRoute { route: "r1".into(), alternatives: vec!["r0".into()] },
+            }],
+            network: Some(RouteNetwork {
+                routes: vec![
+                    route("r0", &[[0, 0], [400, 0], [400, 400]]),
+                    // The rover starts nearest r1's second vertex, 5 cm away.
+                    route("r1", &[[-300, 0], [0, 5], [0, 400], [400, 400]]),
+                ],
+                branch_points: vec![],
+            }),
+        };
+        program.validate().unwrap();
+        let mut ex = Executor::new(program, DriveParams::at_speed(0.5), t(0.0));
+        assert_eq!(ex.state(), RoverState::Moving);
+        let mut c = chassis();
+        let out = run(&mut ex, &mut c, 0.1, 200.0);
+        assert_eq!(events(&out), ["go:Started", "go:Completed", ":ProgramCompleted { completed: 1, failed: 0 }"]);
+        assert!((c.truth.x_m - 4.0).abs() < 0.1 && (c.truth.y_m - 4.0).abs() < 0.1, "{:?}", c.truth);
+        // 8 m at 0.5 m/s and two quarter turns at 0.25 rad/s: about 29 s. Going back
+        // to r1's first vertex first would add two half turns and 6 m (over 40 s).
+        let done = out.iter().find_map(|o| match o {
+            Output::Event { event: TaskEventKind::Completed, at, .. } => Some(at.as_secs_f64()),
+            _ => None,
+        });
+        assert!(done.is_some_and(|s| s < 40.0), "{done:?}");
+    }
+
+    #[test]
     fn drives_through_the_waypoints_then_runs_the_experiment_then_transmits() {
         let mut ex = Executor::new(program(), DriveParams::at_speed(0.5), t(0.0));
         let mut c = chassis();
@@ -452,6 +515,7 @@ mod tests {
             Teleprogram {
                 id: "s".into(),
                 tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[20.0, 0.0]] } }],
+                network: None,
             },
             DriveParams::at_speed(0.5),
             t(0.0),
@@ -496,6 +560,7 @@ mod tests {
         let program = Teleprogram {
             id: "stuck".into(),
             tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[5.0, 0.0]] } }],
+            network: None,
         };
         let mut ex = Executor::new(program, DriveParams::at_speed(0.5), t(0.0));
         // No sensor updates: the pose never changes, as if the wheels spun in place.

@@ -312,7 +312,7 @@ mod tests {
     #[test]
     fn only_the_earth_station_may_command_and_only_the_hardware_report_the_chassis() {
         use vap_clock::MissionTime;
-        let program = vap_protocol::Teleprogram { id: "p".into(), tasks: vec![] };
+        let program = vap_protocol::Teleprogram { id: "p".into(), tasks: vec![], network: None };
         let upload = |sender| {
             vap_protocol::Envelope::new(
                 sender,

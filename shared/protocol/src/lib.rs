@@ -15,6 +15,7 @@
 //! [`keys`] documents which key expressions exist on the Earth and the Mars
 //! networks and which ones the link carries in which direction;
 //! [`teleprogram`] holds the task-level teleprogram and its validation;
+//! [`route`] the route network a teleprogram carries (centimetres);
 //! [`hardware`] the rover's hardware messages (drive, mast and cameras,
 //! odometry and IMU) and the evaluation truth, which stay on the Mars network;
 //! [`angle`] the one angle helper the rover and the simulator share.
@@ -26,13 +27,14 @@ pub mod angle;
 pub mod hardware;
 pub mod keys;
 pub mod message;
+pub mod route;
 pub mod teleprogram;
 
 pub use message::*;
 pub use teleprogram::{Task, TaskAction, Teleprogram, TeleprogramError};
 
 /// The protocol version this build speaks. Bump it on any wire change.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// Who sent a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

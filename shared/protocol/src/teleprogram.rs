@@ -25,13 +25,34 @@
 //! type = "transmit"
 //! product = "soil"       # what to send home
 //! bytes = 20000
+//!
+//! [[tasks]]
+//! id = "to-crater"
+//! type = "follow_route"  # a route of the program's network (below)
+//! route = "leg1-r0"
+//! alternatives = ["leg1-r1"]   # routes the rover may switch to (same goal)
+//!
+//! [[network.routes]]     # the route network (crate::route), metres,
+//! id = "leg1-r0"         # quantised to centimetres when read
+//! points = [[0.0, 0.0], [10.0, 2.0], [20.0, 0.0]]
+//! [[network.routes]]
+//! id = "leg1-r1"
+//! points = [[0.0, 0.0], [10.0, -3.0], [20.0, 0.0]]
+//! [[network.branch_points]]
+//! id = "leg1-b0"
+//! at = [0.0, 0.0]
+//! routes = ["leg1-r0", "leg1-r1"]
 //! ```
 //!
 //! It is validated before it leaves Earth and again on board
 //! ([`Teleprogram::validate`]): an invalid program is refused whole, with the
-//! task index and the reason, and never half-executed.
+//! task index and the reason, and never half-executed. Every route a
+//! `follow_route` names, as route or alternative, must be in the program's
+//! network, and each alternative must end where its route ends.
 
 use serde::{Deserialize, Serialize};
+
+use crate::route::{BranchPoint, Route, RouteNetwork, point_cm, point_m};
 
 /// Longest mission-time duration a single task may ask for: one sol.
 pub const MAX_TASK_DURATION_S: f64 = 88_775.0;
@@ -51,6 +72,9 @@ pub struct Teleprogram {
     pub id: String,
     /// The tasks, executed in order.
     pub tasks: Vec<Task>,
+    /// The route network the `follow_route` tasks name (none for a program of
+    /// bare waypoints).
+    pub network: Option<RouteNetwork>,
 }
 
 /// One task of a teleprogram.
@@ -89,6 +113,15 @@ pub enum TaskAction {
         /// How many bytes to send.
         bytes: u64,
     },
+    /// Drive a route of the program's network, from the vertex nearest the rover
+    /// to its end.
+    FollowRoute {
+        /// The route's id.
+        route: String,
+        /// Routes the rover may switch to when this one is blocked (each ends where
+        /// `route` ends), in order of preference.
+        alternatives: Vec<String>,
+    },
 }
 
 impl TaskAction {
@@ -99,6 +132,7 @@ impl TaskAction {
             TaskAction::Wait { .. } => "wait",
             TaskAction::Experiment { .. } => "experiment",
             TaskAction::Transmit { .. } => "transmit",
+            TaskAction::FollowRoute { .. } => "follow_route",
         }
     }
 }
@@ -142,7 +176,7 @@ pub enum TeleprogramFileError {
     Invalid(#[from] TeleprogramError),
 }
 
-fn check_id(what: &str, id: &str) -> Result<(), String> {
+pub(crate) fn check_id(what: &str, id: &str) -> Result<(), String> {
     if id.is_empty() {
         return Err(format!("{what} must not be empty"));
     }
@@ -174,6 +208,9 @@ impl Teleprogram {
         }
         if self.tasks.len() > MAX_TASKS {
             return Err(TeleprogramError::program(format!("has {} tasks (at most {MAX_TASKS})", self.tasks.len())));
+        }
+        if let Some(network) = &self.network {
+            network.validate().map_err(TeleprogramError::program)?;
         }
         let mut seen = std::collections::BTreeMap::new();
         for (i, task) in self.tasks.iter().enumerate() {
@@ -212,6 +249,30 @@ impl Teleprogram {
                         return Err(err(format!("bytes must be between 1 and {MAX_TRANSMIT_BYTES} (got {bytes})")));
                     }
                 }
+                TaskAction::FollowRoute { route, alternatives } => {
+                    let Some(network) = &self.network else {
+                        return Err(err(format!("follow_route names route {route:?} but the program has no network")));
+                    };
+                    let Some(main) = network.route(route) else {
+                        return Err(err(format!("route {route:?} is not in the program's network")));
+                    };
+                    let mut named = std::collections::BTreeSet::from([route.as_str()]);
+                    for alt in alternatives {
+                        let Some(a) = network.route(alt) else {
+                            return Err(err(format!("alternative {alt:?} is not in the program's network")));
+                        };
+                        if !named.insert(alt.as_str()) {
+                            return Err(err(format!("route {alt:?} is named twice")));
+                        }
+                        if a.points_cm.last() != main.points_cm.last() {
+                            return Err(err(format!(
+                                "alternative {alt:?} ends at {:?}, not where route {route:?} ends ({:?})",
+                                a.points_cm.last().map(|&p| point_m(p)),
+                                main.points_cm.last().map(|&p| point_m(p))
+                            )));
+                        }
+                    }
+                }
             }
         }
         Ok(())
@@ -227,7 +288,7 @@ impl Teleprogram {
 
     /// Writes the program as TOML in the file form.
     pub fn to_toml_string(&self) -> String {
-        let file = ProgramFile { id: self.id.clone(), tasks: self.tasks.iter().map(TaskFile::from_task).collect() };
+        let file = ProgramFile::from(self);
         toml::to_string_pretty(&file).unwrap_or_else(|e| format!("# could not write the teleprogram: {e}\n"))
     }
 }
@@ -240,6 +301,83 @@ pub struct ProgramFile {
     pub id: String,
     /// The tasks.
     pub tasks: Vec<TaskFile>,
+    /// The route network, metres.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub network: Option<NetworkFile>,
+}
+
+/// The file form of a route network: metres, quantised to centimetres when read.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkFile {
+    /// The routes, best first.
+    pub routes: Vec<RouteFile>,
+    /// Where routes meet.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub branch_points: Vec<BranchPointFile>,
+}
+
+/// The file form of a route.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RouteFile {
+    /// Route id.
+    pub id: String,
+    /// `[x, y]` vertices, metres.
+    pub points: Vec<[f64; 2]>,
+}
+
+/// The file form of a branch point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BranchPointFile {
+    /// Branch point id.
+    pub id: String,
+    /// `[x, y]`, metres.
+    pub at: [f64; 2],
+    /// The routes that meet there.
+    pub routes: Vec<String>,
+}
+
+impl NetworkFile {
+    /// The file form of a network.
+    pub fn from_network(n: &RouteNetwork) -> NetworkFile {
+        NetworkFile {
+            routes: n.routes.iter().map(|r| RouteFile { id: r.id.clone(), points: r.points_m() }).collect(),
+            branch_points: n
+                .branch_points
+                .iter()
+                .map(|b| BranchPointFile { id: b.id.clone(), at: point_m(b.at_cm), routes: b.routes.clone() })
+                .collect(),
+        }
+    }
+
+    /// The network, every coordinate checked and quantised; does not validate the
+    /// network's rules.
+    pub fn into_network(self) -> Result<RouteNetwork, TeleprogramError> {
+        let on_site = |p: [f64; 2]| p.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORDINATE_M);
+        let mut routes = Vec::with_capacity(self.routes.len());
+        for r in self.routes {
+            if let Some((k, p)) = r.points.iter().enumerate().find(|(_, p)| !on_site(**p)) {
+                return Err(TeleprogramError::program(format!(
+                    "route {:?} point {k} {p:?} is not a finite point within {MAX_COORDINATE_M} m of the site origin",
+                    r.id
+                )));
+            }
+            routes.push(Route { id: r.id, points_cm: r.points.into_iter().map(point_cm).collect() });
+        }
+        let mut branch_points = Vec::with_capacity(self.branch_points.len());
+        for b in self.branch_points {
+            if !on_site(b.at) {
+                return Err(TeleprogramError::program(format!(
+                    "branch point {:?} at {:?} is not a finite point within {MAX_COORDINATE_M} m of the site origin",
+                    b.id, b.at
+                )));
+            }
+            branch_points.push(BranchPoint { id: b.id, at_cm: point_cm(b.at), routes: b.routes });
+        }
+        Ok(RouteNetwork { routes, branch_points })
+    }
 }
 
 /// The file form of a task.
@@ -286,11 +424,26 @@ pub enum TaskFile {
         /// How many bytes.
         bytes: u64,
     },
+    /// `type = "follow_route"`.
+    FollowRoute {
+        /// Task id.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        id: Option<String>,
+        /// The route's id.
+        route: String,
+        /// Routes it may switch to.
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        alternatives: Vec<String>,
+    },
 }
 
 impl From<&Teleprogram> for ProgramFile {
     fn from(p: &Teleprogram) -> Self {
-        ProgramFile { id: p.id.clone(), tasks: p.tasks.iter().map(TaskFile::from_task).collect() }
+        ProgramFile {
+            id: p.id.clone(),
+            tasks: p.tasks.iter().map(TaskFile::from_task).collect(),
+            network: p.network.as_ref().map(NetworkFile::from_network),
+        }
     }
 }
 
@@ -322,10 +475,14 @@ impl ProgramFile {
                 TaskFile::Transmit { id, product, bytes } => {
                     (id.unwrap_or_else(default_id), TaskAction::Transmit { product, bytes })
                 }
+                TaskFile::FollowRoute { id, route, alternatives } => {
+                    (id.unwrap_or_else(default_id), TaskAction::FollowRoute { route, alternatives })
+                }
             };
             tasks.push(Task { id, action });
         }
-        Ok(Teleprogram { id: self.id, tasks })
+        let network = self.network.map(NetworkFile::into_network).transpose()?;
+        Ok(Teleprogram { id: self.id, tasks, network })
     }
 }
 
@@ -340,6 +497,9 @@ impl TaskFile {
             }
             TaskAction::Transmit { product, bytes } => {
                 TaskFile::Transmit { id, product: product.clone(), bytes: *bytes }
+            }
+            TaskAction::FollowRoute { route, alternatives } => {
+                TaskFile::FollowRoute { id, route: route.clone(), alternatives: alternatives.clone() }
             }
         }
     }
@@ -422,9 +582,57 @@ bytes = 20000
         let p = Teleprogram {
             id: "p".into(),
             tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[0.0, f64::NAN]] } }],
+            network: None,
         };
         let e = p.validate().unwrap_err();
         assert_eq!(e.task_index, Some(0));
         assert!(e.reason.contains("waypoint 0"), "{}", e.reason);
+    }
+
+    const ROUTES: &str = r#"
+id = "p"
+[[tasks]]
+id = "go"
+type = "follow_route"
+route = "a"
+alternatives = ["b"]
+[[network.routes]]
+id = "a"
+points = [[0.0, 0.0], [10.0, 2.0], [20.0, 0.0]]
+[[network.routes]]
+id = "b"
+points = [[0.0, 0.0], [10.0, -3.0], [20.0, 0.0]]
+[[network.branch_points]]
+id = "s"
+at = [0.0, 0.0]
+routes = ["a", "b"]
+"#;
+
+    #[test]
+    fn a_program_with_a_network_reads_quantised_and_round_trips() {
+        let p = Teleprogram::from_toml_str(ROUTES).unwrap();
+        let n = p.network.as_ref().unwrap();
+        assert_eq!(n.routes[1].points_cm, vec![[0, 0], [1000, -300], [2000, 0]]);
+        assert_eq!(p.tasks[0].action, TaskAction::FollowRoute { route: "a".into(), alternatives: vec!["b".into()] });
+        assert_eq!(Teleprogram::from_toml_str(&p.to_toml_string()).unwrap(), p);
+    }
+
+    #[test]
+    fn every_route_reference_is_checked() {
+        let e = error_of(&ROUTES.replace("route = \"a\"", "route = \"z\""));
+        assert_eq!(e, "task 0 (\"go\"): route \"z\" is not in the program's network");
+        let e = error_of(&ROUTES.replace("alternatives = [\"b\"]", "alternatives = [\"c\"]"));
+        assert_eq!(e, "task 0 (\"go\"): alternative \"c\" is not in the program's network");
+        let e = error_of(&ROUTES.replace("alternatives = [\"b\"]", "alternatives = [\"a\"]"));
+        assert!(e.contains("\"a\" is named twice"), "{e}");
+        let e = error_of(&ROUTES.replace("[10.0, -3.0], [20.0, 0.0]", "[10.0, -3.0], [20.0, 1.0]"));
+        assert!(e.contains("alternative \"b\" ends at Some([20.0, 1.0])"), "{e}");
+        let no_network = ROUTES.split("[[network.routes]]").next().unwrap();
+        let e = error_of(no_network);
+        assert!(e.contains("has no network"), "{e}");
+        let e = error_of(&ROUTES.replace("routes = [\"a\", \"b\"]", "routes = [\"a\", \"q\"]"));
+        assert!(e.starts_with("teleprogram: branch point \"s\" names route \"q\""), "{e}");
+        let e = error_of(&ROUTES.replace("[10.0, 2.0]", "[10.0, nan]"));
+        assert!(e.contains("route \"a\" point 1"), "{e}");
     }
 }

@@ -29,13 +29,36 @@ fn action() -> impl Strategy<Value = TaskAction> {
         (1.0..1000.0f64).prop_map(|duration_s| TaskAction::Wait { duration_s }),
         (ident(), 1.0..1000.0f64).prop_map(|(name, duration_s)| TaskAction::Experiment { name, duration_s }),
         (ident(), 1..1_000_000u64).prop_map(|(product, bytes)| TaskAction::Transmit { product, bytes }),
+        (ident(), prop::collection::vec(ident(), 0..3))
+            .prop_map(|(route, alternatives)| TaskAction::FollowRoute { route, alternatives }),
     ]
 }
 
+fn point_cm() -> impl Strategy<Value = [i32; 2]> {
+    prop::array::uniform2(-10_000_000..10_000_000i32)
+}
+
+fn network() -> impl Strategy<Value = route::RouteNetwork> {
+    (
+        prop::collection::vec((ident(), prop::collection::vec(point_cm(), 2..40)), 1..6),
+        prop::collection::vec((ident(), point_cm(), prop::collection::vec(ident(), 2..4)), 0..4),
+    )
+        .prop_map(|(routes, bps)| route::RouteNetwork {
+            routes: routes.into_iter().map(|(id, points_cm)| route::Route { id, points_cm }).collect(),
+            branch_points: bps
+                .into_iter()
+                .map(|(id, at_cm, routes)| route::BranchPoint { id, at_cm, routes })
+                .collect(),
+        })
+}
+
 fn program() -> impl Strategy<Value = Teleprogram> {
-    (ident(), prop::collection::vec(action(), 1..6)).prop_map(|(id, actions)| Teleprogram {
-        id,
-        tasks: actions.into_iter().enumerate().map(|(i, action)| Task { id: format!("t{i}"), action }).collect(),
+    (ident(), prop::collection::vec(action(), 1..6), prop::option::of(network())).prop_map(|(id, actions, network)| {
+        Teleprogram {
+            id,
+            tasks: actions.into_iter().enumerate().map(|(i, action)| Task { id: format!("t{i}"), action }).collect(),
+            network,
+        }
     })
 }
 
