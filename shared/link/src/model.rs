@@ -779,5 +779,38 @@ impl<P: Clone> LinkModel<P> {
     }
 }
 
+/// When a frame of `size_bytes`, handed to `direction`'s transmitter at `sent` with
+/// `priority`, would be delivered if it were alone on the link and nothing were lost:
+/// the bandwidth, the contact windows and the light time of `config`, with no
+/// impairments and no other traffic. What an operator checks before an upload
+/// ("does this reach the rover before the mission's deadline?"). `Ok(None)`: the
+/// frame is larger than the queue could ever hold.
+pub fn delivery_if_alone(
+    config: &LinkConfig,
+    direction: Direction,
+    priority: Priority,
+    sent: MissionTime,
+    size_bytes: u64,
+) -> Result<Option<MissionTime>, LinkModelError> {
+    let mut quiet = config.clone();
+    for d in [&mut quiet.uplink, &mut quiet.downlink] {
+        d.loss_probability = 0.0;
+        d.duplicate_probability = 0.0;
+        d.reorder_probability = 0.0;
+    }
+    let mut model = LinkModel::<()>::new(&quiet, 0)?;
+    if model.submit(sent, Frame { direction, priority, size_bytes, payload: () }).dropped().is_some() {
+        return Ok(None);
+    }
+    // Every event moves the frame on (taken by the transmitter, then delivered);
+    // a contact window schedule always opens again, so this ends.
+    while let Some(t) = model.next_event() {
+        if let Some(d) = model.poll(t).into_iter().next() {
+            return Ok(Some(d.timing.delivered));
+        }
+    }
+    Ok(None)
+}
+
 #[cfg(test)]
 mod tests;

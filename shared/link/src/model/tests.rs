@@ -554,3 +554,21 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn an_upload_alone_arrives_after_its_transmission_in_the_windows_and_the_light_time() {
+    // 2000 bit/s, windows [0, 10) and [20, 30) s, light time 100 s; 4000 bytes
+    // = 32000 bits = 16 s of transmission: 10 s in the first window (from 0), the
+    // last 6 s from 20 s, so the last bit leaves at 26 s and arrives at 126 s.
+    let mut c = config(100.0);
+    c.uplink = DirectionConfig::with_bandwidth(Bandwidth::BitsPerSecond(2000.0));
+    c.uplink.contact = Some(ContactConfig { windows: vec![(0.0, 10.0), (20.0, 30.0)], period_s: None });
+    c.uplink.loss_probability = 1.0; // impairments are ignored
+    let at = delivery_if_alone(&c, Direction::Uplink, Priority::Command, secs(0.0), 4000).unwrap();
+    assert_eq!(at, Some(secs(126.0)));
+    // After the last window closes it never leaves.
+    assert_eq!(delivery_if_alone(&c, Direction::Uplink, Priority::Command, secs(35.0), 10).unwrap(), None);
+    // Larger than the queue could ever hold.
+    let too_big = c.uplink.queue_capacity_bytes + 1;
+    assert_eq!(delivery_if_alone(&c, Direction::Uplink, Priority::Command, secs(0.0), too_big).unwrap(), None);
+}
