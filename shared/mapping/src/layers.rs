@@ -220,6 +220,10 @@ pub struct Layers {
     pub roughness_m: Dem,
     /// Step height in the footprint, metres (NaN unknown).
     pub step_m: Dem,
+    /// Gradient of the footprint's plane, `[dz/dx, dz/dy]` (x east, y north; NaN
+    /// unknown): the plane whose angle is `slope_deg`, for the pitch and roll of a
+    /// heading (`vap_dem::roll_pitch_from_gradient`).
+    pub gradient: [Dem; 2],
     /// Class per post, row-major, row 0 southern.
     pub traversability: Vec<Traversability>,
     /// The parameters used.
@@ -241,11 +245,119 @@ pub struct ClassCounts {
     pub hazard: usize,
 }
 
-/// The layer values of one footprint.
-struct Footprint {
-    slope_deg: f64,
-    roughness_m: f64,
-    step_m: f64,
+/// The measures of one footprint: its least-squares plane and what stands off it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FootprintFit {
+    /// Gradient of the plane, (dz/dx, dz/dy) in the site frame (x east, y north).
+    pub gradient: [f64; 2],
+    /// Slope of the plane, degrees: atan(|gradient|).
+    pub slope_deg: f64,
+    /// RMS of the posts about the plane, metres.
+    pub roughness_m: f64,
+    /// Step height (see the module documentation), metres.
+    pub step_m: f64,
+    /// Height of the highest post above the plane, metres (a rock under the belly).
+    pub bump_m: f64,
+}
+
+/// The posts of a footprint on a DEM of a given spacing: a disc of
+/// [`TraversabilityParams::footprint_radius_m`] centred on a post. The one footprint
+/// of the layers, also measured post by post along a route by `crate::routes`.
+#[derive(Debug, Clone)]
+pub struct FootprintShape {
+    /// (dc, dr) offsets of the disc's posts.
+    offsets: Vec<(i64, i64)>,
+    /// Posts from the centre to the disc's edge along an axis.
+    reach: i64,
+    /// Row-major (2 reach + 1)^2 mask of the disc.
+    mask: Vec<bool>,
+    /// Radius, metres.
+    radius_m: f64,
+}
+
+impl FootprintShape {
+    /// The footprint of `rover` on a DEM of `spacing_m`.
+    pub fn new(rover: &TraversabilityParams, spacing_m: f64) -> Self {
+        let radius_m = rover.footprint_radius_m(spacing_m);
+        let radius_posts = radius_m / spacing_m;
+        let offsets = disc_offsets(radius_posts);
+        let reach = radius_posts.floor() as i64;
+        let side = (2 * reach + 1) as usize;
+        let mut mask = vec![false; side * side];
+        for &(dc, dr) in &offsets {
+            mask[((dr + reach) as usize) * side + (dc + reach) as usize] = true;
+        }
+        Self { offsets, reach, mask, radius_m }
+    }
+
+    /// The radius, metres.
+    pub fn radius_m(&self) -> f64 {
+        self.radius_m
+    }
+
+    /// Whether (dc, dr) is in the disc.
+    fn inside(&self, dc: i64, dr: i64) -> bool {
+        let side = 2 * self.reach + 1;
+        dc.abs() <= self.reach
+            && dr.abs() <= self.reach
+            && self.mask[((dr + self.reach) * side + dc + self.reach) as usize]
+    }
+
+    /// The footprint centred on post (col, row) of `dem` (whose spacing the shape was
+    /// made for); `None` when a post of it is unknown or outside the grid.
+    pub fn measure(&self, dem: &Dem, col: usize, row: usize) -> Option<FootprintFit> {
+        let (w, h) = (dem.width() as i64, dem.height() as i64);
+        let (c, r) = (col as i64, row as i64);
+        let radius = self.reach;
+        if c < radius || r < radius || c + radius >= w || r + radius >= h {
+            return None;
+        }
+        let s = dem.spacing();
+        let z = |dc: i64, dr: i64| f64::from(dem.heights()[((r + dr) * w + c + dc) as usize]);
+        // The offsets are symmetric: the plane fit decouples (sum dx = sum dy = sum dx dy = 0).
+        let (mut sz, mut sxz, mut syz, mut sxx, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for &(dc, dr) in &self.offsets {
+            let v = z(dc, dr);
+            if v.is_nan() {
+                return None;
+            }
+            let (x, y) = (dc as f64 * s, dr as f64 * s);
+            sz += v;
+            sxz += x * v;
+            syz += y * v;
+            sxx += x * x;
+            syy += y * y;
+        }
+        let n = self.offsets.len() as f64;
+        let (a, gx, gy) = (sz / n, sxz / sxx, syz / syy);
+        let (mut ss, mut bump) = (0.0, f64::NEG_INFINITY);
+        for &(dc, dr) in &self.offsets {
+            let res = z(dc, dr) - (a + gx * dc as f64 * s + gy * dr as f64 * s);
+            ss += res * res;
+            bump = bump.max(res);
+        }
+        // Neighbour differences along x and y inside the footprint.
+        let mut dx = Vec::with_capacity(self.offsets.len());
+        let mut dy = Vec::with_capacity(self.offsets.len());
+        for &(dc, dr) in &self.offsets {
+            if self.inside(dc + 1, dr) {
+                dx.push(z(dc + 1, dr) - z(dc, dr));
+            }
+            if self.inside(dc, dr + 1) {
+                dy.push(z(dc, dr + 1) - z(dc, dr));
+            }
+        }
+        let mx = median(&mut dx.clone());
+        let my = median(&mut dy.clone());
+        let step = dx.iter().map(|d| (d - mx).abs()).chain(dy.iter().map(|d| (d - my).abs())).fold(0.0, f64::max);
+        Some(FootprintFit {
+            gradient: [gx, gy],
+            slope_deg: gx.hypot(gy).atan().to_degrees(),
+            roughness_m: (ss / n).sqrt(),
+            step_m: step,
+            bump_m: bump,
+        })
+    }
 }
 
 /// Offsets (dc, dr) of the posts within `radius` posts of a centre post.
@@ -268,54 +380,6 @@ fn median(v: &mut [f64]) -> f64 {
     if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
 }
 
-/// Footprint measures at post (col, row); `None` when a post is unknown or outside.
-fn footprint(dem: &Dem, col: usize, row: usize, offsets: &[(i64, i64)], radius: i64) -> Option<Footprint> {
-    let (w, h) = (dem.width() as i64, dem.height() as i64);
-    let (c, r) = (col as i64, row as i64);
-    if c < radius || r < radius || c + radius >= w || r + radius >= h {
-        return None;
-    }
-    let s = dem.spacing();
-    let z = |dc: i64, dr: i64| f64::from(dem.heights()[((r + dr) * w + c + dc) as usize]);
-    // The offsets are symmetric: the plane fit decouples (sum dx = sum dy = sum dx dy = 0).
-    let (mut sz, mut sxz, mut syz, mut sxx, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for &(dc, dr) in offsets {
-        let v = z(dc, dr);
-        if v.is_nan() {
-            return None;
-        }
-        let (x, y) = (dc as f64 * s, dr as f64 * s);
-        sz += v;
-        sxz += x * v;
-        syz += y * v;
-        sxx += x * x;
-        syy += y * y;
-    }
-    let n = offsets.len() as f64;
-    let (a, gx, gy) = (sz / n, sxz / sxx, syz / syy);
-    let mut ss = 0.0;
-    for &(dc, dr) in offsets {
-        let res = z(dc, dr) - (a + gx * dc as f64 * s + gy * dr as f64 * s);
-        ss += res * res;
-    }
-    // Neighbour differences along x and y inside the footprint.
-    let inside = |dc: i64, dr: i64| offsets.contains(&(dc, dr));
-    let mut dx = Vec::new();
-    let mut dy = Vec::new();
-    for &(dc, dr) in offsets {
-        if inside(dc + 1, dr) {
-            dx.push(z(dc + 1, dr) - z(dc, dr));
-        }
-        if inside(dc, dr + 1) {
-            dy.push(z(dc, dr + 1) - z(dc, dr));
-        }
-    }
-    let mx = median(&mut dx.clone());
-    let my = median(&mut dy.clone());
-    let step = dx.iter().map(|d| (d - mx).abs()).chain(dy.iter().map(|d| (d - my).abs())).fold(0.0, f64::max);
-    Some(Footprint { slope_deg: gx.hypot(gy).atan().to_degrees(), roughness_m: (ss / n).sqrt(), step_m: step })
-}
-
 /// Computes the layers of `dem` for the rover `params`.
 ///
 /// Errors: bad parameters (named), a DEM with no known post.
@@ -324,23 +388,19 @@ pub fn compute_layers(dem: &Dem, params: &TraversabilityParams) -> Result<Layers
     require_known(dem)?;
     use rayon::prelude::*;
     let s = dem.spacing();
-    let radius_m = params.footprint_radius_m(s);
-    let radius_posts = radius_m / s;
-    let offsets = disc_offsets(radius_posts);
-    let reach = radius_posts.floor() as i64;
+    let shape = FootprintShape::new(params, s);
     let (w, h) = (dem.width(), dem.height());
     let (ox, oy) = dem.origin();
-    let rows: Vec<Vec<Option<Footprint>>> = (0..h)
-        .into_par_iter()
-        .map(|row| (0..w).map(|col| footprint(dem, col, row, &offsets, reach)).collect())
-        .collect();
-    let grid = |f: &dyn Fn(&Footprint) -> f64| -> Result<Dem, DemError> {
+    let rows: Vec<Vec<Option<FootprintFit>>> =
+        (0..h).into_par_iter().map(|row| (0..w).map(|col| shape.measure(dem, col, row)).collect()).collect();
+    let grid = |f: &dyn Fn(&FootprintFit) -> f64| -> Result<Dem, DemError> {
         let v = rows.iter().flatten().map(|fp| fp.as_ref().map_or(f32::NAN, |fp| f(fp) as f32)).collect();
         Dem::from_heights(ox, oy, s, w, h, v)
     };
     let slope_deg = grid(&|f| f.slope_deg)?;
     let roughness_m = grid(&|f| f.roughness_m)?;
     let step_m = grid(&|f| f.step_m)?;
+    let gradient = [grid(&|f| f.gradient[0])?, grid(&|f| f.gradient[1])?];
     let traversability = rows
         .iter()
         .flatten()
@@ -349,7 +409,15 @@ pub fn compute_layers(dem: &Dem, params: &TraversabilityParams) -> Result<Layers
             None => Traversability::Unknown,
         })
         .collect();
-    Ok(Layers { slope_deg, roughness_m, step_m, traversability, params: params.clone(), footprint_radius_m: radius_m })
+    Ok(Layers {
+        slope_deg,
+        roughness_m,
+        step_m,
+        gradient,
+        traversability,
+        params: params.clone(),
+        footprint_radius_m: shape.radius_m(),
+    })
 }
 
 /// The names of the files [`Layers::write`] creates, without extension (each as
@@ -448,6 +516,11 @@ mod tests {
             (l.slope_deg.get(10, 10).unwrap(), l.roughness_m.get(10, 10).unwrap(), l.step_m.get(10, 10).unwrap());
         assert!((f64::from(slope) - want).abs() < 1e-3, "{slope} vs {want}");
         assert!(rough < 1e-4 && step < 1e-4, "{rough} {step}");
+        // The plane's gradient is exposed, in the site frame.
+        let (gx, gy) = (l.gradient[0].get(10, 10).unwrap(), l.gradient[1].get(10, 10).unwrap());
+        assert!((gx - 0.2).abs() < 1e-5 && (gy + 0.1).abs() < 1e-5, "{gx} {gy}");
+        let fit = FootprintShape::new(&params(), 0.5).measure(&dem, 10, 10).unwrap();
+        assert!(fit.bump_m.abs() < 1e-4 && f64::from(gx).to_bits() != 0, "{fit:?}");
         // 12.6 deg is above half the 25 deg limit: caution.
         assert_eq!(l.class_at(10, 10), Some(Traversability::Caution));
         // Footprint at 0.5 m: half of hypot(1.2, 1.0) = 0.781 m < 2 spacings = 1.0 m.

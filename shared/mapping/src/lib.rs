@@ -4,10 +4,13 @@
 //! - [`orbital`]: the DEM from the orbiter's stereo pair and its two camera models;
 //! - [`layers`]: slope, roughness, step height, traversability on any DEM;
 //! - [`landmarks`]: crater rims and rocks with descriptors a rover can match;
+//! - [`routes`]: the route network from the rover to a goal, its GeoJSON and picture,
+//!   and the assessment of any route on any DEM;
 //! - [`site_map`]: all of them from the orbiter's pair into one folder, as the Earth
 //!   station builds its map in a mission.
 
 pub mod landmarks;
 pub mod layers;
 pub mod orbital;
+pub mod routes;
 pub mod site_map;
