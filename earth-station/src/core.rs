@@ -2,10 +2,16 @@
 //! time and by what arrives, with no network (the tests drive it directly;
 //! [`crate::run`] wires it to zenoh, the recorder and standard output).
 //!
-//! - At `upload_at` it uploads the teleprogram, once.
+//! - A **given** program (written by the operator) is uploaded at `upload_at`, once.
+//! - A **planned** program: when the site map is ready the station asks for the
+//!   program to be planned on it ([`Action::PlanProgram`]); once planned it is
+//!   uploaded at `upload_at` or at once if that has passed, once. A map that
+//!   could not be built, or a plan that could not be made, ends the mission
+//!   (`planning_failed`, with the reason): nothing is uploaded.
 //! - The mission's outcome is the first of: the program's rejection on board,
-//!   its completion (with the counts the rover reports), or the deadline
-//!   passing with neither. It is announced once and never changes after.
+//!   its completion (with the counts the rover reports), a planning failure, or
+//!   the deadline passing with none of them. It is announced once and never
+//!   changes after.
 //! - When both views of one acquisition of the orbiter's stereo pair have
 //!   arrived (two `ImageProduct`s, views 1 and 2, the same acquisition time),
 //!   it asks for the site map to be built from them, once per mission.
@@ -28,6 +34,8 @@ pub enum Action {
     Announce(Outcome),
     /// Both views of the orbiter's pair are here: build the site map (once).
     BuildMap(OrbiterPair),
+    /// The map is ready: plan the program on it (once; a planned mission only).
+    PlanProgram,
 }
 
 /// One acquisition of the orbiter's stereo pair, as it arrived: views 1 and 2.
@@ -37,11 +45,13 @@ pub struct OrbiterPair {
     pub views: [(ImageMeta, Vec<u8>); 2],
 }
 
-/// The station's plan: the program and when to upload it, and the deadline.
+/// The station's plan: the program (or that it is to be planned) and when to
+/// upload it, and the deadline.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
-    /// The teleprogram (validated before the station starts).
-    pub program: Teleprogram,
+    /// The teleprogram as written (validated before the station starts), or None:
+    /// plan it on the map.
+    pub program: Option<Teleprogram>,
     /// Mission time of the upload.
     pub upload_at: MissionTime,
     /// Mission time after which the outcome is `timeout` if nothing concluded.
@@ -52,6 +62,9 @@ pub struct Plan {
 #[derive(Clone, Debug)]
 pub struct Station {
     plan: Plan,
+    /// The program to upload, once known (given, or planned).
+    program: Option<Teleprogram>,
+    planning_asked: bool,
     uploaded: bool,
     outcome: Option<Outcome>,
     /// Orbiter views waiting for their other half, by (acquisition, view).
@@ -62,15 +75,27 @@ pub struct Station {
 impl Station {
     /// A station that has done nothing yet.
     pub fn new(plan: Plan) -> Self {
-        Station { plan, uploaded: false, outcome: None, views: BTreeMap::new(), map_requested: false }
+        Station {
+            program: plan.program.clone(),
+            plan,
+            planning_asked: false,
+            uploaded: false,
+            outcome: None,
+            views: BTreeMap::new(),
+            map_requested: false,
+        }
     }
 
     /// What is due at `now`.
     pub fn tick(&mut self, now: MissionTime) -> Vec<Action> {
         let mut out = Vec::new();
-        if !self.uploaded && now >= self.plan.upload_at {
+        if !self.uploaded
+            && self.outcome.is_none()
+            && now >= self.plan.upload_at
+            && let Some(program) = &self.program
+        {
             self.uploaded = true;
-            out.push(Action::Upload(self.plan.program.clone()));
+            out.push(Action::Upload(program.clone()));
         }
         if self.outcome.is_none() && now >= self.plan.deadline {
             out.extend(self.conclude(Outcome::Timeout));
@@ -115,6 +140,38 @@ impl Station {
         self.map_requested
     }
 
+    /// The site map is built (`Ok`) or could not be (`Err`, why).
+    pub fn map_done(&mut self, result: Result<(), String>) -> Vec<Action> {
+        if self.plan.program.is_some() || self.planning_asked {
+            return Vec::new();
+        }
+        match result {
+            Ok(()) => {
+                self.planning_asked = true;
+                vec![Action::PlanProgram]
+            }
+            Err(reason) => self
+                .conclude(Outcome::PlanningFailed { reason: format!("no site map: {reason}") })
+                .into_iter()
+                .collect(),
+        }
+    }
+
+    /// The planned program (`Ok`, validated by the caller), or why none could be
+    /// planned; then [`Station::tick`] uploads it when due.
+    pub fn planned(&mut self, result: Result<Teleprogram, String>) -> Vec<Action> {
+        if self.plan.program.is_some() || self.program.is_some() {
+            return Vec::new();
+        }
+        match result {
+            Ok(program) => {
+                self.program = Some(program);
+                Vec::new()
+            }
+            Err(reason) => self.conclude(Outcome::PlanningFailed { reason }).into_iter().collect(),
+        }
+    }
+
     fn conclude(&mut self, outcome: Outcome) -> Option<Action> {
         if self.outcome.is_some() {
             return None;
@@ -125,7 +182,8 @@ impl Station {
 
     /// The next mission time at which [`Station::tick`] has something to do (None: nothing planned).
     pub fn next_deadline(&self) -> Option<MissionTime> {
-        let upload = (!self.uploaded).then_some(self.plan.upload_at);
+        let upload =
+            (!self.uploaded && self.program.is_some() && self.outcome.is_none()).then_some(self.plan.upload_at);
         let deadline = self.outcome.is_none().then_some(self.plan.deadline);
         [upload, deadline].into_iter().flatten().min()
     }
@@ -147,7 +205,49 @@ mod tests {
 
     fn station() -> Station {
         let program = Teleprogram { id: "p".into(), tasks: vec![], network: None };
-        Station::new(Plan { program, upload_at: s(30.0), deadline: s(1000.0) })
+        Station::new(Plan { program: Some(program), upload_at: s(30.0), deadline: s(1000.0) })
+    }
+
+    fn planned_station() -> Station {
+        Station::new(Plan { program: None, upload_at: s(30.0), deadline: s(1000.0) })
+    }
+
+    #[test]
+    fn a_planned_program_is_asked_for_when_the_map_is_ready_and_uploaded_once_planned() {
+        let mut st = planned_station();
+        // Nothing to upload at upload time: nothing planned yet.
+        assert!(st.tick(s(30.0)).is_empty());
+        assert_eq!(st.next_deadline(), Some(s(1000.0)));
+        assert_eq!(st.map_done(Ok(())), vec![Action::PlanProgram]);
+        assert!(st.map_done(Ok(())).is_empty(), "planning is asked for once");
+        let program = Teleprogram { id: "planned".into(), tasks: vec![], network: None };
+        assert!(st.planned(Ok(program.clone())).is_empty());
+        // Upload time has passed: due at once, and only once.
+        assert_eq!(st.next_deadline(), Some(s(30.0)));
+        assert_eq!(st.tick(s(400.0)), vec![Action::Upload(program)]);
+        assert!(st.tick(s(401.0)).is_empty());
+    }
+
+    #[test]
+    fn a_map_or_a_plan_that_fails_ends_the_mission_without_an_upload() {
+        let mut st = planned_station();
+        let a = st.map_done(Err("no target".into()));
+        assert_eq!(a, vec![Action::Announce(Outcome::PlanningFailed { reason: "no site map: no target".into() })]);
+        assert!(st.tick(s(500.0)).is_empty());
+        let mut st = planned_station();
+        st.map_done(Ok(()));
+        let a = st.planned(Err("goal 0 (rocks) is outside the map".into()));
+        assert!(matches!(&a[..], [Action::Announce(Outcome::PlanningFailed { reason })] if reason.contains("outside")));
+        assert!(st.tick(s(500.0)).is_empty());
+        assert_eq!(st.next_deadline(), None);
+    }
+
+    #[test]
+    fn a_given_program_ignores_the_map() {
+        let mut st = station();
+        assert!(st.map_done(Ok(())).is_empty());
+        assert!(st.planned(Err("x".into())).is_empty());
+        assert!(matches!(st.tick(s(30.0)).as_slice(), [Action::Upload(p)] if p.id == "p"));
     }
 
     fn from_rover(body: Message) -> Envelope {

@@ -1,15 +1,19 @@
 //! The Earth operator station.
 //!
-//! [`run`] joins the Earth network, waits for the link, validates the
-//! teleprogram (before it leaves Earth), uploads it at the planned mission
-//! time, and records everything that comes back (the acknowledgement, task
-//! events, telemetry, data, heartbeats) with its mission time of sending and
-//! of arrival. It announces the mission's outcome as soon as it is known and
-//! records until it is stopped. The decisions are in [`core`], a state machine
-//! driven by mission time and arrivals, with no network.
+//! [`run`] joins the Earth network, waits for the link, builds the site map
+//! when the orbiter's pair arrives, plans the teleprogram on it when the
+//! mission gives goals (or takes the one the operator wrote), validates it
+//! (before it leaves Earth), uploads it, and records everything that comes
+//! back (the acknowledgement, task events, telemetry, data, heartbeats) with
+//! its mission time of sending and of arrival. It announces the mission's
+//! outcome as soon as it is known and records until it is stopped. The
+//! decisions are in [`core`], a state machine driven by mission time and
+//! arrivals, with no network; the map and the planning run on blocking threads
+//! ([`map`], [`planning`]).
 
 pub mod core;
 pub mod map;
+pub mod planning;
 pub mod record;
 
 use std::sync::Arc;
@@ -23,7 +27,7 @@ use vap_protocol::{AckOutcome, Message, MessageKind, Node, TaskEventKind};
 
 use crate::core::{Action, Plan, Station};
 use record::{Outcome, Recorder};
-use vap_mapping::site_map::SiteMapReport;
+use vap_mapping::site_map::SiteMap;
 
 /// Runs the Earth station until it is asked to stop (SIGTERM or Ctrl-C).
 ///
@@ -34,7 +38,9 @@ use vap_mapping::site_map::SiteMapReport;
 /// and the launcher stops the station only once the link has delivered it.
 /// Returns the outcome (`Stopped` if none was known at the stop).
 pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
-    config.teleprogram.validate().context("the teleprogram is invalid: not uploaded")?;
+    if let Some(p) = &config.teleprogram {
+        p.validate().context("the teleprogram is invalid: not uploaded")?;
+    }
     let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("earth-station clock")?);
     let session = vap_net::join("earth-station", "earth", &config.net)
         .await
@@ -51,14 +57,24 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     let mut recorder = Recorder::create(&config.common.run_dir.join("earth-records.jsonl"))?;
     let mut station = Station::new(Plan {
         program: config.teleprogram.clone(),
-        upload_at: MissionTime::from_secs_f64(config.upload_at_s),
+        upload_at: MissionTime::from_secs_f64(config.earth.upload_at_s),
         deadline: MissionTime::from_secs_f64(config.timeout_s),
     });
     let mut shutdown = vap_net::shutdown();
     // The site map is built on a blocking thread; its result comes back here.
-    let (map_tx, mut map_rx) = tokio::sync::mpsc::unbounded_channel::<anyhow::Result<SiteMapReport>>();
+    let (map_tx, mut map_rx) = tokio::sync::mpsc::unbounded_channel::<anyhow::Result<SiteMap>>();
+    // So is the planning.
+    let (plan_tx, mut plan_rx) = tokio::sync::mpsc::unbounded_channel::<Result<Planned, String>>();
     let mut map_status = "missing";
-    let mut ctx = Ctx { outbox: &outbox, map_tx: &map_tx, run_dir: &config.common.run_dir, clock: &clock };
+    let mut ctx = Ctx {
+        outbox: &outbox,
+        map_tx: &map_tx,
+        plan_tx: &plan_tx,
+        map: None,
+        config: &config,
+        run_dir: &config.common.run_dir,
+        clock: &clock,
+    };
 
     loop {
         let now = clock.now();
@@ -85,17 +101,42 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
             }
             Some(result) = map_rx.recv() => {
                 let now = clock.now();
-                match result {
-                    Ok(report) => {
+                let done = match result {
+                    Ok(map) => {
+                        let report = &map.report;
                         tracing::info!(%now, craters = report.craters, rocks = report.rocks, known = report.known_fraction, "site map ready");
-                        recorder.map("ready", now, serde_json::to_value(&report)?)?;
+                        recorder.map("ready", now, serde_json::to_value(report)?)?;
                         map_status = "ready";
+                        ctx.map = Some(Arc::new(map));
+                        Ok(())
                     }
                     Err(e) => {
                         tracing::error!(%now, error = %format!("{e:#}"), "the site map could not be built");
                         recorder.map("failed", now, serde_json::json!({ "error": format!("{e:#}") }))?;
                         map_status = "failed";
+                        Err(format!("{e:#}"))
                     }
+                };
+                for action in station.map_done(done) {
+                    act(action, &mut ctx, &mut recorder, &mut map_status).await?;
+                }
+            }
+            Some(result) = plan_rx.recv() => {
+                let now = clock.now();
+                let program = match result {
+                    Ok(planned) => {
+                        tracing::info!(%now, program = %planned.program.id, tasks = planned.program.tasks.len(), upload_bytes = planned.detail["uplink"]["upload_bytes"].as_u64(), "teleprogram planned");
+                        recorder.plan("ready", now, planned.detail)?;
+                        Ok(planned.program)
+                    }
+                    Err(reason) => {
+                        tracing::error!(%now, %reason, "no teleprogram could be planned: nothing is uploaded");
+                        recorder.plan("failed", now, serde_json::json!({ "error": reason }))?;
+                        Err(reason)
+                    }
+                };
+                for action in station.planned(program) {
+                    act(action, &mut ctx, &mut recorder, &mut map_status).await?;
                 }
             }
             _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
@@ -114,12 +155,41 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     Ok(outcome)
 }
 
+/// A program planned on the map, and what to record of it.
+struct Planned {
+    program: vap_protocol::Teleprogram,
+    detail: serde_json::Value,
+}
+
 /// What the actions act on.
 struct Ctx<'a> {
     outbox: &'a Outbox,
-    map_tx: &'a tokio::sync::mpsc::UnboundedSender<anyhow::Result<SiteMapReport>>,
+    map_tx: &'a tokio::sync::mpsc::UnboundedSender<anyhow::Result<SiteMap>>,
+    plan_tx: &'a tokio::sync::mpsc::UnboundedSender<Result<Planned, String>>,
+    /// The site map, once built.
+    map: Option<Arc<SiteMap>>,
+    config: &'a EarthConfig,
     run_dir: &'a std::path::Path,
     clock: &'a SharedClock,
+}
+
+/// Plans the program on the map, checks that the uplink can carry it before the
+/// deadline, and writes the routes and the program into the run folder.
+fn plan(map: &SiteMap, config: &EarthConfig, now: MissionTime) -> Result<Planned, String> {
+    let start = [config.rover_start.x_m, config.rover_start.y_m];
+    let planned = planning::plan_program(map, start, &config.earth, &config.earth.routes).map_err(|e| e.to_string())?;
+    let sent = now.max(MissionTime::from_secs_f64(config.earth.upload_at_s));
+    let deadline = MissionTime::from_secs_f64(config.timeout_s);
+    let uplink = planning::check_uplink(&planned.program, &config.link, sent, deadline).map_err(|e| e.to_string())?;
+    let files = planning::write_products(&config.common.run_dir, map, &planned).map_err(|e| format!("{e:#}"))?;
+    let detail = serde_json::json!({
+        "program": planned.program.id,
+        "tasks": planned.program.tasks.len(),
+        "legs": planned.legs.iter().map(|l| &l.routes).collect::<Vec<_>>(),
+        "uplink": uplink,
+        "files": files,
+    });
+    Ok(Planned { program: planned.program, detail })
 }
 
 /// Carries out one of the core's actions.
@@ -134,6 +204,17 @@ async fn act(action: Action, ctx: &mut Ctx<'_>, recorder: &mut Recorder, map_sta
             let (tx, dir) = (ctx.map_tx.clone(), ctx.run_dir.to_path_buf());
             tokio::task::spawn_blocking(move || {
                 let _ = tx.send(map::build(&pair, &dir));
+            });
+        }
+        Action::PlanProgram => {
+            let now = ctx.clock.now();
+            let Some(map) = ctx.map.clone() else {
+                anyhow::bail!("earth-station: planning asked for before the map was ready");
+            };
+            tracing::info!(%now, goals = ctx.config.earth.goals.len(), "planning the teleprogram on the site map");
+            let (tx, config) = (ctx.plan_tx.clone(), ctx.config.clone());
+            tokio::task::spawn_blocking(move || {
+                let _ = tx.send(plan(&map, &config, now));
             });
         }
         Action::Upload(program) => {

@@ -6,14 +6,14 @@ use std::path::Path;
 
 use anyhow::Context as _;
 use vap_geometry::Camera;
-use vap_mapping::site_map::{SiteMapReport, build_site_map};
+use vap_mapping::site_map::{SiteMap, build_site_map};
 use vap_vision::GrayImage;
 
 use crate::core::OrbiterPair;
 
 /// Decodes the pair and builds the site map into `dir`; a view that does not match
 /// its camera, or a camera that does not parse, is an error naming the view.
-pub fn build(pair: &OrbiterPair, dir: &Path) -> anyhow::Result<SiteMapReport> {
+pub fn build(pair: &OrbiterPair, dir: &Path) -> anyhow::Result<SiteMap> {
     let mut images = Vec::with_capacity(2);
     let mut cameras = Vec::with_capacity(2);
     for (meta, pixels) in &pair.views {
@@ -26,8 +26,7 @@ pub fn build(pair: &OrbiterPair, dir: &Path) -> anyhow::Result<SiteMapReport> {
         cameras.push(camera);
     }
     let mut progress = |step: &str| tracing::info!(step, "site map");
-    let report = build_site_map([&images[0], &images[1]], [&cameras[0], &cameras[1]], dir, &mut progress)?;
-    Ok(report)
+    Ok(build_site_map([&images[0], &images[1]], [&cameras[0], &cameras[1]], dir, &mut progress)?)
 }
 
 #[cfg(test)]

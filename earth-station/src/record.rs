@@ -25,6 +25,12 @@ pub enum Outcome {
         /// Why.
         reason: String,
     },
+    /// The program could not be planned (no map, a goal off the map or unreachable,
+    /// a program the uplink could not carry in time): nothing was uploaded.
+    PlanningFailed {
+        /// Why.
+        reason: String,
+    },
     /// Nothing conclusive before the mission's timeout.
     Timeout,
     /// Stopped from outside.
@@ -87,6 +93,12 @@ impl Recorder {
     /// pipeline's report) or `failed` (with the reason).
     pub fn map(&mut self, status: &str, at: MissionTime, detail: serde_json::Value) -> anyhow::Result<()> {
         self.write(json!({ "event": "map", "status": status, "at_s": at.as_secs_f64(), "detail": detail }))
+    }
+
+    /// A planning record: `ready` (the program, its legs' routes, the uplink check,
+    /// the files written) or `failed` (why).
+    pub fn plan(&mut self, status: &str, at: MissionTime, detail: serde_json::Value) -> anyhow::Result<()> {
+        self.write(json!({ "event": "plan", "status": status, "at_s": at.as_secs_f64(), "detail": detail }))
     }
 
     /// The last line: how it ended, and the map's state (`ready`, `failed`, `building`,

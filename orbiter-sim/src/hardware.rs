@@ -472,13 +472,21 @@ mod tests {
     }
 
     #[test]
-    fn the_default_mission_drives_on_the_terrain_and_dead_reckoning_stays_near_the_truth() {
+    fn a_traverse_of_the_default_site_drives_on_the_terrain_and_dead_reckoning_stays_near_the_truth() {
         let s = Scenario::default_scenario();
+        // The default mission's goal reached by hand-written waypoints (the planned
+        // route is the Earth station's, tested end to end).
+        let program = Teleprogram::from_toml_str(
+            "id = \"sol-1\"\n[[tasks]]\ntype = \"move_to\"\nwaypoints = [[12.0, 0.0], [18.0, 6.0]]\n\
+             [[tasks]]\ntype = \"experiment\"\nname = \"soil-sample\"\nduration_s = 120\n\
+             [[tasks]]\ntype = \"transmit\"\nproduct = \"soil-sample\"\nbytes = 40000\n",
+        )
+        .unwrap();
         let site = Arc::new(site_for(&s.world, s.seed).unwrap());
         let st = s.rover.start;
         let start = Pose2 { x_m: st.x_m, y_m: st.y_m, yaw_rad: st.yaw_deg.to_radians() };
         let mut hw = Hardware::new(site, (start.x_m, start.y_m, start.yaw_rad), s.world, s.seed, t(0.0)).unwrap();
-        let l = closed_loop(&mut hw, s.teleprogram.clone(), s.rover.speed_mps, start, 3000.0);
+        let l = closed_loop(&mut hw, program, s.rover.speed_mps, start, 3000.0);
         let completed = TaskEventKind::ProgramCompleted { completed: 3, failed: 0 };
         assert_eq!(l.events.last(), Some(&completed), "{:?}", l.events);
         // Ends at the last waypoint (18, 6) by its own estimate, and truly near it.

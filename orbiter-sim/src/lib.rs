@@ -10,9 +10,12 @@
 //!   `vap/mars/eval/pose` and the site on `vap/mars/eval/site`;
 //! - sends heartbeats home through the link, and at the scenario's acquisition
 //!   time renders the orbiter's stereo pair of the rover's area and sends both
-//!   images (pixels and metadata) to Earth through the link.
+//!   images (pixels and metadata) to Earth through the link;
+//! - writes the rover's true poses to `truth-track.csv` in the run folder, for
+//!   the launcher's evaluation ([`truth`]).
 
 pub mod hardware;
+pub mod truth;
 
 use std::sync::Arc;
 
@@ -53,6 +56,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
     vap_net::announce_ready("orbiter-sim", started);
     tracing::info!(%started, pose = ?hw.truth(), site_seed = site.config().seed, "orbiter-sim ready");
 
+    let mut track = truth::TruthTrack::create(&config.common.run_dir.join("truth-track.csv"))?;
     let o = config.orbiter;
     let mut heartbeat = Periodic::new(started, MissionDuration::from_secs_f64(o.heartbeat_period_s));
     let mut site_truth = Periodic::new(started, MissionDuration::from_secs_f64(60.0));
@@ -66,6 +70,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
     loop {
         let now = clock.now();
         for (key, body) in hw.advance(now) {
+            track.record(now, &body)?;
             outbox.send(key, body).await?;
         }
         if heartbeat.take(now) {
@@ -95,7 +100,9 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
                 if let Ok((_, env)) = received
                     && let Message::Drive { command } = env.body
                 {
-                    for (key, body) in hw.command(command, clock.now()) {
+                    let now = clock.now();
+                    for (key, body) in hw.command(command, now) {
+                        track.record(now, &body)?;
                         outbox.send(key, body).await?;
                     }
                 }
@@ -138,6 +145,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
         }
     }
     tracing::info!(now = %clock.now(), pose = ?hw.truth(), travelled_m = hw.travelled_m(), "orbiter-sim stopping on request");
+    track.flush()?;
     vap_net::leave(session, "orbiter-sim").await?;
     Ok(())
 }

@@ -6,20 +6,24 @@
 //! [clock]           scale = 60.0                    # mission seconds per wall second
 //! [link]            # see vap_config::link
 //! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s
-//! [earth]           upload_at_s                      # mission time of the upload
+//! [earth]           upload_at_s, program_id, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes
 //! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
 //! [world]           site_seed, step_s, sensor_period_s, truth_period_s, drive_hold_s
 //! [mission]         timeout_s, linger_s, drain_max_s
 //! [teleprogram]     id, [[teleprogram.tasks]] ...    # or: teleprogram_file = "sol-1.toml"
 //! ```
 //!
-//! Every table except the teleprogram is optional; unknown fields are refused
-//! by name. [`Scenario::from_toml_str`] parses, fills defaults and validates;
+//! The mission is either **planned** (`[[earth.goals]]`: the Earth station waits
+//! for its map, plans a route network to each goal in turn and uploads the
+//! teleprogram it builds) or **given** (`[teleprogram]` or `teleprogram_file`:
+//! uploaded unchanged at `earth.upload_at_s`); one of the two, not both. Every
+//! other table is optional; unknown fields are refused by name. [`Scenario::from_toml_str`] parses, fills defaults and validates;
 //! [`Scenario::to_toml_string`] writes the effective scenario back.
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use vap_mapping::routes::RouteParams;
 use vap_protocol::Teleprogram;
 use vap_protocol::teleprogram::ProgramFile;
 
@@ -109,16 +113,59 @@ impl Default for RoverSection {
 }
 
 /// `[earth]`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EarthSection {
-    /// Mission time at which the teleprogram is uploaded (or as soon as the link is up, if later).
+    /// Mission time at which the teleprogram is uploaded (or as soon as the link is
+    /// up, if later; a planned program as soon as it is planned, if later still).
     pub upload_at_s: f64,
+    /// Id of the teleprogram the station plans from `goals`.
+    pub program_id: String,
+    /// Where the rover should go, in order, and what to do at each (a planned mission).
+    pub goals: Vec<Goal>,
+    /// `[earth.routes]`: the route planner's limits and weights (`vap_mapping::routes`).
+    pub routes: RouteParams,
 }
 
 impl Default for EarthSection {
     fn default() -> Self {
-        EarthSection { upload_at_s: 30.0 }
+        EarthSection {
+            upload_at_s: 30.0,
+            program_id: "sol-1".into(),
+            goals: Vec::new(),
+            routes: RouteParams::default(),
+        }
+    }
+}
+
+/// `[[earth.goals]]`: a place to reach, and the experiment and data to do there.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Goal {
+    /// `[x, y]` in the site frame, metres.
+    pub at: [f64; 2],
+    /// Stem of the ids of this goal's tasks and routes (default `goal-<n>`, from 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The experiment to run on arrival, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub experiment: Option<String>,
+    /// How long the experiment takes, mission seconds.
+    #[serde(default = "default_experiment_s")]
+    pub experiment_s: f64,
+    /// Bytes of the experiment's data to send home after it (0: nothing).
+    #[serde(default)]
+    pub transmit_bytes: u64,
+}
+
+fn default_experiment_s() -> f64 {
+    120.0
+}
+
+impl Goal {
+    /// The stem of this goal's ids, `index` counting from 0.
+    pub fn stem(&self, index: usize) -> String {
+        self.name.clone().unwrap_or_else(|| format!("goal-{}", index + 1))
     }
 }
 
@@ -286,8 +333,8 @@ pub struct Scenario {
     pub mission: MissionSection,
     /// `[world]` (its `site_seed` always filled in).
     pub world: WorldSection,
-    /// The teleprogram the operator uploads.
-    pub teleprogram: Teleprogram,
+    /// The teleprogram the operator wrote (None: a planned mission, `earth.goals`).
+    pub teleprogram: Option<Teleprogram>,
 }
 
 fn positive(field: &str, v: f64) -> Result<(), ScenarioError> {
@@ -324,19 +371,23 @@ impl Scenario {
     pub fn from_toml_str(text: &str, base_dir: Option<&Path>) -> Result<Scenario, ScenarioError> {
         let file: ScenarioFile = toml::from_str(text).map_err(|e| ScenarioError::Parse(e.to_string()))?;
         let program_file = match (file.teleprogram, file.teleprogram_file) {
-            (Some(p), None) => p,
+            (Some(p), None) => Some(p),
             (None, Some(rel)) => {
                 let path = base_dir.map(|b| b.join(&rel)).unwrap_or(rel);
                 let text = std::fs::read_to_string(&path)
                     .map_err(|e| invalid("teleprogram_file", format!("cannot read {}: {e}", path.display())))?;
-                toml::from_str(&text).map_err(|e| invalid("teleprogram_file", format!("{}: {e}", path.display())))?
+                Some(
+                    toml::from_str(&text)
+                        .map_err(|e| invalid("teleprogram_file", format!("{}: {e}", path.display())))?,
+                )
             }
             (Some(_), Some(_)) => {
                 return Err(invalid("teleprogram", "give [teleprogram] or teleprogram_file, not both"));
             }
-            (None, None) => return Err(invalid("teleprogram", "missing: give [teleprogram] or teleprogram_file")),
+            (None, None) => None,
         };
-        let teleprogram = program_file.into_program().map_err(|e| invalid("teleprogram", e.to_string()))?;
+        let teleprogram =
+            program_file.map(|p| p.into_program().map_err(|e| invalid("teleprogram", e.to_string()))).transpose()?;
         let s = Scenario {
             name: file.name,
             seed: file.seed,
@@ -401,7 +452,53 @@ impl Scenario {
         if self.mission.timeout_s <= self.earth.upload_at_s {
             return Err(invalid("mission.timeout_s", "must be later than earth.upload_at_s"));
         }
-        self.teleprogram.validate().map_err(|e| invalid("teleprogram", e.to_string()))?;
+        match (&self.teleprogram, self.earth.goals.is_empty()) {
+            (Some(p), true) => p.validate().map_err(|e| invalid("teleprogram", e.to_string()))?,
+            (None, false) => self.validate_goals()?,
+            (Some(_), false) => {
+                return Err(invalid("earth.goals", "give goals to plan or a [teleprogram] to upload, not both"));
+            }
+            (None, true) => {
+                return Err(invalid(
+                    "teleprogram",
+                    "missing: give [[earth.goals]] to plan, or [teleprogram] or teleprogram_file to upload",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_goals(&self) -> Result<(), ScenarioError> {
+        let id_rule = |field: &str, id: &str| {
+            let ok = !id.is_empty()
+                && id.len() <= 48
+                && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+            if ok { Ok(()) } else { Err(invalid(field, format!("{id:?} must be 1-48 letters, digits, - _ ."))) }
+        };
+        id_rule("earth.program_id", &self.earth.program_id)?;
+        self.earth.routes.validate().map_err(|e| invalid("earth.routes", e.to_string()))?;
+        let mut stems = std::collections::BTreeMap::new();
+        for (i, g) in self.earth.goals.iter().enumerate() {
+            let field = |f: &str| format!("earth.goals[{i}].{f}");
+            if !g.at.iter().all(|c| c.is_finite() && c.abs() <= vap_protocol::teleprogram::MAX_COORDINATE_M) {
+                return Err(invalid(&field("at"), format!("{:?} is not a finite point on the site", g.at)));
+            }
+            let stem = g.stem(i);
+            id_rule(&field("name"), &stem)?;
+            if let Some(first) = stems.insert(stem.clone(), i) {
+                return Err(invalid(&field("name"), format!("{stem:?} is already goal {first}'s name")));
+            }
+            if let Some(x) = &g.experiment {
+                id_rule(&field("experiment"), x)?;
+            }
+            positive(&field("experiment_s"), g.experiment_s)?;
+            if g.experiment_s > vap_protocol::teleprogram::MAX_TASK_DURATION_S {
+                return Err(invalid(&field("experiment_s"), "is longer than one sol"));
+            }
+            if g.transmit_bytes > vap_protocol::teleprogram::MAX_TRANSMIT_BYTES {
+                return Err(invalid(&field("transmit_bytes"), "is more than one transmit may send"));
+            }
+        }
         Ok(())
     }
 
@@ -413,11 +510,11 @@ impl Scenario {
             clock: self.clock,
             link: self.link.clone(),
             rover: self.rover,
-            earth: self.earth,
+            earth: self.earth.clone(),
             orbiter: self.orbiter,
             mission: self.mission,
             world: self.world,
-            teleprogram: Some(ProgramFile::from(&self.teleprogram)),
+            teleprogram: self.teleprogram.as_ref().map(ProgramFile::from),
             teleprogram_file: None,
         };
         toml::to_string_pretty(&file).unwrap_or_else(|e| format!("# cannot write the scenario: {e}\n"))
@@ -432,7 +529,8 @@ mod tests {
     fn the_embedded_default_is_valid_and_round_trips() {
         let s = Scenario::default_scenario();
         assert_eq!(s.name, "default");
-        assert_eq!(s.teleprogram.tasks.len(), 3);
+        assert_eq!(s.teleprogram, None);
+        assert_eq!(s.earth.goals.len(), 1);
         let again = Scenario::from_toml_str(&s.to_toml_string(), None).unwrap();
         assert_eq!(s, again);
         // The site seed defaults to the scenario's seed and is written out.
@@ -470,13 +568,33 @@ mod tests {
     }
 
     #[test]
+    fn goals_are_planned_and_checked_by_name() {
+        let s = Scenario::from_toml_str("[[earth.goals]]\nat = [10.0, 5.0]\nexperiment = \"soil\"\n", None).unwrap();
+        assert_eq!(s.teleprogram, None);
+        assert_eq!(s.earth.goals[0].stem(0), "goal-1");
+        assert_eq!(s.earth.goals[0].experiment_s, 120.0);
+        let e = err(&format!("[[earth.goals]]\nat = [1.0, 2.0]\n{PROGRAM}"));
+        assert!(e.contains("not both"), "{e}");
+        let e = err("[[earth.goals]]\nat = [1.0, nan]\n");
+        assert!(e.starts_with("scenario: earth.goals[0].at:"), "{e}");
+        let e = err("[[earth.goals]]\nat = [1.0, 2.0]\nname = \"a\"\n[[earth.goals]]\nat = [3.0, 2.0]\nname = \"a\"\n");
+        assert!(e.starts_with("scenario: earth.goals[1].name:") && e.contains("goal 0"), "{e}");
+        let e = err("[[earth.goals]]\nat = [1.0, 2.0]\nexperiment = \"soil sample\"\n");
+        assert!(e.starts_with("scenario: earth.goals[0].experiment:"), "{e}");
+        let e = err("[[earth.goals]]\nat = [1.0, 2.0]\nexperiment_s = 0\n");
+        assert!(e.starts_with("scenario: earth.goals[0].experiment_s:"), "{e}");
+        let e = err("[[earth.goals]]\nat = [1.0, 2.0]\nspeed = 1\n");
+        assert!(e.contains("speed"), "{e}");
+    }
+
+    #[test]
     fn a_teleprogram_file_is_read_beside_the_scenario() {
         let dir = std::env::temp_dir().join(format!("vap-scenario-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         std::fs::write(dir.join("p.toml"), "id = \"p\"\n[[tasks]]\ntype = \"wait\"\nduration_s = 5\n").unwrap();
         std::fs::write(dir.join("s.toml"), "teleprogram_file = \"p.toml\"\n").unwrap();
         let s = Scenario::from_file(&dir.join("s.toml")).unwrap();
-        assert_eq!(s.teleprogram.id, "p");
+        assert_eq!(s.teleprogram.unwrap().id, "p");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

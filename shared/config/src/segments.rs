@@ -10,7 +10,7 @@ use vap_protocol::Teleprogram;
 
 use crate::link::LinkConfig;
 use crate::net::NetConfig;
-use crate::scenario::{OrbiterSection, RoverSection, WorldSection};
+use crate::scenario::{EarthSection, OrbiterSection, RoverSection, StartPose, WorldSection};
 
 /// Why a segment configuration file is refused.
 #[derive(Debug, thiserror::Error)]
@@ -99,10 +99,15 @@ pub struct EarthConfig {
     pub common: Common,
     /// The Earth network.
     pub net: NetConfig,
-    /// The teleprogram to upload.
-    pub teleprogram: Teleprogram,
-    /// Mission time of the upload.
-    pub upload_at_s: f64,
+    /// The teleprogram to upload unchanged (None: plan one from `earth.goals`).
+    pub teleprogram: Option<Teleprogram>,
+    /// The station's section: upload time, the goals to plan for.
+    pub earth: EarthSection,
+    /// Where the rover starts (where a planned program's first route begins).
+    pub rover_start: StartPose,
+    /// The link, as the operator knows it (bandwidth, windows, light time): an
+    /// upload that could not reach the rover before the deadline is refused.
+    pub link: LinkConfig,
     /// Mission time at which to give up waiting for completion (the outcome is then `timeout`).
     pub timeout_s: f64,
 }
@@ -111,7 +116,12 @@ impl SegmentConfig for EarthConfig {
     fn validate(&self) -> Result<(), String> {
         self.common.validate()?;
         self.net.validate("net")?;
-        self.teleprogram.validate().map_err(|e| format!("teleprogram: {e}"))
+        self.link.validate().map_err(|e| e.to_string())?;
+        match (&self.teleprogram, self.earth.goals.is_empty()) {
+            (Some(p), _) => p.validate().map_err(|e| format!("teleprogram: {e}")),
+            (None, false) => Ok(()),
+            (None, true) => Err("no teleprogram and no goals to plan one for".into()),
+        }
     }
 }
 

@@ -3,8 +3,8 @@
 //! parser fills in when a table is left out, so the two cannot drift apart.
 //!
 //! A value the README shows as an example rather than the default says so
-//! with `e.g.` in the comment on its line; the teleprogram is an example by
-//! nature. Every other field must be the default, and every default field
+//! with `e.g.` in the comment on its line; the goals (and a teleprogram, if
+//! the block gave one) are examples by nature. Every other field must be the default, and every default field
 //! must be in the README (the downlink and orbiter tables, which say "same
 //! fields", may leave out a field whose default is the uplink's).
 
@@ -74,8 +74,11 @@ fn the_readme_scenario_reference_is_the_defaults_and_lists_every_field() {
     leaves("", &readme, &mut got);
     let examples = example_keys(&block);
     assert!(examples.contains(&"name".to_string()) && examples.contains(&"link.downlink.contact".to_string()));
-    let is_example =
-        |k: &str| k.starts_with("teleprogram") || examples.iter().any(|e| k == e || k.starts_with(&format!("{e}.")));
+    let is_example = |k: &str| {
+        k.starts_with("teleprogram")
+            || k == "earth.goals"
+            || examples.iter().any(|e| k == e || k.starts_with(&format!("{e}.")))
+    };
 
     let mut problems = Vec::new();
     for (k, v) in &got {

@@ -22,7 +22,7 @@ use vap_geometry::Camera;
 use vap_vision::GrayImage;
 
 use crate::landmarks::{LandmarkKind, LandmarkParams, find_landmarks};
-use crate::layers::{ClassCounts, TraversabilityParams, compute_layers};
+use crate::layers::{ClassCounts, Layers, TraversabilityParams, compute_layers};
 use crate::orbital::{self, OrbitalParams, OrbitalReport};
 
 /// Half the height range searched by default around the height where the optical axes
@@ -130,6 +130,17 @@ pub fn hillshade_rgb(dem: &Dem) -> (usize, usize, Vec<u8>) {
     (w, h, rgb)
 }
 
+/// The site map in memory, as [`build_site_map`] wrote it: what the Earth station plans on.
+#[derive(Debug, Clone)]
+pub struct SiteMap {
+    /// The orbital DEM (`dem.tif`).
+    pub dem: Dem,
+    /// Its layers (`layers/`), for the default rover.
+    pub layers: Layers,
+    /// What was made.
+    pub report: SiteMapReport,
+}
+
 /// Builds the site map from the orbiter's two views and their camera models and writes
 /// it into `dir` (created). `progress` hears each long step.
 pub fn build_site_map(
@@ -137,7 +148,7 @@ pub fn build_site_map(
     cameras: [&Camera; 2],
     dir: &Path,
     progress: orbital::Progress<'_>,
-) -> Result<SiteMapReport, SiteMapError> {
+) -> Result<SiteMap, SiteMapError> {
     let [c1, c2] = cameras;
     let heights_m = default_heights(c1, c2).ok_or(SiteMapError::NoTarget)?;
     let params = OrbitalParams::new(heights_m[0], heights_m[1]);
@@ -169,7 +180,7 @@ pub fn build_site_map(
     files.push("landmarks.json".into());
 
     let posts = out.dem.width() * out.dem.height();
-    Ok(SiteMapReport {
+    let report = SiteMapReport {
         heights_m,
         posts: [out.dem.width(), out.dem.height()],
         known_fraction: out.dem.known_count() as f64 / posts.max(1) as f64,
@@ -178,7 +189,8 @@ pub fn build_site_map(
         rocks: landmarks.of_kind(LandmarkKind::Rock).count(),
         dem: out.report,
         files,
-    })
+    };
+    Ok(SiteMap { dem: out.dem, layers, report })
 }
 
 #[cfg(test)]

@@ -402,7 +402,9 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             common: common.clone(),
             net: NetConfig { listen: any_port(), connect: link_earth },
             teleprogram: s.teleprogram.clone(),
-            upload_at_s: s.earth.upload_at_s,
+            earth: s.earth.clone(),
+            rover_start: s.rover.start,
+            link: s.link.clone(),
             timeout_s: s.mission.timeout_s,
         };
         let path = write_config(&cfg_dir, "earth-station", earth_cfg.to_toml_string())?;
@@ -721,6 +723,52 @@ pub fn human_summary(r: &RunResult) -> String {
             e["p95_abs_m"].as_f64().unwrap_or(f64::NAN),
             e["bias_m"].as_f64().unwrap_or(f64::NAN),
             100.0 * e["valid_fraction"].as_f64().unwrap_or(f64::NAN)
+        ));
+    }
+    if let Some(plan) = earth.iter().rev().find(|e| e["event"] == "plan") {
+        let d = &plan["detail"];
+        let line = match plan["status"].as_str() {
+            Some("ready") => {
+                let legs = d["legs"].as_array().cloned().unwrap_or_default();
+                let routes: Vec<String> = legs
+                    .iter()
+                    .flat_map(|l| l.as_array().cloned().unwrap_or_default())
+                    .map(|r| {
+                        format!("{} {:.1} m", r["id"].as_str().unwrap_or("?"), r["length_m"].as_f64().unwrap_or(0.0))
+                    })
+                    .collect();
+                format!(
+                    "planned T+{:.0} s: {} tasks, routes {}; upload {} bytes (network {})",
+                    plan["at_s"].as_f64().unwrap_or(0.0),
+                    d["tasks"],
+                    routes.join(", "),
+                    d["uplink"]["upload_bytes"],
+                    d["uplink"]["network_bytes"]
+                )
+            }
+            _ => format!("FAILED: {}", d["error"].as_str().unwrap_or("?")),
+        };
+        out.push_str(&format!("  program on Earth: {line}\n"));
+    }
+    for r in s["evaluation"]["routes"].as_array().into_iter().flatten() {
+        let t = &r["truth"];
+        out.push_str(&format!(
+            "  route {} on the truth ({} m posts): pitch {:.1} deg, roll {:.1} deg, step {:.2} m, bump {:.2} m, {:.1} % over a limit\n",
+            r["id"].as_str().unwrap_or("?"),
+            t["spacing_m"],
+            t["max_pitch_deg"].as_f64().unwrap_or(f64::NAN),
+            t["max_roll_deg"].as_f64().unwrap_or(f64::NAN),
+            t["max_step_m"].as_f64().unwrap_or(f64::NAN),
+            t["max_bump_m"].as_f64().unwrap_or(f64::NAN),
+            100.0 * t["over_any_fraction"].as_f64().unwrap_or(f64::NAN)
+        ));
+    }
+    for g in s["evaluation"]["goals"].as_array().into_iter().flatten() {
+        out.push_str(&format!(
+            "  goal {} {}: truly {} m from it at the closest\n",
+            g["name"].as_str().unwrap_or("?"),
+            if g["reached"] == true { "reached" } else { "NOT reached" },
+            g["closest_m"].as_f64().map_or("?".into(), |d| format!("{d:.2}"))
         ));
     }
     if let Some(f) = s["failure"].as_str() {

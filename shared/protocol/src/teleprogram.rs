@@ -289,7 +289,8 @@ impl Teleprogram {
     /// Writes the program as TOML in the file form.
     pub fn to_toml_string(&self) -> String {
         let file = ProgramFile::from(self);
-        toml::to_string_pretty(&file).unwrap_or_else(|e| format!("# could not write the teleprogram: {e}\n"))
+        // Not the pretty form: it writes every point of a route on four lines.
+        toml::to_string(&file).unwrap_or_else(|e| format!("# could not write the teleprogram: {e}\n"))
     }
 }
 

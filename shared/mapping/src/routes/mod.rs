@@ -60,7 +60,7 @@ use vap_protocol::route::RouteNetwork;
 use crate::layers::{InputError, Layers, TraversabilityParams};
 
 pub use assess::{RouteAssessment, assess_route};
-pub use output::{draw_routes_png, write_geojson};
+pub use output::{draw_legs_png, draw_routes_png, legs_to_geojson, write_geojson, write_legs_geojson};
 
 /// Most routes one network may ask for.
 pub const MAX_ALTERNATIVES: usize = 32;

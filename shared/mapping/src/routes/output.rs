@@ -13,7 +13,8 @@
 //! Coordinates are the network's centimetres written as metres.
 //!
 //! **Picture** ([`draw_routes_png`]): the DEM's hillshade
-//! ([`crate::site_map::hillshade_rgb`], north up, one pixel per post), the alternatives
+//! ([`crate::site_map::hillshade_rgb`], north up, one pixel per post, or a block of
+//! k x k pixels per post on a map smaller than [`MIN_PICTURE_PX`]), the alternatives
 //! in white, the best route in magenta over them, branch points as yellow squares, the
 //! start as a green and the goal as a red square.
 
@@ -25,6 +26,9 @@ use vap_protocol::route::point_m;
 
 use super::{PlannedNetwork, RouteError};
 
+/// A picture smaller than this (pixels, its larger side) is enlarged by a whole factor.
+pub const MIN_PICTURE_PX: usize = 600;
+
 /// The frame the GeoJSON coordinates are in.
 pub const GEOJSON_FRAME: &str = "VAP local site frame: x east, y north, metres from the site origin";
 
@@ -34,6 +38,30 @@ fn feature(geometry: Geometry, props: JsonObject) -> Feature {
 
 /// The network as a GeoJSON `FeatureCollection` (see the module documentation).
 pub fn to_geojson(planned: &PlannedNetwork) -> FeatureCollection {
+    legs_to_geojson(std::slice::from_ref(planned))
+}
+
+/// The networks of successive legs (leg `i` from goal `i - 1` to goal `i`) as one
+/// `FeatureCollection`: each leg's features as [`to_geojson`] makes them, each with a
+/// `leg` property (0 the first).
+pub fn legs_to_geojson(legs: &[PlannedNetwork]) -> FeatureCollection {
+    let mut features = Vec::new();
+    for (leg, planned) in legs.iter().enumerate() {
+        for mut f in leg_features(planned) {
+            if let Some(p) = f.properties.as_mut() {
+                p.insert("leg".into(), leg.into());
+            }
+            features.push(f);
+        }
+    }
+    let mut fc = FeatureCollection::new(features);
+    let mut members = JsonObject::new();
+    members.insert("vap_frame".into(), GEOJSON_FRAME.into());
+    fc.foreign_members = Some(members);
+    fc
+}
+
+fn leg_features(planned: &PlannedNetwork) -> Vec<Feature> {
     let mut features = Vec::new();
     for (rank, (r, rep)) in planned.network.routes.iter().zip(&planned.routes).enumerate() {
         let mut p = JsonObject::new();
@@ -62,16 +90,17 @@ pub fn to_geojson(planned: &PlannedNetwork) -> FeatureCollection {
             features.push(feature(Geometry::new_point(point_m(at)), p));
         }
     }
-    let mut fc = FeatureCollection::new(features);
-    let mut members = JsonObject::new();
-    members.insert("vap_frame".into(), GEOJSON_FRAME.into());
-    fc.foreign_members = Some(members);
-    fc
+    features
 }
 
 /// Writes the network as GeoJSON (see the module documentation).
 pub fn write_geojson(planned: &PlannedNetwork, path: &Path) -> Result<(), RouteError> {
-    let text = to_geojson(planned).to_string();
+    write_legs_geojson(std::slice::from_ref(planned), path)
+}
+
+/// Writes the legs' networks as one GeoJSON file ([`legs_to_geojson`]).
+pub fn write_legs_geojson(legs: &[PlannedNetwork], path: &Path) -> Result<(), RouteError> {
+    let text = legs_to_geojson(legs).to_string();
     std::fs::write(path, text)
         .map_err(|e| RouteError::Write { path: path.display().to_string(), reason: e.to_string() })
 }
@@ -79,11 +108,27 @@ pub fn write_geojson(planned: &PlannedNetwork, path: &Path) -> Result<(), RouteE
 /// Draws the network on the DEM's hillshade and writes it as PNG (see the module
 /// documentation).
 pub fn draw_routes_png(dem: &Dem, planned: &PlannedNetwork, path: &Path) -> Result<(), RouteError> {
-    let (w, h, mut rgb) = crate::site_map::hillshade_rgb(dem);
-    let s = dem.spacing();
+    draw_legs_png(dem, std::slice::from_ref(planned), path)
+}
+
+/// Draws the legs' networks on one picture, each as [`draw_routes_png`] draws one.
+pub fn draw_legs_png(dem: &Dem, legs: &[PlannedNetwork], path: &Path) -> Result<(), RouteError> {
+    let (w0, h0, shade) = crate::site_map::hillshade_rgb(dem);
+    // A small map is enlarged (each post a k x k block) so the routes can be seen.
+    let k = (MIN_PICTURE_PX / w0.max(h0).max(1)).max(1);
+    let (w, h) = (w0 * k, h0 * k);
+    let mut rgb = vec![0u8; w * h * 3];
+    for y in 0..h {
+        for x in 0..w {
+            let (i, o) = (((y / k) * w0 + x / k) * 3, (y * w + x) * 3);
+            rgb[o..o + 3].copy_from_slice(&shade[i..i + 3]);
+        }
+    }
+    let s = dem.spacing() / k as f64;
     let (ox, oy) = dem.origin();
-    // Pixel (column, row from the top) of a site point.
-    let px = |p: [f64; 2]| ((p[0] - ox) / s, (h as f64 - 1.0) - (p[1] - oy) / s);
+    // Pixel (column, row from the top) of a site point (post centres at block centres).
+    let half = 0.5 * (k as f64 - 1.0);
+    let px = |p: [f64; 2]| ((p[0] - ox) / s + half, (h as f64 - 1.0 - half) - (p[1] - oy) / s);
     let dot = |rgb: &mut [u8], (x, y): (f64, f64), radius: i64, colour: [u8; 3]| {
         let (cx, cy) = (x.round() as i64, y.round() as i64);
         for dy in -radius..=radius {
@@ -104,18 +149,22 @@ pub fn draw_routes_png(dem: &Dem, planned: &PlannedNetwork, path: &Path) -> Resu
         }
     };
     let big = if w.max(h) >= 600 { 1 } else { 0 };
-    for (i, r) in planned.network.routes.iter().enumerate().rev() {
-        let (radius, colour) = if i == 0 { (big + 1, [230, 40, 230]) } else { (big, [245, 245, 245]) };
-        for seg in r.points_cm.windows(2) {
-            line(&mut rgb, px(point_m(seg[0])), px(point_m(seg[1])), radius, colour);
+    for planned in legs {
+        for (i, r) in planned.network.routes.iter().enumerate().rev() {
+            let (radius, colour) = if i == 0 { (big + 1, [230, 40, 230]) } else { (big, [245, 245, 245]) };
+            for seg in r.points_cm.windows(2) {
+                line(&mut rgb, px(point_m(seg[0])), px(point_m(seg[1])), radius, colour);
+            }
         }
     }
-    for b in &planned.network.branch_points {
-        dot(&mut rgb, px(point_m(b.at_cm)), 2 + big, [250, 220, 30]);
-    }
-    if let Some(r0) = planned.network.routes.first() {
-        dot(&mut rgb, px(point_m(r0.points_cm[0])), 3 + big, [40, 220, 60]);
-        dot(&mut rgb, px(point_m(r0.points_cm[r0.points_cm.len() - 1])), 3 + big, [230, 30, 30]);
+    for planned in legs {
+        for b in &planned.network.branch_points {
+            dot(&mut rgb, px(point_m(b.at_cm)), 2 + big, [250, 220, 30]);
+        }
+        if let Some(r0) = planned.network.routes.first() {
+            dot(&mut rgb, px(point_m(r0.points_cm[0])), 3 + big, [40, 220, 60]);
+            dot(&mut rgb, px(point_m(r0.points_cm[r0.points_cm.len() - 1])), 3 + big, [230, 30, 30]);
+        }
     }
     vap_vision::io::write_rgb_png(path, w, h, &rgb)
         .map_err(|e| RouteError::Write { path: path.display().to_string(), reason: e.to_string() })
