@@ -16,6 +16,8 @@
 //!   (`vap_mapping::orbital::eval`); `--central 0.5` keeps the central half of the
 //!   truth's extent in each direction; `--error-png` and `--dem-png` draw the error map
 //!   and the hillshade of the evaluated posts.
+//! - `vap map layers`, `vap map landmarks` ([`crate::cli::map_layers`]) and
+//!   `vap map routes` ([`crate::cli::map_routes`]).
 
 use std::path::{Path, PathBuf};
 
@@ -38,6 +40,8 @@ pub enum Command {
     Layers(crate::cli::map_layers::LayersArgs),
     /// Landmarks on a DEM: crater rims and rocks, with descriptors a rover can match.
     Landmarks(crate::cli::map_layers::LandmarksArgs),
+    /// The route network on a DEM: alternatives within pitch, roll and step limits, as GeoJSON.
+    Routes(crate::cli::map_routes::RoutesArgs),
 }
 
 /// Sub-pixel refinement (command-line form of [`Refinement`]).
@@ -140,6 +144,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         }
         Command::Layers(a) => crate::cli::map_layers::run_layers(&a),
         Command::Landmarks(a) => crate::cli::map_layers::run_landmarks(&a),
+        Command::Routes(a) => crate::cli::map_routes::run_routes(&a),
     }
 }
 

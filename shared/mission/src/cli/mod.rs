@@ -3,6 +3,7 @@
 
 pub mod map;
 pub mod map_layers;
+pub mod map_routes;
 pub mod rectify;
 pub mod simulate;
 pub mod stereo;
