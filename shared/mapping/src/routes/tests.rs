@@ -121,6 +121,7 @@ fn an_unreachable_goal_reports_the_frontier_and_why() {
     assert!((frontier_to_goal_m - 34.0).abs() < 1e-9, "{err}");
     assert!(blocked.keep_out > 0 && *reached_posts > 1000, "{err}");
     let msg = err.to_string();
+    eprintln!("{msg}");
     assert!(msg.contains("stops at (46.0, 35.0), 34.0 m from the goal") && msg.contains("hazard keep-out"), "{msg}");
 }
 
