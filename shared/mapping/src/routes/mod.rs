@@ -39,6 +39,9 @@
 //! one). Fewer than `alternatives` routes come back when the terrain does not allow
 //! them; [`SearchStats`] says why.
 //!
+//! **Ranking.** The routes are ranked by the cost of their final (centimetre)
+//! polylines: `r0` is the cheapest.
+//!
 //! **Simplification.** Each stretch between branch points (shared stretches once) is
 //! pulled straight: a grid vertex is dropped when the straight segment that replaces
 //! it stays within `simplify_tolerance_m` of the grid path, crosses only passable

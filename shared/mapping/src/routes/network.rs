@@ -429,31 +429,14 @@ fn build(
         }
         polylines.push(line);
     }
-    let id = |i: usize| format!("{prefix}r{i}");
-    let mut routes = Vec::new();
-    for (i, line) in polylines.iter().enumerate() {
+    // The quantised polylines the rover gets, their cost, and the routes ranked by it.
+    let mut quantised: Vec<Vec<[i32; 2]>> = Vec::new();
+    let mut costs = Vec::new();
+    let mut min_hazard = Vec::new();
+    for line in &polylines {
         let mut points_cm: Vec<[i32; 2]> = line.iter().map(|&p| point_cm(p)).collect();
         points_cm.dedup();
-        routes.push(Route { id: id(i), points_cm });
-    }
-    let branch_points = branch
-        .iter()
-        .enumerate()
-        .map(|(j, &(v, m))| BranchPoint {
-            id: format!("{prefix}b{j}"),
-            at_cm: point_cm(pos(v)),
-            routes: (0..k).filter(|r| m & (1 << r) != 0).map(id).collect(),
-        })
-        .collect();
-    let network = RouteNetwork { routes, branch_points };
-    network.validate().map_err(|e| RouteError::Invalid(format!("the planned network does not validate: {e}")))?;
-    // Reports, on the quantised polylines the rover gets.
-    let lengths: Vec<f64> = network.routes.iter().map(Route::length_m).collect();
-    let shortest = lengths.iter().copied().fold(f64::INFINITY, f64::min);
-    let mut reports = Vec::new();
-    for (i, r) in network.routes.iter().enumerate() {
-        let pts: Vec<[f64; 2]> = r.points_cm.iter().map(|&p| point_m(p)).collect();
-        let a = assess_route(dem, &pts, &params.rover, params)?;
+        let pts: Vec<[f64; 2]> = points_cm.iter().map(|&p| point_m(p)).collect();
         let mut cost = 0.0;
         let mut min_hazard_m = f64::INFINITY;
         for w in pts.windows(2) {
@@ -462,6 +445,42 @@ fn build(
                 min_hazard_m = buf.iter().map(|&(c, _)| f64::from(grid.hazard_dist_m[c])).fold(min_hazard_m, f64::min);
             }
         }
+        quantised.push(points_cm);
+        costs.push(cost);
+        min_hazard.push(min_hazard_m);
+    }
+    let mut order: Vec<usize> = (0..k).collect();
+    order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)));
+    let mut rank = vec![0; k];
+    for (r, &c) in order.iter().enumerate() {
+        rank[c] = r;
+    }
+    let id = |r: usize| format!("{prefix}r{r}");
+    let routes = order.iter().map(|&c| Route { id: id(rank[c]), points_cm: quantised[c].clone() }).collect();
+    let branch_points = branch
+        .iter()
+        .enumerate()
+        .map(|(j, &(v, m))| {
+            let mut ranks: Vec<usize> = (0..k).filter(|c| m & (1 << c) != 0).map(|c| rank[c]).collect();
+            ranks.sort_unstable();
+            BranchPoint {
+                id: format!("{prefix}b{j}"),
+                at_cm: point_cm(pos(v)),
+                routes: ranks.into_iter().map(id).collect(),
+            }
+        })
+        .collect();
+    let network = RouteNetwork { routes, branch_points };
+    network.validate().map_err(|e| RouteError::Invalid(format!("the planned network does not validate: {e}")))?;
+    // Reports, on the quantised polylines.
+    let lengths: Vec<f64> = network.routes.iter().map(Route::length_m).collect();
+    let shortest = lengths.iter().copied().fold(f64::INFINITY, f64::min);
+    let mut reports = Vec::new();
+    for (r, route) in network.routes.iter().enumerate() {
+        let i = order[r];
+        let pts = route.points_m();
+        let a = assess_route(dem, &pts, &params.rover, params)?;
+        let (cost, min_hazard_m) = (costs[i], min_hazard[i]);
         let max_overlap_fraction = (0..k)
             .filter(|&j| j != i)
             .map(|j| {
@@ -471,17 +490,17 @@ fn build(
             })
             .fold(0.0, f64::max);
         reports.push(RouteReport {
-            id: r.id.clone(),
-            length_m: lengths[i],
+            id: route.id.clone(),
+            length_m: lengths[r],
             cost,
             max_pitch_deg: a.max_pitch_deg,
             max_roll_deg: a.max_roll_deg,
             max_step_m: a.max_step_m,
             max_roughness_m: a.max_roughness_m,
             limits_met: a.limits_met,
-            stretch: lengths[i] / shortest,
+            stretch: lengths[r] / shortest,
             max_overlap_fraction,
-            points: r.points_cm.len(),
+            points: route.points_cm.len(),
             min_hazard_distance_m: min_hazard_m,
         });
     }

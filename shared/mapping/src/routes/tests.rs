@@ -200,8 +200,8 @@ fn alternatives_make_a_network_joined_at_branch_points() {
         assert!(r.length_m <= 1.3 * shortest + 1e-6, "{r:?}");
         assert!(r.max_overlap_fraction <= 0.5 + 1e-6, "{r:?}");
     }
-    // The best is the cheapest.
-    assert!(planned.routes.iter().all(|r| r.cost >= planned.routes[0].cost - 1e-6));
+    // Best first: ranked by the cost of the polylines as the rover gets them.
+    assert!(planned.routes.windows(2).all(|w| w[0].cost <= w[1].cost), "{:?}", planned.routes);
     // A network: every alternative leaves or joins another at a branch point.
     assert!(!planned.network.branch_points.is_empty());
     for r in &planned.network.routes {
