@@ -251,3 +251,50 @@ fn image_size(path: &std::path::Path) -> (u32, u32) {
     let be = |k: usize| u32::from_be_bytes(bytes[k..k + 4].try_into().unwrap());
     (be(16), be(20))
 }
+
+#[test]
+fn random_pairs_on_rough_ground_with_holes_plan_or_say_why() {
+    // Mounds, a steep ridge and square holes of no data; 40 seeded start and goal pairs.
+    let mut d = dem(200, 160, |x, y| {
+        let ridge = if (95.0..105.0).contains(&x) && y < 120.0 { 0.5 * (x - 95.0) } else { 0.0 };
+        undulating(x, y) + 2.0 * ((x / 11.0).sin() * (y / 7.0).sin()) as f32 * 0.3 + ridge as f32
+    });
+    for (c0, r0, n) in [(30usize, 30usize, 8usize), (150, 100, 15), (60, 120, 4)] {
+        for r in r0..r0 + n {
+            for c in c0..c0 + n {
+                d.set(c, r, f32::NAN);
+            }
+        }
+    }
+    let p = RouteParams::default();
+    let layers = compute_layers(&d, &p.rover).unwrap();
+    let mut state = 7u64;
+    let mut next = || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut ok, mut errors) = (0, 0);
+    for _ in 0..40 {
+        let from = [next() * 199.0, next() * 159.0];
+        let to = [next() * 199.0, next() * 159.0];
+        match plan_network(&d, &layers, &p, from, to, "") {
+            Ok(n) => {
+                ok += 1;
+                n.network.validate().unwrap();
+                assert!(n.routes.iter().all(|r| r.limits_met), "{:?}", n.routes);
+                for r in &n.network.routes {
+                    assert_eq!(r.points_cm[0], vap_protocol::route::point_cm(from));
+                    assert_eq!(*r.points_cm.last().unwrap(), vap_protocol::route::point_cm(to));
+                }
+            }
+            Err(e @ (RouteError::OnObstacle { .. } | RouteError::Unreachable(_) | RouteError::SamePost { .. })) => {
+                errors += 1;
+                assert!(e.to_string().contains('('), "{e}");
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    eprintln!("{ok} planned, {errors} refused");
+    // Measured: 37 planned, 3 refused (a point on a hazard or a hole).
+    assert!(ok >= 30, "{ok} planned, {errors} refused");
+}
