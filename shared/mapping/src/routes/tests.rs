@@ -121,6 +121,7 @@ fn an_unreachable_goal_reports_the_frontier_and_why() {
     assert!((frontier_to_goal_m - 34.0).abs() < 1e-9, "{err}");
     assert!(blocked.keep_out > 0 && *reached_posts > 1000, "{err}");
     let msg = err.to_string();
+    eprintln!("{msg}");
     assert!(msg.contains("stops at (46.0, 35.0), 34.0 m from the goal") && msg.contains("hazard keep-out"), "{msg}");
 }
 
@@ -199,8 +200,8 @@ fn alternatives_make_a_network_joined_at_branch_points() {
         assert!(r.length_m <= 1.3 * shortest + 1e-6, "{r:?}");
         assert!(r.max_overlap_fraction <= 0.5 + 1e-6, "{r:?}");
     }
-    // The best is the cheapest.
-    assert!(planned.routes.iter().all(|r| r.cost >= planned.routes[0].cost - 1e-6));
+    // Best first: ranked by the cost of the polylines as the rover gets them.
+    assert!(planned.routes.windows(2).all(|w| w[0].cost <= w[1].cost), "{:?}", planned.routes);
     // A network: every alternative leaves or joins another at a branch point.
     assert!(!planned.network.branch_points.is_empty());
     for r in &planned.network.routes {
@@ -249,4 +250,51 @@ fn image_size(path: &std::path::Path) -> (u32, u32) {
     // PNG IHDR: width and height big-endian at bytes 16..24.
     let be = |k: usize| u32::from_be_bytes(bytes[k..k + 4].try_into().unwrap());
     (be(16), be(20))
+}
+
+#[test]
+fn random_pairs_on_rough_ground_with_holes_plan_or_say_why() {
+    // Mounds, a steep ridge and square holes of no data; 40 seeded start and goal pairs.
+    let mut d = dem(200, 160, |x, y| {
+        let ridge = if (95.0..105.0).contains(&x) && y < 120.0 { 0.5 * (x - 95.0) } else { 0.0 };
+        undulating(x, y) + 2.0 * ((x / 11.0).sin() * (y / 7.0).sin()) as f32 * 0.3 + ridge as f32
+    });
+    for (c0, r0, n) in [(30usize, 30usize, 8usize), (150, 100, 15), (60, 120, 4)] {
+        for r in r0..r0 + n {
+            for c in c0..c0 + n {
+                d.set(c, r, f32::NAN);
+            }
+        }
+    }
+    let p = RouteParams::default();
+    let layers = compute_layers(&d, &p.rover).unwrap();
+    let mut state = 7u64;
+    let mut next = || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut ok, mut errors) = (0, 0);
+    for _ in 0..40 {
+        let from = [next() * 199.0, next() * 159.0];
+        let to = [next() * 199.0, next() * 159.0];
+        match plan_network(&d, &layers, &p, from, to, "") {
+            Ok(n) => {
+                ok += 1;
+                n.network.validate().unwrap();
+                assert!(n.routes.iter().all(|r| r.limits_met), "{:?}", n.routes);
+                for r in &n.network.routes {
+                    assert_eq!(r.points_cm[0], vap_protocol::route::point_cm(from));
+                    assert_eq!(*r.points_cm.last().unwrap(), vap_protocol::route::point_cm(to));
+                }
+            }
+            Err(e @ (RouteError::OnObstacle { .. } | RouteError::Unreachable(_) | RouteError::SamePost { .. })) => {
+                errors += 1;
+                assert!(e.to_string().contains('('), "{e}");
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    eprintln!("{ok} planned, {errors} refused");
+    // Measured: 37 planned, 3 refused (a point on a hazard or a hole).
+    assert!(ok >= 30, "{ok} planned, {errors} refused");
 }
