@@ -177,11 +177,12 @@ struct Ctx<'a> {
 /// deadline, and writes the routes and the program into the run folder.
 fn plan(map: &SiteMap, config: &EarthConfig, now: MissionTime) -> Result<Planned, String> {
     let start = [config.rover_start.x_m, config.rover_start.y_m];
-    let planned = planning::plan_program(map, start, &config.earth, &config.earth.routes).map_err(|e| e.to_string())?;
+    let planned = planning::plan_program(&map.dem, &map.layers, start, &config.earth, &config.earth.routes)
+        .map_err(|e| e.to_string())?;
     let sent = now.max(MissionTime::from_secs_f64(config.earth.upload_at_s));
     let deadline = MissionTime::from_secs_f64(config.timeout_s);
     let uplink = planning::check_uplink(&planned.program, &config.link, sent, deadline).map_err(|e| e.to_string())?;
-    let files = planning::write_products(&config.common.run_dir, map, &planned).map_err(|e| format!("{e:#}"))?;
+    let files = planning::write_products(&config.common.run_dir, &map.dem, &planned).map_err(|e| format!("{e:#}"))?;
     let detail = serde_json::json!({
         "program": planned.program.id,
         "tasks": planned.program.tasks.len(),

@@ -16,9 +16,10 @@ use std::path::Path;
 use vap_clock::MissionTime;
 use vap_config::link::{Direction, LinkConfig};
 use vap_config::scenario::EarthSection;
+use vap_dem::Dem;
 use vap_link::model::{Priority, delivery_if_alone};
+use vap_mapping::layers::Layers;
 use vap_mapping::routes::{self, PlannedNetwork, RouteParams};
-use vap_mapping::site_map::SiteMap;
 use vap_protocol::route::RouteNetwork;
 use vap_protocol::{Envelope, Message, Node, Task, TaskAction, Teleprogram, TeleprogramError};
 
@@ -37,6 +38,9 @@ pub enum PlanError {
         /// The planner's reason.
         source: routes::RouteError,
     },
+    /// The layers for the scenario's rover could not be computed.
+    #[error("map layers for the scenario's rover: {0}")]
+    Layers(vap_mapping::layers::LayerError),
     /// The legs' networks could not be joined (an id used twice).
     #[error("joining the route networks: {0}")]
     Network(String),
@@ -76,18 +80,27 @@ pub struct PlannedProgram {
 
 /// Plans a route network from `start_m` to each goal in turn and the program along it.
 pub fn plan_program(
-    map: &SiteMap,
+    dem: &Dem,
+    map_layers: &Layers,
     start_m: [f64; 2],
     earth: &EarthSection,
     params: &RouteParams,
 ) -> Result<PlannedProgram, PlanError> {
+    // The map's layers are for the default rover; a scenario's own rover gets its own.
+    let own;
+    let layers = if map_layers.params == params.rover {
+        map_layers
+    } else {
+        own = vap_mapping::layers::compute_layers(dem, &params.rover).map_err(PlanError::Layers)?;
+        &own
+    };
     let mut from = start_m;
     let mut network = RouteNetwork::default();
     let mut tasks = Vec::new();
     let mut legs = Vec::with_capacity(earth.goals.len());
     for (index, goal) in earth.goals.iter().enumerate() {
         let stem = goal.stem(index);
-        let planned = routes::plan_network(&map.dem, &map.layers, params, from, goal.at, &format!("{stem}-"))
+        let planned = routes::plan_network(dem, layers, params, from, goal.at, &format!("{stem}-"))
             .map_err(|source| PlanError::Goal { index, name: stem.clone(), at: goal.at, source })?;
         let ids: Vec<String> = planned.network.routes.iter().map(|r| r.id.clone()).collect();
         tasks.push(Task {
@@ -160,11 +173,86 @@ pub fn check_uplink(
 
 /// Writes `routes.geojson`, `routes.png` (on the hillshade) and `teleprogram.toml`
 /// into `dir`; returns the file names.
-pub fn write_products(dir: &Path, map: &SiteMap, planned: &PlannedProgram) -> anyhow::Result<Vec<String>> {
+pub fn write_products(dir: &Path, dem: &Dem, planned: &PlannedProgram) -> anyhow::Result<Vec<String>> {
     use anyhow::Context as _;
     routes::write_legs_geojson(&planned.legs, &dir.join("routes.geojson")).context("writing routes.geojson")?;
-    routes::draw_legs_png(&map.dem, &planned.legs, &dir.join("routes.png")).context("writing routes.png")?;
+    routes::draw_legs_png(dem, &planned.legs, &dir.join("routes.png")).context("writing routes.png")?;
     let toml = dir.join("teleprogram.toml");
     std::fs::write(&toml, planned.program.to_toml_string()).with_context(|| format!("writing {}", toml.display()))?;
     Ok(vec!["routes.geojson".into(), "routes.png".into(), "teleprogram.toml".into()])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vap_config::scenario::Goal;
+    use vap_mapping::layers::{TraversabilityParams, compute_layers};
+
+    /// 60 m x 40 m of gentle slope (2 %, rising to the east) at 0.5 m posts.
+    fn map() -> (Dem, Layers) {
+        let dem = Dem::from_fn(-10.0, -20.0, 0.5, 121, 81, |x, _| (0.02 * x) as f32).unwrap();
+        let layers = compute_layers(&dem, &TraversabilityParams::default()).unwrap();
+        (dem, layers)
+    }
+
+    fn goal(at: [f64; 2], name: Option<&str>, experiment: Option<&str>, transmit_bytes: u64) -> Goal {
+        Goal {
+            at,
+            name: name.map(str::to_string),
+            experiment: experiment.map(str::to_string),
+            experiment_s: 60.0,
+            transmit_bytes,
+        }
+    }
+
+    fn earth(goals: Vec<Goal>) -> EarthSection {
+        EarthSection { goals, ..EarthSection::default() }
+    }
+
+    #[test]
+    fn each_goal_is_a_leg_followed_by_its_experiment_and_its_data() {
+        let (dem, layers) = map();
+        let e = earth(vec![goal([20.0, 5.0], Some("a"), Some("soil"), 1000), goal([40.0, -10.0], None, None, 0)]);
+        let p = plan_program(&dem, &layers, [0.0, 0.0], &e, &RouteParams::default()).unwrap();
+        let ids: Vec<&str> = p.program.tasks.iter().map(|t| t.id.as_str()).collect();
+        assert_eq!(ids, ["a-drive", "a-soil", "a-send", "goal-2-drive"]);
+        let TaskAction::FollowRoute { route, alternatives } = &p.program.tasks[0].action else { panic!() };
+        assert_eq!(route, "a-r0");
+        assert!(alternatives.iter().all(|a| a.starts_with("a-r")), "{alternatives:?}");
+        assert_eq!(p.program.tasks[2].action, TaskAction::Transmit { product: "soil".into(), bytes: 1000 });
+        // The second leg starts where the first ends, and ends at its goal.
+        let net = p.program.network.as_ref().unwrap();
+        let (r0, r1) = (net.route("a-r0").unwrap(), net.route("goal-2-r0").unwrap());
+        assert_eq!(r0.points_cm.last(), r1.points_cm.first());
+        assert_eq!(r0.points_cm[0], [0, 0]);
+        assert_eq!(r1.points_cm.last(), Some(&[4000, -1000]));
+        assert_eq!(p.legs.len(), 2);
+        p.program.validate().unwrap();
+    }
+
+    #[test]
+    fn a_goal_off_the_map_is_named() {
+        let (dem, layers) = map();
+        let e = earth(vec![goal([20.0, 5.0], Some("a"), None, 0), goal([500.0, 0.0], Some("far"), None, 0)]);
+        let err = plan_program(&dem, &layers, [0.0, 0.0], &e, &RouteParams::default()).unwrap_err().to_string();
+        assert!(err.starts_with("goal 1 (far) at (500.0, 0.0) m:"), "{err}");
+    }
+
+    #[test]
+    fn an_upload_the_uplink_cannot_deliver_before_the_deadline_is_refused() {
+        let (dem, layers) = map();
+        let e = earth(vec![goal([40.0, 5.0], None, None, 0)]);
+        let p = plan_program(&dem, &layers, [0.0, 0.0], &e, &RouteParams::default()).unwrap();
+        let mut link = LinkConfig::default();
+        let at = MissionTime::from_secs_f64(100.0);
+        let ok = check_uplink(&p.program, &link, at, MissionTime::from_secs_f64(10_000.0)).unwrap();
+        // 2000 bit/s and 180 s of light time: bytes x 8 / 2000 s, then the light time.
+        let expected = 100.0 + ok.upload_bytes as f64 * 8.0 / 2000.0 + 180.0;
+        assert!((ok.arrives_at.as_secs_f64() - expected).abs() < 1e-3, "{ok:?}");
+        assert!(ok.network_bytes > 0 && ok.network_bytes < ok.upload_bytes);
+        // At 1 bit/s it would take over 40 minutes: longer than the mission has left.
+        link.uplink.bandwidth_bps = vap_config::link::Bandwidth::BitsPerSecond(1.0);
+        let err = check_uplink(&p.program, &link, at, MissionTime::from_secs_f64(1000.0)).unwrap_err().to_string();
+        assert!(err.contains("would reach the rover at") && err.contains("after the mission's deadline"), "{err}");
+    }
 }
