@@ -97,6 +97,24 @@ fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_no
         eprintln!("default mission: the map against the truth: {e}");
         assert!(e["rmse_m"].as_f64().unwrap() < 0.2 && e["valid_fraction"].as_f64().unwrap() > 0.95, "{e}");
         assert!(e["bias_m"].as_f64().unwrap().abs() < 0.05 && e["median_abs_m"].as_f64().unwrap() < 0.1, "{e}");
+        // A planned mission: the station planned routes on its map and uploaded the
+        // program it built along them; every route keeps to the limits on the true
+        // terrain (0.1 m), and the rover truly reached the goal.
+        let plan = earth.iter().find(|e| e["event"] == "plan").expect("the plan record");
+        assert_eq!(plan["status"], "ready", "{plan}");
+        for f in ["routes.geojson", "routes.png", "teleprogram.toml"] {
+            assert!(r.out.join(f).exists(), "{f} missing from the run folder");
+        }
+        let up = earth.iter().find(|e| e["kind"] == "teleprogram_upload").unwrap();
+        let program = &up["body"]["TeleprogramUpload"]["program"];
+        assert!(program["tasks"][0]["action"]["FollowRoute"]["route"].is_string(), "{program}");
+        assert!(program["network"]["routes"].as_array().is_some_and(|r| !r.is_empty()), "{program}");
+        let routes = s["evaluation"]["routes"].as_array().expect("routes on the truth");
+        for route in routes {
+            assert_eq!(route["truth"]["over_any_fraction"], 0.0, "{route}");
+        }
+        let goals = s["evaluation"]["goals"].as_array().expect("goals on the truth");
+        assert!(goals.iter().all(|g| g["reached"] == true), "{goals:?}");
         for (process, networks) in s["endpoints"].as_object().unwrap() {
             for eps in networks.as_object().unwrap().values() {
                 for e in eps.as_array().unwrap() {
@@ -146,6 +164,37 @@ duration_s = 60
     assert!(earth.iter().all(|e| e["event"] != "map"), "no map record without a pair");
     assert_eq!(earth.iter().find(|e| e["event"] == "end").unwrap()["map"], "missing");
     assert!(s["evaluation"]["map"].is_null() && s["evaluation"]["map_missing"].is_string(), "{}", s["evaluation"]);
+}
+
+#[test]
+fn a_goal_off_the_map_ends_the_mission_on_earth_before_anything_is_uploaded() {
+    let (_dir, s) = run(
+        "goal-off-map",
+        &format!(
+            r#"
+name = "goal-off-map"
+[clock]
+scale = {SCALE}
+[link]
+allow_unphysical_light_time = true
+[link.light_time]
+kind = "constant"
+seconds = 20
+[orbiter]
+image_at_s = 5
+[[earth.goals]]
+at = [500.0, 0.0]
+name = "far"
+"#
+        ),
+    );
+    assert_eq!(s["outcome"]["outcome"], "planning_failed", "{}", s["outcome"]);
+    let reason = s["outcome"]["reason"].as_str().unwrap();
+    assert!(reason.starts_with("goal 0 (far) at (500.0, 0.0) m:") && reason.contains("outside"), "{reason}");
+    assert!(records(&s, "teleprogram_upload").is_empty(), "nothing goes up");
+    let earth = s["earth"].as_array().unwrap();
+    let plan = earth.iter().find(|e| e["event"] == "plan").expect("the plan record");
+    assert_eq!(plan["status"], "failed", "{plan}");
 }
 
 /// The pid of the process started with `config`, found in /proc by its command line.
