@@ -430,8 +430,18 @@ mod tests {
     /// The rover's executor and dead reckoning driving this hardware, as the two
     /// processes do over the Mars network, without the network.
     fn closed_loop(hw: &mut Hardware, program: Teleprogram, speed: f64, start: Pose2, end_s: f64) -> Loop {
+        closed_loop_with(hw, program, DriveParams::at_speed(speed), start, end_s)
+    }
+
+    fn closed_loop_with(
+        hw: &mut Hardware,
+        program: Teleprogram,
+        params: DriveParams,
+        start: Pose2,
+        end_s: f64,
+    ) -> Loop {
         let period = hw.world.sensor_period_s;
-        let mut ex = Executor::new(program, DriveParams::at_speed(speed), hw.time());
+        let mut ex = Executor::new(program, params, hw.time());
         let mut dr = DeadReckoning::new(start);
         let mut fault = None;
         let (mut sensors, mut truths) = (0, 0);
@@ -456,7 +466,7 @@ mod tests {
                     other => panic!("unexpected {other:?} on {key}"),
                 }
             }
-            for o in ex.advance(t(now), dr.pose(), fault.as_ref()) {
+            for o in ex.advance(t(now), dr.estimate(), fault.as_ref()) {
                 match o {
                     Output::Drive(c) => pending.extend(hw.command(c, t(now))),
                     Output::Event { event, .. } => events.push(event),
@@ -553,12 +563,33 @@ mod tests {
     }
 
     #[test]
+    fn the_drive_tilt_limit_stops_the_rover_on_the_rough_approach_and_backs_it_off_before_the_chassis_faults() {
+        let site = Arc::new(site_for(&world(), 1).unwrap());
+        let (x, y, _) = tall_rock_approach(&site);
+        let start = Pose2 { x_m: x, y_m: y, yaw_rad: 0.0 };
+        let mut hw = Hardware::new(site, (x, y, 0.0), world(), 1, t(0.0)).unwrap();
+        let l = closed_loop(&mut hw, move_to(x + 8.0, y), 0.1, start, 1000.0);
+        let TaskEventKind::Failed { reason } = &l.events[1] else { panic!("{:?}", l.events) };
+        eprintln!("{reason}; truth {:?}, chassis fault {:?}", hw.truth(), hw.fault());
+        assert!(reason.starts_with("safe mode: pitch") && reason.contains("backed off 1.0"), "{reason}");
+        assert!(hw.fault().is_none(), "stopped before the chassis faulted: {:?}", hw.fault());
+        assert_eq!(l.executor.state(), RoverState::Fault, "the safe mode, waiting for Earth");
+        // Backed off to where the ground is within the drive's limits again (the true
+        // attitude, not the rover's estimate).
+        let p = hw.truth();
+        assert!(p.pitch_rad.abs().max(p.roll_rad.abs()) < 22f64.to_radians(), "{p:?}");
+    }
+
+    #[test]
     fn a_drive_into_a_tall_rock_raises_a_fault_and_stops_the_rover() {
         let site = Arc::new(site_for(&world(), 1).unwrap());
         let (x, y, height) = tall_rock_approach(&site);
         let start = Pose2 { x_m: x, y_m: y, yaw_rad: 0.0 };
         let mut hw = Hardware::new(site, (x, y, 0.0), world(), 1, t(0.0)).unwrap();
-        let l = closed_loop(&mut hw, move_to(x + 8.0, y), 0.1, start, 1000.0);
+        // The drive's tilt limits off: this is what the chassis does when pressed on
+        // (with them, the rover stops before: the next test).
+        let pressing_on = DriveParams { max_roll_rad: 1.5, max_pitch_rad: 1.5, ..DriveParams::at_speed(0.1) };
+        let l = closed_loop_with(&mut hw, move_to(x + 8.0, y), pressing_on, start, 1000.0);
         assert!(matches!(hw.fault(), Some(Fault::RockStrike { .. })), "{:?}", hw.fault());
         let TaskEventKind::Failed { reason } = &l.events[1] else { panic!("{:?}", l.events) };
         // What the rover learns: its belly pan touched at the front while it drove ahead,

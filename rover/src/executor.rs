@@ -16,6 +16,17 @@
 //! fault's reason, the rest of the program is not run (the program completes
 //! with the failure counted) and the rover stays in [`RoverState::Fault`],
 //! waiting for Earth. A move that does not arrive in time fails the same way.
+//!
+//! **Vehicle safety.** While driving, the attitude from the rover's own IMU is
+//! checked against [`DriveParams::max_roll_rad`] and
+//! [`DriveParams::max_pitch_rad`] (below the chassis' tip limits, above the
+//! route planner's): on a breach the rover stops, backs straight off along its
+//! track by [`DriveParams::back_off_m`] (stopping sooner if the chassis faults),
+//! then fails the task with the breach and the back-off in the reason and
+//! stays in [`RoverState::Fault`]: the safe mode, which Earth sees in the task
+//! event and in telemetry, instead of pressing on. (Slip against an estimate
+//! independent of the wheels needs visual odometry or a localisation fix: not
+//! yet.)
 
 use std::sync::Arc;
 
@@ -23,6 +34,8 @@ use vap_clock::{MissionDuration, MissionTime};
 use vap_protocol::angle::wrap_pi;
 use vap_protocol::hardware::{DriveCommand, HardwareFault};
 use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
+
+use crate::navigation::Estimate;
 
 /// Something the executor wants the rover to report or do.
 #[derive(Clone, Debug, PartialEq)]
@@ -70,7 +83,18 @@ pub struct DriveParams {
     pub refresh_s: f64,
     /// A leg may take this many times its nominal duration (plus a minute) before the move fails.
     pub time_margin: f64,
+    /// Largest roll while driving before the rover stops and backs off, radians.
+    pub max_roll_rad: f64,
+    /// Largest pitch while driving before the rover stops and backs off, radians.
+    pub max_pitch_rad: f64,
+    /// How far the rover backs off after a breach, metres.
+    pub back_off_m: f64,
 }
+
+/// Default roll and pitch limits of the drive, degrees: above the route planner's
+/// 20 (a route planned on the map may meet a little more on the ground), below the
+/// chassis' 25 degree tip limits (the scenario's `rover.drive_tilt_limit_deg`).
+pub const DRIVE_TILT_LIMIT_DEG: f64 = 22.0;
 
 impl DriveParams {
     /// The defaults at a cruise speed.
@@ -84,6 +108,9 @@ impl DriveParams {
             hold_s: 10.0,
             refresh_s: 2.0,
             time_margin: 3.0,
+            max_roll_rad: DRIVE_TILT_LIMIT_DEG.to_radians(),
+            max_pitch_rad: DRIVE_TILT_LIMIT_DEG.to_radians(),
+            back_off_m: 1.0,
         }
     }
 }
@@ -96,6 +123,9 @@ enum Phase {
     Driving { path: Arc<[[f64; 2]]>, next: usize, deadline: MissionTime },
     /// Busy until `until`.
     Busy { until: MissionTime },
+    /// Backing straight off from `from` after a safety breach (`reason`), until
+    /// `back_off_m` away or `deadline`.
+    BackingOff { from: Pose2, reason: String, deadline: MissionTime },
 }
 
 /// Executes one program.
@@ -174,7 +204,7 @@ impl Executor {
             _ if self.finished => None,
             Phase::Busy { until } => Some(*until),
             Phase::Pending => Some(self.clock),
-            Phase::Driving { deadline, .. } => Some(*deadline),
+            Phase::Driving { deadline, .. } | Phase::BackingOff { deadline, .. } => Some(*deadline),
         }
     }
 
@@ -215,9 +245,31 @@ impl Executor {
         }
     }
 
-    /// Runs the program up to mission time `now`, from the pose estimate `pose`,
-    /// with the chassis' current fault.
-    pub fn advance(&mut self, now: MissionTime, pose: Pose2, fault: Option<&HardwareFault>) -> Vec<Output> {
+    /// The safety breach of an attitude while driving, if any.
+    fn breach(&self, est: &Estimate) -> Option<String> {
+        let p = &self.params;
+        let at = format!("at ({:.2}, {:.2})", est.pose.x_m, est.pose.y_m);
+        if est.roll_rad.abs() > p.max_roll_rad {
+            return Some(format!(
+                "safe mode: roll {:.1} deg beyond the {:.1} deg drive limit {at}",
+                est.roll_rad.to_degrees(),
+                p.max_roll_rad.to_degrees()
+            ));
+        }
+        if est.pitch_rad.abs() > p.max_pitch_rad {
+            return Some(format!(
+                "safe mode: pitch {:.1} deg beyond the {:.1} deg drive limit {at}",
+                est.pitch_rad.to_degrees(),
+                p.max_pitch_rad.to_degrees()
+            ));
+        }
+        None
+    }
+
+    /// Runs the program up to mission time `now`, from the rover's estimate of
+    /// itself (pose and attitude), with the chassis' current fault.
+    pub fn advance(&mut self, now: MissionTime, est: Estimate, fault: Option<&HardwareFault>) -> Vec<Output> {
+        let pose = est.pose;
         let mut out = Vec::new();
         // Each pass either finishes a phase or consumes all the time up to `now`.
         while !self.finished && self.clock <= now {
@@ -268,11 +320,45 @@ impl Executor {
                     self.clock = until;
                     self.finish_task(&mut out, TaskEventKind::Completed);
                 }
+                Phase::BackingOff { from, reason, deadline } => {
+                    self.clock = now;
+                    let backed = (pose.x_m - from.x_m).hypot(pose.y_m - from.y_m);
+                    let why_stopped = if let Some(f) = fault {
+                        Some(format!("backed off {backed:.2} m, then the chassis stopped: {f}"))
+                    } else if backed >= self.params.back_off_m {
+                        Some(format!("backed off {backed:.2} m"))
+                    } else if now >= deadline {
+                        Some(format!("backed off only {backed:.2} m by the deadline"))
+                    } else {
+                        None
+                    };
+                    if let Some(how) = why_stopped {
+                        self.abort(&mut out, format!("{reason}; {how}; waiting for Earth"), now);
+                        break;
+                    }
+                    let back = DriveCommand {
+                        speed_mps: -self.params.speed_mps.min(0.1),
+                        turn_rate_radps: 0.0,
+                        hold_s: self.params.hold_s,
+                    };
+                    self.drive(&mut out, back, now);
+                    break;
+                }
                 Phase::Driving { path: waypoints, next, deadline } => {
                     self.clock = now;
                     if let Some(f) = fault {
                         self.abort(&mut out, format!("hardware fault: {f}"), now);
                         break;
+                    }
+                    if let Some(reason) = self.breach(&est) {
+                        self.drive(&mut out, DriveCommand::stop(), now);
+                        let d = self.params.back_off_m;
+                        let deadline = now
+                            + MissionDuration::from_secs_f64(
+                                self.params.time_margin * d / self.params.speed_mps + 60.0,
+                            );
+                        self.phase = Phase::BackingOff { from: pose, reason, deadline };
+                        continue;
                     }
                     let to = waypoints[next];
                     if (to[0] - pose.x_m).hypot(to[1] - pose.y_m) <= self.params.arrive_m {
@@ -373,6 +459,8 @@ mod tests {
         cmd_at: f64,
         fault_at_x: Option<f64>,
         fault: Option<HardwareFault>,
+        /// Beyond this x the ground pitches the nose up by this many radians.
+        ramp: Option<(f64, f64)>,
     }
 
     impl FlatChassis {
@@ -395,7 +483,8 @@ mod tests {
             self.truth.y_m += v * dt * mid.sin();
             self.truth.yaw_rad += w * dt;
             self.wheel_m += v.abs() * dt;
-            ImuReading { gyro_radps: [0.0, 0.0, w], accel_mps2: [0.0, 0.0, 3.711] }
+            let pitch = self.ramp.filter(|(x0, _)| self.truth.x_m >= *x0).map_or(0.0, |(_, p)| p);
+            ImuReading { gyro_radps: [0.0, 0.0, w], accel_mps2: [3.711 * pitch.sin(), 0.0, 3.711 * pitch.cos()] }
         }
     }
 
@@ -406,7 +495,7 @@ mod tests {
         let mut now = 0.0;
         dr.update(period, chassis.wheel_m, &ImuReading { gyro_radps: [0.0; 3], accel_mps2: [0.0, 0.0, 3.711] });
         while now < end {
-            for o in ex.advance(t(now), dr.pose(), chassis.fault.as_ref()) {
+            for o in ex.advance(t(now), dr.estimate(), chassis.fault.as_ref()) {
                 if let Output::Drive(c) = o {
                     chassis.cmd = c;
                     chassis.cmd_at = now;
@@ -438,7 +527,39 @@ mod tests {
             cmd_at: 0.0,
             fault_at_x: None,
             fault: None,
+            ramp: None,
         }
+    }
+
+    #[test]
+    fn a_tilt_beyond_the_limit_stops_backs_off_and_waits_in_safe_mode() {
+        // Ground pitching 25 degrees beyond x = 3 m on the way to (6, 0): the wheel
+        // distance still counts on the horizontal by the flat chassis, so the pitch is
+        // what the accelerometer says.
+        let program = Teleprogram {
+            id: "steep".into(),
+            tasks: vec![
+                Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[6.0, 0.0]] } },
+                Task { id: "w".into(), action: TaskAction::Wait { duration_s: 10.0 } },
+            ],
+            network: None,
+        };
+        let mut ex = Executor::new(program, DriveParams::at_speed(0.1), t(0.0));
+        let mut c = FlatChassis { ramp: Some((3.0, 25f64.to_radians())), ..chassis() };
+        let out = run(&mut ex, &mut c, 0.5, 300.0);
+        let ev = events(&out);
+        assert_eq!(ev.len(), 3, "{ev:?}");
+        assert!(
+            ev[1].starts_with("m:Failed") && ev[1].contains("safe mode: pitch 25.0 deg beyond the 22.0 deg"),
+            "{ev:?}"
+        );
+        assert!(ev[1].contains("backed off 1.0") && ev[1].contains("waiting for Earth"), "{ev:?}");
+        assert_eq!(ev[2], ":ProgramCompleted { completed: 0, failed: 1 }");
+        assert_eq!(ex.state(), RoverState::Fault);
+        // It went back: a metre short of where the ground tilted (within a sensor period).
+        assert!((c.truth.x_m - 2.0).abs() < 0.15, "{:?}", c.truth);
+        assert!(out.iter().any(|o| matches!(o, Output::Drive(d) if d.speed_mps < 0.0)), "it reversed");
+        assert_eq!(ex.last_drive().map(|d| d.speed_mps), Some(0.0), "and stopped");
     }
 
     #[test]
@@ -567,7 +688,7 @@ mod tests {
         let mut failed_at = None;
         let mut s = 0.0;
         while s < 1000.0 && failed_at.is_none() {
-            for o in ex.advance(t(s), Pose2::default(), None) {
+            for o in ex.advance(t(s), Estimate::default(), None) {
                 if let Output::Event { event: TaskEventKind::Failed { reason }, at, .. } = o {
                     assert!(reason.contains("not reached in time"), "{reason}");
                     failed_at = Some(at);

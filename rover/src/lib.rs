@@ -205,7 +205,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         let now = clock.now();
         // Execute up to now and report.
         if let Some(ex) = rcs.executor.as_mut() {
-            let outputs = ex.advance(now, rcs.nav.pose(), rcs.chassis_fault.as_ref());
+            let outputs = ex.advance(now, rcs.nav.estimate(), rcs.chassis_fault.as_ref());
             let program_id = ex.program_id().to_string();
             for o in outputs {
                 match o {
@@ -264,7 +264,12 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     let ack = Message::TeleprogramAck { program_id: program.id.clone(), outcome };
                     outbox.send(&down(MessageKind::TeleprogramAck), ack).await?;
                     if accepted {
-                        let params = DriveParams::at_speed(rcs.config.rover.speed_mps);
+                        let tilt = rcs.config.rover.drive_tilt_limit_deg.to_radians();
+                        let params = DriveParams {
+                            max_roll_rad: tilt,
+                            max_pitch_rad: tilt,
+                            ..DriveParams::at_speed(rcs.config.rover.speed_mps)
+                        };
                         rcs.stopped = None;
                         rcs.executor = Some(Executor::new(program, params, clock.now()));
                     }

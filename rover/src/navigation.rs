@@ -14,6 +14,25 @@ use vap_protocol::Pose2;
 use vap_protocol::angle::wrap_pi;
 use vap_protocol::hardware::ImuReading;
 
+/// What the rover knows of itself at an instant: its pose estimate and its
+/// attitude (from its own sensors).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Estimate {
+    /// The planar pose, site frame.
+    pub pose: Pose2,
+    /// Roll, radians (> 0: left side up).
+    pub roll_rad: f64,
+    /// Pitch, radians (> 0: nose up).
+    pub pitch_rad: f64,
+}
+
+impl Estimate {
+    /// A level estimate at `pose`.
+    pub fn level(pose: Pose2) -> Self {
+        Estimate { pose, roll_rad: 0.0, pitch_rad: 0.0 }
+    }
+}
+
 /// The dead-reckoned pose and what it was built from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeadReckoning {
@@ -34,6 +53,11 @@ impl DeadReckoning {
     /// The estimated planar pose, site frame.
     pub fn pose(&self) -> Pose2 {
         self.pose
+    }
+
+    /// The pose and attitude together.
+    pub fn estimate(&self) -> Estimate {
+        Estimate { pose: self.pose, roll_rad: self.roll_rad, pitch_rad: self.pitch_rad }
     }
 
     /// Roll and pitch from the accelerometer, radians (roll > 0 left side up, pitch > 0 nose up).

@@ -5,7 +5,7 @@
 //! seed = 1
 //! [clock]           scale = 60.0                    # mission seconds per wall second
 //! [link]            # see vap_config::link
-//! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s
+//! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s, drive_tilt_limit_deg
 //! [earth]           upload_at_s, program_id, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes
 //! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
 //! [world]           site_seed, step_s, sensor_period_s, truth_period_s, drive_hold_s
@@ -99,6 +99,10 @@ pub struct RoverSection {
     pub telemetry_period_s: f64,
     /// Mission seconds between heartbeats.
     pub heartbeat_period_s: f64,
+    /// Roll or pitch (from the rover's IMU) beyond which a drive stops, backs off and
+    /// the rover goes into its safe mode, degrees (below the chassis' 25 degree tip
+    /// limit, above the route planner's 20).
+    pub drive_tilt_limit_deg: f64,
 }
 
 impl Default for RoverSection {
@@ -108,6 +112,7 @@ impl Default for RoverSection {
             speed_mps: 0.1,
             telemetry_period_s: 60.0,
             heartbeat_period_s: 300.0,
+            drive_tilt_limit_deg: 22.0,
         }
     }
 }
@@ -434,6 +439,12 @@ impl Scenario {
             ));
         }
         positive("rover.telemetry_period_s", r.telemetry_period_s)?;
+        if !(r.drive_tilt_limit_deg.is_finite() && r.drive_tilt_limit_deg > 0.0 && r.drive_tilt_limit_deg < 90.0) {
+            return Err(invalid(
+                "rover.drive_tilt_limit_deg",
+                format!("must be in (0, 90) degrees (got {})", r.drive_tilt_limit_deg),
+            ));
+        }
         positive("rover.heartbeat_period_s", r.heartbeat_period_s)?;
         non_negative("earth.upload_at_s", self.earth.upload_at_s)?;
         positive("orbiter.heartbeat_period_s", self.orbiter.heartbeat_period_s)?;

@@ -289,6 +289,7 @@ seconds = 180
 start = {{ x_m = {x}, y_m = {y}, yaw_deg = 0.0 }}
 speed_mps = 0.15
 telemetry_period_s = 10
+drive_tilt_limit_deg = 89.0
 [earth]
 upload_at_s = 5
 [mission]
@@ -317,7 +318,9 @@ duration_s = 30
     let failed =
         events.iter().find(|e| e["task_id"] == "drive" && e["event"]["Failed"].is_object()).expect("a failure");
     let reason = failed["event"]["Failed"]["reason"].as_str().unwrap();
-    // The wheels may climb the rock's flank and tip before the belly meets it: either stops the rover.
+    // The wheels may climb the rock's flank and tip before the belly meets it: either
+    // stops the rover (the scenario turns the rover's own tilt limit off: this is the
+    // chassis pressed on; the limit is tested on the same physics in orbiter-sim).
     assert!(
         reason.starts_with("hardware fault: belly contact at the front")
             || reason.starts_with("hardware fault: tip-over"),
