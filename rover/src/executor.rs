@@ -27,12 +27,24 @@
 //! event and in telemetry, instead of pressing on. (Slip against an estimate
 //! independent of the wheels needs visual odometry or a localisation fix: not
 //! yet.)
+//!
+//! **Re-routing on board.** A `follow_route` blocked this way does not wait for
+//! Earth while its alternatives offer another way: after backing off it takes the
+//! first alternative (in the program's order) that meets its route at a vertex
+//! behind the rover (a branch point) and does not itself take the blocked
+//! stretch, drives back along its route to that vertex and on along the
+//! alternative, and reports the decision home as a `Rerouted` task event (from,
+//! to, where, why). Only when no alternative is left does it go into the safe
+//! mode. (Blocked means, today, a tilt beyond the drive's limits as the rover's
+//! own IMU feels it; the rover's eyes, issue 12, will see blocks before the
+//! wheels reach them.)
 
 use std::sync::Arc;
 
 use vap_clock::{MissionDuration, MissionTime};
 use vap_protocol::angle::wrap_pi;
 use vap_protocol::hardware::{DriveCommand, HardwareFault};
+use vap_protocol::route::point_m;
 use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
 
 use crate::navigation::Estimate;
@@ -119,13 +131,39 @@ impl DriveParams {
 enum Phase {
     /// The task at `index` has not started yet.
     Pending,
-    /// Driving towards `path[next]`; fails if not there by `deadline`.
-    Driving { path: Arc<[[f64; 2]]>, next: usize, deadline: MissionTime },
+    /// Driving towards `path[next]`; fails if not there by `deadline`. `on` is the
+    /// route of the network being followed (none for bare waypoints).
+    Driving { path: Arc<[[f64; 2]]>, next: usize, deadline: MissionTime, on: Option<OnRoute> },
     /// Busy until `until`.
     Busy { until: MissionTime },
     /// Backing straight off from `from` after a safety breach (`reason`), until
-    /// `back_off_m` away or `deadline`.
-    BackingOff { from: Pose2, reason: String, deadline: MissionTime },
+    /// `back_off_m` away or `deadline`; then re-routing if `on` a route with
+    /// alternatives left, or the safe mode.
+    BackingOff { from: Pose2, reason: String, deadline: MissionTime, on: Option<(usize, OnRoute)> },
+}
+
+/// The route a `follow_route` is on and the alternatives it has left.
+#[derive(Clone, Debug, PartialEq)]
+struct OnRoute {
+    /// The route's id.
+    route: String,
+    /// Its vertices, centimetres.
+    points_cm: Arc<[[i32; 2]]>,
+    /// The path's vertex `k` is the route's vertex `k + shift` (past the way back
+    /// to the branch point, after a re-route).
+    shift: isize,
+    /// The route's last vertex surely passed (the branch point after a re-route).
+    floor: usize,
+    /// The alternatives not tried yet, in order of preference.
+    alternatives: Vec<String>,
+}
+
+impl OnRoute {
+    /// The route's last vertex passed while driving towards the path's vertex `next`.
+    fn passed(&self, next: usize) -> usize {
+        let k = next as isize - 1 + self.shift;
+        (k.max(self.floor as isize) as usize).min(self.points_cm.len().saturating_sub(1))
+    }
 }
 
 /// Executes one program.
@@ -245,6 +283,56 @@ impl Executor {
         }
     }
 
+    /// After a breach on `on` past its vertex `passed`: the first alternative that
+    /// meets the route at a vertex behind the rover and does not take the blocked
+    /// stretch, as the path back to that branch point and on along the
+    /// alternative, and the event that reports the decision. None: no alternative
+    /// left that avoids the stretch.
+    fn reroute(
+        &self,
+        on: &OnRoute,
+        passed: usize,
+        pose: Pose2,
+        reason: &str,
+        now: MissionTime,
+    ) -> Option<(Phase, TaskEventKind)> {
+        let network = self.program.network.as_ref()?;
+        let r = &on.points_cm;
+        let blocked = (r[passed], r.get(passed + 1).copied()?);
+        for (k, alt_id) in on.alternatives.iter().enumerate() {
+            let Some(alt) = network.route(alt_id) else { continue };
+            let a = &alt.points_cm;
+            let takes_blocked = |from: usize| a[from..].windows(2).any(|w| (w[0], w[1]) == blocked);
+            // The branch point nearest behind the rover.
+            let join = (0..=passed).rev().find_map(|i| {
+                let j = a.iter().position(|q| *q == r[i])?;
+                (j + 1 < a.len() && !takes_blocked(j)).then_some((i, j))
+            });
+            let Some((i, j)) = join else { continue };
+            let mut path: Vec<[f64; 2]> = (i..=passed).rev().map(|v| point_m(r[v])).collect();
+            let back = path.len();
+            path.extend(a[j + 1..].iter().map(|&q| point_m(q)));
+            let mut left = on.alternatives.clone();
+            left.remove(k);
+            let next_on = OnRoute {
+                route: alt_id.clone(),
+                points_cm: a.as_slice().into(),
+                shift: (j + 1) as isize - back as isize,
+                floor: j,
+                alternatives: left,
+            };
+            let deadline = self.leg_deadline(pose, path[0], now);
+            let event = TaskEventKind::Rerouted {
+                from_route: on.route.clone(),
+                to_route: alt_id.clone(),
+                via_m: point_m(r[i]),
+                reason: reason.to_string(),
+            };
+            return Some((Phase::Driving { path: path.into(), next: 0, deadline, on: Some(next_on) }, event));
+        }
+        None
+    }
+
     /// The safety breach of an attitude while driving, if any.
     fn breach(&self, est: &Estimate) -> Option<String> {
         let p = &self.params;
@@ -286,9 +374,9 @@ impl Executor {
                     self.phase = match &task.action {
                         TaskAction::MoveTo { waypoints } => {
                             let deadline = self.leg_deadline(pose, waypoints[0], self.clock);
-                            Phase::Driving { path: waypoints.as_slice().into(), next: 0, deadline }
+                            Phase::Driving { path: waypoints.as_slice().into(), next: 0, deadline, on: None }
                         }
-                        TaskAction::FollowRoute { route, .. } => {
+                        TaskAction::FollowRoute { route, alternatives } => {
                             let Some(r) = self.program.network.as_ref().and_then(|n| n.route(route)) else {
                                 // Validation refuses this; never drive an unknown route.
                                 self.abort(&mut out, format!("route {route:?} is not in the program's network"), now);
@@ -297,7 +385,14 @@ impl Executor {
                             let path = r.points_m();
                             let next = nearest_vertex(&path, pose);
                             let deadline = self.leg_deadline(pose, path[next], self.clock);
-                            Phase::Driving { path: path.into(), next, deadline }
+                            let on = OnRoute {
+                                route: route.clone(),
+                                points_cm: r.points_cm.as_slice().into(),
+                                shift: 0,
+                                floor: 0,
+                                alternatives: alternatives.clone(),
+                            };
+                            Phase::Driving { path: path.into(), next, deadline, on: Some(on) }
                         }
                         TaskAction::Wait { duration_s } | TaskAction::Experiment { duration_s, .. } => {
                             Phase::Busy { until: self.clock + MissionDuration::from_secs_f64(*duration_s) }
@@ -320,9 +415,19 @@ impl Executor {
                     self.clock = until;
                     self.finish_task(&mut out, TaskEventKind::Completed);
                 }
-                Phase::BackingOff { from, reason, deadline } => {
+                Phase::BackingOff { from, reason, deadline, on } => {
                     self.clock = now;
                     let backed = (pose.x_m - from.x_m).hypot(pose.y_m - from.y_m);
+                    if fault.is_none() && backed >= self.params.back_off_m {
+                        self.drive(&mut out, DriveCommand::stop(), now);
+                        if let Some((phase, event)) =
+                            on.and_then(|(passed, on)| self.reroute(&on, passed, pose, &reason, now))
+                        {
+                            out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: now });
+                            self.phase = phase;
+                            continue;
+                        }
+                    }
                     let why_stopped = if let Some(f) = fault {
                         Some(format!("backed off {backed:.2} m, then the chassis stopped: {f}"))
                     } else if backed >= self.params.back_off_m {
@@ -344,7 +449,7 @@ impl Executor {
                     self.drive(&mut out, back, now);
                     break;
                 }
-                Phase::Driving { path: waypoints, next, deadline } => {
+                Phase::Driving { path: waypoints, next, deadline, on } => {
                     self.clock = now;
                     if let Some(f) = fault {
                         self.abort(&mut out, format!("hardware fault: {f}"), now);
@@ -357,14 +462,16 @@ impl Executor {
                             + MissionDuration::from_secs_f64(
                                 self.params.time_margin * d / self.params.speed_mps + 60.0,
                             );
-                        self.phase = Phase::BackingOff { from: pose, reason, deadline };
+                        // Where on its route it was blocked: past the route's vertex `passed`.
+                        let on = on.map(|o| (o.passed(next), o));
+                        self.phase = Phase::BackingOff { from: pose, reason, deadline, on };
                         continue;
                     }
                     let to = waypoints[next];
                     if (to[0] - pose.x_m).hypot(to[1] - pose.y_m) <= self.params.arrive_m {
                         if next + 1 < waypoints.len() {
                             let deadline = self.leg_deadline(pose, waypoints[next + 1], now);
-                            self.phase = Phase::Driving { path: waypoints, next: next + 1, deadline };
+                            self.phase = Phase::Driving { path: waypoints, next: next + 1, deadline, on };
                             continue;
                         }
                         self.drive(&mut out, DriveCommand::stop(), now);
@@ -459,8 +566,9 @@ mod tests {
         cmd_at: f64,
         fault_at_x: Option<f64>,
         fault: Option<HardwareFault>,
-        /// Beyond this x the ground pitches the nose up by this many radians.
-        ramp: Option<(f64, f64)>,
+        /// Where `x0 <= x <= x1` and `|y| <= half_width` the ground pitches the nose
+        /// up by this many radians: (x0, x1, half_width, pitch).
+        ramp: Option<(f64, f64, f64, f64)>,
     }
 
     impl FlatChassis {
@@ -482,8 +590,11 @@ mod tests {
             self.truth.x_m = next_x;
             self.truth.y_m += v * dt * mid.sin();
             self.truth.yaw_rad += w * dt;
-            self.wheel_m += v.abs() * dt;
-            let pitch = self.ramp.filter(|(x0, _)| self.truth.x_m >= *x0).map_or(0.0, |(_, p)| p);
+            // Signed, as the real odometry: backwards counts down.
+            self.wheel_m += v * dt;
+            let (x, y) = (self.truth.x_m, self.truth.y_m);
+            let on_ramp = |&(x0, x1, w, _): &(f64, f64, f64, f64)| (x0..=x1).contains(&x) && y.abs() <= w;
+            let pitch = self.ramp.filter(on_ramp).map_or(0.0, |r| r.3);
             ImuReading { gyro_radps: [0.0, 0.0, w], accel_mps2: [3.711 * pitch.sin(), 0.0, 3.711 * pitch.cos()] }
         }
     }
@@ -531,6 +642,58 @@ mod tests {
         }
     }
 
+    fn rerouting_program(alternatives: &[&str]) -> Teleprogram {
+        use vap_protocol::route::{Route, RouteNetwork};
+        let route = |id: &str, pts: &[[i32; 2]]| Route { id: id.into(), points_cm: pts.to_vec() };
+        Teleprogram {
+            id: "re".into(),
+            tasks: vec![Task {
+                id: "go".into(),
+                action: TaskAction::FollowRoute {
+                    route: "r0".into(),
+                    alternatives: alternatives.iter().map(|a| a.to_string()).collect(),
+                },
+            }],
+            network: Some(RouteNetwork {
+                routes: vec![
+                    route("r0", &[[0, 0], [400, 0], [800, 0]]),
+                    // Shares r0's first stretch: no way round the block.
+                    route("r2", &[[0, 0], [400, 0], [600, -300], [800, 0]]),
+                    route("r1", &[[0, 0], [400, 300], [800, 0]]),
+                ],
+                branch_points: vec![],
+            }),
+        }
+    }
+
+    #[test]
+    fn a_blocked_route_is_left_for_an_alternative_at_the_branch_point_behind() {
+        // Too steep on r0's first stretch (x 3-5 m, |y| < 1 m); r2 takes the same
+        // stretch, r1 goes round it from the start.
+        let program = rerouting_program(&["r2", "r1"]);
+        program.validate().unwrap();
+        let mut ex = Executor::new(program, DriveParams::at_speed(0.2), t(0.0));
+        let mut c = FlatChassis { ramp: Some((3.0, 5.0, 1.0, 25f64.to_radians())), ..chassis() };
+        let out = run(&mut ex, &mut c, 0.5, 600.0);
+        let ev = events(&out);
+        assert_eq!(ev.len(), 4, "{ev:?}");
+        assert!(ev[1].starts_with("go:Rerouted { from_route: \"r0\", to_route: \"r1\", via_m: [0.0, 0.0]"), "{ev:?}");
+        assert!(ev[1].contains("safe mode: pitch 25.0 deg"), "the reason it left r0: {ev:?}");
+        assert_eq!(ev[2], "go:Completed");
+        assert_eq!(ev[3], ":ProgramCompleted { completed: 1, failed: 0 }");
+        assert!((c.truth.x_m - 8.0).abs() < 0.15 && c.truth.y_m.abs() < 0.15, "{:?}", c.truth);
+    }
+
+    #[test]
+    fn with_no_alternative_round_the_block_the_rover_waits_in_safe_mode() {
+        let mut ex = Executor::new(rerouting_program(&["r2"]), DriveParams::at_speed(0.2), t(0.0));
+        let mut c = FlatChassis { ramp: Some((3.0, 5.0, 1.0, 25f64.to_radians())), ..chassis() };
+        let ev = events(&run(&mut ex, &mut c, 0.5, 600.0));
+        assert_eq!(ev.len(), 3, "{ev:?}");
+        assert!(ev[1].starts_with("go:Failed") && ev[1].contains("backed off"), "{ev:?}");
+        assert_eq!(ex.state(), RoverState::Fault);
+    }
+
     #[test]
     fn a_tilt_beyond_the_limit_stops_backs_off_and_waits_in_safe_mode() {
         // Ground pitching 25 degrees beyond x = 3 m on the way to (6, 0): the wheel
@@ -545,7 +708,7 @@ mod tests {
             network: None,
         };
         let mut ex = Executor::new(program, DriveParams::at_speed(0.1), t(0.0));
-        let mut c = FlatChassis { ramp: Some((3.0, 25f64.to_radians())), ..chassis() };
+        let mut c = FlatChassis { ramp: Some((3.0, 100.0, 100.0, 25f64.to_radians())), ..chassis() };
         let out = run(&mut ex, &mut c, 0.5, 300.0);
         let ev = events(&out);
         assert_eq!(ev.len(), 3, "{ev:?}");

@@ -168,6 +168,18 @@ pub enum TaskEventKind {
         /// Why.
         reason: String,
     },
+    /// A `follow_route` left its route for an alternative of the network, on board
+    /// (a decision the rover reports home).
+    Rerouted {
+        /// The route it left.
+        from_route: String,
+        /// The route it now follows.
+        to_route: String,
+        /// Where it turned back to join it: the branch point, metres.
+        via_m: [f64; 2],
+        /// What blocked the route it left.
+        reason: String,
+    },
     /// Every task of the program has been run (the last event of a program).
     ProgramCompleted {
         /// How many tasks completed.

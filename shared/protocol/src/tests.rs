@@ -103,12 +103,18 @@ fn message() -> impl Strategy<Value = Message> {
                 odometry_m
             }
         ),
-        (ident(), ident(), any::<u32>(), 0..4u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
+        (ident(), ident(), any::<u32>(), 0..5u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
             |(program_id, task_id, task_index, which, reason, completed, failed)| {
                 let event = match which {
                     0 => TaskEventKind::Started,
                     1 => TaskEventKind::Completed,
                     2 => TaskEventKind::Failed { reason },
+                    3 => TaskEventKind::Rerouted {
+                        from_route: task_id.clone(),
+                        to_route: program_id.clone(),
+                        via_m: [f64::from(completed % 1000), -f64::from(failed % 1000)],
+                        reason,
+                    },
                     _ => TaskEventKind::ProgramCompleted { completed, failed },
                 };
                 Message::TaskEvent { program_id, task_id, task_index, event }

@@ -240,7 +240,8 @@ fn geojson_and_picture_are_written() {
     let png = dir.path().join("routes.png");
     draw_routes_png(&d, &planned, &png).unwrap();
     let img = image_size(&png);
-    assert_eq!(img, (150, 85));
+    // 150 x 85 posts, enlarged 4 x to reach MIN_PICTURE_PX (600) on its larger side.
+    assert_eq!(img, (600, 340));
     let e = write_geojson(&planned, &dir.path().join("no/such/dir.geojson")).unwrap_err();
     assert!(e.to_string().contains("no/such/dir.geojson"), "{e}");
 }
