@@ -1,223 +1,90 @@
 //! Least-squares matching (Gruen's adaptive least squares, reduced to what a rectified
 //! pair needs): the sub-pixel refinement that knows the window is foreshortened.
 //!
-//! For an image-1 pixel `(x, y)` with the correlator's disparity `d0`, the window
-//! `(x + u, y + v)`, `|u|, |v| <= w / 2`, is matched with image 2 warped by
+//! **The model.** For an image-1 pixel `(x, y)` the window `(x + u, y + v)`,
+//! `|u|, |v| <= w / 2`, is matched with image 2 warped by
 //!
-//! `x2 = x - d0 + a0 + (1 + a1) u + a2 v`, `y2 = y + b0 + v`,
-//! `I1(x + u, y + v) = g I2(x2, y2) + o`,
+//! `x2 = x + u - (p0 + p1 u + p2 v)`, `y2 = y + v + b0`, `I1(x + u, y + v) = g I2(x2, y2) + o`,
 //!
 //! six parameters found by Gauss-Newton on the sum of squared residuals, weighted by a
-//! Gaussian of the window position ([`gaussian_weights`]): the shift along
-//! the epipolar line `a0`, the foreshortening along it (`a1`, its change with `u`) and the
-//! shear `a2` (its change with `v`, a slope across the rows), the shift across the line
-//! `b0` (zero for a perfect match of a perfect rectification: it is what the ray gap
-//! measures), and a gain and offset `g, o`. Image 2 and its gradients (central
-//! differences) are sampled bilinearly. The warp starts from the local disparity gradient
-//! (`a1 = -dd/dx`, `a2 = -dd/dy` from the neighbours' disparities), iterates up to
-//! [`MAX_ITERATIONS`] times until the shifts change by less than [`CONVERGED_PX`] (or by
-//! less than [`SETTLED_PX`] at the last iteration), and the pixel is dropped when it
-//! does not converge, moves more than 1.5 px along or 1 px across the line, needs a warp
-//! beyond +-0.5, a non-positive gain, or leaves image 2's footprint. The result: the
-//! disparity `d = d0 - a0` and the cross shift `b0`.
+//! Gaussian of the window position ([`gaussian_weights`]): the disparity `p0`, its change
+//! along the rows `p1` (the foreshortening) and across them `p2` (the shear), the shift
+//! across the epipolar line `b0` (zero for a perfect match of a perfect rectification: it
+//! is what the ray gap measures), a gain and an offset `g, o`. The Jacobian is image 1's
+//! own (`J = [gx, gx u, gx v, gy, I1, 1]`, central differences): the warped image 2
+//! matches image 1 at the solution (`g grad I2 ~ grad I1`, `g I2 + o ~ I1`), so the normal
+//! matrix `N = sum w J J^T` is fixed per pixel; that changes the path to the solution, not
+//! the solution, which zeroes `J^T r` for the residuals of the exact model.
+//!
+//! **Dense, in O(1) a pixel.** The windows of neighbouring pixels overlap almost
+//! entirely, so the pipeline solves all of them at once, on images:
+//!
+//! - The 21 entries of every pixel's `N` are separable filters of 9 product images of
+//!   image 1 (`gx^2`, `gx gy`, `gx I1`, `gx`, `gy^2`, `gy I1`, `gy`, `I1^2`, `I1`): the
+//!   weight is `k(u) k(v)`, and the moments `u`, `v`, `u^2`, `u v`, `v^2` of the Jacobian
+//!   are kernels `u k(u)`, `u^2 k(u)`. A row pass then a column pass of 17 taps instead
+//!   of 289 products; `N` is factored once (Cholesky, `f32`) and kept.
+//! - Each iteration warps image 2 once by the current disparity field `D` and cross-shift
+//!   field `B` of all pixels (`R(x, y) = I2(x - D, y + B)`, bilinear) and linearises each
+//!   window around that field: `I2(x2, y2) ~ R + gx2 (D - p(u, v)) + gy2 (b0 - B)` at each
+//!   window pixel. With `s = gy B - gx D` (image 1's gradients standing for `g grad I2`),
+//!   the right-hand side is `sum w J (I1 - g R - o + s)`: separable filters of the products
+//!   of `J` with `R` and with `s`, 12 filtered images per iteration whatever the window.
+//!   The solution is the absolute warp of each window (the field enters only through the
+//!   linearisation, to first order), so every pixel's `D`, `B` are replaced by its own
+//!   window's `p0`, `b0` and the next iteration linearises closer to the solution. The
+//!   per-window model is kept: the field only says where to resample image 2, and a
+//!   neighbour's error there enters at second order (the tests compare the result with
+//!   the per-window Gauss-Newton it replaced, `reference`).
+//!
+//! The field starts from the correlator's disparities (gaps filled along the rows, so
+//! every window has a field to resample with; the filled pixels are refined too, for
+//! their neighbours, but only the correlator's pixels are reported), gain and offset from
+//! the windows' weighted means and deviations. [`ITERATIONS`] iterations, a fixed number;
+//! a pixel whose parameters leave the bounds at an iteration (a shift of more than 1.5 px
+//! along or 1 px across the line from the correlator's, a warp beyond +-0.5, a
+//! non-positive gain, a singular `N`) keeps its field for its neighbours. A pixel is
+//! reported when its last iteration stayed within the bounds and moved it by less than
+//! [`SETTLED_PX`], and its warped window's corners are inside image 2's footprint. Each
+//! pixel's figures are the same operations in the same order whatever the row bands, the
+//! threads or the vector instructions (no fused multiply-add), so results are
+//! bit-identical across runs and machines' thread counts.
+
+#[cfg(test)]
+mod reference;
 
 use rayon::prelude::*;
 use vap_vision::{FloatMap, GrayImage};
 
-/// Most Gauss-Newton iterations per pixel.
-pub const MAX_ITERATIONS: usize = 10;
-/// Converged when both shifts change by less than this, pixels. On the 512x512 test pair
-/// 0.01 px gives the same figures (RMSE 0.1098 m both) and 0.05 px slightly worse ones
-/// (0.1101 m).
-pub const CONVERGED_PX: f64 = 0.02;
-/// After the last iteration, a pixel whose shifts still change by less than this is kept
-/// (f32 sums leave the last steps jittering at a few thousandths to hundredths of a pixel).
-pub const SETTLED_PX: f64 = 0.05;
+/// Gauss-Newton iterations, all pixels at once.
+pub const ITERATIONS: usize = 3;
+/// A pixel whose last iteration moved it by more than this (pixels, along or across the
+/// line) is dropped as unsettled.
+pub const SETTLED_PX: f32 = 0.05;
+/// Grey levels are centred on this before the products (conditioning of `N` in `f32`).
+const GREY_CENTRE: f32 = 128.0;
+/// Output rows per band of work (each band filters its rows plus the window's margin).
+const BAND: usize = 32;
+/// Entries of a pixel's factor of `N`: the lower triangle, packed by rows, with the
+/// diagonal stored inverted.
+const NF: usize = 21;
+/// Planes of a pixel's state (see `S_*`).
+const NS: usize = 8;
+/// The state planes: disparity field, cross-shift field, gain, offset (before the first
+/// iteration: the weighted variance and mean of image 1's window), foreshortening `p1`,
+/// shear `p2`, the last step (NaN: the last iteration left the bounds), and the starting
+/// disparity (the correlator's, gaps filled).
+const S_D: usize = 0;
+const S_B: usize = 1;
+const S_G: usize = 2;
+const S_O: usize = 3;
+const S_P1: usize = 4;
+const S_P2: usize = 5;
+const S_STEP: usize = 6;
+const S_D0: usize = 7;
 
-/// Bilinear sample of a row-major `f32` image at `(x, y)`, inside `[0, w-1] x [0, h-1]`.
-#[inline]
-fn bilinear(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
-    let (ix, iy) = (x.floor() as usize, y.floor() as usize);
-    let (fx, fy) = (x - ix as f32, y - iy as f32);
-    let i = iy * w + ix;
-    let top = img[i] * (1.0 - fx) + img[i + 1] * fx;
-    let bottom = img[i + w] * (1.0 - fx) + img[i + w + 1] * fx;
-    top * (1.0 - fy) + bottom * fy
-}
-
-/// An image and its gradients (central differences) as `f32`.
-struct Image2 {
-    w: usize,
-    h: usize,
-    i: Vec<f32>,
-    gx: Vec<f32>,
-    gy: Vec<f32>,
-}
-
-impl Image2 {
-    fn new(img: &GrayImage) -> Self {
-        let (w, h) = (img.width, img.height);
-        let i: Vec<f32> = img.data.iter().map(|&v| v as f32).collect();
-        let mut gx = vec![0.0f32; w * h];
-        let mut gy = vec![0.0f32; w * h];
-        for y in 1..h.saturating_sub(1) {
-            for x in 1..w.saturating_sub(1) {
-                let k = y * w + x;
-                gx[k] = 0.5 * (i[k + 1] - i[k - 1]);
-                gy[k] = 0.5 * (i[k + w] - i[k - w]);
-            }
-        }
-        Self { w, h, i, gx, gy }
-    }
-}
-
-/// Outcome of one pixel's refinement.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Refined {
-    /// Disparity along the rows (`x2 = x - d`).
-    pub disparity: f32,
-    /// Shift across the rows (`y2 = y + dy`).
-    pub dy: f32,
-}
-
-/// Refines one pixel: see the module documentation. `a_init` is the starting warp
-/// `(a1, a2)`; `mask2` (image 2's footprint, 0 outside) may be empty (no footprint).
-///
-/// The Gauss-Newton normal matrix is built once from image 1's own gradients and grey
-/// levels (the warped image 2 matches them at the solution: `g grad I2(T) ~ grad I1`,
-/// `g I2(T) + o ~ I1`), so each iteration only resamples image 2 once per window pixel;
-/// the approximation changes the path to the solution (by about the foreshortening,
-/// 5 %), not the solution, which zeroes `J^T r` for the residuals of the exact model.
-#[allow(clippy::too_many_arguments)]
-fn refine_pixel(
-    i1: &Image2,
-    im2: &Image2,
-    mask2: &[u8],
-    x: usize,
-    y: usize,
-    d0: f32,
-    a_init: (f32, f32),
-    window: usize,
-    weights: &[f32],
-) -> Option<Refined> {
-    let r = (window / 2) as i32;
-    let (w, h) = (im2.w, im2.h);
-    let n = (window * window) as f32;
-    let weight = |u: i32, v: i32| weights[((v + r) * (2 * r + 1) + u + r) as usize];
-    // Fixed normal matrix from image 1: J = [gx, gx u, gx v, gy, I1, 1] (the gain column
-    // is I1 = g I2 + o, a recombination of the gain and offset columns, undone below).
-    let mut a = [[0.0f32; 6]; 6];
-    let (mut s1, mut s11) = (0.0f32, 0.0f32);
-    for v in -r..=r {
-        let row = (y as i32 + v) as usize * i1.w;
-        let vf = v as f32;
-        for u in -r..=r {
-            let k = row + (x as i32 + u) as usize;
-            let (gx, gy, val) = (i1.gx[k], i1.gy[k], i1.i[k]);
-            let uf = u as f32;
-            let wt = weight(u, v);
-            let j = [gx, gx * uf, gx * vf, gy, val, 1.0];
-            for k in 0..6 {
-                for l in k..6 {
-                    a[k][l] += wt * j[k] * j[l];
-                }
-            }
-            s1 += val;
-            s11 += val * val;
-        }
-    }
-    let m = nalgebra::Matrix6::from_fn(|k, l| a[k.min(l)][k.max(l)] as f64);
-    let chol = m.cholesky()?;
-    let (m1, v1) = (s1 / n, (s11 / n - (s1 / n) * (s1 / n)).max(0.0));
-    if v1 <= 1e-6 {
-        return None;
-    }
-    // Parameters: a0, a1, a2, b0, g, o.
-    let mut p = [0.0f32, a_init.0, a_init.1, 0.0, 1.0, 0.0];
-    let inside = |xs: f32, ys: f32| xs >= 0.0 && ys >= 0.0 && xs < (w - 1) as f32 && ys < (h - 1) as f32;
-    let mut samples = vec![0.0f32; window * window];
-    for it in 0..MAX_ITERATIONS {
-        let (cx, cy) = (x as f32 - d0 + p[0], y as f32 + p[3]);
-        // The warped window's corners must stay inside image 2's footprint.
-        for (u, v) in [(-r, -r), (r, -r), (-r, r), (r, r)] {
-            let (u, v) = (u as f32, v as f32);
-            let (xs, ys) = (cx + (1.0 + p[1]) * u + p[2] * v, cy + v);
-            if !inside(xs, ys) {
-                return None;
-            }
-            if !mask2.is_empty() && mask2[ys.round() as usize * w + xs.round() as usize] == 0 {
-                return None;
-            }
-        }
-        let mut k = 0;
-        for v in -r..=r {
-            let vf = v as f32;
-            let (x0, ys) = (cx + p[2] * vf, cy + vf);
-            for u in -r..=r {
-                samples[k] = bilinear(&im2.i, w, x0 + (1.0 + p[1]) * u as f32, ys);
-                k += 1;
-            }
-        }
-        if it == 0 {
-            // Gain and offset that match the windows' means and deviations.
-            let s2: f32 = samples.iter().sum();
-            let s22: f32 = samples.iter().map(|b| b * b).sum();
-            let m2 = s2 / n;
-            let v2 = (s22 / n - m2 * m2).max(0.0);
-            if v2 <= 1e-6 {
-                return None;
-            }
-            p[4] = (v1 / v2).sqrt();
-            p[5] = m1 - p[4] * m2;
-        }
-        let mut b = [0.0f32; 6];
-        let mut k = 0;
-        for v in -r..=r {
-            let vf = v as f32;
-            let row = (y as i32 + v) as usize * i1.w;
-            for u in -r..=r {
-                let q = row + (x as i32 + u) as usize;
-                let (gx, gy, val) = (i1.gx[q], i1.gy[q], i1.i[q]);
-                let res = weights[k] * (val - (p[4] * samples[k] + p[5]));
-                let gr = gx * res;
-                b[0] += gr;
-                b[1] += gr * u as f32;
-                b[2] += gr * vf;
-                b[3] += gy * res;
-                b[4] += val * res;
-                b[5] += res;
-                k += 1;
-            }
-        }
-        let rhs = nalgebra::Vector6::from_fn(|k, _| b[k] as f64);
-        let dp = chol.solve(&rhs);
-        // Geometric steps: image 1's gradient stands for g grad I2, so they are in image 2's
-        // pixels directly. Radiometric: the step along I1 is a step of g times gain and o
-        // times offset on top of the offset step.
-        let (dg, doff) = (dp[4] as f32, dp[5] as f32);
-        p[0] += dp[0] as f32;
-        p[1] += dp[1] as f32;
-        p[2] += dp[2] as f32;
-        p[3] += dp[3] as f32;
-        let (g, o) = (p[4], p[5]);
-        p[4] = g + g * dg;
-        p[5] = o + o * dg + doff;
-        if !p.iter().all(|v| v.is_finite())
-            || p[0].abs() > 1.5
-            || p[3].abs() > 1.0
-            || p[1].abs() > 0.5
-            || p[2].abs() > 0.5
-            || p[4] <= 0.0
-        {
-            return None;
-        }
-        let step = dp[0].abs().max(dp[3].abs());
-        if step < CONVERGED_PX || (it + 1 == MAX_ITERATIONS && step < SETTLED_PX) {
-            return Some(Refined { disparity: d0 - p[0], dy: p[3] });
-        }
-    }
-    None
-}
+/// How many progress reports [`refine`] makes: the normal matrices, then each iteration.
+pub const PROGRESS_STEPS: usize = ITERATIONS + 1;
 
 /// Gaussian weights of a `window x window` window, row-major, `exp(-(u^2 + v^2) / (2
 /// sigma^2))`; uniform when `sigma_px` is not positive.
@@ -231,9 +98,491 @@ pub fn gaussian_weights(window: usize, sigma_px: f32) -> Vec<f32> {
         .collect()
 }
 
+/// The one-dimensional kernels: `k(u)`, `u k(u)`, `u^2 k(u)`, `u = -r..=r`.
+struct Taps {
+    k: [Vec<f32>; 3],
+    /// `(sum k)^2`: the weights' total.
+    total: f32,
+}
+
+impl Taps {
+    fn new(window: usize, sigma_px: f32) -> Self {
+        let r = (window / 2) as f32;
+        let k0: Vec<f32> = (0..window)
+            .map(|t| {
+                let u = t as f32 - r;
+                if sigma_px > 0.0 { (-(u * u) / (2.0 * sigma_px * sigma_px)).exp() } else { 1.0 }
+            })
+            .collect();
+        let k1: Vec<f32> = k0.iter().enumerate().map(|(t, k)| (t as f32 - r) * k).collect();
+        let k2: Vec<f32> = k0.iter().enumerate().map(|(t, k)| (t as f32 - r) * (t as f32 - r) * k).collect();
+        let s: f32 = k0.iter().sum();
+        Self { k: [k0, k1, k2], total: s * s }
+    }
+}
+
+/// Everything the band kernels read.
+struct Ctx<'a> {
+    w: usize,
+    h: usize,
+    /// Window half-width.
+    r: usize,
+    /// Margin of the pixels refined: the window plus one pixel for the gradients.
+    m: usize,
+    taps: &'a Taps,
+    /// Image 1 centred on [`GREY_CENTRE`], and its gradients.
+    ic: &'a [f32],
+    gx: &'a [f32],
+    gy: &'a [f32],
+    /// The reference disparity subtracted in `s` (the field's values stay small).
+    dref: f32,
+}
+
+/// `out[i] = sum_t k[t] src[i + t]` (a row's correlation with a kernel), the taps in order.
+#[inline(always)]
+fn correlate(src: &[f32], k: &[f32], out: &mut [f32]) {
+    let n = out.len();
+    assert!(src.len() + 1 >= n + k.len());
+    out.fill(0.0);
+    for (t, &kt) in k.iter().enumerate() {
+        for (o, &v) in out.iter_mut().zip(&src[t..t + n]) {
+            *o += kt * v;
+        }
+    }
+}
+
+/// `out[x] = sum_t k[t] rows[t][x]` over the `k.len()` rows starting at `first`, with
+/// `stride` floats from a row to the next, the taps in order.
+#[inline(always)]
+fn correlate_rows(buf: &[f32], first: usize, stride: usize, k: &[f32], out: &mut [f32]) {
+    let n = out.len();
+    out.fill(0.0);
+    for (t, &kt) in k.iter().enumerate() {
+        let s = &buf[first + t * stride..first + t * stride + n];
+        for (o, &v) in out.iter_mut().zip(s) {
+            *o += kt * v;
+        }
+    }
+}
+
+/// Output rows `[a, b)` of a band starting at row `y0` with `rows` rows, clipped to the
+/// refined rows; `None` when the band has none.
+fn band_rows(ctx: &Ctx<'_>, y0: usize, rows: usize) -> Option<(usize, usize)> {
+    let (a, b) = (y0.max(ctx.m), (y0 + rows).min(ctx.h.saturating_sub(ctx.m)));
+    (a < b).then_some((a, b))
+}
+
+/// The products of image 1 whose filters make `N`, and which row kernel each is filtered
+/// with: `(product, kernel)`.
+const N_ROW_PASSES: [(usize, usize); 14] = [
+    (0, 0), // gx^2
+    (0, 1),
+    (0, 2),
+    (1, 0), // gx gy
+    (1, 1),
+    (2, 0), // gx I
+    (2, 1),
+    (3, 0), // gx
+    (3, 1),
+    (4, 0), // gy^2
+    (5, 0), // gy I
+    (6, 0), // gy
+    (7, 0), // I^2
+    (8, 0), // I
+];
+/// `N`'s lower triangle packed by rows (the last entry, the weights' total, is known):
+/// `(row pass, column kernel)`.
+const N_COLUMN_PASSES: [(usize, usize); 20] = [
+    (0, 0),  // N00 = sum w gx^2
+    (1, 0),  // N10 = sum w gx^2 u
+    (2, 0),  // N11 = sum w gx^2 u^2
+    (0, 1),  // N20 = sum w gx^2 v
+    (1, 1),  // N21 = sum w gx^2 u v
+    (0, 2),  // N22 = sum w gx^2 v^2
+    (3, 0),  // N30 = sum w gx gy
+    (4, 0),  // N31 = sum w gx gy u
+    (3, 1),  // N32 = sum w gx gy v
+    (9, 0),  // N33 = sum w gy^2
+    (5, 0),  // N40 = sum w gx I
+    (6, 0),  // N41 = sum w gx I u
+    (5, 1),  // N42 = sum w gx I v
+    (10, 0), // N43 = sum w gy I
+    (12, 0), // N44 = sum w I^2
+    (7, 0),  // N50 = sum w gx
+    (8, 0),  // N51 = sum w gx u
+    (7, 1),  // N52 = sum w gx v
+    (11, 0), // N53 = sum w gy
+    (13, 0), // N54 = sum w I
+];
+
+/// Cholesky factor of a packed symmetric 6x6 matrix (lower triangle by rows), the
+/// diagonal stored inverted; `false` when it is not clearly positive definite.
+#[inline(always)]
+fn cholesky6(a: &[f32; NF]) -> ([f32; NF], bool) {
+    let mut l = [0.0f32; NF];
+    let mut good = true;
+    for i in 0..6 {
+        let ii = i * (i + 1) / 2;
+        for j in 0..=i {
+            let jj = j * (j + 1) / 2;
+            let mut s = a[ii + j];
+            for k in 0..j {
+                s -= l[ii + k] * l[jj + k];
+            }
+            if i == j {
+                good &= s > 1e-6 * a[ii + i];
+                l[ii + i] = 1.0 / s.max(f32::MIN_POSITIVE).sqrt();
+            } else {
+                l[ii + j] = s * l[jj + j];
+            }
+        }
+    }
+    (l, good)
+}
+
+/// Solves `L L^T y = b` with a factor from [`cholesky6`].
+#[inline(always)]
+fn solve6(l: &[f32; NF], b: [f32; 6]) -> [f32; 6] {
+    let mut z = [0.0f32; 6];
+    for i in 0..6 {
+        let ii = i * (i + 1) / 2;
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[ii + k] * z[k];
+        }
+        z[i] = s * l[ii + i];
+    }
+    let mut y = [0.0f32; 6];
+    for i in (0..6).rev() {
+        let mut s = z[i];
+        for k in i + 1..6 {
+            s -= l[k * (k + 1) / 2 + i] * y[k];
+        }
+        y[i] = s * l[i * (i + 1) / 2 + i];
+    }
+    y
+}
+
+/// The normal matrices of a band of rows: their factors, and the weighted variance and
+/// mean of image 1's window in the gain and offset planes.
+#[inline(always)]
+fn normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32]) {
+    let (w, r, m) = (ctx.w, ctx.r, ctx.m);
+    let rows = factor.len() / (NF * w);
+    let Some((a, b)) = band_rows(ctx, y0, rows) else { return };
+    let n = w - 2 * r;
+    let inputs = b - a + 2 * r;
+    const NH: usize = N_ROW_PASSES.len();
+    let mut hbuf = vec![0.0f32; inputs * NH * w];
+    let mut prod = vec![0.0f32; 9 * w];
+    for j in 0..inputs {
+        let y = a - r + j;
+        let row = y * w..(y + 1) * w;
+        let (ic, gx, gy) = (&ctx.ic[row.clone()], &ctx.gx[row.clone()], &ctx.gy[row]);
+        {
+            let (p, rest) = prod.split_at_mut(w);
+            let rest = rest.chunks_exact_mut(w).collect::<Vec<_>>();
+            let [p1, p2, p3, p4, p5, p6, p7, p8] = <[&mut [f32]; 8]>::try_from(rest).expect("9 products");
+            for x in 0..w {
+                let (gxv, gyv, iv) = (gx[x], gy[x], ic[x]);
+                p[x] = gxv * gxv;
+                p1[x] = gxv * gyv;
+                p2[x] = gxv * iv;
+                p3[x] = gxv;
+                p4[x] = gyv * gyv;
+                p5[x] = gyv * iv;
+                p6[x] = gyv;
+                p7[x] = iv * iv;
+                p8[x] = iv;
+            }
+        }
+        for (hk, &(p, k)) in N_ROW_PASSES.iter().enumerate() {
+            let out = &mut hbuf[(j * NH + hk) * w + r..(j * NH + hk) * w + r + n];
+            correlate(&prod[p * w..(p + 1) * w], &ctx.taps.k[k], out);
+        }
+    }
+    let mut col = vec![0.0f32; N_COLUMN_PASSES.len() * w];
+    for y in a..b {
+        let j = y - a;
+        for (e, &(hk, k)) in N_COLUMN_PASSES.iter().enumerate() {
+            correlate_rows(&hbuf, (j * NH + hk) * w + m, NH * w, &ctx.taps.k[k], &mut col[e * w + m..e * w + w - m]);
+        }
+        let fr = &mut factor[(y - y0) * NF * w..(y - y0 + 1) * NF * w];
+        let st = &mut state[(y - y0) * NS * w..(y - y0 + 1) * NS * w];
+        let total = ctx.taps.total;
+        for x in m..w - m {
+            let mut nm = [0.0f32; NF];
+            for e in 0..NF - 1 {
+                nm[e] = col[e * w + x];
+            }
+            nm[NF - 1] = total;
+            let (l, good) = cholesky6(&nm);
+            for e in 0..NF {
+                fr[e * w + x] = l[e];
+            }
+            // Image 1's weighted mean and variance, for the starting gain and offset; a
+            // singular N marks the pixel (NaN variance) as never refined.
+            let mean_c = nm[19] / total;
+            let var = nm[14] / total - mean_c * mean_c;
+            st[S_G * w + x] = if good { var } else { f32::NAN };
+            st[S_O * w + x] = mean_c + GREY_CENTRE;
+        }
+    }
+}
+
+/// Resamples image 2 by the field (`R`) and forms `s = gy B - gx (D - dref)`, rows
+/// `[y0, y0 + rows)` of the two images.
+#[inline(always)]
+fn resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], y0: usize, rs: &mut [f32], ss: &mut [f32]) {
+    let (w, h) = (ctx.w, ctx.h);
+    let (xmax, ymax) = (w as f32 - 1.001, h as f32 - 1.001);
+    for (j, (rrow, srow)) in rs.chunks_exact_mut(w).zip(ss.chunks_exact_mut(w)).enumerate() {
+        let y = y0 + j;
+        let st = &state[j * NS * w..(j + 1) * NS * w];
+        let (dd, bb) = (&st[S_D * w..(S_D + 1) * w], &st[S_B * w..(S_B + 1) * w]);
+        let (gx, gy) = (&ctx.gx[y * w..(y + 1) * w], &ctx.gy[y * w..(y + 1) * w]);
+        for x in 0..w {
+            let xs = (x as f32 - dd[x]).clamp(0.0, xmax);
+            let ys = (y as f32 + bb[x]).clamp(0.0, ymax);
+            let (ix, iy) = (xs as usize, ys as usize);
+            let (fx, fy) = (xs - ix as f32, ys - iy as f32);
+            let i = iy * w + ix;
+            let top = i2[i] * (1.0 - fx) + i2[i + 1] * fx;
+            let bottom = i2[i + w] * (1.0 - fx) + i2[i + w + 1] * fx;
+            rrow[x] = top * (1.0 - fy) + bottom * fy;
+            srow[x] = gy[x] * bb[x] - gx[x] * (dd[x] - ctx.dref);
+        }
+    }
+}
+
+/// One iteration on a band of rows: the right-hand sides from `R` and `s`, each pixel's
+/// solve and update.
+#[inline(always)]
+fn iterate_band_impl(
+    ctx: &Ctx<'_>,
+    rimg: &[f32],
+    simg: &[f32],
+    first: bool,
+    y0: usize,
+    factor: &[f32],
+    state: &mut [f32],
+) {
+    let (w, r, m) = (ctx.w, ctx.r, ctx.m);
+    let rows = factor.len() / (NF * w);
+    let Some((a, b)) = band_rows(ctx, y0, rows) else { return };
+    let n = w - 2 * r;
+    let inputs = b - a + 2 * r;
+    // Row passes per signal (R, then s): J products gx q (kernels k, u k), gy q, I q, q;
+    // and R^2 at the first iteration (the starting gain).
+    const NH: usize = 11;
+    let mut hbuf = vec![0.0f32; inputs * NH * w];
+    let mut prod = vec![0.0f32; 4 * w];
+    for j in 0..inputs {
+        let y = a - r + j;
+        let row = y * w..(y + 1) * w;
+        let (ic, gx, gy) = (&ctx.ic[row.clone()], &ctx.gx[row.clone()], &ctx.gy[row.clone()]);
+        for (sig, img) in [rimg, simg].into_iter().enumerate() {
+            let q = &img[row.clone()];
+            {
+                let (p0, rest) = prod.split_at_mut(w);
+                let (p1, rest) = rest.split_at_mut(w);
+                let (p2, p3) = rest.split_at_mut(w);
+                for x in 0..w {
+                    p0[x] = gx[x] * q[x];
+                    p1[x] = gy[x] * q[x];
+                    p2[x] = ic[x] * q[x];
+                    p3[x] = q[x];
+                }
+            }
+            let base = (j * NH + 5 * sig) * w + r;
+            let [k0, k1, _] = &ctx.taps.k;
+            correlate(&prod[..w], k0, &mut hbuf[base..base + n]);
+            correlate(&prod[..w], k1, &mut hbuf[base + w..base + w + n]);
+            correlate(&prod[w..2 * w], k0, &mut hbuf[base + 2 * w..base + 2 * w + n]);
+            correlate(&prod[2 * w..3 * w], k0, &mut hbuf[base + 3 * w..base + 3 * w + n]);
+            correlate(&prod[3 * w..4 * w], k0, &mut hbuf[base + 4 * w..base + 4 * w + n]);
+            if first && sig == 0 {
+                for x in 0..w {
+                    prod[x] = q[x] * q[x];
+                }
+                let base = (j * NH + 10) * w + r;
+                correlate(&prod[..w], k0, &mut hbuf[base..base + n]);
+            }
+        }
+    }
+    // Column passes: for each signal, sum w J q = [gx q (k, k), gx q u (u k, k), gx q v
+    // (k, v k), gy q, I q, q], then sum w R^2.
+    const COLUMN: [(usize, usize); 6] = [(0, 0), (1, 0), (0, 1), (2, 0), (3, 0), (4, 0)];
+    let mut col = vec![0.0f32; 13 * w];
+    let total = ctx.taps.total;
+    for y in a..b {
+        let j = y - a;
+        for sig in 0..2 {
+            for (e, &(hk, k)) in COLUMN.iter().enumerate() {
+                let c = (6 * sig + e) * w;
+                correlate_rows(
+                    &hbuf,
+                    (j * NH + 5 * sig + hk) * w + m,
+                    NH * w,
+                    &ctx.taps.k[k],
+                    &mut col[c + m..c + w - m],
+                );
+            }
+        }
+        if first {
+            correlate_rows(&hbuf, (j * NH + 10) * w + m, NH * w, &ctx.taps.k[0], &mut col[12 * w + m..13 * w - m]);
+        }
+        let fr = &factor[(y - y0) * NF * w..(y - y0 + 1) * NF * w];
+        let st = &mut state[(y - y0) * NS * w..(y - y0 + 1) * NS * w];
+        for x in m..w - m {
+            let mut l = [0.0f32; NF];
+            for e in 0..NF {
+                l[e] = fr[e * w + x];
+            }
+            let (mut g, mut o) = (st[S_G * w + x], st[S_O * w + x]);
+            if first {
+                // Gain and offset matching the windows' weighted means and deviations.
+                let (var1, mean1) = (g, o);
+                let mean2 = col[5 * w + x] / total;
+                let var2 = col[12 * w + x] / total - mean2 * mean2;
+                g = if var1 > 1e-6 && var2 > 1e-6 { (var1 / var2).sqrt() } else { f32::NAN };
+                o = mean1 - g * mean2;
+            }
+            // N y = sum w J (s - g R); the solution q = y + e4 + (c - o) e5 (module
+            // documentation: sum w J I1 is N's own column).
+            let mut rhs = [0.0f32; 6];
+            for e in 0..6 {
+                rhs[e] = col[(6 + e) * w + x] - g * col[e * w + x];
+            }
+            let yv = solve6(&l, rhs);
+            let c_o = GREY_CENTRE - o;
+            let p0 = ctx.dref - yv[0];
+            let (p1, p2, b0) = (-yv[1], -yv[2], yv[3]);
+            let dgain = 1.0 + yv[4];
+            let g2 = g + g * dgain;
+            let o2 = o + yv[5] - yv[4] * c_o;
+            let (d, bb, d0) = (st[S_D * w + x], st[S_B * w + x], st[S_D0 * w + x]);
+            let inside = (p0 - d0).abs() <= 1.5 && b0.abs() <= 1.0 && p1.abs() <= 0.5 && p2.abs() <= 0.5 && g2 > 0.0;
+            // NaN anywhere (a singular N, a flat window) fails the comparisons.
+            if inside && o2.is_finite() {
+                st[S_STEP * w + x] = (p0 - d).abs().max((b0 - bb).abs());
+                st[S_D * w + x] = p0;
+                st[S_B * w + x] = b0;
+                st[S_G * w + x] = g2;
+                st[S_O * w + x] = o2;
+                st[S_P1 * w + x] = p1;
+                st[S_P2 * w + x] = p2;
+            } else {
+                st[S_STEP * w + x] = f32::NAN;
+                if first {
+                    st[S_G * w + x] = g;
+                    st[S_O * w + x] = o;
+                }
+            }
+        }
+    }
+}
+
+/// The vector instructions the kernels are built for on this CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Level {
+    Baseline,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+fn level() -> Level {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") {
+            return Level::Avx512;
+        }
+        if is_x86_feature_detected!("avx2") {
+            return Level::Avx2;
+        }
+    }
+    Level::Baseline
+}
+
+/// A kernel built three times (baseline, AVX2, AVX-512F) and run at a [`Level`]: the same
+/// code, wider vectors; no fused multiply-add is formed (Rust never contracts), so the
+/// three give the same bits.
+macro_rules! multiversion {
+    ($name:ident => $imp:ident ( $($arg:ident : $ty:ty),* )) => {
+        #[allow(clippy::too_many_arguments)]
+        fn $name(level: Level, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[allow(clippy::too_many_arguments)]
+                #[target_feature(enable = "avx512f")]
+                fn avx512($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                #[allow(clippy::too_many_arguments)]
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                match level {
+                    // SAFETY: `level()` chose these only on a CPU with the features.
+                    Level::Avx512 => return unsafe { avx512($($arg),*) },
+                    // SAFETY: as above.
+                    Level::Avx2 => return unsafe { avx2($($arg),*) },
+                    Level::Baseline => {}
+                }
+            }
+            $imp($($arg),*)
+        }
+    };
+}
+
+multiversion!(normal_band => normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32]));
+multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], y0: usize, rs: &mut [f32], ss: &mut [f32]));
+multiversion!(iterate_band => iterate_band_impl(ctx: &Ctx<'_>, rimg: &[f32], simg: &[f32], first: bool, y0: usize, factor: &[f32], state: &mut [f32]));
+
+/// The correlator's disparities with their gaps filled along each row (linear between the
+/// known neighbours, the nearest beyond the last; `fallback` on a row with none).
+fn filled_rows(d: &FloatMap, fallback: f32) -> Vec<f32> {
+    let w = d.width;
+    let mut out = d.data.clone();
+    for row in out.chunks_exact_mut(w) {
+        let mut last: Option<usize> = None;
+        for x in 0..w {
+            if !row[x].is_finite() {
+                continue;
+            }
+            match last {
+                None => {
+                    let v = row[x];
+                    row[..x].fill(v);
+                }
+                Some(p) if p + 1 < x => {
+                    let (a, b) = (row[p], row[x]);
+                    for (k, v) in row[p + 1..x].iter_mut().enumerate() {
+                        *v = a + (b - a) * (k + 1) as f32 / (x - p) as f32;
+                    }
+                }
+                Some(_) => {}
+            }
+            last = Some(x);
+        }
+        match last {
+            Some(p) => {
+                let v = row[p];
+                row[p + 1..].fill(v);
+            }
+            None => row.fill(fallback),
+        }
+    }
+    out
+}
+
 /// Refines every finite disparity of `disp` in place (NaN where refinement fails) and
-/// writes the cross shift into `dy`, with Gaussian weights of `sigma_px` (0: uniform).
-/// `mask2`: image 2's footprint (0 outside); `progress` gets the fraction of rows done.
+/// writes the cross shift into `dy`, with Gaussian weights of `sigma_px` (0: uniform) in
+/// a `window x window` window. `mask2`: image 2's footprint (0 outside; empty: none);
+/// `progress` gets the fraction done.
 #[allow(clippy::too_many_arguments)]
 pub fn refine(
     i1: &GrayImage,
@@ -245,56 +594,116 @@ pub fn refine(
     mask2: &[u8],
     progress: &mut dyn FnMut(f64),
 ) {
-    let weights = gaussian_weights(window, sigma_px);
-    let im1 = Image2::new(i1);
-    let im2 = Image2::new(i2);
+    refine_at(level(), i1, i2, disp, dy, window, sigma_px, mask2, progress);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn refine_at(
+    level: Level,
+    i1: &GrayImage,
+    i2: &GrayImage,
+    disp: &mut FloatMap,
+    dy: &mut FloatMap,
+    window: usize,
+    sigma_px: f32,
+    mask2: &[u8],
+    progress: &mut dyn FnMut(f64),
+) {
     let (w, h) = (disp.width, disp.height);
-    // Image 1's gradients need one more pixel around the window.
-    let r = window / 2 + 1;
-    let d0 = disp.clone();
-    let grad = |x: usize, y: usize| -> (f32, f32) {
-        let at = |xx: usize, yy: usize| d0.data[yy * w + xx];
-        let gx = if x >= 1 && x + 1 < w { 0.5 * (at(x + 1, y) - at(x - 1, y)) } else { f32::NAN };
-        let gy = if y >= 1 && y + 1 < h { 0.5 * (at(x, y + 1) - at(x, y - 1)) } else { f32::NAN };
-        let clamp = |g: f32| if g.is_finite() { (-g).clamp(-0.3, 0.3) } else { 0.0 };
-        (clamp(gx), clamp(gy))
-    };
-    let refine_row = |y: usize| {
-        let mut out_d = vec![f32::NAN; w];
-        let mut out_y = vec![0.0f32; w];
-        if y < r || y + r >= h {
-            return (out_d, out_y);
+    let r = window / 2;
+    let m = r + 1;
+    let taps = Taps::new(window, sigma_px);
+    let ic: Vec<f32> = i1.data.iter().map(|&v| v as f32 - GREY_CENTRE).collect();
+    let i2f: Vec<f32> = i2.data.iter().map(|&v| v as f32).collect();
+    let mut gx = vec![0.0f32; w * h];
+    let mut gy = vec![0.0f32; w * h];
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let k = y * w + x;
+            gx[k] = 0.5 * (ic[k + 1] - ic[k - 1]);
+            gy[k] = 0.5 * (ic[k + w] - ic[k - w]);
         }
-        for x in r..w - r {
-            let d = d0.data[y * w + x];
-            if !d.is_finite() {
+    }
+    let d0 = std::mem::replace(disp, FloatMap::filled(w, h, f32::NAN));
+    dy.data.fill(0.0);
+    if w <= 2 * m || h <= 2 * m || w < 2 || h < 2 {
+        for k in 1..=PROGRESS_STEPS {
+            progress(k as f64 / PROGRESS_STEPS as f64);
+        }
+        return;
+    }
+    let known: Vec<f32> = d0.data.iter().copied().filter(|d| d.is_finite()).collect();
+    let dref =
+        if known.is_empty() { 0.0 } else { (known.iter().map(|&d| d as f64).sum::<f64>() / known.len() as f64) as f32 };
+    drop(known);
+    let ctx = Ctx { w, h, r, m, taps: &taps, ic: &ic, gx: &gx, gy: &gy, dref };
+
+    let mut state = vec![0.0f32; h * NS * w];
+    let start = filled_rows(&d0, dref);
+    for (y, st) in state.chunks_exact_mut(NS * w).enumerate() {
+        st[S_D * w..(S_D + 1) * w].copy_from_slice(&start[y * w..(y + 1) * w]);
+        st[S_D0 * w..(S_D0 + 1) * w].copy_from_slice(&start[y * w..(y + 1) * w]);
+        st[S_G * w..(S_G + 1) * w].fill(f32::NAN);
+        st[S_STEP * w..(S_STEP + 1) * w].fill(f32::NAN);
+    }
+    drop(start);
+    let mut factor = vec![0.0f32; h * NF * w];
+    factor
+        .par_chunks_mut(BAND * NF * w)
+        .zip(state.par_chunks_mut(BAND * NS * w))
+        .enumerate()
+        .for_each(|(k, (f, s))| normal_band(level, &ctx, k * BAND, f, s));
+    progress(1.0 / PROGRESS_STEPS as f64);
+
+    let mut rimg = vec![0.0f32; w * h];
+    let mut simg = vec![0.0f32; w * h];
+    for it in 0..ITERATIONS {
+        rimg.par_chunks_mut(BAND * w)
+            .zip(simg.par_chunks_mut(BAND * w))
+            .zip(state.par_chunks(BAND * NS * w))
+            .enumerate()
+            .for_each(|(k, ((rs, ss), st))| resample(level, &ctx, &i2f, st, k * BAND, rs, ss));
+        factor
+            .par_chunks(BAND * NF * w)
+            .zip(state.par_chunks_mut(BAND * NS * w))
+            .enumerate()
+            .for_each(|(k, (f, s))| iterate_band(level, &ctx, &rimg, &simg, it == 0, k * BAND, f, s));
+        progress((it + 2) as f64 / PROGRESS_STEPS as f64);
+    }
+
+    // The correlator's pixels that settled, with their window inside image 2's footprint.
+    let inside = |xs: f32, ys: f32| {
+        xs >= 0.0
+            && ys >= 0.0
+            && xs < (w - 1) as f32
+            && ys < (h - 1) as f32
+            && (mask2.is_empty() || mask2[ys.round() as usize * w + xs.round() as usize] != 0)
+    };
+    let rf = r as f32;
+    for y in m..h - m {
+        let st = &state[y * NS * w..(y + 1) * NS * w];
+        for x in m..w - m {
+            if !d0.data[y * w + x].is_finite() {
                 continue;
             }
-            if let Some(res) = refine_pixel(&im1, &im2, mask2, x, y, d, grad(x, y), window, &weights) {
-                out_d[x] = res.disparity;
-                out_y[x] = res.dy;
+            let step = st[S_STEP * w + x];
+            // NaN (the last iteration left the bounds) is not settled either.
+            if step.is_nan() || step >= SETTLED_PX {
+                continue;
+            }
+            let (p0, b0, p1, p2) = (st[S_D * w + x], st[S_B * w + x], st[S_P1 * w + x], st[S_P2 * w + x]);
+            let corners = [(-rf, -rf), (rf, -rf), (-rf, rf), (rf, rf)];
+            if corners.iter().all(|&(u, v)| inside(x as f32 + u - (p0 + p1 * u + p2 * v), y as f32 + v + b0)) {
+                disp.data[y * w + x] = p0;
+                dy.data[y * w + x] = b0;
             }
         }
-        (out_d, out_y)
-    };
-    // Bands of rows in turn (rows of a band in parallel), the progress after each band.
-    let band = h.div_ceil(PROGRESS_STEPS).max(1);
-    for y0 in (0..h).step_by(band) {
-        let y1 = (y0 + band).min(h);
-        let rows: Vec<(Vec<f32>, Vec<f32>)> = (y0..y1).into_par_iter().map(refine_row).collect();
-        for (y, (rd, ry)) in (y0..y1).zip(rows) {
-            disp.data[y * w..(y + 1) * w].copy_from_slice(&rd);
-            dy.data[y * w..(y + 1) * w].copy_from_slice(&ry);
-        }
-        progress(y1 as f64 / h as f64);
     }
 }
 
-/// How many progress reports [`refine`] makes.
-pub const PROGRESS_STEPS: usize = 10;
-
 #[cfg(test)]
 mod tests {
+    use super::reference::{Image2, refine_pixel};
     use super::*;
 
     /// A smooth random texture (sum of sines) sampled at any point.
@@ -326,13 +735,11 @@ mod tests {
         });
         let (x, y) = (50usize, 30usize);
         let truth = (x as f64 - x2(x as f64)) as f32;
-        let im2 = Image2::new(&i2);
-        let got =
-            refine_pixel(&Image2::new(&i1), &im2, &[], x, y, truth.round(), (0.0, 0.0), 11, &gaussian_weights(11, 2.5))
-                .unwrap();
-        assert!((got.disparity - truth).abs() < 0.02, "{} vs {truth}", got.disparity);
-        assert!(got.dy.abs() < 0.02, "{}", got.dy);
-        // Through refine(): the map and the cross shift.
+        let got = refine_pixel(&Image2::new(&i1), &Image2::new(&i2), x, y, truth.round(), (0.0, 0.0), 11, 2.5).unwrap();
+        assert!((got.0 - truth).abs() < 0.02, "{} vs {truth}", got.0);
+        assert!(got.1.abs() < 0.02, "{}", got.1);
+        // Through refine(), from the rounded disparity of one pixel only: the field is
+        // that pixel's, filled along the rows.
         let mut disp = FloatMap::filled(w, h, f32::NAN);
         disp.set(x, y, truth.round());
         let mut dy = FloatMap::filled(w, h, 0.0);
@@ -340,7 +747,8 @@ mod tests {
         refine(&i1, &i2, &mut disp, &mut dy, 11, 0.0, &vec![255; w * h], &mut |f| done.push(f));
         assert_eq!(done.len(), PROGRESS_STEPS);
         assert_eq!(done.last(), Some(&1.0));
-        assert!((disp.get(x, y) - truth).abs() < 0.02);
+        assert!((disp.get(x, y) - truth).abs() < 0.02, "{} vs {truth}", disp.get(x, y));
+        assert!(dy.get(x, y).abs() < 0.02, "{}", dy.get(x, y));
         assert!(disp.get(x + 1, y).is_nan(), "untouched pixels stay unknown");
     }
 
@@ -348,10 +756,95 @@ mod tests {
     #[test]
     fn flat_windows_are_dropped() {
         let i1 = GrayImage::filled(40, 40, 90);
-        let im2 = Image2::new(&GrayImage::filled(40, 40, 90));
-        assert_eq!(
-            refine_pixel(&Image2::new(&i1), &im2, &[], 20, 20, 3.0, (0.0, 0.0), 7, &gaussian_weights(7, 0.0)),
-            None
+        assert_eq!(refine_pixel(&Image2::new(&i1), &Image2::new(&i1), 20, 20, 3.0, (0.0, 0.0), 7, 0.0), None);
+        let mut disp = FloatMap::filled(40, 40, 3.0);
+        let mut dy = FloatMap::filled(40, 40, 0.0);
+        refine(&i1, &i1, &mut disp, &mut dy, 7, 0.0, &[], &mut |_| {});
+        assert_eq!(disp.count_finite(), 0);
+    }
+
+    /// A pair with a smoothly varying disparity (a tilted and curved ground) and a
+    /// cross shift: the dense refinement lands where the per-window Gauss-Newton does.
+    fn curved_pair(w: usize, h: usize) -> (GrayImage, GrayImage, impl Fn(f64, f64) -> f64) {
+        let disparity = move |x: f64, y: f64| 20.0 + 0.05 * x - 0.03 * y + 1.5 * ((x + 2.0 * y) / 23.0).sin();
+        let i1 = GrayImage::from_fn(w, h, |x, y| texture(x as f64, y as f64).round() as u8);
+        // Image 2 at (xs, y + 0.2) shows image 1 at x with x - disparity(x) = xs: solve
+        // for x by fixed point.
+        let i2 = GrayImage::from_fn(w, h, |xs, ys| {
+            let y = ys as f64 - 0.2;
+            let mut x = xs as f64 + 20.0;
+            for _ in 0..50 {
+                x = xs as f64 + disparity(x, y);
+            }
+            texture(x, y).round() as u8
+        });
+        (i1, i2, disparity)
+    }
+
+    #[test]
+    fn agrees_with_the_per_window_gauss_newton() {
+        let (w, h) = (128, 96);
+        let (i1, i2, truth) = curved_pair(w, h);
+        // Start from the truth rounded (what a correlator with a parabola gets to within
+        // a few tenths), on every pixel.
+        let start = FloatMap::from_fn(w, h, |x, y| truth(x as f64, y as f64).round() as f32);
+        let (mut disp, mut dy) = (start.clone(), FloatMap::filled(w, h, 0.0));
+        refine(&i1, &i2, &mut disp, &mut dy, 13, 3.0, &[], &mut |_| {});
+        let (im1, im2) = (Image2::new(&i1), Image2::new(&i2));
+        let (mut n, mut diff, mut err_dense, mut err_ref, mut worst) = (0, 0.0, 0.0, 0.0, 0.0f64);
+        let (mut dy_diff, mut dy_err) = (0.0f32, 0.0f32);
+        for y in (16..h - 16).step_by(3) {
+            for x in (30..w - 16).step_by(3) {
+                let Some((d, ry)) = refine_pixel(&im1, &im2, x, y, start.get(x, y), (0.0, 0.0), 13, 3.0) else {
+                    continue;
+                };
+                let dd = disp.get(x, y);
+                assert!(dd.is_finite(), "({x}, {y}) refined by the reference only");
+                let t = truth(x as f64, y as f64);
+                n += 1;
+                diff += ((dd - d) as f64).abs();
+                worst = worst.max(((dd - d) as f64).abs());
+                err_dense += (dd as f64 - t).abs();
+                err_ref += (d as f64 - t).abs();
+                dy_diff = dy_diff.max((dy.get(x, y) - ry).abs());
+                dy_err = dy_err.max((dy.get(x, y) - 0.2).abs());
+            }
+        }
+        let (diff, err_dense, err_ref) = (diff / n as f64, err_dense / n as f64, err_ref / n as f64);
+        eprintln!(
+            "{n} pixels: mean |dense - reference| {diff:.4} px (worst {worst:.4}), mean error dense {err_dense:.4}, reference {err_ref:.4}; dy: worst |dense - reference| {dy_diff:.4}, worst error {dy_err:.4}"
         );
+        assert!(n > 500, "{n}");
+        assert!(diff < 0.01 && worst < 0.05, "{diff} {worst}");
+        assert!(dy_diff < 0.03, "{dy_diff}");
+        assert!(err_dense < err_ref + 0.005, "{err_dense} vs {err_ref}");
+    }
+
+    /// The same bits whatever the threads, the row bands and the vector instructions.
+    #[test]
+    fn bit_identical_across_threads_and_vector_instructions() {
+        let (w, h) = (100, 90);
+        let (i1, i2, truth) = curved_pair(w, h);
+        let start = FloatMap::from_fn(w, h, |x, y| {
+            if (x * 7 + y * 3) % 11 == 0 { f32::NAN } else { truth(x as f64, y as f64).round() as f32 }
+        });
+        let run = |level: Level, threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let (mut d, mut dy) = (start.clone(), FloatMap::filled(w, h, 0.0));
+                refine_at(level, &i1, &i2, &mut d, &mut dy, 11, 2.5, &[], &mut |_| {});
+                let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                (bits(&d), bits(&dy))
+            })
+        };
+        let one = run(Level::Baseline, 1);
+        assert!(one.0.iter().filter(|&&b| f32::from_bits(b).is_finite()).count() > 3000);
+        assert_eq!(one, run(Level::Baseline, 3));
+        let here = level();
+        assert_eq!(one, run(here, 2), "{here:?}");
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") {
+            assert_eq!(one, run(Level::Avx2, 2));
+        }
     }
 }
