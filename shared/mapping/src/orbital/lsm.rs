@@ -138,16 +138,39 @@ struct Ctx<'a> {
     dref: f32,
 }
 
+/// Columns accumulated together in registers by the filters.
+const BLOCK: usize = 64;
+
 /// `out[i] = sum_t k[t] src[i + t]` (a row's correlation with a kernel), the taps in order.
 #[inline(always)]
 fn correlate(src: &[f32], k: &[f32], out: &mut [f32]) {
     let n = out.len();
     assert!(src.len() + 1 >= n + k.len());
-    out.fill(0.0);
-    for (t, &kt) in k.iter().enumerate() {
-        for (o, &v) in out.iter_mut().zip(&src[t..t + n]) {
-            *o += kt * v;
+    let mut i = 0;
+    while i < n {
+        let c = BLOCK.min(n - i);
+        let mut acc = [0.0f32; BLOCK];
+        if c == BLOCK {
+            for (t, &kt) in k.iter().enumerate() {
+                let s: &[f32; BLOCK] = src[i + t..i + t + BLOCK].try_into().expect("a block");
+                for (a, &v) in acc.iter_mut().zip(s) {
+                    *a += kt * v;
+                }
+            }
+        } else {
+            for (t, &kt) in k.iter().enumerate() {
+                for (a, &v) in acc[..c].iter_mut().zip(&src[i + t..i + t + c]) {
+                    *a += kt * v;
+                }
+            }
         }
+        if c == BLOCK {
+            let o: &mut [f32; BLOCK] = (&mut out[i..i + BLOCK]).try_into().expect("a block");
+            *o = acc;
+        } else {
+            out[i..i + c].copy_from_slice(&acc[..c]);
+        }
+        i += c;
     }
 }
 
@@ -156,12 +179,34 @@ fn correlate(src: &[f32], k: &[f32], out: &mut [f32]) {
 #[inline(always)]
 fn correlate_rows(buf: &[f32], first: usize, stride: usize, k: &[f32], out: &mut [f32]) {
     let n = out.len();
-    out.fill(0.0);
-    for (t, &kt) in k.iter().enumerate() {
-        let s = &buf[first + t * stride..first + t * stride + n];
-        for (o, &v) in out.iter_mut().zip(s) {
-            *o += kt * v;
+    assert!(buf.len() >= first + (k.len() - 1) * stride + n);
+    let mut i = 0;
+    while i < n {
+        let c = BLOCK.min(n - i);
+        let mut acc = [0.0f32; BLOCK];
+        if c == BLOCK {
+            for (t, &kt) in k.iter().enumerate() {
+                let at = first + t * stride + i;
+                let s: &[f32; BLOCK] = buf[at..at + BLOCK].try_into().expect("a block");
+                for (a, &v) in acc.iter_mut().zip(s) {
+                    *a += kt * v;
+                }
+            }
+        } else {
+            for (t, &kt) in k.iter().enumerate() {
+                let at = first + t * stride + i;
+                for (a, &v) in acc[..c].iter_mut().zip(&buf[at..at + c]) {
+                    *a += kt * v;
+                }
+            }
         }
+        if c == BLOCK {
+            let o: &mut [f32; BLOCK] = (&mut out[i..i + BLOCK]).try_into().expect("a block");
+            *o = acc;
+        } else {
+            out[i..i + c].copy_from_slice(&acc[..c]);
+        }
+        i += c;
     }
 }
 
@@ -172,160 +217,225 @@ fn band_rows(ctx: &Ctx<'_>, y0: usize, rows: usize) -> Option<(usize, usize)> {
     (a < b).then_some((a, b))
 }
 
-/// The products of image 1 whose filters make `N`, and which row kernel each is filtered
-/// with: `(product, kernel)`.
-const N_ROW_PASSES: [(usize, usize); 14] = [
-    (0, 0), // gx^2
-    (0, 1),
-    (0, 2),
-    (1, 0), // gx gy
-    (1, 1),
-    (2, 0), // gx I
-    (2, 1),
-    (3, 0), // gx
-    (3, 1),
-    (4, 0), // gy^2
-    (5, 0), // gy I
-    (6, 0), // gy
-    (7, 0), // I^2
-    (8, 0), // I
-];
-/// `N`'s lower triangle packed by rows (the last entry, the weights' total, is known):
-/// `(row pass, column kernel)`.
-const N_COLUMN_PASSES: [(usize, usize); 20] = [
-    (0, 0),  // N00 = sum w gx^2
-    (1, 0),  // N10 = sum w gx^2 u
-    (2, 0),  // N11 = sum w gx^2 u^2
-    (0, 1),  // N20 = sum w gx^2 v
-    (1, 1),  // N21 = sum w gx^2 u v
-    (0, 2),  // N22 = sum w gx^2 v^2
-    (3, 0),  // N30 = sum w gx gy
-    (4, 0),  // N31 = sum w gx gy u
-    (3, 1),  // N32 = sum w gx gy v
-    (9, 0),  // N33 = sum w gy^2
-    (5, 0),  // N40 = sum w gx I
-    (6, 0),  // N41 = sum w gx I u
-    (5, 1),  // N42 = sum w gx I v
-    (10, 0), // N43 = sum w gy I
-    (12, 0), // N44 = sum w I^2
-    (7, 0),  // N50 = sum w gx
-    (8, 0),  // N51 = sum w gx u
-    (7, 1),  // N52 = sum w gx v
-    (11, 0), // N53 = sum w gy
-    (13, 0), // N54 = sum w I
+/// The products of image 1 whose filters make `N`: which row kernels each takes, and
+/// its column passes `(row pass, column kernel, entry of N)`, `N`'s lower triangle packed
+/// by rows (entry 20, the weights' total, is known). `u` is the column offset in the
+/// window, `v` the row offset: `sum w gx^2 u v` is the row kernel `u k` then the column
+/// kernel `v k` of `gx^2`.
+const N_PASSES: [(&[usize], &[(usize, usize, usize)]); 9] = [
+    // gx^2: N00, N10 (u), N11 (u^2), N20 (v), N21 (u v), N22 (v^2)
+    (&[0, 1, 2], &[(0, 0, 0), (1, 0, 1), (2, 0, 2), (0, 1, 3), (1, 1, 4), (0, 2, 5)]),
+    // gx gy: N30, N31, N32
+    (&[0, 1], &[(0, 0, 6), (1, 0, 7), (0, 1, 8)]),
+    // gx I: N40, N41, N42
+    (&[0, 1], &[(0, 0, 10), (1, 0, 11), (0, 1, 12)]),
+    // gx: N50, N51, N52
+    (&[0, 1], &[(0, 0, 15), (1, 0, 16), (0, 1, 17)]),
+    // gy^2: N33; gy I: N43; gy: N53; I^2: N44; I: N54
+    (&[0], &[(0, 0, 9)]),
+    (&[0], &[(0, 0, 13)]),
+    (&[0], &[(0, 0, 18)]),
+    (&[0], &[(0, 0, 14)]),
+    (&[0], &[(0, 0, 19)]),
 ];
 
-/// Cholesky factor of a packed symmetric 6x6 matrix (lower triangle by rows), the
-/// diagonal stored inverted; `false` when it is not clearly positive definite.
+/// Scratch of a band's filters, reused from band to band.
+#[derive(Default)]
+struct Scratch {
+    /// One product row.
+    prod: Vec<f32>,
+    /// A product's row passes: `[pass][input row][column]`.
+    rows: Vec<f32>,
+    /// The filtered images: `[plane][output row][column]`.
+    out: Vec<f32>,
+}
+
+impl Scratch {
+    fn ready(&mut self, w: usize, inputs: usize, planes: usize, rows: usize) {
+        self.prod.resize(w, 0.0);
+        self.rows.resize(3 * inputs * w, 0.0);
+        self.out.resize(planes * rows * w, 0.0);
+    }
+}
+
+/// Filters one product image over output rows `[a, b)`: `product(y, row)` writes its row
+/// `y`; each of `row_k` is a row pass (kernel index), then each `(pass, kernel, plane)` a
+/// column pass into `out[plane]` (`BAND` rows of `w` per plane, row `y - a`). Each output
+/// is the sum over the taps in order, the same whatever the band.
 #[inline(always)]
-fn cholesky6(a: &[f32; NF]) -> ([f32; NF], bool) {
-    let mut l = [0.0f32; NF];
-    let mut good = true;
+fn filter_product(
+    ctx: &Ctx<'_>,
+    (a, b): (usize, usize),
+    product: impl Fn(usize, &mut [f32]),
+    row_k: &[usize],
+    columns: &[(usize, usize, usize)],
+    sc: &mut Scratch,
+) {
+    let (w, r, m) = (ctx.w, ctx.r, ctx.m);
+    let (n, inputs) = (w - 2 * r, b - a + 2 * r);
+    for j in 0..inputs {
+        product(a - r + j, &mut sc.prod);
+        for (pass, &k) in row_k.iter().enumerate() {
+            let at = (pass * inputs + j) * w + r;
+            correlate(&sc.prod, &ctx.taps.k[k], &mut sc.rows[at..at + n]);
+        }
+    }
+    for &(pass, k, plane) in columns {
+        for y in a..b {
+            let at = (plane * BAND + y - a) * w;
+            let first = (pass * inputs + y - a) * w + m;
+            correlate_rows(&sc.rows, first, w, &ctx.taps.k[k], &mut sc.out[at + m..at + w - m]);
+        }
+    }
+}
+
+/// Pixels solved together, one per vector lane.
+const LANES: usize = 16;
+/// One value per lane.
+type Lanes = [f32; LANES];
+
+/// Cholesky factors of [`LANES`] packed symmetric 6x6 matrices (lower triangle by rows),
+/// the diagonal stored inverted; `false` where a matrix is not clearly positive definite.
+#[inline(always)]
+fn cholesky6(a: &[Lanes; NF]) -> ([Lanes; NF], [bool; LANES]) {
+    let mut l = [[0.0f32; LANES]; NF];
+    let mut good = [true; LANES];
     for i in 0..6 {
         let ii = i * (i + 1) / 2;
         for j in 0..=i {
             let jj = j * (j + 1) / 2;
             let mut s = a[ii + j];
             for k in 0..j {
-                s -= l[ii + k] * l[jj + k];
+                for c in 0..LANES {
+                    s[c] -= l[ii + k][c] * l[jj + k][c];
+                }
             }
             if i == j {
-                good &= s > 1e-6 * a[ii + i];
-                l[ii + i] = 1.0 / s.max(f32::MIN_POSITIVE).sqrt();
+                for c in 0..LANES {
+                    good[c] &= s[c] > 1e-6 * a[ii + i][c];
+                    l[ii + i][c] = 1.0 / s[c].max(f32::MIN_POSITIVE).sqrt();
+                }
             } else {
-                l[ii + j] = s * l[jj + j];
+                for c in 0..LANES {
+                    l[ii + j][c] = s[c] * l[jj + j][c];
+                }
             }
         }
     }
     (l, good)
 }
 
-/// Solves `L L^T y = b` with a factor from [`cholesky6`].
+/// Solves `L L^T y = b` in each lane with factors from [`cholesky6`].
 #[inline(always)]
-fn solve6(l: &[f32; NF], b: [f32; 6]) -> [f32; 6] {
-    let mut z = [0.0f32; 6];
+fn solve6(l: &[Lanes; NF], b: &[Lanes; 6]) -> [Lanes; 6] {
+    let mut z = [[0.0f32; LANES]; 6];
     for i in 0..6 {
         let ii = i * (i + 1) / 2;
         let mut s = b[i];
         for k in 0..i {
-            s -= l[ii + k] * z[k];
+            for c in 0..LANES {
+                s[c] -= l[ii + k][c] * z[k][c];
+            }
         }
-        z[i] = s * l[ii + i];
+        for c in 0..LANES {
+            z[i][c] = s[c] * l[ii + i][c];
+        }
     }
-    let mut y = [0.0f32; 6];
+    let mut y = [[0.0f32; LANES]; 6];
     for i in (0..6).rev() {
         let mut s = z[i];
         for k in i + 1..6 {
-            s -= l[k * (k + 1) / 2 + i] * y[k];
+            let lk = k * (k + 1) / 2 + i;
+            for c in 0..LANES {
+                s[c] -= l[lk][c] * y[k][c];
+            }
         }
-        y[i] = s * l[i * (i + 1) / 2 + i];
+        for c in 0..LANES {
+            y[i][c] = s[c] * l[i * (i + 1) / 2 + i][c];
+        }
     }
     y
+}
+
+/// `LANES` values of plane `e` (rows of `w`) from column `x0`, `c` of them (zeros after).
+#[inline(always)]
+fn load(src: &[f32], e: usize, w: usize, x0: usize, c: usize) -> Lanes {
+    let at = e * w + x0;
+    if c == LANES {
+        return src[at..at + LANES].try_into().expect("a lane's worth");
+    }
+    let mut v = [0.0f32; LANES];
+    v[..c].copy_from_slice(&src[at..at + c]);
+    v
+}
+
+/// Stores the first `c` of `v` into plane `e` from column `x0` (the converse of [`load`]).
+#[inline(always)]
+fn store(dst: &mut [f32], e: usize, w: usize, x0: usize, c: usize, v: &Lanes) {
+    let at = e * w + x0;
+    if c == LANES {
+        let d: &mut Lanes = (&mut dst[at..at + LANES]).try_into().expect("a lane's worth");
+        *d = *v;
+    } else {
+        dst[at..at + c].copy_from_slice(&v[..c]);
+    }
 }
 
 /// The normal matrices of a band of rows: their factors, and the weighted variance and
 /// mean of image 1's window in the gain and offset planes.
 #[inline(always)]
-fn normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32]) {
+fn normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32], sc: &mut Scratch) {
     let (w, r, m) = (ctx.w, ctx.r, ctx.m);
     let rows = factor.len() / (NF * w);
     let Some((a, b)) = band_rows(ctx, y0, rows) else { return };
-    let n = w - 2 * r;
-    let inputs = b - a + 2 * r;
-    const NH: usize = N_ROW_PASSES.len();
-    let mut hbuf = vec![0.0f32; inputs * NH * w];
-    let mut prod = vec![0.0f32; 9 * w];
-    for j in 0..inputs {
-        let y = a - r + j;
-        let row = y * w..(y + 1) * w;
-        let (ic, gx, gy) = (&ctx.ic[row.clone()], &ctx.gx[row.clone()], &ctx.gy[row]);
-        {
-            let (p, rest) = prod.split_at_mut(w);
-            let rest = rest.chunks_exact_mut(w).collect::<Vec<_>>();
-            let [p1, p2, p3, p4, p5, p6, p7, p8] = <[&mut [f32]; 8]>::try_from(rest).expect("9 products");
+    sc.ready(w, b - a + 2 * r, NF - 1, BAND);
+    for (k, (row_k, columns)) in N_PASSES.iter().enumerate() {
+        let product = |y: usize, out: &mut [f32]| {
+            let row = y * w..(y + 1) * w;
+            let (gx, gy, ic) = (&ctx.gx[row.clone()], &ctx.gy[row.clone()], &ctx.ic[row]);
+            let out = &mut out[..w];
             for x in 0..w {
-                let (gxv, gyv, iv) = (gx[x], gy[x], ic[x]);
-                p[x] = gxv * gxv;
-                p1[x] = gxv * gyv;
-                p2[x] = gxv * iv;
-                p3[x] = gxv;
-                p4[x] = gyv * gyv;
-                p5[x] = gyv * iv;
-                p6[x] = gyv;
-                p7[x] = iv * iv;
-                p8[x] = iv;
+                out[x] = match k {
+                    0 => gx[x] * gx[x],
+                    1 => gx[x] * gy[x],
+                    2 => gx[x] * ic[x],
+                    3 => gx[x],
+                    4 => gy[x] * gy[x],
+                    5 => gy[x] * ic[x],
+                    6 => gy[x],
+                    7 => ic[x] * ic[x],
+                    _ => ic[x],
+                };
             }
-        }
-        for (hk, &(p, k)) in N_ROW_PASSES.iter().enumerate() {
-            let out = &mut hbuf[(j * NH + hk) * w + r..(j * NH + hk) * w + r + n];
-            correlate(&prod[p * w..(p + 1) * w], &ctx.taps.k[k], out);
-        }
+        };
+        filter_product(ctx, (a, b), product, row_k, columns, sc);
     }
-    let mut col = vec![0.0f32; N_COLUMN_PASSES.len() * w];
+    let total = ctx.taps.total;
     for y in a..b {
-        let j = y - a;
-        for (e, &(hk, k)) in N_COLUMN_PASSES.iter().enumerate() {
-            correlate_rows(&hbuf, (j * NH + hk) * w + m, NH * w, &ctx.taps.k[k], &mut col[e * w + m..e * w + w - m]);
-        }
+        let col = &sc.out;
+        let plane = |e: usize| (e * BAND + y - a) * w;
         let fr = &mut factor[(y - y0) * NF * w..(y - y0 + 1) * NF * w];
         let st = &mut state[(y - y0) * NS * w..(y - y0 + 1) * NS * w];
-        let total = ctx.taps.total;
-        for x in m..w - m {
-            let mut nm = [0.0f32; NF];
-            for e in 0..NF - 1 {
-                nm[e] = col[e * w + x];
+        let mut x0 = m;
+        while x0 < w - m {
+            let c = LANES.min(w - m - x0);
+            let mut nm = [[total; LANES]; NF];
+            for (e, v) in nm.iter_mut().take(NF - 1).enumerate() {
+                *v = load(col, 0, 0, plane(e) + x0, c);
             }
-            nm[NF - 1] = total;
             let (l, good) = cholesky6(&nm);
-            for e in 0..NF {
-                fr[e * w + x] = l[e];
+            for (e, v) in l.iter().enumerate() {
+                store(fr, e, w, x0, c, v);
             }
             // Image 1's weighted mean and variance, for the starting gain and offset; a
             // singular N marks the pixel (NaN variance) as never refined.
-            let mean_c = nm[19] / total;
-            let var = nm[14] / total - mean_c * mean_c;
-            st[S_G * w + x] = if good { var } else { f32::NAN };
-            st[S_O * w + x] = mean_c + GREY_CENTRE;
+            for k in 0..c {
+                let mean_c = nm[19][k] / total;
+                let var = nm[14][k] / total - mean_c * mean_c;
+                st[S_G * w + x0 + k] = if good[k] { var } else { f32::NAN };
+                st[S_O * w + x0 + k] = mean_c + GREY_CENTRE;
+            }
+            x0 += c;
         }
     }
 }
@@ -366,119 +476,112 @@ fn iterate_band_impl(
     y0: usize,
     factor: &[f32],
     state: &mut [f32],
+    sc: &mut Scratch,
 ) {
     let (w, r, m) = (ctx.w, ctx.r, ctx.m);
     let rows = factor.len() / (NF * w);
     let Some((a, b)) = band_rows(ctx, y0, rows) else { return };
-    let n = w - 2 * r;
-    let inputs = b - a + 2 * r;
-    // Row passes per signal (R, then s): J products gx q (kernels k, u k), gy q, I q, q;
-    // and R^2 at the first iteration (the starting gain).
-    const NH: usize = 11;
-    let mut hbuf = vec![0.0f32; inputs * NH * w];
-    let mut prod = vec![0.0f32; 4 * w];
-    for j in 0..inputs {
-        let y = a - r + j;
-        let row = y * w..(y + 1) * w;
-        let (ic, gx, gy) = (&ctx.ic[row.clone()], &ctx.gx[row.clone()], &ctx.gy[row.clone()]);
-        for (sig, img) in [rimg, simg].into_iter().enumerate() {
-            let q = &img[row.clone()];
-            {
-                let (p0, rest) = prod.split_at_mut(w);
-                let (p1, rest) = rest.split_at_mut(w);
-                let (p2, p3) = rest.split_at_mut(w);
+    sc.ready(w, b - a + 2 * r, 13, BAND);
+    // For each signal q (R, then s), sum w J q: planes 6 q + [gx q, gx q u, gx q v, gy q,
+    // I q, q]; at the first iteration, plane 12: sum w R^2 (the starting gain).
+    for (sig, img) in [rimg, simg].into_iter().enumerate() {
+        let p = 6 * sig;
+        let passes: [(&[usize], &[(usize, usize, usize)]); 4] = [
+            (&[0, 1], &[(0, 0, p), (1, 0, p + 1), (0, 1, p + 2)]),
+            (&[0], &[(0, 0, p + 3)]),
+            (&[0], &[(0, 0, p + 4)]),
+            (&[0], &[(0, 0, p + 5)]),
+        ];
+        for (k, (row_k, columns)) in passes.iter().enumerate() {
+            let product = |y: usize, out: &mut [f32]| {
+                let row = y * w..(y + 1) * w;
+                let (gx, gy, ic, q) = (&ctx.gx[row.clone()], &ctx.gy[row.clone()], &ctx.ic[row.clone()], &img[row]);
+                let out = &mut out[..w];
                 for x in 0..w {
-                    p0[x] = gx[x] * q[x];
-                    p1[x] = gy[x] * q[x];
-                    p2[x] = ic[x] * q[x];
-                    p3[x] = q[x];
+                    out[x] = match k {
+                        0 => gx[x] * q[x],
+                        1 => gy[x] * q[x],
+                        2 => ic[x] * q[x],
+                        _ => q[x],
+                    };
                 }
-            }
-            let base = (j * NH + 5 * sig) * w + r;
-            let [k0, k1, _] = &ctx.taps.k;
-            correlate(&prod[..w], k0, &mut hbuf[base..base + n]);
-            correlate(&prod[..w], k1, &mut hbuf[base + w..base + w + n]);
-            correlate(&prod[w..2 * w], k0, &mut hbuf[base + 2 * w..base + 2 * w + n]);
-            correlate(&prod[2 * w..3 * w], k0, &mut hbuf[base + 3 * w..base + 3 * w + n]);
-            correlate(&prod[3 * w..4 * w], k0, &mut hbuf[base + 4 * w..base + 4 * w + n]);
-            if first && sig == 0 {
-                for x in 0..w {
-                    prod[x] = q[x] * q[x];
-                }
-                let base = (j * NH + 10) * w + r;
-                correlate(&prod[..w], k0, &mut hbuf[base..base + n]);
-            }
+            };
+            filter_product(ctx, (a, b), product, row_k, columns, sc);
         }
     }
-    // Column passes: for each signal, sum w J q = [gx q (k, k), gx q u (u k, k), gx q v
-    // (k, v k), gy q, I q, q], then sum w R^2.
-    const COLUMN: [(usize, usize); 6] = [(0, 0), (1, 0), (0, 1), (2, 0), (3, 0), (4, 0)];
-    let mut col = vec![0.0f32; 13 * w];
+    if first {
+        let product = |y: usize, out: &mut [f32]| {
+            for (o, &q) in out[..w].iter_mut().zip(&rimg[y * w..(y + 1) * w]) {
+                *o = q * q;
+            }
+        };
+        filter_product(ctx, (a, b), product, &[0], &[(0, 0, 12)], sc);
+    }
     let total = ctx.taps.total;
     for y in a..b {
-        let j = y - a;
-        for sig in 0..2 {
-            for (e, &(hk, k)) in COLUMN.iter().enumerate() {
-                let c = (6 * sig + e) * w;
-                correlate_rows(
-                    &hbuf,
-                    (j * NH + 5 * sig + hk) * w + m,
-                    NH * w,
-                    &ctx.taps.k[k],
-                    &mut col[c + m..c + w - m],
-                );
-            }
-        }
-        if first {
-            correlate_rows(&hbuf, (j * NH + 10) * w + m, NH * w, &ctx.taps.k[0], &mut col[12 * w + m..13 * w - m]);
-        }
+        let col = &sc.out;
+        let plane = |e: usize| (e * BAND + y - a) * w;
         let fr = &factor[(y - y0) * NF * w..(y - y0 + 1) * NF * w];
         let st = &mut state[(y - y0) * NS * w..(y - y0 + 1) * NS * w];
-        for x in m..w - m {
-            let mut l = [0.0f32; NF];
-            for e in 0..NF {
-                l[e] = fr[e * w + x];
+        let mut x0 = m;
+        while x0 < w - m {
+            let c = LANES.min(w - m - x0);
+            let mut l = [[0.0f32; LANES]; NF];
+            for (e, v) in l.iter_mut().enumerate() {
+                *v = load(fr, e, w, x0, c);
             }
-            let (mut g, mut o) = (st[S_G * w + x], st[S_O * w + x]);
+            let (mut g, mut o) = (load(st, S_G, w, x0, c), load(st, S_O, w, x0, c));
             if first {
                 // Gain and offset matching the windows' weighted means and deviations.
-                let (var1, mean1) = (g, o);
-                let mean2 = col[5 * w + x] / total;
-                let var2 = col[12 * w + x] / total - mean2 * mean2;
-                g = if var1 > 1e-6 && var2 > 1e-6 { (var1 / var2).sqrt() } else { f32::NAN };
-                o = mean1 - g * mean2;
+                let (mean2, sq2) = (load(col, 0, 0, plane(5) + x0, c), load(col, 0, 0, plane(12) + x0, c));
+                for k in 0..LANES {
+                    let (var1, mean1) = (g[k], o[k]);
+                    let mean2 = mean2[k] / total;
+                    let var2 = sq2[k] / total - mean2 * mean2;
+                    g[k] = if var1 > 1e-6 && var2 > 1e-6 { (var1 / var2).sqrt() } else { f32::NAN };
+                    o[k] = mean1 - g[k] * mean2;
+                }
             }
             // N y = sum w J (s - g R); the solution q = y + e4 + (c - o) e5 (module
             // documentation: sum w J I1 is N's own column).
-            let mut rhs = [0.0f32; 6];
-            for e in 0..6 {
-                rhs[e] = col[(6 + e) * w + x] - g * col[e * w + x];
-            }
-            let yv = solve6(&l, rhs);
-            let c_o = GREY_CENTRE - o;
-            let p0 = ctx.dref - yv[0];
-            let (p1, p2, b0) = (-yv[1], -yv[2], yv[3]);
-            let dgain = 1.0 + yv[4];
-            let g2 = g + g * dgain;
-            let o2 = o + yv[5] - yv[4] * c_o;
-            let (d, bb, d0) = (st[S_D * w + x], st[S_B * w + x], st[S_D0 * w + x]);
-            let inside = (p0 - d0).abs() <= 1.5 && b0.abs() <= 1.0 && p1.abs() <= 0.5 && p2.abs() <= 0.5 && g2 > 0.0;
-            // NaN anywhere (a singular N, a flat window) fails the comparisons.
-            if inside && o2.is_finite() {
-                st[S_STEP * w + x] = (p0 - d).abs().max((b0 - bb).abs());
-                st[S_D * w + x] = p0;
-                st[S_B * w + x] = b0;
-                st[S_G * w + x] = g2;
-                st[S_O * w + x] = o2;
-                st[S_P1 * w + x] = p1;
-                st[S_P2 * w + x] = p2;
-            } else {
-                st[S_STEP * w + x] = f32::NAN;
-                if first {
-                    st[S_G * w + x] = g;
-                    st[S_O * w + x] = o;
+            let mut rhs = [[0.0f32; LANES]; 6];
+            for (e, v) in rhs.iter_mut().enumerate() {
+                let (fs, fq) = (load(col, 0, 0, plane(6 + e) + x0, c), load(col, 0, 0, plane(e) + x0, c));
+                for k in 0..LANES {
+                    v[k] = fs[k] - g[k] * fq[k];
                 }
             }
+            let yv = solve6(&l, &rhs);
+            let (mut d, mut bb, d0) = (load(st, S_D, w, x0, c), load(st, S_B, w, x0, c), load(st, S_D0, w, x0, c));
+            let (mut p1s, mut p2s) = (load(st, S_P1, w, x0, c), load(st, S_P2, w, x0, c));
+            let mut step = [0.0f32; LANES];
+            for k in 0..LANES {
+                let c_o = GREY_CENTRE - o[k];
+                let p0 = ctx.dref - yv[0][k];
+                let (p1, p2, b0) = (-yv[1][k], -yv[2][k], yv[3][k]);
+                let dgain = 1.0 + yv[4][k];
+                let g2 = g[k] + g[k] * dgain;
+                let o2 = o[k] + yv[5][k] - yv[4][k] * c_o;
+                // NaN anywhere (a singular N, a flat window) fails the comparisons; a pixel
+                // out of bounds keeps its field (and its starting gain and offset).
+                let ok = (p0 - d0[k]).abs() <= 1.5
+                    && b0.abs() <= 1.0
+                    && p1.abs() <= 0.5
+                    && p2.abs() <= 0.5
+                    && g2 > 0.0
+                    && o2.is_finite();
+                step[k] = if ok { (p0 - d[k]).abs().max((b0 - bb[k]).abs()) } else { f32::NAN };
+                d[k] = if ok { p0 } else { d[k] };
+                bb[k] = if ok { b0 } else { bb[k] };
+                g[k] = if ok { g2 } else { g[k] };
+                o[k] = if ok { o2 } else { o[k] };
+                p1s[k] = if ok { p1 } else { p1s[k] };
+                p2s[k] = if ok { p2 } else { p2s[k] };
+            }
+            for (e, v) in [(S_STEP, &step), (S_D, &d), (S_B, &bb), (S_G, &g), (S_O, &o), (S_P1, &p1s), (S_P2, &p2s)] {
+                store(st, e, w, x0, c, v);
+            }
+            x0 += c;
         }
     }
 }
@@ -538,9 +641,9 @@ macro_rules! multiversion {
     };
 }
 
-multiversion!(normal_band => normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32]));
+multiversion!(normal_band => normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32], sc: &mut Scratch));
 multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], y0: usize, rs: &mut [f32], ss: &mut [f32]));
-multiversion!(iterate_band => iterate_band_impl(ctx: &Ctx<'_>, rimg: &[f32], simg: &[f32], first: bool, y0: usize, factor: &[f32], state: &mut [f32]));
+multiversion!(iterate_band => iterate_band_impl(ctx: &Ctx<'_>, rimg: &[f32], simg: &[f32], first: bool, y0: usize, factor: &[f32], state: &mut [f32], sc: &mut Scratch));
 
 /// The correlator's disparities with their gaps filled along each row (linear between the
 /// known neighbours, the nearest beyond the last; `fallback` on a row with none).
@@ -652,7 +755,7 @@ fn refine_at(
         .par_chunks_mut(BAND * NF * w)
         .zip(state.par_chunks_mut(BAND * NS * w))
         .enumerate()
-        .for_each(|(k, (f, s))| normal_band(level, &ctx, k * BAND, f, s));
+        .for_each_init(Scratch::default, |sc, (k, (f, s))| normal_band(level, &ctx, k * BAND, f, s, sc));
     progress(1.0 / PROGRESS_STEPS as f64);
 
     let mut rimg = vec![0.0f32; w * h];
@@ -667,7 +770,9 @@ fn refine_at(
             .par_chunks(BAND * NF * w)
             .zip(state.par_chunks_mut(BAND * NS * w))
             .enumerate()
-            .for_each(|(k, (f, s))| iterate_band(level, &ctx, &rimg, &simg, it == 0, k * BAND, f, s));
+            .for_each_init(Scratch::default, |sc, (k, (f, s))| {
+                iterate_band(level, &ctx, &rimg, &simg, it == 0, k * BAND, f, s, sc)
+            });
         progress((it + 2) as f64 / PROGRESS_STEPS as f64);
     }
 
