@@ -63,8 +63,8 @@ pub const ITERATIONS: usize = 3;
 pub const SETTLED_PX: f32 = 0.05;
 /// Grey levels are centred on this before the products (conditioning of `N` in `f32`).
 const GREY_CENTRE: f32 = 128.0;
-/// Output rows per band of work (each band filters its rows plus the window's margin).
-const BAND: usize = 32;
+/// Rows filtered together (the filters' scratch holds this many output rows).
+const SUB: usize = 64;
 /// Entries of a pixel's factor of `N`: the lower triangle, packed by rows, with the
 /// diagonal stored inverted.
 const NF: usize = 21;
@@ -83,8 +83,8 @@ const S_P2: usize = 5;
 const S_STEP: usize = 6;
 const S_D0: usize = 7;
 
-/// How many progress reports [`refine`] makes: the normal matrices, then each iteration.
-pub const PROGRESS_STEPS: usize = ITERATIONS + 1;
+/// How many progress reports [`refine`] makes (after each group of row bands).
+pub const PROGRESS_STEPS: usize = 4;
 
 /// Gaussian weights of a `window x window` window, row-major, `exp(-(u^2 + v^2) / (2
 /// sigma^2))`; uniform when `sigma_px` is not positive.
@@ -138,83 +138,40 @@ struct Ctx<'a> {
     dref: f32,
 }
 
-/// Columns accumulated together in registers by the filters.
-const BLOCK: usize = 64;
-
-/// `out[i] = sum_t k[t] src[i + t]` (a row's correlation with a kernel), the taps in order.
+/// `out[i] = sum_t k[t] buf[first + t stride + i]`: a row's correlation with a kernel
+/// (`stride` 1) or a column pass over rows `stride` apart, the taps in order, each a fused
+/// multiply-add (`f32::mul_add`: the same bits with or without the instruction). `B`
+/// columns are accumulated together in registers (the kernels' builds choose it: enough
+/// independent sums to hide the latency of the multiply-adds).
 #[inline(always)]
-fn correlate(src: &[f32], k: &[f32], out: &mut [f32]) {
-    let n = out.len();
-    assert!(src.len() + 1 >= n + k.len());
-    let mut i = 0;
-    while i < n {
-        let c = BLOCK.min(n - i);
-        let mut acc = [0.0f32; BLOCK];
-        if c == BLOCK {
-            for (t, &kt) in k.iter().enumerate() {
-                let s: &[f32; BLOCK] = src[i + t..i + t + BLOCK].try_into().expect("a block");
-                for (a, &v) in acc.iter_mut().zip(s) {
-                    *a += kt * v;
-                }
-            }
-        } else {
-            for (t, &kt) in k.iter().enumerate() {
-                for (a, &v) in acc[..c].iter_mut().zip(&src[i + t..i + t + c]) {
-                    *a += kt * v;
-                }
-            }
-        }
-        if c == BLOCK {
-            let o: &mut [f32; BLOCK] = (&mut out[i..i + BLOCK]).try_into().expect("a block");
-            *o = acc;
-        } else {
-            out[i..i + c].copy_from_slice(&acc[..c]);
-        }
-        i += c;
-    }
-}
-
-/// `out[x] = sum_t k[t] rows[t][x]` over the `k.len()` rows starting at `first`, with
-/// `stride` floats from a row to the next, the taps in order.
-#[inline(always)]
-fn correlate_rows(buf: &[f32], first: usize, stride: usize, k: &[f32], out: &mut [f32]) {
+fn correlate<const B: usize>(buf: &[f32], first: usize, stride: usize, k: &[f32], out: &mut [f32]) {
     let n = out.len();
     assert!(buf.len() >= first + (k.len() - 1) * stride + n);
     let mut i = 0;
     while i < n {
-        let c = BLOCK.min(n - i);
-        let mut acc = [0.0f32; BLOCK];
-        if c == BLOCK {
+        let c = B.min(n - i);
+        let mut acc = [0.0f32; B];
+        if c == B {
             for (t, &kt) in k.iter().enumerate() {
                 let at = first + t * stride + i;
-                let s: &[f32; BLOCK] = buf[at..at + BLOCK].try_into().expect("a block");
+                let s: &[f32; B] = buf[at..at + B].try_into().expect("a block");
                 for (a, &v) in acc.iter_mut().zip(s) {
-                    *a += kt * v;
+                    *a = kt.mul_add(v, *a);
                 }
             }
+            let o: &mut [f32; B] = (&mut out[i..i + B]).try_into().expect("a block");
+            *o = acc;
         } else {
             for (t, &kt) in k.iter().enumerate() {
                 let at = first + t * stride + i;
                 for (a, &v) in acc[..c].iter_mut().zip(&buf[at..at + c]) {
-                    *a += kt * v;
+                    *a = kt.mul_add(v, *a);
                 }
             }
-        }
-        if c == BLOCK {
-            let o: &mut [f32; BLOCK] = (&mut out[i..i + BLOCK]).try_into().expect("a block");
-            *o = acc;
-        } else {
             out[i..i + c].copy_from_slice(&acc[..c]);
         }
         i += c;
     }
-}
-
-/// Output rows `[a, b)` of a band starting at row `y0` with `rows` rows, clipped to the
-/// refined rows; `None` when the band has none.
-fn band_rows(ctx: &Ctx<'_>, y0: usize, rows: usize) -> Option<(usize, usize)> {
-    let (a, b) = (y0.max(ctx.m), (y0 + rows).min(ctx.h.saturating_sub(ctx.m)));
-    (a < b).then_some((a, b))
 }
 
 /// The products of image 1 whose filters make `N`: which row kernels each takes, and
@@ -260,10 +217,10 @@ impl Scratch {
 
 /// Filters one product image over output rows `[a, b)`: `product(y, row)` writes its row
 /// `y`; each of `row_k` is a row pass (kernel index), then each `(pass, kernel, plane)` a
-/// column pass into `out[plane]` (`BAND` rows of `w` per plane, row `y - a`). Each output
+/// column pass into `out[plane]` (`SUB` rows of `w` per plane, row `y - a`). Each output
 /// is the sum over the taps in order, the same whatever the band.
 #[inline(always)]
-fn filter_product(
+fn filter_product<const B: usize>(
     ctx: &Ctx<'_>,
     (a, b): (usize, usize),
     product: impl Fn(usize, &mut [f32]),
@@ -277,14 +234,20 @@ fn filter_product(
         product(a - r + j, &mut sc.prod);
         for (pass, &k) in row_k.iter().enumerate() {
             let at = (pass * inputs + j) * w + r;
-            correlate(&sc.prod, &ctx.taps.k[k], &mut sc.rows[at..at + n]);
+            correlate::<B>(&sc.prod, 0, 1, &ctx.taps.k[k], &mut sc.rows[at..at + n]);
         }
     }
+    // Column passes a strip of `B` columns at a time, down the rows: the kernel's rows of
+    // the strip stay in the first-level cache from one output row to the next.
+    let n = w - 2 * m;
     for &(pass, k, plane) in columns {
-        for y in a..b {
-            let at = (plane * BAND + y - a) * w;
-            let first = (pass * inputs + y - a) * w + m;
-            correlate_rows(&sc.rows, first, w, &ctx.taps.k[k], &mut sc.out[at + m..at + w - m]);
+        for i in (0..n).step_by(B) {
+            let c = B.min(n - i);
+            for y in a..b {
+                let at = (plane * SUB + y - a) * w + m + i;
+                let first = (pass * inputs + y - a) * w + m + i;
+                correlate::<B>(&sc.rows, first, w, &ctx.taps.k[k], &mut sc.out[at..at + c]);
+            }
         }
     }
 }
@@ -381,14 +344,12 @@ fn store(dst: &mut [f32], e: usize, w: usize, x0: usize, c: usize, v: &Lanes) {
     }
 }
 
-/// The normal matrices of a band of rows: their factors, and the weighted variance and
+/// The normal matrices of rows `[a, b)` (at most [`SUB`]): their factors, and the weighted variance and
 /// mean of image 1's window in the gain and offset planes.
 #[inline(always)]
-fn normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32], sc: &mut Scratch) {
+fn normal_rows_impl<const B: usize>(ctx: &Ctx<'_>, (a, b): (usize, usize), factor: &mut [f32], fbase: usize, state: &mut [f32], sbase: usize, sc: &mut Scratch) {
     let (w, r, m) = (ctx.w, ctx.r, ctx.m);
-    let rows = factor.len() / (NF * w);
-    let Some((a, b)) = band_rows(ctx, y0, rows) else { return };
-    sc.ready(w, b - a + 2 * r, NF - 1, BAND);
+    sc.ready(w, b - a + 2 * r, NF - 1, SUB);
     for (k, (row_k, columns)) in N_PASSES.iter().enumerate() {
         let product = |y: usize, out: &mut [f32]| {
             let row = y * w..(y + 1) * w;
@@ -408,14 +369,14 @@ fn normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f
                 };
             }
         };
-        filter_product(ctx, (a, b), product, row_k, columns, sc);
+        filter_product::<B>(ctx, (a, b), product, row_k, columns, sc);
     }
     let total = ctx.taps.total;
     for y in a..b {
         let col = &sc.out;
-        let plane = |e: usize| (e * BAND + y - a) * w;
-        let fr = &mut factor[(y - y0) * NF * w..(y - y0 + 1) * NF * w];
-        let st = &mut state[(y - y0) * NS * w..(y - y0 + 1) * NS * w];
+        let plane = |e: usize| (e * SUB + y - a) * w;
+        let fr = &mut factor[(y - fbase) * NF * w..(y - fbase + 1) * NF * w];
+        let st = &mut state[(y - sbase) * NS * w..(y - sbase + 1) * NS * w];
         let mut x0 = m;
         while x0 < w - m {
             let c = LANES.min(w - m - x0);
@@ -440,14 +401,15 @@ fn normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f
     }
 }
 
-/// Resamples image 2 by the field (`R`) and forms `s = gy B - gx (D - dref)`, rows
-/// `[y0, y0 + rows)` of the two images.
+/// Resamples image 2 by the field (`R`) and forms `s = gy B - gx (D - dref)` on rows
+/// `[a, b)` (the state and the two images hold rows from `sbase`).
 #[inline(always)]
-fn resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], y0: usize, rs: &mut [f32], ss: &mut [f32]) {
+fn resample_impl<const B: usize>(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], sbase: usize, (a, b): (usize, usize), rs: &mut [f32], ss: &mut [f32]) {
     let (w, h) = (ctx.w, ctx.h);
     let (xmax, ymax) = (w as f32 - 1.001, h as f32 - 1.001);
-    for (j, (rrow, srow)) in rs.chunks_exact_mut(w).zip(ss.chunks_exact_mut(w)).enumerate() {
-        let y = y0 + j;
+    for y in a..b {
+        let j = y - sbase;
+        let (rrow, srow) = (&mut rs[j * w..(j + 1) * w], &mut ss[j * w..(j + 1) * w]);
         let st = &state[j * NS * w..(j + 1) * NS * w];
         let (dd, bb) = (&st[S_D * w..(S_D + 1) * w], &st[S_B * w..(S_B + 1) * w]);
         let (gx, gy) = (&ctx.gx[y * w..(y + 1) * w], &ctx.gy[y * w..(y + 1) * w]);
@@ -465,23 +427,24 @@ fn resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], y0: usize, rs: &mut [
     }
 }
 
-/// One iteration on a band of rows: the right-hand sides from `R` and `s`, each pixel's
-/// solve and update.
+/// One iteration on rows `[a, b)` (at most [`SUB`]): the right-hand sides from `R` and
+/// `s`, each pixel's solve and update (`R`, `s` and the state hold rows from `sbase`, the
+/// factors from `fbase`).
 #[inline(always)]
-fn iterate_band_impl(
+fn iterate_rows_impl<const B: usize>(
     ctx: &Ctx<'_>,
     rimg: &[f32],
     simg: &[f32],
+    sbase: usize,
     first: bool,
-    y0: usize,
+    (a, b): (usize, usize),
     factor: &[f32],
+    fbase: usize,
     state: &mut [f32],
     sc: &mut Scratch,
 ) {
     let (w, r, m) = (ctx.w, ctx.r, ctx.m);
-    let rows = factor.len() / (NF * w);
-    let Some((a, b)) = band_rows(ctx, y0, rows) else { return };
-    sc.ready(w, b - a + 2 * r, 13, BAND);
+    sc.ready(w, b - a + 2 * r, 13, SUB);
     // For each signal q (R, then s), sum w J q: planes 6 q + [gx q, gx q u, gx q v, gy q,
     // I q, q]; at the first iteration, plane 12: sum w R^2 (the starting gain).
     for (sig, img) in [rimg, simg].into_iter().enumerate() {
@@ -495,7 +458,8 @@ fn iterate_band_impl(
         for (k, (row_k, columns)) in passes.iter().enumerate() {
             let product = |y: usize, out: &mut [f32]| {
                 let row = y * w..(y + 1) * w;
-                let (gx, gy, ic, q) = (&ctx.gx[row.clone()], &ctx.gy[row.clone()], &ctx.ic[row.clone()], &img[row]);
+                let q = &img[(y - sbase) * w..(y - sbase + 1) * w];
+                let (gx, gy, ic) = (&ctx.gx[row.clone()], &ctx.gy[row.clone()], &ctx.ic[row]);
                 let out = &mut out[..w];
                 for x in 0..w {
                     out[x] = match k {
@@ -506,23 +470,23 @@ fn iterate_band_impl(
                     };
                 }
             };
-            filter_product(ctx, (a, b), product, row_k, columns, sc);
+            filter_product::<B>(ctx, (a, b), product, row_k, columns, sc);
         }
     }
     if first {
         let product = |y: usize, out: &mut [f32]| {
-            for (o, &q) in out[..w].iter_mut().zip(&rimg[y * w..(y + 1) * w]) {
+            for (o, &q) in out[..w].iter_mut().zip(&rimg[(y - sbase) * w..(y - sbase + 1) * w]) {
                 *o = q * q;
             }
         };
-        filter_product(ctx, (a, b), product, &[0], &[(0, 0, 12)], sc);
+        filter_product::<B>(ctx, (a, b), product, &[0], &[(0, 0, 12)], sc);
     }
     let total = ctx.taps.total;
     for y in a..b {
         let col = &sc.out;
-        let plane = |e: usize| (e * BAND + y - a) * w;
-        let fr = &factor[(y - y0) * NF * w..(y - y0 + 1) * NF * w];
-        let st = &mut state[(y - y0) * NS * w..(y - y0 + 1) * NS * w];
+        let plane = |e: usize| (e * SUB + y - a) * w;
+        let fr = &factor[(y - fbase) * NF * w..(y - fbase + 1) * NF * w];
+        let st = &mut state[(y - sbase) * NS * w..(y - sbase + 1) * NS * w];
         let mut x0 = m;
         while x0 < w - m {
             let c = LANES.min(w - m - x0);
@@ -599,10 +563,11 @@ enum Level {
 fn level() -> Level {
     #[cfg(target_arch = "x86_64")]
     {
-        if is_x86_feature_detected!("avx512f") {
+        let fma = is_x86_feature_detected!("fma");
+        if is_x86_feature_detected!("avx512f") && fma {
             return Level::Avx512;
         }
-        if is_x86_feature_detected!("avx2") {
+        if is_x86_feature_detected!("avx2") && fma {
             return Level::Avx2;
         }
     }
@@ -619,14 +584,16 @@ macro_rules! multiversion {
             #[cfg(target_arch = "x86_64")]
             {
                 #[allow(clippy::too_many_arguments)]
-                #[target_feature(enable = "avx512f")]
+                #[target_feature(enable = "avx512f,fma")]
                 fn avx512($($arg: $ty),*) {
-                    $imp($($arg),*)
+                    // 8 sums of 16 lanes in flight.
+                    $imp::<128>($($arg),*)
                 }
                 #[allow(clippy::too_many_arguments)]
-                #[target_feature(enable = "avx2")]
+                #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) {
-                    $imp($($arg),*)
+                    // 8 sums of 8 lanes: half the 16 vector registers.
+                    $imp::<64>($($arg),*)
                 }
                 match level {
                     // SAFETY: `level()` chose these only on a CPU with the features.
@@ -636,21 +603,20 @@ macro_rules! multiversion {
                     Level::Baseline => {}
                 }
             }
-            $imp($($arg),*)
+            $imp::<64>($($arg),*)
         }
     };
 }
 
-multiversion!(normal_band => normal_band_impl(ctx: &Ctx<'_>, y0: usize, factor: &mut [f32], state: &mut [f32], sc: &mut Scratch));
-multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], y0: usize, rs: &mut [f32], ss: &mut [f32]));
-multiversion!(iterate_band => iterate_band_impl(ctx: &Ctx<'_>, rimg: &[f32], simg: &[f32], first: bool, y0: usize, factor: &[f32], state: &mut [f32], sc: &mut Scratch));
+multiversion!(normal_rows => normal_rows_impl(ctx: &Ctx<'_>, rows: (usize, usize), factor: &mut [f32], fbase: usize, state: &mut [f32], sbase: usize, sc: &mut Scratch));
+multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], sbase: usize, rows: (usize, usize), rs: &mut [f32], ss: &mut [f32]));
+multiversion!(iterate_rows => iterate_rows_impl(ctx: &Ctx<'_>, rimg: &[f32], simg: &[f32], sbase: usize, first: bool, rows: (usize, usize), factor: &[f32], fbase: usize, state: &mut [f32], sc: &mut Scratch));
 
 /// The correlator's disparities with their gaps filled along each row (linear between the
 /// known neighbours, the nearest beyond the last; `fallback` on a row with none).
-fn filled_rows(d: &FloatMap, fallback: f32) -> Vec<f32> {
-    let w = d.width;
-    let mut out = d.data.clone();
-    for row in out.chunks_exact_mut(w) {
+fn filled_rows(d: &[f32], w: usize, fallback: f32) -> Vec<f32> {
+    let mut out = d.to_vec();
+    out.par_chunks_mut(w).for_each(|row| {
         let mut last: Option<usize> = None;
         for x in 0..w {
             if !row[x].is_finite() {
@@ -678,7 +644,7 @@ fn filled_rows(d: &FloatMap, fallback: f32) -> Vec<f32> {
             }
             None => row.fill(fallback),
         }
-    }
+    });
     out
 }
 
@@ -700,6 +666,106 @@ pub fn refine(
     refine_at(level(), i1, i2, disp, dy, window, sigma_px, mask2, progress);
 }
 
+/// Output rows per band of work at most: each band refines its rows on its own, with
+/// the window's margin times the iterations around them (temporal blocking: the
+/// iterations of a band need no other band, and its state stays small).
+const BAND: usize = 256;
+
+/// A band's buffers, reused from band to band.
+#[derive(Default)]
+struct Work {
+    factor: Vec<f32>,
+    state: Vec<f32>,
+    rimg: Vec<f32>,
+    simg: Vec<f32>,
+    sc: Scratch,
+}
+
+/// What every band reads.
+struct Inputs<'a> {
+    ctx: Ctx<'a>,
+    /// Image 2 as `f32`.
+    i2: &'a [f32],
+    /// The correlator's disparities (NaN: none) and the field's start (gaps filled).
+    d0: &'a [f32],
+    start: &'a [f32],
+    /// Image 2's footprint (0 outside; empty: none).
+    mask2: &'a [u8],
+}
+
+/// Refines output rows `[y0, y0 + rows)` into `disp`, `dy` (those rows only): the normal
+/// matrices on the rows the first iteration solves, then each iteration on the rows the
+/// next needs (`r` fewer each side each time), then the report of the correlator's pixels.
+fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: &mut [f32], work: &mut Work) {
+    let ctx = &inp.ctx;
+    let (w, h, r, m) = (ctx.w, ctx.h, ctx.r, ctx.m);
+    let y1 = y0 + disp.len() / w;
+    let reach = |k: usize| (y0.saturating_sub(k * r), (y1 + k * r).min(h));
+    // State, R and s on the rows the first iteration resamples; factors on those it solves.
+    let (sbase, send) = reach(ITERATIONS);
+    let (fbase, fend) = reach(ITERATIONS - 1);
+    let Work { factor, state, rimg, simg, sc } = work;
+    state.resize((send - sbase) * NS * w, 0.0);
+    factor.resize((fend - fbase) * NF * w, 0.0);
+    rimg.resize((send - sbase) * w, 0.0);
+    simg.resize((send - sbase) * w, 0.0);
+    for (j, st) in state.chunks_exact_mut(NS * w).enumerate() {
+        let row = (sbase + j) * w..(sbase + j + 1) * w;
+        st.fill(0.0);
+        st[S_D * w..(S_D + 1) * w].copy_from_slice(&inp.start[row.clone()]);
+        st[S_D0 * w..(S_D0 + 1) * w].copy_from_slice(&inp.start[row]);
+        st[S_G * w..(S_G + 1) * w].fill(f32::NAN);
+        st[S_STEP * w..(S_STEP + 1) * w].fill(f32::NAN);
+    }
+    // Rows `[a, b)` clipped to the refined ones, in pieces of `SUB`.
+    let pieces = |(a, b): (usize, usize)| {
+        let (a, b) = (a.max(m), b.min(h - m));
+        (a..b).step_by(SUB).map(move |y| (y, (y + SUB).min(b)))
+    };
+    for rows in pieces((fbase, fend)) {
+        normal_rows(level, ctx, rows, factor, fbase, state, sbase, sc);
+    }
+    for it in 0..ITERATIONS {
+        let solve = reach(ITERATIONS - 1 - it);
+        let (a, b) = (solve.0.max(m), solve.1.min(h - m));
+        if a >= b {
+            break;
+        }
+        resample(level, ctx, inp.i2, state, sbase, (a - r, b + r), rimg, simg);
+        for rows in pieces(solve) {
+            iterate_rows(level, ctx, rimg, simg, sbase, it == 0, rows, factor, fbase, state, sc);
+        }
+    }
+    // The correlator's pixels that settled, with their window inside image 2's footprint.
+    let inside = |xs: f32, ys: f32| {
+        xs >= 0.0
+            && ys >= 0.0
+            && xs < (w - 1) as f32
+            && ys < (h - 1) as f32
+            && (inp.mask2.is_empty() || inp.mask2[(ys + 0.5) as usize * w + (xs + 0.5) as usize] != 0)
+    };
+    let rf = r as f32;
+    for y in y0.max(m)..y1.min(h - m) {
+        let st = &state[(y - sbase) * NS * w..(y - sbase + 1) * NS * w];
+        for x in m..w - m {
+            if !inp.d0[y * w + x].is_finite() {
+                continue;
+            }
+            // NaN (the last iteration left the bounds) is not settled either.
+            let step = st[S_STEP * w + x];
+            if step.is_nan() || step >= SETTLED_PX {
+                continue;
+            }
+            let (p0, b0, p1, p2) = (st[S_D * w + x], st[S_B * w + x], st[S_P1 * w + x], st[S_P2 * w + x]);
+            let corners = [(-rf, -rf), (rf, -rf), (-rf, rf), (rf, rf)];
+            if corners.iter().all(|&(u, v)| inside(x as f32 + u - (p0 + p1 * u + p2 * v), y as f32 + v + b0)) {
+                disp[(y - y0) * w + x] = p0;
+                dy[(y - y0) * w + x] = b0;
+            }
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn refine_at(
     level: Level,
@@ -715,94 +781,53 @@ fn refine_at(
     let (w, h) = (disp.width, disp.height);
     let r = window / 2;
     let m = r + 1;
-    let taps = Taps::new(window, sigma_px);
-    let ic: Vec<f32> = i1.data.iter().map(|&v| v as f32 - GREY_CENTRE).collect();
-    let i2f: Vec<f32> = i2.data.iter().map(|&v| v as f32).collect();
-    let mut gx = vec![0.0f32; w * h];
-    let mut gy = vec![0.0f32; w * h];
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let k = y * w + x;
-            gx[k] = 0.5 * (ic[k + 1] - ic[k - 1]);
-            gy[k] = 0.5 * (ic[k + w] - ic[k - w]);
-        }
-    }
-    let d0 = std::mem::replace(disp, FloatMap::filled(w, h, f32::NAN));
+    let d0 = std::mem::replace(&mut disp.data, vec![f32::NAN; w * h]);
     dy.data.fill(0.0);
-    if w <= 2 * m || h <= 2 * m || w < 2 || h < 2 {
+    if w <= 2 * m || h <= 2 * m {
         for k in 1..=PROGRESS_STEPS {
             progress(k as f64 / PROGRESS_STEPS as f64);
         }
         return;
     }
-    let known: Vec<f32> = d0.data.iter().copied().filter(|d| d.is_finite()).collect();
-    let dref =
-        if known.is_empty() { 0.0 } else { (known.iter().map(|&d| d as f64).sum::<f64>() / known.len() as f64) as f32 };
-    drop(known);
-    let ctx = Ctx { w, h, r, m, taps: &taps, ic: &ic, gx: &gx, gy: &gy, dref };
-
-    let mut state = vec![0.0f32; h * NS * w];
-    let start = filled_rows(&d0, dref);
-    for (y, st) in state.chunks_exact_mut(NS * w).enumerate() {
-        st[S_D * w..(S_D + 1) * w].copy_from_slice(&start[y * w..(y + 1) * w]);
-        st[S_D0 * w..(S_D0 + 1) * w].copy_from_slice(&start[y * w..(y + 1) * w]);
-        st[S_G * w..(S_G + 1) * w].fill(f32::NAN);
-        st[S_STEP * w..(S_STEP + 1) * w].fill(f32::NAN);
-    }
-    drop(start);
-    let mut factor = vec![0.0f32; h * NF * w];
-    factor
-        .par_chunks_mut(BAND * NF * w)
-        .zip(state.par_chunks_mut(BAND * NS * w))
-        .enumerate()
-        .for_each_init(Scratch::default, |sc, (k, (f, s))| normal_band(level, &ctx, k * BAND, f, s, sc));
-    progress(1.0 / PROGRESS_STEPS as f64);
-
-    let mut rimg = vec![0.0f32; w * h];
-    let mut simg = vec![0.0f32; w * h];
-    for it in 0..ITERATIONS {
-        rimg.par_chunks_mut(BAND * w)
-            .zip(simg.par_chunks_mut(BAND * w))
-            .zip(state.par_chunks(BAND * NS * w))
-            .enumerate()
-            .for_each(|(k, ((rs, ss), st))| resample(level, &ctx, &i2f, st, k * BAND, rs, ss));
-        factor
-            .par_chunks(BAND * NF * w)
-            .zip(state.par_chunks_mut(BAND * NS * w))
-            .enumerate()
-            .for_each_init(Scratch::default, |sc, (k, (f, s))| {
-                iterate_band(level, &ctx, &rimg, &simg, it == 0, k * BAND, f, s, sc)
-            });
-        progress((it + 2) as f64 / PROGRESS_STEPS as f64);
-    }
-
-    // The correlator's pixels that settled, with their window inside image 2's footprint.
-    let inside = |xs: f32, ys: f32| {
-        xs >= 0.0
-            && ys >= 0.0
-            && xs < (w - 1) as f32
-            && ys < (h - 1) as f32
-            && (mask2.is_empty() || mask2[ys.round() as usize * w + xs.round() as usize] != 0)
-    };
-    let rf = r as f32;
-    for y in m..h - m {
-        let st = &state[y * NS * w..(y + 1) * NS * w];
-        for x in m..w - m {
-            if !d0.data[y * w + x].is_finite() {
-                continue;
-            }
-            let step = st[S_STEP * w + x];
-            // NaN (the last iteration left the bounds) is not settled either.
-            if step.is_nan() || step >= SETTLED_PX {
-                continue;
-            }
-            let (p0, b0, p1, p2) = (st[S_D * w + x], st[S_B * w + x], st[S_P1 * w + x], st[S_P2 * w + x]);
-            let corners = [(-rf, -rf), (rf, -rf), (-rf, rf), (rf, rf)];
-            if corners.iter().all(|&(u, v)| inside(x as f32 + u - (p0 + p1 * u + p2 * v), y as f32 + v + b0)) {
-                disp.data[y * w + x] = p0;
-                dy.data[y * w + x] = b0;
-            }
+    let taps = Taps::new(window, sigma_px);
+    let ic: Vec<f32> = i1.data.par_iter().map(|&v| v as f32 - GREY_CENTRE).collect();
+    let i2f: Vec<f32> = i2.data.par_iter().map(|&v| v as f32).collect();
+    let mut gx = vec![0.0f32; w * h];
+    let mut gy = vec![0.0f32; w * h];
+    gx.par_chunks_mut(w).zip(gy.par_chunks_mut(w)).enumerate().for_each(|(y, (gxr, gyr))| {
+        if y == 0 || y + 1 == h {
+            return;
         }
+        let k = y * w;
+        for x in 1..w - 1 {
+            gxr[x] = 0.5 * (ic[k + x + 1] - ic[k + x - 1]);
+            gyr[x] = 0.5 * (ic[k + x + w] - ic[k + x - w]);
+        }
+    });
+    let (sum, count) = d0.iter().filter(|d| d.is_finite()).fold((0.0f64, 0usize), |(s, n), &d| (s + d as f64, n + 1));
+    let dref = if count == 0 { 0.0 } else { (sum / count as f64) as f32 };
+    let start = filled_rows(&d0, w, dref);
+    let inputs = Inputs {
+        ctx: Ctx { w, h, r, m, taps: &taps, ic: &ic, gx: &gx, gy: &gy, dref },
+        i2: &i2f,
+        d0: &d0,
+        start: &start,
+        mask2,
+    };
+    // Bands in groups, a progress report after each group.
+    let band = h.div_ceil(4 * rayon::current_num_threads().max(1)).clamp(SUB, BAND);
+    let bands = h.div_ceil(band);
+    for g in 0..PROGRESS_STEPS {
+        let (b0, b1) = (bands * g / PROGRESS_STEPS, bands * (g + 1) / PROGRESS_STEPS);
+        let rows = (b0 * band).min(h)..(b1 * band).min(h);
+        disp.data[rows.start * w..rows.end * w]
+            .par_chunks_mut(band * w)
+            .zip(dy.data[rows.start * w..rows.end * w].par_chunks_mut(band * w))
+            .enumerate()
+            .for_each_init(Work::default, |work, (k, (d, e))| {
+                refine_band(level, &inputs, rows.start + k * band, d, e, work)
+            });
+        progress((g + 1) as f64 / PROGRESS_STEPS as f64);
     }
 }
 
@@ -948,7 +973,7 @@ mod tests {
         let here = level();
         assert_eq!(one, run(here, 2), "{here:?}");
         #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx2") {
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
             assert_eq!(one, run(Level::Avx2, 2));
         }
     }
