@@ -537,26 +537,30 @@ pub fn build_dem(
     let mut disp = matched.disparity;
     let in1 = window_inside(mask1, w, h, window);
     let in2 = window_inside(mask2, w, h, window);
-    let mut footprint_px = 0;
-    let mut matched_px = 0;
-    for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            // Where image 2's window would sit for a disparity in the range's middle.
-            let dm = 0.5 * (search.disparities[0] + search.disparities[1]) as f32;
-            let x2 = (x as f32 - dm).round();
-            let foot = in1[i] && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
-            footprint_px += usize::from(foot);
-            let d = disp.data[i];
-            let x2 = (x as f32 - d).round();
-            let keep = in1[i] && d.is_finite() && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
-            if keep {
-                matched_px += 1;
-            } else {
-                disp.data[i] = f32::NAN;
+    // Where image 2's window would sit for a disparity in the range's middle.
+    let dm = 0.5 * (search.disparities[0] + search.disparities[1]) as f32;
+    let (footprint_px, matched_px) = disp
+        .data
+        .par_chunks_mut(w)
+        .enumerate()
+        .map(|(y, row)| {
+            let (mut foot_n, mut kept_n) = (0usize, 0usize);
+            for (x, d) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                let x2 = (x as f32 - dm).round();
+                let foot = in1[i] && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+                foot_n += usize::from(foot);
+                let x2 = (x as f32 - *d).round();
+                let keep = in1[i] && d.is_finite() && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+                if keep {
+                    kept_n += 1;
+                } else {
+                    *d = f32::NAN;
+                }
             }
-        }
-    }
+            (foot_n, kept_n)
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
 
     // Refinement: the shift along (dx) and across (dy) the epipolar line.
     let mut dy = FloatMap::filled(w, h, 0.0f32);
@@ -582,24 +586,31 @@ pub fn build_dem(
             midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
         })
         .collect();
-    let mut gaps: Vec<f64> = points.iter().flatten().map(|p| p.gap_m).collect();
+    let mut gaps: Vec<f64> = points.par_iter().filter_map(|p| p.map(|p| p.gap_m)).collect();
     let p75 = quantile(&mut gaps, 0.75);
+    drop(gaps);
     let gap_threshold_m = (params.gap_factor * p75).max(0.01 * gsd_m);
-    let mut gap_rejected_px = 0;
-    for (i, p) in points.iter().enumerate() {
-        match p {
-            Some(p) if p.gap_m <= gap_threshold_m => {}
+    let gap_rejected_px: usize = disp
+        .data
+        .par_iter_mut()
+        .zip(&points)
+        .map(|(d, p)| match p {
+            Some(p) if p.gap_m <= gap_threshold_m => 0,
             Some(_) => {
-                gap_rejected_px += 1;
-                disp.data[i] = f32::NAN;
+                *d = f32::NAN;
+                1
             }
-            None => disp.data[i] = f32::NAN,
-        }
-    }
+            None => {
+                *d = f32::NAN;
+                0
+            }
+        })
+        .sum();
     let min_component = params.min_component_px.unwrap_or(window * window);
     let speckle_rejected_px = remove_small_components(&mut disp, min_component);
     let kept: Vec<GroundPoint> =
-        points.iter().zip(&disp.data).filter(|(_, d)| d.is_finite()).filter_map(|(p, _)| *p).collect();
+        points.par_iter().zip(&disp.data).filter_map(|(p, d)| if d.is_finite() { *p } else { None }).collect();
+    drop(points);
     if kept.is_empty() {
         return Err(OrbitalError::Empty(format!(
             "of {footprint_px} footprint pixels, {matched_px} matched, {refined_px} refined, none survived the outlier removal"

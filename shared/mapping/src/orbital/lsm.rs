@@ -179,12 +179,16 @@ fn correlate<const B: usize>(buf: &[f32], first: usize, stride: usize, k: &[f32]
     }
 }
 
+/// A product's row passes (kernel indices) and column passes `(row pass, column kernel,
+/// output plane)`.
+type Passes<'a> = (&'a [usize], &'a [(usize, usize, usize)]);
+
 /// The products of image 1 whose filters make `N`: which row kernels each takes, and
 /// its column passes `(row pass, column kernel, entry of N)`, `N`'s lower triangle packed
 /// by rows (entry 20, the weights' total, is known). `u` is the column offset in the
 /// window, `v` the row offset: `sum w gx^2 u v` is the row kernel `u k` then the column
 /// kernel `v k` of `gx^2`.
-const N_PASSES: [(&[usize], &[(usize, usize, usize)]); 9] = [
+const N_PASSES: [Passes<'static>; 9] = [
     // gx^2: N00, N10 (u), N11 (u^2), N20 (v), N21 (u v), N22 (v^2)
     (&[0, 1, 2], &[(0, 0, 0), (1, 0, 1), (2, 0, 2), (0, 1, 3), (1, 1, 4), (0, 2, 5)]),
     // gx gy: N30, N31, N32
@@ -267,6 +271,7 @@ type Lanes = [f32; LANES];
 /// Cholesky factors of [`LANES`] packed symmetric 6x6 matrices (lower triangle by rows),
 /// the diagonal stored inverted; `false` where a matrix is not clearly positive definite.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane and entry indices, as in the formulas
 fn cholesky6(a: &[Lanes; NF]) -> ([Lanes; NF], [bool; LANES]) {
     let mut l = [[0.0f32; LANES]; NF];
     let mut good = [true; LANES];
@@ -297,6 +302,7 @@ fn cholesky6(a: &[Lanes; NF]) -> ([Lanes; NF], [bool; LANES]) {
 
 /// Solves `L L^T y = b` in each lane with factors from [`cholesky6`].
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane and entry indices, as in the formulas
 fn solve6(l: &[Lanes; NF], b: &[Lanes; 6]) -> [Lanes; 6] {
     let mut z = [[0.0f32; LANES]; 6];
     for i in 0..6 {
@@ -354,6 +360,7 @@ fn store(dst: &mut [f32], e: usize, w: usize, x0: usize, c: usize, v: &Lanes) {
 /// The normal matrices of rows `[a, b)` (at most [`SUB`]): their factors, and the weighted variance and
 /// mean of image 1's window in the gain and offset planes.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn normal_rows_impl<const B: usize>(
     ctx: &Ctx<'_>,
     (a, b): (usize, usize),
@@ -419,7 +426,15 @@ fn normal_rows_impl<const B: usize>(
 /// Resamples image 2 by the field (`R`) and forms `s = gy B - gx (D - dref)` on rows
 /// `[a, b)` (the state and the two images hold rows from `sbase`).
 #[inline(always)]
-fn resample_impl<const B: usize>(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], sbase: usize, (a, b): (usize, usize), rs: &mut [f32], ss: &mut [f32]) {
+fn resample_impl<const B: usize>(
+    ctx: &Ctx<'_>,
+    i2: &[f32],
+    state: &[f32],
+    sbase: usize,
+    (a, b): (usize, usize),
+    rs: &mut [f32],
+    ss: &mut [f32],
+) {
     let (w, h) = (ctx.w, ctx.h);
     let (xmax, ymax) = (w as f32 - 1.001, h as f32 - 1.001);
     for y in a..b {
@@ -446,6 +461,7 @@ fn resample_impl<const B: usize>(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], sbase
 /// `s`, each pixel's solve and update (`R`, `s` and the state hold rows from `sbase`, the
 /// factors from `fbase`).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn iterate_rows_impl<const B: usize>(
     ctx: &Ctx<'_>,
     rimg: &[f32],
@@ -465,7 +481,7 @@ fn iterate_rows_impl<const B: usize>(
     // I q, q]; at the first iteration, plane 12: sum w R^2 (the starting gain).
     for (sig, img) in [rimg, simg].into_iter().enumerate() {
         let p = 6 * sig;
-        let passes: [(&[usize], &[(usize, usize, usize)]); 4] = [
+        let passes: [Passes<'_>; 4] = [
             (&[0, 1], &[(0, 0, p), (1, 0, p + 1), (0, 1, p + 2)]),
             (&[0], &[(0, 0, p + 3)]),
             (&[0], &[(0, 0, p + 4)]),

@@ -1,5 +1,6 @@
 //! Points to posts: a least-squares plane per post cell, with count and spread layers.
 
+use rayon::prelude::*;
 use vap_dem::{Dem, DemError};
 
 use super::GroundPoint;
@@ -90,25 +91,44 @@ pub(super) fn rasterise(points: &[GroundPoint], spacing: f64) -> Result<Grids, D
     let (c1, r1) = ((x1 / spacing).round() as i64, (y1 / spacing).round() as i64);
     let (w, h) = ((c1 - c0 + 1) as usize, (r1 - r0 + 1) as usize);
     let (ox, oy) = (c0 as f64 * spacing, r0 as f64 * spacing);
-    let mut cells = vec![Cell::default(); w * h];
     // Heights relative to a reference, for the sums' precision.
     let z_ref = points[0].position.z;
-    for p in points {
-        let c = ((p.position.x / spacing).round() as i64 - c0) as usize;
-        let r = ((p.position.y / spacing).round() as i64 - r0) as usize;
-        let (px, py) = (ox + c as f64 * spacing, oy + r as f64 * spacing);
-        cells[r * w + c].add(p.position.x - px, p.position.y - py, p.position.z - z_ref);
-    }
-    let mut dem = Dem::new(ox, oy, spacing, w, h)?;
-    let mut count = Dem::from_heights(ox, oy, spacing, w, h, vec![0.0; w * h])?;
-    let mut spread = Dem::new(ox, oy, spacing, w, h)?;
-    for (i, cell) in cells.iter().enumerate() {
-        if cell.n > 0.0 {
-            dem.heights_mut()[i] = (cell.height() + z_ref) as f32;
-            count.heights_mut()[i] = cell.n as f32;
-            spread.heights_mut()[i] = cell.spread() as f32;
+    let cell_of: Vec<usize> = points
+        .par_iter()
+        .map(|p| {
+            let c = ((p.position.x / spacing).round() as i64 - c0) as usize;
+            let r = ((p.position.y / spacing).round() as i64 - r0) as usize;
+            r * w + c
+        })
+        .collect();
+    // Stripes of post rows in parallel, each summing its points in the points' order: the
+    // same sums whatever the threads.
+    let mut cells = vec![Cell::default(); w * h];
+    let stripe = h.div_ceil(8).max(1);
+    cells.par_chunks_mut(stripe * w).enumerate().for_each(|(k, part)| {
+        let (lo, hi) = (k * stripe * w, k * stripe * w + part.len());
+        for (p, &i) in points.iter().zip(&cell_of) {
+            if i < lo || i >= hi {
+                continue;
+            }
+            let (r, c) = (i / w, i % w);
+            let (px, py) = (ox + c as f64 * spacing, oy + r as f64 * spacing);
+            part[i - lo].add(p.position.x - px, p.position.y - py, p.position.z - z_ref);
         }
-    }
+    });
+    let posts: Vec<(f32, f32, f32)> = cells
+        .par_iter()
+        .map(|cell| {
+            if cell.n > 0.0 {
+                ((cell.height() + z_ref) as f32, cell.n as f32, cell.spread() as f32)
+            } else {
+                (f32::NAN, 0.0, f32::NAN)
+            }
+        })
+        .collect();
+    let dem = Dem::from_heights(ox, oy, spacing, w, h, posts.iter().map(|p| p.0).collect())?;
+    let count = Dem::from_heights(ox, oy, spacing, w, h, posts.iter().map(|p| p.1).collect())?;
+    let spread = Dem::from_heights(ox, oy, spacing, w, h, posts.iter().map(|p| p.2).collect())?;
     Ok(Grids { dem, count, spread })
 }
 
