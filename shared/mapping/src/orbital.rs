@@ -28,8 +28,10 @@
 //!    Measured on the 512x512 test pair at 1 m posts (default sun / low sun, RMSE and
 //!    median): uniform 9x9 0.126 / - and 0.061 / -; uniform 13x13 0.114 / 0.114 and
 //!    0.054 / 0.058; Gaussian 4 px in 17x17 0.110 / 0.110 and 0.051 / 0.055; Gaussian 5.5 px
-//!    in 17x17 0.114 / 0.115; Gaussian 6 px in 21x21 0.124 / 0.125. It also measures the shift across the
-//!    epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
+//!    in 17x17 0.114 / 0.115; Gaussian 6 px in 21x21 0.124 / 0.125 (figures of the
+//!    per-window Gauss-Newton; the dense solution of all windows at once that replaced it
+//!    gives 0.108 / 0.109 and 0.051 / 0.056 with the 17x17 Gaussian). It also measures the
+//!    shift across the epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
 //!    matcher's parabola (rays then meet exactly: the gap is zero up to rounding).
 //! 6. **Triangulation**: the rays of both rectified pixels (rectified cameras,
 //!    [`Rectification::rectified_camera`]), their closest points' midpoint, and the gap

@@ -64,10 +64,12 @@ fn print(name: &str, s: &Scored) {
     eprintln!("{name} shadow: {}", serde_json::to_string(&s.shadow).unwrap());
 }
 
-// Measured (9x9 C4, then the refinement with 4 px Gaussian weights in 17x17,
-// 2026-12-15): default sun RMSE 0.110 m, median 0.051, p95 0.217, bias +0.009, 99.3 %
-// valid (sand 0.136 / 0.073, lit regolith 0.095 / 0.044); low sun 0.110 / 0.055 / 0.207 /
-// +0.017 / 99.1 %; the parabola alone 0.166 / 0.091 / 0.336 / +0.010 / 100 %.
+// Measured (9x9 C4, then the dense refinement with 4 px Gaussian weights in 17x17, two
+// iterations, 2026-12-15): default sun RMSE 0.108 m, median 0.051, p95 0.213, bias
+// +0.009, 99.4 % valid (sand 0.134 / 0.072, lit regolith 0.093 / 0.044); low sun 0.109 /
+// 0.056 / 0.204 / +0.017 / 98.9 %; the parabola alone 0.166 / 0.091 / 0.336 / +0.010 /
+// 100 %. (The per-window Gauss-Newton before it: 0.110 / 0.051 / 0.217 / 99.3 % and
+// 0.110 / 0.055 / 0.207 / 99.1 %.)
 
 #[test]
 fn default_sun_affine_refinement_meets_its_measured_figures() {
