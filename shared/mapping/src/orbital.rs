@@ -369,51 +369,101 @@ fn window_inside(mask: &[u8], width: usize, height: usize, w: usize) -> Vec<bool
 }
 
 /// Removes 4-connected components (neighbours within 1 px of disparity) smaller than
-/// `min_size` pixels; returns how many pixels were removed.
+/// `min_size` pixels; returns how many pixels were removed. Bands of rows are flood-filled
+/// in parallel (each component of a band labelled by its first pixel), the labels that
+/// meet across band boundaries joined (union-find), then the small components removed:
+/// the same components as one flood fill of the whole map, whatever the bands.
 fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> usize {
+    const NONE: u32 = u32::MAX;
     let (w, h) = (disp.width, disp.height);
-    let mut label = vec![u32::MAX; w * h];
-    let mut stack = Vec::new();
-    let mut members = Vec::new();
-    let mut removed = 0;
-    for start in 0..w * h {
-        if label[start] != u32::MAX || !disp.data[start].is_finite() {
-            continue;
-        }
-        label[start] = 0;
-        stack.push(start);
-        members.clear();
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            let (x, y) = (i % w, i / w);
-            let d = disp.data[i];
-            let mut visit = |j: usize| {
-                if label[j] == u32::MAX && disp.data[j].is_finite() && (disp.data[j] - d).abs() <= 1.0 {
-                    label[j] = 0;
-                    stack.push(j);
+    if w == 0 || h == 0 {
+        return 0;
+    }
+    let linked = |a: f32, b: f32| a.is_finite() && b.is_finite() && (a - b).abs() <= 1.0;
+    let band = h.div_ceil(4 * rayon::current_num_threads().max(1)).max(16);
+    let data = &disp.data;
+    // Per band: labels (the component's first pixel) and, at each first pixel, its size.
+    let mut label = vec![NONE; w * h];
+    let mut size = vec![0u32; w * h];
+    label.par_chunks_mut(band * w).zip(size.par_chunks_mut(band * w)).enumerate().for_each(|(k, (lab, sz))| {
+        let base = k * band * w;
+        let n = lab.len();
+        let mut stack = Vec::new();
+        for start in 0..n {
+            if lab[start] != NONE || !data[base + start].is_finite() {
+                continue;
+            }
+            lab[start] = (base + start) as u32;
+            stack.push(start);
+            let mut count = 0u32;
+            while let Some(i) = stack.pop() {
+                count += 1;
+                let (x, d) = (i % w, data[base + i]);
+                let mut visit = |j: usize| {
+                    if lab[j] == NONE && linked(data[base + j], d) {
+                        lab[j] = (base + start) as u32;
+                        stack.push(j);
+                    }
+                };
+                if x > 0 {
+                    visit(i - 1);
                 }
-            };
-            if x > 0 {
-                visit(i - 1);
+                if x + 1 < w {
+                    visit(i + 1);
+                }
+                if i >= w {
+                    visit(i - w);
+                }
+                if i + w < n {
+                    visit(i + w);
+                }
             }
-            if x + 1 < w {
-                visit(i + 1);
-            }
-            if y > 0 {
-                visit(i - w);
-            }
-            if y + 1 < h {
-                visit(i + w);
-            }
+            sz[start] = count;
         }
-        if members.len() < min_size {
-            for &i in &members {
-                disp.data[i] = f32::NAN;
+    });
+    // Join the labels across the band boundaries (roots: the smallest label).
+    fn find(parent: &mut [u32], mut a: u32) -> u32 {
+        while parent[a as usize] != a {
+            let up = parent[parent[a as usize] as usize];
+            parent[a as usize] = up;
+            a = up;
+        }
+        a
+    }
+    let mut parent: Vec<u32> = (0..(w * h) as u32).collect();
+    for y in (band..h).step_by(band) {
+        for x in 0..w {
+            let (i, j) = ((y - 1) * w + x, y * w + x);
+            if linked(data[i], data[j]) {
+                let (a, b) = (find(&mut parent, label[i]), find(&mut parent, label[j]));
+                if a != b {
+                    parent[a.max(b) as usize] = a.min(b);
+                }
             }
-            removed += members.len();
         }
     }
-    removed
+    // Sizes at the roots, then every first pixel's root.
+    let mut total = vec![0u32; w * h];
+    for i in 0..w * h {
+        if size[i] > 0 {
+            let root = find(&mut parent, i as u32);
+            parent[i] = root;
+            total[root as usize] += size[i];
+        }
+    }
+    let small = |l: u32| l != NONE && (total[parent[l as usize] as usize] as usize) < min_size;
+    disp.data
+        .par_iter_mut()
+        .zip(&label)
+        .map(|(d, &l)| {
+            if small(l) {
+                *d = f32::NAN;
+                1
+            } else {
+                0
+            }
+        })
+        .sum()
 }
 
 /// Value at a quantile `q` in `[0, 1]` of unsorted values (nearest rank); NaN when empty.

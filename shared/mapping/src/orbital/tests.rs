@@ -104,3 +104,62 @@ fn bad_inputs_are_named() {
     let e = run(&img, &img, &c1, &c2, &p);
     assert!(e.contains("no height could be measured"), "{e}");
 }
+
+/// The banded components are those of one flood fill of the whole map, across many
+/// band boundaries (a map of small patches, steps and holes).
+#[test]
+fn banded_components_match_one_flood_fill() {
+    let (w, h) = (37, 300);
+    let mut seed = 12345u64;
+    let mut next = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 33) as f32 / (1u64 << 31) as f32
+    };
+    let map = FloatMap::from_fn(w, h, |_, _| {
+        let u = next();
+        if u < 0.25 { f32::NAN } else { (4.0 * next()).floor() * 0.9 }
+    });
+    // Reference: one flood fill of the whole map.
+    let mut reference = map.clone();
+    let mut seen = vec![false; w * h];
+    let mut removed_ref = 0;
+    for s in 0..w * h {
+        if seen[s] || !map.data[s].is_finite() {
+            continue;
+        }
+        seen[s] = true;
+        let (mut stack, mut members) = (vec![s], vec![]);
+        while let Some(i) = stack.pop() {
+            members.push(i);
+            let (x, y) = (i % w, i / w);
+            let near = [
+                (x > 0).then(|| i - 1),
+                (x + 1 < w).then(|| i + 1),
+                (y > 0).then(|| i - w),
+                (y + 1 < h).then(|| i + w),
+            ];
+            for j in near.into_iter().flatten() {
+                if !seen[j] && map.data[j].is_finite() && (map.data[j] - map.data[i]).abs() <= 1.0 {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            }
+        }
+        if members.len() < 6 {
+            removed_ref += members.len();
+            for &i in &members {
+                reference.data[i] = f32::NAN;
+            }
+        }
+    }
+    let mut got = map.clone();
+    let removed = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .unwrap()
+        .install(|| remove_small_components(&mut got, 6));
+    assert!(removed_ref > 100 && removed_ref < w * h / 2, "{removed_ref}");
+    assert_eq!(removed, removed_ref);
+    let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&got), bits(&reference));
+}
