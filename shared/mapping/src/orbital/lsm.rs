@@ -615,9 +615,10 @@ fn level() -> Level {
     Level::Baseline
 }
 
-/// A kernel built three times (baseline, AVX2, AVX-512F) and run at a [`Level`]: the same
-/// code, wider vectors; no fused multiply-add is formed (Rust never contracts), so the
-/// three give the same bits.
+/// A kernel built three times (baseline, AVX2 + FMA, AVX-512F + FMA) and run at a
+/// [`Level`]: the same code, wider vectors; multiply-adds are fused where the code asks
+/// (`f32::mul_add`, one rounding with or without the instruction) and nowhere else (Rust
+/// never contracts), so the three give the same bits.
 macro_rules! multiversion {
     ($name:ident => $imp:ident ( $($arg:ident : $ty:ty),* )) => {
         #[allow(clippy::too_many_arguments)]
