@@ -28,8 +28,10 @@
 //!    Measured on the 512x512 test pair at 1 m posts (default sun / low sun, RMSE and
 //!    median): uniform 9x9 0.126 / - and 0.061 / -; uniform 13x13 0.114 / 0.114 and
 //!    0.054 / 0.058; Gaussian 4 px in 17x17 0.110 / 0.110 and 0.051 / 0.055; Gaussian 5.5 px
-//!    in 17x17 0.114 / 0.115; Gaussian 6 px in 21x21 0.124 / 0.125. It also measures the shift across the
-//!    epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
+//!    in 17x17 0.114 / 0.115; Gaussian 6 px in 21x21 0.124 / 0.125 (figures of the
+//!    per-window Gauss-Newton; the dense solution of all windows at once that replaced it
+//!    gives 0.108 / 0.109 and 0.051 / 0.056 with the 17x17 Gaussian). It also measures the
+//!    shift across the epipolar line, which the ray gap then shows. [`Refinement::Parabola`] keeps the
 //!    matcher's parabola (rays then meet exactly: the gap is zero up to rounding).
 //! 6. **Triangulation**: the rays of both rectified pixels (rectified cameras,
 //!    [`Rectification::rectified_camera`]), their closest points' midpoint, and the gap
@@ -367,51 +369,101 @@ fn window_inside(mask: &[u8], width: usize, height: usize, w: usize) -> Vec<bool
 }
 
 /// Removes 4-connected components (neighbours within 1 px of disparity) smaller than
-/// `min_size` pixels; returns how many pixels were removed.
+/// `min_size` pixels; returns how many pixels were removed. Bands of rows are flood-filled
+/// in parallel (each component of a band labelled by its first pixel), the labels that
+/// meet across band boundaries joined (union-find), then the small components removed:
+/// the same components as one flood fill of the whole map, whatever the bands.
 fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> usize {
+    const NONE: u32 = u32::MAX;
     let (w, h) = (disp.width, disp.height);
-    let mut label = vec![u32::MAX; w * h];
-    let mut stack = Vec::new();
-    let mut members = Vec::new();
-    let mut removed = 0;
-    for start in 0..w * h {
-        if label[start] != u32::MAX || !disp.data[start].is_finite() {
-            continue;
-        }
-        label[start] = 0;
-        stack.push(start);
-        members.clear();
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            let (x, y) = (i % w, i / w);
-            let d = disp.data[i];
-            let mut visit = |j: usize| {
-                if label[j] == u32::MAX && disp.data[j].is_finite() && (disp.data[j] - d).abs() <= 1.0 {
-                    label[j] = 0;
-                    stack.push(j);
+    if w == 0 || h == 0 {
+        return 0;
+    }
+    let linked = |a: f32, b: f32| a.is_finite() && b.is_finite() && (a - b).abs() <= 1.0;
+    let band = h.div_ceil(4 * rayon::current_num_threads().max(1)).max(16);
+    let data = &disp.data;
+    // Per band: labels (the component's first pixel) and, at each first pixel, its size.
+    let mut label = vec![NONE; w * h];
+    let mut size = vec![0u32; w * h];
+    label.par_chunks_mut(band * w).zip(size.par_chunks_mut(band * w)).enumerate().for_each(|(k, (lab, sz))| {
+        let base = k * band * w;
+        let n = lab.len();
+        let mut stack = Vec::new();
+        for start in 0..n {
+            if lab[start] != NONE || !data[base + start].is_finite() {
+                continue;
+            }
+            lab[start] = (base + start) as u32;
+            stack.push(start);
+            let mut count = 0u32;
+            while let Some(i) = stack.pop() {
+                count += 1;
+                let (x, d) = (i % w, data[base + i]);
+                let mut visit = |j: usize| {
+                    if lab[j] == NONE && linked(data[base + j], d) {
+                        lab[j] = (base + start) as u32;
+                        stack.push(j);
+                    }
+                };
+                if x > 0 {
+                    visit(i - 1);
                 }
-            };
-            if x > 0 {
-                visit(i - 1);
+                if x + 1 < w {
+                    visit(i + 1);
+                }
+                if i >= w {
+                    visit(i - w);
+                }
+                if i + w < n {
+                    visit(i + w);
+                }
             }
-            if x + 1 < w {
-                visit(i + 1);
-            }
-            if y > 0 {
-                visit(i - w);
-            }
-            if y + 1 < h {
-                visit(i + w);
-            }
+            sz[start] = count;
         }
-        if members.len() < min_size {
-            for &i in &members {
-                disp.data[i] = f32::NAN;
+    });
+    // Join the labels across the band boundaries (roots: the smallest label).
+    fn find(parent: &mut [u32], mut a: u32) -> u32 {
+        while parent[a as usize] != a {
+            let up = parent[parent[a as usize] as usize];
+            parent[a as usize] = up;
+            a = up;
+        }
+        a
+    }
+    let mut parent: Vec<u32> = (0..(w * h) as u32).collect();
+    for y in (band..h).step_by(band) {
+        for x in 0..w {
+            let (i, j) = ((y - 1) * w + x, y * w + x);
+            if linked(data[i], data[j]) {
+                let (a, b) = (find(&mut parent, label[i]), find(&mut parent, label[j]));
+                if a != b {
+                    parent[a.max(b) as usize] = a.min(b);
+                }
             }
-            removed += members.len();
         }
     }
-    removed
+    // Sizes at the roots, then every first pixel's root.
+    let mut total = vec![0u32; w * h];
+    for i in 0..w * h {
+        if size[i] > 0 {
+            let root = find(&mut parent, i as u32);
+            parent[i] = root;
+            total[root as usize] += size[i];
+        }
+    }
+    let small = |l: u32| l != NONE && (total[parent[l as usize] as usize] as usize) < min_size;
+    disp.data
+        .par_iter_mut()
+        .zip(&label)
+        .map(|(d, &l)| {
+            if small(l) {
+                *d = f32::NAN;
+                1
+            } else {
+                0
+            }
+        })
+        .sum()
 }
 
 /// Value at a quantile `q` in `[0, 1]` of unsorted values (nearest rank); NaN when empty.
@@ -537,26 +589,30 @@ pub fn build_dem(
     let mut disp = matched.disparity;
     let in1 = window_inside(mask1, w, h, window);
     let in2 = window_inside(mask2, w, h, window);
-    let mut footprint_px = 0;
-    let mut matched_px = 0;
-    for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            // Where image 2's window would sit for a disparity in the range's middle.
-            let dm = 0.5 * (search.disparities[0] + search.disparities[1]) as f32;
-            let x2 = (x as f32 - dm).round();
-            let foot = in1[i] && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
-            footprint_px += usize::from(foot);
-            let d = disp.data[i];
-            let x2 = (x as f32 - d).round();
-            let keep = in1[i] && d.is_finite() && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
-            if keep {
-                matched_px += 1;
-            } else {
-                disp.data[i] = f32::NAN;
+    // Where image 2's window would sit for a disparity in the range's middle.
+    let dm = 0.5 * (search.disparities[0] + search.disparities[1]) as f32;
+    let (footprint_px, matched_px) = disp
+        .data
+        .par_chunks_mut(w)
+        .enumerate()
+        .map(|(y, row)| {
+            let (mut foot_n, mut kept_n) = (0usize, 0usize);
+            for (x, d) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                let x2 = (x as f32 - dm).round();
+                let foot = in1[i] && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+                foot_n += usize::from(foot);
+                let x2 = (x as f32 - *d).round();
+                let keep = in1[i] && d.is_finite() && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+                if keep {
+                    kept_n += 1;
+                } else {
+                    *d = f32::NAN;
+                }
             }
-        }
-    }
+            (foot_n, kept_n)
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
 
     // Refinement: the shift along (dx) and across (dy) the epipolar line.
     let mut dy = FloatMap::filled(w, h, 0.0f32);
@@ -582,24 +638,31 @@ pub fn build_dem(
             midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
         })
         .collect();
-    let mut gaps: Vec<f64> = points.iter().flatten().map(|p| p.gap_m).collect();
+    let mut gaps: Vec<f64> = points.par_iter().filter_map(|p| p.map(|p| p.gap_m)).collect();
     let p75 = quantile(&mut gaps, 0.75);
+    drop(gaps);
     let gap_threshold_m = (params.gap_factor * p75).max(0.01 * gsd_m);
-    let mut gap_rejected_px = 0;
-    for (i, p) in points.iter().enumerate() {
-        match p {
-            Some(p) if p.gap_m <= gap_threshold_m => {}
+    let gap_rejected_px: usize = disp
+        .data
+        .par_iter_mut()
+        .zip(&points)
+        .map(|(d, p)| match p {
+            Some(p) if p.gap_m <= gap_threshold_m => 0,
             Some(_) => {
-                gap_rejected_px += 1;
-                disp.data[i] = f32::NAN;
+                *d = f32::NAN;
+                1
             }
-            None => disp.data[i] = f32::NAN,
-        }
-    }
+            None => {
+                *d = f32::NAN;
+                0
+            }
+        })
+        .sum();
     let min_component = params.min_component_px.unwrap_or(window * window);
     let speckle_rejected_px = remove_small_components(&mut disp, min_component);
     let kept: Vec<GroundPoint> =
-        points.iter().zip(&disp.data).filter(|(_, d)| d.is_finite()).filter_map(|(p, _)| *p).collect();
+        points.par_iter().zip(&disp.data).filter_map(|(p, d)| if d.is_finite() { *p } else { None }).collect();
+    drop(points);
     if kept.is_empty() {
         return Err(OrbitalError::Empty(format!(
             "of {footprint_px} footprint pixels, {matched_px} matched, {refined_px} refined, none survived the outlier removal"
