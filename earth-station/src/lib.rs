@@ -28,6 +28,7 @@ use vap_protocol::{AckOutcome, Message, MessageKind, Node, TaskEventKind};
 use crate::core::{Action, Plan, Station};
 use record::{Outcome, Recorder};
 use vap_mapping::site_map::SiteMap;
+use vap_record::{MapEvent, MapState, PlanEvent};
 
 /// Runs the Earth station until it is asked to stop (SIGTERM or Ctrl-C).
 ///
@@ -65,7 +66,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     let (map_tx, mut map_rx) = tokio::sync::mpsc::unbounded_channel::<anyhow::Result<SiteMap>>();
     // So is the planning.
     let (plan_tx, mut plan_rx) = tokio::sync::mpsc::unbounded_channel::<Result<Planned, String>>();
-    let mut map_status = "missing";
+    let mut map_status = MapState::Missing;
     let mut ctx = Ctx {
         outbox: &outbox,
         map_tx: &map_tx,
@@ -105,15 +106,15 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                     Ok(map) => {
                         let report = &map.report;
                         tracing::info!(%now, craters = report.craters, rocks = report.rocks, known = report.known_fraction, "site map ready");
-                        recorder.map("ready", now, serde_json::to_value(report)?)?;
-                        map_status = "ready";
+                        recorder.map(MapEvent::Ready(Box::new(report.clone())), now)?;
+                        map_status = MapState::Ready;
                         ctx.map = Some(Arc::new(map));
                         Ok(())
                     }
                     Err(e) => {
                         tracing::error!(%now, error = %format!("{e:#}"), "the site map could not be built");
-                        recorder.map("failed", now, serde_json::json!({ "error": format!("{e:#}") }))?;
-                        map_status = "failed";
+                        recorder.map(MapEvent::Failed { error: format!("{e:#}") }, now)?;
+                        map_status = MapState::Failed;
                         Err(format!("{e:#}"))
                     }
                 };
@@ -126,12 +127,12 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                 let program = match result {
                     Ok(planned) => {
                         tracing::info!(%now, program = %planned.program.id, tasks = planned.program.tasks.len(), upload_bytes = planned.detail["uplink"]["upload_bytes"].as_u64(), "teleprogram planned");
-                        recorder.plan("ready", now, planned.detail)?;
+                        recorder.plan(PlanEvent::Ready(planned.detail), now)?;
                         Ok(planned.program)
                     }
                     Err(reason) => {
                         tracing::error!(%now, %reason, "no teleprogram could be planned: nothing is uploaded");
-                        recorder.plan("failed", now, serde_json::json!({ "error": reason }))?;
+                        recorder.plan(PlanEvent::Failed { error: reason.clone() }, now)?;
                         Err(reason)
                     }
                 };
@@ -147,7 +148,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         }
     }
     let outcome = station.outcome().cloned().unwrap_or(Outcome::Stopped);
-    if map_status == "missing" {
+    if map_status == MapState::Missing {
         tracing::warn!("no site map: the orbiter's pair never arrived whole");
     }
     recorder.finish(&outcome, map_status, downlink.malformed(), clock.now())?;
@@ -194,14 +195,19 @@ fn plan(map: &SiteMap, config: &EarthConfig, now: MissionTime) -> Result<Planned
 }
 
 /// Carries out one of the core's actions.
-async fn act(action: Action, ctx: &mut Ctx<'_>, recorder: &mut Recorder, map_status: &mut &str) -> anyhow::Result<()> {
+async fn act(
+    action: Action,
+    ctx: &mut Ctx<'_>,
+    recorder: &mut Recorder,
+    map_status: &mut MapState,
+) -> anyhow::Result<()> {
     match action {
         Action::BuildMap(pair) => {
             let now = ctx.clock.now();
-            let views: Vec<&str> = pair.views.iter().map(|(m, _)| m.product_id.as_str()).collect();
+            let views: Vec<String> = pair.views.iter().map(|(m, _)| m.product_id.clone()).collect();
             tracing::info!(%now, ?views, "orbiter pair received: building the site map");
-            recorder.map("pair_received", now, serde_json::json!({ "views": views }))?;
-            *map_status = "building";
+            recorder.map(MapEvent::PairReceived { views }, now)?;
+            *map_status = MapState::Building;
             let (tx, dir) = (ctx.map_tx.clone(), ctx.run_dir.to_path_buf());
             tokio::task::spawn_blocking(move || {
                 let _ = tx.send(map::build(&pair, &dir));

@@ -1,12 +1,17 @@
 //! Decoders that never panic: every parser of outside input (the scenario and
 //! teleprogram TOML, the camera JSON, PFM and grey images, the DEM GeoTIFF) is
 //! fed arbitrary bytes and damaged copies of valid files (bytes overwritten,
-//! truncated), and must answer `Ok` or an error, never panic. The message
+//! truncated), and must answer `Ok` or an error, never panic; so do the run's
+//! records (`vap_record::parse_jsonl` on the link's and the Earth station's
+//! JSONL, `vap_record::mcap_file::parse_mcap` on a recording). The message
 //! decoder's own property tests are in `vap-protocol` (`arbitrary_bytes_never_panic`).
 //!
 //! Cases: 256 per property in the suite (proptest's default; `PROPTEST_CASES` raises
 //! it). Measured once with `PROPTEST_CASES=20000 cargo test -p vap-tests --test
-//! decoders`: 20,000 cases per property, no panic, 17 s on this 2-core machine.
+//! decoders`: 20,000 cases per property, no panic, 17 s on this 2-core machine. The
+//! records' property, with `PROPTEST_CASES=5000`: 5,000 cases, 8 s; it found the `mcap`
+//! crate's reader (0.26) overflowing on a damaged chunk length, which `parse_mcap` now
+//! reports as a damaged file.
 
 use proptest::prelude::*;
 
@@ -59,7 +64,62 @@ fn png() -> Vec<u8> {
     std::fs::read(path).unwrap()
 }
 
+fn records_jsonl() -> (String, String) {
+    let link = vap_record::LinkRecord {
+        direction: vap_protocol::keys::Direction::Downlink,
+        channel: vap_record::Channel::Rover,
+        kind: vap_record::LinkKind::Message(vap_protocol::MessageKind::Telemetry),
+        seq: Some(3),
+        sender: Some(vap_protocol::Node::Rover),
+        bytes: 60,
+        light_time_s: 300.0,
+        sent_s: Some(10.0),
+        accepted_s: 10.0,
+        tx_start_s: Some(10.0),
+        tx_end_s: Some(10.1),
+        delivered_s: Some(310.1),
+        dropped: None,
+        duplicate: false,
+    };
+    let earth = vap_record::EarthRecord::End {
+        result: vap_record::Outcome::Completed { completed: 3, failed: 0 },
+        map: vap_record::MapState::Ready,
+        malformed: 0,
+        at_s: 900.0,
+    };
+    let line = |v: String| format!("{v}\n{v}\n");
+    (line(serde_json::to_string(&link).unwrap()), line(serde_json::to_string(&earth).unwrap()))
+}
+
+fn recording() -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.mcap");
+    let mut w = vap_record::mcap_file::McapWriter::create(&path).unwrap();
+    for i in 0..6 {
+        let t = vap_clock::MissionTime(i * 1_000_000);
+        let pose = vap_protocol::Pose2 { x_m: i as f64, y_m: 0.0, yaw_rad: 0.0 };
+        w.write("/mars/rover/pose_estimate", &vap_record::foxglove::pose_estimate(&pose, t), t, t).unwrap();
+        if i % 2 == 1 {
+            w.flush().unwrap();
+        }
+    }
+    w.finish().unwrap();
+    std::fs::read(path).unwrap()
+}
+
 proptest! {
+    #[test]
+    fn damaged_records_and_recordings_never_panic(e in edits(), cut in 0.0..1.0f64, raw in prop::collection::vec(any::<u8>(), 0..64)) {
+        let (link, earth) = records_jsonl();
+        let path = std::path::Path::new("records.jsonl");
+        let link = damaged(link.as_bytes(), &e, cut);
+        let _ = vap_record::parse_jsonl::<vap_record::LinkRecord>(&String::from_utf8_lossy(&link), path);
+        let earth = damaged(earth.as_bytes(), &e, cut);
+        let _ = vap_record::parse_jsonl::<vap_record::EarthRecord>(&String::from_utf8_lossy(&earth), path);
+        let _ = vap_record::mcap_file::parse_mcap(&damaged(&recording(), &e, cut));
+        let _ = vap_record::mcap_file::parse_mcap(&raw);
+    }
+
     #[test]
     fn scenario_and_teleprogram_text_never_panic(text in ".{0,400}") {
         let _ = vap_config::Scenario::from_toml_str(&text, None);
@@ -102,4 +162,9 @@ fn the_valid_files_decode() {
     assert_eq!(vap_dem::Dem::read_geotiff_from(std::io::Cursor::new(dem_tiff())).unwrap().width(), 9);
     assert_eq!(vap_vision::io::decode_pfm(&pfm()).unwrap().width, 5);
     assert_eq!(vap_vision::io::decode_gray(&png()).unwrap().width, 6);
+    let (link, earth) = records_jsonl();
+    let path = std::path::Path::new("records.jsonl");
+    assert_eq!(vap_record::parse_jsonl::<vap_record::LinkRecord>(&link, path).unwrap().len(), 2);
+    assert_eq!(vap_record::parse_jsonl::<vap_record::EarthRecord>(&earth, path).unwrap().len(), 2);
+    assert_eq!(vap_record::mcap_file::parse_mcap(&recording()).unwrap().messages.len(), 6);
 }

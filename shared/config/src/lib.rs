@@ -11,4 +11,4 @@ pub mod segments;
 
 pub use lines::ProcessLine;
 pub use scenario::{Scenario, ScenarioError, WorldSection};
-pub use segments::{Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RoverConfig, SegmentConfig};
+pub use segments::{Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RecorderConfig, RoverConfig, SegmentConfig};

@@ -177,3 +177,31 @@ impl SegmentConfig for LinkProcessConfig {
         Ok(())
     }
 }
+
+/// `config/vap-recorder.toml`: the recorder, an observer of both networks
+/// (evaluation infrastructure, not a segment).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderConfig {
+    /// Clock, seed, run folder (where `mission.mcap` goes).
+    pub common: Common,
+    /// Its session on the Earth network.
+    pub earth: NetConfig,
+    /// Its session on the Mars network.
+    pub mars: NetConfig,
+    /// Mission seconds between two writes of the chunk being filled to the file
+    /// (what a recording killed mid-run loses at most).
+    pub flush_period_s: f64,
+}
+
+impl SegmentConfig for RecorderConfig {
+    fn validate(&self) -> Result<(), String> {
+        self.common.validate()?;
+        self.earth.validate("earth")?;
+        self.mars.validate("mars")?;
+        if !(self.flush_period_s.is_finite() && self.flush_period_s > 0.0) {
+            return Err(format!("flush_period_s must be > 0 (got {})", self.flush_period_s));
+        }
+        Ok(())
+    }
+}

@@ -13,17 +13,17 @@
 //! - Statistics ([`Message::LinkStats`]) are published on both networks every
 //!   `stats_period_s` mission seconds.
 
-use std::io::Write as _;
-use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::Context as _;
-use serde::Serialize;
 use vap_clock::{MissionDuration, MissionTime, Periodic, ScaledClock, SharedClock};
 use vap_config::LinkProcessConfig;
 use vap_net::{Outbox, RawInbox, RawSample, Session};
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::{DirectionStats, Message, MessageKind, Node};
+
+pub use vap_record::{Channel, LinkRecord};
+use vap_record::{JsonlWriter, LinkKind, Undelivered};
 
 use crate::model::{self, DropReason, Frame, LinkModel, Priority};
 
@@ -44,66 +44,12 @@ pub struct Carried {
     pub sent: MissionTime,
 }
 
-/// One line of `link-records.jsonl`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct LinkRecord {
-    /// `uplink` or `downlink`.
-    pub direction: &'static str,
-    /// `rover` (the rover's link) or `orbiter` (the orbiter's relay).
-    pub channel: &'static str,
-    /// The message kind (`malformed` for payloads that did not decode).
-    pub kind: String,
-    /// The sender's sequence number.
-    pub seq: Option<u64>,
-    /// The sender.
-    pub sender: Option<String>,
-    /// Size on the link, bytes.
-    pub bytes: u64,
-    /// One-way light time when it was sent, seconds.
-    pub light_time_s: f64,
-    /// Mission time of sending (the envelope's header), seconds.
-    pub sent_s: Option<f64>,
-    /// Mission time the link took it, seconds.
-    pub accepted_s: f64,
-    /// Transmission start and end, seconds (null when never transmitted).
-    pub tx_start_s: Option<f64>,
-    /// End of transmission.
-    pub tx_end_s: Option<f64>,
-    /// Mission time of delivery on the far side (null when dropped or undelivered).
-    pub delivered_s: Option<f64>,
-    /// Null, or why it was not delivered (`queue_full`, `too_large`, `loss`,
-    /// `malformed: ...`, `in_flight_at_stop`).
-    pub dropped: Option<String>,
-    /// A duplicate copy made by a configured impairment.
-    pub duplicate: bool,
-}
-
 /// The link's priority class for a message kind: commands and task events first, bulk last.
 pub fn priority_of(kind: MessageKind) -> Priority {
     match kind.priority() {
         vap_protocol::Priority::Command | vap_protocol::Priority::Event => Priority::Command,
         vap_protocol::Priority::Telemetry => Priority::Telemetry,
         vap_protocol::Priority::Bulk => Priority::Bulk,
-    }
-}
-
-/// The two channels Mars has to Earth: the rover's own link (both
-/// directions) and the orbiter's relay link (downlink of the orbiter's products).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Channel {
-    /// Earth <-> rover (the scenario's `uplink` and `downlink`).
-    Rover,
-    /// Orbiter -> Earth (the scenario's `orbiter`).
-    Orbiter,
-}
-
-impl Channel {
-    /// `"rover"` or `"orbiter"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Channel::Rover => "rover",
-            Channel::Orbiter => "orbiter",
-        }
     }
 }
 
@@ -187,9 +133,9 @@ impl Bridge {
     pub fn accept(&mut self, now: MissionTime, direction: Direction, sample: RawSample) -> Vec<LinkRecord> {
         let lt = self.rover.model.light_time_at(now).as_secs_f64();
         let base = LinkRecord {
-            direction: direction.name(),
-            channel: Channel::Rover.name(),
-            kind: "malformed".into(),
+            direction,
+            channel: Channel::Rover,
+            kind: LinkKind::Malformed,
             seq: None,
             sender: None,
             bytes: sample.bytes.len() as u64,
@@ -208,7 +154,7 @@ impl Bridge {
                 self.malformed += 1;
                 tracing::warn!(key = %sample.key, "payload on a key the link does not carry that way: not forwarded");
                 return vec![LinkRecord {
-                    dropped: Some(format!("malformed: key {} is not carried", sample.key)),
+                    dropped: Some(Undelivered::Malformed(format!("key {} is not carried", sample.key))),
                     ..base
                 }];
             }
@@ -218,15 +164,15 @@ impl Bridge {
             Err(e) => {
                 self.malformed += 1;
                 tracing::warn!(key = %sample.key, bytes = sample.bytes.len(), error = %e, "malformed payload: not forwarded");
-                return vec![LinkRecord { dropped: Some(format!("malformed: {e}")), ..base }];
+                return vec![LinkRecord { dropped: Some(Undelivered::Malformed(e.to_string())), ..base }];
             }
         };
         let channel = Bridge::channel_of(direction, env.sender, kind);
         let record = LinkRecord {
-            channel: channel.name(),
-            kind: kind.name().to_string(),
+            channel,
+            kind: LinkKind::Message(kind),
             seq: Some(env.seq),
-            sender: Some(env.sender.name().to_string()),
+            sender: Some(env.sender),
             sent_s: Some(env.sent.as_secs_f64()),
             light_time_s: self.rover.model.light_time_at(env.sent.min(now)).as_secs_f64(),
             ..base
@@ -239,7 +185,7 @@ impl Bridge {
         let outcome = state.model.submit(now, frame);
         match outcome.dropped() {
             Some(reason) => {
-                let rec = LinkRecord { dropped: Some(reason.name().to_string()), ..record };
+                let rec = LinkRecord { dropped: Some(undelivered(reason)), ..record };
                 if reason == DropReason::Loss {
                     // Lost in space: it still occupies the transmitter; the record is final now.
                     tracing::debug!(kind = kind.name(), "frame lost (configured loss)");
@@ -280,7 +226,7 @@ impl Bridge {
     pub fn undelivered(&mut self) -> Vec<LinkRecord> {
         let mut left: Vec<LinkRecord> = std::mem::take(&mut self.rover.pending).into_values().collect();
         left.extend(std::mem::take(&mut self.orbiter.pending).into_values());
-        left.into_iter().map(|r| LinkRecord { dropped: Some("in_flight_at_stop".into()), ..r }).collect()
+        left.into_iter().map(|r| LinkRecord { dropped: Some(Undelivered::InFlightAtStop), ..r }).collect()
     }
 
     /// The statistics message.
@@ -320,20 +266,12 @@ impl Bridge {
     }
 }
 
-struct RecordFile(std::io::BufWriter<std::fs::File>);
-
-impl RecordFile {
-    fn create(path: &Path) -> anyhow::Result<RecordFile> {
-        let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        Ok(RecordFile(std::io::BufWriter::new(f)))
-    }
-    fn write(&mut self, r: &LinkRecord) -> anyhow::Result<()> {
-        serde_json::to_writer(&mut self.0, r)?;
-        self.0.write_all(b"\n")?;
-        Ok(())
-    }
-    fn flush(&mut self) -> anyhow::Result<()> {
-        Ok(self.0.flush()?)
+/// The record's reason for a frame the model dropped.
+fn undelivered(reason: DropReason) -> Undelivered {
+    match reason {
+        DropReason::QueueFull => Undelivered::QueueFull,
+        DropReason::TooLarge => Undelivered::TooLarge,
+        DropReason::Loss => Undelivered::Loss,
     }
 }
 
@@ -372,7 +310,7 @@ pub async fn run_with_clock(
     });
     let earth_out = Outbox::new(earth.clone(), Node::Link, clock.clone());
     let mars_out = Outbox::new(mars.clone(), Node::Link, clock.clone());
-    let mut records = RecordFile::create(&config.common.run_dir.join("link-records.jsonl"))?;
+    let mut records = JsonlWriter::<LinkRecord>::create(&config.common.run_dir.join(vap_record::LINK_RECORDS))?;
     let mut stats = Periodic::new(clock.now(), MissionDuration::from_secs_f64(config.stats_period_s));
     vap_net::announce_ready("link", clock.now());
     tokio::pin!(stop);
@@ -494,8 +432,8 @@ mod tests {
         let out = b.poll(MissionTime::from_secs_f64(10_000.0));
         assert_eq!(out.len(), 2);
         let (image, data) = (&out[0].2, &out[1].2);
-        assert_eq!((image.kind.as_str(), image.channel), ("image_product", "orbiter"));
-        assert_eq!((data.kind.as_str(), data.channel), ("data_product", "rover"));
+        assert_eq!((image.kind.name(), image.channel), ("image_product", Channel::Orbiter));
+        assert_eq!((data.kind.name(), data.channel), ("data_product", Channel::Rover));
         // 2 Mbit/s on the relay against 32 kbit/s on the rover's own link.
         let relay = image.delivered_s.unwrap() - 1.0 - 200.0;
         assert!((relay - n * 8.0 / 2.0e6).abs() < 1e-5, "{relay}");
@@ -511,11 +449,19 @@ mod tests {
         let t = MissionTime::from_secs_f64(1.0);
         // A heartbeat published on the downlink key but arriving from the Earth side.
         let r = b.accept(t, Direction::Uplink, sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 0));
-        assert!(r[0].dropped.as_deref().unwrap().starts_with("malformed: key"));
+        assert!(
+            matches!(&r[0].dropped, Some(Undelivered::Malformed(why)) if why.starts_with("key")),
+            "{:?}",
+            r[0].dropped
+        );
         let mut bad = sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 1);
         bad.bytes.push(0);
         let r = b.accept(t, Direction::Downlink, bad);
-        assert!(r[0].dropped.as_deref().unwrap().contains("trailing"), "{:?}", r[0].dropped);
+        assert!(
+            matches!(&r[0].dropped, Some(Undelivered::Malformed(why)) if why.contains("trailing")),
+            "{:?}",
+            r[0].dropped
+        );
         assert_eq!(b.malformed(), 2);
         assert!(b.poll(MissionTime::from_secs_f64(1000.0)).is_empty());
     }
@@ -528,7 +474,7 @@ mod tests {
         assert!(b.poll(MissionTime::from_secs_f64(100.0)).is_empty());
         let left = b.undelivered();
         assert_eq!(left.len(), 1);
-        assert_eq!(left[0].dropped.as_deref(), Some("in_flight_at_stop"));
+        assert_eq!(left[0].dropped, Some(Undelivered::InFlightAtStop));
         assert_eq!(left[0].delivered_s, None);
     }
 }

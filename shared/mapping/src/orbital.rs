@@ -56,7 +56,7 @@ mod raster;
 
 use nalgebra::{Point2, Point3, Vector3};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use vap_dem::{Dem, DemError};
 use vap_geometry::{Camera, Rectification, RectifyError, RectifyMaps};
 use vap_vision::{Criterion, Direction, FloatMap, GrayImage, MatchParams, VisionError};
@@ -191,7 +191,7 @@ impl OrbitalParams {
 }
 
 /// What the pipeline chose and how many pixels each step kept.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OrbitalReport {
     /// Ground sample distance of rectified image 1 at its centre, metres.
     pub gsd_m: f64,

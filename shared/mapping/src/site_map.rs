@@ -16,7 +16,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use vap_dem::Dem;
 use vap_geometry::Camera;
 use vap_vision::GrayImage;
@@ -55,7 +55,7 @@ pub enum SiteMapError {
 }
 
 /// What [`build_site_map`] made.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SiteMapReport {
     /// The DEM pipeline's choices and counts.
     pub dem: OrbitalReport,

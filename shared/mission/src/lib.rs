@@ -1,6 +1,6 @@
 //! The `vap` command: the mission launcher (`vap simulate`) and the science tools
-//! (`vap stereo`, `vap rectify`, `vap world`, `vap map`), and the evaluation of a
-//! run against the simulator's truth (`evaluation`).
+//! (`vap stereo`, `vap rectify`, `vap world`, `vap map`), the evaluation of a
+//! run against the simulator's truth (`evaluation`) and its report (`vap report`, `report`).
 //!
 //! `main.rs` only parses arguments; every subcommand is a library function here so
 //! that tests can drive it without a shell.
@@ -10,4 +10,6 @@
 
 pub mod cli;
 pub mod evaluation;
+pub mod plot;
+pub mod report;
 pub mod simulate;

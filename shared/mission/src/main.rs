@@ -17,6 +17,8 @@ struct Cli {
 enum Command {
     /// Run a whole mission: orbiter-sim, earth-station, the link emulator and the rover as processes.
     Simulate(vap::cli::simulate::Args),
+    /// A run's report: report.html with plots (the map and track, the link timeline, localisation).
+    Report(vap::cli::report::Args),
     /// Stereovision by correlation: match, evaluate, sweep, benchmark.
     #[command(subcommand)]
     Stereo(vap::cli::stereo::Command),
@@ -40,6 +42,7 @@ fn main() -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::Report(a) => vap::cli::report::run(a),
         Command::Stereo(c) => vap::cli::stereo::run(c),
         Command::Rectify(a) => vap::cli::rectify::run(a),
         Command::World(c) => vap::cli::world::run(c),

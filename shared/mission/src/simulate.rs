@@ -44,16 +44,21 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use anyhow::{Context as _, bail};
-use serde_json::{Value, json};
+use serde_json::Value;
 use vap_clock::{Clock as _, ClockConfig, MissionTime, ScaledClock, Stopwatch};
 use vap_config::net::NetConfig;
 use vap_config::{
-    Common, EarthConfig, LinkProcessConfig, OrbiterConfig, ProcessLine, RoverConfig, Scenario, SegmentConfig,
+    Common, EarthConfig, LinkProcessConfig, OrbiterConfig, ProcessLine, RecorderConfig, RoverConfig, Scenario,
+    SegmentConfig,
+};
+use vap_record::{
+    EarthRecord, EndInfo, Evaluation, LinkRecord, MapEvent, MapState, Outcome, PlanEvent, Summary, read_jsonl,
 };
 
-/// The segment processes of a run, in start order. Each is the binary of the
-/// workspace package of the same name.
-pub const PROCESSES: [&str; 4] = ["vap-link", "orbiter-sim", "rover", "earth-station"];
+/// The processes of a run, in start order: the link, the recorder (an observer
+/// of both networks, unless the run is not recorded), then the segments. Each
+/// is the binary of the workspace package of the same name.
+pub const PROCESSES: [&str; 5] = ["vap-link", "vap-recorder", "orbiter-sim", "rover", "earth-station"];
 
 /// How to run a simulation.
 #[derive(Clone, Debug)]
@@ -68,6 +73,8 @@ pub struct SimulateOptions {
     pub progress: bool,
     /// Wall seconds to wait for each process to say READY.
     pub ready_timeout_s: f64,
+    /// Record both networks into `mission.mcap` (start `vap-recorder`).
+    pub record: bool,
 }
 
 /// What a run produced.
@@ -75,8 +82,10 @@ pub struct SimulateOptions {
 pub struct RunResult {
     /// The run folder.
     pub out: PathBuf,
-    /// The contents of `summary.json`.
-    pub summary: Value,
+    /// What `summary.json` holds.
+    pub summary: Summary,
+    /// What `evaluation.json` holds (the run's products against the truth).
+    pub evaluation: Evaluation,
 }
 
 /// How a run went, for the exit status of `vap simulate`.
@@ -107,33 +116,43 @@ impl RunResult {
     pub fn verdict(&self) -> Verdict {
         verdict_of(&self.summary)
     }
+
+    /// The summary as JSON (`summary.json`), with the evaluation under `evaluation`.
+    pub fn to_json(&self) -> Value {
+        let mut v = self.summary.to_json();
+        v["evaluation"] = serde_json::to_value(&self.evaluation).unwrap_or(Value::Null);
+        v
+    }
 }
 
-/// The verdict of a `summary.json`.
-pub fn verdict_of(summary: &Value) -> Verdict {
-    if let Some(f) = summary["failure"].as_str() {
-        return Verdict::ProcessFailed(f.to_string());
+/// The verdict of a run's summary.
+pub fn verdict_of(summary: &Summary) -> Verdict {
+    if let Some(f) = &summary.failure {
+        return Verdict::ProcessFailed(f.clone());
     }
-    if let Some(procs) = summary["processes"].as_object() {
-        let bad: Vec<String> = procs
-            .iter()
-            .filter(|(_, code)| code.as_i64() != Some(0))
-            .map(|(name, code)| match code.as_i64() {
-                Some(c) => format!("{name} exited with status {c}"),
-                None => format!("{name} was killed by a signal"),
-            })
-            .collect();
-        if !bad.is_empty() {
-            return Verdict::ProcessFailed(bad.join(", "));
-        }
+    let bad: Vec<String> = summary
+        .processes
+        .iter()
+        .filter(|(_, code)| **code != Some(0))
+        .map(|(name, code)| match code {
+            Some(c) => format!("{name} exited with status {c}"),
+            None => format!("{name} was killed by a signal"),
+        })
+        .collect();
+    if !bad.is_empty() {
+        return Verdict::ProcessFailed(bad.join(", "));
     }
-    let o = &summary["outcome"];
-    match o["outcome"].as_str() {
-        Some("completed") if o["failed"].as_u64() == Some(0) => Verdict::Success,
-        Some("completed") => Verdict::MissionFailed(format!("{} task(s) failed", o["failed"])),
-        Some(other) => Verdict::MissionFailed(format!("outcome {other}: {o}")),
-        None => Verdict::MissionFailed(format!("no outcome ({o})")),
+    match &summary.outcome {
+        Some(Outcome::Completed { failed: 0, .. }) => Verdict::Success,
+        Some(Outcome::Completed { failed, .. }) => Verdict::MissionFailed(format!("{failed} task(s) failed")),
+        Some(other) => Verdict::MissionFailed(format!("outcome {}", outcome_text(other))),
+        None => Verdict::MissionFailed("no outcome".into()),
     }
+}
+
+/// An outcome as its JSON (the `OUTCOME` line's form).
+fn outcome_text(o: &Outcome) -> String {
+    serde_json::to_string(o).unwrap_or_else(|_| format!("{o:?}"))
 }
 
 struct Running {
@@ -189,7 +208,7 @@ pub fn locate_binaries(progress: bool) -> anyhow::Result<PathBuf> {
     for p in PROCESSES {
         if !dir.join(p).is_file() {
             bail!(
-                "{} not found beside vap in {}: build them with `cargo build --release -p rover -p earth-station -p orbiter-sim -p vap-link`, or run `cargo run --release -p vap -- simulate`",
+                "{} not found beside vap in {}: build them with `cargo build --release -p rover -p earth-station -p orbiter-sim -p vap-link -p vap-recorder`, or run `cargo run --release -p vap -- simulate`",
                 p,
                 dir.display()
             );
@@ -319,19 +338,6 @@ fn terminate(r: &mut Running, grace: Duration) -> anyhow::Result<Option<i32>> {
     Ok(r.child.wait()?.code())
 }
 
-fn read_jsonl(path: &Path) -> anyhow::Result<Vec<Value>> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
-    };
-    text.lines()
-        .filter(|l| !l.trim().is_empty())
-        .enumerate()
-        .map(|(i, l)| serde_json::from_str(l).with_context(|| format!("{}: line {}", path.display(), i + 1)))
-        .collect()
-}
-
 /// Where the mission is, as the launcher follows it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Phase {
@@ -342,6 +348,10 @@ enum Phase {
     /// The rover and orbiter-sim are stopped; the link delivers what it holds.
     Draining { end: MissionTime, limit: MissionTime },
 }
+
+/// Wall seconds between two writes of the recorder's chunk to `mission.mcap`
+/// (at most what a recording killed mid-run loses).
+const RECORDER_FLUSH_WALL_S: f64 = 2.0;
 
 /// Wall time given to a message already handed over (by a process that just
 /// stopped, or by the link to the Earth station) to cross the loopback.
@@ -388,6 +398,20 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         running.push(spawn("vap-link", &opts.bin_dir, &path, &logs)?);
         running[0].wait_until("listening", ready_timeout, &stop, |r| r.listening.len() == 2)?;
         let (link_earth, link_mars) = (running[0].endpoints("earth")?, running[0].endpoints("mars")?);
+        if opts.record {
+            // The recorder first, so that it hears the segments from their start; it
+            // connects to the link on each network and finds the others by gossip. It
+            // listens on nothing: no segment ever connects to it (nor waits for it).
+            let recorder_cfg = RecorderConfig {
+                common: common.clone(),
+                earth: NetConfig { listen: vec![], connect: link_earth.clone() },
+                mars: NetConfig { listen: vec![], connect: link_mars.clone() },
+                flush_period_s: RECORDER_FLUSH_WALL_S * s.clock.scale,
+            };
+            let path = write_config(&cfg_dir, "vap-recorder", recorder_cfg.to_toml_string())?;
+            running.push(spawn("vap-recorder", &opts.bin_dir, &path, &logs)?);
+            running[1].wait_until("ready", ready_timeout, &stop, |r| r.ready)?;
+        }
 
         let orbiter_cfg = OrbiterConfig {
             common: common.clone(),
@@ -409,9 +433,10 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         };
         let path = write_config(&cfg_dir, "earth-station", earth_cfg.to_toml_string())?;
         let earth = spawn("earth-station", &opts.bin_dir, &path, &logs)?;
-        running[1].wait_until("listening", ready_timeout, &stop, |r| r.listening.contains_key("mars"))?;
+        let orbiter = running.len() - 1;
+        running[orbiter].wait_until("listening", ready_timeout, &stop, |r| r.listening.contains_key("mars"))?;
         let mut rover_connect = link_mars;
-        rover_connect.extend(running[1].endpoints("mars")?);
+        rover_connect.extend(running[orbiter].endpoints("mars")?);
         let rover_cfg = RoverConfig {
             common: common.clone(),
             net: NetConfig { listen: any_port(), connect: rover_connect },
@@ -420,8 +445,9 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         let path = write_config(&cfg_dir, "rover", rover_cfg.to_toml_string())?;
         running.push(spawn("rover", &opts.bin_dir, &path, &logs)?);
         running.push(earth);
+        // Every segment listens; the recorder, already ready, listens on nothing.
         for r in running.iter_mut() {
-            r.wait_until("listening", ready_timeout, &stop, |r| !r.listening.is_empty())?;
+            r.wait_until("listening", ready_timeout, &stop, |r| !r.listening.is_empty() || r.ready)?;
         }
         write_endpoints(&run_dir, &running)?;
         for r in running.iter_mut() {
@@ -433,10 +459,10 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         Ok(())
     })();
 
-    let mut outcome = Value::Null;
+    let mut outcome: Option<Outcome> = None;
     // A process that could not start, or exited early, fails the run: said in the summary.
     let mut failure: Option<String> = started.as_ref().err().map(|e| format!("{e:#}"));
-    let mut end_info = json!(null);
+    let mut end_info: Option<EndInfo> = None;
     // Exit codes of the processes stopped during the mission (the Mars side, at its end).
     let mut exits: BTreeMap<&'static str, Option<i32>> = BTreeMap::new();
     if started.is_ok() {
@@ -447,20 +473,28 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         let mut in_flight: Option<u64> = None;
         let mut last_progress = Stopwatch::start();
         let mut settle_since: Option<Stopwatch> = None;
-        let earth_records = run_dir.join("earth-records.jsonl");
+        let earth_records = run_dir.join(vap_record::EARTH_RECORDS);
         let outcome_deadline = Duration::from_secs_f64(30.0);
         let mut outcome_overdue: Option<Stopwatch> = None;
         loop {
             if stop.load(Ordering::SeqCst) {
                 eprintln!("vap simulate: interrupted: stopping every process");
-                if outcome.is_null() {
-                    outcome = json!({ "outcome": "interrupted" });
+                if outcome.is_none() {
+                    outcome = Some(Outcome::Interrupted);
                 }
                 break;
             }
+            let mut unreadable = None;
             for line in running[earth].lines() {
                 if let ProcessLine::Outcome(o) = line {
-                    outcome = serde_json::from_str(&o).unwrap_or(Value::String(o.clone()));
+                    match serde_json::from_str::<Outcome>(&o) {
+                        Ok(parsed) => outcome = Some(parsed),
+                        Err(e) => {
+                            unreadable =
+                                Some(format!("earth-station printed an outcome that does not parse ({e}): {o}"));
+                            continue;
+                        }
+                    }
                     if phase == Phase::Running {
                         let end = mission_clock.now() + vap_clock::MissionDuration::from_secs_f64(s.mission.linger_s);
                         phase = Phase::Lingering { end };
@@ -474,6 +508,10 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
                 if let ProcessLine::InFlight(n) = line {
                     in_flight = Some(n);
                 }
+            }
+            if let Some(f) = unreadable {
+                failure = Some(f);
+                break;
             }
             // A process that exits before the launcher stops it fails the mission.
             let mut early = None;
@@ -528,11 +566,11 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
                     if drained || now >= limit {
                         // Let the last deliveries reach the Earth station's recorder.
                         std::thread::sleep(SETTLE);
-                        end_info = json!({
-                            "mission_end_s": end.as_secs_f64(),
-                            "drained": drained,
-                            "drain_s": (now - end).as_secs_f64(),
-                            "in_flight_at_stop": in_flight,
+                        end_info = Some(EndInfo {
+                            mission_end_s: end.as_secs_f64(),
+                            drained,
+                            drain_s: (now - end).as_secs_f64(),
+                            in_flight_at_stop: in_flight,
                         });
                         break;
                     }
@@ -540,11 +578,10 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             }
             if opts.progress && last_progress.elapsed() > Duration::from_secs(2) {
                 last_progress = Stopwatch::start();
-                let recs = read_jsonl(&earth_records).unwrap_or_default();
-                let last = recs.iter().rev().find(|r| {
-                    r["kind"] == "task_event" || r["kind"] == "teleprogram_ack" || r["kind"] == "teleprogram_upload"
-                });
-                let what = last.map(describe_record).unwrap_or_else(|| "waiting for the upload".into());
+                // The file may end in a line being written: then no progress line this time.
+                let recs = read_jsonl::<EarthRecord>(&earth_records).unwrap_or_default();
+                let what =
+                    recs.iter().rev().find_map(describe_record).unwrap_or_else(|| "waiting for the upload".into());
                 let draining = match (phase, in_flight) {
                     (Phase::Draining { .. }, Some(n)) => format!("; {n} messages still on the link"),
                     _ => String::new(),
@@ -568,33 +605,36 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         tracing::warn!(failure = %f, "the run failed");
     }
 
-    let endpoints = endpoints_by_network(&running);
-    let link: Vec<Value> = read_jsonl(&run_dir.join("link-records.jsonl"))?;
-    let earth: Vec<Value> = read_jsonl(&run_dir.join("earth-records.jsonl"))?;
-    let summary = json!({
-        "scenario": s,
-        "outcome": outcome,
-        "failure": failure,
-        "end": end_info,
-        "wall_s": wall.elapsed_s(),
-        "mission_end_s": mission_clock.now().as_secs_f64(),
-        "processes": exits,
-        "endpoints": endpoints,
-        "link": link,
-        "earth": earth,
-    });
-    let path = run_dir.join("summary.json");
+    let endpoints = endpoints_by_network(&running)
+        .into_iter()
+        .map(|(network, eps)| (network.to_string(), eps.into_iter().map(|(p, e)| (p.to_string(), e.clone())).collect()))
+        .collect();
+    let link: Vec<LinkRecord> = read_jsonl(&run_dir.join(vap_record::LINK_RECORDS))?;
+    let earth: Vec<EarthRecord> = read_jsonl(&run_dir.join(vap_record::EARTH_RECORDS))?;
+    let summary = Summary {
+        scenario: s.clone(),
+        outcome,
+        failure,
+        end: end_info,
+        wall_s: wall.elapsed_s(),
+        mission_end_s: mission_clock.now().as_secs_f64(),
+        processes: exits.into_iter().map(|(p, c)| (p.to_string(), c)).collect(),
+        endpoints,
+        recorded: opts.record,
+        link,
+        earth,
+    };
+    let path = run_dir.join(vap_record::SUMMARY);
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("writing {}", path.display()))?;
     // Against the truth, outside every segment.
-    let evaluation =
-        crate::evaluation::evaluate_run(s, &run_dir).unwrap_or_else(|e| json!({ "error": format!("{e:#}") }));
-    let path = run_dir.join("evaluation.json");
+    let evaluation = crate::evaluation::evaluate_run(s, &run_dir)
+        .and_then(|v| serde_json::from_value::<Evaluation>(v).context("the evaluation's own record"))
+        .unwrap_or_else(|e| Evaluation { error: Some(format!("{e:#}")), ..Evaluation::default() });
+    let path = run_dir.join(Evaluation::FILE);
     std::fs::write(&path, serde_json::to_string_pretty(&evaluation)?)
         .with_context(|| format!("writing {}", path.display()))?;
-    let mut summary = summary;
-    summary["evaluation"] = evaluation;
-    Ok(RunResult { out: run_dir, summary })
+    Ok(RunResult { out: run_dir, summary, evaluation })
 }
 
 /// Where every process listens: `{ "<network>": { "<process>": ["tcp/127.0.0.1:port", ...] } }`
@@ -618,139 +658,118 @@ fn write_endpoints(run_dir: &Path, running: &[Running]) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn describe_record(r: &Value) -> String {
-    let t = r["received_s"].as_f64().or(r["sent_s"].as_f64()).unwrap_or(0.0);
-    let body = &r["body"];
-    let what = match r["kind"].as_str() {
-        Some("task_event") => {
-            let ev = &body["TaskEvent"];
-            match ev["task_id"].as_str().filter(|t| !t.is_empty()) {
-                Some(task) => format!("task {task} {}", event_name(&ev["event"])),
-                None => format!("program {}", event_name(&ev["event"])),
-            }
-        }
-        Some("teleprogram_ack") => format!("acknowledgement {}", event_name(&body["TeleprogramAck"]["outcome"])),
-        Some("teleprogram_upload") => "teleprogram uploaded".to_string(),
-        Some(k) => k.to_string(),
-        None => "?".into(),
-    };
-    format!("{what} (T+{t:.0} s)")
-}
-
-fn event_name(v: &Value) -> String {
-    match v {
-        Value::String(s) => s.clone(),
-        Value::Object(m) => m.keys().next().cloned().unwrap_or_default(),
-        _ => String::new(),
-    }
+/// The progress line's account of an Earth record: the teleprogram's upload,
+/// its acknowledgement and task events (None for the rest).
+fn describe_record(r: &EarthRecord) -> Option<String> {
+    let relevant = matches!(
+        r.kind(),
+        Some(
+            vap_protocol::MessageKind::TaskEvent
+                | vap_protocol::MessageKind::TeleprogramAck
+                | vap_protocol::MessageKind::TeleprogramUpload
+        )
+    );
+    let what = vap_record::earth::describe_message(r.body()?.message()?).filter(|_| relevant)?;
+    Some(format!("{what} (T+{:.0} s)", r.at_s()))
 }
 
 /// The short human summary printed at the end of a run.
 pub fn human_summary(r: &RunResult) -> String {
     let s = &r.summary;
     let mut out = String::new();
-    let link = s["link"].as_array().cloned().unwrap_or_default();
-    let count = |dir: &str| link.iter().filter(|l| l["direction"] == dir).count();
-    let delivered = |dir: &str| link.iter().filter(|l| l["direction"] == dir && !l["delivered_s"].is_null()).count();
-    let bytes =
-        |dir: &str| link.iter().filter(|l| l["direction"] == dir).filter_map(|l| l["bytes"].as_u64()).sum::<u64>();
-    out.push_str(&format!(
-        "mission {:?} (seed {})\n",
-        s["scenario"]["name"].as_str().unwrap_or("?"),
-        s["scenario"]["seed"]
-    ));
-    out.push_str(&format!("  outcome: {}\n", s["outcome"]));
-    out.push_str(&format!(
-        "  mission time {:.0} s in {:.1} s of wall time\n",
-        s["mission_end_s"].as_f64().unwrap_or(0.0),
-        s["wall_s"].as_f64().unwrap_or(0.0)
-    ));
+    let link = &s.link;
+    let direction = |d: &'static str| link.iter().filter(move |l| l.direction.name() == d);
+    out.push_str(&format!("mission {:?} (seed {})\n", s.scenario.name, s.scenario.seed));
+    let outcome = s.outcome.as_ref().map_or_else(|| "none".to_string(), outcome_text);
+    out.push_str(&format!("  outcome: {outcome}\n"));
+    out.push_str(&format!("  mission time {:.0} s in {:.1} s of wall time\n", s.mission_end_s, s.wall_s));
     for dir in ["uplink", "downlink"] {
         out.push_str(&format!(
             "  {dir:>8}: {} messages ({} bytes), {} delivered\n",
-            count(dir),
-            bytes(dir),
-            delivered(dir)
+            direction(dir).count(),
+            direction(dir).map(|l| l.bytes).sum::<u64>(),
+            direction(dir).filter(|l| l.delivered_s.is_some()).count()
         ));
     }
     let mut not_delivered: BTreeMap<&str, usize> = BTreeMap::new();
-    for l in &link {
-        if let Some(reason) = l["dropped"].as_str() {
-            *not_delivered.entry(reason).or_default() += 1;
-        }
+    for reason in link.iter().filter_map(|l| l.dropped.as_ref()) {
+        *not_delivered.entry(reason.class()).or_default() += 1;
     }
     if !not_delivered.is_empty() {
         let reasons: Vec<String> = not_delivered.iter().map(|(r, n)| format!("{n} {r}")).collect();
         out.push_str(&format!("  not delivered: {}\n", reasons.join(", ")));
     }
-    let end = &s["end"];
-    if let (Some(end_s), Some(drain_s)) = (end["mission_end_s"].as_f64(), end["drain_s"].as_f64()) {
-        let how = if end["drained"] == true {
+    if let Some(end) = &s.end {
+        let how = if end.drained {
             "everything sent had arrived".to_string()
         } else {
-            format!("stopped at drain_max_s with {} still on the link", end["in_flight_at_stop"])
+            let left = end.in_flight_at_stop.map_or_else(|| "?".to_string(), |n| n.to_string());
+            format!("stopped at drain_max_s with {left} still on the link")
         };
-        out.push_str(&format!("  end of mission T+{end_s:.0} s; link drained {drain_s:.0} s later: {how}\n"));
+        out.push_str(&format!(
+            "  end of mission T+{:.0} s; link drained {:.0} s later: {how}\n",
+            end.mission_end_s, end.drain_s
+        ));
     }
-    let earth = s["earth"].as_array().cloned().unwrap_or_default();
-    if let Some(end) = earth.iter().find(|e| e["event"] == "end") {
-        let map = earth.iter().rev().find(|e| e["event"] == "map");
-        let line = match (end["map"].as_str(), map) {
-            (Some("ready"), Some(m)) => {
-                let d = &m["detail"];
-                format!(
-                    "ready T+{:.0} s: DEM {}x{} posts at {:.2} m, {:.1} % known, {} craters, {} rocks",
-                    m["at_s"].as_f64().unwrap_or(0.0),
-                    d["posts"][0],
-                    d["posts"][1],
-                    d["dem"]["spacing_m"].as_f64().unwrap_or(0.0),
-                    100.0 * d["known_fraction"].as_f64().unwrap_or(0.0),
-                    d["craters"],
-                    d["rocks"]
-                )
-            }
-            (Some("failed"), Some(m)) => format!("FAILED: {}", m["detail"]["error"].as_str().unwrap_or("?")),
-            (Some(status), _) => status.to_string(),
-            (None, _) => "?".into(),
+    if let Some(EarthRecord::End { map, .. }) = s.earth_end() {
+        let last_map = s.earth.iter().rev().find_map(|e| match e {
+            EarthRecord::Map { at_s, map } => Some((*at_s, map)),
+            _ => None,
+        });
+        let line = match (map, last_map) {
+            (MapState::Ready, Some((at_s, MapEvent::Ready(d)))) => format!(
+                "ready T+{at_s:.0} s: DEM {}x{} posts at {:.2} m, {:.1} % known, {} craters, {} rocks",
+                d.posts[0],
+                d.posts[1],
+                d.dem.spacing_m,
+                100.0 * d.known_fraction,
+                d.craters,
+                d.rocks
+            ),
+            (MapState::Failed, Some((_, MapEvent::Failed { error }))) => format!("FAILED: {error}"),
+            (state, _) => state.name().to_string(),
         };
         out.push_str(&format!("  map on Earth: {line}\n"));
     }
-    let e = &s["evaluation"]["map"];
-    if let Some(rmse) = e["rmse_m"].as_f64() {
+    if let Some(e) = &r.evaluation.map {
         out.push_str(&format!(
-            "  map against the truth: RMSE {rmse:.3} m, median |error| {:.3} m, p95 {:.3} m, bias {:+.3} m, {:.1} % valid\n",
-            e["median_abs_m"].as_f64().unwrap_or(f64::NAN),
-            e["p95_abs_m"].as_f64().unwrap_or(f64::NAN),
-            e["bias_m"].as_f64().unwrap_or(f64::NAN),
-            100.0 * e["valid_fraction"].as_f64().unwrap_or(f64::NAN)
+            "  map against the truth: RMSE {:.3} m, median |error| {:.3} m, p95 {:.3} m, bias {:+.3} m, {:.1} % valid\n",
+            e.rmse_m,
+            e.median_abs_m,
+            e.p95_abs_m,
+            e.bias_m,
+            100.0 * e.valid_fraction
         ));
     }
-    if let Some(plan) = earth.iter().rev().find(|e| e["event"] == "plan") {
-        let d = &plan["detail"];
-        let line = match plan["status"].as_str() {
-            Some("ready") => {
-                let legs = d["legs"].as_array().cloned().unwrap_or_default();
-                let routes: Vec<String> = legs
-                    .iter()
+    if let Some((at_s, plan)) = s.earth.iter().rev().find_map(|e| match e {
+        EarthRecord::Plan { at_s, plan } => Some((*at_s, plan)),
+        _ => None,
+    }) {
+        let line = match plan {
+            // The planner's own JSON (earth-station's `plan`).
+            PlanEvent::Ready(d) => {
+                let routes: Vec<String> = d["legs"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
                     .flat_map(|l| l.as_array().cloned().unwrap_or_default())
                     .map(|r| {
                         format!("{} {:.1} m", r["id"].as_str().unwrap_or("?"), r["length_m"].as_f64().unwrap_or(0.0))
                     })
                     .collect();
                 format!(
-                    "planned T+{:.0} s: {} tasks, routes {}; upload {} bytes (network {})",
-                    plan["at_s"].as_f64().unwrap_or(0.0),
+                    "planned T+{at_s:.0} s: {} tasks, routes {}; upload {} bytes (network {})",
                     d["tasks"],
                     routes.join(", "),
                     d["uplink"]["upload_bytes"],
                     d["uplink"]["network_bytes"]
                 )
             }
-            _ => format!("FAILED: {}", d["error"].as_str().unwrap_or("?")),
+            PlanEvent::Failed { error } => format!("FAILED: {error}"),
         };
         out.push_str(&format!("  program on Earth: {line}\n"));
     }
-    for r in s["evaluation"]["routes"].as_array().into_iter().flatten() {
+    for r in &r.evaluation.routes {
         let t = &r["truth"];
         out.push_str(&format!(
             "  route {} on the truth ({} m posts): pitch {:.1} deg, roll {:.1} deg, step {:.2} m, bump {:.2} m, {:.1} % over a limit\n",
@@ -763,7 +782,7 @@ pub fn human_summary(r: &RunResult) -> String {
             100.0 * t["over_any_fraction"].as_f64().unwrap_or(f64::NAN)
         ));
     }
-    for g in s["evaluation"]["goals"].as_array().into_iter().flatten() {
+    for g in &r.evaluation.goals {
         out.push_str(&format!(
             "  goal {} {}: truly {} m from it at the closest\n",
             g["name"].as_str().unwrap_or("?"),
@@ -771,16 +790,23 @@ pub fn human_summary(r: &RunResult) -> String {
             g["closest_m"].as_f64().map_or("?".into(), |d| format!("{d:.2}"))
         ));
     }
-    if let Some(f) = s["failure"].as_str() {
+    if let Some(why) = &r.evaluation.error {
+        out.push_str(&format!("  evaluation failed: {why}\n"));
+    }
+    if let Some(f) = &s.failure {
         out.push_str(&format!("  FAILURE: {f}\n"));
     }
-    if let Some(up) = link.iter().find(|l| l["kind"] == "teleprogram_upload" && !l["delivered_s"].is_null()) {
+    let upload = vap_record::LinkKind::Message(vap_protocol::MessageKind::TeleprogramUpload);
+    if let Some(up) = link.iter().find(|l| l.kind == upload && l.delivered_s.is_some()) {
         out.push_str(&format!(
             "  teleprogram: sent T+{:.1} s, on board T+{:.1} s (light time {:.0} s)\n",
-            up["sent_s"].as_f64().unwrap_or(0.0),
-            up["delivered_s"].as_f64().unwrap_or(0.0),
-            up["light_time_s"].as_f64().unwrap_or(0.0)
+            up.sent_s.unwrap_or(0.0),
+            up.delivered_s.unwrap_or(0.0),
+            up.light_time_s
         ));
+    }
+    if s.recorded {
+        out.push_str(&format!("  recording: {}\n", r.out.join(vap_record::MISSION_MCAP).display()));
     }
     out.push_str(&format!("  run folder: {}\n", r.out.display()));
     out
@@ -790,30 +816,45 @@ pub fn human_summary(r: &RunResult) -> String {
 mod tests {
     use super::*;
 
-    fn summary(outcome: Value, processes: Value, failure: Value) -> Value {
-        json!({ "outcome": outcome, "processes": processes, "failure": failure })
+    fn summary(outcome: Option<Outcome>, processes: &[(&str, Option<i32>)], failure: Option<&str>) -> Summary {
+        Summary {
+            scenario: Scenario::default_scenario(),
+            outcome,
+            failure: failure.map(str::to_string),
+            end: None,
+            wall_s: 1.0,
+            mission_end_s: 1.0,
+            processes: processes.iter().map(|(p, c)| (p.to_string(), *c)).collect(),
+            endpoints: BTreeMap::new(),
+            recorded: false,
+            link: Vec::new(),
+            earth: Vec::new(),
+        }
     }
 
     #[test]
     fn the_verdict_says_success_only_for_a_clean_complete_run() {
-        let clean = json!({ "vap-link": 0, "orbiter-sim": 0, "rover": 0, "earth-station": 0 });
-        let done = json!({ "outcome": "completed", "completed": 3, "failed": 0 });
-        assert_eq!(verdict_of(&summary(done.clone(), clean.clone(), Value::Null)), Verdict::Success);
-        assert_eq!(verdict_of(&summary(done.clone(), clean.clone(), Value::Null)).exit_code(), 0);
+        let clean = [("vap-link", Some(0)), ("orbiter-sim", Some(0)), ("rover", Some(0)), ("earth-station", Some(0))];
+        let done = Some(Outcome::Completed { completed: 3, failed: 0 });
+        assert_eq!(verdict_of(&summary(done.clone(), &clean, None)), Verdict::Success);
+        assert_eq!(verdict_of(&summary(done.clone(), &clean, None)).exit_code(), 0);
 
-        let failed_task = json!({ "outcome": "completed", "completed": 2, "failed": 1 });
-        let v = verdict_of(&summary(failed_task, clean.clone(), Value::Null));
+        let failed_task = Some(Outcome::Completed { completed: 2, failed: 1 });
+        let v = verdict_of(&summary(failed_task, &clean, None));
         assert_eq!(v, Verdict::MissionFailed("1 task(s) failed".into()));
         assert_eq!(v.exit_code(), 2);
-        for o in [json!({ "outcome": "timeout" }), json!({ "outcome": "rejected", "reason": "x" }), Value::Null] {
-            assert_eq!(verdict_of(&summary(o.clone(), clean.clone(), Value::Null)).exit_code(), 2, "{o}");
+        for o in
+            [Some(Outcome::Timeout), Some(Outcome::Rejected { reason: "x".into() }), Some(Outcome::Interrupted), None]
+        {
+            assert_eq!(verdict_of(&summary(o.clone(), &clean, None)).exit_code(), 2, "{o:?}");
         }
 
-        let crashed = json!({ "vap-link": 0, "orbiter-sim": 0, "rover": null, "earth-station": 0 });
-        let v = verdict_of(&summary(done.clone(), crashed, Value::Null));
+        let mut crashed = clean;
+        crashed[2].1 = None;
+        let v = verdict_of(&summary(done.clone(), &crashed, None));
         assert_eq!(v, Verdict::ProcessFailed("rover was killed by a signal".into()));
         assert_eq!(v.exit_code(), 3);
-        let v = verdict_of(&summary(done, clean, json!("rover exited early (signal: 9)")));
+        let v = verdict_of(&summary(done, &clean, Some("rover exited early (signal: 9)")));
         assert_eq!(v, Verdict::ProcessFailed("rover exited early (signal: 9)".into()));
     }
 }

@@ -78,6 +78,9 @@ fn run_observed(name: &str, scenario_toml: &str, capture: bool) -> (tempfile::Te
         bin_dir: vap_tests::bin_dir(),
         progress: false,
         ready_timeout_s: 60.0,
+        // These runs observe the Mars network themselves, at 100x and more: no recorder
+        // beside them (one process fewer on the shared cores; recording.rs checks it).
+        record: false,
     };
     let mission = std::thread::spawn(move || simulate(&opts, Arc::new(AtomicBool::new(false))));
     let mars_endpoints = wait_for_mars_endpoints(&out);
@@ -125,7 +128,7 @@ fn run_observed(name: &str, scenario_toml: &str, capture: bool) -> (tempfile::Te
         session.close().await.ok();
         seen
     });
-    let summary = mission.join().expect("the mission thread").expect("simulation").summary;
+    let summary = mission.join().expect("the mission thread").expect("simulation").to_json();
     (dir, summary, observed)
 }
 
@@ -217,7 +220,7 @@ duration_s = 60
         .collect();
     assert_eq!(images.len(), 2, "both orbiter views on Earth");
     for im in images {
-        assert_eq!(im["body"]["pixel_bytes"], 64 * 64, "{im}");
+        assert_eq!(im["body"]["ImageProduct"]["pixel_bytes"], 64 * 64, "{im}");
     }
 }
 

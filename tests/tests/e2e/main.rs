@@ -4,3 +4,4 @@
 mod hardware;
 mod link_process;
 mod mission;
+mod recording;

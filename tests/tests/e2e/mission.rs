@@ -14,7 +14,7 @@ use vap_config::Scenario;
 fn run(name: &str, scenario_toml: &str) -> (tempfile::TempDir, Value) {
     let scenario = Scenario::from_toml_str(scenario_toml, None).expect("test scenario");
     let (dir, result) = run_scenario(name, scenario);
-    (dir, result.summary)
+    (dir, result.to_json())
 }
 
 fn options(dir: &tempfile::TempDir, scenario: Scenario) -> SimulateOptions {
@@ -24,6 +24,7 @@ fn options(dir: &tempfile::TempDir, scenario: Scenario) -> SimulateOptions {
         bin_dir: vap_tests::bin_dir(),
         progress: false,
         ready_timeout_s: 60.0,
+        record: true,
     }
 }
 
@@ -64,7 +65,7 @@ fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_no
     let runs: Vec<(tempfile::TempDir, RunResult)> = runs.into_iter().map(|h| h.join().expect("a run")).collect();
     let mut ports = std::collections::BTreeSet::new();
     for (_dir, r) in &runs {
-        let s = &r.summary;
+        let s = &r.to_json();
         assert_eq!(r.verdict(), Verdict::Success, "{}", s["outcome"]);
         assert_eq!(s["outcome"], serde_json::json!({ "outcome": "completed", "completed": 3, "failed": 0 }));
         assert_nothing_lost(s);
@@ -232,7 +233,7 @@ fn a_segment_that_dies_stops_the_mission_at_once_and_is_named() {
     // SAFETY: kill(2) on a process this test's launcher started.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
     let result = mission.join().unwrap().expect("the launcher reports, not fails");
-    let s = &result.summary;
+    let s = &result.to_json();
     let failure = s["failure"].as_str().expect("a failure");
     assert!(failure.starts_with("rover exited early"), "{failure}");
     match result.verdict() {

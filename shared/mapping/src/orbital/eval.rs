@@ -8,7 +8,7 @@
 //! `rmse_m = sqrt(mean e^2)`, `median_abs_m` and `p95_abs_m` (nearest-rank quantiles of
 //! `|e|`), `bias_m = mean e`.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use vap_dem::Dem;
 
 use super::quantile;
@@ -45,7 +45,7 @@ pub enum EvalError {
 }
 
 /// Errors of a DEM against a reference, over the common footprint.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DemErrors {
     /// Root mean square of `dem - reference`, metres.
     pub rmse_m: f64,

@@ -5,6 +5,7 @@ pub mod map;
 pub mod map_layers;
 pub mod map_routes;
 pub mod rectify;
+pub mod report;
 pub mod simulate;
 pub mod stereo;
 pub mod world;

@@ -26,6 +26,9 @@ pub struct Args {
     /// No progress lines.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Do not record both networks into `mission.mcap` (no `vap-recorder`): to measure what recording costs.
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 /// Runs `vap simulate`. Returns the exit status: 0 when the program completed
@@ -64,7 +67,14 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
             out.display()
         );
     }
-    let opts = SimulateOptions { scenario, out, bin_dir, progress: !args.quiet, ready_timeout_s: 60.0 };
+    let opts = SimulateOptions {
+        scenario,
+        out,
+        bin_dir,
+        progress: !args.quiet,
+        ready_timeout_s: 60.0,
+        record: !args.no_record,
+    };
     let result = simulate(&opts, stop.clone())?;
     print!("{}", human_summary(&result));
     if stop.load(Ordering::SeqCst) {

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::plot::register_plot_font;
 use anyhow::{Context, Result, bail};
 use vap_vision::eval::{EvalParams, evaluate, read_truth};
 use vap_vision::sweep::{SweepRow, sweep, to_csv};
@@ -314,21 +315,6 @@ const CURVE_COLOURS: [plotters::style::RGBColor; 4] = [
     plotters::style::RGBColor(40, 160, 70),
     plotters::style::RGBColor(150, 60, 170),
 ];
-
-/// The plots' font, DejaVu Sans 2.37, bundled (`assets/fonts/`, with its licence,
-/// `LICENSE-DejaVu.txt`): plotters draws text with it in pure Rust (its `ab_glyph`
-/// feature), so no system font, fontconfig or FreeType is needed to build or to plot.
-static PLOT_FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
-
-/// Registers [`PLOT_FONT`] as plotters' `sans-serif` (the family the plots name), once.
-fn register_plot_font() -> Result<()> {
-    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let ok = *REGISTERED.get_or_init(|| {
-        plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, PLOT_FONT).is_ok()
-    });
-    anyhow::ensure!(ok, "the bundled plot font (DejaVuSans.ttf) is not a font plotters can read");
-    Ok(())
-}
 
 /// One curve per criterion of `value` against window size, like the paper's Figure 7.
 fn plot(path: &Path, rows: &[SweepRow], title: &str, ylabel: &str, value: impl Fn(&SweepRow) -> f64) -> Result<()> {

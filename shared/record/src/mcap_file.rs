@@ -1,0 +1,288 @@
+//! `mission.mcap`: the recording of both networks, chunked, JSON-encoded
+//! Foxglove messages ([`crate::foxglove`]).
+//!
+//! [`McapWriter`] keeps each chunk in memory and writes it whole when it is
+//! full or on [`McapWriter::flush`], so a recording killed mid-run leaves
+//! whole chunks on disk and [`read_mcap`] reads it up to the last one (the
+//! summary and footer are written by [`McapWriter::finish`]). Log time and
+//! publish time are mission time in nanoseconds ([`crate::foxglove::log_time_ns`]).
+
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use vap_clock::MissionTime;
+
+use crate::RecordError;
+use crate::foxglove::{FoxgloveSchema, log_time_ns};
+
+/// Bytes of messages per chunk before it is written (chunks also end on flush).
+pub const CHUNK_BYTES: u64 = 1 << 20;
+
+/// Writes `mission.mcap`.
+pub struct McapWriter {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<std::fs::File>>,
+    schemas: BTreeMap<&'static str, u16>,
+    channels: BTreeMap<String, (u16, u32)>,
+    messages: u64,
+}
+
+impl std::fmt::Debug for McapWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapWriter").field("path", &self.path).field("messages", &self.messages).finish()
+    }
+}
+
+impl McapWriter {
+    /// Creates (truncates) the file.
+    pub fn create(path: &Path) -> Result<McapWriter, RecordError> {
+        let file =
+            std::fs::File::create(path).map_err(|source| RecordError::Io { path: path.to_path_buf(), source })?;
+        let writer = mcap::WriteOptions::new()
+            .compression(None)
+            .chunk_size(Some(CHUNK_BYTES))
+            .profile("")
+            .library(concat!("vap-record ", env!("CARGO_PKG_VERSION")))
+            // Each chunk whole in memory, then written at once: a killed recorder
+            // leaves only whole chunks (and perhaps a torn last write) behind.
+            .disable_seeking(true)
+            .create(BufWriter::new(file))
+            .map_err(|e| mcap_error(path, &e))?;
+        Ok(McapWriter {
+            path: path.to_path_buf(),
+            writer,
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            messages: 0,
+        })
+    }
+
+    /// Writes `message` on `topic` (its channel and schema are added on first
+    /// use), logged at `log_time` (when the recorder saw it) and published at
+    /// `publish_time` (its sender's time).
+    pub fn write<M: FoxgloveSchema>(
+        &mut self,
+        topic: &str,
+        message: &M,
+        log_time: MissionTime,
+        publish_time: MissionTime,
+    ) -> Result<(), RecordError> {
+        let data =
+            serde_json::to_vec(message).map_err(|source| RecordError::Encode { path: self.path.clone(), source })?;
+        let path = &self.path;
+        let channel = match self.channels.get_mut(topic) {
+            Some(c) => c,
+            None => {
+                let schema = match self.schemas.get(M::NAME) {
+                    Some(&id) => id,
+                    None => {
+                        let text = M::json_schema().to_string();
+                        let id = self
+                            .writer
+                            .add_schema(M::NAME, "jsonschema", text.as_bytes())
+                            .map_err(|e| mcap_error(path, &e))?;
+                        self.schemas.insert(M::NAME, id);
+                        id
+                    }
+                };
+                let id = self
+                    .writer
+                    .add_channel(schema, topic, "json", &BTreeMap::new())
+                    .map_err(|e| mcap_error(path, &e))?;
+                self.channels.entry(topic.to_string()).or_insert((id, 0))
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: channel.0,
+            sequence: channel.1,
+            log_time: log_time_ns(log_time),
+            publish_time: log_time_ns(publish_time),
+        };
+        channel.1 = channel.1.wrapping_add(1);
+        self.writer.write_to_known_channel(&header, &data).map_err(|e| mcap_error(path, &e))?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Ends the chunk being filled and writes it to the file.
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.writer.flush().map_err(|e| mcap_error(&self.path, &e))
+    }
+
+    /// Messages written so far.
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    /// Writes the last chunk, the summary and the footer.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        self.writer.finish().map_err(|e| mcap_error(&self.path, &e))?;
+        Ok(())
+    }
+}
+
+fn mcap_error(path: &Path, e: &mcap::McapError) -> RecordError {
+    RecordError::Mcap { path: path.to_path_buf(), reason: e.to_string() }
+}
+
+/// One message read back from an MCAP file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedMessage {
+    /// Its topic.
+    pub topic: String,
+    /// Its channel's schema name.
+    pub schema: String,
+    /// Log time, nanoseconds.
+    pub log_time_ns: u64,
+    /// Publish time, nanoseconds.
+    pub publish_time_ns: u64,
+    /// The JSON message.
+    pub data: Vec<u8>,
+}
+
+impl RecordedMessage {
+    /// Log time as mission time.
+    pub fn log_time(&self) -> MissionTime {
+        MissionTime((self.log_time_ns / 1000) as i64)
+    }
+}
+
+/// What an MCAP file holds.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct McapContents {
+    /// Its messages, in file order.
+    pub messages: Vec<RecordedMessage>,
+    /// Why reading stopped before the end (a truncated or damaged file), if it did.
+    pub truncated: Option<String>,
+}
+
+impl McapContents {
+    /// The messages on `topic`, decoded as `T`; a message that does not decode
+    /// is an error naming the topic and its index.
+    pub fn decoded<T: DeserializeOwned>(&self, topic: &str) -> Result<Vec<(MissionTime, T)>, String> {
+        self.messages
+            .iter()
+            .filter(|m| m.topic == topic)
+            .enumerate()
+            .map(|(i, m)| {
+                serde_json::from_slice(&m.data)
+                    .map(|v| (m.log_time(), v))
+                    .map_err(|e| format!("{topic}: message {i}: {e}"))
+            })
+            .collect()
+    }
+
+    /// The topics and their message counts, sorted by topic.
+    pub fn counts(&self) -> BTreeMap<&str, usize> {
+        let mut c = BTreeMap::new();
+        for m in &self.messages {
+            *c.entry(m.topic.as_str()).or_default() += 1;
+        }
+        c
+    }
+}
+
+/// Reads every message of an MCAP file in order, up to the last complete
+/// chunk of a truncated file (then [`McapContents::truncated`] says why it stopped).
+pub fn read_mcap(path: &Path) -> Result<McapContents, RecordError> {
+    let bytes = std::fs::read(path).map_err(|source| RecordError::Io { path: path.to_path_buf(), source })?;
+    parse_mcap(&bytes).map_err(|reason| RecordError::Mcap { path: path.to_path_buf(), reason })
+}
+
+/// [`read_mcap`] on bytes; an error only when not even the file's start is MCAP.
+pub fn parse_mcap(bytes: &[u8]) -> Result<McapContents, String> {
+    let stream = mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|e| format!("not an MCAP file: {e}"))?;
+    let mut out = McapContents::default();
+    // The mcap crate's reader (0.26) can overflow an integer on a damaged chunk
+    // length (a panic in debug builds): a damaged file is reported, never a panic.
+    let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        for m in stream {
+            match m {
+                Ok(m) => out.messages.push(RecordedMessage {
+                    topic: m.channel.topic.clone(),
+                    schema: m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                    log_time_ns: m.log_time,
+                    publish_time_ns: m.publish_time,
+                    data: m.data.into_owned(),
+                }),
+                Err(e) => {
+                    out.truncated = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+    }));
+    if read.is_err() {
+        out.truncated = Some("a damaged record stopped the MCAP reader".into());
+    }
+    if out.truncated.is_none() && (bytes.len() <= 2 * mcap::MAGIC.len() || !bytes.ends_with(mcap::MAGIC)) {
+        out.truncated = Some("the file ends before its footer: the recording did not finish".into());
+    }
+    if out.messages.is_empty() && out.truncated.is_some() && bytes.len() < 8 {
+        return Err(out.truncated.unwrap_or_default());
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::foxglove::{self, LogLevel};
+
+    fn write_run(path: &Path, n: usize, flush_every: usize) {
+        let mut w = McapWriter::create(path).unwrap();
+        for i in 0..n {
+            let t = MissionTime(i as i64 * 1_000_000);
+            w.write("/earth/events", &foxglove::log(LogLevel::Info, "rover", format!("event {i}"), t), t, t).unwrap();
+            let pose = vap_protocol::Pose2 { x_m: i as f64, y_m: 0.0, yaw_rad: 0.0 };
+            w.write("/mars/rover/pose", &foxglove::pose_estimate(&pose, t), t, t).unwrap();
+            if (i + 1) % flush_every == 0 {
+                w.flush().unwrap();
+            }
+        }
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn a_recording_reads_back_whole_in_time_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.mcap");
+        write_run(&path, 30, 10);
+        let c = read_mcap(&path).unwrap();
+        assert_eq!(c.truncated, None);
+        assert_eq!(c.counts().into_iter().collect::<Vec<_>>(), [("/earth/events", 30), ("/mars/rover/pose", 30)]);
+        assert!(c.messages.windows(2).all(|w| w[0].log_time_ns <= w[1].log_time_ns));
+        let poses: Vec<(MissionTime, foxglove::PoseInFrame)> = c.decoded("/mars/rover/pose").unwrap();
+        assert_eq!(poses[7].0, MissionTime(7_000_000));
+        assert_eq!(poses[7].1.pose.position.x, 7.0);
+        assert_eq!(c.messages[0].schema, "foxglove.Log");
+    }
+
+    #[test]
+    fn a_truncated_recording_reads_up_to_its_last_complete_chunk() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.mcap");
+        // Three chunks of ten pairs (flushed), then the summary.
+        write_run(&path, 30, 10);
+        let whole = std::fs::read(&path).unwrap();
+        let all = parse_mcap(&whole).unwrap().messages;
+        let chunks = mcap::Summary::read(&whole).unwrap().expect("a summary").chunk_indexes;
+        assert_eq!(chunks.len(), 3);
+        for cut in (8..whole.len()).step_by(41) {
+            let c = parse_mcap(&whole[..cut]).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+            // Every message of every chunk that ends before the cut, in order, and nothing made up.
+            let complete = chunks.iter().filter(|k| k.chunk_start_offset + k.chunk_length <= cut as u64).count();
+            assert!(c.messages.len() >= 20 * complete, "cut at {cut}: {} messages", c.messages.len());
+            assert_eq!(c.messages[..], all[..c.messages.len()], "cut at {cut}");
+            if c.messages.len() < all.len() {
+                assert!(c.truncated.is_some(), "cut at {cut}: a short read says so");
+            }
+        }
+        // The file's start alone is no recording at all.
+        assert!(parse_mcap(b"\x89MC").is_err() || parse_mcap(b"\x89MC").unwrap().messages.is_empty());
+        assert!(parse_mcap(b"not an mcap file at all").map(|c| c.messages.is_empty()).unwrap_or(true));
+    }
+}
