@@ -6,7 +6,8 @@
 //! true and estimated tracks), the Earth station's `dem.tif` and
 //! `evaluation.json`. Plots:
 //! - `report-map.png`: the map (the DEM's hillshade when there is one) with
-//!   the rover's track, true and estimated, and the teleprogram's waypoints;
+//!   the rover's track, true and estimated, the uploaded program's planned
+//!   routes and its waypoints;
 //! - `report-track.png`: the same, zoomed on the track (when there is one);
 //! - `report-link.png`: every message across the link, from its sending to its
 //!   delivery (or its loss), against mission time, with the light time;
@@ -52,15 +53,27 @@ pub struct RunData {
     pub evaluation: Option<vap_record::Evaluation>,
 }
 
-/// The waypoints of the uploaded teleprogram (from the Earth station's record of it).
-pub fn waypoints(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
-    let program = earth.iter().find_map(|r| match r {
+/// The uploaded teleprogram (from the Earth station's record of it).
+fn uploaded(earth: &[EarthRecord]) -> Option<&vap_protocol::Teleprogram> {
+    earth.iter().find_map(|r| match r {
         EarthRecord::Sent { body: Body::Message(vap_protocol::Message::TeleprogramUpload { program }), .. } => {
             Some(program)
         }
         _ => None,
-    });
-    program
+    })
+}
+
+/// The routes of the uploaded teleprogram's network: id and polyline (site frame, metres).
+pub fn routes(earth: &[EarthRecord]) -> Vec<(String, Vec<[f64; 2]>)> {
+    uploaded(earth)
+        .and_then(|p| p.network.as_ref())
+        .map(|n| n.routes.iter().map(|r| (r.id.clone(), r.points_m())).collect())
+        .unwrap_or_default()
+}
+
+/// The waypoints of the uploaded teleprogram's `move_to` tasks.
+pub fn waypoints(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
+    uploaded(earth)
         .into_iter()
         .flat_map(|p| &p.tasks)
         .filter_map(|t| match &t.action {
@@ -160,6 +173,7 @@ const ESTIMATE: RGBColor = RGBColor(220, 60, 30);
 const UPLINK: RGBColor = RGBColor(40, 110, 200);
 const DOWNLINK: RGBColor = RGBColor(40, 160, 70);
 const RELAY: RGBColor = RGBColor(150, 60, 170);
+const ROUTE: RGBColor = RGBColor(250, 250, 250);
 
 fn extent(points: impl Iterator<Item = [f64; 2]>) -> Option<([f64; 2], [f64; 2])> {
     points.fold(None, |acc, p| match acc {
@@ -169,8 +183,16 @@ fn extent(points: impl Iterator<Item = [f64; 2]>) -> Option<([f64; 2], [f64; 2])
 }
 
 /// The map: the whole DEM, or (`zoom`) the track and waypoints with a margin.
-fn draw_map(path: &Path, data: &RunData, waypoints: &[[f64; 2]], zoom: bool) -> DrawResult {
-    let tracks = data.truth.iter().chain(&data.estimate).map(|(_, p)| *p).chain(waypoints.iter().copied());
+fn draw_map(
+    path: &Path,
+    data: &RunData,
+    waypoints: &[[f64; 2]],
+    routes: &[(String, Vec<[f64; 2]>)],
+    zoom: bool,
+) -> DrawResult {
+    let route_points = routes.iter().flat_map(|(_, r)| r.iter().copied());
+    let tracks =
+        data.truth.iter().chain(&data.estimate).map(|(_, p)| *p).chain(waypoints.iter().copied()).chain(route_points);
     let (lo, hi) = match (&data.dem, extent(tracks)) {
         (_, Some((lo, hi))) if zoom => ([lo[0] - 3.0, lo[1] - 3.0], [hi[0] + 3.0, hi[1] + 3.0]),
         (Some(dem), _) => {
@@ -209,6 +231,12 @@ fn draw_map(path: &Path, data: &RunData, waypoints: &[[f64; 2]], zoom: bool) -> 
                 RGBColor(rgb[i], rgb[i + 1], rgb[i + 2]).filled(),
             )
         }))?;
+    }
+    for (i, (_, points)) in routes.iter().enumerate() {
+        let series = chart.draw_series(LineSeries::new(points.iter().map(|p| (p[0], p[1])), ROUTE.stroke_width(1)))?;
+        if i == 0 {
+            series.label("planned routes").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], ROUTE));
+        }
     }
     if !waypoints.is_empty() {
         chart
@@ -423,10 +451,11 @@ pub fn write_report(run_dir: &Path) -> anyhow::Result<ReportOutput> {
         f(&path).map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))
     };
     let waypoints = waypoints(&data.earth);
-    draw("report-map.png", &|p| draw_map(p, &data, &waypoints, false))?;
+    let routes = routes(&data.earth);
+    draw("report-map.png", &|p| draw_map(p, &data, &waypoints, &routes, false))?;
     plots.push(("report-map.png", "The site and the rover's track"));
     if !(data.truth.is_empty() && data.estimate.is_empty()) {
-        draw("report-track.png", &|p| draw_map(p, &data, &waypoints, true))?;
+        draw("report-track.png", &|p| draw_map(p, &data, &waypoints, &routes, true))?;
         plots.push(("report-track.png", "The rover's track, closer"));
     }
     if data.link.is_empty() {

@@ -370,7 +370,10 @@ mod tests {
             at_s: 4.0,
             plan: PlanEvent::Ready(serde_json::json!({ "program": "p", "tasks": 3 })),
         });
-        assert_eq!((v["event"].as_str(), v["status"].as_str(), v["detail"]["tasks"].as_u64()), (Some("plan"), Some("ready"), Some(3)));
+        assert_eq!(
+            (v["event"].as_str(), v["status"].as_str(), v["detail"]["tasks"].as_u64()),
+            (Some("plan"), Some("ready"), Some(3))
+        );
         roundtrip(&EarthRecord::Plan { at_s: 4.0, plan: PlanEvent::Failed { error: "off the map".into() } });
         roundtrip(&EarthRecord::End {
             result: Outcome::PlanningFailed { reason: "x".into() },
