@@ -220,6 +220,11 @@ pub struct Layers {
     pub roughness_m: Dem,
     /// Step height in the footprint, metres (NaN unknown).
     pub step_m: Dem,
+    /// Height of the footprint's highest post above its plane, metres (NaN unknown):
+    /// what would stand under the belly. Not part of the traversability classes (a 1 m
+    /// map holds a rock in one post, which the step sees); the rover's fine local map
+    /// (`crate::local`) classifies on it.
+    pub bump_m: Dem,
     /// Gradient of the footprint's plane, `[dz/dx, dz/dy]` (x east, y north; NaN
     /// unknown): the plane whose angle is `slope_deg`, for the pitch and roll of a
     /// heading (`vap_dem::roll_pitch_from_gradient`).
@@ -400,6 +405,7 @@ pub fn compute_layers(dem: &Dem, params: &TraversabilityParams) -> Result<Layers
     let slope_deg = grid(&|f| f.slope_deg)?;
     let roughness_m = grid(&|f| f.roughness_m)?;
     let step_m = grid(&|f| f.step_m)?;
+    let bump_m = grid(&|f| f.bump_m)?;
     let gradient = [grid(&|f| f.gradient[0])?, grid(&|f| f.gradient[1])?];
     let traversability = rows
         .iter()
@@ -413,6 +419,7 @@ pub fn compute_layers(dem: &Dem, params: &TraversabilityParams) -> Result<Layers
         slope_deg,
         roughness_m,
         step_m,
+        bump_m,
         gradient,
         traversability,
         params: params.clone(),

@@ -4,6 +4,8 @@
 //! - [`orbital`]: the DEM from the orbiter's stereo pair and its two camera models;
 //! - [`layers`]: slope, roughness, step height, traversability on any DEM;
 //! - [`landmarks`]: crater rims and rocks with descriptors a rover can match;
+//! - [`local`]: the rover's own map from its mast views: local elevation map, hazards,
+//!   fusion of successive views, the check of a route stretch against it;
 //! - [`routes`]: the route network from the rover to a goal, its GeoJSON and picture,
 //!   and the assessment of any route on any DEM;
 //! - [`site_map`]: all of them from the orbiter's pair into one folder, as the Earth
@@ -11,6 +13,7 @@
 
 pub mod landmarks;
 pub mod layers;
+pub mod local;
 pub mod orbital;
 pub mod routes;
 pub mod site_map;

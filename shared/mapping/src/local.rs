@@ -1,0 +1,811 @@
+//! The rover's own map: from the three mast views of a capture to a local elevation map,
+//! a hazard map for the rover's geometry, the fusion of successive captures into one
+//! world model around the rover, and the check of a stretch of route against it. Plain
+//! library code (no network, no truth): the rover calls it, `vap perceive` runs it on
+//! files.
+//!
+//! # Frames and units
+//!
+//! - **Site frame** (`world`): x east, y north, z up, metres, the frame of every DEM.
+//! - **Rover frame** (`rover`): the body axes of [`Pose3`] (x forward, y left, z up,
+//!   origin on the ground between the wheels). `world_from_rover` places it in the site
+//!   frame: the rover's *pose estimate* (its own sensors), never the truth.
+//!   [`world_from_rover`] builds it from a [`Pose3`].
+//! - **Cameras**: a [`Camera`] whose pose is `rover_from_camera` (the camera in the
+//!   rover frame for the capture's pan and tilt: [`rover_from_head`] composed with each
+//!   camera's pose on the head). Camera 1 is the reference, camera 2 one baseline to its
+//!   right, camera 3 one baseline above or below it (the paper's L).
+//!
+//! # The pipeline of one capture ([`perceive`])
+//!
+//! 1. The cameras are placed in the site frame (`world_from_rover * rover_from_camera`),
+//!    the three raw views rectified with the paper's shared reference vectors,
+//!    correlated 1-2 along rows and 1-3 along columns and the depths fused
+//!    ([`vap_vision::perception::rectify_and_match_trinocular`]).
+//! 2. Each fused depth becomes a 3D point in the site frame through rectified camera 1.
+//!    Points whose horizontal distance from camera 1 is outside
+//!    `[min_range_m, max_range_m]` are dropped.
+//! 3. The points go into a [`LocalMap`] centred on the rover (side `2 half_size_m`,
+//!    posts every `cell_m`): a point counts in the cell of its nearest post.
+//!
+//! # The grid and the fusion rule ([`LocalMap`])
+//!
+//! Posts sit on one lattice of the site frame, `x = i cell_m`, `y = j cell_m` (`i`, `j`
+//! integers), whatever the window: two maps of the same `cell_m` share their posts, so
+//! fusing never resamples. Each post keeps the number of points that fell in its cell,
+//! their sum and their sum of squares. Its **height** is their mean, its **count** the
+//! confidence, its **spread** their standard deviation; a post with no point is unknown
+//! (NaN) and stays so: nothing is filled or interpolated. **Fusion** of successive views
+//! (pan, tilt, motion) adds the sums post by post ([`LocalMap::add_points`],
+//! [`LocalMap::merge`]): a post's height is the mean of every point any view put in it,
+//! so a post seen by two views weighs each view by its number of points there (near
+//! views, with more and better points per cell, weigh more). The window **rolls**
+//! ([`LocalMap::recentre`]): when the rover moves it is shifted by whole posts to stay
+//! centred; posts that leave it are forgotten, posts that enter are unknown. Each view's
+//! points are placed with the pose estimate of its own capture; an error in that
+//! estimate shows as a shift between views, which the fusion does not correct.
+//!
+//! # Hazards ([`hazard_map`])
+//!
+//! The layers of [`crate::layers`] on the local map's DEM (the rover's footprint disc
+//! at every post: slope, roughness, step, traversability), plus the footprint's
+//! **bump** (its highest post above its plane, [`Layers::bump_m`]): on a 5 cm grid a rock
+//! is many posts with no single jump between neighbours, and what stops the rover is a
+//! rock higher than its clearance under the belly. A post is a hazard when the layers
+//! class it so or its bump exceeds the clearance (caution above `caution_fraction` of it),
+//! unknown when its footprint holds an unknown post. [`HazardMap::cause`] says which
+//! limits a post breaks ([`cause`] bits).
+//!
+//! # Checking a stretch of route ([`check_stretch`])
+//!
+//! Samples every `cell_m` along the polyline. At a sample the local hazard map decides
+//! (nearest post): a hazard blocks, with its cause; a known post also blocks when the
+//! pitch along the segment's heading or the roll across it of its footprint plane exceeds
+//! the route's limits. Where the local map is unknown, the orbital map's layers decide
+//! (its hazards block); where both are unknown, the stretch is blocked by `unknown`: the
+//! rover looks again before it drives on.
+
+use nalgebra::{Isometry3, Point2, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+use vap_dem::{Dem, DemError, roll_pitch_from_gradient};
+use vap_geometry::Camera;
+use vap_protocol::hardware::Pose3;
+use vap_vision::GrayImage;
+use vap_vision::perception::rectify_and_match_trinocular;
+use vap_vision::trinocular::{TrinocularParams, TrinocularStats};
+
+use crate::layers::{LayerError, Layers, Traversability, TraversabilityParams, compute_layers};
+use crate::routes::RouteParams;
+
+/// Errors of the rover's local mapping.
+#[derive(Debug, thiserror::Error)]
+pub enum LocalError {
+    /// A parameter is out of its range.
+    #[error("perception parameter {name} must be {expected}, got {value}")]
+    BadParameter {
+        /// The parameter.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must be.
+        expected: &'static str,
+    },
+    /// The views could not be rectified or matched (sizes, cameras).
+    #[error("perception: {0}")]
+    Vision(#[from] vap_vision::VisionError),
+    /// The rectified camera could not be built.
+    #[error("perception: rectified camera 1: {0}")]
+    Rectify(#[from] vap_geometry::RectifyError),
+    /// The layers of the local map.
+    #[error("hazard map: {0}")]
+    Layers(#[from] LayerError),
+    /// A grid could not be built.
+    #[error(transparent)]
+    Dem(#[from] DemError),
+    /// Two maps that cannot be fused.
+    #[error("cannot fuse maps of {a} m and {b} m posts: they do not share their posts")]
+    CellMismatch {
+        /// This map's post spacing.
+        a: f64,
+        /// The other's.
+        b: f64,
+    },
+    /// A route stretch that cannot be checked.
+    #[error("route stretch: {0}")]
+    BadStretch(String),
+}
+
+/// Parameters of the perception cycle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerceptionParams {
+    /// Trinocular matching (criterion, window, validation; depth range searched).
+    pub matching: TrinocularParams,
+    /// Post spacing of the local map, metres.
+    pub cell_m: f64,
+    /// Nearest point kept, horizontal distance from camera 1, metres.
+    pub min_range_m: f64,
+    /// Farthest point kept, horizontal distance from camera 1, metres.
+    pub max_range_m: f64,
+    /// Half the side of the local map's window around the rover, metres.
+    pub half_size_m: f64,
+    /// Speckle filter: depth regions (4-connected pixels whose disparities on the 1-2
+    /// baseline differ by at most 1 px) smaller than this many pixels are dropped; 0 = off.
+    pub min_region_px: usize,
+    /// The hazard map is computed on the local map coarsened by this odd factor
+    /// ([`LocalMap::coarsened`]; 3: 0.15 m posts from 0.05 m), so that the footprint's
+    /// few dozen posts are known where the fine map has scattered holes.
+    pub hazard_factor: usize,
+}
+
+impl Default for PerceptionParams {
+    fn default() -> Self {
+        Self {
+            matching: TrinocularParams { min_depth_m: 1.5, max_depth_m: 30.0, ..TrinocularParams::default() },
+            cell_m: 0.05,
+            min_range_m: 1.0,
+            max_range_m: 10.0,
+            half_size_m: 11.0,
+            min_region_px: 100,
+            hazard_factor: 3,
+        }
+    }
+}
+
+impl PerceptionParams {
+    /// Refuses a spacing, range or window that is not finite and positive, or a range
+    /// that is empty.
+    pub fn validate(&self) -> Result<(), LocalError> {
+        let bad = |name, value| LocalError::BadParameter { name, value, expected: "a finite number > 0" };
+        for (name, v) in [("cell_m", self.cell_m), ("max_range_m", self.max_range_m), ("half_size_m", self.half_size_m)]
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(name, v));
+            }
+        }
+        if !(self.min_range_m.is_finite() && (0.0..self.max_range_m).contains(&self.min_range_m)) {
+            return Err(LocalError::BadParameter {
+                name: "min_range_m",
+                value: self.min_range_m,
+                expected: "a finite number >= 0 and below max_range_m",
+            });
+        }
+        if self.half_size_m / self.cell_m > 4000.0 {
+            return Err(LocalError::BadParameter {
+                name: "half_size_m",
+                value: self.half_size_m,
+                expected: "at most 4000 posts of cell_m",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// `world_from_rover` of a pose: the rover axes (x forward, y left, z up) rotated by
+/// `Rz(yaw) Ry(-pitch) Rx(roll)` (the convention of [`Pose3`]) and placed at the pose.
+pub fn world_from_rover(pose: &Pose3) -> Isometry3<f64> {
+    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), pose.yaw_rad)
+        * Rotation3::from_axis_angle(&Vector3::y_axis(), -pose.pitch_rad)
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), pose.roll_rad);
+    Isometry3::from_parts(Translation3::new(pose.x_m, pose.y_m, pose.z_m), UnitQuaternion::from_rotation_matrix(&r))
+}
+
+/// `rover_from_head` of the pan-tilt head at `head_rover_m` (rover frame, metres): the
+/// head's axes are the rover's turned by the pan about z (left positive), then by the
+/// tilt about the turned y axis (looking down positive), `Rz(pan) Ry(tilt)`.
+pub fn rover_from_head(head_rover_m: [f64; 3], pan_deg: f64, tilt_deg: f64) -> Isometry3<f64> {
+    let [x, y, z] = head_rover_m;
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), pan_deg.to_radians())
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), tilt_deg.to_radians()),
+    )
+}
+
+/// The rolling local elevation map: posts every `cell_m` on the site lattice, each with
+/// the count, sum and sum of squares of the heights of the points in its cell (see the
+/// module documentation for the fusion rule).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocalMap {
+    cell_m: f64,
+    /// Lattice index of post (0, 0): its x is `col0 * cell_m`, its y `row0 * cell_m`.
+    col0: i64,
+    row0: i64,
+    /// Posts per side.
+    side: usize,
+    count: Vec<u32>,
+    sum_z: Vec<f64>,
+    sum_zz: Vec<f64>,
+}
+
+impl LocalMap {
+    /// An empty map of posts every `cell_m`, a square window of half side `half_size_m`
+    /// centred on the lattice post nearest to `centre_m` (site frame).
+    pub fn new(centre_m: [f64; 2], half_size_m: f64, cell_m: f64) -> Result<Self, LocalError> {
+        PerceptionParams { cell_m, half_size_m, ..PerceptionParams::default() }.validate()?;
+        if !(centre_m[0].is_finite() && centre_m[1].is_finite()) {
+            return Err(LocalError::BadParameter {
+                name: "centre_m",
+                value: if centre_m[0].is_finite() { centre_m[1] } else { centre_m[0] },
+                expected: "finite",
+            });
+        }
+        let half = (half_size_m / cell_m).round().max(1.0) as i64;
+        let side = (2 * half + 1) as usize;
+        let (ci, cj) = ((centre_m[0] / cell_m).round() as i64, (centre_m[1] / cell_m).round() as i64);
+        let n = side * side;
+        Ok(Self {
+            cell_m,
+            col0: ci - half,
+            row0: cj - half,
+            side,
+            count: vec![0; n],
+            sum_z: vec![0.0; n],
+            sum_zz: vec![0.0; n],
+        })
+    }
+
+    /// Post spacing, metres.
+    pub fn cell_m(&self) -> f64 {
+        self.cell_m
+    }
+
+    /// Posts per side of the window.
+    pub fn side(&self) -> usize {
+        self.side
+    }
+
+    /// The site position of the window's centre post, metres.
+    pub fn centre_m(&self) -> [f64; 2] {
+        let half = (self.side / 2) as i64;
+        [(self.col0 + half) as f64 * self.cell_m, (self.row0 + half) as f64 * self.cell_m]
+    }
+
+    /// The index of the post nearest to (x, y), `None` outside the window.
+    fn index(&self, x: f64, y: f64) -> Option<usize> {
+        let c = (x / self.cell_m).round() as i64 - self.col0;
+        let r = (y / self.cell_m).round() as i64 - self.row0;
+        let s = self.side as i64;
+        (c >= 0 && r >= 0 && c < s && r < s).then(|| (r * s + c) as usize)
+    }
+
+    /// Adds points (site frame, metres) to the posts of their cells; returns how many fell
+    /// inside the window. Points that are not finite are left out.
+    pub fn add_points(&mut self, points_m: &[[f64; 3]]) -> usize {
+        let mut added = 0;
+        for p in points_m {
+            if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
+                continue;
+            }
+            if let Some(i) = self.index(p[0], p[1]) {
+                self.count[i] += 1;
+                self.sum_z[i] += p[2];
+                self.sum_zz[i] += p[2] * p[2];
+                added += 1;
+            }
+        }
+        added
+    }
+
+    /// Fuses another map of the same spacing into this one: the sums of the posts both
+    /// windows hold are added (the other's posts outside this window are left out).
+    pub fn merge(&mut self, other: &LocalMap) -> Result<(), LocalError> {
+        if (other.cell_m - self.cell_m).abs() > 1e-12 * self.cell_m {
+            return Err(LocalError::CellMismatch { a: self.cell_m, b: other.cell_m });
+        }
+        let s = self.side as i64;
+        for r in 0..other.side as i64 {
+            let rr = other.row0 + r - self.row0;
+            if !(0..s).contains(&rr) {
+                continue;
+            }
+            for c in 0..other.side as i64 {
+                let cc = other.col0 + c - self.col0;
+                let j = (r * other.side as i64 + c) as usize;
+                if !(0..s).contains(&cc) || other.count[j] == 0 {
+                    continue;
+                }
+                let i = (rr * s + cc) as usize;
+                self.count[i] += other.count[j];
+                self.sum_z[i] += other.sum_z[j];
+                self.sum_zz[i] += other.sum_zz[j];
+            }
+        }
+        Ok(())
+    }
+
+    /// Shifts the window by whole posts so that its centre is the lattice post nearest to
+    /// `centre_m`: posts in both windows keep their sums, the others are unknown.
+    pub fn recentre(&mut self, centre_m: [f64; 2]) -> Result<(), LocalError> {
+        let half = self.cell_m * (self.side / 2) as f64;
+        let mut moved = LocalMap::new(centre_m, half, self.cell_m)?;
+        if (moved.col0, moved.row0) != (self.col0, self.row0) {
+            moved.merge(self)?;
+            *self = moved;
+        }
+        Ok(())
+    }
+
+    /// The same points on a coarser lattice of `factor` (odd, >= 1) times the spacing: each
+    /// coarse post sums the posts of the `factor x factor` block centred on it. Posts are
+    /// combined, never filled: a coarse post is unknown when its whole block is.
+    pub fn coarsened(&self, factor: usize) -> Result<LocalMap, LocalError> {
+        if factor == 0 || factor % 2 == 0 {
+            return Err(LocalError::BadParameter {
+                name: "coarsening factor",
+                value: factor as f64,
+                expected: "an odd integer >= 1",
+            });
+        }
+        let f = factor as i64;
+        let coarse = |i: i64| (i + f / 2).div_euclid(f);
+        let (c0, r0) = (coarse(self.col0), coarse(self.row0));
+        let (c1, r1) = (coarse(self.col0 + self.side as i64 - 1), coarse(self.row0 + self.side as i64 - 1));
+        let side = ((c1 - c0).max(r1 - r0) + 1) as usize;
+        let n = side * side;
+        let mut out = LocalMap {
+            cell_m: self.cell_m * factor as f64,
+            col0: c0,
+            row0: r0,
+            side,
+            count: vec![0; n],
+            sum_z: vec![0.0; n],
+            sum_zz: vec![0.0; n],
+        };
+        for r in 0..self.side {
+            let rr = (coarse(self.row0 + r as i64) - r0) as usize;
+            for c in 0..self.side {
+                let j = r * self.side + c;
+                if self.count[j] == 0 {
+                    continue;
+                }
+                let cc = (coarse(self.col0 + c as i64) - c0) as usize;
+                let i = rr * side + cc;
+                out.count[i] += self.count[j];
+                out.sum_z[i] += self.sum_z[j];
+                out.sum_zz[i] += self.sum_zz[j];
+            }
+        }
+        Ok(out)
+    }
+
+    /// The hazard map of this map coarsened by `factor` ([`LocalMap::coarsened`],
+    /// [`hazard_map`]).
+    pub fn hazards(&self, factor: usize, rover: &TraversabilityParams) -> Result<HazardMap, LocalError> {
+        hazard_map(&self.coarsened(factor)?.dem(), rover)
+    }
+
+    /// The points counted at each post (row-major, row 0 southern).
+    pub fn counts(&self) -> &[u32] {
+        &self.count
+    }
+
+    /// Posts with at least one point.
+    pub fn known_count(&self) -> usize {
+        self.count.iter().filter(|&&n| n > 0).count()
+    }
+
+    fn grid(&self, f: impl Fn(usize) -> f32) -> Dem {
+        let (x0, y0) = (self.col0 as f64 * self.cell_m, self.row0 as f64 * self.cell_m);
+        let v = (0..self.count.len()).map(f).collect();
+        Dem::from_heights(x0, y0, self.cell_m, self.side, self.side, v).expect("a validated window is a valid grid")
+    }
+
+    /// The elevation map: each post's mean height, NaN where no point fell.
+    pub fn dem(&self) -> Dem {
+        self.grid(|i| if self.count[i] == 0 { f32::NAN } else { (self.sum_z[i] / self.count[i] as f64) as f32 })
+    }
+
+    /// The count of each post as a grid (0 where unknown).
+    pub fn count_grid(&self) -> Dem {
+        self.grid(|i| self.count[i] as f32)
+    }
+
+    /// The standard deviation of each post's heights, metres (NaN where unknown).
+    pub fn spread_grid(&self) -> Dem {
+        self.grid(|i| {
+            let n = self.count[i] as f64;
+            if n == 0.0 {
+                return f32::NAN;
+            }
+            let m = self.sum_z[i] / n;
+            (self.sum_zz[i] / n - m * m).max(0.0).sqrt() as f32
+        })
+    }
+}
+
+/// What one capture gave.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaptureStats {
+    /// Trinocular densities (fractions of the rectified image).
+    pub matching: TrinocularStats,
+    /// Pixels with a fused depth.
+    pub depths: usize,
+    /// Points kept within the range limits.
+    pub points_in_range: usize,
+    /// Of those, points inside the map's window.
+    pub points_in_map: usize,
+    /// Posts of the map with a point.
+    pub known_posts: usize,
+}
+
+/// One capture perceived: its points and its own local map.
+#[derive(Debug, Clone)]
+pub struct Perception {
+    /// The points kept, site frame, metres.
+    pub points_m: Vec<[f64; 3]>,
+    /// The local map of this capture alone, centred on the rover.
+    pub map: LocalMap,
+    /// Counts.
+    pub stats: CaptureStats,
+}
+
+/// The 3D points of one capture in the site frame: the three raw views (camera 1, 2, 3),
+/// their cameras in the rover frame (`rover_from_camera`, for the capture's pan and
+/// tilt), the rover's pose estimate. Points outside the range limits are dropped. Returns
+/// the points and the matching's densities.
+pub fn capture_points(
+    images: [&GrayImage; 3],
+    rover_from_camera: &[Camera; 3],
+    world_from_rover: &Isometry3<f64>,
+    params: &PerceptionParams,
+) -> Result<(Vec<[f64; 3]>, TrinocularStats, usize), LocalError> {
+    params.validate()?;
+    let world: [Camera; 3] = std::array::from_fn(|k| {
+        rover_from_camera[k].with_pose(world_from_rover * rover_from_camera[k].world_from_camera())
+    });
+    let raw = [images[0].clone(), images[1].clone(), images[2].clone()];
+    let out = rectify_and_match_trinocular(&world, &raw, &params.matching)?;
+    let rect1 = out.views.rectification.rectified_camera(1)?;
+    let c1 = world[0].centre_world();
+    let mut depth = out.depth.depth.clone();
+    let k12 = out.views.rectification.focal_px() * out.views.rectification.baseline_12();
+    remove_speckles(&mut depth, k12.abs(), params.min_region_px);
+    let depth = &depth;
+    let (mut points, mut depths) = (Vec::new(), 0usize);
+    for y in 0..depth.height {
+        for x in 0..depth.width {
+            let z = depth.get(x, y);
+            if !z.is_finite() {
+                continue;
+            }
+            depths += 1;
+            let Some(p) = rect1.unproject_at_depth(Point2::new(x as f64, y as f64), f64::from(z)) else { continue };
+            let range = (p.x - c1.x).hypot(p.y - c1.y);
+            if range >= params.min_range_m && range <= params.max_range_m {
+                points.push([p.x, p.y, p.z]);
+            }
+        }
+    }
+    Ok((points, out.depth.stats, depths))
+}
+
+/// Drops the 4-connected regions of `depth` (NaN = none) smaller than `min_px` pixels,
+/// two neighbours being connected when their disparities `k / z` differ by at most 1 px:
+/// isolated patches of depth are mismatches far more often than small objects.
+fn remove_speckles(depth: &mut vap_vision::FloatMap, k: f64, min_px: usize) {
+    if min_px <= 1 {
+        return;
+    }
+    let (w, h) = (depth.width, depth.height);
+    let mut label = vec![u32::MAX; w * h];
+    let mut stack = Vec::new();
+    let mut members = Vec::new();
+    for start in 0..w * h {
+        if label[start] != u32::MAX || !depth.data[start].is_finite() {
+            continue;
+        }
+        label[start] = start as u32;
+        stack.push(start);
+        members.clear();
+        while let Some(i) = stack.pop() {
+            members.push(i);
+            let d = k / f64::from(depth.data[i]);
+            let (x, y) = (i % w, i / w);
+            let mut visit = |j: usize| {
+                if label[j] == u32::MAX && depth.data[j].is_finite() && (k / f64::from(depth.data[j]) - d).abs() <= 1.0
+                {
+                    label[j] = start as u32;
+                    stack.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        if members.len() < min_px {
+            for &i in &members {
+                depth.data[i] = f32::NAN;
+            }
+        }
+    }
+}
+
+/// One capture perceived ([`capture_points`]) into a local map of its own centred on the
+/// rover's estimated position.
+pub fn perceive(
+    images: [&GrayImage; 3],
+    rover_from_camera: &[Camera; 3],
+    world_from_rover: &Isometry3<f64>,
+    params: &PerceptionParams,
+) -> Result<Perception, LocalError> {
+    let (points_m, matching, depths) = capture_points(images, rover_from_camera, world_from_rover, params)?;
+    let t = world_from_rover.translation.vector;
+    let mut map = LocalMap::new([t.x, t.y], params.half_size_m, params.cell_m)?;
+    let points_in_map = map.add_points(&points_m);
+    let stats = CaptureStats {
+        matching,
+        depths,
+        points_in_range: points_m.len(),
+        points_in_map,
+        known_posts: map.known_count(),
+    };
+    Ok(Perception { points_m, map, stats })
+}
+
+/// The limits a hazard post breaks, as bits of [`HazardMap::cause`].
+pub mod cause {
+    /// Slope of the footprint plane above the tilt limit.
+    pub const TILT: u8 = 1;
+    /// Step between neighbouring posts above the clearance.
+    pub const STEP: u8 = 2;
+    /// Three times the roughness above the clearance.
+    pub const ROUGHNESS: u8 = 4;
+    /// A post above the footprint plane by more than the clearance (a rock under the belly).
+    pub const BUMP: u8 = 8;
+}
+
+/// The hazard map of a local DEM for a rover.
+#[derive(Debug, Clone)]
+pub struct HazardMap {
+    /// The layers of the DEM (slope, roughness, step, bump, gradient, the layers' classes).
+    pub layers: Layers,
+    /// Class per post, row-major: the layers' class, raised by the bump.
+    pub class: Vec<Traversability>,
+    /// The [`cause`] bits of each post (0 unless a hazard).
+    pub cause: Vec<u8>,
+}
+
+/// Counts of a hazard map's classes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct HazardCounts {
+    /// Posts whose footprint is not known.
+    pub unknown: usize,
+    /// Free posts.
+    pub free: usize,
+    /// Caution posts.
+    pub caution: usize,
+    /// Hazard posts.
+    pub hazard: usize,
+}
+
+/// The hazards of `dem` (a [`LocalMap::dem`], or any DEM) for `rover` (see the module
+/// documentation).
+pub fn hazard_map(dem: &Dem, rover: &TraversabilityParams) -> Result<HazardMap, LocalError> {
+    let layers = compute_layers(dem, rover)?;
+    let n = layers.traversability.len();
+    let (mut class, mut causes) = (layers.traversability.clone(), vec![0u8; n]);
+    let tilt = rover.tilt_limit_deg();
+    let h = rover.clearance_m;
+    for i in 0..n {
+        if class[i] == Traversability::Unknown {
+            continue;
+        }
+        let at = |d: &Dem| f64::from(d.heights()[i]);
+        let bump = at(&layers.bump_m);
+        if bump > h {
+            class[i] = Traversability::Hazard;
+        } else if bump > rover.caution_fraction * h && class[i] == Traversability::Free {
+            class[i] = Traversability::Caution;
+        }
+        if class[i] == Traversability::Hazard {
+            let c = &mut causes[i];
+            *c |= if at(&layers.slope_deg) > tilt { cause::TILT } else { 0 };
+            *c |= if at(&layers.step_m) > h { cause::STEP } else { 0 };
+            *c |= if 3.0 * at(&layers.roughness_m) > h { cause::ROUGHNESS } else { 0 };
+            *c |= if bump > h { cause::BUMP } else { 0 };
+        }
+    }
+    Ok(HazardMap { layers, class, cause: causes })
+}
+
+impl HazardMap {
+    /// The grid the map is on.
+    pub fn grid(&self) -> &Dem {
+        &self.layers.slope_deg
+    }
+
+    /// The class of the post nearest to (x, y), `Unknown` outside the grid.
+    pub fn class_at_m(&self, x: f64, y: f64) -> (Traversability, Option<usize>) {
+        match nearest_post(self.grid(), x, y) {
+            Some(i) => (self.class[i], Some(i)),
+            None => (Traversability::Unknown, None),
+        }
+    }
+
+    /// Counts of the classes.
+    pub fn counts(&self) -> HazardCounts {
+        let mut c = HazardCounts::default();
+        for t in &self.class {
+            match t {
+                Traversability::Unknown => c.unknown += 1,
+                Traversability::Free => c.free += 1,
+                Traversability::Caution => c.caution += 1,
+                Traversability::Hazard => c.hazard += 1,
+            }
+        }
+        c
+    }
+
+    /// The classes as RGB pixels, north up (the layers' colours), for a PNG.
+    pub fn picture_rgb(&self) -> (usize, usize, Vec<u8>) {
+        let g = self.grid();
+        let (w, h) = (g.width(), g.height());
+        let mut rgb = Vec::with_capacity(w * h * 3);
+        for y in 0..h {
+            let row = h - 1 - y;
+            for col in 0..w {
+                rgb.extend_from_slice(&self.class[row * w + col].colour());
+            }
+        }
+        (w, h, rgb)
+    }
+}
+
+/// Row-major index of the post of `dem` nearest to (x, y), `None` outside.
+fn nearest_post(dem: &Dem, x: f64, y: f64) -> Option<usize> {
+    let (gc, gr) = dem.grid_coords(x, y);
+    let (c, r) = (gc.round(), gr.round());
+    (c >= 0.0 && r >= 0.0 && (c as usize) < dem.width() && (r as usize) < dem.height())
+        .then(|| r as usize * dem.width() + c as usize)
+}
+
+/// What blocks a stretch.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "by", rename_all = "snake_case")]
+pub enum BlockedBy {
+    /// A hazard of the local map.
+    LocalHazard {
+        /// Its [`cause`] bits.
+        cause: u8,
+        /// Its step, metres.
+        step_m: f64,
+        /// Its bump, metres.
+        bump_m: f64,
+        /// Its roughness, metres.
+        roughness_m: f64,
+        /// Its slope, degrees.
+        slope_deg: f64,
+    },
+    /// The pitch or roll of the local footprint plane along the stretch's heading.
+    Tilt {
+        /// Pitch along the heading, degrees (absolute).
+        pitch_deg: f64,
+        /// Roll across it, degrees (absolute).
+        roll_deg: f64,
+    },
+    /// The local map is unknown there and the orbital map says hazard.
+    OrbitalHazard,
+    /// Neither map knows the ground there.
+    Unknown,
+}
+
+/// Where a stretch is blocked.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Blockage {
+    /// Site position of the first blocked sample, metres.
+    pub at_m: [f64; 2],
+    /// Distance along the stretch to it, metres.
+    pub along_m: f64,
+    /// What blocks it.
+    #[serde(flatten)]
+    pub by: BlockedBy,
+}
+
+/// A stretch of route against the fused hazard map.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StretchCheck {
+    /// Length of the stretch, metres.
+    pub length_m: f64,
+    /// Length checked before the first blockage (all of it when clear), metres.
+    pub checked_m: f64,
+    /// Of it, the length judged on the local map, metres.
+    pub local_m: f64,
+    /// Of it, the length judged on the orbital map (local map unknown), metres.
+    pub orbital_m: f64,
+    /// The first blockage, `None` when the stretch is clear.
+    pub blocked: Option<Blockage>,
+}
+
+/// Checks the polyline `points_m` (site frame, metres) against the local hazard map,
+/// falling back on the orbital map's layers where the local map is unknown (see the
+/// module documentation). The pitch and roll limits are those of `limits`.
+pub fn check_stretch(
+    points_m: &[[f64; 2]],
+    local: &HazardMap,
+    orbital: Option<&Layers>,
+    limits: &RouteParams,
+) -> Result<StretchCheck, LocalError> {
+    if points_m.len() < 2 {
+        return Err(LocalError::BadStretch(format!("{} point(s), at least 2 needed", points_m.len())));
+    }
+    if let Some((k, p)) = points_m.iter().enumerate().find(|(_, p)| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(LocalError::BadStretch(format!("point {k} {p:?} is not finite")));
+    }
+    let step = local.grid().spacing();
+    let mut out = StretchCheck { length_m: 0.0, checked_m: 0.0, local_m: 0.0, orbital_m: 0.0, blocked: None };
+    for seg in points_m.windows(2) {
+        out.length_m += (seg[1][0] - seg[0][0]).hypot(seg[1][1] - seg[0][1]);
+    }
+    let mut along0 = 0.0;
+    for seg in points_m.windows(2) {
+        let (p, q) = (seg[0], seg[1]);
+        let l = (q[0] - p[0]).hypot(q[1] - p[1]);
+        if l == 0.0 {
+            continue;
+        }
+        let yaw = (q[1] - p[1]).atan2(q[0] - p[0]);
+        let n = (l / step).ceil() as usize;
+        for k in 0..=n {
+            let f = k as f64 / n as f64;
+            let at = [p[0] + f * (q[0] - p[0]), p[1] + f * (q[1] - p[1])];
+            let along = along0 + f * l;
+            let part = l / n as f64 * if k == 0 || k == n { 0.5 } else { 1.0 };
+            let blocked = |by| Some(Blockage { at_m: at, along_m: along, by });
+            let (class, idx) = local.class_at_m(at[0], at[1]);
+            let block = match (class, idx) {
+                (Traversability::Unknown, _) | (_, None) => {
+                    let orbital_class =
+                        orbital.and_then(|o| nearest_post(&o.slope_deg, at[0], at[1]).map(|i| o.traversability[i]));
+                    match orbital_class {
+                        Some(Traversability::Hazard) => blocked(BlockedBy::OrbitalHazard),
+                        Some(Traversability::Free | Traversability::Caution) => {
+                            out.orbital_m += part;
+                            None
+                        }
+                        _ => blocked(BlockedBy::Unknown),
+                    }
+                }
+                (Traversability::Hazard, Some(i)) => {
+                    let l = &local.layers;
+                    let v = |d: &Dem| f64::from(d.heights()[i]);
+                    blocked(BlockedBy::LocalHazard {
+                        cause: local.cause[i],
+                        step_m: v(&l.step_m),
+                        bump_m: v(&l.bump_m),
+                        roughness_m: v(&l.roughness_m),
+                        slope_deg: v(&l.slope_deg),
+                    })
+                }
+                (_, Some(i)) => {
+                    let g = &local.layers.gradient;
+                    let (gx, gy) = (f64::from(g[0].heights()[i]), f64::from(g[1].heights()[i]));
+                    let (roll, pitch) = roll_pitch_from_gradient(gx, gy, yaw);
+                    let (roll, pitch) = (roll.to_degrees().abs(), pitch.to_degrees().abs());
+                    if pitch > limits.max_pitch_deg || roll > limits.max_roll_deg {
+                        blocked(BlockedBy::Tilt { pitch_deg: pitch, roll_deg: roll })
+                    } else {
+                        out.local_m += part;
+                        None
+                    }
+                }
+            };
+            if block.is_some() {
+                out.checked_m = along;
+                out.blocked = block;
+                return Ok(out);
+            }
+        }
+        along0 += l;
+    }
+    out.checked_m = out.length_m;
+    Ok(out)
+}
