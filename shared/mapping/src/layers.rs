@@ -365,6 +365,81 @@ impl FootprintShape {
     }
 }
 
+impl FootprintShape {
+    /// The footprint centred on post (col, row) measured on its **known** posts only, when
+    /// at least `min_known` (a fraction, 0..=1) of them are known: the least-squares plane
+    /// through the known posts (full normal equations, the known posts are not symmetric),
+    /// the RMS and highest post about it, the step over the 4-neighbour pairs whose two
+    /// posts are known. Returns the fit and the known fraction; `None` when too few posts
+    /// are known, the plane is degenerate or the disc leaves the grid. This is evidence of
+    /// a hazard where part of the footprint is hidden (the far side of a rock); it never
+    /// says that the hidden part is free.
+    pub fn measure_known(&self, dem: &Dem, col: usize, row: usize, min_known: f64) -> Option<(FootprintFit, f64)> {
+        let (w, h) = (dem.width() as i64, dem.height() as i64);
+        let (c, r) = (col as i64, row as i64);
+        let radius = self.reach;
+        if c < radius || r < radius || c + radius >= w || r + radius >= h {
+            return None;
+        }
+        let s = dem.spacing();
+        let z = |dc: i64, dr: i64| f64::from(dem.heights()[((r + dr) * w + c + dc) as usize]);
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut b = nalgebra::Vector3::<f64>::zeros();
+        let mut known = 0usize;
+        for &(dc, dr) in &self.offsets {
+            let v = z(dc, dr);
+            if v.is_nan() {
+                continue;
+            }
+            known += 1;
+            let a = nalgebra::Vector3::new(1.0, dc as f64 * s, dr as f64 * s);
+            m += a * a.transpose();
+            b += a * v;
+        }
+        let fraction = known as f64 / self.offsets.len() as f64;
+        if fraction < min_known || known < 3 {
+            return None;
+        }
+        let p = m.lu().solve(&b)?;
+        let (mut ss, mut bump) = (0.0, f64::NEG_INFINITY);
+        for &(dc, dr) in &self.offsets {
+            let v = z(dc, dr);
+            if v.is_nan() {
+                continue;
+            }
+            let res = v - (p[0] + p[1] * dc as f64 * s + p[2] * dr as f64 * s);
+            ss += res * res;
+            bump = bump.max(res);
+        }
+        let (mut dx, mut dy) = (Vec::new(), Vec::new());
+        for &(dc, dr) in &self.offsets {
+            let v = z(dc, dr);
+            if self.inside(dc + 1, dr) && !(v + z(dc + 1, dr)).is_nan() {
+                dx.push(z(dc + 1, dr) - v);
+            }
+            if self.inside(dc, dr + 1) && !(v + z(dc, dr + 1)).is_nan() {
+                dy.push(z(dc, dr + 1) - v);
+            }
+        }
+        let step = if dx.is_empty() || dy.is_empty() {
+            0.0
+        } else {
+            let mx = median(&mut dx.clone());
+            let my = median(&mut dy.clone());
+            dx.iter().map(|d| (d - mx).abs()).chain(dy.iter().map(|d| (d - my).abs())).fold(0.0, f64::max)
+        };
+        let (gx, gy) = (p[1], p[2]);
+        let fit = FootprintFit {
+            gradient: [gx, gy],
+            slope_deg: gx.hypot(gy).atan().to_degrees(),
+            roughness_m: (ss / known as f64).sqrt(),
+            step_m: step,
+            bump_m: bump,
+        };
+        Some((fit, fraction))
+    }
+}
+
 /// Offsets (dc, dr) of the posts within `radius` posts of a centre post.
 fn disc_offsets(radius_posts: f64) -> Vec<(i64, i64)> {
     let r = radius_posts.floor() as i64;

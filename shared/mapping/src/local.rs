@@ -74,7 +74,7 @@ use vap_vision::GrayImage;
 use vap_vision::perception::rectify_and_match_trinocular;
 use vap_vision::trinocular::{TrinocularParams, TrinocularStats};
 
-use crate::layers::{LayerError, Layers, Traversability, TraversabilityParams, compute_layers};
+use crate::layers::{FootprintShape, LayerError, Layers, Traversability, TraversabilityParams, compute_layers};
 use crate::routes::RouteParams;
 
 /// Errors of the rover's local mapping.
@@ -566,7 +566,9 @@ pub mod cause {
 /// The hazard map of a local DEM for a rover.
 #[derive(Debug, Clone)]
 pub struct HazardMap {
-    /// The layers of the DEM (slope, roughness, step, bump, gradient, the layers' classes).
+    /// The layers of the DEM (slope, roughness, step, bump, gradient, the layers' classes);
+    /// at the posts that are hazards on a partly known footprint, the values measured on
+    /// its known posts.
     pub layers: Layers,
     /// Class per post, row-major: the layers' class, raised by the bump.
     pub class: Vec<Traversability>,
@@ -587,16 +589,47 @@ pub struct HazardCounts {
     pub hazard: usize,
 }
 
+/// Smallest known fraction of a partly hidden footprint for its known posts to show a
+/// hazard ([`FootprintShape::measure_known`]).
+pub const MIN_KNOWN_FOR_HAZARD: f64 = 0.5;
+
 /// The hazards of `dem` (a [`LocalMap::dem`], or any DEM) for `rover` (see the module
-/// documentation).
+/// documentation). A post whose footprint is partly unknown is a hazard when at least
+/// [`MIN_KNOWN_FOR_HAZARD`] of it is known and its known posts alone break a limit (a
+/// rock whose far side is hidden); otherwise it stays unknown.
 pub fn hazard_map(dem: &Dem, rover: &TraversabilityParams) -> Result<HazardMap, LocalError> {
-    let layers = compute_layers(dem, rover)?;
+    let mut layers = compute_layers(dem, rover)?;
+    let shape = FootprintShape::new(rover, dem.spacing());
     let n = layers.traversability.len();
     let (mut class, mut causes) = (layers.traversability.clone(), vec![0u8; n]);
     let tilt = rover.tilt_limit_deg();
     let h = rover.clearance_m;
+    let w = dem.width();
+    let breaks = |slope: f64, step: f64, rough: f64, bump: f64| {
+        (if slope > tilt { cause::TILT } else { 0 })
+            | (if step > h { cause::STEP } else { 0 })
+            | (if 3.0 * rough > h { cause::ROUGHNESS } else { 0 })
+            | (if bump > h { cause::BUMP } else { 0 })
+    };
     for i in 0..n {
         if class[i] == Traversability::Unknown {
+            let Some((fit, _)) = shape.measure_known(dem, i % w, i / w, MIN_KNOWN_FOR_HAZARD) else { continue };
+            let c = breaks(fit.slope_deg, fit.step_m, fit.roughness_m, fit.bump_m);
+            if c != 0 {
+                class[i] = Traversability::Hazard;
+                causes[i] = c;
+                for (grid, v) in [
+                    (&mut layers.slope_deg, fit.slope_deg),
+                    (&mut layers.step_m, fit.step_m),
+                    (&mut layers.roughness_m, fit.roughness_m),
+                    (&mut layers.bump_m, fit.bump_m),
+                ] {
+                    grid.heights_mut()[i] = v as f32;
+                }
+                let [gx, gy] = &mut layers.gradient;
+                gx.heights_mut()[i] = fit.gradient[0] as f32;
+                gy.heights_mut()[i] = fit.gradient[1] as f32;
+            }
             continue;
         }
         let at = |d: &Dem| f64::from(d.heights()[i]);
@@ -607,11 +640,7 @@ pub fn hazard_map(dem: &Dem, rover: &TraversabilityParams) -> Result<HazardMap, 
             class[i] = Traversability::Caution;
         }
         if class[i] == Traversability::Hazard {
-            let c = &mut causes[i];
-            *c |= if at(&layers.slope_deg) > tilt { cause::TILT } else { 0 };
-            *c |= if at(&layers.step_m) > h { cause::STEP } else { 0 };
-            *c |= if 3.0 * at(&layers.roughness_m) > h { cause::ROUGHNESS } else { 0 };
-            *c |= if bump > h { cause::BUMP } else { 0 };
+            causes[i] = breaks(at(&layers.slope_deg), at(&layers.step_m), at(&layers.roughness_m), bump);
         }
     }
     Ok(HazardMap { layers, class, cause: causes })

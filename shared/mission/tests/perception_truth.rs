@@ -21,7 +21,10 @@ use vap_dem::Dem;
 use vap_geometry::Camera;
 use vap_geometry::nalgebra::{Isometry3, Point3};
 use vap_mapping::layers::{Traversability, TraversabilityParams};
-use vap_mapping::local::{HazardMap, PerceptionParams, hazard_map, perceive, world_from_rover};
+use vap_mapping::local::{
+    BlockedBy, HazardMap, LocalMap, PerceptionParams, check_stretch, hazard_map, perceive, world_from_rover,
+};
+use vap_mapping::routes::RouteParams;
 use vap_protocol::hardware::Pose3;
 use vap_terrain::export::truth_dem_region;
 use vap_terrain::vehicle::{RoverGeometry, settle};
@@ -227,24 +230,40 @@ struct Setup {
     body: Pose3,
 }
 
-/// The default rover position, turned to face the most rocks of 0.4-1.2 m within 2.5-8 m
-/// (inside +-14 deg of the heading, the mast's field of view).
+/// A rover pose near the default one (a 4 m grid within 40 m of it, headings every
+/// 15 deg) facing the most rocks of 0.4-1.2 m at 2.5-8 m within +-40 deg of the heading
+/// (the five pans' field of view), with no rock above 0.2 m within 2 m of the rover.
 fn setup() -> Setup {
     let site = Site::new(SiteConfig::default()).unwrap();
-    let (x, y, _) = site.default_rover_pose();
-    let mut rocks = Vec::new();
-    site.rocks_in(x - 8.0, y - 8.0, x + 8.0, y + 8.0, |r| {
-        let d = (r.x - x).hypot(r.y - y);
-        if (0.4..=1.2).contains(&r.height) && (2.5..=8.0).contains(&d) {
-            rocks.push((r.y - y).atan2(r.x - x));
+    let (x0, y0, _) = site.default_rover_pose();
+    let mut best = (0usize, (x0, y0, 0.0));
+    for i in -10..=10 {
+        for j in -10..=10 {
+            let (x, y) = (x0 + 4.0 * i as f64, y0 + 4.0 * j as f64);
+            let (mut bearings, mut blocked) = (Vec::new(), false);
+            site.rocks_in(x - 8.0, y - 8.0, x + 8.0, y + 8.0, |r| {
+                let d = (r.x - x).hypot(r.y - y);
+                blocked |= r.height > 0.2 && d < 2.0 + r.radius;
+                if (0.4..=1.2).contains(&r.height) && (2.5..=8.0).contains(&d) {
+                    bearings.push((r.y - y).atan2(r.x - x));
+                }
+            });
+            if blocked {
+                continue;
+            }
+            for k in 0..24 {
+                let yaw = k as f64 * 15f64.to_radians();
+                let n = bearings
+                    .iter()
+                    .filter(|&&a| vap_protocol::angle::wrap_pi(a - yaw).abs() < 40f64.to_radians())
+                    .count();
+                if n > best.0 {
+                    best = (n, (x, y, yaw));
+                }
+            }
         }
-    });
-    let yaw = (0..72)
-        .map(|k| k as f64 * 5f64.to_radians())
-        .max_by_key(|&yaw| {
-            rocks.iter().filter(|&&a| vap_protocol::angle::wrap_pi(a - yaw).abs() < 14f64.to_radians()).count()
-        })
-        .unwrap();
+    }
+    let (_, (x, y, yaw)) = best;
     let body = settle(&site, x, y, yaw, &RoverGeometry::default());
     let terrain = scene::bake_for_mast(&site, x, y);
     Setup { site, terrain, body }
@@ -314,4 +333,100 @@ fn one_capture_against_truth() {
     assert!(band.rmse() <= 0.03, "RMSE 2-8 m {:.4}", band.rmse());
     assert!(band.valid() >= 0.85, "known 2-8 m {:.3}", band.valid());
     assert!((fh as f64) <= 0.03 * free as f64, "{fh} false hazards of {free}");
+}
+
+/// Five pans (-30 to +30 deg) from the same pose fused into one map: the rocks of the
+/// wider view, the false hazards, and stretches checked against the fused map.
+#[test]
+fn a_panorama_fused_and_a_stretch_checked() {
+    let Setup { site, terrain, body } = setup();
+    let world_from = world_from_rover(&body);
+    let params = PerceptionParams::default();
+    let rover = TraversabilityParams::default();
+    let mut fused = LocalMap::new([body.x_m, body.y_m], params.half_size_m, params.cell_m).unwrap();
+    let mut views = Vec::new();
+    for (k, pan) in [-30.0, -15.0, 0.0, 15.0, 30.0].into_iter().enumerate() {
+        let view = render_view(&site, &terrain, &body, PanTilt { pan_deg: pan, tilt_deg: 14.0 }, 10 + k as u64);
+        let cams = rover_cams(&view, &world_from);
+        let p = perceive([&view.images[0], &view.images[1], &view.images[2]], &cams, &world_from, &params).unwrap();
+        fused.merge(&p.map).unwrap();
+        views.push(view);
+    }
+    let dem = fused.dem();
+    let (x0, y0) = dem.origin();
+    let truth = truth_dem_region(&site, x0, y0, dem.spacing(), dem.width(), dem.height()).unwrap();
+    // A post is visible when one of the views sees it.
+    let seen_any = |t: &Dem| {
+        let mut any = vec![false; t.width() * t.height()];
+        for v in &views {
+            for (a, b) in any.iter_mut().zip(visible(v, t)) {
+                *a |= b;
+            }
+        }
+        any
+    };
+    let seen = seen_any(&truth);
+    let mast = mast_xy(&views[2]);
+    let band = score(&dem, &truth, &seen, mast, 2.0, 8.0);
+    let hz = fused.hazards(params.hazard_factor, &rover).unwrap();
+    let g = hz.grid();
+    let (cx0, cy0) = g.origin();
+    let coarse_truth = truth_dem_region(&site, cx0, cy0, g.spacing(), g.width(), g.height()).unwrap();
+    let truth_hz = hazard_map(&coarse_truth, &rover).unwrap();
+    let rk = rocks(&site, &hz, &seen_any(&coarse_truth), mast, 2.0, 8.0);
+    let (fh, free) = false_hazards(&hz, &truth_hz);
+    println!(
+        "panorama of 5: 2-8 m band: visible posts {}, known {:.1} %, RMSE {:.4} m, median {:.4} m, bias {:+.4} m",
+        band.visible,
+        100.0 * band.valid(),
+        band.rmse(),
+        band.median(),
+        band.bias()
+    );
+    println!(
+        "panorama rocks 0.4-1.2 m in the band: {} of {} detected; missed {:?}",
+        rk.detected, rk.candidates, rk.missed
+    );
+    println!(
+        "panorama false hazards: {fh} of {free} known posts free on the truth ({:.2} %); classes {:?}",
+        100.0 * fh as f64 / free.max(1) as f64,
+        hz.counts()
+    );
+    // Rock faces and their hidden sides: fewer posts known than on open ground.
+    assert!(band.rmse() <= 0.03 && band.valid() >= 0.75, "{:.4} {:.3}", band.rmse(), band.valid());
+    assert!(rk.candidates >= 3, "{} rocks", rk.candidates);
+    assert!(rk.detected as f64 >= 0.8 * rk.candidates as f64, "{} of {}", rk.detected, rk.candidates);
+    assert!((fh as f64) <= 0.02 * free as f64, "{fh} false hazards of {free}");
+
+    // A stretch towards each detected rock 4 m or more away is blocked: from the rover by
+    // `unknown` (the mast does not see the first 2.6 m, and no orbital map is given), and
+    // from its first post the hazard map knows, by a local hazard before the rock's centre.
+    let limits = RouteParams::default();
+    let start = [body.x_m, body.y_m];
+    let mut through = 0;
+    site.rocks_in(body.x_m - 8.0, body.y_m - 8.0, body.x_m + 8.0, body.y_m + 8.0, |rock| {
+        let d = (rock.x - start[0]).hypot(rock.y - start[1]);
+        if !(0.4..=1.2).contains(&rock.height) || !(4.0..=7.5).contains(&d) {
+            return;
+        }
+        let (class, _) = hz.class_at_m(rock.x, rock.y);
+        if class != Traversability::Hazard {
+            return;
+        }
+        through += 1;
+        let u = [(rock.x - start[0]) / d, (rock.y - start[1]) / d];
+        let first_known = (0..(d / 0.05) as usize)
+            .map(|k| 0.05 * k as f64)
+            .find(|&t| hz.class_at_m(start[0] + t * u[0], start[1] + t * u[1]).0 != Traversability::Unknown)
+            .unwrap();
+        let from = [start[0] + first_known * u[0], start[1] + first_known * u[1]];
+        let near = check_stretch(&[start, [rock.x, rock.y]], &hz, None, &limits).unwrap();
+        assert_eq!(near.blocked.as_ref().map(|b| (&b.by, b.along_m)), Some((&BlockedBy::Unknown, 0.0)));
+        let c = check_stretch(&[from, [rock.x, rock.y]], &hz, None, &limits).unwrap();
+        let b = c.blocked.as_ref().expect("a stretch through a rock is blocked");
+        println!("stretch to the rock at ({:.2}, {:.2}): {b:?}", rock.x, rock.y);
+        assert!(first_known + b.along_m <= d + 1e-9, "{b:?}");
+        assert!(matches!(b.by, BlockedBy::LocalHazard { .. }), "{b:?}");
+    });
+    assert!(through >= 1, "no detected rock to drive through");
 }
