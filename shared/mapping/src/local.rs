@@ -838,3 +838,171 @@ pub fn check_stretch(
     out.checked_m = out.length_m;
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn points_fall_in_the_cell_of_their_nearest_post_and_fuse_by_count() {
+        let mut m = LocalMap::new([1.0, 2.0], 0.2, 0.1).unwrap();
+        assert_eq!((m.side(), m.centre_m()), (5, [1.0, 2.0]));
+        // Post (1.1, 2.0) gets two points, (0.8, 1.8) one; one point is outside.
+        let added = m.add_points(&[[1.12, 2.04, 3.0], [1.08, 1.96, 5.0], [0.8, 1.8, 1.0], [5.0, 5.0, 0.0]]);
+        assert_eq!((added, m.known_count()), (3, 2));
+        let dem = m.dem();
+        assert_eq!(dem.origin(), (0.8, 1.8));
+        assert_eq!(dem.get(3, 2), Some(4.0));
+        assert_eq!(dem.get(0, 0), Some(1.0));
+        assert!(dem.get(2, 2).unwrap().is_nan());
+        assert_eq!(m.spread_grid().get(3, 2), Some(1.0));
+        assert_eq!(m.count_grid().get(3, 2), Some(2.0));
+        // Another view puts one point of 7 there: the mean of the three points, 5.
+        let mut other = LocalMap::new([1.3, 2.0], 0.2, 0.1).unwrap();
+        other.add_points(&[[1.1, 2.0, 7.0]]);
+        m.merge(&other).unwrap();
+        assert_eq!((m.dem().get(3, 2), m.counts()[2 * 5 + 3]), (Some(5.0), 3));
+        let coarse = LocalMap::new([0.0, 0.0], 1.0, 0.05).unwrap();
+        assert!(m.merge(&coarse).unwrap_err().to_string().contains("0.1 m and 0.05 m"));
+    }
+
+    #[test]
+    fn the_window_rolls_by_whole_posts() {
+        let mut m = LocalMap::new([0.0, 0.0], 0.2, 0.1).unwrap();
+        m.add_points(&[[0.2, 0.0, 1.0], [-0.2, 0.0, 2.0]]);
+        m.recentre([0.14, 0.01]).unwrap();
+        assert_eq!(m.centre_m(), [0.1, 0.0]);
+        // (0.2, 0) is kept, (-0.2, 0) left the window; (0.3, 0) entered unknown.
+        let dem = m.dem();
+        assert_eq!(dem.origin(), (-0.1, -0.2));
+        assert_eq!(dem.get(3, 2), Some(1.0));
+        assert!(dem.get(4, 2).unwrap().is_nan());
+        assert_eq!(m.known_count(), 1);
+    }
+
+    #[test]
+    fn coarsening_sums_blocks_of_posts() {
+        let mut m = LocalMap::new([0.0, 0.0], 0.3, 0.1).unwrap();
+        // Posts -0.1, 0 and 0.1 along x go to the coarse post 0 (block of 3).
+        m.add_points(&[[-0.1, 0.0, 1.0], [0.0, 0.0, 2.0], [0.1, 0.1, 6.0], [0.2, 0.0, 9.0]]);
+        let c = m.coarsened(3).unwrap();
+        assert!((c.cell_m() - 0.3).abs() < 1e-12);
+        let dem = c.dem();
+        assert_eq!((dem.width(), dem.height()), (3, 3));
+        let (gc, gr) = dem.grid_coords(0.0, 0.0);
+        assert_eq!((gc, gr), (1.0, 1.0));
+        assert_eq!(dem.get(1, 1), Some(3.0));
+        assert_eq!(dem.get(2, 1), Some(9.0));
+        assert!(dem.get(0, 1).unwrap().is_nan());
+        assert!(m.coarsened(2).unwrap_err().to_string().contains("odd"));
+    }
+
+    #[test]
+    fn the_rover_and_head_frames() {
+        use std::f64::consts::FRAC_PI_2;
+        let pose = Pose3 { x_m: 1.0, y_m: 2.0, z_m: 3.0, yaw_rad: FRAC_PI_2, ..Pose3::default() };
+        // Facing north: the rover's forward axis is +y of the site.
+        let p = world_from_rover(&pose) * nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!((p - nalgebra::Point3::new(1.0, 3.0, 3.0)).norm() < 1e-12);
+        // Pan 90 deg left: the head looks along the rover's +y; tilt 90 deg down: along -z.
+        let h = rover_from_head([0.3, 0.2, 1.5], 90.0, 0.0) * nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!((h - nalgebra::Point3::new(0.3, 1.2, 1.5)).norm() < 1e-12);
+        let t = rover_from_head([0.0, 0.0, 1.5], 0.0, 90.0) * nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!((t - nalgebra::Point3::new(0.0, 0.0, 0.5)).norm() < 1e-12);
+    }
+
+    fn flat_with_rock() -> Dem {
+        // 10 cm posts, 8 m x 4 m, a 0.5 m box rock 0.4 m wide at (5, 2).
+        Dem::from_fn(
+            0.0,
+            0.0,
+            0.1,
+            81,
+            41,
+            |x, y| if (x - 5.0).abs() < 0.2 && (y - 2.0).abs() < 0.2 { 0.5 } else { 0.0 },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_rock_is_a_hazard_and_blocks_the_stretch_through_it() {
+        let rover = TraversabilityParams::default();
+        let hz = hazard_map(&flat_with_rock(), &rover).unwrap();
+        let (class, i) = hz.class_at_m(5.0, 2.0);
+        assert_eq!(class, Traversability::Hazard);
+        assert!(hz.cause[i.unwrap()] & cause::BUMP != 0);
+        assert_eq!(hz.class_at_m(2.0, 2.0).0, Traversability::Free);
+        let limits = RouteParams::default();
+        let c = check_stretch(&[[1.0, 2.0], [7.0, 2.0]], &hz, None, &limits).unwrap();
+        let b = c.blocked.clone().unwrap();
+        // The footprint (radius 0.78 m) first holds a rock post 0.78 m before the rock's
+        // edge at x = 4.85: the first blocked sample is at x = 4.1 (the next post).
+        assert!(matches!(b.by, BlockedBy::LocalHazard { .. }), "{b:?}");
+        assert!((b.at_m[0] - 4.1).abs() < 0.051 && (b.along_m - 3.1).abs() < 0.051, "{b:?}");
+        assert!((c.local_m - b.along_m).abs() < 0.06 && c.orbital_m == 0.0, "{c:?}");
+        // Beside the rock: clear, all of it on the local map.
+        let c = check_stretch(&[[1.0, 0.9], [7.0, 0.9]], &hz, None, &limits).unwrap();
+        assert_eq!((c.blocked, c.checked_m), (None, 6.0));
+        assert!((c.local_m - 6.0).abs() < 1e-9);
+        assert!(check_stretch(&[[1.0, 0.9]], &hz, None, &limits).unwrap_err().to_string().contains("1 point(s)"));
+    }
+
+    #[test]
+    fn unknown_ground_falls_back_on_the_orbital_map() {
+        let rover = TraversabilityParams::default();
+        let mut dem = flat_with_rock();
+        // x < 3 m is unknown on the local map.
+        for row in 0..dem.height() {
+            for col in 0..30 {
+                dem.set(col, row, f32::NAN);
+            }
+        }
+        let hz = hazard_map(&dem, &rover).unwrap();
+        let limits = RouteParams::default();
+        let c = check_stretch(&[[1.0, 0.9], [7.0, 0.9]], &hz, None, &limits).unwrap();
+        let b = c.blocked.unwrap();
+        assert_eq!((b.by, b.along_m), (BlockedBy::Unknown, 0.0));
+        // A flat orbital map at 1 m: the unknown part is judged on it, then the local map.
+        let orbital = Dem::from_fn(-5.0, -5.0, 1.0, 20, 15, |_, _| 0.0).unwrap();
+        let layers = compute_layers(&orbital, &rover).unwrap();
+        let c = check_stretch(&[[1.0, 0.9], [7.0, 0.9]], &hz, Some(&layers), &limits).unwrap();
+        assert!(c.blocked.is_none(), "{c:?}");
+        // Local unknown to x = 3.0 plus the footprint radius: about 2.75 m on the orbital map.
+        assert!((c.orbital_m - 2.75).abs() < 0.1 && (c.orbital_m + c.local_m - 6.0).abs() < 1e-9, "{c:?}");
+        // An orbital hazard where the local map is unknown blocks.
+        let wall = Dem::from_fn(-5.0, -5.0, 1.0, 20, 15, |x, _| if x > 6.5 { 3.0 } else { 0.0 }).unwrap();
+        let layers = compute_layers(&wall, &rover).unwrap();
+        let c = check_stretch(&[[1.0, 0.9], [2.0, 0.9]], &hz, Some(&layers), &limits).unwrap();
+        assert!(c.blocked.is_none(), "{c:?}");
+        let far = Dem::from_fn(-5.0, -5.0, 1.0, 20, 15, |x, _| if x > 1.5 && x < 2.5 { 3.0 } else { 0.0 }).unwrap();
+        let layers = compute_layers(&far, &rover).unwrap();
+        let c = check_stretch(&[[1.0, 0.9], [2.0, 0.9]], &hz, Some(&layers), &limits).unwrap();
+        assert_eq!(c.blocked.map(|b| b.by), Some(BlockedBy::OrbitalHazard));
+    }
+
+    #[test]
+    fn a_half_hidden_rock_is_still_a_hazard() {
+        let rover = TraversabilityParams::default();
+        let mut dem = flat_with_rock();
+        // Hide everything beyond the rock's centre (its far side and the ground behind).
+        for row in 0..dem.height() {
+            for col in 51..dem.width() {
+                dem.set(col, row, f32::NAN);
+            }
+        }
+        let hz = hazard_map(&dem, &rover).unwrap();
+        assert_eq!(hz.class_at_m(5.0, 2.0).0, Traversability::Hazard);
+        // Far from the rock the part-hidden footprints stay unknown.
+        assert_eq!(hz.class_at_m(5.0, 0.9).0, Traversability::Unknown);
+        assert_eq!(hz.class_at_m(2.0, 2.0).0, Traversability::Free);
+    }
+
+    #[test]
+    fn bad_parameters_are_named() {
+        let p = PerceptionParams { cell_m: 0.0, ..PerceptionParams::default() };
+        assert!(p.validate().unwrap_err().to_string().contains("cell_m must be a finite number > 0, got 0"));
+        let p = PerceptionParams { min_range_m: 12.0, ..PerceptionParams::default() };
+        assert!(p.validate().unwrap_err().to_string().contains("min_range_m"));
+        assert!(LocalMap::new([f64::NAN, 0.0], 1.0, 0.1).unwrap_err().to_string().contains("centre_m"));
+    }
+}
