@@ -30,6 +30,8 @@ enum Command {
     /// Maps from the orbiter's images: the orbital DEM, its evaluation against a truth DEM.
     #[command(subcommand)]
     Map(vap::cli::map::Command),
+    /// The rover's perception of one mast capture: local elevation map and hazard map.
+    Perceive(vap::cli::perceive::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -47,5 +49,6 @@ fn main() -> anyhow::Result<()> {
         Command::Rectify(a) => vap::cli::rectify::run(a),
         Command::World(c) => vap::cli::world::run(c),
         Command::Map(c) => vap::cli::map::run(c),
+        Command::Perceive(a) => vap::cli::perceive::run(&a),
     }
 }

@@ -4,6 +4,7 @@
 pub mod map;
 pub mod map_layers;
 pub mod map_routes;
+pub mod perceive;
 pub mod rectify;
 pub mod report;
 pub mod simulate;
