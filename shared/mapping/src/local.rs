@@ -329,7 +329,7 @@ impl LocalMap {
     /// coarse post sums the posts of the `factor x factor` block centred on it. Posts are
     /// combined, never filled: a coarse post is unknown when its whole block is.
     pub fn coarsened(&self, factor: usize) -> Result<LocalMap, LocalError> {
-        if factor == 0 || factor % 2 == 0 {
+        if factor == 0 || factor.is_multiple_of(2) {
             return Err(LocalError::BadParameter {
                 name: "coarsening factor",
                 value: factor as f64,
