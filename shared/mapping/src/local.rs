@@ -480,51 +480,20 @@ pub fn capture_points(
 }
 
 /// Drops the 4-connected regions of `depth` (NaN = none) smaller than `min_px` pixels,
-/// two neighbours being connected when their disparities `k / z` differ by at most 1 px:
-/// isolated patches of depth are mismatches far more often than small objects.
+/// two neighbours being connected when their disparities `k / z` differ by at most 1 px
+/// (the orbital DEM's filter, [`crate::orbital`], on the disparities): isolated patches
+/// of depth are mismatches far more often than small objects.
 fn remove_speckles(depth: &mut vap_vision::FloatMap, k: f64, min_px: usize) {
     if min_px <= 1 {
         return;
     }
-    let (w, h) = (depth.width, depth.height);
-    let mut label = vec![u32::MAX; w * h];
-    let mut stack = Vec::new();
-    let mut members = Vec::new();
-    for start in 0..w * h {
-        if label[start] != u32::MAX || !depth.data[start].is_finite() {
-            continue;
-        }
-        label[start] = start as u32;
-        stack.push(start);
-        members.clear();
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            let d = k / f64::from(depth.data[i]);
-            let (x, y) = (i % w, i / w);
-            let mut visit = |j: usize| {
-                if label[j] == u32::MAX && depth.data[j].is_finite() && (k / f64::from(depth.data[j]) - d).abs() <= 1.0
-                {
-                    label[j] = start as u32;
-                    stack.push(j);
-                }
-            };
-            if x > 0 {
-                visit(i - 1);
-            }
-            if x + 1 < w {
-                visit(i + 1);
-            }
-            if y > 0 {
-                visit(i - w);
-            }
-            if y + 1 < h {
-                visit(i + w);
-            }
-        }
-        if members.len() < min_px {
-            for &i in &members {
-                depth.data[i] = f32::NAN;
-            }
+    let to_disparity = |z: f32| (k / f64::from(z)) as f32;
+    let mut disp = depth.clone();
+    disp.data.iter_mut().for_each(|v| *v = to_disparity(*v));
+    crate::orbital::remove_small_components(&mut disp, min_px);
+    for (z, d) in depth.data.iter_mut().zip(&disp.data) {
+        if d.is_nan() {
+            *z = f32::NAN;
         }
     }
 }

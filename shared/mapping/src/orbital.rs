@@ -373,7 +373,7 @@ fn window_inside(mask: &[u8], width: usize, height: usize, w: usize) -> Vec<bool
 /// in parallel (each component of a band labelled by its first pixel), the labels that
 /// meet across band boundaries joined (union-find), then the small components removed:
 /// the same components as one flood fill of the whole map, whatever the bands.
-fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> usize {
+pub(crate) fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> usize {
     const NONE: u32 = u32::MAX;
     let (w, h) = (disp.width, disp.height);
     if w == 0 || h == 0 {
