@@ -967,6 +967,16 @@ mod tests {
     }
 
     #[test]
+    fn a_capture_of_the_wrong_size_is_named() {
+        let cams = vap_geometry::rectify::l_rig(64, 80.0, 0.4).unwrap();
+        let good = GrayImage::from_fn(64, 64, |x, y| ((x * 7 + y * 13) % 251) as u8);
+        let small = GrayImage::filled(32, 64, 9);
+        let e =
+            perceive([&good, &small, &good], &cams, &Isometry3::identity(), &PerceptionParams::default()).unwrap_err();
+        assert!(e.to_string().contains("image 2 (seen by camera 2) is 32x64 but 64x64"), "{e}");
+    }
+
+    #[test]
     fn bad_parameters_are_named() {
         let p = PerceptionParams { cell_m: 0.0, ..PerceptionParams::default() };
         assert!(p.validate().unwrap_err().to_string().contains("cell_m must be a finite number > 0, got 0"));

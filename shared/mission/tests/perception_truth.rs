@@ -449,3 +449,52 @@ fn a_panorama_fused_and_a_stretch_checked() {
     });
     assert!(through >= 1, "no detected rock to drive through");
 }
+
+/// Two captures 1.5 m apart along the heading, fused in the rolling map (recentred on the
+/// second pose): more ground known, no loss of accuracy (each view placed with its own
+/// pose, here exact).
+#[test]
+fn captures_along_motion_fused_in_the_rolling_map() {
+    let Setup { site, terrain, body } = setup();
+    let params = PerceptionParams::default();
+    let second = settle(
+        &site,
+        body.x_m + 1.5 * body.yaw_rad.cos(),
+        body.y_m + 1.5 * body.yaw_rad.sin(),
+        body.yaw_rad,
+        &RoverGeometry::default(),
+    );
+    let mut world = LocalMap::new([body.x_m, body.y_m], params.half_size_m, params.cell_m).unwrap();
+    let mut views = Vec::new();
+    let mut alone = Vec::new();
+    for (k, pose) in [body, second].iter().enumerate() {
+        let from = world_from_rover(pose);
+        let view = render_view(&site, &terrain, pose, PanTilt::default(), 20 + k as u64);
+        let cams = rover_cams(&view, &from);
+        let p = perceive([&view.images[0], &view.images[1], &view.images[2]], &cams, &from, &params).unwrap();
+        world.recentre([pose.x_m, pose.y_m]).unwrap();
+        world.add_points(&p.points_m);
+        alone.push(p.map.known_count());
+        views.push(view);
+    }
+    assert!((world.centre_m()[0] - second.x_m).abs() <= 0.025 && (world.centre_m()[1] - second.y_m).abs() <= 0.025);
+    let dem = world.dem();
+    let (x0, y0) = dem.origin();
+    let truth = truth_dem_region(&site, x0, y0, dem.spacing(), dem.width(), dem.height()).unwrap();
+    let mut seen = visible(&views[0], &truth);
+    for (a, b) in seen.iter_mut().zip(visible(&views[1], &truth)) {
+        *a |= b;
+    }
+    let s = score(&dem, &truth, &seen, mast_xy(&views[1]), 1.0, 8.0);
+    println!(
+        "motion: posts known alone {:?}, fused {}; 1-8 m from the second mast: visible {}, known {:.1} %, RMSE {:.4} m, median {:.4} m",
+        alone,
+        world.known_count(),
+        s.visible,
+        100.0 * s.valid(),
+        s.rmse(),
+        s.median()
+    );
+    assert!(world.known_count() as f64 > 1.2 * alone[0].max(alone[1]) as f64, "{} vs {alone:?}", world.known_count());
+    assert!(s.rmse() <= 0.03 && s.valid() >= 0.8, "{:.4} {:.3}", s.rmse(), s.valid());
+}
