@@ -14,6 +14,10 @@
 //!   centre; false hazards are local hazard posts where the same hazard map computed on
 //!   the truth DEM says free.
 //!
+//! Three tests: one capture (from a pose facing rocks, and from the default pose); five
+//! pans fused, with stretches towards the rocks checked against the fused hazard map;
+//! two captures along motion fused in the rolling map.
+//!
 //! The figures are printed (`cargo test -p vap --test perception_truth -- --nocapture`)
 //! and asserted with bounds a regression breaks (docs/perception.md).
 
