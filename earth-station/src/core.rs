@@ -277,7 +277,7 @@ mod tests {
     fn the_first_conclusion_is_the_outcome_and_is_announced_once() {
         let mut st = station();
         st.tick(s(30.0));
-        let ack = Message::TeleprogramAck { program_id: "p".into(), outcome: AckOutcome::Accepted };
+        let ack = Message::TeleprogramAck { program_id: "p".into(), sequence: 1, outcome: AckOutcome::Accepted };
         assert!(st.received(&from_rover(ack)).is_empty());
         let a = st.received(&from_rover(completed(3, 1)));
         assert_eq!(a, vec![Action::Announce(Outcome::Completed { completed: 3, failed: 1 })]);
@@ -326,6 +326,7 @@ mod tests {
         let mut st = station();
         let rejected = Message::TeleprogramAck {
             program_id: "p".into(),
+            sequence: 1,
             outcome: AckOutcome::Rejected { task_index: Some(0), reason: "no".into() },
         };
         assert_eq!(

@@ -11,10 +11,13 @@
 //! arrivals, with no network; the map and the planning run on blocking threads
 //! ([`map`], [`planning`]).
 
+pub mod api;
 pub mod core;
 pub mod map;
 pub mod planning;
 pub mod record;
+pub mod store;
+pub mod uplink;
 
 use std::sync::Arc;
 
@@ -42,7 +45,16 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     if let Some(p) = &config.teleprogram {
         p.validate().context("the teleprogram is invalid: not uploaded")?;
     }
+    let key = config.operator_key().map_err(anyhow::Error::msg).context("earth-station configuration")?;
     let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("earth-station clock")?);
+    // The store and the API first: the API line comes before the LISTENING line.
+    let run_dir = &config.common.run_dir;
+    let store = store::Store::open(&run_dir.join(store::FILE_NAME))?;
+    let (upload_tx, mut upload_rx) = tokio::sync::mpsc::channel::<api::UploadOrder>(16);
+    let hub = Arc::new(api::Hub::new(store, clock.clone(), run_dir, upload_tx));
+    let tokens = api::Tokens::new(&config.api.operator_token, &config.api.viewer_token);
+    let url = api::serve(api::ApiState { hub: hub.clone(), tokens }).await.context("earth-station: serving the API")?;
+    println!("{}", vap_config::ProcessLine::Api(url));
     let session = vap_net::join("earth-station", "earth", &config.net)
         .await
         .context("earth-station: joining the Earth network")?;
@@ -52,7 +64,6 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         .context("earth-station: subscribing to the downlink")?;
     let mut stats = Inbox::subscribe(&session, keys::LINK_STATS, &[MessageKind::LinkStats]).await?;
     vap_net::await_link(&mut stats, "earth-station", std::time::Duration::from_secs(30)).await?;
-    drop(stats);
     vap_net::announce_ready("earth-station", clock.now());
 
     let mut recorder = Recorder::create(&config.common.run_dir.join("earth-records.jsonl"))?;
@@ -75,6 +86,8 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         config: &config,
         run_dir: &config.common.run_dir,
         clock: &clock,
+        hub: &hub,
+        key: &key,
     };
 
     loop {
@@ -95,10 +108,22 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                     }
                 };
                 recorder.received(&env, arrived)?;
+                hub.received(&env, arrived)?;
                 log_received(&env, arrived);
                 for action in station.received(&env) {
                     act(action, &mut ctx, &mut recorder, &mut map_status).await?;
                 }
+            }
+            Some(Ok((_key, env))) = stats.recv() => {
+                hub.received(&env, clock.now())?;
+            }
+            Some(order) = upload_rx.recv() => {
+                let result = uplink::upload(&hub, &key, &outbox, &order.id).await;
+                if let Ok((env, _)) = &result {
+                    recorder.sent(env)?;
+                }
+                // The operator may have gone; the upload stands.
+                let _ = order.reply.send(result.map(|(_, row)| row));
             }
             Some(result) = map_rx.recv() => {
                 let now = clock.now();
@@ -107,6 +132,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                         let report = &map.report;
                         tracing::info!(%now, craters = report.craters, rocks = report.rocks, known = report.known_fraction, "site map ready");
                         recorder.map(MapEvent::Ready(Box::new(report.clone())), now)?;
+                        hub.map_ready(&report.files)?;
                         map_status = MapState::Ready;
                         ctx.map = Some(Arc::new(map));
                         Ok(())
@@ -127,6 +153,8 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                 let program = match result {
                     Ok(planned) => {
                         tracing::info!(%now, program = %planned.program.id, tasks = planned.program.tasks.len(), upload_bytes = planned.detail["uplink"]["upload_bytes"].as_u64(), "teleprogram planned");
+                        let files: Vec<String> = serde_json::from_value(planned.detail["files"].clone()).unwrap_or_default();
+                        hub.add_map_files(&files)?;
                         recorder.plan(PlanEvent::Ready(planned.detail), now)?;
                         Ok(planned.program)
                     }
@@ -172,6 +200,8 @@ struct Ctx<'a> {
     config: &'a EarthConfig,
     run_dir: &'a std::path::Path,
     clock: &'a SharedClock,
+    hub: &'a api::Hub,
+    key: &'a vap_protocol::signing::OperatorKey,
 }
 
 /// Plans the program on the map, checks that the uplink can carry it before the
@@ -225,11 +255,13 @@ async fn act(
             });
         }
         Action::Upload(program) => {
-            let id = program.id.clone();
-            let key = keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload);
-            let env = ctx.outbox.send(&key, Message::TeleprogramUpload { program }).await?;
-            tracing::info!(sent = %env.sent, program = %id, "teleprogram uploaded");
-            recorder.sent(&env)?;
+            // The same path as the operator's upload: stored, signed, sent.
+            if ctx.hub.store_automatic(&program)? {
+                let (env, _) = uplink::upload(ctx.hub, ctx.key, ctx.outbox, &program.id).await?;
+                recorder.sent(&env)?;
+            } else {
+                tracing::warn!(program = %program.id, "already uploaded before this station started: not again");
+            }
         }
         Action::Announce(outcome) => {
             if outcome == Outcome::Timeout {
@@ -244,11 +276,11 @@ async fn act(
 /// The log line of a message from the downlink.
 fn log_received(env: &vap_protocol::Envelope, arrived: MissionTime) {
     match &env.body {
-        Message::TeleprogramAck { program_id, outcome: AckOutcome::Rejected { task_index, reason } } => {
-            tracing::warn!(%program_id, ?task_index, %reason, "teleprogram rejected on board");
+        Message::TeleprogramAck { program_id, sequence, outcome: AckOutcome::Rejected { task_index, reason } } => {
+            tracing::warn!(%program_id, sequence, ?task_index, %reason, "teleprogram rejected on board");
         }
-        Message::TeleprogramAck { program_id, outcome: AckOutcome::Accepted } => {
-            tracing::info!(%program_id, sent = %env.sent, %arrived, "teleprogram accepted on board");
+        Message::TeleprogramAck { program_id, sequence, outcome: AckOutcome::Accepted } => {
+            tracing::info!(%program_id, sequence, sent = %env.sent, %arrived, "teleprogram accepted on board");
         }
         Message::TaskEvent { event: TaskEventKind::ProgramCompleted { completed, failed }, program_id, .. } => {
             tracing::info!(%program_id, completed, failed, sent = %env.sent, %arrived, "program completed");

@@ -150,9 +150,14 @@ pub fn check_uplink(
     sent: MissionTime,
     deadline: MissionTime,
 ) -> Result<UplinkCheck, PlanError> {
-    // The largest header the station could put on it (the sequence number is a varint).
-    let env =
-        Envelope::new(Node::EarthStation, u64::MAX, sent, Message::TeleprogramUpload { program: program.clone() });
+    // The largest header and upload sequence number the station could put on it (both
+    // varints), and its signature.
+    let upload = Message::TeleprogramUpload {
+        program: program.clone(),
+        sequence: u64::MAX,
+        signature: vec![0; vap_protocol::signing::SIGNATURE_LEN],
+    };
+    let env = Envelope::new(Node::EarthStation, u64::MAX, sent, upload);
     let upload_bytes = vap_protocol::encode(&env).map_err(|e| PlanError::Encode(e.to_string()))?.len();
     let network_bytes = program.network.as_ref().map_or(0, RouteNetwork::wire_bytes);
     let at = delivery_if_alone(link, Direction::Uplink, Priority::Command, sent, upload_bytes as u64)

@@ -1,7 +1,9 @@
 //! The rover's on-board Robot Control System.
 //!
 //! [`run`] joins the Mars network, waits for the link, then receives
-//! teleprograms, validates them again on board, acknowledges them, executes
+//! teleprograms, checks their signature and sequence number
+//! ([`vap_protocol::signing::UploadGate`]), validates them again on board,
+//! acknowledges them (a refusal with its reason), executes
 //! them task by task without an operator ([`executor`]) and sends telemetry,
 //! events and data home at the configured rates.
 //!
@@ -29,6 +31,7 @@ use vap_config::RoverConfig;
 use vap_net::{Inbox, Outbox, Session};
 use vap_protocol::hardware::HardwareFault;
 use vap_protocol::keys::{self, Direction};
+use vap_protocol::signing::UploadGate;
 use vap_protocol::{AckOutcome, Message, MessageKind, Node, Pose2, RoverState};
 
 use executor::{DriveParams, Executor, Output};
@@ -144,6 +147,8 @@ struct Rcs {
     /// Why the last program was stopped, if it was: the rover waits for Earth.
     stopped: Option<String>,
     executor: Option<Executor>,
+    /// Only signed uploads with a fresh sequence number pass.
+    gate: UploadGate,
 }
 
 impl Rcs {
@@ -186,7 +191,9 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     vap_net::announce_ready("rover", started);
 
     let start = config.rover.start;
+    let gate = UploadGate::new(config.operator_key().map_err(anyhow::Error::msg).context("rover configuration")?);
     let mut rcs = Rcs {
+        gate,
         nav: DeadReckoning::new(Pose2 { x_m: start.x_m, y_m: start.y_m, yaw_rad: start.yaw_deg.to_radians() }),
         chassis_fault: None,
         stopped: None,
@@ -257,11 +264,11 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         tokio::select! {
             received = next_admitted(&mut uploads, Subscription::Uplink, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
-                if let Message::TeleprogramUpload { program } = env.body {
-                    let outcome = accept(&rcs, &program);
-                    tracing::info!(program = %program.id, sent = %env.sent, ?outcome, "teleprogram received");
+                if let Message::TeleprogramUpload { program, sequence, signature } = env.body {
+                    let outcome = accept(&mut rcs, &program, sequence, &signature);
+                    tracing::info!(program = %program.id, sequence, sent = %env.sent, ?outcome, "teleprogram received");
                     let accepted = outcome == AckOutcome::Accepted;
-                    let ack = Message::TeleprogramAck { program_id: program.id.clone(), outcome };
+                    let ack = Message::TeleprogramAck { program_id: program.id.clone(), sequence, outcome };
                     outbox.send(&down(MessageKind::TeleprogramAck), ack).await?;
                     if accepted {
                         let tilt = rcs.config.rover.drive_tilt_limit_deg.to_radians();
@@ -296,8 +303,13 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// On-board validation of an uploaded program.
-fn accept(rcs: &Rcs, program: &vap_protocol::Teleprogram) -> AckOutcome {
+/// On-board checks of an upload, in order: the operator's signature and a fresh
+/// sequence number (a forged, altered or replayed upload is refused before its
+/// program is even read), the program's validation, an idle executor.
+fn accept(rcs: &mut Rcs, program: &vap_protocol::Teleprogram, sequence: u64, signature: &[u8]) -> AckOutcome {
+    if let Err(e) = rcs.gate.admit(program, sequence, signature) {
+        return AckOutcome::Rejected { task_index: None, reason: e.to_string() };
+    }
     if let Err(e) = program.validate() {
         return AckOutcome::Rejected { task_index: e.task_index.map(|i| i as u32), reason: e.to_string() };
     }
@@ -323,7 +335,7 @@ mod tests {
                 sender,
                 0,
                 MissionTime(1),
-                Message::TeleprogramUpload { program: program.clone() },
+                Message::TeleprogramUpload { program: program.clone(), sequence: 0, signature: vec![] },
             )
         };
         assert!(admit(Subscription::Uplink, upload(Node::EarthStation)).is_ok());

@@ -11,4 +11,6 @@ pub mod segments;
 
 pub use lines::ProcessLine;
 pub use scenario::{Scenario, ScenarioError, WorldSection};
-pub use segments::{Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RecorderConfig, RoverConfig, SegmentConfig};
+pub use segments::{
+    ApiSection, Common, EarthConfig, LinkProcessConfig, OrbiterConfig, RecorderConfig, RoverConfig, SegmentConfig,
+};

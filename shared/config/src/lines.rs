@@ -7,6 +7,7 @@
 //! |---|---|---|
 //! | `LISTENING <network> <endpoint>[,<endpoint>...]` | every process, per session | its session listens (the ports the OS gave) |
 //! | `READY <process> <mission time>` | every process | it has joined its network and sees the link |
+//! | `API <url>` | earth-station | its operator web API listens (the loopback port the OS gave) |
 //! | `OUTCOME <json>` | earth-station | the mission's outcome is known on Earth |
 //! | `IN_FLIGHT <n>` | vap-link | the number of messages it holds (taken, not yet delivered nor dropped) changed |
 //!
@@ -32,6 +33,8 @@ pub enum ProcessLine {
         /// The mission time it said so, as displayed (`T+00:00:01.000`).
         at: String,
     },
+    /// The Earth station's web API listens at this URL (`http://127.0.0.1:<port>`).
+    Api(String),
     /// The mission's outcome (JSON, as the Earth station records it).
     Outcome(String),
     /// Messages held by the link.
@@ -62,6 +65,7 @@ impl ProcessLine {
                 }
                 ProcessLine::Ready { process: process.to_string(), at: at.to_string() }
             }
+            "API" if rest.starts_with("http://") && !rest.contains(' ') => ProcessLine::Api(rest.to_string()),
             "OUTCOME" if !rest.is_empty() => ProcessLine::Outcome(rest.to_string()),
             "IN_FLIGHT" => rest.trim().parse().map(ProcessLine::InFlight).unwrap_or_else(|_| other()),
             _ => other(),
@@ -74,6 +78,7 @@ impl fmt::Display for ProcessLine {
         match self {
             ProcessLine::Listening { network, endpoints } => write!(f, "LISTENING {network} {}", endpoints.join(",")),
             ProcessLine::Ready { process, at } => write!(f, "READY {process} {at}"),
+            ProcessLine::Api(url) => write!(f, "API {url}"),
             ProcessLine::Outcome(json) => write!(f, "OUTCOME {json}"),
             ProcessLine::InFlight(n) => write!(f, "IN_FLIGHT {n}"),
             ProcessLine::Other(s) => f.write_str(s),
@@ -95,6 +100,7 @@ mod tests {
             ProcessLine::Ready { process: "rover".into(), at: "T+00:00:01.500".into() },
             ProcessLine::Outcome(r#"{"outcome":"completed","completed":3,"failed":0}"#.into()),
             ProcessLine::InFlight(7),
+            ProcessLine::Api("http://127.0.0.1:40123".into()),
         ];
         for l in lines {
             assert_eq!(ProcessLine::parse(&l.to_string()), l, "{l}");
@@ -107,7 +113,18 @@ mod tests {
 
     #[test]
     fn malformed_lines_are_other_never_half_read() {
-        for l in ["LISTENING mars", "LISTENING mars ", "READY", "IN_FLIGHT x", "IN_FLIGHT", "OUTCOME", "hello"] {
+        for l in [
+            "LISTENING mars",
+            "LISTENING mars ",
+            "READY",
+            "IN_FLIGHT x",
+            "IN_FLIGHT",
+            "OUTCOME",
+            "API",
+            "API ftp://x",
+            "API http://a b",
+            "hello",
+        ] {
             assert_eq!(ProcessLine::parse(l), ProcessLine::Other(l.to_string()), "{l:?}");
         }
     }

@@ -7,6 +7,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use vap_clock::ClockConfig;
 use vap_protocol::Teleprogram;
+use vap_protocol::signing::{OperatorKey, OperatorPublicKey};
 
 use crate::link::LinkConfig;
 use crate::net::NetConfig;
@@ -82,12 +83,23 @@ pub struct RoverConfig {
     pub net: NetConfig,
     /// Start pose, speed, telemetry rate.
     pub rover: RoverSection,
+    /// The run's operator public key (64 hexadecimal digits): the rover runs only
+    /// uploads signed with its secret ([`vap_protocol::signing`]).
+    pub operator_public_key: String,
+}
+
+impl RoverConfig {
+    /// The operator public key.
+    pub fn operator_key(&self) -> Result<OperatorPublicKey, String> {
+        OperatorPublicKey::from_hex(&self.operator_public_key).map_err(|e| format!("operator_public_key: {e}"))
+    }
 }
 
 impl SegmentConfig for RoverConfig {
     fn validate(&self) -> Result<(), String> {
         self.common.validate()?;
-        self.net.validate("net")
+        self.net.validate("net")?;
+        self.operator_key().map(|_| ())
     }
 }
 
@@ -110,12 +122,52 @@ pub struct EarthConfig {
     pub link: LinkConfig,
     /// Mission time at which to give up waiting for completion (the outcome is then `timeout`).
     pub timeout_s: f64,
+    /// The run's operator secret key (64 hexadecimal digits): it signs every upload.
+    pub operator_key: String,
+    /// The operator web API.
+    pub api: ApiSection,
+}
+
+/// The Earth station's web API: the run's bearer tokens (generated per run by the launcher).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApiSection {
+    /// Reads and writes (stores and uploads teleprograms).
+    pub operator_token: String,
+    /// Reads only.
+    pub viewer_token: String,
+}
+
+/// Shortest token accepted, characters.
+pub const MIN_TOKEN_LEN: usize = 32;
+
+impl ApiSection {
+    fn validate(&self) -> Result<(), String> {
+        for (field, t) in [("api.operator_token", &self.operator_token), ("api.viewer_token", &self.viewer_token)] {
+            if t.len() < MIN_TOKEN_LEN || !t.chars().all(|c| c.is_ascii_alphanumeric()) {
+                return Err(format!("{field} must be at least {MIN_TOKEN_LEN} letters or digits"));
+            }
+        }
+        if self.operator_token == self.viewer_token {
+            return Err("api.viewer_token must differ from api.operator_token".into());
+        }
+        Ok(())
+    }
+}
+
+impl EarthConfig {
+    /// The operator secret key.
+    pub fn operator_key(&self) -> Result<OperatorKey, String> {
+        OperatorKey::from_hex(&self.operator_key).map_err(|e| format!("operator_key: {e}"))
+    }
 }
 
 impl SegmentConfig for EarthConfig {
     fn validate(&self) -> Result<(), String> {
         self.common.validate()?;
         self.net.validate("net")?;
+        self.operator_key()?;
+        self.api.validate()?;
         self.link.validate().map_err(|e| e.to_string())?;
         match (&self.teleprogram, self.earth.goals.is_empty()) {
             (Some(p), _) => p.validate().map_err(|e| format!("teleprogram: {e}")),

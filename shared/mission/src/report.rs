@@ -56,7 +56,7 @@ pub struct RunData {
 /// The uploaded teleprogram (from the Earth station's record of it).
 fn uploaded(earth: &[EarthRecord]) -> Option<&vap_protocol::Teleprogram> {
     earth.iter().find_map(|r| match r {
-        EarthRecord::Sent { body: Body::Message(vap_protocol::Message::TeleprogramUpload { program }), .. } => {
+        EarthRecord::Sent { body: Body::Message(vap_protocol::Message::TeleprogramUpload { program, .. }), .. } => {
             Some(program)
         }
         _ => None,

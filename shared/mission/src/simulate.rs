@@ -27,7 +27,11 @@
 //! - `scenario.toml`: the effective scenario, every default filled in;
 //! - `config/<process>.toml`: what each process was given;
 //! - `endpoints.json`: where each process of each network listens (for outside
-//!   observers), written once every process has reported it;
+//!   observers), written once every process has reported it, with the Earth
+//!   station's web API under `api`;
+//! - `operator.json`: the API's `url`, `operator_token` and `viewer_token`
+//!   (fresh for every run, like the operator key in the Earth station's and the
+//!   rover's configuration), written once every process is ready;
 //! - `logs/<process>.log`: each process's log (stderr) and `logs/<process>.out` (stdout);
 //! - `link-records.jsonl`, `earth-records.jsonl`: the raw records;
 //! - `summary.json`: `scenario`, `outcome`, `failure`, `end`, `link` (one
@@ -48,8 +52,8 @@ use serde_json::Value;
 use vap_clock::{Clock as _, ClockConfig, MissionTime, ScaledClock, Stopwatch};
 use vap_config::net::NetConfig;
 use vap_config::{
-    Common, EarthConfig, LinkProcessConfig, OrbiterConfig, ProcessLine, RecorderConfig, RoverConfig, Scenario,
-    SegmentConfig,
+    ApiSection, Common, EarthConfig, LinkProcessConfig, OrbiterConfig, ProcessLine, RecorderConfig, RoverConfig,
+    Scenario, SegmentConfig,
 };
 use vap_record::{
     EarthRecord, EndInfo, Evaluation, LinkRecord, MapEvent, MapState, Outcome, PlanEvent, Summary, read_jsonl,
@@ -161,6 +165,8 @@ struct Running {
     stdout_lines: mpsc::Receiver<String>,
     /// The endpoints it reported, by network.
     listening: BTreeMap<String, Vec<String>>,
+    /// The web API's URL it reported (the Earth station's `API` line).
+    api: Vec<String>,
     ready: bool,
     /// Lines read while waiting for something else, to be looked at later.
     backlog: Vec<ProcessLine>,
@@ -252,7 +258,15 @@ fn spawn(name: &'static str, bin_dir: &Path, config: &Path, logs: &Path) -> anyh
             }
         }
     });
-    Ok(Running { name, child, stdout_lines: rx, listening: BTreeMap::new(), ready: false, backlog: Vec::new() })
+    Ok(Running {
+        name,
+        child,
+        stdout_lines: rx,
+        listening: BTreeMap::new(),
+        api: Vec::new(),
+        ready: false,
+        backlog: Vec::new(),
+    })
 }
 
 impl Running {
@@ -300,6 +314,7 @@ impl Running {
                 self.listening.insert(network, endpoints);
             }
             ProcessLine::Ready { .. } => self.ready = true,
+            ProcessLine::Api(url) => self.api = vec![url],
             other => self.backlog.push(other),
         }
     }
@@ -380,6 +395,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     let any_port = || vec![NetConfig::ANY_LOOPBACK_PORT.to_string()];
     let clock = ClockConfig::starting_now(s.clock.scale, 0.0);
     let common = Common { clock, seed: s.seed, run_dir: run_dir.clone() };
+    let secrets = RunSecrets::generate();
     let ready_timeout = Duration::from_secs_f64(opts.ready_timeout_s);
     let mission_clock = ScaledClock::new(clock)?;
     let wall = Stopwatch::start();
@@ -430,6 +446,8 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             rover_start: s.rover.start,
             link: s.link.clone(),
             timeout_s: s.mission.timeout_s,
+            operator_key: secrets.key.secret_hex(),
+            api: secrets.api.clone(),
         };
         let path = write_config(&cfg_dir, "earth-station", earth_cfg.to_toml_string())?;
         let earth = spawn("earth-station", &opts.bin_dir, &path, &logs)?;
@@ -441,6 +459,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             common: common.clone(),
             net: NetConfig { listen: any_port(), connect: rover_connect },
             rover: s.rover,
+            operator_public_key: secrets.key.public().to_hex(),
         };
         let path = write_config(&cfg_dir, "rover", rover_cfg.to_toml_string())?;
         running.push(spawn("rover", &opts.bin_dir, &path, &logs)?);
@@ -455,6 +474,12 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             if opts.progress {
                 eprintln!("  {:>14}  {} ready", mission_clock.now().to_string(), r.name);
             }
+        }
+        let earth = running.iter().find(|r| r.name == "earth-station").context("the earth station runs")?;
+        let url = earth.api.first().context("earth-station reported no API line")?;
+        write_operator_file(&run_dir, url, &secrets.api)?;
+        if opts.progress {
+            eprintln!("  {:>14}  operator API at {url} (tokens in operator.json)", mission_clock.now().to_string());
         }
         Ok(())
     })();
@@ -645,8 +670,52 @@ fn endpoints_by_network(running: &[Running]) -> BTreeMap<&str, BTreeMap<&'static
         for (network, eps) in &r.listening {
             by_network.entry(network.as_str()).or_default().insert(r.name, eps);
         }
+        if !r.api.is_empty() {
+            by_network.entry("api").or_default().insert(r.name, &r.api);
+        }
     }
     by_network
+}
+
+/// The run's secrets, fresh from the operating system's randomness for every
+/// run: the operator key (the Earth station signs with it, the rover is given
+/// its public half) and the API's two bearer tokens.
+struct RunSecrets {
+    key: vap_protocol::signing::OperatorKey,
+    api: ApiSection,
+}
+
+impl RunSecrets {
+    fn generate() -> RunSecrets {
+        let token = || hex_string(&rand::random::<[u8; 32]>());
+        RunSecrets {
+            key: vap_protocol::signing::OperatorKey::from_secret_bytes(rand::random()),
+            api: ApiSection { operator_token: token(), viewer_token: token() },
+        }
+    }
+}
+
+fn hex_string(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// `operator.json`: the API's URL and the run's two tokens (readable by its owner only).
+fn write_operator_file(run_dir: &Path, url: &str, api: &ApiSection) -> anyhow::Result<()> {
+    let path = run_dir.join("operator.json");
+    let text = serde_json::to_string_pretty(&serde_json::json!({
+        "url": url,
+        "operator_token": api.operator_token,
+        "viewer_token": api.viewer_token,
+    }))?;
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
+    use std::io::Write as _;
+    options
+        .open(&path)
+        .and_then(|mut f| f.write_all(text.as_bytes()))
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// `endpoints.json` ([`endpoints_by_network`]), written whole (through a temporary

@@ -16,6 +16,8 @@
 //! networks and which ones the link carries in which direction;
 //! [`teleprogram`] holds the task-level teleprogram and its validation;
 //! [`route`] the route network a teleprogram carries (centimetres);
+//! [`signing`] the operator's signature and sequence number on every upload,
+//! and the rover's gate that checks them;
 //! [`hardware`] the rover's hardware messages (drive, mast and cameras,
 //! odometry and IMU) and the evaluation truth, which stay on the Mars network;
 //! [`angle`] the one angle helper the rover and the simulator share.
@@ -28,13 +30,14 @@ pub mod hardware;
 pub mod keys;
 pub mod message;
 pub mod route;
+pub mod signing;
 pub mod teleprogram;
 
 pub use message::*;
 pub use teleprogram::{Task, TaskAction, Teleprogram, TeleprogramError};
 
 /// The protocol version this build speaks. Bump it on any wire change.
-pub const PROTOCOL_VERSION: u16 = 5;
+pub const PROTOCOL_VERSION: u16 = 6;
 
 /// Who sent a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

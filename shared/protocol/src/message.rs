@@ -231,15 +231,23 @@ pub struct ImageMeta {
 /// A message of the mission.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {
-    /// Earth to rover: a task-level teleprogram.
+    /// Earth to rover: a task-level teleprogram, signed ([`crate::signing`]).
     TeleprogramUpload {
         /// The program.
         program: Teleprogram,
+        /// The upload's sequence number: strictly greater than every earlier upload's.
+        sequence: u64,
+        /// The operator key's ed25519 signature of [`crate::signing::signed_bytes`]
+        /// (64 bytes).
+        signature: Vec<u8>,
     },
     /// Rover to Earth: the teleprogram was accepted or rejected.
     TeleprogramAck {
         /// The program's id.
         program_id: String,
+        /// The sequence number of the upload acknowledged (what its sender claimed,
+        /// when the upload was refused for its signature).
+        sequence: u64,
         /// Accepted, or rejected with the reason.
         outcome: AckOutcome,
     },

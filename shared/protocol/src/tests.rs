@@ -87,14 +87,17 @@ fn state() -> impl Strategy<Value = RoverState> {
 
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
-        program().prop_map(|program| Message::TeleprogramUpload { program }),
-        (ident(), prop::option::of((prop::option::of(0..100u32), ".{0,40}"))).prop_map(|(program_id, rej)| {
-            let outcome = match rej {
-                None => AckOutcome::Accepted,
-                Some((task_index, reason)) => AckOutcome::Rejected { task_index, reason },
-            };
-            Message::TeleprogramAck { program_id, outcome }
-        }),
+        (program(), any::<u64>(), proptest::collection::vec(any::<u8>(), 0..80))
+            .prop_map(|(program, sequence, signature)| Message::TeleprogramUpload { program, sequence, signature }),
+        (ident(), any::<u64>(), prop::option::of((prop::option::of(0..100u32), ".{0,40}"))).prop_map(
+            |(program_id, sequence, rej)| {
+                let outcome = match rej {
+                    None => AckOutcome::Accepted,
+                    Some((task_index, reason)) => AckOutcome::Rejected { task_index, reason },
+                };
+                Message::TeleprogramAck { program_id, sequence, outcome }
+            }
+        ),
         (pose(), prop::option::of(ident()), state(), finite()).prop_map(
             |(world_from_rover, current_task, state, odometry_m)| Message::Telemetry {
                 world_from_rover,

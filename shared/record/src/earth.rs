@@ -274,13 +274,13 @@ impl EarthRecord {
 /// (telemetry, heartbeats, statistics, hardware).
 pub fn describe_message(m: &Message) -> Option<String> {
     Some(match m {
-        Message::TeleprogramUpload { program } => {
-            format!("teleprogram {} uploaded ({} tasks)", program.id, program.tasks.len())
+        Message::TeleprogramUpload { program, sequence, .. } => {
+            format!("teleprogram {} uploaded ({} tasks, signed, sequence {sequence})", program.id, program.tasks.len())
         }
-        Message::TeleprogramAck { program_id, outcome: AckOutcome::Accepted } => {
+        Message::TeleprogramAck { program_id, outcome: AckOutcome::Accepted, .. } => {
             format!("teleprogram {program_id} accepted on board")
         }
-        Message::TeleprogramAck { program_id, outcome: AckOutcome::Rejected { task_index, reason } } => {
+        Message::TeleprogramAck { program_id, outcome: AckOutcome::Rejected { task_index, reason }, .. } => {
             match task_index {
                 Some(i) => format!("teleprogram {program_id} rejected on board: task {i}: {reason}"),
                 None => format!("teleprogram {program_id} rejected on board: {reason}"),
@@ -339,7 +339,7 @@ mod tests {
             Node::Rover,
             4,
             t,
-            Message::TeleprogramAck { program_id: "p".into(), outcome: AckOutcome::Accepted },
+            Message::TeleprogramAck { program_id: "p".into(), sequence: 1, outcome: AckOutcome::Accepted },
         );
         let v = roundtrip(&EarthRecord::received(&ack, MissionTime::from_secs_f64(20.0)));
         assert_eq!(
@@ -351,7 +351,12 @@ mod tests {
             "id = \"p\"\n[[tasks]]\ntype = \"wait\"\nduration_s = 5\n[[tasks]]\ntype = \"move_to\"\nto = [1.0, 2.0]\n",
         )
         .unwrap();
-        let up = Envelope::new(Node::EarthStation, 0, t, Message::TeleprogramUpload { program });
+        let up = Envelope::new(
+            Node::EarthStation,
+            0,
+            t,
+            Message::TeleprogramUpload { program, sequence: 1, signature: vec![0; 64] },
+        );
         roundtrip(&EarthRecord::sent(&up));
         let image = Message::ImageProduct {
             meta: ImageMeta {

@@ -125,7 +125,9 @@ fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_no
             }
         }
     }
-    assert_eq!(ports.len(), 10, "five listeners per run: {ports:?}");
+    // Five zenoh listeners and the Earth station's API per run.
+    assert_eq!(ports.len(), 12, "six listeners per run: {ports:?}");
+    assert_eq!(ports.iter().filter(|p| p.starts_with("http://127.0.0.1:")).count(), 2, "{ports:?}");
 }
 
 #[test]
@@ -269,7 +271,7 @@ const SCALE: f64 = 50.0;
 fn a_teleprogram_arrives_after_light_time_and_serialisation_and_its_ack_one_light_time_later() {
     let light = 200.0;
     let uplink_bps = 20.0;
-    let (_dir, s) = run(
+    let (dir, s) = run(
         "light-time",
         &format!(
             r#"
@@ -329,6 +331,16 @@ duration_s = 30
     assert!(ack_received >= ack_sent + light, "ack received {ack_received} before {ack_sent} + {light}");
     assert!(ack_received <= ack_sent + light + tol, "ack received {ack_received}, sent {ack_sent}");
     assert_eq!(earth_ack["body"]["TeleprogramAck"]["outcome"], "Accepted");
+    assert_eq!(earth_ack["body"]["TeleprogramAck"]["sequence"], 1, "the first signed upload of the run");
+
+    // The operator API of the run: its URL in the endpoints, fresh tokens in operator.json.
+    let op: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("run/operator.json")).unwrap()).unwrap();
+    assert!(op["url"].as_str().unwrap().starts_with("http://127.0.0.1:"), "{op}");
+    assert_eq!(s["endpoints"]["api"]["earth-station"][0], op["url"]);
+    let (operator, viewer) = (op["operator_token"].as_str().unwrap(), op["viewer_token"].as_str().unwrap());
+    assert!(operator.len() == 64 && viewer.len() == 64 && operator != viewer, "{op}");
+    assert!(dir.path().join("run/earth-station.sqlite").is_file());
 }
 
 #[test]

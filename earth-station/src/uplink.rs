@@ -1,0 +1,40 @@
+//! The one way a teleprogram leaves Earth, for the automatic upload and the
+//! operator's alike: the stored program takes the next sequence number (in the
+//! store, so a restarted station never reuses one), is signed with the run's
+//! operator key ([`vap_protocol::signing`]) and sent up.
+
+use vap_net::Outbox;
+use vap_protocol::keys::{self, Direction};
+use vap_protocol::signing::OperatorKey;
+use vap_protocol::{Envelope, MessageKind};
+
+use crate::api::{Hub, UploadError};
+use crate::store::ProgramRow;
+
+/// Signs and sends the stored program `id`; returns what was sent and the program as it now stands.
+pub async fn upload(
+    hub: &Hub,
+    key: &OperatorKey,
+    outbox: &Outbox,
+    id: &str,
+) -> Result<(Envelope, ProgramRow), UploadError> {
+    let failed = |e: &dyn std::fmt::Display| UploadError::Failed(e.to_string());
+    let begun = {
+        let mut store = hub.store();
+        match store.begin_upload(id, hub.now()) {
+            Ok(Some(b)) => b,
+            Ok(None) => return Err(UploadError::NotFound(id.to_string())),
+            Err(crate::store::StoreError::Duplicate(_)) => {
+                let status = store.program(id).ok().flatten().map(|r| r.status.name().to_string());
+                return Err(UploadError::NotStored { id: id.to_string(), status: status.unwrap_or_default() });
+            }
+            Err(e) => return Err(failed(&e)),
+        }
+    };
+    let (program, sequence) = begun;
+    let key_expr = keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload);
+    let env = outbox.send(&key_expr, key.upload(program, sequence)).await.map_err(|e| failed(&e))?;
+    tracing::info!(sent = %env.sent, program = %id, sequence, "teleprogram signed and uploaded");
+    let row = hub.store().program(id).map_err(|e| failed(&e))?.ok_or_else(|| UploadError::NotFound(id.into()))?;
+    Ok((env, row))
+}
