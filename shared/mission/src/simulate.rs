@@ -4,10 +4,12 @@
 //! the run folder and starts the processes in turn, each listening on a port
 //! the OS gives it (port 0) and reporting it on a `LISTENING` line, so that
 //! two runs on one machine can never meet:
-//! 1. the link emulator, alone on both networks;
-//! 2. orbiter-sim (connecting to the link's Mars listener) and the Earth
-//!    station (connecting to the link's Earth listener);
+//! 1. the link emulator, alone on both networks (then the recorder, unless off);
+//! 2. orbiter-sim (connecting to the link's Mars listener);
 //! 3. the rover, connecting to the link and to orbiter-sim on Mars;
+//! 4. once the rover is ready (subscribed to the uplink), the Earth station
+//!    (connecting to the link's Earth listener): an upload due early can never
+//!    reach a rover not yet listening;
 //!
 //! then it waits for every `READY` line and follows the mission:
 //! - the Earth station prints `OUTCOME <json>` once the outcome is known
@@ -449,8 +451,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             operator_key: secrets.key.secret_hex(),
             api: secrets.api.clone(),
         };
-        let path = write_config(&cfg_dir, "earth-station", earth_cfg.to_toml_string())?;
-        let earth = spawn("earth-station", &opts.bin_dir, &path, &logs)?;
+        let earth_path = write_config(&cfg_dir, "earth-station", earth_cfg.to_toml_string())?;
         let orbiter = running.len() - 1;
         running[orbiter].wait_until("listening", ready_timeout, &stop, |r| r.listening.contains_key("mars"))?;
         let mut rover_connect = link_mars;
@@ -463,7 +464,11 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         };
         let path = write_config(&cfg_dir, "rover", rover_cfg.to_toml_string())?;
         running.push(spawn("rover", &opts.bin_dir, &path, &logs)?);
-        running.push(earth);
+        // The rover is subscribed to the uplink before the Earth station can send
+        // anything up: an upload due early would otherwise reach a rover not yet there.
+        let rover = running.len() - 1;
+        running[rover].wait_until("ready", ready_timeout, &stop, |r| r.ready)?;
+        running.push(spawn("earth-station", &opts.bin_dir, &earth_path, &logs)?);
         // Every segment listens; the recorder, already ready, listens on nothing.
         for r in running.iter_mut() {
             r.wait_until("listening", ready_timeout, &stop, |r| !r.listening.is_empty() || r.ready)?;
