@@ -480,11 +480,13 @@ impl Scenario {
     }
 
     fn validate_goals(&self) -> Result<(), ScenarioError> {
+        // The teleprogram's id rule, and short enough for the suffixes the planner adds.
         let id_rule = |field: &str, id: &str| {
-            let ok = !id.is_empty()
-                && id.len() <= 48
-                && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
-            if ok { Ok(()) } else { Err(invalid(field, format!("{id:?} must be 1-48 letters, digits, - _ ."))) }
+            vap_protocol::teleprogram::check_id("id", id).map_err(|e| invalid(field, e))?;
+            if id.len() > 48 {
+                return Err(invalid(field, format!("{id:?} is longer than 48 characters")));
+            }
+            Ok(())
         };
         id_rule("earth.program_id", &self.earth.program_id)?;
         self.earth.routes.validate().map_err(|e| invalid("earth.routes", e.to_string()))?;

@@ -176,7 +176,9 @@ pub enum TeleprogramFileError {
     Invalid(#[from] TeleprogramError),
 }
 
-pub(crate) fn check_id(what: &str, id: &str) -> Result<(), String> {
+/// The rule of every id of a program: 1-64 letters, digits, `-`, `_`, `.`, `:`; the
+/// reason names `what`.
+pub fn check_id(what: &str, id: &str) -> Result<(), String> {
     if id.is_empty() {
         return Err(format!("{what} must not be empty"));
     }

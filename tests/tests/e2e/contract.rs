@@ -7,14 +7,12 @@
 
 use std::path::PathBuf;
 use std::process::Command;
-use std::time::Duration;
 
 use vap_clock::{ClockConfig, ScaledClock, SharedClock};
 use vap_config::net::NetConfig;
 use vap_config::{ApiSection, Common, EarthConfig, Scenario, SegmentConfig};
-use vap_net::Outbox;
 use vap_protocol::signing::OperatorKey;
-use vap_protocol::{Message, Node, Task, TaskAction, Teleprogram, keys};
+use vap_protocol::{Task, TaskAction, Teleprogram};
 
 use super::earth_restart::start;
 
@@ -80,21 +78,7 @@ async fn schemathesis_finds_no_server_error_and_no_response_off_the_document() {
     };
     let cfg_path = dir.path().join("earth-station.toml");
     std::fs::write(&cfg_path, config.to_toml_string().unwrap()).unwrap();
-    let link = Outbox::new(earth.clone(), Node::Link, clock.clone());
-    let stats = tokio::spawn(async move {
-        for _ in 0..3000 {
-            let body = Message::LinkStats {
-                uplink: Default::default(),
-                downlink: Default::default(),
-                orbiter: Default::default(),
-                light_time_s: 0.0,
-                contact: (true, true),
-                malformed: 0,
-            };
-            let _ = link.send(keys::LINK_STATS, body).await;
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    });
+    let stats = super::play_link(&earth, clock.clone(), 3000);
     let mut station = start(&cfg_path, &dir.path().join("earth-station.log"));
     let report = dir.path().join("schemathesis");
     let mut cmd = Command::new(&st);

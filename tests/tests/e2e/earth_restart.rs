@@ -116,21 +116,7 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
     let log = dir.path().join("earth-station.log");
 
     // The test is the link (statistics) and the rover (acknowledgements, telemetry).
-    let link = Outbox::new(earth.clone(), Node::Link, clock.clone());
-    let stats = tokio::spawn(async move {
-        for _ in 0..1200 {
-            let body = Message::LinkStats {
-                uplink: Default::default(),
-                downlink: Default::default(),
-                orbiter: Default::default(),
-                light_time_s: 0.0,
-                contact: (true, true),
-                malformed: 0,
-            };
-            let _ = link.send(keys::LINK_STATS, body).await;
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    });
+    let stats = super::play_link(&earth, clock.clone(), 1200);
     let mut uplink = Inbox::subscribe(&earth, keys::UPLINK_ALL, keys::carried_kinds(Direction::Uplink)).await.unwrap();
     let rover = Outbox::new(earth.clone(), Node::Rover, clock.clone());
     let down = |k| keys::carried_key(Direction::Downlink, k);

@@ -49,21 +49,7 @@ async fn forged_altered_and_replayed_uploads_are_refused_home_and_never_executed
 
     let mut down = Inbox::subscribe(&mars, keys::DOWNLINK_ALL, keys::carried_kinds(Direction::Downlink)).await.unwrap();
     // The test is the link: statistics until the rover is up (its first telemetry).
-    let link = Outbox::new(mars.clone(), Node::Link, clock.clone());
-    let stats = tokio::spawn(async move {
-        for _ in 0..600 {
-            let body = Message::LinkStats {
-                uplink: Default::default(),
-                downlink: Default::default(),
-                orbiter: Default::default(),
-                light_time_s: 0.0,
-                contact: (true, true),
-                malformed: 0,
-            };
-            let _ = link.send(keys::LINK_STATS, body).await;
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    });
+    let stats = super::play_link(&mars, clock.clone(), 600);
     let mut acks: Vec<(String, u64, AckOutcome)> = Vec::new();
     let mut events: Vec<(String, TaskEventKind)> = Vec::new();
     let mut next = async |what: &str| {
