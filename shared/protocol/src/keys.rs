@@ -26,6 +26,13 @@
 //! simulator (`vap-terrain`, `orbiter-sim`). The rover knows where it is only
 //! from its own sensors.
 //!
+//! `vap/up/transport_ack` and `vap/down/transport_ack` carry the reliable
+//! transport's acknowledgements ([`TransportAck`](crate::Message::TransportAck)):
+//! the Earth station's of the rover's streams up, the rover's of the Earth
+//! station's down. Which messages travel with a [`Reliable`](crate::Reliable)
+//! header: the teleprogram upload up; the acknowledgement, task events and data
+//! products down (`vap-transport` says why); telemetry and heartbeats stay best effort.
+//!
 //! `<kind>` is [`MessageKind::name`]. A payload on a carried key must decode to
 //! one of the kinds [`carried_kinds`] allows for that direction; the link counts
 //! and logs anything else and keeps running.
@@ -131,9 +138,10 @@ impl std::fmt::Display for Direction {
 /// The kinds each direction carries.
 pub fn carried_kinds(direction: Direction) -> &'static [MessageKind] {
     match direction {
-        Direction::Uplink => &[MessageKind::TeleprogramUpload, MessageKind::Heartbeat],
+        Direction::Uplink => &[MessageKind::TeleprogramUpload, MessageKind::Heartbeat, MessageKind::TransportAck],
         Direction::Downlink => &[
             MessageKind::TeleprogramAck,
+            MessageKind::TransportAck,
             MessageKind::Telemetry,
             MessageKind::TaskEvent,
             MessageKind::ImageProduct,

@@ -21,6 +21,12 @@
 //! [`hardware`] the rover's hardware messages (drive, mast and cameras,
 //! odometry and IMU) and the evaluation truth, which stay on the Mars network;
 //! [`angle`] the one angle helper the rover and the simulator share.
+//!
+//! A message that must arrive (a command up, the rover's acknowledgements,
+//! events and data down) carries a [`Reliable`] header in its envelope: its
+//! stream (the priority class) and its number in that stream of that sender.
+//! The receiver answers with [`Message::TransportAck`]s; the state machine of
+//! both ends is `vap-transport`'s (retransmission, duplicates, order).
 
 use serde::{Deserialize, Serialize};
 use vap_clock::MissionTime;
@@ -37,7 +43,7 @@ pub use message::*;
 pub use teleprogram::{Task, TaskAction, Teleprogram, TeleprogramError};
 
 /// The protocol version this build speaks. Bump it on any wire change.
-pub const PROTOCOL_VERSION: u16 = 6;
+pub const PROTOCOL_VERSION: u16 = 7;
 
 /// Who sent a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -87,14 +93,21 @@ pub struct Envelope {
     pub sender: Node,
     /// Mission time of sending.
     pub sent: MissionTime,
+    /// The reliable transport's header, on a message that must arrive (None: best effort).
+    pub reliable: Option<Reliable>,
     /// The message.
     pub body: Message,
 }
 
 impl Envelope {
-    /// Wraps `body` with a header of the current version.
+    /// Wraps `body` with a header of the current version (best effort: no [`Reliable`] header).
     pub fn new(sender: Node, seq: u64, sent: MissionTime, body: Message) -> Self {
-        Envelope { version: PROTOCOL_VERSION, kind: body.kind(), seq, sender, sent, body }
+        Envelope { version: PROTOCOL_VERSION, kind: body.kind(), seq, sender, sent, reliable: None, body }
+    }
+
+    /// The same envelope with the reliable transport's header.
+    pub fn with_reliable(self, reliable: Reliable) -> Self {
+        Envelope { reliable: Some(reliable), ..self }
     }
 }
 
@@ -166,6 +179,7 @@ struct Header {
     seq: u64,
     sender: Node,
     sent: MissionTime,
+    reliable: Option<Reliable>,
 }
 
 /// Encodes an envelope: the one way out.
@@ -176,7 +190,13 @@ pub fn encode(envelope: &Envelope) -> Result<Vec<u8>, EncodeError> {
     }
     let ser = |e: postcard::Error| EncodeError::Serialise(e.to_string());
     let mut out = postcard::to_stdvec(&envelope.version).map_err(ser)?;
-    let header = Header { kind: envelope.kind, seq: envelope.seq, sender: envelope.sender, sent: envelope.sent };
+    let header = Header {
+        kind: envelope.kind,
+        seq: envelope.seq,
+        sender: envelope.sender,
+        sent: envelope.sent,
+        reliable: envelope.reliable,
+    };
     out.extend(postcard::to_stdvec(&header).map_err(ser)?);
     out.extend(postcard::to_stdvec(&envelope.body).map_err(ser)?);
     Ok(out)
@@ -208,7 +228,15 @@ pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
     if body.kind() != header.kind {
         return Err(DecodeError::KindMismatch { declared: header.kind, actual: body.kind() });
     }
-    Ok(Envelope { version, kind: header.kind, seq: header.seq, sender: header.sender, sent: header.sent, body })
+    Ok(Envelope {
+        version,
+        kind: header.kind,
+        seq: header.seq,
+        sender: header.sender,
+        sent: header.sent,
+        reliable: header.reliable,
+        body,
+    })
 }
 
 /// Decodes an envelope and checks that its kind is one of `expected`.

@@ -39,11 +39,13 @@ pub enum MessageKind {
     TruthPose,
     /// [`Message::TruthSite`].
     TruthSite,
+    /// [`Message::TransportAck`].
+    TransportAck,
 }
 
 impl MessageKind {
     /// Every kind.
-    pub const ALL: [MessageKind; 14] = [
+    pub const ALL: [MessageKind; 15] = [
         MessageKind::TeleprogramUpload,
         MessageKind::TeleprogramAck,
         MessageKind::Telemetry,
@@ -58,6 +60,7 @@ impl MessageKind {
         MessageKind::Sensors,
         MessageKind::TruthPose,
         MessageKind::TruthSite,
+        MessageKind::TransportAck,
     ];
 
     /// The snake_case name used in keys, logs and `summary.json`.
@@ -77,6 +80,7 @@ impl MessageKind {
             MessageKind::Sensors => "sensors",
             MessageKind::TruthPose => "truth_pose",
             MessageKind::TruthSite => "truth_site",
+            MessageKind::TransportAck => "transport_ack",
         }
     }
 
@@ -87,7 +91,8 @@ impl MessageKind {
             MessageKind::TeleprogramUpload
             | MessageKind::TeleprogramAck
             | MessageKind::Drive
-            | MessageKind::CaptureRequest => Priority::Command,
+            | MessageKind::CaptureRequest
+            | MessageKind::TransportAck => Priority::Command,
             MessageKind::TaskEvent | MessageKind::Heartbeat => Priority::Event,
             MessageKind::Telemetry
             | MessageKind::LinkStats
@@ -382,6 +387,33 @@ pub enum Message {
         /// The whole site configuration, JSON (the terrain crate's `SiteConfig`).
         config_json: String,
     },
+    /// Either end of the reliable transport to the other (`vap-transport`),
+    /// best effort itself: what it has of each of the other's streams.
+    TransportAck {
+        /// One entry per stream it has received anything on, by priority.
+        streams: Vec<StreamAck>,
+    },
+}
+
+/// The reliable transport's header on a message that must arrive: its stream
+/// (one per priority class and sender) and its number in it, from 1.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct Reliable {
+    /// The stream: the message's priority class.
+    pub stream: Priority,
+    /// Its number in the stream, from 1, never reused by that sender.
+    pub seq: u64,
+}
+
+/// What a receiver holds of one of the sender's streams.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StreamAck {
+    /// The stream.
+    pub stream: Priority,
+    /// Every message numbered up to this one (0: none) has been delivered.
+    pub through: u64,
+    /// Messages beyond `through` held for delivery (waiting for a gap), ascending.
+    pub beyond: Vec<u64>,
 }
 
 impl Message {
@@ -402,6 +434,7 @@ impl Message {
             Message::Sensors { .. } => MessageKind::Sensors,
             Message::TruthPose { .. } => MessageKind::TruthPose,
             Message::TruthSite { .. } => MessageKind::TruthSite,
+            Message::TransportAck { .. } => MessageKind::TransportAck,
         }
     }
 }

@@ -142,6 +142,11 @@ fn message() -> impl Strategy<Value = Message> {
         (ident(), ".{0,30}", prop::collection::vec(any::<u8>(), 0..300))
             .prop_map(|(product_id, description, data)| Message::DataProduct { product_id, description, data }),
         (node(), any::<i64>()).prop_map(|(node, t)| Message::Heartbeat { node, started: MissionTime(t) }),
+        prop::collection::vec((priority(), any::<u64>(), prop::collection::vec(any::<u64>(), 0..5)), 0..4).prop_map(
+            |streams| Message::TransportAck {
+                streams: streams.into_iter().map(|(stream, through, beyond)| StreamAck { stream, through, beyond }).collect()
+            }
+        ),
         (stats(), stats(), stats(), 0.0..2000.0f64, any::<(bool, bool)>(), any::<u64>()).prop_map(
             |(uplink, downlink, orbiter, light_time_s, contact, malformed)| {
                 Message::LinkStats { uplink, downlink, orbiter, light_time_s, contact, malformed }
@@ -231,9 +236,20 @@ fn any_message() -> impl Strategy<Value = Message> {
     prop_oneof![8 => message(), 6 => hardware_message()]
 }
 
+fn priority() -> impl Strategy<Value = Priority> {
+    prop_oneof![Just(Priority::Bulk), Just(Priority::Telemetry), Just(Priority::Event), Just(Priority::Command)]
+}
+
 fn envelope() -> impl Strategy<Value = Envelope> {
-    (node(), any::<u64>(), any::<i64>(), any_message())
-        .prop_map(|(sender, seq, t, body)| Envelope::new(sender, seq, MissionTime(t), body))
+    (node(), any::<u64>(), any::<i64>(), any_message(), prop::option::of((priority(), any::<u64>()))).prop_map(
+        |(sender, seq, t, body, reliable)| {
+            let env = Envelope::new(sender, seq, MissionTime(t), body);
+            match reliable {
+                Some((stream, seq)) => env.with_reliable(Reliable { stream, seq }),
+                None => env,
+            }
+        },
+    )
 }
 
 proptest! {
@@ -303,6 +319,7 @@ fn a_header_that_lies_about_its_kind_is_refused() {
             seq: 7,
             sender: Node::Rover,
             sent: MissionTime(42),
+            reliable: None,
         })
         .unwrap(),
     );
