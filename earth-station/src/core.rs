@@ -86,6 +86,13 @@ impl Station {
         }
     }
 
+    /// Goes on from the outcome a station concluded before it restarted (from
+    /// its store): concluded again, so announced again (once), and final.
+    /// (A program uploaded before is not uploaded again: the store refuses it.)
+    pub fn restore(&mut self, outcome: Option<Outcome>) -> Vec<Action> {
+        outcome.and_then(|o| self.conclude(o)).into_iter().collect()
+    }
+
     /// What is due at `now`.
     pub fn tick(&mut self, now: MissionTime) -> Vec<Action> {
         let mut out = Vec::new();
@@ -319,6 +326,16 @@ mod tests {
         assert!(st.map_requested());
         // Later views (a second acquisition) ask for nothing more.
         assert!(st.received(&view(2, 90.0)).is_empty());
+    }
+
+    #[test]
+    fn a_restored_outcome_is_announced_again_and_final() {
+        let mut st = station();
+        assert!(st.restore(None).is_empty());
+        let done = Outcome::Completed { completed: 1, failed: 0 };
+        assert_eq!(st.restore(Some(done.clone())), vec![Action::Announce(done.clone())]);
+        assert!(st.tick(s(2000.0)).iter().all(|a| !matches!(a, Action::Announce(_))), "no timeout after it");
+        assert_eq!(st.outcome(), Some(&done));
     }
 
     #[test]

@@ -10,6 +10,15 @@
 //! decisions are in [`core`], a state machine driven by mission time and
 //! arrivals, with no network; the map and the planning run on blocking threads
 //! ([`map`], [`planning`]).
+//!
+//! Uploads go up through the reliable transport (`vap-transport`, see
+//! [`uplink`]); what the rover sends reliably (its acknowledgements, task
+//! events, data) is delivered once and in order per stream, stored with the
+//! transport's state in one transaction ([`store::Store::received_all`]) and
+//! only then acknowledged; copies are recorded as duplicates in
+//! `earth-records.jsonl` and not acted on. A station restarted on its run
+//! folder goes on from its store: the transport's state, the programs and
+//! their status, the outcome if it was known.
 
 pub mod api;
 pub mod core;
@@ -26,12 +35,16 @@ use vap_clock::{MissionTime, ScaledClock, SharedClock};
 use vap_config::EarthConfig;
 use vap_net::{Inbox, Outbox};
 use vap_protocol::keys::{self, Direction};
-use vap_protocol::{AckOutcome, Message, MessageKind, Node, TaskEventKind};
+use vap_protocol::{AckOutcome, Envelope, Message, MessageKind, Node, TaskEventKind};
+use vap_transport::{Endpoint, Received, TransportConfig};
 
 use crate::core::{Action, Plan, Station};
 use record::{Outcome, Recorder};
 use vap_mapping::site_map::SiteMap;
 use vap_record::{MapEvent, MapState, PlanEvent};
+
+/// The name of the transport's state in the store's journal.
+pub const TRANSPORT_JOURNAL: &str = "transport";
 
 /// Runs the Earth station until it is asked to stop (SIGTERM or Ctrl-C).
 ///
@@ -50,6 +63,18 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     // The store and the API first: the API line comes before the LISTENING line.
     let run_dir = &config.common.run_dir;
     let store = store::Store::open(&run_dir.join(store::FILE_NAME))?;
+    let mut transport: Endpoint<Envelope> = match store.journal(TRANSPORT_JOURNAL)? {
+        Some(bytes) => Endpoint::from_state_bytes(TransportConfig::default(), &bytes)
+            .context("earth-station: the transport state in the store")?,
+        None => Endpoint::new(TransportConfig::default()),
+    };
+    transport.set_rate_bps(match config.link.uplink.bandwidth_bps {
+        vap_config::link::Bandwidth::BitsPerSecond(b) => Some(b),
+        vap_config::link::Bandwidth::Unlimited => None,
+    });
+    let light_time = vap_link::model::LightTime::from_config(&config.link.light_time);
+    // What the station concluded before a restart, if anything.
+    let restored = restored(&store, config.teleprogram.as_ref().map(|p| p.id.as_str()))?;
     let (upload_tx, mut upload_rx) = tokio::sync::mpsc::channel::<api::UploadOrder>(16);
     let hub = Arc::new(api::Hub::new(store, clock.clone(), run_dir, upload_tx));
     let tokens = api::Tokens::new(&config.api.operator_token, &config.api.viewer_token);
@@ -66,12 +91,13 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     vap_net::await_link(&mut stats, "earth-station", std::time::Duration::from_secs(30)).await?;
     vap_net::announce_ready("earth-station", clock.now());
 
-    let mut recorder = Recorder::create(&config.common.run_dir.join("earth-records.jsonl"))?;
+    let mut recorder = Recorder::open(&config.common.run_dir.join("earth-records.jsonl"))?;
     let mut station = Station::new(Plan {
         program: config.teleprogram.clone(),
         upload_at: MissionTime::from_secs_f64(config.earth.upload_at_s),
         deadline: MissionTime::from_secs_f64(config.timeout_s),
     });
+    let mut restored_actions = station.restore(restored);
     let mut shutdown = vap_net::shutdown();
     // The site map is built on a blocking thread; its result comes back here.
     let (map_tx, mut map_rx) = tokio::sync::mpsc::unbounded_channel::<anyhow::Result<SiteMap>>();
@@ -88,14 +114,33 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         clock: &clock,
         hub: &hub,
         key: &key,
+        transport,
     };
+    for action in restored_actions.drain(..) {
+        act(action, &mut ctx, &mut recorder, &mut map_status).await?;
+    }
 
     loop {
         let now = clock.now();
+        ctx.transport.set_light_time(light_time.at(now).as_secs_f64());
         for action in station.tick(now) {
             act(action, &mut ctx, &mut recorder, &mut map_status).await?;
         }
-        let wake = station.next_deadline().unwrap_or(MissionTime(i64::MAX));
+        // What the rover has not acknowledged in time goes again.
+        let again = ctx.transport.due(now);
+        if !again.is_empty() {
+            hub.store().set_journal(TRANSPORT_JOURNAL, &ctx.transport.state_bytes())?;
+        }
+        for (r, first) in again {
+            let key = keys::carried_key(Direction::Uplink, first.kind);
+            let env = outbox.send_reliable(&key, first.body, r).await?;
+            tracing::info!(kind = env.kind.name(), stream = ?r.stream, seq = r.seq, "sent again: not acknowledged in time");
+            recorder.sent(&env)?;
+        }
+        let mut wake = station.next_deadline().unwrap_or(MissionTime(i64::MAX));
+        if let Some(d) = ctx.transport.next_deadline() {
+            wake = wake.min(d.max(now + vap_clock::MissionDuration::from_millis(1)));
+        }
         tokio::select! {
             received = downlink.recv() => {
                 let Some(received) = received else { anyhow::bail!("earth-station: the Earth network session closed") };
@@ -107,18 +152,24 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                         continue;
                     }
                 };
-                recorder.received(&env, arrived)?;
-                hub.received(&env, arrived)?;
-                log_received(&env, arrived);
-                for action in station.received(&env) {
-                    act(action, &mut ctx, &mut recorder, &mut map_status).await?;
+                for env in arrival(env, arrived, &mut ctx.transport, &hub, &mut recorder)? {
+                    log_received(&env, arrived);
+                    for action in station.received(&env) {
+                        act(action, &mut ctx, &mut recorder, &mut map_status).await?;
+                    }
+                }
+                // Acknowledged once stored (`arrival` stored it with the transport's state).
+                if let Some(streams) = ctx.transport.take_ack() {
+                    let key = keys::carried_key(Direction::Uplink, MessageKind::TransportAck);
+                    let env = outbox.send(&key, Message::TransportAck { streams }).await?;
+                    recorder.sent(&env)?;
                 }
             }
             Some(Ok((_key, env))) = stats.recv() => {
                 hub.received(&env, clock.now())?;
             }
             Some(order) = upload_rx.recv() => {
-                let result = uplink::upload(&hub, &key, &outbox, &order.id).await;
+                let result = uplink::upload(&hub, &key, &outbox, &mut ctx.transport, &order.id).await;
                 if let Ok((env, _)) = &result {
                     recorder.sent(env)?;
                 }
@@ -184,6 +235,68 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     Ok(outcome)
 }
 
+/// What an arrival from the downlink gives the station to act on: a best-effort
+/// message as it is, a reliable one once in order (and never twice), an
+/// acknowledgement of its uploads nothing (it only frees them). Everything that
+/// arrives is recorded in `earth-records.jsonl` (copies as duplicates); what is
+/// delivered is stored, with the transport's state when it came reliably.
+fn arrival(
+    env: Envelope,
+    arrived: MissionTime,
+    transport: &mut Endpoint<Envelope>,
+    hub: &api::Hub,
+    recorder: &mut Recorder,
+) -> anyhow::Result<Vec<Envelope>> {
+    if let Message::TransportAck { streams } = &env.body {
+        recorder.received(&env, arrived)?;
+        if transport.acknowledged(streams) > 0 {
+            hub.store().set_journal(TRANSPORT_JOURNAL, &transport.state_bytes())?;
+        }
+        return Ok(Vec::new());
+    }
+    let Some(r) = env.reliable else {
+        recorder.received(&env, arrived)?;
+        hub.received(&env, arrived)?;
+        return Ok(vec![env]);
+    };
+    let outcome = transport.receive(r, env.clone());
+    if outcome == Received::Duplicate {
+        recorder.duplicate(&env, arrived)?;
+        return Ok(Vec::new());
+    }
+    recorder.received(&env, arrived)?;
+    let delivered: Vec<Envelope> = match outcome {
+        Received::Delivered(d) => d.into_iter().map(|(_, e)| e).collect(),
+        Received::Held => Vec::new(),
+        Received::OutOfWindow | Received::Duplicate => {
+            tracing::warn!(stream = ?r.stream, seq = r.seq, "downlink too far ahead: dropped, to come again");
+            return Ok(Vec::new());
+        }
+    };
+    hub.received_all(&delivered, arrived, (TRANSPORT_JOURNAL, &transport.state_bytes()))?;
+    Ok(delivered)
+}
+
+/// What the store says the station concluded before it restarted: the
+/// outcome of the mission's program (the given program's id, or the one the
+/// station planned and stored itself).
+fn restored(store: &store::Store, given: Option<&str>) -> anyhow::Result<Option<Outcome>> {
+    let rows = store.programs()?;
+    let row = match given {
+        Some(id) => rows.iter().find(|r| r.id == id),
+        None => rows.iter().find(|r| r.source == store::ProgramSource::Automatic),
+    };
+    let Some(row) = row else { return Ok(None) };
+    Ok(match row.status {
+        store::ProgramStatus::Completed => Some(Outcome::Completed {
+            completed: row.tasks_completed.unwrap_or(0),
+            failed: row.tasks_failed.unwrap_or(0),
+        }),
+        store::ProgramStatus::Rejected => Some(Outcome::Rejected { reason: row.reason.clone().unwrap_or_default() }),
+        _ => None,
+    })
+}
+
 /// A program planned on the map, and what to record of it.
 struct Planned {
     program: vap_protocol::Teleprogram,
@@ -202,6 +315,8 @@ struct Ctx<'a> {
     clock: &'a SharedClock,
     hub: &'a api::Hub,
     key: &'a vap_protocol::signing::OperatorKey,
+    /// The station's end of the reliable transport.
+    transport: Endpoint<Envelope>,
 }
 
 /// Plans the program on the map, checks that the uplink can carry it before the
@@ -257,7 +372,7 @@ async fn act(
         Action::Upload(program) => {
             // The same path as the operator's upload: stored, signed, sent.
             if ctx.hub.store_automatic(&program)? {
-                let (env, _) = uplink::upload(ctx.hub, ctx.key, ctx.outbox, &program.id).await?;
+                let (env, _) = uplink::upload(ctx.hub, ctx.key, ctx.outbox, &mut ctx.transport, &program.id).await?;
                 recorder.sent(&env)?;
             } else {
                 tracing::warn!(program = %program.id, "already uploaded before this station started: not again");

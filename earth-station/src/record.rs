@@ -18,9 +18,10 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Creates (truncates) the record file.
-    pub fn create(path: &Path) -> Result<Recorder, RecordError> {
-        Ok(Recorder { out: JsonlWriter::create(path)? })
+    /// Opens the record file to append to it (a restarted station goes on with
+    /// the same file; a new run folder starts it).
+    pub fn open(path: &Path) -> Result<Recorder, RecordError> {
+        Ok(Recorder { out: JsonlWriter::append(path)? })
     }
 
     fn write(&mut self, r: &EarthRecord) -> Result<(), RecordError> {
@@ -36,6 +37,11 @@ impl Recorder {
     /// A message that arrived at `arrived`.
     pub fn received(&mut self, env: &Envelope, arrived: MissionTime) -> Result<(), RecordError> {
         self.write(&EarthRecord::received(env, arrived))
+    }
+
+    /// A copy of a reliable message delivered before (dropped by the transport).
+    pub fn duplicate(&mut self, env: &Envelope, arrived: MissionTime) -> Result<(), RecordError> {
+        self.write(&EarthRecord::duplicate(env, arrived))
     }
 
     /// A payload that did not decode.

@@ -10,7 +10,12 @@
 //! - `records`: every message that came down (and every link statistic), with
 //!   its mission times of sending and of arrival, a JSON summary of its body and,
 //!   for data and image products, the bytes;
-//! - `map_files`: the site map's files in the run folder.
+//! - `map_files`: the site map's files in the run folder;
+//! - `journal`: the station's end of the reliable transport (`vap-transport`:
+//!   what it received of the rover's streams, its uploads not yet
+//!   acknowledged), written in the transaction that stores what the transport
+//!   delivered ([`Store::received_all`]): a record and the acknowledgement
+//!   state that covers it are stored together or not at all.
 //!
 //! Every write is one transaction: nothing is stored half-way.
 
@@ -45,7 +50,8 @@ pub enum StoreError {
 
 type Result<T> = std::result::Result<T, StoreError>;
 
-const MIGRATIONS: &[M<'static>] = &[M::up(
+const MIGRATIONS: &[M<'static>] = &[
+    M::up(
     "CREATE TABLE teleprograms (
         id TEXT PRIMARY KEY NOT NULL,
         program TEXT NOT NULL,
@@ -82,7 +88,9 @@ const MIGRATIONS: &[M<'static>] = &[M::up(
         bytes INTEGER NOT NULL,
         at_s REAL NOT NULL
     ) STRICT;",
-)];
+    ),
+    M::up(vap_transport::journal::SCHEMA),
+];
 
 /// Where a teleprogram is in its life.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
@@ -317,65 +325,35 @@ impl Store {
     /// Records a message that came down, and what it says of a stored program
     /// (an acknowledgement of its upload, its completion), in one transaction.
     pub fn received(&mut self, env: &Envelope, arrived: MissionTime) -> Result<Record> {
-        // The record's form of the body (bulk payloads by their size; their bytes in `data`).
-        let body = serde_json::to_value(vap_record::earth::Body::of(&env.body))
-            .map_err(|e| StoreError::Corrupt(e.to_string()))?;
-        let (product_id, data) = match &env.body {
-            Message::ImageProduct { meta, pixels } => (Some(meta.product_id.as_str()), Some(pixels.as_slice())),
-            Message::DataProduct { product_id, data, .. } => (Some(product_id.as_str()), Some(data.as_slice())),
-            _ => (None, None),
-        };
         let tx = self.conn.transaction()?;
-        tx.execute(
-            "INSERT INTO records (kind, sender, seq, sent_s, received_s, body, product_id, data)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-            params![
-                env.kind.name(),
-                env.sender.name(),
-                env.seq as i64,
-                secs(env.sent),
-                secs(arrived),
-                body.to_string(),
-                product_id,
-                data
-            ],
-        )?;
-        let n = tx.last_insert_rowid() as u64;
-        let (sent, got) = (secs(env.sent), secs(arrived));
-        match &env.body {
-            // Only the upload this acknowledgement names (by its sequence number) changes.
-            Message::TeleprogramAck { program_id, sequence, outcome } => {
-                let (status, reason, task_index) = match outcome {
-                    AckOutcome::Accepted => ("acknowledged", None, None),
-                    AckOutcome::Rejected { task_index, reason } => ("rejected", Some(reason.as_str()), *task_index),
-                };
-                tx.execute(
-                    "UPDATE teleprograms SET status = ?3, reason = ?4, task_index = ?5, ack_sent_s = ?6,
-                         ack_received_s = ?7
-                     WHERE id = ?1 AND sequence = ?2 AND status = 'uploaded'",
-                    params![program_id, *sequence as i64, status, reason, task_index, sent, got],
-                )?;
-            }
-            Message::TaskEvent { program_id, event: TaskEventKind::ProgramCompleted { completed, failed }, .. } => {
-                tx.execute(
-                    "UPDATE teleprograms SET status = 'completed', completed_sent_s = ?2, completed_received_s = ?3,
-                         tasks_completed = ?4, tasks_failed = ?5
-                     WHERE id = ?1 AND status IN ('uploaded', 'acknowledged')",
-                    params![program_id, sent, got, completed, failed],
-                )?;
-            }
-            _ => {}
-        }
+        let record = insert_received(&tx, env, arrived)?;
         tx.commit()?;
-        Ok(Record {
-            n,
-            kind: env.kind.name().into(),
-            sender: env.sender.name().into(),
-            seq: env.seq,
-            sent_s: sent,
-            received_s: got,
-            body,
-        })
+        Ok(record)
+    }
+
+    /// Records messages the transport delivered, and journals `journal`
+    /// (name, value) with them, in one transaction.
+    pub fn received_all(
+        &mut self,
+        envs: &[Envelope],
+        arrived: MissionTime,
+        journal: (&str, &[u8]),
+    ) -> Result<Vec<Record>> {
+        let tx = self.conn.transaction()?;
+        let records = envs.iter().map(|env| insert_received(&tx, env, arrived)).collect::<Result<Vec<_>>>()?;
+        vap_transport::journal::put(&tx, journal.0, journal.1)?;
+        tx.commit()?;
+        Ok(records)
+    }
+
+    /// Journals `value` under `name`.
+    pub fn set_journal(&mut self, name: &str, value: &[u8]) -> Result<()> {
+        Ok(vap_transport::journal::put(&self.conn, name, value)?)
+    }
+
+    /// The value journalled under `name`.
+    pub fn journal(&self, name: &str) -> Result<Option<Vec<u8>>> {
+        Ok(vap_transport::journal::get(&self.conn, name)?)
     }
 
     /// Records after record `after`, oldest first, at most `limit`, of one kind if asked.
@@ -458,6 +436,67 @@ impl Store {
         })?;
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
+}
+
+/// Inserts the record of a message that came down, and applies what it says of a stored program.
+fn insert_received(tx: &rusqlite::Transaction<'_>, env: &Envelope, arrived: MissionTime) -> Result<Record> {
+    // The record's form of the body (bulk payloads by their size; their bytes in `data`).
+    let body = serde_json::to_value(vap_record::earth::Body::of(&env.body))
+        .map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    let (product_id, data) = match &env.body {
+        Message::ImageProduct { meta, pixels } => (Some(meta.product_id.as_str()), Some(pixels.as_slice())),
+        Message::DataProduct { product_id, data, .. } => (Some(product_id.as_str()), Some(data.as_slice())),
+        _ => (None, None),
+    };
+    tx.execute(
+        "INSERT INTO records (kind, sender, seq, sent_s, received_s, body, product_id, data)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+        params![
+            env.kind.name(),
+            env.sender.name(),
+            env.seq as i64,
+            secs(env.sent),
+            secs(arrived),
+            body.to_string(),
+            product_id,
+            data
+        ],
+    )?;
+    let n = tx.last_insert_rowid() as u64;
+    let (sent, got) = (secs(env.sent), secs(arrived));
+    match &env.body {
+        // Only the upload this acknowledgement names (by its sequence number) changes.
+        Message::TeleprogramAck { program_id, sequence, outcome } => {
+            let (status, reason, task_index) = match outcome {
+                AckOutcome::Accepted => ("acknowledged", None, None),
+                AckOutcome::Rejected { task_index, reason } => ("rejected", Some(reason.as_str()), *task_index),
+            };
+            tx.execute(
+                "UPDATE teleprograms SET status = ?3, reason = ?4, task_index = ?5, ack_sent_s = ?6,
+                     ack_received_s = ?7
+                 WHERE id = ?1 AND sequence = ?2 AND status = 'uploaded'",
+                params![program_id, *sequence as i64, status, reason, task_index, sent, got],
+            )?;
+        }
+        Message::TaskEvent { program_id, event: TaskEventKind::ProgramCompleted { completed, failed }, .. } => {
+            tx.execute(
+                "UPDATE teleprograms SET status = 'completed', completed_sent_s = ?2, completed_received_s = ?3,
+                     tasks_completed = ?4, tasks_failed = ?5
+                 WHERE id = ?1 AND status IN ('uploaded', 'acknowledged')",
+                params![program_id, sent, got, completed, failed],
+            )?;
+        }
+        _ => {}
+    }
+    Ok(Record {
+        n,
+        kind: env.kind.name().into(),
+        sender: env.sender.name().into(),
+        seq: env.seq,
+        sent_s: sent,
+        received_s: got,
+        body,
+    })
 }
 
 fn record_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<Result<Record>> {
@@ -568,6 +607,31 @@ mod tests {
         assert_eq!(st.record_count().unwrap(), 4);
         assert_eq!(st.latest("teleprogram_ack").unwrap().unwrap().n, 4);
         assert_eq!(st.records(1, 2, Some("teleprogram_ack")).unwrap().iter().map(|r| r.n).collect::<Vec<_>>(), [2, 4]);
+    }
+
+    #[test]
+    fn what_the_transport_delivered_is_stored_with_its_state_in_one_transaction() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(FILE_NAME);
+        let mut st = Store::open(&path).unwrap();
+        assert_eq!(st.journal("transport").unwrap(), None);
+        st.insert_program(&program("a"), ProgramSource::Operator, s(1.0)).unwrap();
+        st.begin_upload("a", s(2.0)).unwrap();
+        let done = Message::TaskEvent {
+            program_id: "a".into(),
+            task_id: String::new(),
+            task_index: 1,
+            event: TaskEventKind::ProgramCompleted { completed: 1, failed: 0 },
+        };
+        let envs = [ack("a", 1, AckOutcome::Accepted), Envelope::new(Node::Rover, 4, s(50.0), done)];
+        let recs = st.received_all(&envs, s(60.0), ("transport", b"state-1")).unwrap();
+        assert_eq!(recs.iter().map(|r| r.n).collect::<Vec<_>>(), [1, 2]);
+        st.set_journal("transport", b"state-2").unwrap();
+        std::mem::forget(st);
+        let st = Store::open(&path).unwrap();
+        assert_eq!(st.journal("transport").unwrap().as_deref(), Some(&b"state-2"[..]));
+        assert_eq!(st.program("a").unwrap().unwrap().status, ProgramStatus::Completed);
+        assert_eq!(st.record_count().unwrap(), 2);
     }
 
     #[test]

@@ -1,12 +1,15 @@
 //! The one way a teleprogram leaves Earth, for the automatic upload and the
 //! operator's alike: the stored program takes the next sequence number (in the
 //! store, so a restarted station never reuses one), is signed with the run's
-//! operator key ([`vap_protocol::signing`]) and sent up.
+//! operator key ([`vap_protocol::signing`]) and sent up through the reliable
+//! transport (`vap-transport`: numbered on the command stream and journalled in
+//! the store before it leaves, sent again until the rover acknowledges it).
 
 use vap_net::Outbox;
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::signing::OperatorKey;
-use vap_protocol::{Envelope, MessageKind};
+use vap_protocol::{Envelope, MessageKind, Node, Priority};
+use vap_transport::Endpoint;
 
 use crate::api::{Hub, UploadError};
 use crate::store::ProgramRow;
@@ -16,6 +19,7 @@ pub async fn upload(
     hub: &Hub,
     key: &OperatorKey,
     outbox: &Outbox,
+    transport: &mut Endpoint<Envelope>,
     id: &str,
 ) -> Result<(Envelope, ProgramRow), UploadError> {
     let failed = |e: &dyn std::fmt::Display| UploadError::Failed(e.to_string());
@@ -33,7 +37,12 @@ pub async fn upload(
     };
     let (program, sequence) = begun;
     let key_expr = keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload);
-    let env = outbox.send(&key_expr, key.upload(program, sequence)).await.map_err(|e| failed(&e))?;
+    let now = hub.now();
+    let first = Envelope::new(Node::EarthStation, 0, now, key.upload(program, sequence));
+    let size = vap_protocol::encode(&first).map(|b| b.len() as u64).map_err(|e| failed(&e))?;
+    let reliable = transport.send(now, Priority::Command, first.clone(), size).map_err(|e| failed(&e))?;
+    hub.store().set_journal(crate::TRANSPORT_JOURNAL, &transport.state_bytes()).map_err(|e| failed(&e))?;
+    let env = outbox.send_reliable(&key_expr, first.body, reliable).await.map_err(|e| failed(&e))?;
     tracing::info!(sent = %env.sent, program = %id, sequence, "teleprogram signed and uploaded");
     let row = hub.store().program(id).map_err(|e| failed(&e))?.ok_or_else(|| UploadError::NotFound(id.into()))?;
     Ok((env, row))

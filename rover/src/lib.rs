@@ -14,6 +14,14 @@
 //! [`navigation::DeadReckoning`] estimates its pose; that estimate is what
 //! telemetry reports.
 //!
+//! What must reach Earth (the acknowledgement of an upload, task events, data
+//! products) goes through the reliable transport (`vap-transport`): numbered,
+//! journalled ([`onboard`]) before it leaves, sent again until Earth
+//! acknowledges it; an upload that arrives twice (a retransmission, a copy
+//! made by the link) is dropped by its transport number before the
+//! [`UploadGate`] sees it, and acknowledged again. Telemetry and heartbeats
+//! stay best effort.
+//!
 //! Invariant: this crate never depends on the simulator's truth (no
 //! `vap-terrain`, no `orbiter-sim`, no `vap/mars/eval/**` subscription). Every
 //! key expression it subscribes to is in [`SUBSCRIPTIONS`] and goes through
@@ -22,6 +30,7 @@
 
 pub mod executor;
 pub mod navigation;
+pub mod onboard;
 
 use std::sync::Arc;
 
@@ -32,10 +41,12 @@ use vap_net::{Inbox, Outbox, Session};
 use vap_protocol::hardware::HardwareFault;
 use vap_protocol::keys::{self, Direction};
 use vap_protocol::signing::UploadGate;
-use vap_protocol::{AckOutcome, Message, MessageKind, Node, Pose2, RoverState};
+use vap_protocol::{AckOutcome, Message, MessageKind, Node, Pose2, Reliable, RoverState};
+use vap_transport::{Received, TransportConfig};
 
 use executor::{DriveParams, Executor, Output};
 use navigation::DeadReckoning;
+use onboard::{OnBoard, Progress};
 
 /// What the rover listens to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -177,29 +188,77 @@ pub fn product_bytes(seed: u64, product: &str, bytes: u64) -> Vec<u8> {
         .collect()
 }
 
+/// Reliable messages numbered this turn: published once journalled.
+type Outgoing = Vec<(Reliable, Message)>;
+
+/// Numbers `body` on its stream (its kind's priority) for the trip home.
+fn reliable(onboard: &mut OnBoard, out: &mut Outgoing, now: vap_clock::MissionTime, body: Message) -> anyhow::Result<()> {
+    let r = onboard
+        .transport
+        .send(now, body.kind().priority(), body.clone(), 0)
+        .with_context(|| format!("rover: the downlink of {} is full", body.kind().name()))?;
+    onboard.dirty = true;
+    out.push((r, body));
+    Ok(())
+}
+
+/// Journals what changed, then publishes what was numbered and the acknowledgement owed.
+async fn flush(onboard: &mut OnBoard, outbox: &Outbox, out: &mut Outgoing) -> anyhow::Result<()> {
+    if onboard.dirty || onboard.transport.ack_due() {
+        onboard.save().context("rover: writing the journal")?;
+    }
+    for (r, body) in out.drain(..) {
+        let key = keys::carried_key(Direction::Downlink, body.kind());
+        outbox.send_reliable(&key, body, r).await?;
+    }
+    if let Some(streams) = onboard.transport.take_ack() {
+        let key = keys::carried_key(Direction::Downlink, MessageKind::TransportAck);
+        outbox.send(&key, Message::TransportAck { streams }).await?;
+    }
+    Ok(())
+}
+
 /// Runs the rover until the process is asked to stop.
 pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("rover clock")?);
+    let mut onboard =
+        OnBoard::open(&config.common.run_dir, TransportConfig::default()).context("rover: opening its journal")?;
     let session = vap_net::join("rover", "mars", &config.net).await.context("rover: joining the Mars network")?;
     let outbox = Outbox::new(session.clone(), Node::Rover, clock.clone());
     let mut uploads = subscribe(&session, Subscription::Uplink).await?;
     let mut sensors = subscribe(&session, Subscription::Sensors).await?;
     let mut stats = subscribe(&session, Subscription::LinkStats).await?;
     vap_net::await_link(&mut stats, "rover", std::time::Duration::from_secs(30)).await?;
-    drop(stats);
     let started = clock.now();
     vap_net::announce_ready("rover", started);
 
     let start = config.rover.start;
-    let gate = UploadGate::new(config.operator_key().map_err(anyhow::Error::msg).context("rover configuration")?);
+    let key = config.operator_key().map_err(anyhow::Error::msg).context("rover configuration")?;
     let mut rcs = Rcs {
-        gate,
+        gate: UploadGate::resume(key, onboard.memory.last_upload),
         nav: DeadReckoning::new(Pose2 { x_m: start.x_m, y_m: start.y_m, yaw_rad: start.yaw_deg.to_radians() }),
         chassis_fault: None,
         stopped: None,
         executor: None,
         config,
     };
+    let mut out: Outgoing = Vec::new();
+    // Restarted in the middle of a program: it is not run on (see `onboard`).
+    if let Some(progress) = onboard.memory.program.take() {
+        let reason = format!(
+            "the rover restarted at {started} during program {:?}: the program is stopped, waiting for Earth",
+            progress.program_id
+        );
+        tracing::warn!(%reason, "restarted mid-program");
+        for m in progress.interrupted(&reason) {
+            reliable(&mut onboard, &mut out, started, m)?;
+        }
+        rcs.stopped = Some(reason);
+    }
+    if onboard.transport.unacknowledged_count() > 0 {
+        tracing::info!(held = onboard.transport.unacknowledged_count(), "messages held for Earth from before the restart");
+    }
+    flush(&mut onboard, &outbox, &mut out).await?;
     let mut telemetry = Periodic::new(started, MissionDuration::from_secs_f64(rcs.config.rover.telemetry_period_s));
     let mut heartbeat = Periodic::new(started, MissionDuration::from_secs_f64(rcs.config.rover.heartbeat_period_s));
     let down = |kind| keys::carried_key(Direction::Downlink, kind);
@@ -218,8 +277,13 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 match o {
                     Output::Event { task_index, task_id, event, at } => {
                         tracing::info!(%at, task_index, %task_id, ?event, pose = ?rcs.nav.pose(), "task event");
+                        if let Some(p) = onboard.memory.program.as_mut()
+                            && !p.event(&event)
+                        {
+                            onboard.memory.program = None;
+                        }
                         let body = Message::TaskEvent { program_id: program_id.clone(), task_id, task_index, event };
-                        outbox.send(&down(MessageKind::TaskEvent), body).await?;
+                        reliable(&mut onboard, &mut out, now, body)?;
                     }
                     Output::Transmit { product, bytes, task_id } => {
                         let data = product_bytes(rcs.config.common.seed, &product, bytes);
@@ -228,7 +292,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                             description: format!("product:{product}"),
                             data,
                         };
-                        outbox.send(&down(MessageKind::DataProduct), body).await?;
+                        reliable(&mut onboard, &mut out, now, body)?;
                     }
                     Output::Drive(command) => {
                         tracing::debug!(?command, "drive");
@@ -244,6 +308,13 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 rcs.executor = None;
             }
         }
+        // What Earth has not acknowledged in time goes again.
+        for (r, body) in onboard.transport.due(now) {
+            tracing::info!(kind = body.kind().name(), stream = ?r.stream, seq = r.seq, "sent again: not acknowledged in time");
+            onboard.dirty = true;
+            out.push((r, body));
+        }
+        flush(&mut onboard, &outbox, &mut out).await?;
         if telemetry.take(now) {
             let body = Message::Telemetry {
                 world_from_rover: rcs.nav.pose(),
@@ -261,26 +332,34 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         if let Some(d) = rcs.executor.as_ref().and_then(Executor::next_deadline) {
             wake = wake.min(d.max(now + MissionDuration::from_millis(1)));
         }
+        if let Some(d) = onboard.transport.next_deadline() {
+            wake = wake.min(d.max(now + MissionDuration::from_millis(1)));
+        }
         tokio::select! {
             received = next_admitted(&mut uploads, Subscription::Uplink, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
-                if let Message::TeleprogramUpload { program, sequence, signature } = env.body {
-                    let outcome = accept(&mut rcs, &program, sequence, &signature);
-                    tracing::info!(program = %program.id, sequence, sent = %env.sent, ?outcome, "teleprogram received");
-                    let accepted = outcome == AckOutcome::Accepted;
-                    let ack = Message::TeleprogramAck { program_id: program.id.clone(), sequence, outcome };
-                    outbox.send(&down(MessageKind::TeleprogramAck), ack).await?;
-                    if accepted {
-                        let tilt = rcs.config.rover.drive_tilt_limit_deg.to_radians();
-                        let params = DriveParams {
-                            max_roll_rad: tilt,
-                            max_pitch_rad: tilt,
-                            ..DriveParams::at_speed(rcs.config.rover.speed_mps)
-                        };
-                        rcs.stopped = None;
-                        rcs.executor = Some(Executor::new(program, params, clock.now()));
+                let (sent, header) = (env.sent, env.reliable);
+                match (header, env.body) {
+                    (_, Message::TransportAck { streams }) => {
+                        if onboard.transport.acknowledged(&streams) > 0 {
+                            onboard.dirty = true;
+                        }
                     }
+                    (Some(r), body) => match onboard.transport.receive(r, body) {
+                        Received::Delivered(delivered) => {
+                            onboard.dirty = true;
+                            for (_, body) in delivered {
+                                uplinked(&mut rcs, &mut onboard, &mut out, &clock, body, sent)?;
+                            }
+                        }
+                        Received::Held => onboard.dirty = true,
+                        Received::Duplicate => tracing::info!(stream = ?r.stream, seq = r.seq, "uplink copy dropped: delivered before"),
+                        Received::OutOfWindow => tracing::warn!(stream = ?r.stream, seq = r.seq, "uplink too far ahead: dropped, to come again"),
+                    },
+                    // Best effort (no transport header): the gate alone stands between it and a replay.
+                    (None, body) => uplinked(&mut rcs, &mut onboard, &mut out, &clock, body, sent)?,
                 }
+                flush(&mut onboard, &outbox, &mut out).await?;
             }
             received = next_admitted(&mut sensors, Subscription::Sensors, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
@@ -292,6 +371,12 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     rcs.chassis_fault = fault;
                 }
             }
+            received = next_admitted(&mut stats, Subscription::LinkStats, &refused) => {
+                let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
+                if let Message::LinkStats { light_time_s, .. } = env.body {
+                    onboard.transport.set_light_time(light_time_s);
+                }
+            }
             _ = vap_net::sleep_until(clock.as_ref(), wake) => {}
             _ = &mut shutdown => {
                 tracing::info!(now = %clock.now(), "rover stopping on request");
@@ -300,6 +385,37 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         }
     }
     vap_net::leave(session, "rover").await?;
+    Ok(())
+}
+
+/// A message from Earth, delivered once: an upload is checked, acknowledged home
+/// (reliably) and, when accepted, executed; the gate's number and the program in
+/// progress are remembered in the journal with the transport state.
+fn uplinked(
+    rcs: &mut Rcs,
+    onboard: &mut OnBoard,
+    out: &mut Outgoing,
+    clock: &SharedClock,
+    body: Message,
+    sent: vap_clock::MissionTime,
+) -> anyhow::Result<()> {
+    let Message::TeleprogramUpload { program, sequence, signature } = body else { return Ok(()) };
+    let outcome = accept(rcs, &program, sequence, &signature);
+    tracing::info!(program = %program.id, sequence, %sent, ?outcome, "teleprogram received");
+    let accepted = outcome == AckOutcome::Accepted;
+    let now = clock.now();
+    let ack = Message::TeleprogramAck { program_id: program.id.clone(), sequence, outcome };
+    reliable(onboard, out, now, ack)?;
+    if accepted {
+        let tilt = rcs.config.rover.drive_tilt_limit_deg.to_radians();
+        let params =
+            DriveParams { max_roll_rad: tilt, max_pitch_rad: tilt, ..DriveParams::at_speed(rcs.config.rover.speed_mps) };
+        onboard.memory.last_upload = rcs.gate.last();
+        onboard.memory.program = Some(Progress::new(&program));
+        onboard.dirty = true;
+        rcs.stopped = None;
+        rcs.executor = Some(Executor::new(program, params, now));
+    }
     Ok(())
 }
 

@@ -85,6 +85,21 @@ impl Hub {
         Ok(record)
     }
 
+    /// Messages the reliable transport delivered: stored with the transport's
+    /// state `journal` (name, value) in one transaction, then sent to the live viewers.
+    pub fn received_all(
+        &self,
+        envs: &[Envelope],
+        arrived: MissionTime,
+        journal: (&str, &[u8]),
+    ) -> Result<Vec<Record>, StoreError> {
+        let records = self.store().received_all(envs, arrived, journal)?;
+        for r in &records {
+            let _ = self.live.send(r.clone());
+        }
+        Ok(records)
+    }
+
     /// The live feed of records, from now on.
     pub fn subscribe(&self) -> broadcast::Receiver<Record> {
         self.live.subscribe()

@@ -282,6 +282,25 @@ impl Default for MissionSection {
     }
 }
 
+/// `[[restart]]`: fault injection. The launcher kills the segment as a crash
+/// would (SIGKILL: no shutdown, no flush) at mission time `at_s` and starts it
+/// again `down_s` later with the same configuration on the same run folder,
+/// where it goes on from what it stored (the rover's journal, the Earth
+/// station's store).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Restart {
+    /// `rover` or `earth-station`.
+    pub process: String,
+    /// Mission time of the kill, seconds.
+    pub at_s: f64,
+    /// Mission seconds it stays down.
+    pub down_s: f64,
+}
+
+/// The segments `[[restart]]` may name.
+pub const RESTARTABLE: [&str; 2] = ["rover", "earth-station"];
+
 /// The scenario as written in a file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -308,6 +327,8 @@ struct ScenarioFile {
     teleprogram: Option<ProgramFile>,
     #[serde(default)]
     teleprogram_file: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    restart: Vec<Restart>,
 }
 
 fn default_name() -> String {
@@ -338,6 +359,8 @@ pub struct Scenario {
     pub mission: MissionSection,
     /// `[world]` (its `site_seed` always filled in).
     pub world: WorldSection,
+    /// `[[restart]]`: segments the launcher kills and starts again (none by default).
+    pub restarts: Vec<Restart>,
     /// The teleprogram the operator wrote (None: a planned mission, `earth.goals`).
     pub teleprogram: Option<Teleprogram>,
 }
@@ -403,6 +426,7 @@ impl Scenario {
             orbiter: file.orbiter,
             mission: file.mission,
             world: WorldSection { site_seed: Some(file.world.site_seed.unwrap_or(file.seed)), ..file.world },
+            restarts: file.restart,
             teleprogram,
         };
         s.validate()?;
@@ -413,6 +437,13 @@ impl Scenario {
     pub fn validate(&self) -> Result<(), ScenarioError> {
         if self.name.is_empty() {
             return Err(invalid("name", "must not be empty"));
+        }
+        for r in &self.restarts {
+            if !RESTARTABLE.contains(&r.process.as_str()) {
+                return Err(invalid("restart.process", format!("{:?} is not one of {RESTARTABLE:?}", r.process)));
+            }
+            positive("restart.at_s", r.at_s)?;
+            non_negative("restart.down_s", r.down_s)?;
         }
         positive("clock.scale", self.clock.scale)?;
         if self.clock.scale > 100_000.0 {
@@ -529,6 +560,7 @@ impl Scenario {
             world: self.world,
             teleprogram: self.teleprogram.as_ref().map(ProgramFile::from),
             teleprogram_file: None,
+            restart: self.restarts.clone(),
         };
         toml::to_string_pretty(&file).unwrap_or_else(|e| format!("# cannot write the scenario: {e}\n"))
     }

@@ -23,7 +23,11 @@
 //!   recorded as `in_flight_at_stop`);
 //! - a process that exits before its time stops the mission at once, named in
 //!   the summary's `failure`; Ctrl-C stops everything (SIGTERM, then SIGKILL
-//!   after a grace period).
+//!   after a grace period);
+//! - a `[[restart]]` of the scenario (fault injection) kills the segment it
+//!   names with SIGKILL at its mission time and starts it again `down_s`
+//!   later with the same configuration, its log and output appended to; the
+//!   restarted Earth station's API is on a new port (`operator.json` names the first).
 //!
 //! Run folder:
 //! - `scenario.toml`: the effective scenario, every default filled in;
@@ -163,6 +167,8 @@ fn outcome_text(o: &Outcome) -> String {
 
 struct Running {
     name: &'static str,
+    /// Its configuration file (a restart starts it again with the same).
+    config: PathBuf,
     child: Child,
     stdout_lines: mpsc::Receiver<String>,
     /// The endpoints it reported, by network.
@@ -225,8 +231,13 @@ pub fn locate_binaries(progress: bool) -> anyhow::Result<PathBuf> {
     Ok(dir)
 }
 
+/// Opens a log file to append to (a restarted process goes on with its logs).
+fn append_to(path: &Path) -> std::io::Result<std::fs::File> {
+    std::fs::OpenOptions::new().create(true).append(true).open(path)
+}
+
 fn spawn(name: &'static str, bin_dir: &Path, config: &Path, logs: &Path) -> anyhow::Result<Running> {
-    let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
+    let log = append_to(&logs.join(format!("{name}.log")))?;
     let mut cmd = Command::new(bin_dir.join(name));
     cmd.arg("--config").arg(config).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(log);
     if std::env::var_os("RUST_LOG").is_none() {
@@ -249,7 +260,7 @@ fn spawn(name: &'static str, bin_dir: &Path, config: &Path, logs: &Path) -> anyh
     let (tx, rx) = mpsc::channel();
     let out_path = logs.join(format!("{name}.out"));
     std::thread::spawn(move || {
-        let mut out = std::fs::File::create(out_path).ok();
+        let mut out = append_to(&out_path).ok();
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
             if let Some(f) = out.as_mut() {
                 use std::io::Write as _;
@@ -262,6 +273,7 @@ fn spawn(name: &'static str, bin_dir: &Path, config: &Path, logs: &Path) -> anyh
     });
     Ok(Running {
         name,
+        config: config.to_path_buf(),
         child,
         stdout_lines: rx,
         listening: BTreeMap::new(),
@@ -506,6 +518,11 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         let earth_records = run_dir.join(vap_record::EARTH_RECORDS);
         let outcome_deadline = Duration::from_secs_f64(30.0);
         let mut outcome_overdue: Option<Stopwatch> = None;
+        // The scenario's restarts, by time: killed (and when it comes back) or not yet.
+        let mut restarts: Vec<(&vap_config::scenario::Restart, Option<MissionTime>)> =
+            s.restarts.iter().map(|r| (r, None)).collect();
+        restarts.sort_by(|a, b| a.0.at_s.total_cmp(&b.0.at_s));
+        let mut down: Vec<&'static str> = Vec::new();
         loop {
             if stop.load(Ordering::SeqCst) {
                 eprintln!("vap simulate: interrupted: stopping every process");
@@ -543,10 +560,39 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
                 failure = Some(f);
                 break;
             }
+            // Fault injection: kill, and start again once its time down has passed.
+            if !matches!(phase, Phase::Draining { .. }) {
+                let now = mission_clock.now();
+                for (restart, back_at) in restarts.iter_mut() {
+                    let i = if restart.process == "rover" { rover } else { earth };
+                    match *back_at {
+                        None if now.as_secs_f64() >= restart.at_s => {
+                            running[i].child.kill()?;
+                            running[i].child.wait()?;
+                            down.push(running[i].name);
+                            *back_at = Some(now + vap_clock::MissionDuration::from_secs_f64(restart.down_s));
+                            if opts.progress {
+                                eprintln!("  {:>14}  {} killed (SIGKILL), as a crash would", now.to_string(), restart.process);
+                            }
+                        }
+                        Some(at) if now >= at && down.contains(&running[i].name) => {
+                            let name = running[i].name;
+                            let config = running[i].config.clone();
+                            running[i] = spawn(name, &opts.bin_dir, &config, &logs)?;
+                            running[i].wait_until("ready", ready_timeout, &stop, |r| r.ready)?;
+                            down.retain(|n| *n != name);
+                            if opts.progress {
+                                eprintln!("  {:>14}  {name} started again and ready", mission_clock.now().to_string());
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+            }
             // A process that exits before the launcher stops it fails the mission.
             let mut early = None;
             for r in running.iter_mut() {
-                if exits.contains_key(r.name) {
+                if exits.contains_key(r.name) || down.contains(&r.name) {
                     continue;
                 }
                 if let Some(status) = r.child.try_wait()? {

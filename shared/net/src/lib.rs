@@ -208,8 +208,29 @@ impl Outbox {
     /// Wraps `body` in an envelope (next sequence number, now) and publishes it on `key`.
     /// Returns the envelope sent.
     pub async fn send(&self, key: &str, body: Message) -> Result<Envelope, NetError> {
+        self.send_with(key, body, None).await
+    }
+
+    /// As [`Outbox::send`], with the reliable transport's header (`vap-transport`
+    /// numbers the message; a retransmission is a new envelope with the same header).
+    pub async fn send_reliable(
+        &self,
+        key: &str,
+        body: Message,
+        reliable: vap_protocol::Reliable,
+    ) -> Result<Envelope, NetError> {
+        self.send_with(key, body, Some(reliable)).await
+    }
+
+    async fn send_with(
+        &self,
+        key: &str,
+        body: Message,
+        reliable: Option<vap_protocol::Reliable>,
+    ) -> Result<Envelope, NetError> {
         let seq = self.seq.fetch_add(1, Ordering::SeqCst);
-        let env = Envelope::new(self.sender, seq, self.clock.now(), body);
+        let mut env = Envelope::new(self.sender, seq, self.clock.now(), body);
+        env.reliable = reliable;
         let bytes = vap_protocol::encode(&env)?;
         put_bytes(&self.session, key, env.kind, bytes).await?;
         Ok(env)

@@ -156,6 +156,12 @@ impl UploadGate {
         UploadGate { key, last: None }
     }
 
+    /// A gate that goes on from `last`, the last sequence number it accepted
+    /// before (journalled by the rover: a restarted rover refuses a replay too).
+    pub fn resume(key: OperatorPublicKey, last: Option<u64>) -> Self {
+        UploadGate { key, last }
+    }
+
     /// The last sequence number accepted.
     pub fn last(&self) -> Option<u64> {
         self.last
@@ -206,6 +212,10 @@ mod tests {
         assert_eq!(gate.admit(&p, 0, &k.sign(&p, 0)), Err(UploadRefused::Replayed { sequence: 0, last: 1 }));
         assert_eq!(gate.admit(&p, 5, &k.sign(&p, 5)), Ok(()));
         assert_eq!(gate.last(), Some(5));
+        // A gate resumed from the journalled number refuses what the first one accepted.
+        let mut resumed = UploadGate::resume(k.public(), gate.last());
+        assert_eq!(resumed.admit(&p, 5, &k.sign(&p, 5)), Err(UploadRefused::Replayed { sequence: 5, last: 5 }));
+        assert_eq!(resumed.admit(&p, 6, &k.sign(&p, 6)), Ok(()));
     }
 
     #[test]

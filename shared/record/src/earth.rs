@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 use vap_clock::MissionTime;
 use vap_mapping::site_map::SiteMapReport;
-use vap_protocol::{AckOutcome, Envelope, ImageMeta, Message, MessageKind, Node, TaskEventKind};
+use vap_protocol::{AckOutcome, Envelope, ImageMeta, Message, MessageKind, Node, Reliable, TaskEventKind};
 
 /// How the mission ended, seen from Earth (the `OUTCOME` line and the `end` record).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -159,6 +159,9 @@ pub enum EarthRecord {
         sender: Node,
         /// Mission time of sending, seconds.
         sent_s: f64,
+        /// The reliable transport's header, if it travels reliably.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reliable: Option<Reliable>,
         /// What it said.
         body: Body,
     },
@@ -174,6 +177,13 @@ pub enum EarthRecord {
         sent_s: f64,
         /// Mission time of arrival on Earth, seconds.
         received_s: f64,
+        /// The reliable transport's header, if it travels reliably.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reliable: Option<Reliable>,
+        /// A copy of a reliable message delivered before (dropped by the transport:
+        /// not stored, not acted on again).
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        duplicate: bool,
         /// What it said.
         body: Body,
     },
@@ -227,6 +237,7 @@ impl EarthRecord {
             seq: env.seq,
             sender: env.sender,
             sent_s: env.sent.as_secs_f64(),
+            reliable: env.reliable,
             body: Body::of(&env.body),
         }
     }
@@ -239,7 +250,19 @@ impl EarthRecord {
             sender: env.sender,
             sent_s: env.sent.as_secs_f64(),
             received_s: arrived.as_secs_f64(),
+            reliable: env.reliable,
+            duplicate: false,
             body: Body::of(&env.body),
+        }
+    }
+
+    /// The record of a copy of a reliable message delivered before, arrived at `arrived`.
+    pub fn duplicate(env: &Envelope, arrived: MissionTime) -> EarthRecord {
+        match EarthRecord::received(env, arrived) {
+            EarthRecord::Received { kind, seq, sender, sent_s, received_s, reliable, body, .. } => {
+                EarthRecord::Received { kind, seq, sender, sent_s, received_s, reliable, duplicate: true, body }
+            }
+            other => other,
         }
     }
 

@@ -114,6 +114,17 @@ impl<T: Record> JsonlWriter<T> {
         Ok(JsonlWriter { path: path.to_path_buf(), out: std::io::BufWriter::new(f), kind: PhantomData })
     }
 
+    /// Opens the file to append to it (creating it when absent): a process
+    /// restarted on its run folder goes on with the same file.
+    pub fn append(path: &Path) -> Result<JsonlWriter<T>, RecordError> {
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|source| RecordError::Io { path: path.to_path_buf(), source })?;
+        Ok(JsonlWriter { path: path.to_path_buf(), out: std::io::BufWriter::new(f), kind: PhantomData })
+    }
+
     /// Appends one record (buffered: see [`JsonlWriter::flush`]).
     pub fn write(&mut self, record: &T) -> Result<(), RecordError> {
         serde_json::to_writer(&mut self.out, record)

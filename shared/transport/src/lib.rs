@@ -177,6 +177,8 @@ pub struct TransportStats {
 /// Everything an endpoint knows, as journalled.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EndpointState<P> {
+    /// The light time last known (so that a restarted end times its first messages right).
+    light_time: MissionDuration,
     send: BTreeMap<Priority, SendStream<P>>,
     recv: BTreeMap<Priority, RecvStream<P>>,
     stats: TransportStats,
@@ -184,7 +186,7 @@ pub struct EndpointState<P> {
 
 impl<P> Default for EndpointState<P> {
     fn default() -> Self {
-        EndpointState { send: BTreeMap::new(), recv: BTreeMap::new(), stats: TransportStats::default() }
+        EndpointState { light_time: MissionDuration::ZERO, send: BTreeMap::new(), recv: BTreeMap::new(), stats: TransportStats::default() }
     }
 }
 
@@ -192,7 +194,6 @@ impl<P> Default for EndpointState<P> {
 #[derive(Clone, Debug)]
 pub struct Endpoint<P> {
     config: TransportConfig,
-    light_time: MissionDuration,
     rate_bps: Option<f64>,
     state: EndpointState<P>,
     ack_due: bool,
@@ -208,7 +209,7 @@ impl<P: Serialize + DeserializeOwned> Endpoint<P> {
     /// An endpoint that goes on from a journalled state ([`Endpoint::state_bytes`]).
     pub fn from_state_bytes(config: TransportConfig, bytes: &[u8]) -> Result<Self, StateError> {
         let state = postcard::from_bytes(bytes).map_err(|e| StateError(e.to_string()))?;
-        Ok(Endpoint { config, light_time: MissionDuration::ZERO, rate_bps: None, state, ack_due: false })
+        Ok(Endpoint { config, rate_bps: None, state, ack_due: false })
     }
 
     /// The state to journal.
@@ -221,13 +222,13 @@ impl<P: Serialize + DeserializeOwned> Endpoint<P> {
 impl<P: Clone> Endpoint<P> {
     /// A fresh endpoint (nothing sent or received), with a light time of zero until told.
     pub fn new(config: TransportConfig) -> Self {
-        Endpoint { config, light_time: MissionDuration::ZERO, rate_bps: None, state: EndpointState::default(), ack_due: false }
+        Endpoint { config, rate_bps: None, state: EndpointState::default(), ack_due: false }
     }
 
     /// The one-way light time now (from the link's statistics).
     pub fn set_light_time(&mut self, light_time_s: f64) {
         if light_time_s.is_finite() && light_time_s >= 0.0 {
-            self.light_time = MissionDuration::from_secs_f64(light_time_s);
+            self.state.light_time = MissionDuration::from_secs_f64(light_time_s);
         }
     }
 
@@ -239,7 +240,7 @@ impl<P: Clone> Endpoint<P> {
     /// The `k`-th retransmission timeout of a message of `size_bytes`.
     pub fn timeout(&self, k: u32, size_bytes: u64) -> MissionDuration {
         let x = self.rate_bps.map_or(0.0, |r| size_bytes as f64 * 8.0 / r);
-        let base = 2 * self.light_time.as_micros() + MissionDuration::from_secs_f64(self.config.margin_s + x).as_micros();
+        let base = 2 * self.state.light_time.as_micros() + MissionDuration::from_secs_f64(self.config.margin_s + x).as_micros();
         MissionDuration(base.saturating_mul(1i64 << k.min(self.config.max_doublings).min(32)))
     }
 
@@ -362,6 +363,11 @@ impl<P: Clone> Endpoint<P> {
     /// How many messages wait for an acknowledgement, all streams.
     pub fn unacknowledged_count(&self) -> usize {
         self.state.send.values().map(|s| s.unacked.len()).sum()
+    }
+
+    /// The last number given on this end's `stream` (0: none yet).
+    pub fn sent_through(&self, stream: Priority) -> u64 {
+        self.state.send.get(&stream).map_or(0, |s| s.next - 1)
     }
 
     /// Up to which number everything of the far end's `stream` was delivered.

@@ -112,7 +112,7 @@ fn the_state_read_back_goes_on_where_it_was() {
     e.send(s(1.0), Priority::Command, "a".to_string(), 0).unwrap();
     e.receive(Reliable { stream: Priority::Event, seq: 2 }, "held".to_string());
     let mut back: Endpoint<String> = Endpoint::from_state_bytes(cfg(), &e.state_bytes()).unwrap();
-    back.set_light_time(100.0);
+    assert_eq!(back.timeout(0, 0), MissionDuration::from_secs(210), "the light time is remembered");
     assert_eq!(back.send(s(2.0), Priority::Command, "b".into(), 0).unwrap().seq, 2, "numbering goes on");
     assert_eq!(back.next_deadline(), Some(s(211.0)), "the first one is due when it was");
     assert_eq!(

@@ -5,6 +5,7 @@ mod contract;
 mod earth_restart;
 mod hardware;
 mod link_process;
+mod link_suite;
 mod mission;
 mod recording;
 mod signing;
