@@ -98,6 +98,7 @@ bandwidth_bps = {uplink_bps}
 bandwidth_bps = {downlink_bps}
 {downlink}
 [link.orbiter]
+bandwidth_bps = 2000000.0
 # No orbiter pair: these missions are about the rover's link (no map to build).
 loss_probability = 1.0
 [world]
@@ -158,7 +159,6 @@ struct Found {
     started: BTreeMap<u32, usize>,
     events: Vec<(u32, TaskEventKind)>,
     retransmitted: (u64, u64),
-    duplicates: (u64, u64),
     drops: BTreeMap<String, usize>,
 }
 
@@ -229,7 +229,8 @@ fn check(case: &Case, r: &RunResult) -> Found {
 
     let mut drops = BTreeMap::new();
     for l in s["link"].as_array().unwrap() {
-        if let Some(d) = l["dropped"].as_str() {
+        // The rover's own link (the orbiter's relay loses its pair on purpose here).
+        if let Some(d) = l["dropped"].as_str().filter(|_| l["channel"] == "rover") {
             *drops.entry(d.to_string()).or_insert(0) += 1;
         }
     }
@@ -239,7 +240,6 @@ fn check(case: &Case, r: &RunResult) -> Found {
         started,
         events,
         retransmitted: (es.retransmitted, rs.retransmitted),
-        duplicates: (rs.duplicates, es.duplicates),
         drops,
     };
     eprintln!(
@@ -264,7 +264,7 @@ fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
 }
 
-fn completed_all(found: &Found, case: &Case) {
+fn completed_all(case: &Case, found: &Found) {
     assert_eq!(
         found.outcome,
         serde_json::json!({ "outcome": "completed", "completed": 3, "failed": 0 }),
@@ -337,7 +337,7 @@ fn a_blackout_starting_mid_upload_and_a_light_time_changing_during_the_pass() {
         ..Case::new("light-time-changing", 300.0, 180.0)
     };
     run_all(vec![blackout, changing], |case, found| {
-        completed_all(found, case);
+        completed_all(case, found);
         if case.name == "blackout-mid-upload" {
             assert!(found.retransmitted.0 >= 1, "the upload was sent again during the blackout: {found:?}");
         }
@@ -357,7 +357,7 @@ fn a_queue_overflow_on_the_downlink_is_made_up_by_retransmission() {
         ..Case::new("queue-overflow", 100.0, 180.0)
     };
     run_all(vec![case], |case, found| {
-        completed_all(found, case);
+        completed_all(case, found);
         let dropped = found.drops.get("queue_full").copied().unwrap_or(0);
         assert!(dropped >= 1, "the queue overflowed: {:?}", found.drops);
         assert!(found.retransmitted.1 >= 1, "the rover sent again what was dropped: {found:?}");
@@ -366,21 +366,22 @@ fn a_queue_overflow_on_the_downlink_is_made_up_by_retransmission() {
 
 #[test]
 fn the_rover_killed_mid_task_ends_in_a_reported_safe_state_and_the_earth_station_killed_loses_nothing() {
-    // The rover: killed 200 s into the first task (a 600 s wait), down 60 s.
+    // The rover: killed during the first task (a 2500 s wait; the kill at 1200 s
+    // leaves room for a slow start of the processes under load), down 60 s.
     let rover = Case {
-        tasks: TASKS.replace("duration_s = 60", "duration_s = 600"),
-        extra: "[[restart]]\nprocess = \"rover\"\nat_s = 400\ndown_s = 60".into(),
+        tasks: TASKS.replace("duration_s = 60", "duration_s = 2500"),
+        extra: "[[restart]]\nprocess = \"rover\"\nat_s = 1200\ndown_s = 60".into(),
         ..Case::new("rover-restart", 100.0, 180.0)
     };
-    // The Earth station: killed after its upload went, before the acknowledgement came
-    // (it comes while the station is down: the rover sends it again), down 300 s.
+    // The Earth station: killed after its upload went, while the rover's acknowledgement
+    // and events come down (what arrives while it is down, the rover sends again), down 300 s.
     let earth = Case {
-        extra: "[[restart]]\nprocess = \"earth-station\"\nat_s = 60\ndown_s = 330".into(),
+        extra: "[[restart]]\nprocess = \"earth-station\"\nat_s = 450\ndown_s = 300".into(),
         ..Case::new("earth-restart", 100.0, 180.0)
     };
     run_all(vec![rover, earth], |case, found| {
         if case.name == "earth-restart" {
-            completed_all(found, case);
+            completed_all(case, found);
             return;
         }
         // The safe state, reported: the interrupted task failed with the reason, no
