@@ -52,7 +52,7 @@ type Result<T> = std::result::Result<T, StoreError>;
 
 const MIGRATIONS: &[M<'static>] = &[
     M::up(
-    "CREATE TABLE teleprograms (
+        "CREATE TABLE teleprograms (
         id TEXT PRIMARY KEY NOT NULL,
         program TEXT NOT NULL,
         source TEXT NOT NULL,
@@ -441,8 +441,8 @@ impl Store {
 /// Inserts the record of a message that came down, and applies what it says of a stored program.
 fn insert_received(tx: &rusqlite::Transaction<'_>, env: &Envelope, arrived: MissionTime) -> Result<Record> {
     // The record's form of the body (bulk payloads by their size; their bytes in `data`).
-    let body = serde_json::to_value(vap_record::earth::Body::of(&env.body))
-        .map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    let body =
+        serde_json::to_value(vap_record::earth::Body::of(&env.body)).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let (product_id, data) = match &env.body {
         Message::ImageProduct { meta, pixels } => (Some(meta.product_id.as_str()), Some(pixels.as_slice())),
         Message::DataProduct { product_id, data, .. } => (Some(product_id.as_str()), Some(data.as_slice())),

@@ -192,7 +192,12 @@ pub fn product_bytes(seed: u64, product: &str, bytes: u64) -> Vec<u8> {
 type Outgoing = Vec<(Reliable, Message)>;
 
 /// Numbers `body` on its stream (its kind's priority) for the trip home.
-fn reliable(onboard: &mut OnBoard, out: &mut Outgoing, now: vap_clock::MissionTime, body: Message) -> anyhow::Result<()> {
+fn reliable(
+    onboard: &mut OnBoard,
+    out: &mut Outgoing,
+    now: vap_clock::MissionTime,
+    body: Message,
+) -> anyhow::Result<()> {
     let r = onboard
         .transport
         .send(now, body.kind().priority(), body.clone(), 0)
@@ -256,7 +261,10 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         rcs.stopped = Some(reason);
     }
     if onboard.transport.unacknowledged_count() > 0 {
-        tracing::info!(held = onboard.transport.unacknowledged_count(), "messages held for Earth from before the restart");
+        tracing::info!(
+            held = onboard.transport.unacknowledged_count(),
+            "messages held for Earth from before the restart"
+        );
     }
     flush(&mut onboard, &outbox, &mut out).await?;
     let mut telemetry = Periodic::new(started, MissionDuration::from_secs_f64(rcs.config.rover.telemetry_period_s));
@@ -408,8 +416,11 @@ fn uplinked(
     reliable(onboard, out, now, ack)?;
     if accepted {
         let tilt = rcs.config.rover.drive_tilt_limit_deg.to_radians();
-        let params =
-            DriveParams { max_roll_rad: tilt, max_pitch_rad: tilt, ..DriveParams::at_speed(rcs.config.rover.speed_mps) };
+        let params = DriveParams {
+            max_roll_rad: tilt,
+            max_pitch_rad: tilt,
+            ..DriveParams::at_speed(rcs.config.rover.speed_mps)
+        };
         onboard.memory.last_upload = rcs.gate.last();
         onboard.memory.program = Some(Progress::new(&program));
         onboard.dirty = true;

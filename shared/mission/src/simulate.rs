@@ -572,7 +572,11 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
                             down.push(running[i].name);
                             *back_at = Some(now + vap_clock::MissionDuration::from_secs_f64(restart.down_s));
                             if opts.progress {
-                                eprintln!("  {:>14}  {} killed (SIGKILL), as a crash would", now.to_string(), restart.process);
+                                eprintln!(
+                                    "  {:>14}  {} killed (SIGKILL), as a crash would",
+                                    now.to_string(),
+                                    restart.process
+                                );
                             }
                         }
                         Some(at) if now >= at && down.contains(&running[i].name) => {

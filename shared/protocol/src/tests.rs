@@ -144,7 +144,10 @@ fn message() -> impl Strategy<Value = Message> {
         (node(), any::<i64>()).prop_map(|(node, t)| Message::Heartbeat { node, started: MissionTime(t) }),
         prop::collection::vec((priority(), any::<u64>(), prop::collection::vec(any::<u64>(), 0..5)), 0..4).prop_map(
             |streams| Message::TransportAck {
-                streams: streams.into_iter().map(|(stream, through, beyond)| StreamAck { stream, through, beyond }).collect()
+                streams: streams
+                    .into_iter()
+                    .map(|(stream, through, beyond)| StreamAck { stream, through, beyond })
+                    .collect()
             }
         ),
         (stats(), stats(), stats(), 0.0..2000.0f64, any::<(bool, bool)>(), any::<u64>()).prop_map(

@@ -15,7 +15,8 @@ use std::path::Path;
 use rusqlite::{Connection, OptionalExtension as _, params};
 
 /// The journal's table (for a store that keeps it in its own schema).
-pub const SCHEMA: &str = "CREATE TABLE IF NOT EXISTS journal (name TEXT PRIMARY KEY NOT NULL, value BLOB NOT NULL) STRICT;";
+pub const SCHEMA: &str =
+    "CREATE TABLE IF NOT EXISTS journal (name TEXT PRIMARY KEY NOT NULL, value BLOB NOT NULL) STRICT;";
 
 /// Why the journal failed.
 #[derive(Debug, thiserror::Error)]

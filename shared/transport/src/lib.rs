@@ -186,7 +186,12 @@ pub struct EndpointState<P> {
 
 impl<P> Default for EndpointState<P> {
     fn default() -> Self {
-        EndpointState { light_time: MissionDuration::ZERO, send: BTreeMap::new(), recv: BTreeMap::new(), stats: TransportStats::default() }
+        EndpointState {
+            light_time: MissionDuration::ZERO,
+            send: BTreeMap::new(),
+            recv: BTreeMap::new(),
+            stats: TransportStats::default(),
+        }
     }
 }
 
@@ -205,7 +210,6 @@ pub struct Endpoint<P> {
 pub struct StateError(String);
 
 impl<P: Serialize + DeserializeOwned> Endpoint<P> {
-
     /// An endpoint that goes on from a journalled state ([`Endpoint::state_bytes`]).
     pub fn from_state_bytes(config: TransportConfig, bytes: &[u8]) -> Result<Self, StateError> {
         let state = postcard::from_bytes(bytes).map_err(|e| StateError(e.to_string()))?;
@@ -240,7 +244,8 @@ impl<P: Clone> Endpoint<P> {
     /// The `k`-th retransmission timeout of a message of `size_bytes`.
     pub fn timeout(&self, k: u32, size_bytes: u64) -> MissionDuration {
         let x = self.rate_bps.map_or(0.0, |r| size_bytes as f64 * 8.0 / r);
-        let base = 2 * self.state.light_time.as_micros() + MissionDuration::from_secs_f64(self.config.margin_s + x).as_micros();
+        let base = 2 * self.state.light_time.as_micros()
+            + MissionDuration::from_secs_f64(self.config.margin_s + x).as_micros();
         MissionDuration(base.saturating_mul(1i64 << k.min(self.config.max_doublings).min(32)))
     }
 
@@ -275,7 +280,10 @@ impl<P: Clone> Endpoint<P> {
             .iter()
             .rev()
             .flat_map(|(&stream, s)| {
-                s.unacked.iter().filter(|(_, p)| p.due <= now).map(move |(&seq, p)| (stream, seq, p.retransmissions, p.size_bytes))
+                s.unacked
+                    .iter()
+                    .filter(|(_, p)| p.due <= now)
+                    .map(move |(&seq, p)| (stream, seq, p.retransmissions, p.size_bytes))
             })
             .collect();
         for (stream, seq, k, size) in due {
@@ -310,7 +318,8 @@ impl<P: Clone> Endpoint<P> {
     pub fn receive(&mut self, reliable: Reliable, payload: P) -> Received<P> {
         self.ack_due = true;
         let window = self.config.window;
-        let r = self.state.recv.entry(reliable.stream).or_insert_with(|| RecvStream { through: 0, held: BTreeMap::new() });
+        let r =
+            self.state.recv.entry(reliable.stream).or_insert_with(|| RecvStream { through: 0, held: BTreeMap::new() });
         let seq = reliable.seq;
         if seq <= r.through || r.held.contains_key(&seq) {
             self.state.stats.duplicates += 1;

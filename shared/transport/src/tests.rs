@@ -29,7 +29,10 @@ fn the_timeout_is_a_round_trip_plus_the_margin_doubled_up_to_the_limit() {
     assert_eq!(e.timeout(0, 0), MissionDuration::from_secs(210), "a nonsense light time is ignored");
     // At 2000 bit/s, 500 bytes take 2 s to leave: 212 s, then 424 s.
     e.set_rate_bps(Some(2000.0));
-    assert_eq!((e.timeout(0, 500), e.timeout(1, 500)), (MissionDuration::from_secs(212), MissionDuration::from_secs(424)));
+    assert_eq!(
+        (e.timeout(0, 500), e.timeout(1, 500)),
+        (MissionDuration::from_secs(212), MissionDuration::from_secs(424))
+    );
     e.set_rate_bps(Some(0.0));
     assert_eq!(e.timeout(0, 500), MissionDuration::from_secs(210), "no usable rate: no serialisation time");
 }
@@ -74,7 +77,10 @@ fn a_full_stream_refuses_more_until_acknowledged() {
     for i in 1..=4 {
         assert_eq!(e.send(s(0.0), Priority::Bulk, i, 0).unwrap().seq, i);
     }
-    assert_eq!(e.send(s(0.0), Priority::Bulk, 5, 0), Err(TransportError::WindowFull { stream: Priority::Bulk, window: 4 }));
+    assert_eq!(
+        e.send(s(0.0), Priority::Bulk, 5, 0),
+        Err(TransportError::WindowFull { stream: Priority::Bulk, window: 4 })
+    );
     assert!(e.send(s(0.0), Priority::Command, 5, 0).is_ok(), "another stream has its own window");
     e.acknowledged(&[ack(Priority::Bulk, 0, &[3])]);
     assert_eq!(e.send(s(0.0), Priority::Bulk, 5, 0).unwrap().seq, 5, "numbers are never reused");

@@ -198,12 +198,13 @@ fn check(case: &Case, r: &RunResult) -> Found {
     let records = store.records(0, 100_000, None).unwrap();
     for stream in [Priority::Command, Priority::Event, Priority::Bulk] {
         let sent = rover.transport.sent_through(stream);
-        let acknowledged_max = (1..=sent)
-            .filter(|n| !rover.transport.unacknowledged(stream).any(|(k, _)| k == *n))
-            .max()
-            .unwrap_or(0);
+        let acknowledged_max =
+            (1..=sent).filter(|n| !rover.transport.unacknowledged(stream).any(|(k, _)| k == *n)).max().unwrap_or(0);
         let delivered = earth.delivered_through(stream);
-        assert!(delivered >= acknowledged_max, "{stream:?}: acknowledged up to {acknowledged_max}, Earth has {delivered}");
+        assert!(
+            delivered >= acknowledged_max,
+            "{stream:?}: acknowledged up to {acknowledged_max}, Earth has {delivered}"
+        );
         assert_eq!(delivered, sent, "{}: {stream:?}: the rover sent {sent}, Earth has {delivered}", case.name);
         let stored = records.iter().filter(|r| kind_of(stream).contains(&r.kind.as_str())).count() as u64;
         assert_eq!(stored, sent, "{stream:?}: each message stored once");
@@ -224,7 +225,8 @@ fn check(case: &Case, r: &RunResult) -> Found {
         events.push((task_index, event));
     }
     assert!(started.values().all(|&n| n == 1), "{}: a task started twice: {started:?}", case.name);
-    let completions: Vec<_> = events.iter().filter(|(_, e)| matches!(e, TaskEventKind::ProgramCompleted { .. })).collect();
+    let completions: Vec<_> =
+        events.iter().filter(|(_, e)| matches!(e, TaskEventKind::ProgramCompleted { .. })).collect();
     assert_eq!(completions.len(), 1, "one completion: {events:?}");
 
     let mut drops = BTreeMap::new();
@@ -306,7 +308,8 @@ fn light_times_of_3_and_22_3_minutes_deliver_every_command_once() {
 
 #[test]
 fn under_10_percent_loss_5_percent_duplication_and_reordering_both_ways_at_22_3_minutes_every_seed_executes_once() {
-    let impair = "loss_probability = 0.1\nduplicate_probability = 0.05\nreorder_probability = 0.05\nreorder_max_delay_s = 120.0";
+    let impair =
+        "loss_probability = 0.1\nduplicate_probability = 0.05\nreorder_probability = 0.05\nreorder_max_delay_s = 120.0";
     let cases = (1..=3)
         .map(|seed| Case {
             seed,
