@@ -129,6 +129,41 @@ async fn forged_altered_and_replayed_uploads_are_refused_home_and_never_executed
     assert_eq!(events.iter().filter(|(_, e)| *e == TaskEventKind::Started).count(), 1, "{events:?}");
     assert!(events.contains(&("good".into(), TaskEventKind::ProgramCompleted { completed: 1, failed: 0 })));
 
+    // Through the reliable transport: a copy of an upload (the same transport number,
+    // a retransmission) is dropped before the gate and acknowledged again, not
+    // refused as a replay nor run twice; the same signed upload as a new message
+    // (a new transport number) is a replay, refused.
+    let again = operator.upload(program("again", 1.0), 2);
+    let numbered = |seq| vap_protocol::Reliable { stream: vap_protocol::Priority::Command, seq };
+    // What the rover answered to each: its acknowledgements of the program, up to the
+    // transport's acknowledgement of that arrival (it answers every arrival, once stored).
+    let mut answers: Vec<Vec<String>> = Vec::new();
+    for (n, what) in [(1, "the upload"), (1, "its copy"), (2, "the replay")] {
+        up.send_reliable(&key, again.clone(), numbered(n)).await.unwrap();
+        let mut said = Vec::new();
+        loop {
+            match next(what).await {
+                Message::TeleprogramAck { program_id, sequence, outcome } => {
+                    said.push(format!("{program_id}@{sequence}: {outcome:?}"));
+                }
+                Message::TransportAck { streams } => {
+                    let through =
+                        streams.iter().find(|a| a.stream == vap_protocol::Priority::Command).map(|a| a.through);
+                    assert_eq!(through, Some(n), "{what}");
+                    break;
+                }
+                _ => {}
+            }
+        }
+        answers.push(said);
+    }
+    assert_eq!(answers[0], ["again@2: Accepted"], "{answers:?}");
+    assert!(answers[1].is_empty(), "the copy is acknowledged, not run again nor refused: {answers:?}");
+    assert!(
+        matches!(answers[2].as_slice(), [a] if a.starts_with("again@2: Rejected") && a.contains("replay refused")),
+        "{answers:?}"
+    );
+
     stats.abort();
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
