@@ -43,6 +43,9 @@ pub enum StoreError {
     /// A stored value does not read back.
     #[error("earth-station store: {0}")]
     Corrupt(String),
+    /// The caller abandoned the write (nothing was stored).
+    #[error("earth-station store: write abandoned: {0}")]
+    Abandoned(String),
     /// A teleprogram with this id is already stored.
     #[error("a teleprogram with id {0:?} is already stored")]
     Duplicate(String),
@@ -303,6 +306,20 @@ impl Store {
     /// A program already uploaded is refused (an upload is never repeated: a new
     /// upload is a new program).
     pub fn begin_upload(&mut self, id: &str, now: MissionTime) -> Result<Option<(Teleprogram, u64)>> {
+        self.begin_upload_with(id, now, |program, sequence| Ok(((program, sequence), None)))
+    }
+
+    /// As [`Store::begin_upload`], in the same transaction handing the program
+    /// and its sequence number to `numbered`, which returns what to give back and
+    /// what to journal (name, value: the transport's state once it has numbered the
+    /// upload): a program is marked uploaded exactly when its upload is journalled
+    /// to go. An error from `numbered` leaves the store as it was.
+    pub fn begin_upload_with<T>(
+        &mut self,
+        id: &str,
+        now: MissionTime,
+        numbered: impl FnOnce(Teleprogram, u64) -> std::result::Result<(T, Option<(&'static str, Vec<u8>)>), String>,
+    ) -> Result<Option<T>> {
         let tx = self.conn.transaction()?;
         let row: Option<(String, String)> = tx
             .query_row("SELECT status, program FROM teleprograms WHERE id = ?1", [id], |r| Ok((r.get(0)?, r.get(1)?)))
@@ -318,8 +335,12 @@ impl Store {
         )?;
         let file: ProgramFile = serde_json::from_str(&program).map_err(|e| StoreError::Corrupt(e.to_string()))?;
         let program = file.into_program().map_err(|e| StoreError::Corrupt(e.to_string()))?;
+        let (out, journal) = numbered(program, next as u64).map_err(StoreError::Abandoned)?;
+        if let Some((name, value)) = journal {
+            vap_transport::journal::put(&tx, name, &value)?;
+        }
         tx.commit()?;
-        Ok(Some((program, next as u64)))
+        Ok(Some(out))
     }
 
     /// Records a message that came down, and what it says of a stored program
@@ -607,6 +628,22 @@ mod tests {
         assert_eq!(st.record_count().unwrap(), 4);
         assert_eq!(st.latest("teleprogram_ack").unwrap().unwrap().n, 4);
         assert_eq!(st.records(1, 2, Some("teleprogram_ack")).unwrap().iter().map(|r| r.n).collect::<Vec<_>>(), [2, 4]);
+    }
+
+    #[test]
+    fn an_upload_is_marked_uploaded_with_its_journal_or_not_at_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut st = Store::open(&dir.path().join(FILE_NAME)).unwrap();
+        st.insert_program(&program("a"), ProgramSource::Operator, s(1.0)).unwrap();
+        let abandoned = st.begin_upload_with("a", s(2.0), |_, _| Err::<((), _), _>("the window is full".into()));
+        assert!(matches!(abandoned, Err(StoreError::Abandoned(ref e)) if e.contains("window")), "{abandoned:?}");
+        assert_eq!(st.program("a").unwrap().unwrap().status, ProgramStatus::Stored, "nothing changed");
+        assert_eq!(st.journal("transport").unwrap(), None);
+        let got =
+            st.begin_upload_with("a", s(3.0), |p, seq| Ok(((p.id, seq), Some(("transport", b"numbered".to_vec())))));
+        assert_eq!(got.unwrap(), Some(("a".to_string(), 1)));
+        assert_eq!(st.program("a").unwrap().unwrap().status, ProgramStatus::Uploaded);
+        assert_eq!(st.journal("transport").unwrap().as_deref(), Some(&b"numbered"[..]));
     }
 
     #[test]

@@ -23,9 +23,18 @@ pub async fn upload(
     id: &str,
 ) -> Result<(Envelope, ProgramRow), UploadError> {
     let failed = |e: &dyn std::fmt::Display| UploadError::Failed(e.to_string());
+    let now = hub.now();
+    // Signed and numbered on the transport's command stream in the transaction
+    // that takes the sequence number: marked uploaded exactly when journalled to go.
     let begun = {
         let mut store = hub.store();
-        match store.begin_upload(id, hub.now()) {
+        let numbered = |program, sequence| {
+            let first = Envelope::new(Node::EarthStation, 0, now, key.upload(program, sequence));
+            let size = vap_protocol::encode(&first).map(|b| b.len() as u64).map_err(|e| e.to_string())?;
+            let reliable = transport.send(now, Priority::Command, first.clone(), size).map_err(|e| e.to_string())?;
+            Ok(((first, reliable, sequence), Some((crate::TRANSPORT_JOURNAL, transport.state_bytes()))))
+        };
+        match store.begin_upload_with(id, now, numbered) {
             Ok(Some(b)) => b,
             Ok(None) => return Err(UploadError::NotFound(id.to_string())),
             Err(crate::store::StoreError::Duplicate(_)) => {
@@ -35,13 +44,8 @@ pub async fn upload(
             Err(e) => return Err(failed(&e)),
         }
     };
-    let (program, sequence) = begun;
+    let (first, reliable, sequence) = begun;
     let key_expr = keys::carried_key(Direction::Uplink, MessageKind::TeleprogramUpload);
-    let now = hub.now();
-    let first = Envelope::new(Node::EarthStation, 0, now, key.upload(program, sequence));
-    let size = vap_protocol::encode(&first).map(|b| b.len() as u64).map_err(|e| failed(&e))?;
-    let reliable = transport.send(now, Priority::Command, first.clone(), size).map_err(|e| failed(&e))?;
-    hub.store().set_journal(crate::TRANSPORT_JOURNAL, &transport.state_bytes()).map_err(|e| failed(&e))?;
     let env = outbox.send_reliable(&key_expr, first.body, reliable).await.map_err(|e| failed(&e))?;
     tracing::info!(sent = %env.sent, program = %id, sequence, "teleprogram signed and uploaded");
     let row = hub.store().program(id).map_err(|e| failed(&e))?.ok_or_else(|| UploadError::NotFound(id.into()))?;
