@@ -83,9 +83,10 @@ pub fn to_protocol_fault(f: &Fault, commanded: &DriveCommand) -> HardwareFault {
     }
 }
 
-/// The site of a run: the terrain crate's default site with the run's site seed.
+/// The site of a run: the terrain crate's default site with the run's site seed and rock
+/// abundance (`world.rock_abundance`).
 pub fn site_for(world: &WorldSection, scenario_seed: u64) -> Result<Site, HardwareError> {
-    Ok(Site::new(SiteConfig { seed: world.site_seed_for(scenario_seed), ..SiteConfig::default() })?)
+    Ok(Site::new(SiteConfig::for_run(world.site_seed_for(scenario_seed), world.rock_abundance))?)
 }
 
 #[derive(Clone, Copy, Debug, Default)]

@@ -8,7 +8,7 @@
 //! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s, drive_tilt_limit_deg
 //! [earth]           upload_at_s, program_id, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes
 //! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
-//! [world]           site_seed, step_s, sensor_period_s, truth_period_s, drive_hold_s
+//! [world]           site_seed, rock_abundance, step_s, sensor_period_s, truth_period_s, drive_hold_s
 //! [mission]         timeout_s, linger_s, drain_max_s
 //! [teleprogram]     id, [[teleprogram.tasks]] ...    # or: teleprogram_file = "sol-1.toml"
 //! ```
@@ -196,12 +196,22 @@ impl Default for OrbiterSection {
     }
 }
 
+/// The rock abundances a scenario accepts (`world.rock_abundance`): the simulated
+/// site's own range (checked equal to it by the launcher's tests).
+pub const ROCK_ABUNDANCE_RANGE: [f64; 2] = [0.01, 0.35];
+
 /// `[world]`: the simulated Mars the rover's hardware drives on (served by orbiter-sim).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct WorldSection {
     /// Seed of the simulated site (absent: the scenario's `seed`; the effective scenario fills it in).
     pub site_seed: Option<u64>,
+    /// Fraction of the ground covered by rocks, in [`ROCK_ABUNDANCE_RANGE`]
+    /// (absent: the site's own rock fields): the simulated site's rocks follow
+    /// Golombek and Rapp's size-frequency law at this abundance
+    /// (`vap_terrain`'s `RockConfig::abundance`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rock_abundance: Option<f64>,
     /// Physics step of the rover's chassis, mission seconds.
     pub step_s: f64,
     /// Mission seconds between the chassis' sensor readings (odometry, IMU) to the rover.
@@ -216,7 +226,14 @@ pub struct WorldSection {
 
 impl Default for WorldSection {
     fn default() -> Self {
-        WorldSection { site_seed: None, step_s: 0.1, sensor_period_s: 0.5, truth_period_s: 1.0, drive_hold_s: 10.0 }
+        WorldSection {
+            site_seed: None,
+            rock_abundance: None,
+            step_s: 0.1,
+            sensor_period_s: 0.5,
+            truth_period_s: 1.0,
+            drive_hold_s: 10.0,
+        }
     }
 }
 
@@ -240,6 +257,14 @@ impl WorldSection {
             if !(v.is_finite() && v > 0.0) {
                 return bad(f, format!("must be a finite number > 0 (got {v})"));
             }
+        }
+        if let Some(a) = self.rock_abundance
+            && !(a.is_finite() && (ROCK_ABUNDANCE_RANGE[0]..=ROCK_ABUNDANCE_RANGE[1]).contains(&a))
+        {
+            return bad(
+                "rock_abundance",
+                format!("must be in [{}, {}] (got {a})", ROCK_ABUNDANCE_RANGE[0], ROCK_ABUNDANCE_RANGE[1]),
+            );
         }
         if self.step_s > 1.0 {
             return bad("step_s", format!("{} s is too coarse for the chassis physics (at most 1)", self.step_s));
@@ -606,6 +631,10 @@ mod tests {
         assert_eq!(e, "scenario: world.step_s: must be a finite number > 0 (got 0)");
         let e = err(&format!("[world]\nsensor_period_s = 0.05\n{PROGRAM}"));
         assert!(e.starts_with("scenario: world.sensor_period_s: must be at least world.step_s"), "{e}");
+        let e = err(&format!("[world]\nrock_abundance = 0.5\n{PROGRAM}"));
+        assert_eq!(e, "scenario: world.rock_abundance: must be in [0.01, 0.35] (got 0.5)");
+        let ok = Scenario::from_toml_str(&format!("[world]\nrock_abundance = 0.15\n{PROGRAM}"), None).unwrap();
+        assert_eq!(ok.world.rock_abundance, Some(0.15));
         let e = err(&format!("[world]\nsite_sed = 3\n{PROGRAM}"));
         assert!(e.contains("site_sed"), "{e}");
         let e = err("[teleprogram]\nid = \"p\"\n[[teleprogram.tasks]]\ntype = \"wait\"\nduration_s = 0\n");

@@ -121,6 +121,17 @@ pub struct RockConfig {
     pub small_density_field: f64,
     /// Small rocks per square metre elsewhere.
     pub small_density_background: f64,
+    /// Rock abundance: the fraction of the ground the rocks' footprints cover, in
+    /// [0.01, 0.35] (absent: the fields and power laws above). When set, one
+    /// site-wide population replaces them: footprint diameters from 0.12 m to
+    /// 1.6 m with the size-frequency law of Golombek and Rapp (1997), the
+    /// cumulative covered fraction `F(D) = k exp(-q D)`, `q = 1.79 + 0.152 / k`,
+    /// scaled so that the rocks generated cover exactly this fraction; heights
+    /// as elsewhere (footprint radius / height in [0.7, 1.1]). At 0.15 about 0.1
+    /// rocks per square metre stand above the rover's 0.3 m clearance: a blind
+    /// rover meets one every 10 m or so.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub abundance: Option<f64>,
 }
 
 /// Sand patches: low-frequency mask covering a fraction of the site.
@@ -149,6 +160,19 @@ pub struct AlbedoConfig {
     pub rock_texture: f64,
     /// Relative texture amplitude on sand (low: the correlator's failure case).
     pub sand_texture: f64,
+}
+
+/// The rock abundances a site accepts ([`RockConfig::abundance`]).
+pub const ROCK_ABUNDANCE_RANGE: [f64; 2] = [0.01, 0.35];
+
+impl SiteConfig {
+    /// The site of a run: the default site with `seed` and, when given, a rock
+    /// abundance (the one place the simulator and the launcher's evaluation
+    /// build a run's site from its scenario).
+    pub fn for_run(seed: u64, rock_abundance: Option<f64>) -> Self {
+        let d = SiteConfig::default();
+        SiteConfig { seed, rocks: RockConfig { abundance: rock_abundance, ..d.rocks }, ..d }
+    }
 }
 
 impl Default for SiteConfig {
@@ -198,6 +222,7 @@ impl Default for RockConfig {
             small_exponent: 2.5,
             small_density_field: 1.2,
             small_density_background: 0.12,
+            abundance: None,
         }
     }
 }
@@ -316,6 +341,9 @@ impl SiteConfig {
         within("rocks.small_exponent", k.small_exponent, 0.5, 5.0)?;
         within("rocks.small_density_field", k.small_density_field, 0.0, 20.0)?;
         within("rocks.small_density_background", k.small_density_background, 0.0, 20.0)?;
+        if let Some(a) = k.abundance {
+            within("rocks.abundance", a, ROCK_ABUNDANCE_RANGE[0], ROCK_ABUNDANCE_RANGE[1])?;
+        }
         let s = &self.sand;
         within("sand.coverage", s.coverage, 0.0, 0.9)?;
         within("sand.scale_m", s.scale_m, 1.0, 5000.0)?;

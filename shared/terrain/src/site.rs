@@ -28,6 +28,11 @@ const L_ROCK_SMALL: u64 = 3001;
 /// Cell sizes of the rock layers (metres): the largest rock footprint must stay below.
 const LARGE_ROCK_CELL: f64 = 4.0;
 const SMALL_ROCK_CELL: f64 = 1.0;
+/// Footprint diameters of the rocks of a site set by abundance (metres): the
+/// smallest generated (finer ones are part of the roughness), the split between
+/// the small and the large rock layers, and the largest.
+const ABUNDANCE_DIAMETER_M: [f64; 3] = [0.12, 0.6, 1.6];
+
 /// Wavelength of the largest roughness octave and the number of octaves (to 1.6 cm).
 const ROUGH_WAVELENGTH: f64 = 0.5;
 const ROUGH_OCTAVES: u32 = 5;
@@ -172,6 +177,62 @@ pub struct Site {
     crater_bins: Vec<CraterBin>,
     sand_threshold: f64,
     keys: Keys,
+    abundance: Option<AbundanceLaw>,
+}
+
+/// The rock population of a site set by abundance ([`crate::config::RockConfig::abundance`]):
+/// number density `n(D) = c exp(-q D) / D^2` per metre of footprint diameter and
+/// square metre, whose footprints `pi D^2 / 4` cover the abundance.
+#[derive(Debug, Clone, Copy)]
+struct AbundanceLaw {
+    /// Golombek and Rapp's exponent, per metre of diameter.
+    q: f64,
+    /// Mean number of rocks per cell of the large layer, and of the small one.
+    lambda_large: f64,
+    lambda_small: f64,
+}
+
+impl AbundanceLaw {
+    fn new(k: f64) -> Self {
+        let q = 1.79 + 0.152 / k;
+        let [d0, d1, d2] = ABUNDANCE_DIAMETER_M;
+        // Covered fraction: c pi / (4 q) (exp(-q d0) - exp(-q d2)) = k.
+        let c = 4.0 * q * k / (std::f64::consts::PI * ((-q * d0).exp() - (-q * d2).exp()));
+        // Rocks per square metre between two diameters (Simpson's rule on a log scale).
+        let count = |a: f64, b: f64| {
+            let n = 200;
+            let (la, lb) = (a.ln(), b.ln());
+            let h = (lb - la) / n as f64;
+            // n(D) dD = c exp(-q D) / D dlnD
+            let f = |t: f64| {
+                let d = t.exp();
+                c * (-q * d).exp() / d
+            };
+            let mut sum = f(la) + f(lb);
+            for i in 1..n {
+                sum += f(la + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+            }
+            sum * h / 3.0
+        };
+        AbundanceLaw {
+            q,
+            lambda_large: count(d1, d2) * LARGE_ROCK_CELL * LARGE_ROCK_CELL,
+            lambda_small: count(d0, d1) * SMALL_ROCK_CELL * SMALL_ROCK_CELL,
+        }
+    }
+
+    /// A footprint diameter of the layer, drawn by rejection: `1 / D^2` proposed
+    /// (inverse CDF), accepted with probability `exp(-q (D - lo))`.
+    fn diameter(&self, rng: &mut CellRng, large: bool) -> f64 {
+        let [d0, d1, d2] = ABUNDANCE_DIAMETER_M;
+        let (lo, hi) = if large { (d1, d2) } else { (d0, d1) };
+        loop {
+            let d = rng.power_law(lo, hi, 1.0);
+            if rng.unit() < (-self.q * (d - lo)).exp() {
+                return d;
+            }
+        }
+    }
 }
 
 /// The noise keys of the fractal layers, computed once.
@@ -227,7 +288,8 @@ impl Site {
             albedo_large: LayerKeys::new(seed, L_ALBEDO_LARGE),
             albedo_fine: LayerKeys::new(seed, L_ALBEDO_FINE),
         };
-        Ok(Self { seed, cfg, crater_bins: bins, sand_threshold, keys })
+        let abundance = cfg.rocks.abundance.map(AbundanceLaw::new);
+        Ok(Self { seed, cfg, crater_bins: bins, sand_threshold, keys, abundance })
     }
 
     /// The configuration.
@@ -369,29 +431,43 @@ impl Site {
         let k = &self.cfg.rocks;
         let a = &self.cfg.albedo;
         let (cell, layer) = if large { (LARGE_ROCK_CELL, L_ROCK_LARGE) } else { (SMALL_ROCK_CELL, L_ROCK_SMALL) };
-        let (cx, cy) = ((ix as f64 + 0.5) * cell, (iy as f64 + 0.5) * cell);
-        let w = self.field_weight(cx, cy);
-        let density = if large {
-            k.large_density_background + (k.large_density_field - k.large_density_background) * w
-        } else {
-            (k.small_density_background + (k.small_density_field - k.small_density_background) * w)
-                * (1.0 - 0.8 * self.sand(cx, cy))
-        };
         let mut rng = CellRng::new(self.seed, layer, ix, iy);
-        let n = rng.poisson(density * cell * cell);
+        let n = match &self.abundance {
+            Some(law) => rng.poisson(if large { law.lambda_large } else { law.lambda_small }),
+            None => {
+                let (cx, cy) = ((ix as f64 + 0.5) * cell, (iy as f64 + 0.5) * cell);
+                let w = self.field_weight(cx, cy);
+                let density = if large {
+                    k.large_density_background + (k.large_density_field - k.large_density_background) * w
+                } else {
+                    (k.small_density_background + (k.small_density_field - k.small_density_background) * w)
+                        * (1.0 - 0.8 * self.sand(cx, cy))
+                };
+                rng.poisson(density * cell * cell)
+            }
+        };
         for _ in 0..n {
             let x = (ix as f64 + rng.unit()) * cell;
             let y = (iy as f64 + rng.unit()) * cell;
-            let height = if large {
-                rng.power_law(k.large_height_m[0], k.large_height_m[1], 1.5)
-            } else {
-                rng.power_law(k.small_height_m[0], k.small_height_m[1], k.small_exponent)
+            let (height, radius) = match &self.abundance {
+                Some(law) => {
+                    let radius = 0.5 * law.diameter(&mut rng, large);
+                    (radius / rng.range(0.7, 1.1), radius)
+                }
+                None => {
+                    let height = if large {
+                        rng.power_law(k.large_height_m[0], k.large_height_m[1], 1.5)
+                    } else {
+                        rng.power_law(k.small_height_m[0], k.small_height_m[1], k.small_exponent)
+                    };
+                    (height, height * rng.range(0.7, 1.1))
+                }
             };
             out(Rock {
                 x,
                 y,
                 height,
-                radius: height * rng.range(0.7, 1.1),
+                radius,
                 shape: rng.range(0.2, 0.55),
                 a3: rng.range(0.0, 0.14),
                 p3: rng.range(0.0, std::f64::consts::TAU),
@@ -407,8 +483,11 @@ impl Site {
     /// Largest possible bounding radius of a rock of each layer.
     fn max_bound(&self, large: bool) -> f64 {
         let k = &self.cfg.rocks;
-        let h = if large { k.large_height_m[1] } else { k.small_height_m[1] };
-        h * 1.1 * 1.21
+        let radius = match self.abundance {
+            Some(_) => 0.5 * ABUNDANCE_DIAMETER_M[if large { 2 } else { 1 }],
+            None => 1.1 * if large { k.large_height_m[1] } else { k.small_height_m[1] },
+        };
+        radius * 1.21
     }
 
     /// Calls `f` for every rock whose footprint may meet the box, large rocks first,
@@ -703,6 +782,53 @@ mod tests {
         assert!((cov - s.config().sand.coverage).abs() < 0.1, "{cov}");
         let a = &s.config().albedo;
         assert!(a.sand_texture < 0.2 * a.regolith_texture);
+    }
+
+    #[test]
+    fn rock_abundance_sets_the_covered_fraction_and_the_rocks_above_the_clearance() {
+        // Over 60 m x 60 m: the footprints' share of the ground (the abundance's
+        // definition), the share where a rock truly stands above the ground (less:
+        // a footprint's edge is buried), and the rocks taller than the rover's 0.3 m.
+        let side = 60.0;
+        let mut figures = Vec::new();
+        for k in [0.05, 0.15] {
+            let s = Site::new(SiteConfig::for_run(11, Some(k))).unwrap();
+            let (mut footprints, mut tall, mut n) = (0.0, 0usize, 0usize);
+            s.rocks_in(0.0, 0.0, side, side, |r| {
+                if (0.0..side).contains(&r.x) && (0.0..side).contains(&r.y) {
+                    footprints += std::f64::consts::PI * r.radius * r.radius;
+                    n += 1;
+                    if r.height > 0.3 {
+                        tall += 1;
+                    }
+                    assert!(r.bound() <= s.max_bound(r.radius >= 0.3 - 1e-9) + 1e-9);
+                }
+            });
+            let covered = footprints / (side * side);
+            let steps = 300;
+            let above = (0..steps * steps)
+                .filter(|i| {
+                    let (x, y) = ((i % steps) as f64 * side / steps as f64, (i / steps) as f64 * side / steps as f64);
+                    s.rock_at(x, y).is_some_and(|(z, _)| z > s.ground(x, y))
+                })
+                .count() as f64
+                / (steps * steps) as f64;
+            let tall_per_m2 = tall as f64 / (side * side);
+            println!(
+                "abundance {k}: footprints cover {covered:.3}, rock above ground on {above:.3}, {n} rocks, {tall_per_m2:.3} per m2 above 0.3 m"
+            );
+            assert!((covered / k - 1.0).abs() < 0.12, "{covered} for {k}");
+            assert!(above > 0.5 * k && above < covered, "{above}");
+            figures.push(tall_per_m2);
+        }
+        // At 0.05 a few hundredths of a rock per square metre stand above the
+        // clearance, at 0.15 about a tenth (Golombek and Rapp's law).
+        assert!((0.01..0.04).contains(&figures[0]) && (0.07..0.15).contains(&figures[1]), "{figures:?}");
+        // The default site (no abundance) is what it was: rocks gather in fields.
+        let d = site(1992);
+        assert!(d.config().rocks.abundance.is_none());
+        let e = SiteConfig::from_toml_str("[rocks]\nabundance = 0.5\n").unwrap_err();
+        assert_eq!(e.field, "rocks.abundance");
     }
 
     #[test]

@@ -425,6 +425,35 @@ mod tests {
         .unwrap()
     }
 
+    /// How many of `lines` straight 60 m drives, from seeded starts and headings,
+    /// a blind rover ends on a rock strike (the belly's check every 10 cm).
+    fn blind_strikes(site: &Site, lines: u32) -> u32 {
+        let g = RoverGeometry::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        let mut struck = 0;
+        for _ in 0..lines {
+            let (x0, y0, yaw) =
+                (rng.random_range(-300.0..300.0), rng.random_range(-300.0..300.0), rng.random_range(-3.1..3.1f64));
+            let hit = (0..=600).any(|i| {
+                let d = 0.1 * i as f64;
+                let pose = settle(site, x0 + d * yaw.cos(), y0 + d * yaw.sin(), yaw, &g);
+                matches!(check_pose(site, &pose, &g), Err(Fault::RockStrike { .. }))
+            });
+            struck += hit as u32;
+        }
+        struck
+    }
+
+    #[test]
+    fn a_blind_rover_strikes_a_rock_on_most_drives_at_a_rock_abundance_of_fifteen_percent() {
+        let at = |k: Option<f64>| blind_strikes(&Site::new(SiteConfig::for_run(3, k)).unwrap(), 20);
+        let (default, low, high) = (at(None), at(Some(0.05)), at(Some(0.15)));
+        println!("straight 60 m drives ending on a rock strike: default site {default}/20, abundance 0.05 {low}/20, 0.15 {high}/20");
+        assert!(high >= 18, "{high}");
+        assert!(low >= 8 && low <= high, "{low}");
+        assert!(default < high, "{default}");
+    }
+
     #[test]
     fn flat_ground_gives_a_level_rover_and_sloped_ground_its_slope() {
         let g = RoverGeometry::default();
