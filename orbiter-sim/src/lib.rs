@@ -12,10 +12,10 @@
 //!   time renders the orbiter's stereo pair of the rover's area and sends both
 //!   images (pixels and metadata) to Earth through the link;
 //! - writes the rover's true poses to `truth-track.csv` in the run folder, for
-//!   the launcher's evaluation ([`truth`]).
+//!   the launcher's evaluation (`vap_record::truth`: the simulated Mars writing
+//!   its own truth; no segment reads it).
 
 pub mod hardware;
-pub mod truth;
 
 use std::sync::Arc;
 
@@ -56,7 +56,8 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
     vap_net::announce_ready("orbiter-sim", started);
     tracing::info!(%started, pose = ?hw.truth(), site_seed = site.config().seed, "orbiter-sim ready");
 
-    let mut track = truth::TruthTrack::create(&config.common.run_dir.join("truth-track.csv"))?;
+    let mut track =
+        vap_record::truth::TruthTrackWriter::create(&config.common.run_dir.join(vap_record::truth::TRUTH_TRACK))?;
     let o = config.orbiter;
     let mut heartbeat = Periodic::new(started, MissionDuration::from_secs_f64(o.heartbeat_period_s));
     let mut site_truth = Periodic::new(started, MissionDuration::from_secs_f64(60.0));
@@ -70,7 +71,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
     loop {
         let now = clock.now();
         for (key, body) in hw.advance(now) {
-            track.record(now, &body)?;
+            track.record(now.as_secs_f64(), &body)?;
             outbox.send(key, body).await?;
         }
         if heartbeat.take(now) {
@@ -102,7 +103,7 @@ pub async fn run(config: OrbiterConfig) -> anyhow::Result<()> {
                 {
                     let now = clock.now();
                     for (key, body) in hw.command(command, now) {
-                        track.record(now, &body)?;
+                        track.record(now.as_secs_f64(), &body)?;
                         outbox.send(key, body).await?;
                     }
                 }

@@ -54,7 +54,7 @@ const ROUTE_MARGIN_M: f64 = 3.0;
 /// Scores the products in `run_dir` of a run of `scenario` against the truth.
 pub fn evaluate_run(scenario: &Scenario, run_dir: &Path) -> anyhow::Result<Value> {
     let seed = scenario.world.site_seed_for(scenario.seed);
-    let site = Site::new(vap_terrain::SiteConfig { seed, ..vap_terrain::SiteConfig::default() })
+    let site = Site::new(vap_terrain::SiteConfig::for_run(seed, scenario.world.rock_abundance))
         .context("regenerating the site's truth")?;
     let mut out = json!({ "site_seed": seed });
     let dem_path = run_dir.join("dem.tif");
@@ -84,7 +84,7 @@ pub fn evaluate_run(scenario: &Scenario, run_dir: &Path) -> anyhow::Result<Value
         }
     }
     if !scenario.earth.goals.is_empty() {
-        out["goals"] = goals_on_truth(scenario, &run_dir.join("truth-track.csv"))?;
+        out["goals"] = goals_on_truth(scenario, &run_dir.join(vap_record::truth::TRUTH_TRACK))?;
     }
     Ok(out)
 }
@@ -111,9 +111,9 @@ fn route_on_truth(site: &Site, route: &Route, scenario: &Scenario) -> anyhow::Re
 
 /// Each goal against the rover's true track.
 fn goals_on_truth(scenario: &Scenario, track_path: &Path) -> anyhow::Result<Value> {
-    let track = if track_path.exists() { read_truth_track(track_path)? } else { Vec::new() };
+    let track = vap_record::truth::read_truth_track(track_path)?;
     let goals = scenario.earth.goals.iter().enumerate().map(|(i, g)| {
-        let closest = track.iter().map(|p| (p[0] - g.at[0]).hypot(p[1] - g.at[1])).fold(f64::INFINITY, f64::min);
+        let closest = track.iter().map(|p| (p.x_m - g.at[0]).hypot(p.y_m - g.at[1])).fold(f64::INFINITY, f64::min);
         json!({
             "name": g.stem(i),
             "at": g.at,
@@ -122,21 +122,4 @@ fn goals_on_truth(scenario: &Scenario, track_path: &Path) -> anyhow::Result<Valu
         })
     });
     Ok(Value::Array(goals.collect()))
-}
-
-/// The `(x_m, y_m)` of every line of orbiter-sim's `truth-track.csv`; a line that does
-/// not parse is an error naming the file and line.
-pub fn read_truth_track(path: &Path) -> anyhow::Result<Vec<[f64; 2]>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out = Vec::new();
-    // A run killed mid-line leaves a last line without its newline: not a pose yet.
-    let complete = if text.ends_with('\n') { text.as_str() } else { text.rsplit_once('\n').map_or("", |(a, _)| a) };
-    for (n, line) in complete.lines().enumerate().skip(1) {
-        let mut cols = line.split(',').skip(1).map(str::parse::<f64>);
-        match (cols.next(), cols.next()) {
-            (Some(Ok(x)), Some(Ok(y))) => out.push([x, y]),
-            _ => anyhow::bail!("{} line {}: not a truth pose: {line:?}", path.display(), n + 1),
-        }
-    }
-    Ok(out)
 }

@@ -1,4 +1,5 @@
-//! The `vap` command: the mission launcher (`vap simulate`) and the science tools
+//! The `vap` command: the mission launcher (`vap simulate`), campaigns of
+//! missions (`vap campaign`, `campaign`) and the science tools
 //! (`vap stereo`, `vap rectify`, `vap world`, `vap map`), the evaluation of a
 //! run against the simulator's truth (`evaluation`) and its report (`vap report`, `report`).
 //!
@@ -8,6 +9,7 @@
 //! Invariant: this crate never depends on zenoh or tokio; it starts the
 //! networked processes as separate OS processes.
 
+pub mod campaign;
 pub mod cli;
 pub mod evaluation;
 pub mod plot;

@@ -17,6 +17,8 @@ struct Cli {
 enum Command {
     /// Run a whole mission: orbiter-sim, earth-station, the link emulator and the rover as processes.
     Simulate(vap::cli::simulate::Args),
+    /// Many seeded missions through the launcher, scored against the truth (JSON line last).
+    Campaign(vap::cli::campaign::Args),
     /// A run's report: report.html with plots (the map and track, the link timeline, localisation).
     Report(vap::cli::report::Args),
     /// Stereovision by correlation: match, evaluate, sweep, benchmark.
@@ -44,6 +46,7 @@ fn main() -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::Campaign(a) => vap::cli::campaign::run(a),
         Command::Report(a) => vap::cli::report::run(a),
         Command::Stereo(c) => vap::cli::stereo::run(c),
         Command::Rectify(a) => vap::cli::rectify::run(a),

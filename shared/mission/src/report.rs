@@ -6,8 +6,10 @@
 //! true and estimated tracks), the Earth station's `dem.tif` and
 //! `evaluation.json`. Plots:
 //! - `report-map.png`: the map (the DEM's hillshade when there is one) with
-//!   the rover's track, true and estimated, the uploaded program's planned
-//!   routes and its waypoints;
+//!   the rover's track, true and estimated (the true one from `mission.mcap`, or
+//!   from `truth-track.csv` when the run was not recorded), the uploaded
+//!   program's planned routes and its waypoints, the goals, where the rover
+//!   re-routed and where the chassis truly faulted;
 //! - `report-track.png`: the same, zoomed on the track (when there is one);
 //! - `report-link.png`: every message across the link, from its sending to its
 //!   delivery (or its loss), against mission time, with the light time;
@@ -51,6 +53,12 @@ pub struct RunData {
     pub dem: Option<vap_dem::Dem>,
     /// `evaluation.json`.
     pub evaluation: Option<vap_record::Evaluation>,
+    /// The scenario's goals, site frame, metres.
+    pub goals: Vec<[f64; 2]>,
+    /// Where the rover re-routed on board (its `Rerouted` events' branch points).
+    pub reroutes: Vec<[f64; 2]>,
+    /// Where the chassis truly stopped on a fault (`truth-track.csv`), and which.
+    pub faults: Vec<([f64; 2], vap_record::truth::FaultKind)>,
 }
 
 /// The uploaded teleprogram (from the Earth station's record of it).
@@ -69,6 +77,23 @@ pub fn routes(earth: &[EarthRecord]) -> Vec<(String, Vec<[f64; 2]>)> {
         .and_then(|p| p.network.as_ref())
         .map(|n| n.routes.iter().map(|r| (r.id.clone(), r.points_m())).collect())
         .unwrap_or_default()
+}
+
+/// The branch points where the rover re-routed on board, as Earth received its `Rerouted` events.
+pub fn reroutes(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
+    earth
+        .iter()
+        .filter_map(|r| match r {
+            EarthRecord::Received {
+                body:
+                    Body::Message(vap_protocol::Message::TaskEvent {
+                        event: vap_protocol::TaskEventKind::Rerouted { via_m, .. }, ..
+                    }),
+                ..
+            } => Some(*via_m),
+            _ => None,
+        })
+        .collect()
 }
 
 /// The waypoints of the uploaded teleprogram's `move_to` tasks.
@@ -100,8 +125,15 @@ pub fn read_run(run_dir: &Path) -> anyhow::Result<RunData> {
         name: format!("{} (seed {})", scenario.name, scenario.seed),
         link: read_jsonl(&run_dir.join(vap_record::LINK_RECORDS))?,
         earth: read_jsonl(&run_dir.join(vap_record::EARTH_RECORDS))?,
+        goals: scenario.earth.goals.iter().map(|g| g.at).collect(),
         ..RunData::default()
     };
+    data.reroutes = reroutes(&data.earth);
+    let truth_track = vap_record::truth::read_truth_track(&run_dir.join(vap_record::truth::TRUTH_TRACK))?;
+    data.faults = vap_record::truth::fault_onsets(&truth_track)
+        .into_iter()
+        .filter_map(|r| Some(([r.x_m, r.y_m], r.fault?)))
+        .collect();
     let mcap = run_dir.join(vap_record::MISSION_MCAP);
     if mcap.exists() {
         let contents = read_mcap(&mcap)?;
@@ -110,7 +142,14 @@ pub fn read_run(run_dir: &Path) -> anyhow::Result<RunData> {
         data.recorded_messages = contents.messages.len();
         data.recording_note = contents.truncated.map(|why| format!("the recording stops early: {why}"));
     } else {
-        data.recording_note = Some("no mission.mcap (the run was not recorded): no true track".into());
+        // The true track as the simulator wrote it (`truth-track.csv`).
+        data.truth = truth_track
+            .iter().map(|r| (MissionTime::from_secs_f64(r.t_s), [r.x_m, r.y_m])).collect();
+        data.recording_note = Some(if data.truth.is_empty() {
+            "no mission.mcap (the run was not recorded) and no truth-track.csv: no true track".into()
+        } else {
+            "no mission.mcap (the run was not recorded): the true track from truth-track.csv, the estimate from telemetry".into()
+        });
         // The estimate as Earth received it.
         data.estimate = data
             .earth
@@ -174,6 +213,9 @@ const UPLINK: RGBColor = RGBColor(40, 110, 200);
 const DOWNLINK: RGBColor = RGBColor(40, 160, 70);
 const RELAY: RGBColor = RGBColor(150, 60, 170);
 const ROUTE: RGBColor = RGBColor(250, 250, 250);
+const GOAL: RGBColor = RGBColor(230, 170, 0);
+const REROUTE: RGBColor = RGBColor(200, 0, 160);
+const FAULT: RGBColor = RGBColor(230, 20, 20);
 
 fn extent(points: impl Iterator<Item = [f64; 2]>) -> Option<([f64; 2], [f64; 2])> {
     points.fold(None, |acc, p| match acc {
@@ -191,8 +233,14 @@ fn draw_map(
     zoom: bool,
 ) -> DrawResult {
     let route_points = routes.iter().flat_map(|(_, r)| r.iter().copied());
-    let tracks =
-        data.truth.iter().chain(&data.estimate).map(|(_, p)| *p).chain(waypoints.iter().copied()).chain(route_points);
+    let tracks = data
+        .truth
+        .iter()
+        .chain(&data.estimate)
+        .map(|(_, p)| *p)
+        .chain(waypoints.iter().copied())
+        .chain(route_points)
+        .chain(data.goals.iter().copied());
     let (lo, hi) = match (&data.dem, extent(tracks)) {
         (_, Some((lo, hi))) if zoom => ([lo[0] - 3.0, lo[1] - 3.0], [hi[0] + 3.0, hi[1] + 3.0]),
         (Some(dem), _) => {
@@ -253,9 +301,45 @@ fn draw_map(
             .label(name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
+    if !data.goals.is_empty() {
+        chart
+            .draw_series(data.goals.iter().map(|p| Circle::new((p[0], p[1]), 7, GOAL.stroke_width(3))))?
+            .label("goal")
+            .legend(|(x, y)| Circle::new((x + 10, y), 5, GOAL.stroke_width(3)));
+    }
+    if !data.reroutes.is_empty() {
+        chart
+            .draw_series(data.reroutes.iter().map(|p| TriangleMarker::new((p[0], p[1]), 8, REROUTE.filled())))?
+            .label("re-routed here")
+            .legend(|(x, y)| TriangleMarker::new((x + 10, y), 6, REROUTE.filled()));
+    }
+    if !data.faults.is_empty() {
+        chart
+            .draw_series(data.faults.iter().map(|(p, _)| Cross::new((p[0], p[1]), 8, FAULT.stroke_width(3))))?
+            .label(fault_label(&data.faults))
+            .legend(|(x, y)| Cross::new((x + 10, y), 6, FAULT.stroke_width(3)));
+    }
     chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw()?;
     root.present()?;
     Ok(())
+}
+
+/// The legend of the fault marks: the kinds of fault there were.
+fn fault_label(faults: &[([f64; 2], vap_record::truth::FaultKind)]) -> String {
+    let mut kinds: Vec<&str> = faults.iter().map(|(_, k)| k.name()).collect();
+    kinds.sort_unstable();
+    kinds.dedup();
+    format!("fault (truth): {}", kinds.join(", "))
+}
+
+/// A campaign's picture of one run (`vap campaign`'s `mission-NN.png`): the Earth
+/// station's hillshade around the planned routes, the true track, the goal and
+/// the points where the rover re-routed.
+pub fn draw_campaign_map(run_dir: &Path, png: &Path) -> anyhow::Result<()> {
+    let data = read_run(run_dir)?;
+    crate::plot::register_plot_font()?;
+    draw_map(png, &data, &waypoints(&data.earth), &routes(&data.earth), true)
+        .map_err(|e| anyhow::anyhow!("drawing {}: {e}", png.display()))
 }
 
 fn draw_link(path: &Path, link: &[LinkRecord]) -> DrawResult {

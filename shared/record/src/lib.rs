@@ -7,7 +7,9 @@
 //! - [`summary::Summary`]: the launcher's `summary.json`;
 //! - [`foxglove`]: the mission's messages as Foxglove's well-known schemas
 //!   (JSON encoding), and [`mcap_file`]: `mission.mcap`, written live in
-//!   chunks and read back (up to the last complete chunk of a truncated file).
+//!   chunks and read back (up to the last complete chunk of a truncated file);
+//! - [`truth::TruthRow`]: one line of `truth-track.csv` per true pose of the
+//!   simulator (written by orbiter-sim, read by the launcher's evaluation).
 //!
 //! One writer ([`JsonlWriter`]) and one strict reader ([`read_jsonl`]) for the
 //! JSONL files: a line that does not parse as its record is an error naming
@@ -21,6 +23,7 @@ pub mod foxglove;
 pub mod link;
 pub mod mcap_file;
 pub mod summary;
+pub mod truth;
 
 use std::io::Write as _;
 use std::marker::PhantomData;
@@ -82,6 +85,16 @@ pub enum RecordError {
         what: &'static str,
         /// Why.
         source: serde_json::Error,
+    },
+    /// A line of a CSV record file is not a row of its kind.
+    #[error("{path}: line {line}: {reason}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// The line number, from 1.
+        line: usize,
+        /// What is wrong with it.
+        reason: String,
     },
     /// An MCAP file could not be written or read.
     #[error("{path}: {reason}")]
