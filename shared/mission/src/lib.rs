@@ -12,6 +12,7 @@
 pub mod campaign;
 pub mod cli;
 pub mod evaluation;
+pub mod mast_calibration;
 pub mod plot;
 pub mod report;
 pub mod simulate;

@@ -8,6 +8,7 @@
 //! - [`rig`]: the mast's three cameras, the ideal pair, the orbiter's views, and a
 //!   rover pose ([`vap_protocol::hardware::Pose3`]) as a rigid transform.
 //! - [`export`]: truth DEM and ortho-image as GeoTIFF grids.
+//! - [`target`]: the paper's two-plane calibration target seen by the mast's cameras as built.
 //! - [`vehicle`]: the rover on the terrain: contacts, slip, odometry, IMU, safety.
 //!
 //! Frames: the site frame is x east, y north, z up, metres, origin at the site centre.
@@ -22,6 +23,7 @@ pub mod render;
 pub mod rig;
 pub mod scene;
 pub mod site;
+pub mod target;
 pub mod vehicle;
 
 pub use config::{ConfigError, SiteConfig, SiteFileError};

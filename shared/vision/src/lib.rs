@@ -89,6 +89,7 @@ pub mod eval;
 mod fast;
 pub mod image;
 pub mod io;
+pub mod marks;
 mod matching;
 pub mod params;
 pub mod perception;
