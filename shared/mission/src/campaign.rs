@@ -236,7 +236,12 @@ fn nearest_where(x: f64, y: f64, reach_m: f64, ok: impl Fn(f64, f64) -> bool) ->
 /// and under 15 degrees of tilt whatever the heading. The start is the nearest such
 /// ground to the site's centre, facing the goal; the goal at a seeded distance in
 /// `goal_distance_m` and direction from it, moved to the nearest such ground.
-pub fn plan_mission(index: u32, seed: u64, rock_abundance: f64, goal_distance_m: [f64; 2]) -> anyhow::Result<MissionPlan> {
+pub fn plan_mission(
+    index: u32,
+    seed: u64,
+    rock_abundance: f64,
+    goal_distance_m: [f64; 2],
+) -> anyhow::Result<MissionPlan> {
     let site = Site::new(SiteConfig::for_run(seed, Some(rock_abundance))).context("the mission's site")?;
     let g = RoverGeometry::default();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x4341_4d50_4149_474e);
@@ -247,9 +252,11 @@ pub fn plan_mission(index: u32, seed: u64, rock_abundance: f64, goal_distance_m:
             && gentle(&site, x, y, 15.0, &g)
             && check_pose(&site, &settle(&site, x, y, bearing, &g), &g).is_ok()
     };
-    let (sx, sy) = nearest_where(0.0, 0.0, 30.0, safe_start).context("no clear ground for the start within 30 m of the site's centre")?;
+    let (sx, sy) = nearest_where(0.0, 0.0, 30.0, safe_start)
+        .context("no clear ground for the start within 30 m of the site's centre")?;
     let (gx, gy) = (sx + distance * bearing.cos(), sy + distance * bearing.sin());
-    let safe_goal = |x: f64, y: f64| rover_clear(&site, x, y, TURN_CLEAR_M, g.clearance_m) && gentle(&site, x, y, 15.0, &g);
+    let safe_goal =
+        |x: f64, y: f64| rover_clear(&site, x, y, TURN_CLEAR_M, g.clearance_m) && gentle(&site, x, y, 15.0, &g);
     let (gx, gy) = nearest_where(gx, gy, 15.0, safe_goal)
         .with_context(|| format!("no clear, gentle ground within 15 m of the goal ({gx:.1}, {gy:.1})"))?;
     // The start faces the goal as it finally is.
@@ -304,19 +311,33 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
             score.hazard_contacts += 1;
         }
         let name = r.fault.map_or("", FaultKind::name);
-        events.push(EventRow { t_s: r.t_s, received_s: None, source: "truth", event: "fault".into(), task: String::new(), x_m: Some(r.x_m), y_m: Some(r.y_m), detail: name.into() });
+        events.push(EventRow {
+            t_s: r.t_s,
+            received_s: None,
+            source: "truth",
+            event: "fault".into(),
+            task: String::new(),
+            x_m: Some(r.x_m),
+            y_m: Some(r.y_m),
+            detail: name.into(),
+        });
     }
     if let (Some(first), Some(last)) = (truth.first(), truth.last()) {
         score.distance_m = last.travelled_m - first.travelled_m;
-        let moving: Vec<&TruthRow> = truth.windows(2).filter(|w| w[1].travelled_m > w[0].travelled_m).map(|w| &w[1]).collect();
+        let moving: Vec<&TruthRow> =
+            truth.windows(2).filter(|w| w[1].travelled_m > w[0].travelled_m).map(|w| &w[1]).collect();
         let began = truth.windows(2).find(|w| w[1].travelled_m > w[0].travelled_m).map(|w| w[0].t_s);
         if let (Some(t0), Some(end)) = (began, moving.last()) {
             score.traverse_s = end.t_s - t0;
         }
     }
     for r in &earth {
-        let EarthRecord::Received { sent_s, received_s, body: Body::Message(Message::TaskEvent { task_id, event, .. }), .. } =
-            r
+        let EarthRecord::Received {
+            sent_s,
+            received_s,
+            body: Body::Message(Message::TaskEvent { task_id, event, .. }),
+            ..
+        } = r
         else {
             continue;
         };
@@ -465,7 +486,12 @@ fn run_one(index: u32, opts: &CampaignOptions, stop: &Arc<AtomicBool>) -> (Missi
     let placeholder = MissionPlan { index, seed, start: StartPose::default(), goal: [0.0, 0.0], goal_distance_m: 0.0 };
     let plan = match plan_mission(index, seed, opts.rock_abundance, opts.goal_distance_m) {
         Ok(p) => p,
-        Err(e) => return (placeholder, MissionScore { error: Some(format!("planning the mission: {e:#}")), ..MissionScore::default() }),
+        Err(e) => {
+            return (
+                placeholder,
+                MissionScore { error: Some(format!("planning the mission: {e:#}")), ..MissionScore::default() },
+            );
+        }
     };
     let name = format!("mission-{index:02}");
     let run_dir = opts.out.join(&name);
@@ -494,7 +520,8 @@ fn run_one(index: u32, opts: &CampaignOptions, stop: &Arc<AtomicBool>) -> (Missi
         crate::report::draw_campaign_map(&run.out, &png)?;
         Ok(score)
     })();
-    let mut score = result.unwrap_or_else(|e| MissionScore { error: Some(format!("{e:#}")), ..MissionScore::default() });
+    let mut score =
+        result.unwrap_or_else(|e| MissionScore { error: Some(format!("{e:#}")), ..MissionScore::default() });
     score.wall_s = wall.elapsed_s();
     (plan, score)
 }
@@ -505,7 +532,10 @@ pub fn run_campaign(opts: &CampaignOptions, stop: Arc<AtomicBool>) -> anyhow::Re
     anyhow::ensure!(opts.missions > 0, "--missions must be at least 1");
     anyhow::ensure!(opts.jobs > 0, "--jobs must be at least 1");
     let [lo, hi] = opts.goal_distance_m;
-    anyhow::ensure!(lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi, "the goal distance must be 0 < min <= max (got {lo}, {hi})");
+    anyhow::ensure!(
+        lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi,
+        "the goal distance must be 0 < min <= max (got {lo}, {hi})"
+    );
     let range = vap_config::scenario::ROCK_ABUNDANCE_RANGE;
     anyhow::ensure!(
         (range[0]..=range[1]).contains(&opts.rock_abundance),
@@ -535,7 +565,11 @@ pub fn run_campaign(opts: &CampaignOptions, stop: Arc<AtomicBool>) -> anyhow::Re
                     let (plan, score) = run_one(i as u32, opts, &stop);
                     let n = done.fetch_add(1, Ordering::SeqCst) + 1;
                     if opts.progress {
-                        eprintln!("campaign: mission-{i:02} {} [{n}/{total} done, {:.0} s]", describe(&score), wall.elapsed_s());
+                        eprintln!(
+                            "campaign: mission-{i:02} {} [{n}/{total} done, {:.0} s]",
+                            describe(&score),
+                            wall.elapsed_s()
+                        );
                     }
                     results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some((plan, score));
                 }
@@ -547,7 +581,8 @@ pub fn run_campaign(opts: &CampaignOptions, stop: Arc<AtomicBool>) -> anyhow::Re
     write_table(&opts.out.join("campaign.csv"), &missions)?;
     let summary = summarise(&missions, opts, wall.elapsed_s());
     let path = opts.out.join("campaign.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(CampaignResult { missions, summary })
 }
 
@@ -610,9 +645,23 @@ mod tests {
 
     #[test]
     fn the_summary_adds_up_the_missions() {
-        let plan = MissionPlan { index: 0, seed: 1, start: StartPose::default(), goal: [0.0, 0.0], goal_distance_m: 50.0 };
-        let a = MissionScore { reached: true, distance_m: 50.0, traverse_s: 1800.0, reroutes: vec![[1.0, 2.0]], ..MissionScore::default() };
-        let b = MissionScore { hazard_contacts: 1, faults: 1, safe_modes: 1, distance_m: 10.0, traverse_s: 1800.0, ..MissionScore::default() };
+        let plan =
+            MissionPlan { index: 0, seed: 1, start: StartPose::default(), goal: [0.0, 0.0], goal_distance_m: 50.0 };
+        let a = MissionScore {
+            reached: true,
+            distance_m: 50.0,
+            traverse_s: 1800.0,
+            reroutes: vec![[1.0, 2.0]],
+            ..MissionScore::default()
+        };
+        let b = MissionScore {
+            hazard_contacts: 1,
+            faults: 1,
+            safe_modes: 1,
+            distance_m: 10.0,
+            traverse_s: 1800.0,
+            ..MissionScore::default()
+        };
         let c = MissionScore { error: Some("no start".into()), ..MissionScore::default() };
         let opts = CampaignOptions {
             missions: 3,
@@ -626,7 +675,10 @@ mod tests {
             progress: false,
         };
         let s = summarise(&[(plan.clone(), a), (plan.clone(), b), (plan, c)], &opts, 1.0);
-        assert_eq!((s.missions, s.reached, s.hazard_contacts, s.faults, s.safe_modes, s.reroutes, s.run_failures), (3, 1, 1, 1, 1, 1, 1));
+        assert_eq!(
+            (s.missions, s.reached, s.hazard_contacts, s.faults, s.safe_modes, s.reroutes, s.run_failures),
+            (3, 1, 1, 1, 1, 1, 1)
+        );
         assert_eq!(s.distance_m, 60.0);
         assert_eq!(s.mean_speed_m_per_h, Some(60.0));
         assert_eq!((s.perception_ms_p50, s.perception_ms_p95), (None, None));

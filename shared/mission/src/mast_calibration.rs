@@ -158,8 +158,42 @@ pub fn calibrate_mast(as_built: &MastConfig, dir: &Path) -> anyhow::Result<MastC
         cameras,
     };
     let path = dir.join("calibration.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(report)
+}
+
+/// Side of the square mast images the rover captures (and its cameras are calibrated
+/// for), pixels: orbiter-sim renders the mast at the size a capture asks for.
+pub const MAST_IMAGE_PX: u32 = 512;
+
+/// The run folder's calibration folder.
+pub const CALIBRATION_DIR: &str = "calibration";
+
+/// The pre-mission calibration of a run: the simulated mast as orbiter-sim builds it
+/// (`MastConfig::default()` at [`MAST_IMAGE_PX`]) calibrated into `run_dir/calibration/`.
+pub fn calibrate_for_run(run_dir: &Path) -> anyhow::Result<MastCalibration> {
+    let mast = MastConfig { width: MAST_IMAGE_PX, height: MAST_IMAGE_PX, ..MastConfig::default() };
+    calibrate_mast(&mast, &run_dir.join(CALIBRATION_DIR)).context("calibrating the rover's mast before the mission")
+}
+
+impl MastCalibration {
+    /// The three calibrated cameras, posed in the rover's body frame at pan = tilt = 0.
+    pub fn rover_from_camera(&self) -> Vec<Camera> {
+        self.cameras.iter().map(|c| c.rover_from_camera.clone()).collect()
+    }
+
+    /// One line for the launcher's progress.
+    pub fn describe(&self) -> String {
+        let worst = |f: fn(&CameraCalibration) -> f64| self.cameras.iter().map(f).fold(0.0, f64::max);
+        format!(
+            "mast calibrated on the two-plane target: RMS <= {:.3} px; against as built: focal <= {:.3} %, orientation <= {:.4} deg, centre <= {:.2} mm",
+            worst(|c| c.rms_px),
+            100.0 * worst(|c| c.against_as_built.focal_fraction),
+            worst(|c| c.against_as_built.rotation_deg),
+            worst(|c| c.against_as_built.centre_mm)
+        )
+    }
 }
 
 #[cfg(test)]

@@ -87,7 +87,8 @@ pub fn reroutes(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
             EarthRecord::Received {
                 body:
                     Body::Message(vap_protocol::Message::TaskEvent {
-                        event: vap_protocol::TaskEventKind::Rerouted { via_m, .. }, ..
+                        event: vap_protocol::TaskEventKind::Rerouted { via_m, .. },
+                        ..
                     }),
                 ..
             } => Some(*via_m),
@@ -143,8 +144,7 @@ pub fn read_run(run_dir: &Path) -> anyhow::Result<RunData> {
         data.recording_note = contents.truncated.map(|why| format!("the recording stops early: {why}"));
     } else {
         // The true track as the simulator wrote it (`truth-track.csv`).
-        data.truth = truth_track
-            .iter().map(|r| (MissionTime::from_secs_f64(r.t_s), [r.x_m, r.y_m])).collect();
+        data.truth = truth_track.iter().map(|r| (MissionTime::from_secs_f64(r.t_s), [r.x_m, r.y_m])).collect();
         data.recording_note = Some(if data.truth.is_empty() {
             "no mission.mcap (the run was not recorded) and no truth-track.csv: no true track".into()
         } else {

@@ -32,6 +32,8 @@
 //! Run folder:
 //! - `scenario.toml`: the effective scenario, every default filled in;
 //! - `config/<process>.toml`: what each process was given;
+//! - `calibration/`: the rover's mast calibrated on the two-plane target before
+//!   the mission ([`crate::mast_calibration`]: images, marks, camera files, errors);
 //! - `endpoints.json`: where each process of each network listens (for outside
 //!   observers), written once every process has reported it, with the Earth
 //!   station's web API under `api`;
@@ -405,6 +407,11 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     std::fs::create_dir_all(&cfg_dir)?;
     let run_dir = std::fs::canonicalize(&opts.out)?;
     std::fs::write(run_dir.join("scenario.toml"), s.to_toml_string())?;
+    // The pre-mission set-up: the rover's mast calibrated on the two-plane target.
+    let calibration = crate::mast_calibration::calibrate_for_run(&run_dir)?;
+    if opts.progress {
+        eprintln!("  {}", calibration.describe());
+    }
 
     let any_port = || vec![NetConfig::ANY_LOOPBACK_PORT.to_string()];
     let clock = ClockConfig::starting_now(s.clock.scale, 0.0);

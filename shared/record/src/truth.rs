@@ -128,7 +128,10 @@ impl TruthRow {
         let fault = match cols[9] {
             "" => None,
             name => Some(
-                FaultKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(|| format!("unknown fault {name:?}"))?,
+                FaultKind::ALL
+                    .into_iter()
+                    .find(|k| k.name() == name)
+                    .ok_or_else(|| format!("unknown fault {name:?}"))?,
             ),
         };
         let [t_s, x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg, slip, travelled_m] = v;
@@ -159,7 +162,8 @@ impl TruthTrackWriter {
     /// last minute or so.
     pub fn record(&mut self, t_s: f64, body: &Message) -> Result<(), RecordError> {
         let Some(row) = TruthRow::of_message(t_s, body) else { return Ok(()) };
-        writeln!(self.out, "{}", row.to_line()).map_err(|source| RecordError::Io { path: self.path.clone(), source })?;
+        writeln!(self.out, "{}", row.to_line())
+            .map_err(|source| RecordError::Io { path: self.path.clone(), source })?;
         self.lines += 1;
         if self.lines.is_multiple_of(64) {
             self.flush()?;
@@ -243,7 +247,12 @@ mod tests {
             commanded_speed_mps: 0.1,
             commanded_turn_rate_radps: 0.0,
         };
-        let at = |fault: Option<HardwareFault>| Message::TruthPose { world_from_rover: pose, slip: 0.1, travelled_m: 3.0, fault };
+        let at = |fault: Option<HardwareFault>| Message::TruthPose {
+            world_from_rover: pose,
+            slip: 0.1,
+            travelled_m: 3.0,
+            fault,
+        };
         t.record(2.0, &at(None)).unwrap();
         t.record(2.5, &Message::Heartbeat { node: vap_protocol::Node::Rover, started: vap_clock::MissionTime(0) })
             .unwrap();

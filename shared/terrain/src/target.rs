@@ -55,9 +55,19 @@ impl CalibrationTarget {
         // Target x = body -y (right), y = body z (up), z = body -x (towards the mast).
         let r = Matrix3::from_columns(&[-Vector3::y(), Vector3::z(), -Vector3::x()]);
         let t = Vector3::new(hx + distance_m, cy + half, cz - half);
-        let body_from_target =
-            Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)));
-        CalibrationTarget { columns, rows, spacing_m, mark_radius_m: 0.02, border_m: 0.1, offset_m: 0.5, body_from_target }
+        let body_from_target = Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        );
+        CalibrationTarget {
+            columns,
+            rows,
+            spacing_m,
+            mark_radius_m: 0.02,
+            border_m: 0.1,
+            offset_m: 0.5,
+            body_from_target,
+        }
     }
 
     /// `body_from_target` of position `position` (0 or 1).
@@ -126,7 +136,8 @@ pub fn render_target(body_camera: &Camera, target: &CalibrationTarget, position:
             let mut sum = 0.0;
             for sy in 0..n {
                 for sx in 0..n {
-                    let (fu, fv) = (u as f64 - 0.5 + (sx as f64 + 0.5) / n as f64, v as f64 - 0.5 + (sy as f64 + 0.5) / n as f64);
+                    let (fu, fv) =
+                        (u as f64 - 0.5 + (sx as f64 + 0.5) / n as f64, v as f64 - 0.5 + (sy as f64 + 0.5) / n as f64);
                     let d = target_from_body.rotation * body_camera.ray_direction_world(fu, fv);
                     // The plate's plane z = 0 in this position's frame, in front of the camera.
                     let t = -origin.z / d.z;
@@ -163,7 +174,11 @@ mod tests {
                 let body_from = target.body_from_position(position);
                 for (m, mark) in target.marks(0).iter().enumerate() {
                     let p = cam.project(&(body_from * mark)).expect("in front");
-                    assert!(cam.contains(p) && p.x > 8.0 && p.y > 8.0 && p.x < 503.0 && p.y < 503.0, "camera {} mark {m}: {p}", k + 1);
+                    assert!(
+                        cam.contains(p) && p.x > 8.0 && p.y > 8.0 && p.x < 503.0 && p.y < 503.0,
+                        "camera {} mark {m}: {p}",
+                        k + 1
+                    );
                     let grey = img[p.y.round() as usize * 512 + p.x.round() as usize];
                     assert!(grey < 60, "camera {} position {position} mark {m}: {grey}", k + 1);
                 }

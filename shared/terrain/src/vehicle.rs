@@ -448,7 +448,9 @@ mod tests {
     fn a_blind_rover_strikes_a_rock_on_most_drives_at_a_rock_abundance_of_fifteen_percent() {
         let at = |k: Option<f64>| blind_strikes(&Site::new(SiteConfig::for_run(3, k)).unwrap(), 20);
         let (default, low, high) = (at(None), at(Some(0.05)), at(Some(0.15)));
-        println!("straight 60 m drives ending on a rock strike: default site {default}/20, abundance 0.05 {low}/20, 0.15 {high}/20");
+        println!(
+            "straight 60 m drives ending on a rock strike: default site {default}/20, abundance 0.05 {low}/20, 0.15 {high}/20"
+        );
         assert!(high >= 18, "{high}");
         assert!(low >= 8 && low <= high, "{low}");
         assert!(default < high, "{default}");

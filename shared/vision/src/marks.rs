@@ -200,7 +200,8 @@ pub fn order_grid(discs: &[Disc], columns: usize, rows: usize) -> Result<Vec<Poi
     let bottom_right = key(|p| -(p.x + p.y))?;
     let (ci, cj) = ((columns - 1) as f64, (rows - 1) as f64);
     let corners = [Point2::new(0.0, 0.0), Point2::new(ci, cj), Point2::new(0.0, cj), Point2::new(ci, 0.0)];
-    let mut h = homography(&corners, &[bottom_left, top_right, top_left, bottom_right]).ok_or(MarksError::Degenerate)?;
+    let mut h =
+        homography(&corners, &[bottom_left, top_right, top_left, bottom_right]).ok_or(MarksError::Degenerate)?;
     let grid: Vec<Point2<f64>> =
         (0..rows).flat_map(|j| (0..columns).map(move |i| Point2::new(i as f64, j as f64))).collect();
     let mut assigned = Vec::new();
@@ -237,10 +238,12 @@ mod tests {
         let (w, h) = (320usize, 300usize);
         let (angle, spacing, radius) = (0.05f64, 24.0, 6.0);
         let centre_of = |i: usize, j: usize| {
-            let (x, y) = ((i as f64 - 0.5 * (columns - 1) as f64) * spacing, -(j as f64 - 0.5 * (rows - 1) as f64) * spacing);
+            let (x, y) =
+                ((i as f64 - 0.5 * (columns - 1) as f64) * spacing, -(j as f64 - 0.5 * (rows - 1) as f64) * spacing);
             Point2::new(160.3 + x * angle.cos() - y * angle.sin(), 150.7 + x * angle.sin() + y * angle.cos())
         };
-        let centres: Vec<Point2<f64>> = (0..rows).flat_map(|j| (0..columns).map(move |i| (i, j))).map(|(i, j)| centre_of(i, j)).collect();
+        let centres: Vec<Point2<f64>> =
+            (0..rows).flat_map(|j| (0..columns).map(move |i| (i, j))).map(|(i, j)| centre_of(i, j)).collect();
         let img = GrayImage::from_fn(w, h, |x, y| {
             let mut cover = 0.0;
             for sy in 0..4 {

@@ -1,6 +1,7 @@
 //! End-to-end tests across real processes and zenoh, in one test binary (each
 //! binary that links zenoh costs a long link step).
 
+mod campaign;
 mod contract;
 mod earth_restart;
 mod hardware;
