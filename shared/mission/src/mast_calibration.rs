@@ -121,7 +121,7 @@ pub fn calibrate_mast(as_built: &MastConfig, dir: &Path) -> anyhow::Result<MastC
         let (w, h) = (cam.width(), cam.height());
         let mut marks = MarksFile { width: w, height: h, world: Vec::new(), pixels: Vec::new() };
         for position in 0..2 {
-            let how = TargetRender { seed: as_built.seed ^ (k as u64 + 1) * 0x9e37_79b9, ..TargetRender::default() };
+            let how = TargetRender { seed: as_built.seed ^ ((k as u64 + 1) * 0x9e37_79b9), ..TargetRender::default() };
             let pixels = render_target(cam, &target, position, &how);
             let img = GrayImage::from_vec(w as usize, h as usize, pixels)?;
             let png = dir.join(format!("camera-{}-position-{}.png", k + 1, position + 1));

@@ -63,9 +63,9 @@ fn otsu(img: &GrayImage) -> Option<u8> {
     let total = img.data.len() as f64;
     let sum_all: f64 = hist.iter().enumerate().map(|(g, &n)| g as f64 * n as f64).sum();
     let (mut w0, mut sum0, mut best, mut best_t) = (0.0, 0.0, 0.0, None);
-    for t in 0..255 {
-        w0 += hist[t] as f64;
-        sum0 += t as f64 * hist[t] as f64;
+    for (t, &count) in hist.iter().enumerate().take(255) {
+        w0 += count as f64;
+        sum0 += t as f64 * count as f64;
         let w1 = total - w0;
         if w0 == 0.0 || w1 == 0.0 {
             continue;
