@@ -3,7 +3,9 @@
 //! fed arbitrary bytes and damaged copies of valid files (bytes overwritten,
 //! truncated), and must answer `Ok` or an error, never panic; so do the run's
 //! records (`vap_record::parse_jsonl` on the link's and the Earth station's
-//! JSONL, `vap_record::mcap_file::parse_mcap` on a recording). The message
+//! JSONL, `vap_record::mcap_file::parse_mcap` on a recording, `read_truth_track`
+//! on a damaged `truth-track.csv`), and the calibration target's mark finder
+//! (`vap_vision::marks`) on arbitrary images. The message
 //! decoder's own property tests are in `vap-protocol` (`arbitrary_bytes_never_panic`).
 //!
 //! Cases: 256 per property in the suite (proptest's default; `PROPTEST_CASES` raises
@@ -107,7 +109,41 @@ fn recording() -> Vec<u8> {
     std::fs::read(path).unwrap()
 }
 
+fn truth_track() -> String {
+    let row = |t: f64, fault| vap_record::truth::TruthRow {
+        t_s: t,
+        x_m: 1.0,
+        y_m: -2.0,
+        z_m: 0.3,
+        roll_deg: 1.0,
+        pitch_deg: -2.0,
+        yaw_deg: 90.0,
+        slip: 0.02,
+        travelled_m: t / 10.0,
+        fault,
+    };
+    let rows = [row(1.0, None), row(2.0, Some(vap_record::truth::FaultKind::BellyContact))];
+    let lines: Vec<String> = rows.iter().map(|r| r.to_line()).collect();
+    format!("{}\n{}\n", vap_record::truth::HEADER, lines.join("\n"))
+}
+
 proptest! {
+    #[test]
+    fn a_damaged_truth_track_never_panics(e in edits(), cut in 0.0..1.0f64) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("truth-track.csv");
+        std::fs::write(&path, damaged(truth_track().as_bytes(), &e, cut)).unwrap();
+        let _ = vap_record::truth::read_truth_track(&path);
+    }
+
+    #[test]
+    fn calibration_marks_are_sought_in_any_image_without_panicking(w in 1usize..40, h in 1usize..40, raw in prop::collection::vec(any::<u8>(), 1600)) {
+        let img = vap_vision::GrayImage::from_vec(w, h, raw[..w * h].to_vec()).unwrap();
+        if let Ok(discs) = vap_vision::marks::detect_discs(&img, [1, 400]) {
+            let _ = vap_vision::marks::order_grid(&discs, 3, 2);
+        }
+    }
+
     #[test]
     fn damaged_records_and_recordings_never_panic(e in edits(), cut in 0.0..1.0f64, raw in prop::collection::vec(any::<u8>(), 0..64)) {
         let (link, earth) = records_jsonl();
