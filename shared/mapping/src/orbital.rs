@@ -209,8 +209,13 @@ pub struct OrbitalReport {
     pub refine_sigma_px: f64,
     /// Foreshortening of horizontal ground, pixels of disparity per pixel.
     pub foreshortening: f64,
-    /// Disparity range searched (matcher convention, `a2 = a1 - d`).
+    /// Disparity range of the height range over the image (matcher convention,
+    /// `a2 = a1 - d`).
     pub disparities: [i32; 2],
+    /// Disparity range the correlator searched at each pixel, about the disparity of
+    /// mid-height ground (image 2 resampled along its rows so that this ground has
+    /// disparity 0: the tilt of the rectified plane is taken out of the search).
+    pub searched_disparities: [i32; 2],
     /// Pixels of rectified image 1 inside both footprints (windows included).
     pub footprint_px: usize,
     /// Pixels validated by the correlator (within the footprint).
@@ -296,23 +301,97 @@ fn midpoint(o1: Point3<f64>, d1: Vector3<f64>, o2: Point3<f64>, d2: Vector3<f64>
     Some(GroundPoint { position: Point3::from((q1.coords + q2.coords) * 0.5), gap_m: (q1 - q2).norm() })
 }
 
-/// The search geometry of a rectified pair: disparity range, foreshortening, window.
+/// The search geometry of a rectified pair: disparity range, foreshortening, and the
+/// disparity of horizontal ground at mid height as a plane of the pixel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Search {
+    /// The disparities of the height range (matcher convention), over the whole image.
     disparities: [i32; 2],
     foreshortening: f64,
+    /// Mid-height ground's disparity, `a + b x + c y` (least squares over the grid).
+    plane: MidPlane,
+    /// The disparities searched once image 2 is resampled by [`MidPlane`]
+    /// (`plane.flatten`): what is left of the height range per pixel.
+    flat_disparities: [i32; 2],
 }
 
-fn search_geometry(rect: &Rectification, rc1: &Camera, mask1: &[u8], lo: f64, hi: f64) -> Search {
+/// The disparity of horizontal ground at the middle of the searched heights, a plane of
+/// rectified image 1's pixel: `d(x, y) = a + b x + c y`. The rectified plane is tilted
+/// from the ground (9 deg on the orbiter's pair), so that disparity alone spans about
+/// 110 px over a 2048 px image. Image 2 resampled along its rows at
+/// `x2 = (1 - b) x' - a - c y` ([`MidPlane::flatten`]) puts that ground at disparity 0
+/// everywhere: the correlator then searches the height range only, and its disparities
+/// `d'` convert back exactly ([`MidPlane::unflatten`]). Rows stay epipolar lines.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct MidPlane {
+    a: f64,
+    b: f64,
+    c: f64,
+}
+
+impl MidPlane {
+    /// Least-squares plane through `(x, y, d)` samples; `None` when degenerate.
+    fn fit(samples: &[(f64, f64, f64)]) -> Option<Self> {
+        let mut ata = nalgebra::Matrix3::<f64>::zeros();
+        let mut atb = nalgebra::Vector3::<f64>::zeros();
+        for &(x, y, d) in samples {
+            let row = nalgebra::Vector3::new(1.0, x, y);
+            ata += row * row.transpose();
+            atb += row * d;
+        }
+        let s = ata.lu().solve(&atb)?;
+        (s.iter().all(|v| v.is_finite()) && s[1] < 0.5).then(|| Self { a: s[0], b: s[1], c: s[2] })
+    }
+
+    /// Column of image 2 that column `x'` of the flattened image shows on row `y`.
+    fn source_x(&self, xf: f64, y: f64) -> f64 {
+        (1.0 - self.b) * xf - self.a - self.c * y
+    }
+
+    /// Column of the flattened image showing column `x2` of image 2 on row `y`.
+    fn flat_x(&self, x2: f64, y: f64) -> f64 {
+        (x2 + self.a + self.c * y) / (1.0 - self.b)
+    }
+
+    /// Image 2 resampled along its rows (linear interpolation) so that mid-height ground
+    /// has disparity 0; 0 outside image 2.
+    fn flatten(&self, r2: &GrayImage) -> GrayImage {
+        let (w, h) = (r2.width, r2.height);
+        let mut out = vec![0u8; w * h];
+        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let src = &r2.data[y * w..(y + 1) * w];
+            for (x, o) in row.iter_mut().enumerate() {
+                let xs = self.source_x(x as f64, y as f64);
+                if xs >= 0.0 && xs <= (w - 1) as f64 {
+                    let i = (xs as usize).min(w - 2);
+                    let f = (xs - i as f64) as f32;
+                    let v = f32::from(src[i]) * (1.0 - f) + f32::from(src[i + 1]) * f;
+                    *o = (v + 0.5) as u8;
+                }
+            }
+        });
+        GrayImage { width: w, height: h, data: out }
+    }
+
+    /// The disparity in image 2 of a disparity `df` found against the flattened image at
+    /// pixel `(x, y)` of image 1: `x - x2` with `x2 = source_x(x - df, y)`.
+    fn unflatten(&self, x: f64, y: f64, df: f64) -> f64 {
+        x - self.source_x(x - df, y)
+    }
+}
+
+fn search_geometry(rect: &Rectification, rc1: &Camera, mask1: &[u8], lo: f64, hi: f64) -> Option<Search> {
     let (w, h) = (rect.width() as usize, rect.height() as usize);
     let n = 33;
     let mid = 0.5 * (lo + hi);
-    let disparity = |p: Point2<f64>, z: f64| -> Option<f64> {
+    let project = |p: Point2<f64>, z: f64| -> Option<Point2<f64>> {
         let g = ray_at_height(rc1, p, z)?;
-        let q = rect.project(2, &g).ok()?;
-        Some(p.x - q.x)
+        rect.project(2, &g).ok()
     };
+    let disparity = |p: Point2<f64>, z: f64| project(p, z).map(|q| p.x - q.x);
     let (mut dmin, mut dmax, mut delta) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+    let mut grid = Vec::new();
+    let mut mids = Vec::new();
     for j in 0..n {
         for i in 0..n {
             let x = ((w - 1) * i / (n - 1)) as f64;
@@ -321,6 +400,7 @@ fn search_geometry(rect: &Rectification, rc1: &Camera, mask1: &[u8], lo: f64, hi
                 continue;
             }
             let p = Point2::new(x, y);
+            grid.push(p);
             for z in [lo, hi] {
                 if let Some(d) = disparity(p, z) {
                     dmin = dmin.min(d);
@@ -331,10 +411,31 @@ fn search_geometry(rect: &Rectification, rc1: &Camera, mask1: &[u8], lo: f64, hi
                 (disparity(p, mid), disparity(Point2::new(x + 1.0, y), mid), disparity(Point2::new(x, y + 1.0), mid))
             {
                 delta = delta.max((dx - d0).abs()).max((dy - d0).abs());
+                mids.push((x, y, d0));
             }
         }
     }
-    Search { disparities: [dmin.floor() as i32 - 1, dmax.ceil() as i32 + 1], foreshortening: delta }
+    let plane = MidPlane::fit(&mids)?;
+    // The flattened search: `d' = x - flat_x(x2, y)` over the grid at both heights.
+    let (mut fmin, mut fmax) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &p in &grid {
+        for z in [lo, hi] {
+            if let Some(q) = project(p, z) {
+                let df = p.x - plane.flat_x(q.x, p.y);
+                fmin = fmin.min(df);
+                fmax = fmax.max(df);
+            }
+        }
+    }
+    if !(dmin <= dmax && fmin <= fmax) {
+        return None;
+    }
+    Some(Search {
+        disparities: [dmin.floor() as i32 - 1, dmax.ceil() as i32 + 1],
+        foreshortening: delta,
+        plane,
+        flat_disparities: [fmin.floor() as i32 - 1, fmax.ceil() as i32 + 1],
+    })
 }
 
 /// The window for a foreshortening: the largest odd side with a quarter pixel of
@@ -545,10 +646,8 @@ pub fn build_dem(
     let r1 = GrayImage::from_vec(w, h, rectified.pop().unwrap_or_default())?;
     let (mask1, mask2) = (maps.maps[0].mask(), maps.maps[1].mask());
 
-    let search = search_geometry(&rect, &rc1, mask1, lo, hi);
-    if search.disparities[0] > search.disparities[1] {
-        return Err(OrbitalError::NoOverlap { height_m: 0.5 * (lo + hi) });
-    }
+    let search =
+        search_geometry(&rect, &rc1, mask1, lo, hi).ok_or(OrbitalError::NoOverlap { height_m: 0.5 * (lo + hi) })?;
     let window = params.window.unwrap_or_else(|| window_for_foreshortening(search.foreshortening));
     let refine_sigma_px = params.refine_sigma_px.unwrap_or(0.5 * (window as f64 - 1.0));
     if !(refine_sigma_px.is_finite() && refine_sigma_px >= 0.0) {
@@ -568,29 +667,39 @@ pub fn build_dem(
     };
     let spacing_m = params.spacing_m.unwrap_or(2.0 * gsd_m);
 
+    let [f0, f1] = search.flat_disparities;
     progress(&format!(
-        "matching {w}x{h}, C{} {window}x{window}, disparities {}..={}",
+        "matching {w}x{h}, C{} {window}x{window}, disparities {}..={} ({f0}..={f1} about mid-height ground)",
         params.criterion.number(),
         search.disparities[0],
-        search.disparities[1]
+        search.disparities[1],
     ));
     let mp = MatchParams {
         criterion: params.criterion,
         window,
-        min_disparity: search.disparities[0],
-        max_disparity: search.disparities[1],
+        min_disparity: f0,
+        max_disparity: f1,
         tolerance: Some(params.tolerance_px),
         subpixel: true,
         direction: Direction::Horizontal,
         threads: params.threads,
         ..MatchParams::default()
     };
-    let matched = vap_vision::match_pair(&r1, &r2, &mp)?;
+    let flat2 = search.plane.flatten(&r2);
+    let matched = vap_vision::match_pair(&r1, &flat2, &mp)?;
+    drop(flat2);
     let mut disp = matched.disparity;
+    disp.data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, d) in row.iter_mut().enumerate() {
+            if d.is_finite() {
+                *d = search.plane.unflatten(x as f64, y as f64, f64::from(*d)) as f32;
+            }
+        }
+    });
     let in1 = window_inside(mask1, w, h, window);
     let in2 = window_inside(mask2, w, h, window);
-    // Where image 2's window would sit for a disparity in the range's middle.
-    let dm = 0.5 * (search.disparities[0] + search.disparities[1]) as f32;
+    // Where image 2's window would sit for ground at mid height.
+    let dm_flat = 0.5 * f64::from(f0 + f1);
     let (footprint_px, matched_px) = disp
         .data
         .par_chunks_mut(w)
@@ -599,6 +708,7 @@ pub fn build_dem(
             let (mut foot_n, mut kept_n) = (0usize, 0usize);
             for (x, d) in row.iter_mut().enumerate() {
                 let i = y * w + x;
+                let dm = search.plane.unflatten(x as f64, y as f64, dm_flat) as f32;
                 let x2 = (x as f32 - dm).round();
                 let foot = in1[i] && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
                 foot_n += usize::from(foot);
@@ -626,53 +736,56 @@ pub fn build_dem(
     progress("triangulating");
     // The rectified cameras have no distortion: their rays are affine in the pixel.
     let (rays1, rays2) = (rc1.pixel_rays(), rc2.pixel_rays());
-    let points: Vec<Option<GroundPoint>> = (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let d = disp.data[i];
-            if !d.is_finite() {
-                return None;
-            }
-            let (x, y) = ((i % w) as f64, (i / w) as f64);
-            let d2 = rays2.direction(x - d as f64, y + dy.data[i] as f64);
-            midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
-        })
+    // Each pixel's point is computed where it is needed (its gap first, its position when
+    // rasterised) rather than stored: a few dozen operations against 40 bytes a pixel.
+    let point = |i: usize, d: f32| -> Option<GroundPoint> {
+        let (x, y) = ((i % w) as f64, (i / w) as f64);
+        let d2 = rays2.direction(x - d as f64, y + dy.data[i] as f64);
+        midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
+    };
+    let gaps: Vec<f32> = disp
+        .data
+        .par_iter()
+        .enumerate()
+        .map(|(i, &d)| if d.is_finite() { point(i, d).map_or(f32::NAN, |p| p.gap_m as f32) } else { f32::NAN })
         .collect();
-    let mut gaps: Vec<f64> = points.par_iter().filter_map(|p| p.map(|p| p.gap_m)).collect();
-    let p75 = quantile(&mut gaps, 0.75);
-    drop(gaps);
+    let mut finite: Vec<f64> = gaps.par_iter().filter(|g| g.is_finite()).map(|&g| f64::from(g)).collect();
+    let p75 = quantile(&mut finite, 0.75);
+    drop(finite);
     let gap_threshold_m = (params.gap_factor * p75).max(0.01 * gsd_m);
     let gap_rejected_px: usize = disp
         .data
         .par_iter_mut()
-        .zip(&points)
-        .map(|(d, p)| match p {
-            Some(p) if p.gap_m <= gap_threshold_m => 0,
-            Some(_) => {
-                *d = f32::NAN;
-                1
-            }
-            None => {
-                *d = f32::NAN;
+        .zip(&gaps)
+        .map(|(d, &g)| {
+            if g.is_finite() && f64::from(g) <= gap_threshold_m {
                 0
+            } else {
+                let rejected = usize::from(g.is_finite());
+                *d = f32::NAN;
+                rejected
             }
         })
         .sum();
     let min_component = params.min_component_px.unwrap_or(window * window);
     let speckle_rejected_px = remove_small_components(&mut disp, min_component);
-    let kept: Vec<GroundPoint> =
-        points.par_iter().zip(&disp.data).filter_map(|(p, d)| if d.is_finite() { *p } else { None }).collect();
-    drop(points);
+    let kept: Vec<u32> = (0..w * h).into_par_iter().filter(|&i| disp.data[i].is_finite()).map(|i| i as u32).collect();
     if kept.is_empty() {
         return Err(OrbitalError::Empty(format!(
             "of {footprint_px} footprint pixels, {matched_px} matched, {refined_px} refined, none survived the outlier removal"
         )));
     }
-    let mut kept_gaps: Vec<f64> = kept.iter().map(|p| p.gap_m).collect();
+    let mut kept_gaps: Vec<f64> = kept.par_iter().map(|&i| f64::from(gaps[i as usize])).collect();
+    drop(gaps);
     let median_gap_m = quantile(&mut kept_gaps, 0.5);
+    drop(kept_gaps);
 
     progress(&format!("rasterising {} points at {spacing_m:.3} m", kept.len()));
-    let grids = raster::rasterise(&kept, spacing_m)?;
+    let position = |k: usize| {
+        let i = kept[k] as usize;
+        point(i, disp.data[i]).map_or(Point3::new(f64::NAN, f64::NAN, f64::NAN), |p| p.position)
+    };
+    let grids = raster::rasterise_with(kept.len(), position, spacing_m)?;
     let known_posts = grids.dem.known_count();
     if known_posts == 0 {
         return Err(OrbitalError::Empty("every post is NaN".into()));
@@ -693,6 +806,7 @@ pub fn build_dem(
             refine_sigma_px,
             foreshortening: search.foreshortening,
             disparities: search.disparities,
+            searched_disparities: search.flat_disparities,
             footprint_px,
             matched_px,
             refined_px,

@@ -3,6 +3,9 @@
 use rayon::prelude::*;
 use vap_dem::{Dem, DemError};
 
+use nalgebra::Point3;
+
+#[cfg(test)]
 use super::GroundPoint;
 
 /// The DEM and its layers on one grid.
@@ -76,59 +79,87 @@ impl Cell {
 
 /// Rasterises points at `spacing`: posts at integer multiples of the spacing covering the
 /// points' extent; each point goes to the post whose cell (`+- spacing / 2`) holds it.
+#[cfg(test)]
 pub(super) fn rasterise(points: &[GroundPoint], spacing: f64) -> Result<Grids, DemError> {
-    let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
-    for p in points {
-        x0 = x0.min(p.position.x);
-        y0 = y0.min(p.position.y);
-        x1 = x1.max(p.position.x);
-        y1 = y1.max(p.position.y);
-    }
-    if points.is_empty() {
+    rasterise_with(points.len(), |k| points[k].position, spacing)
+}
+
+/// [`rasterise`] of `n` points given by `position(k)`, `k < n` (called twice a point: the
+/// caller may compute rather than store them). The points are sorted by post (a stable
+/// counting sort), then each post sums its points in their order: the same sums whatever
+/// the threads.
+pub(super) fn rasterise_with(
+    n: usize,
+    position: impl Fn(usize) -> Point3<f64> + Sync,
+    spacing: f64,
+) -> Result<Grids, DemError> {
+    if n == 0 {
         return Err(DemError::EmptyGrid { width: 0, height: 0 });
     }
+    let (x0, y0, x1, y1) = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let p = position(k);
+            (p.x, p.y, p.x, p.y)
+        })
+        .reduce(
+            || (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY),
+            |a, b| (a.0.min(b.0), a.1.min(b.1), a.2.max(b.2), a.3.max(b.3)),
+        );
     let (c0, r0) = ((x0 / spacing).round() as i64, (y0 / spacing).round() as i64);
     let (c1, r1) = ((x1 / spacing).round() as i64, (y1 / spacing).round() as i64);
     let (w, h) = ((c1 - c0 + 1) as usize, (r1 - r0 + 1) as usize);
     let (ox, oy) = (c0 as f64 * spacing, r0 as f64 * spacing);
     // Heights relative to a reference, for the sums' precision.
-    let z_ref = points[0].position.z;
-    let cell_of: Vec<usize> = points
-        .par_iter()
-        .map(|p| {
-            let c = ((p.position.x / spacing).round() as i64 - c0) as usize;
-            let r = ((p.position.y / spacing).round() as i64 - r0) as usize;
-            r * w + c
-        })
-        .collect();
-    // Stripes of post rows in parallel, each summing its points in the points' order: the
-    // same sums whatever the threads.
-    let mut cells = vec![Cell::default(); w * h];
-    let stripe = h.div_ceil(8).max(1);
-    cells.par_chunks_mut(stripe * w).enumerate().for_each(|(k, part)| {
-        let (lo, hi) = (k * stripe * w, k * stripe * w + part.len());
-        for (p, &i) in points.iter().zip(&cell_of) {
-            if i < lo || i >= hi {
-                continue;
+    let z_ref = position(0).z;
+    let cell_of = |p: &Point3<f64>| {
+        let c = ((p.x / spacing).round() as i64 - c0) as usize;
+        let r = ((p.y / spacing).round() as i64 - r0) as usize;
+        r * w + c
+    };
+    // The points of each post, in the points' order (a stable counting sort).
+    let cells: Vec<u32> = (0..n).into_par_iter().map(|k| cell_of(&position(k)) as u32).collect();
+    let mut start = vec![0u32; w * h + 1];
+    for &c in &cells {
+        start[c as usize + 1] += 1;
+    }
+    for i in 0..w * h {
+        start[i + 1] += start[i];
+    }
+    let mut next = start.clone();
+    let mut order = vec![0u32; n];
+    for (k, &c) in cells.iter().enumerate() {
+        let slot = &mut next[c as usize];
+        order[*slot as usize] = k as u32;
+        *slot += 1;
+    }
+    drop((cells, next));
+    let mut heights = vec![f32::NAN; w * h];
+    let mut count = vec![0.0f32; w * h];
+    let mut spread = vec![f32::NAN; w * h];
+    heights.par_chunks_mut(w).zip(count.par_chunks_mut(w)).zip(spread.par_chunks_mut(w)).enumerate().for_each(
+        |(r, ((hr, nr), sr))| {
+            for c in 0..w {
+                let i = r * w + c;
+                let pts = &order[start[i] as usize..start[i + 1] as usize];
+                if pts.is_empty() {
+                    continue;
+                }
+                let (px, py) = (ox + c as f64 * spacing, oy + r as f64 * spacing);
+                let mut cell = Cell::default();
+                for &k in pts {
+                    let p = position(k as usize);
+                    cell.add(p.x - px, p.y - py, p.z - z_ref);
+                }
+                hr[c] = (cell.height() + z_ref) as f32;
+                nr[c] = cell.n as f32;
+                sr[c] = cell.spread() as f32;
             }
-            let (r, c) = (i / w, i % w);
-            let (px, py) = (ox + c as f64 * spacing, oy + r as f64 * spacing);
-            part[i - lo].add(p.position.x - px, p.position.y - py, p.position.z - z_ref);
-        }
-    });
-    let posts: Vec<(f32, f32, f32)> = cells
-        .par_iter()
-        .map(|cell| {
-            if cell.n > 0.0 {
-                ((cell.height() + z_ref) as f32, cell.n as f32, cell.spread() as f32)
-            } else {
-                (f32::NAN, 0.0, f32::NAN)
-            }
-        })
-        .collect();
-    let dem = Dem::from_heights(ox, oy, spacing, w, h, posts.iter().map(|p| p.0).collect())?;
-    let count = Dem::from_heights(ox, oy, spacing, w, h, posts.iter().map(|p| p.1).collect())?;
-    let spread = Dem::from_heights(ox, oy, spacing, w, h, posts.iter().map(|p| p.2).collect())?;
+        },
+    );
+    let dem = Dem::from_heights(ox, oy, spacing, w, h, heights)?;
+    let count = Dem::from_heights(ox, oy, spacing, w, h, count)?;
+    let spread = Dem::from_heights(ox, oy, spacing, w, h, spread)?;
     Ok(Grids { dem, count, spread })
 }
 
@@ -174,7 +205,6 @@ pub fn fill_gaps(dem: &Dem) -> Dem {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Point3;
 
     fn pt(x: f64, y: f64, z: f64) -> GroundPoint {
         GroundPoint { position: Point3::new(x, y, z), gap_m: 0.0 }
