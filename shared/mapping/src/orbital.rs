@@ -438,6 +438,66 @@ fn search_geometry(rect: &Rectification, rc1: &Camera, mask1: &[u8], lo: f64, hi
     })
 }
 
+/// Share of the half-resolution matches left out at each end of their disparities (a
+/// few mismatches spread over the whole range).
+const PRESENT_TAIL: f64 = 2e-4;
+/// Pixels of disparity added each side of the half-resolution range (its integer
+/// disparities are 2 px apart at full resolution).
+const PRESENT_MARGIN_PX: i32 = 4;
+
+/// The disparities present in the pair (about mid-height ground, within `range`): the
+/// pair matched at half resolution over all of `range` (an eighth of the work of the full
+/// resolution), its validated disparities but the [`PRESENT_TAIL`] at each end, doubled,
+/// plus [`PRESENT_MARGIN_PX`]. The full-resolution search then covers the heights the
+/// site has rather than the whole height range. `range` itself when the half-resolution
+/// images are smaller than two windows or too few of their pixels match.
+fn present_disparities(
+    r1: &GrayImage,
+    flat2: &GrayImage,
+    window: usize,
+    range: [i32; 2],
+    params: &OrbitalParams,
+) -> Result<[i32; 2], OrbitalError> {
+    let (h1, h2) = (r1.halved(), flat2.halved());
+    if h1.width < 2 * window || h1.height < 2 * window {
+        return Ok(range);
+    }
+    let (lo, hi) = (range[0].div_euclid(2) - 1, (range[1] + 1).div_euclid(2) + 1);
+    let mp = MatchParams {
+        criterion: params.criterion,
+        window,
+        min_disparity: lo,
+        max_disparity: hi,
+        tolerance: Some(params.tolerance_px),
+        subpixel: false,
+        direction: Direction::Horizontal,
+        threads: params.threads,
+        ..MatchParams::default()
+    };
+    let m = vap_vision::match_pair(&h1, &h2, &mp)?;
+    let mut hist = vec![0usize; (hi - lo + 1) as usize];
+    for d in m.disparity.data.iter().filter(|d| d.is_finite()) {
+        hist[((d.round() as i32 - lo).clamp(0, hi - lo)) as usize] += 1;
+    }
+    let total: usize = hist.iter().sum();
+    if total * 100 < h1.width * h1.height {
+        return Ok(range);
+    }
+    let cut = (PRESENT_TAIL * total as f64) as usize;
+    fn end<'a>(bins: impl Iterator<Item = (usize, &'a usize)>, cut: usize) -> i32 {
+        let mut sum = 0;
+        bins.into_iter()
+            .find(|(_, n)| {
+                sum += **n;
+                sum > cut
+            })
+            .map_or(0, |(k, _)| k as i32)
+    }
+    let a = lo + end(hist.iter().enumerate(), cut);
+    let b = lo + end(hist.iter().enumerate().rev(), cut);
+    Ok([(2 * a - PRESENT_MARGIN_PX).max(range[0]), (2 * b + PRESENT_MARGIN_PX).min(range[1])])
+}
+
 /// The window for a foreshortening: the largest odd side with a quarter pixel of
 /// misregistration at its edge, within 5..=11.
 pub fn window_for_foreshortening(delta: f64) -> usize {
@@ -667,9 +727,12 @@ pub fn build_dem(
     };
     let spacing_m = params.spacing_m.unwrap_or(2.0 * gsd_m);
 
-    let [f0, f1] = search.flat_disparities;
+    let flat2 = search.plane.flatten(&r2);
+    let [g0, g1] = search.flat_disparities;
+    progress(&format!("matching at half resolution, disparities {g0}..={g1} about mid-height ground"));
+    let [f0, f1] = present_disparities(&r1, &flat2, window, search.flat_disparities, params)?;
     progress(&format!(
-        "matching {w}x{h}, C{} {window}x{window}, disparities {}..={} ({f0}..={f1} about mid-height ground)",
+        "matching {w}x{h}, C{} {window}x{window}, disparities {f0}..={f1} about mid-height ground (the height range: {}..={} over the image)",
         params.criterion.number(),
         search.disparities[0],
         search.disparities[1],
@@ -685,7 +748,6 @@ pub fn build_dem(
         threads: params.threads,
         ..MatchParams::default()
     };
-    let flat2 = search.plane.flatten(&r2);
     let matched = vap_vision::match_pair(&r1, &flat2, &mp)?;
     drop(flat2);
     let mut disp = matched.disparity;
@@ -736,19 +798,28 @@ pub fn build_dem(
     progress("triangulating");
     // The rectified cameras have no distortion: their rays are affine in the pixel.
     let (rays1, rays2) = (rc1.pixel_rays(), rc2.pixel_rays());
-    // Each pixel's point is computed where it is needed (its gap first, its position when
-    // rasterised) rather than stored: a few dozen operations against 40 bytes a pixel.
-    let point = |i: usize, d: f32| -> Option<GroundPoint> {
-        let (x, y) = ((i % w) as f64, (i / w) as f64);
-        let d2 = rays2.direction(x - d as f64, y + dy.data[i] as f64);
-        midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
-    };
-    let gaps: Vec<f32> = disp
+    // Each pixel's point, its position as `f32` offsets from a ground point at the image
+    // centre (a tenth of a millimetre at a kilometre) and its gap: 16 bytes a pixel.
+    let origin = ray_at_height(&rc1, centre, 0.5 * (lo + hi)).unwrap_or(rays1.origin);
+    let (gaps, offsets): (Vec<f32>, Vec<[f32; 3]>) = disp
         .data
         .par_iter()
         .enumerate()
-        .map(|(i, &d)| if d.is_finite() { point(i, d).map_or(f32::NAN, |p| p.gap_m as f32) } else { f32::NAN })
-        .collect();
+        .map(|(i, &d)| {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            let point = d.is_finite().then(|| {
+                let d2 = rays2.direction(x - d as f64, y + dy.data[i] as f64);
+                midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
+            });
+            match point.flatten() {
+                Some(p) => {
+                    let o = p.position - origin;
+                    (p.gap_m as f32, [o.x as f32, o.y as f32, o.z as f32])
+                }
+                None => (f32::NAN, [f32::NAN; 3]),
+            }
+        })
+        .unzip();
     let mut finite: Vec<f64> = gaps.par_iter().filter(|g| g.is_finite()).map(|&g| f64::from(g)).collect();
     let p75 = quantile(&mut finite, 0.75);
     drop(finite);
@@ -782,8 +853,8 @@ pub fn build_dem(
 
     progress(&format!("rasterising {} points at {spacing_m:.3} m", kept.len()));
     let position = |k: usize| {
-        let i = kept[k] as usize;
-        point(i, disp.data[i]).map_or(Point3::new(f64::NAN, f64::NAN, f64::NAN), |p| p.position)
+        let [x, y, z] = offsets[kept[k] as usize];
+        origin + Vector3::new(f64::from(x), f64::from(y), f64::from(z))
     };
     let grids = raster::rasterise_with(kept.len(), position, spacing_m)?;
     let known_posts = grids.dem.known_count();
@@ -806,7 +877,7 @@ pub fn build_dem(
             refine_sigma_px,
             foreshortening: search.foreshortening,
             disparities: search.disparities,
-            searched_disparities: search.flat_disparities,
+            searched_disparities: [f0, f1],
             footprint_px,
             matched_px,
             refined_px,

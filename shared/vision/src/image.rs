@@ -92,6 +92,18 @@ impl<T: Copy> Grid<T> {
     }
 }
 
+impl Grid<u8> {
+    /// The image at half resolution: each pixel the rounded mean of a 2x2 block (an odd
+    /// last row or column is dropped).
+    pub fn halved(&self) -> Self {
+        let (w, h) = (self.width / 2, self.height / 2);
+        Self::from_fn(w, h, |x, y| {
+            let at = |dx: usize, dy: usize| u16::from(self.data[(2 * y + dy) * self.width + 2 * x + dx]);
+            ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8
+        })
+    }
+}
+
 impl Grid<f32> {
     /// The finite values' minimum and maximum, or `None` if there is none.
     pub fn finite_range(&self) -> Option<(f32, f32)> {
@@ -136,6 +148,13 @@ fn transpose<T: Copy>(width: usize, height: usize, src: &[T]) -> Option<Vec<T>> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn halved_averages_blocks() {
+        let img = GrayImage::from_vec(3, 2, vec![0, 2, 9, 4, 7, 9]).unwrap();
+        let half = img.halved();
+        assert_eq!((half.width, half.height, half.data), (1, 1, vec![3]));
+    }
 
     #[test]
     fn transpose_round_trips() {
