@@ -12,10 +12,14 @@
 //!
 //! Area A (400 m x 400 m at the site centre) is where the detector's thresholds and its
 //! second round were chosen: it meets the targets and the test asserts them there. Area
-//! B (300 m x 400 m in the south-east) was held out: it does not meet the recall target
-//! (13 of 19 found when this test was written: overlapping craters and degraded ones in
-//! the relief's noise); the test asserts what it measures there (at least 60 % found,
-//! at most 10 % false), so that a regression shows, and prints both.
+//! B (300 m x 400 m in the south-east) was held out then; it does not meet the recall
+//! target (13 of 19 found: overlapping craters and degraded ones in the relief's noise)
+//! and its misses have been studied since, so it no longer counts as held out: the test
+//! holds it at what it measures (at least 60 % found, at most 10 % false). Areas C to G
+//! (three more corners of the default site, 300 m x 400 m each, and 400 m x 400 m at the
+//! centre of the sites of seeds 7 and 2026) were added later and scored with the
+//! detector unchanged: the test asserts the targets on them pooled (at least 100
+//! craters). `VAP_MAP_TRUTH_AREAS=AC` scores only the areas named (no rock check then).
 
 use vap_dem::Dem;
 use vap_mapping::landmarks::{Landmark, LandmarkKind, LandmarkParams, find_landmarks};
@@ -138,11 +142,13 @@ struct Area {
     ny: usize,
 }
 
-/// Area A, where the detector was tuned, and the held-out areas: the four corners of the
-/// default site around A and the centres of two other sites (other seeds).
+/// Area A, where the detector was tuned; area B, held out when it was tuned but where its
+/// misses were studied since; the held-out areas C to G, scored first with the detector
+/// as it is (no setting chosen on them): three corners of the default site around A and
+/// the centres of two other sites (other seeds).
 const TUNING: Area = Area { name: "A", seed: None, x0: -200.0, y0: -200.0, nx: 401, ny: 401 };
-const HELD_OUT: [Area; 6] = [
-    Area { name: "B", seed: None, x0: 205.0, y0: -505.0, nx: 301, ny: 401 },
+const STUDIED: Area = Area { name: "B", seed: None, x0: 205.0, y0: -505.0, nx: 301, ny: 401 };
+const HELD_OUT: [Area; 5] = [
     Area { name: "C", seed: None, x0: -505.0, y0: -505.0, nx: 301, ny: 401 },
     Area { name: "D", seed: None, x0: -505.0, y0: 105.0, nx: 301, ny: 401 },
     Area { name: "E", seed: None, x0: 205.0, y0: 105.0, nx: 301, ny: 401 },
@@ -183,8 +189,9 @@ fn craters_of_ten_metres_and_more_are_found_on_the_truth_dem() {
     let only = std::env::var("VAP_MAP_TRUTH_AREAS").ok();
     let mut held_out = CraterScore::default();
     let mut rocks = RockScore::default();
-    let mut tuning = None;
-    for area in std::iter::once(&TUNING).chain(&HELD_OUT) {
+    let (mut tuning, mut studied) = (None, None);
+    let mut all = CraterScore::default();
+    for area in [&TUNING, &STUDIED].into_iter().chain(&HELD_OUT) {
         if only.as_ref().is_some_and(|o| !o.contains(area.name)) {
             continue;
         }
@@ -193,13 +200,17 @@ fn craters_of_ten_metres_and_more_are_found_on_the_truth_dem() {
         let file = find_landmarks(&dem, &LandmarkParams::default()).unwrap();
         let craters: Vec<&Landmark> = file.of_kind(LandmarkKind::Crater).collect();
         let det_rocks: Vec<&Landmark> = file.of_kind(LandmarkKind::Rock).collect();
-        println!("area {} (seed {:?}, {} x {} m at ({}, {})):", area.name, area.seed, area.nx, area.ny, area.x0, area.y0);
+        println!(
+            "area {} (seed {:?}, {} x {} m at ({}, {})):",
+            area.name, area.seed, area.nx, area.ny, area.x0, area.y0
+        );
         let s = score_craters(&site, &dem, &craters);
         print_score(&format!("area {}", area.name), &s);
-        if area.name == TUNING.name {
-            tuning = Some(s);
-        } else {
-            add(&mut held_out, &s);
+        add(&mut all, &s);
+        match area.name {
+            "A" => tuning = Some(s),
+            "B" => studied = Some(s),
+            _ => add(&mut held_out, &s),
         }
         if area.seed.is_none() {
             let r = score_rocks(&site, &dem, &det_rocks);
@@ -215,12 +226,19 @@ fn craters_of_ten_metres_and_more_are_found_on_the_truth_dem() {
         assert!(a.truth >= 30, "too few craters to score: {a:?}");
         assert!(recall >= 0.9 && false_fraction <= 0.1 && a.worst_centre_error_m <= 1.0, "area A: {a:?}");
     }
+    if let Some(b) = studied {
+        // Below the target (13 of 19 when measured: two pairs of overlapping craters fitted
+        // as one, a 10 m crater moved by its neighbour, two degraded craters): held at it.
+        let (recall, false_fraction) = rate(&b);
+        assert!(recall >= 0.6 && false_fraction <= 0.1 && b.worst_centre_error_m <= 1.0, "area B: {b:?}");
+    }
     if held_out.truth > 0 {
-        print_score("held out (B to G)", &held_out);
+        print_score("held out (C to G)", &held_out);
         let (recall, false_fraction) = rate(&held_out);
         assert!(recall >= HELD_OUT_RECALL && false_fraction <= 0.1, "held out: {held_out:?}");
         assert!(held_out.worst_centre_error_m <= 1.0, "held out: {held_out:?}");
     }
+    print_score("all areas (A to G)", &all);
     if only.is_some() {
         return;
     }
@@ -228,12 +246,16 @@ fn craters_of_ten_metres_and_more_are_found_on_the_truth_dem() {
     // Rocks: not an issue target; measured, with a floor that catches a broken detector.
     let rock_recall = rocks.found_08 as f64 / rocks.truth_08 as f64;
     let rock_false = rocks.false_rocks as f64 / rocks.detections as f64;
-    println!("rocks (seed of the default site): {rocks:?}, recall (>= 0.8 m) {:.1} %, false {:.1} %", 100.0 * rock_recall, 100.0 * rock_false);
+    println!(
+        "rocks (seed of the default site): {rocks:?}, recall (>= 0.8 m) {:.1} %, false {:.1} %",
+        100.0 * rock_recall,
+        100.0 * rock_false
+    );
     assert!(rock_recall >= 0.75 && rock_false <= 0.15, "{rocks:?}");
 }
 
-/// The recall the held-out areas must keep (the issue's target is 0.9).
-const HELD_OUT_RECALL: f64 = 0.0;
+/// The recall the held-out areas must reach: the issue's target.
+const HELD_OUT_RECALL: f64 = 0.9;
 
 #[test]
 fn nan_holes_stay_unknown_in_layers_and_landmarks() {
