@@ -17,8 +17,13 @@
 //!    window is the largest odd `w` with `delta * (w - 1) / 2 <= 0.25 px` (a quarter
 //!    pixel of misregistration at the window's edge), within 5..=11.
 //! 4. **Correlation** ([`vap_vision::match_pair`]): C4 (ZNCC) by default, the paper's
-//!    left-right validation at 1 px, parabolic sub-pixel. Pixels whose window (in either
-//!    image) touches the outside of the rectified footprint are dropped.
+//!    left-right validation at 1 px, parabolic sub-pixel, against image 2 resampled along
+//!    its rows so that mid-height ground has disparity 0 (`MidPlane`: the tilt of the
+//!    rectified plane leaves the search, and the disparities convert back exactly). The
+//!    search covers the disparities a match at half resolution over the whole height
+//!    range validated (`present_disparities`: the site's relief rather than the height
+//!    range). Pixels whose window (in either image) touches the outside of the rectified
+//!    footprint are dropped.
 //! 5. **Refinement** ([`Refinement::Affine`], the default): least-squares matching of
 //!    each window with an affine warp of image 2 and a gain and offset (see [`lsm`]),
 //!    which knows that the window is foreshortened. The affine warp takes the
@@ -35,7 +40,8 @@
 //!    matcher's parabola (rays then meet exactly: the gap is zero up to rounding).
 //! 6. **Triangulation**: the rays of both rectified pixels (rectified cameras,
 //!    [`Rectification::rectified_camera`]), their closest points' midpoint, and the gap
-//!    between them (metres) kept as a quality measure.
+//!    between them (metres) kept as a quality measure (positions kept as `f32` offsets
+//!    from a ground point at the image centre).
 //! 7. **Outliers**: points whose ray gap exceeds `gap_factor` (3) times the gap's 75th
 //!    percentile (with a floor of 1 % of a ground pixel, below which rays are as good as
 //!    coplanar), then small isolated components of the disparity map (4-connected,
@@ -357,6 +363,9 @@ impl MidPlane {
     /// has disparity 0; 0 outside image 2.
     fn flatten(&self, r2: &GrayImage) -> GrayImage {
         let (w, h) = (r2.width, r2.height);
+        if w < 2 {
+            return r2.clone();
+        }
         let mut out = vec![0u8; w * h];
         out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
             let src = &r2.data[y * w..(y + 1) * w];

@@ -163,3 +163,30 @@ fn banded_components_match_one_flood_fill() {
     let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&got), bits(&reference));
 }
+
+/// Image 2 of a pair whose disparity is a plane, flattened by that plane, shows image 1
+/// where image 1 is (disparity 0), and a disparity found against it converts back.
+#[test]
+fn flattening_by_the_mid_plane_puts_its_ground_at_disparity_zero() {
+    let plane = MidPlane { a: 7.5, b: 0.05, c: -0.01 };
+    let texture = |x: f64, y: f64| 128.0 + 60.0 * (0.37 * x + 0.11 * y).sin() + 30.0 * (0.13 * x - 0.29 * y).cos();
+    let (w, h) = (120, 40);
+    let i1 = GrayImage::from_fn(w, h, |x, y| texture(x as f64, y as f64).round() as u8);
+    // Image 2 at x2 shows what image 1 shows at x1, with x2 = x1 - (a + b x1 + c y).
+    let i2 = GrayImage::from_fn(w, h, |x2, y| {
+        let (x2, y) = (x2 as f64, y as f64);
+        texture((x2 + plane.a + plane.c * y) / (1.0 - plane.b), y).round() as u8
+    });
+    let flat = plane.flatten(&i2);
+    let mut worst = 0i32;
+    for y in 0..h {
+        for x in 20..w - 20 {
+            worst = worst.max((i32::from(flat.get(x, y)) - i32::from(i1.get(x, y))).abs());
+        }
+    }
+    assert!(worst <= 6, "grey levels differ by up to {worst}");
+    let (x, y) = (50.0, 12.0);
+    let d = plane.a + plane.b * x + plane.c * y;
+    assert!((plane.unflatten(x, y, 0.0) - d).abs() < 1e-12);
+    assert!((plane.flat_x(plane.source_x(33.3, y), y) - 33.3).abs() < 1e-12);
+}
