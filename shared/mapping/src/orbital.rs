@@ -220,7 +220,9 @@ pub struct OrbitalReport {
     pub disparities: [i32; 2],
     /// Disparity range the correlator searched at each pixel, about the disparity of
     /// mid-height ground (image 2 resampled along its rows so that this ground has
-    /// disparity 0: the tilt of the rectified plane is taken out of the search).
+    /// disparity 0: the tilt of the rectified plane is taken out of the search); `[0, 0]`
+    /// in reports written before it.
+    #[serde(default)]
     pub searched_disparities: [i32; 2],
     /// Pixels of rectified image 1 inside both footprints (windows included).
     pub footprint_px: usize,
