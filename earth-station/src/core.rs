@@ -2,6 +2,9 @@
 //! time and by what arrives, with no network (the tests drive it directly;
 //! [`crate::run`] wires it to zenoh, the recorder and standard output).
 //!
+//! - In **operator mode** (`automatic: false`) nothing is uploaded or planned
+//!   automatically: the station builds its map and an operator plans and uploads
+//!   through the API; the outcome is still the first conclusion below.
 //! - A **given** program (written by the operator) is uploaded at `upload_at`, once.
 //! - A **planned** program: when the site map is ready the station asks for the
 //!   program to be planned on it ([`Action::PlanProgram`]); once planned it is
@@ -56,6 +59,8 @@ pub struct Plan {
     pub upload_at: MissionTime,
     /// Mission time after which the outcome is `timeout` if nothing concluded.
     pub deadline: MissionTime,
+    /// Plan and upload automatically (false: operator mode, the operator does both).
+    pub automatic: bool,
 }
 
 /// The Earth station's state.
@@ -76,7 +81,7 @@ impl Station {
     /// A station that has done nothing yet.
     pub fn new(plan: Plan) -> Self {
         Station {
-            program: plan.program.clone(),
+            program: if plan.automatic { plan.program.clone() } else { None },
             plan,
             planning_asked: false,
             uploaded: false,
@@ -149,7 +154,7 @@ impl Station {
 
     /// The site map is built (`Ok`) or could not be (`Err`, why).
     pub fn map_done(&mut self, result: Result<(), String>) -> Vec<Action> {
-        if self.plan.program.is_some() || self.planning_asked {
+        if !self.plan.automatic || self.plan.program.is_some() || self.planning_asked {
             return Vec::new();
         }
         match result {
@@ -167,7 +172,7 @@ impl Station {
     /// The planned program (`Ok`, validated by the caller), or why none could be
     /// planned; then [`Station::tick`] uploads it when due.
     pub fn planned(&mut self, result: Result<Teleprogram, String>) -> Vec<Action> {
-        if self.plan.program.is_some() || self.program.is_some() {
+        if !self.plan.automatic || self.plan.program.is_some() || self.program.is_some() {
             return Vec::new();
         }
         match result {
@@ -212,11 +217,30 @@ mod tests {
 
     fn station() -> Station {
         let program = Teleprogram { id: "p".into(), tasks: vec![], network: None };
-        Station::new(Plan { program: Some(program), upload_at: s(30.0), deadline: s(1000.0) })
+        Station::new(Plan { program: Some(program), upload_at: s(30.0), deadline: s(1000.0), automatic: true })
     }
 
     fn planned_station() -> Station {
-        Station::new(Plan { program: None, upload_at: s(30.0), deadline: s(1000.0) })
+        Station::new(Plan { program: None, upload_at: s(30.0), deadline: s(1000.0), automatic: true })
+    }
+
+    #[test]
+    fn in_operator_mode_nothing_is_planned_or_uploaded_but_the_outcome_still_concludes() {
+        for program in [None, Some(Teleprogram { id: "p".into(), tasks: vec![], network: None })] {
+            let mut st = Station::new(Plan { program, upload_at: s(30.0), deadline: s(1000.0), automatic: false });
+            assert!(st.tick(s(500.0)).is_empty(), "no automatic upload");
+            assert!(st.map_done(Ok(())).is_empty(), "no automatic planning");
+            assert!(
+                st.map_done(Err("no pair".into())).is_empty(),
+                "a missing map ends nothing: the operator may upload a program of their own"
+            );
+            assert_eq!(st.next_deadline(), Some(s(1000.0)));
+            // The operator's program completes: that is the outcome.
+            let a = st.received(&from_rover(completed(2, 0)));
+            assert_eq!(a, vec![Action::Announce(Outcome::Completed { completed: 2, failed: 0 })]);
+        }
+        let mut st = Station::new(Plan { program: None, upload_at: s(30.0), deadline: s(1000.0), automatic: false });
+        assert_eq!(st.tick(s(1000.0)), vec![Action::Announce(Outcome::Timeout)], "it waits up to the deadline");
     }
 
     #[test]

@@ -18,7 +18,10 @@
 //! only then acknowledged; copies are recorded as duplicates in
 //! `earth-records.jsonl` and not acted on. A station restarted on its run
 //! folder goes on from its store: the transport's state, the programs and
-//! their status, the outcome if it was known.
+//! their status, the outcome if it was known. In operator mode
+//! (`operator_mode`) it plans and uploads nothing by itself: an operator does
+//! both through the API ([`api`]). Every record it stores is mirrored as JSON
+//! for outside watchers ([`watch`]).
 
 pub mod api;
 pub mod core;
@@ -27,6 +30,7 @@ pub mod planning;
 pub mod record;
 pub mod store;
 pub mod uplink;
+pub mod watch;
 
 use std::sync::Arc;
 
@@ -76,7 +80,13 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     // What the station concluded before a restart, if anything.
     let restored = restored(&store, config.teleprogram.as_ref().map(|p| p.id.as_str()))?;
     let (upload_tx, mut upload_rx) = tokio::sync::mpsc::channel::<api::UploadOrder>(16);
-    let hub = Arc::new(api::Hub::new(store, clock.clone(), run_dir, upload_tx));
+    let mission = api::MissionContext {
+        link: config.link.clone(),
+        earth: config.earth.clone(),
+        rover_start: config.rover_start,
+        deadline: MissionTime::from_secs_f64(config.timeout_s),
+    };
+    let hub = Arc::new(api::Hub::new(store, clock.clone(), run_dir, upload_tx).with_mission(mission));
     let tokens = api::Tokens::new(&config.api.operator_token, &config.api.viewer_token);
     let url = api::serve(api::ApiState { hub: hub.clone(), tokens }).await.context("earth-station: serving the API")?;
     println!("{}", vap_config::ProcessLine::Api(url));
@@ -96,7 +106,11 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         program: config.teleprogram.clone(),
         upload_at: MissionTime::from_secs_f64(config.earth.upload_at_s),
         deadline: MissionTime::from_secs_f64(config.timeout_s),
+        automatic: !config.operator_mode,
     });
+    if config.operator_mode {
+        tracing::info!("operator mode: nothing is uploaded until an operator uploads through the API");
+    }
     let mut restored_actions = station.restore(restored);
     let mut shutdown = vap_net::shutdown();
     // The site map is built on a blocking thread; its result comes back here.
@@ -152,7 +166,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                         continue;
                     }
                 };
-                for env in arrival(env, arrived, &mut ctx.transport, &hub, &mut recorder)? {
+                for env in arrival(env, arrived, &mut ctx.transport, &hub, &session, &mut recorder).await? {
                     log_received(&env, arrived);
                     for action in station.received(&env) {
                         act(action, &mut ctx, &mut recorder, &mut map_status).await?;
@@ -166,7 +180,8 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                 }
             }
             Some(Ok((_key, env))) = stats.recv() => {
-                hub.received(&env, clock.now())?;
+                let record = hub.received(&env, clock.now()).await?;
+                watch::mirror(&session, &record).await;
             }
             Some(order) = upload_rx.recv() => {
                 let result = uplink::upload(&hub, &key, &outbox, &mut ctx.transport, &order.id).await;
@@ -183,9 +198,11 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                         let report = &map.report;
                         tracing::info!(%now, craters = report.craters, rocks = report.rocks, known = report.known_fraction, "site map ready");
                         recorder.map(MapEvent::Ready(Box::new(report.clone())), now)?;
-                        hub.map_ready(&report.files)?;
+                        hub.map_ready(&report.files).await?;
                         map_status = MapState::Ready;
-                        ctx.map = Some(Arc::new(map));
+                        let map = Arc::new(map);
+                        hub.set_site_map(map.clone());
+                        ctx.map = Some(map);
                         Ok(())
                     }
                     Err(e) => {
@@ -205,7 +222,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                     Ok(planned) => {
                         tracing::info!(%now, program = %planned.program.id, tasks = planned.program.tasks.len(), upload_bytes = planned.detail["uplink"]["upload_bytes"].as_u64(), "teleprogram planned");
                         let files: Vec<String> = serde_json::from_value(planned.detail["files"].clone()).unwrap_or_default();
-                        hub.add_map_files(&files)?;
+                        hub.add_map_files(&files).await?;
                         recorder.plan(PlanEvent::Ready(planned.detail), now)?;
                         Ok(planned.program)
                     }
@@ -240,11 +257,12 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
 /// acknowledgement of its uploads nothing (it only frees them). Everything that
 /// arrives is recorded in `earth-records.jsonl` (copies as duplicates); what is
 /// delivered is stored, with the transport's state when it came reliably.
-fn arrival(
+async fn arrival(
     env: Envelope,
     arrived: MissionTime,
     transport: &mut Endpoint<Envelope>,
     hub: &api::Hub,
+    session: &vap_net::Session,
     recorder: &mut Recorder,
 ) -> anyhow::Result<Vec<Envelope>> {
     if let Message::TransportAck { streams } = &env.body {
@@ -256,7 +274,8 @@ fn arrival(
     }
     let Some(r) = env.reliable else {
         recorder.received(&env, arrived)?;
-        hub.received(&env, arrived)?;
+        let record = hub.received(&env, arrived).await?;
+        watch::mirror(session, &record).await;
         return Ok(vec![env]);
     };
     let outcome = transport.receive(r, env.clone());
@@ -273,7 +292,9 @@ fn arrival(
             return Ok(Vec::new());
         }
     };
-    hub.received_all(&delivered, arrived, (TRANSPORT_JOURNAL, &transport.state_bytes()))?;
+    for record in hub.received_all(&delivered, arrived, (TRANSPORT_JOURNAL, &transport.state_bytes()))? {
+        watch::mirror(session, &record).await;
+    }
     Ok(delivered)
 }
 
@@ -371,7 +392,7 @@ async fn act(
         }
         Action::Upload(program) => {
             // The same path as the operator's upload: stored, signed, sent.
-            if ctx.hub.store_automatic(&program)? {
+            if ctx.hub.store_automatic(&program).await? {
                 let (env, _) = uplink::upload(ctx.hub, ctx.key, ctx.outbox, &mut ctx.transport, &program.id).await?;
                 recorder.sent(&env)?;
             } else {

@@ -399,9 +399,10 @@ impl Store {
             .transpose()
     }
 
-    /// The number of records.
+    /// The number of records (they are numbered from 1 and never deleted: the
+    /// largest number, read from the key's index rather than by a scan).
     pub fn record_count(&self) -> Result<u64> {
-        Ok(self.conn.query_row("SELECT COUNT(*) FROM records", [], |r| r.get::<_, i64>(0))? as u64)
+        Ok(self.conn.query_row("SELECT COALESCE(MAX(n), 0) FROM records", [], |r| r.get::<_, i64>(0))? as u64)
     }
 
     /// Every product that came down, in arrival order.

@@ -33,54 +33,109 @@ pub fn scratch(name: &str) -> tempfile::TempDir {
 /// reader from PyPI, made on first use (a clean clone makes it itself), or
 /// why it cannot be had (no `python3 -m venv`, or pip cannot reach PyPI).
 pub fn python_with_mcap() -> Result<PathBuf, String> {
-    static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    PYTHON
-        .get_or_init(|| {
-            let target = bin_dir().parent().map(std::path::Path::to_path_buf).ok_or("no target folder")?;
-            let venv = target.join("py-mcap");
-            let python = venv.join("bin").join("python");
-            let has_mcap = |py: &std::path::Path| {
-                std::process::Command::new(py)
-                    .args(["-c", "import mcap.reader"])
-                    .stderr(std::process::Stdio::null())
-                    .status()
-                    .is_ok_and(|s| s.success())
-            };
-            if has_mcap(&python) {
-                return Ok(python);
-            }
-            // Made aside and moved in whole, so that a half-made venv is never used.
-            let tmp = target.join(format!("py-mcap.tmp-{}", std::process::id()));
-            let _ = std::fs::remove_dir_all(&tmp);
-            let run = |cmd: &mut std::process::Command, what: &str| -> Result<(), String> {
-                let out = cmd.output().map_err(|e| format!("{what}: {e}"))?;
-                if out.status.success() {
-                    Ok(())
-                } else {
-                    Err(format!("{what} failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim()))
-                }
-            };
-            run(std::process::Command::new("python3").args(["-m", "venv"]).arg(&tmp), "python3 -m venv")?;
-            run(
-                std::process::Command::new(tmp.join("bin").join("python")).args([
-                    "-m",
-                    "pip",
-                    "install",
-                    "--quiet",
-                    "--disable-pip-version-check",
-                    "--timeout",
-                    "30",
-                    "--retries",
-                    "2",
-                    "mcap>=1.1,<2",
-                ]),
-                "pip install mcap",
+    python_venv("py-mcap", "mcap>=1.1,<2", "mcap.reader")
+}
+
+/// The Python interpreter of a venv under the target folder with the
+/// `eclipse-zenoh` client from PyPI, of the version whose protocol is the
+/// workspace's zenoh crate's (Cargo.lock), made on first use, or why it cannot be had.
+pub fn python_with_zenoh() -> Result<PathBuf, String> {
+    python_venv("py-zenoh", "eclipse-zenoh==1.10.2", "zenoh")
+}
+
+/// The Python interpreter of the venv `target/<name>` with `requirement` from
+/// PyPI (checked by importing `module`), made on first use (aside, then moved
+/// in whole, so that a half-made venv is never used), or why it cannot be had.
+pub fn python_venv(name: &str, requirement: &str, module: &str) -> Result<PathBuf, String> {
+    use std::collections::BTreeMap;
+    use std::sync::Mutex;
+    static MADE: OnceLock<Mutex<BTreeMap<String, Result<PathBuf, String>>>> = OnceLock::new();
+    let mut made = MADE.get_or_init(Default::default).lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(r) = made.get(name) {
+        return r.clone();
+    }
+    let result = make_venv(name, requirement, module);
+    made.insert(name.to_string(), result.clone());
+    result
+}
+
+fn make_venv(name: &str, requirement: &str, module: &str) -> Result<PathBuf, String> {
+    let target = bin_dir().parent().map(std::path::Path::to_path_buf).ok_or("no target folder")?;
+    let venv = target.join(name);
+    let python = venv.join("bin").join("python");
+    let has = |py: &std::path::Path| {
+        std::process::Command::new(py)
+            .args(["-c", &format!("import {module}")])
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if has(&python) {
+        return Ok(python);
+    }
+    let tmp = target.join(format!("{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    run_step(std::process::Command::new("python3").args(["-m", "venv"]).arg(&tmp), "python3 -m venv")?;
+    run_step(
+        std::process::Command::new(tmp.join("bin").join("python")).args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "--timeout",
+            "30",
+            "--retries",
+            "2",
+            requirement,
+        ]),
+        &format!("pip install {requirement}"),
+    )?;
+    if std::fs::rename(&tmp, &venv).is_err() {
+        // Another test process made it first.
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    if has(&python) { Ok(python) } else { Err(format!("{} cannot import {module}", python.display())) }
+}
+
+/// Runs a set-up step; its standard error in the error when it fails.
+fn run_step(cmd: &mut std::process::Command, what: &str) -> Result<(), String> {
+    let out = cmd.output().map_err(|e| format!("{what}: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("{what} failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+/// The version of playwright-core (npm) the browser test drives Chromium with.
+pub const PLAYWRIGHT_CORE: &str = "playwright-core@1.66.0";
+
+/// Debian's Chromium and the `playwright-core` package (npm, installed on first use
+/// into `target/playwright`; it downloads no browser): (chromium, the package's
+/// folder), or what is missing.
+pub fn chromium_and_playwright() -> Result<(PathBuf, PathBuf), String> {
+    static MADE: OnceLock<Result<(PathBuf, PathBuf), String>> = OnceLock::new();
+    MADE.get_or_init(|| {
+        let chromium = PathBuf::from("/usr/bin/chromium");
+        if !chromium.is_file() {
+            return Err("Debian's Chromium is not installed (as root: apt-get install -y chromium)".into());
+        }
+        let target = bin_dir().parent().map(std::path::Path::to_path_buf).ok_or("no target folder")?;
+        let dir = target.join("playwright");
+        let package = dir.join("node_modules").join("playwright-core");
+        if !package.join("package.json").is_file() {
+            std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            run_step(
+                std::process::Command::new("npm")
+                    .args(["install", "--no-audit", "--no-fund", "--no-save", "--prefix"])
+                    .arg(&dir)
+                    .arg(PLAYWRIGHT_CORE)
+                    .env("PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD", "1"),
+                &format!("npm install {PLAYWRIGHT_CORE} (needs node and npm)"),
             )?;
-            if std::fs::rename(&tmp, &venv).is_err() {
-                // Another test process made it first.
-                let _ = std::fs::remove_dir_all(&tmp);
-            }
-            if has_mcap(&python) { Ok(python) } else { Err(format!("{} cannot import mcap", python.display())) }
-        })
-        .clone()
+        }
+        Ok((chromium, package))
+    })
+    .clone()
 }

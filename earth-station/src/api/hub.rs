@@ -1,12 +1,20 @@
 //! What the API serves, fed by the Earth station's loop: the store (every
 //! record and teleprogram), the live event feed, the mission clock, the run
-//! folder, and the way to the loop for uploads.
+//! folder, the site map once built, what the station knows of the mission (the
+//! link's configuration, the planner's settings), and the way to the loop for
+//! uploads.
+//!
+//! SQLite is called on tokio's blocking threads ([`Hub::blocking`]), never on
+//! the async workers: a slow query never stalls the event stream or the loop.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 
 use tokio::sync::{broadcast, mpsc, oneshot};
 use vap_clock::{MissionTime, SharedClock};
+use vap_config::link::LinkConfig;
+use vap_config::scenario::{EarthSection, StartPose};
+use vap_mapping::site_map::SiteMap;
 use vap_protocol::{Envelope, Teleprogram};
 
 use crate::store::{MapFile, ProgramRow, ProgramSource, Record, Store, StoreError};
@@ -44,27 +52,76 @@ pub enum UploadError {
     Failed(String),
 }
 
+/// What the Earth station knows of the mission, for the API: the link as
+/// configured (its contact windows), the planner's settings, where the rover
+/// started, the mission's deadline. The station's own configuration, one source.
+#[derive(Clone, Debug, Default)]
+pub struct MissionContext {
+    /// The link, as the operator knows it (the configuration the link emulator runs).
+    pub link: LinkConfig,
+    /// The station's section: the route planner's settings and the scenario's goals.
+    pub earth: EarthSection,
+    /// Where the rover started.
+    pub rover_start: StartPose,
+    /// Mission time after which the mission times out.
+    pub deadline: MissionTime,
+}
+
 /// The state the API and the loop share.
 #[derive(Debug)]
 pub struct Hub {
-    store: Mutex<Store>,
+    store: Arc<Mutex<Store>>,
     live: broadcast::Sender<Record>,
     clock: SharedClock,
     run_dir: PathBuf,
     uploads: mpsc::Sender<UploadOrder>,
+    mission: MissionContext,
+    map: RwLock<Option<Arc<SiteMap>>>,
 }
 
 impl Hub {
     /// A hub over `store`, serving the run folder `run_dir`; uploads go to `uploads`.
     pub fn new(store: Store, clock: SharedClock, run_dir: &Path, uploads: mpsc::Sender<UploadOrder>) -> Hub {
         let (live, _) = broadcast::channel(LIVE_BACKLOG);
-        Hub { store: Mutex::new(store), live, clock, run_dir: run_dir.to_path_buf(), uploads }
+        Hub {
+            store: Arc::new(Mutex::new(store)),
+            live,
+            clock,
+            run_dir: run_dir.to_path_buf(),
+            uploads,
+            mission: MissionContext::default(),
+            map: RwLock::new(None),
+        }
     }
 
-    /// The store (the lock is held for one call's SQL only).
+    /// The same hub, knowing the mission as `mission` says.
+    pub fn with_mission(self, mission: MissionContext) -> Hub {
+        Hub { mission, ..self }
+    }
+
+    /// What the station knows of the mission.
+    pub fn mission(&self) -> &MissionContext {
+        &self.mission
+    }
+
+    /// The store, locked, for a blocking thread (the lock is held for one call's SQL
+    /// only). From async code use [`Hub::blocking`].
     pub fn store(&self) -> MutexGuard<'_, Store> {
-        // A panic while holding the lock leaves SQLite consistent (every write is a transaction).
-        self.store.lock().unwrap_or_else(|e| e.into_inner())
+        lock(&self.store)
+    }
+
+    /// Runs `f` on the store on one of tokio's blocking threads and waits for it.
+    pub async fn blocking<T: Send + 'static>(&self, f: impl FnOnce(&mut Store) -> T + Send + 'static) -> T {
+        let store = self.store.clone();
+        match tokio::task::spawn_blocking(move || f(&mut lock(&store))).await {
+            Ok(v) => v,
+            Err(e) => std::panic::resume_unwind(e.into_panic()),
+        }
+    }
+
+    /// The site map, once the loop has built it.
+    pub fn site_map(&self) -> Option<Arc<SiteMap>> {
+        self.map.read().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
     /// Mission time now.
@@ -78,8 +135,9 @@ impl Hub {
     }
 
     /// A message that came down (or a link statistic): stored, then sent to the live viewers.
-    pub fn received(&self, env: &Envelope, arrived: MissionTime) -> Result<Record, StoreError> {
-        let record = self.store().received(env, arrived)?;
+    pub async fn received(&self, env: &Envelope, arrived: MissionTime) -> Result<Record, StoreError> {
+        let env = env.clone();
+        let record = self.blocking(move |s| s.received(&env, arrived)).await?;
         // No viewer is not an error.
         let _ = self.live.send(record.clone());
         Ok(record)
@@ -105,33 +163,50 @@ impl Hub {
         self.live.subscribe()
     }
 
+    /// The site map is built: kept for the planning call.
+    pub fn set_site_map(&self, map: Arc<SiteMap>) {
+        *self.map.write().unwrap_or_else(|e| e.into_inner()) = Some(map);
+    }
+
     /// The site map is in the run folder: its files are listed in the store.
-    pub fn map_ready(&self, report_files: &[String]) -> Result<Vec<MapFile>, StoreError> {
-        let files = map_files(&self.run_dir, report_files);
-        self.store().set_map_files(&files, self.now())?;
-        Ok(files)
+    pub async fn map_ready(&self, report_files: &[String]) -> Result<Vec<MapFile>, StoreError> {
+        let report_files = report_files.to_vec();
+        let (dir, now) = (self.run_dir.clone(), self.now());
+        self.blocking(move |s| {
+            let files = map_files(&dir, &report_files);
+            s.set_map_files(&files, now)?;
+            Ok(files)
+        })
+        .await
     }
 
     /// More files of the map in the run folder (the planned routes): added to its list.
-    pub fn add_map_files(&self, names: &[String]) -> Result<Vec<MapFile>, StoreError> {
-        let mut store = self.store();
-        let mut all: Vec<String> = store.map_files()?.into_iter().map(|f| f.name).collect();
-        all.extend(names.iter().filter(|n| is_map_file(n)).cloned());
-        let files = map_files(&self.run_dir, &all);
-        store.set_map_files(&files, self.now())?;
-        Ok(files)
+    pub async fn add_map_files(&self, names: &[String]) -> Result<Vec<MapFile>, StoreError> {
+        let names: Vec<String> = names.iter().filter(|n| is_map_file(n)).cloned().collect();
+        let (dir, now) = (self.run_dir.clone(), self.now());
+        self.blocking(move |store| {
+            let mut all: Vec<String> = store.map_files()?.into_iter().map(|f| f.name).collect();
+            all.extend(names);
+            let files = map_files(&dir, &all);
+            store.set_map_files(&files, now)?;
+            Ok(files)
+        })
+        .await
     }
 
     /// Stores the Earth station's own program for its automatic upload, unless a
     /// program of that id is stored already (the station restarted): then it
     /// says whether that one still waits for its upload.
-    pub fn store_automatic(&self, program: &Teleprogram) -> Result<bool, StoreError> {
-        let mut store = self.store();
-        if let Some(row) = store.program(&program.id)? {
-            return Ok(row.status == crate::store::ProgramStatus::Stored);
-        }
-        store.insert_program(program, ProgramSource::Automatic, self.now())?;
-        Ok(true)
+    pub async fn store_automatic(&self, program: &Teleprogram) -> Result<bool, StoreError> {
+        let (program, now) = (program.clone(), self.now());
+        self.blocking(move |store| {
+            if let Some(row) = store.program(&program.id)? {
+                return Ok(row.status == crate::store::ProgramStatus::Stored);
+            }
+            store.insert_program(&program, ProgramSource::Automatic, now)?;
+            Ok(true)
+        })
+        .await
     }
 
     /// Asks the loop to sign and upload a stored program; waits for its answer.
@@ -143,6 +218,11 @@ impl Hub {
             .map_err(|_| UploadError::Failed("the Earth station is stopping".into()))?;
         answer.await.map_err(|_| UploadError::Failed("the Earth station stopped before uploading".into()))?
     }
+}
+
+fn lock(store: &Mutex<Store>) -> MutexGuard<'_, Store> {
+    // A panic while holding the lock leaves SQLite consistent (every write is a transaction).
+    store.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The media type of a map file, by extension.

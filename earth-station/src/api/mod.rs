@@ -16,6 +16,7 @@
 
 pub mod auth;
 pub mod hub;
+pub mod plan;
 pub mod problem;
 
 use std::convert::Infallible;
@@ -40,7 +41,7 @@ use vap_protocol::{DirectionStats, Message, RoverState};
 
 pub use auth::Tokens;
 use auth::{Operator, Viewer};
-pub use hub::{Hub, UploadError, UploadOrder};
+pub use hub::{Hub, MissionContext, UploadError, UploadOrder};
 use problem::Problem;
 
 use crate::store::{MapFile, ProductInfo, ProgramRow, ProgramSource, Record};
@@ -82,11 +83,13 @@ impl Modify for BearerAuth {
 /// The API over `state`.
 pub fn app(state: ApiState) -> axum::Router {
     let (router, doc) = OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .routes(routes!(console))
         .routes(routes!(openapi_json))
         .routes(routes!(get_mission))
         .routes(routes!(list_programs, create_program))
         .routes(routes!(get_program))
         .routes(routes!(upload_program))
+        .routes(routes!(plan::plan))
         .routes(routes!(events))
         .routes(routes!(events_history))
         .routes(routes!(list_products))
@@ -114,6 +117,18 @@ pub async fn serve(state: ApiState) -> std::io::Result<String> {
         }
     });
     Ok(url)
+}
+
+/// The operator's console: one page of plain HTML, CSS and JavaScript, embedded in
+/// the binary, that reads and drives this API with the token the operator pastes
+/// or gives in the URL fragment (`/#token=...`).
+pub const CONSOLE_HTML: &str = include_str!("console.html");
+
+/// The operator's console (an HTML page; no token needed to load it, every call it makes needs one).
+#[utoipa::path(get, path = "/", tag = "meta",
+    responses((status = 200, description = "The console page", content_type = "text/html", body = String)))]
+async fn console() -> axum::response::Html<&'static str> {
+    axum::response::Html(CONSOLE_HTML)
 }
 
 /// The OpenAPI 3 document (no token needed).
@@ -195,6 +210,57 @@ pub struct LinkView {
     pub sent_s: f64,
 }
 
+/// A direction's contact window (from the link's configuration, the schedule the link runs by).
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct WindowView {
+    /// Whether it is open now.
+    pub open_now: bool,
+    /// When it opens (or opened, when open now), mission seconds.
+    pub open_s: f64,
+    /// When it closes, mission seconds (none: never, a direction with no windows).
+    pub close_s: Option<f64>,
+}
+
+/// The contact window of each direction: the one open now, or else the next (none: no window is left).
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct ContactView {
+    /// Earth to Mars.
+    pub uplink: Option<WindowView>,
+    /// Mars to Earth.
+    pub downlink: Option<WindowView>,
+    /// The orbiter's relay to Earth.
+    pub orbiter: Option<WindowView>,
+}
+
+impl ContactView {
+    /// The windows of `link` at `now`.
+    pub fn at(link: &vap_config::link::LinkConfig, now: vap_clock::MissionTime) -> ContactView {
+        let of = |d: &vap_config::link::DirectionConfig| {
+            vap_link::model::contact_window(d, now).map(|w| WindowView {
+                open_now: w.is_open(now),
+                open_s: w.open.as_secs_f64(),
+                close_s: w.close.map(|c| c.as_secs_f64()),
+            })
+        };
+        ContactView { uplink: of(&link.uplink), downlink: of(&link.downlink), orbiter: of(&link.orbiter) }
+    }
+}
+
+/// Where the site map's grid lies (the DEM, its layers and the hillshade share it).
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct MapGridView {
+    /// Site-frame x of the south-west post, metres.
+    pub origin_x_m: f64,
+    /// Site-frame y of the south-west post, metres.
+    pub origin_y_m: f64,
+    /// Post spacing, metres.
+    pub spacing_m: f64,
+    /// Posts per row (the hillshade's width in pixels).
+    pub width: u64,
+    /// Rows (the hillshade's height in pixels; its first row is the northern one).
+    pub height: u64,
+}
+
 /// The mission's state.
 #[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 pub struct MissionView {
@@ -206,17 +272,34 @@ pub struct MissionView {
     pub rover: Option<RoverView>,
     /// The link (none before its first statistics).
     pub link: Option<LinkView>,
+    /// The contact windows: the one open now or the next, per direction.
+    pub contact: ContactView,
+    /// Where the rover started (the site frame's origin of its traverse).
+    pub rover_start: PoseView,
+    /// The site map's grid, once it is built.
+    pub map: Option<MapGridView>,
+    /// Mission time at which the mission times out, seconds.
+    pub deadline_s: f64,
+    /// The scenario's goals (a starting point for the operator's plan), each as a
+    /// scenario's `[[earth.goals]]`: `at`, `name`, `experiment`, `experiment_s`, `transmit_bytes`.
+    #[schema(value_type = Vec<Object>)]
+    pub goals: Vec<vap_config::scenario::Goal>,
     /// Records stored.
     pub records: u64,
 }
 
-/// Mission time, light time, the rover's state and pose estimate, the link.
+/// Mission time, light time, the rover's state and pose estimate, the link and its next contact windows.
 #[utoipa::path(get, path = "/api/v1/mission", tag = "mission", security(("bearer" = [])),
     responses((status = 200, body = MissionView), (status = 401, body = Problem, content_type = "application/problem+json")))]
 async fn get_mission(_: Viewer, State(s): State<ApiState>) -> Result<Json<MissionView>, Problem> {
-    let now_s = s.hub.now().as_secs_f64();
-    let store = s.hub.store();
-    let rover = store.latest("telemetry")?.and_then(|r| match serde_json::from_value::<Message>(r.body) {
+    let now = s.hub.now();
+    let (telemetry, stats, records) = s
+        .hub
+        .blocking(|store| -> Result<_, crate::store::StoreError> {
+            Ok((store.latest("telemetry")?, store.latest("link_stats")?, store.record_count()?))
+        })
+        .await?;
+    let rover = telemetry.and_then(|r| match serde_json::from_value::<Message>(r.body) {
         Ok(Message::Telemetry { world_from_rover: p, current_task, state, odometry_m }) => Some(RoverView {
             state: state_name(state).into(),
             pose: PoseView { x_m: p.x_m, y_m: p.y_m, yaw_deg: p.yaw_rad.to_degrees() },
@@ -227,7 +310,7 @@ async fn get_mission(_: Viewer, State(s): State<ApiState>) -> Result<Json<Missio
         }),
         _ => None,
     });
-    let link = store.latest("link_stats")?.and_then(|r| match serde_json::from_value::<Message>(r.body) {
+    let link = stats.and_then(|r| match serde_json::from_value::<Message>(r.body) {
         Ok(Message::LinkStats { uplink, downlink, orbiter, light_time_s, contact, malformed }) => Some(LinkView {
             light_time_s,
             uplink: DirectionView::of(&uplink, contact.0),
@@ -238,8 +321,30 @@ async fn get_mission(_: Viewer, State(s): State<ApiState>) -> Result<Json<Missio
         }),
         _ => None,
     });
-    let records = store.record_count()?;
-    Ok(Json(MissionView { now_s, light_time_s: link.as_ref().map(|l| l.light_time_s), rover, link, records }))
+    let mission = s.hub.mission();
+    let start = mission.rover_start;
+    let map = s.hub.site_map().map(|m| {
+        let (origin_x_m, origin_y_m) = m.dem.origin();
+        MapGridView {
+            origin_x_m,
+            origin_y_m,
+            spacing_m: m.dem.spacing(),
+            width: m.dem.width() as u64,
+            height: m.dem.height() as u64,
+        }
+    });
+    Ok(Json(MissionView {
+        now_s: now.as_secs_f64(),
+        light_time_s: link.as_ref().map(|l| l.light_time_s),
+        rover,
+        link,
+        contact: ContactView::at(&mission.link, now),
+        rover_start: PoseView { x_m: start.x_m, y_m: start.y_m, yaw_deg: start.yaw_deg },
+        map,
+        deadline_s: mission.deadline.as_secs_f64(),
+        goals: mission.earth.goals.clone(),
+        records,
+    }))
 }
 
 fn state_name(s: RoverState) -> &'static str {
@@ -257,7 +362,7 @@ fn state_name(s: RoverState) -> &'static str {
 #[utoipa::path(get, path = "/api/v1/teleprograms", tag = "teleprograms", security(("bearer" = [])),
     responses((status = 200, body = [ProgramRow]), (status = 401, body = Problem, content_type = "application/problem+json")))]
 async fn list_programs(_: Viewer, State(s): State<ApiState>) -> Result<Json<Vec<ProgramRow>>, Problem> {
-    Ok(Json(s.hub.store().programs()?))
+    Ok(Json(s.hub.blocking(|st| st.programs()).await?))
 }
 
 /// Validates and stores a teleprogram (the teleprogram file's form, in JSON).
@@ -279,6 +384,55 @@ async fn create_program(
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<(StatusCode, Json<ProgramRow>), Problem> {
+    let body = json_body(&headers, body)?;
+    let program = parse_program(&body)?;
+    let now = s.hub.now();
+    let row = s.hub.blocking(move |st| st.insert_program(&program, ProgramSource::Operator, now)).await?;
+    tracing::info!(program = %row.id, "teleprogram stored through the API");
+    Ok((StatusCode::CREATED, Json(row)))
+}
+
+/// The teleprogram file's form, read strictly and validated: a problem names
+/// what is wrong (the JSON pointer of a bad member, the task index of an invalid task).
+pub fn parse_program(body: &[u8]) -> Result<vap_protocol::Teleprogram, Problem> {
+    let file: ProgramFile = parse_strict(body)?;
+    let invalid = |e: vap_protocol::TeleprogramError| {
+        let pointer = e.task_index.map(|i| format!("/tasks/{i}")).unwrap_or_default();
+        Problem {
+            task_index: e.task_index,
+            task_id: e.task_id.clone(),
+            ..Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()).at(pointer)
+        }
+    };
+    let program = file.into_program().map_err(invalid)?;
+    program.validate().map_err(invalid)?;
+    Ok(program)
+}
+
+/// A JSON body read strictly (unknown members refused by the types): malformed
+/// JSON is a 400, a member of the wrong type or unknown a 422, each naming the
+/// JSON pointer of what is wrong.
+pub fn parse_strict<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, Problem> {
+    let mut de = serde_json::Deserializer::from_slice(body);
+    let value: T = match serde_path_to_error::deserialize(&mut de) {
+        Ok(v) => v,
+        Err(e) => {
+            let pointer = pointer_of(e.path());
+            let inner = e.into_inner();
+            let detail = format!("{}: {inner}", if pointer.is_empty() { "/" } else { pointer.as_str() });
+            let problem = match inner.classify() {
+                serde_json::error::Category::Data => Problem::new(StatusCode::UNPROCESSABLE_ENTITY, detail),
+                _ => Problem::bad_request(format!("malformed JSON: {detail}")),
+            };
+            return Err(problem.at(pointer));
+        }
+    };
+    de.end().map_err(|e| Problem::bad_request(format!("malformed JSON: {e}")))?;
+    Ok(value)
+}
+
+/// The request body, which must be `application/json` (415 otherwise).
+fn json_body(headers: &HeaderMap, body: Result<Bytes, BytesRejection>) -> Result<Bytes, Problem> {
     let body = body.map_err(|e| Problem::new(e.status(), e.body_text()))?;
     let json_type = headers
         .get(header::CONTENT_TYPE)
@@ -287,38 +441,7 @@ async fn create_program(
     if !json_type {
         return Err(Problem::new(StatusCode::UNSUPPORTED_MEDIA_TYPE, "the body must be application/json"));
     }
-    let program = parse_program(&body)?;
-    let row = s.hub.store().insert_program(&program, ProgramSource::Operator, s.hub.now())?;
-    tracing::info!(program = %row.id, "teleprogram stored through the API");
-    Ok((StatusCode::CREATED, Json(row)))
-}
-
-/// The teleprogram file's form, read strictly and validated: a problem names
-/// what is wrong (the JSON pointer of a bad member, the task index of an invalid task).
-pub fn parse_program(body: &[u8]) -> Result<vap_protocol::Teleprogram, Problem> {
-    let unprocessable = |d: String| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, d);
-    let mut de = serde_json::Deserializer::from_slice(body);
-    let file: ProgramFile = match serde_path_to_error::deserialize(&mut de) {
-        Ok(f) => f,
-        Err(e) => {
-            let pointer = pointer_of(e.path());
-            let inner = e.into_inner();
-            let detail = format!("{}: {inner}", if pointer.is_empty() { "/" } else { pointer.as_str() });
-            let problem = match inner.classify() {
-                serde_json::error::Category::Data => unprocessable(detail),
-                _ => Problem::bad_request(format!("malformed JSON: {detail}")),
-            };
-            return Err(problem.at(pointer));
-        }
-    };
-    de.end().map_err(|e| Problem::bad_request(format!("malformed JSON: {e}")))?;
-    let invalid = |e: vap_protocol::TeleprogramError| {
-        let pointer = e.task_index.map(|i| format!("/tasks/{i}")).unwrap_or_default();
-        Problem { task_index: e.task_index, task_id: e.task_id.clone(), ..unprocessable(e.to_string()).at(pointer) }
-    };
-    let program = file.into_program().map_err(invalid)?;
-    program.validate().map_err(invalid)?;
-    Ok(program)
+    Ok(body)
 }
 
 fn pointer_of(path: &serde_path_to_error::Path) -> String {
@@ -344,7 +467,8 @@ async fn get_program(
     State(s): State<ApiState>,
     Path(id): Path<String>,
 ) -> Result<Json<ProgramRow>, Problem> {
-    let row = s.hub.store().program(&id)?;
+    let key = id.clone();
+    let row = s.hub.blocking(move |st| st.program(&key)).await?;
     row.map(Json).ok_or_else(|| Problem::not_found(format!("no teleprogram {id:?} is stored")))
 }
 
@@ -398,7 +522,8 @@ async fn events_history(
     if !(1..=MAX_HISTORY).contains(&limit) {
         return Err(Problem::bad_request(format!("limit must be between 1 and {MAX_HISTORY} (got {limit})")));
     }
-    Ok(Json(s.hub.store().records(q.after.unwrap_or(0), limit, q.kind.as_deref())?))
+    let (after, kind) = (q.after.unwrap_or(0), q.kind);
+    Ok(Json(s.hub.blocking(move |st| st.records(after, limit, kind.as_deref())).await?))
 }
 
 /// The live stream (Server-Sent Events) of every record as it arrives: event
@@ -426,7 +551,7 @@ async fn events(
     // Subscribe first, then read the store: nothing falls between the two.
     let live = s.hub.subscribe();
     let history = match after {
-        Some(n) => s.hub.store().records(n, MAX_HISTORY, None)?,
+        Some(n) => s.hub.blocking(move |st| st.records(n, MAX_HISTORY, None)).await?,
         None => Vec::new(),
     };
     let seen = history.last().map(|r| r.n).or(after).unwrap_or(0);
@@ -445,7 +570,7 @@ fn sse_event(r: &Record) -> Event {
 #[utoipa::path(get, path = "/api/v1/products", tag = "products", security(("bearer" = [])),
     responses((status = 200, body = [ProductInfo]), (status = 401, body = Problem, content_type = "application/problem+json")))]
 async fn list_products(_: Viewer, State(s): State<ApiState>) -> Result<Json<Vec<ProductInfo>>, Problem> {
-    Ok(Json(s.hub.store().products()?))
+    Ok(Json(s.hub.blocking(|st| st.products()).await?))
 }
 
 /// A product's bytes (an image's grey pixels, row-major; the rover's data as sent).
@@ -455,7 +580,8 @@ async fn list_products(_: Viewer, State(s): State<ApiState>) -> Result<Json<Vec<
         (status = 401, body = Problem, content_type = "application/problem+json"),
         (status = 404, body = Problem, content_type = "application/problem+json")))]
 async fn get_product(_: Viewer, State(s): State<ApiState>, Path(id): Path<String>) -> Result<Response, Problem> {
-    let Some((_kind, bytes)) = s.hub.store().product(&id)? else {
+    let key = id.clone();
+    let Some((_kind, bytes)) = s.hub.blocking(move |st| st.product(&key)).await? else {
         return Err(Problem::not_found(format!("no product {id:?} came down")));
     };
     Ok(([(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"))], bytes).into_response())
@@ -465,7 +591,7 @@ async fn get_product(_: Viewer, State(s): State<ApiState>, Path(id): Path<String
 #[utoipa::path(get, path = "/api/v1/map", tag = "map", security(("bearer" = [])),
     responses((status = 200, body = [MapFile]), (status = 401, body = Problem, content_type = "application/problem+json")))]
 async fn list_map_files(_: Viewer, State(s): State<ApiState>) -> Result<Json<Vec<MapFile>>, Problem> {
-    Ok(Json(s.hub.store().map_files()?))
+    Ok(Json(s.hub.blocking(|st| st.map_files()).await?))
 }
 
 /// One file of the site map, from the run folder.
@@ -477,7 +603,7 @@ async fn list_map_files(_: Viewer, State(s): State<ApiState>) -> Result<Json<Vec
         (status = 404, body = Problem, content_type = "application/problem+json")))]
 async fn get_map_file(_: Viewer, State(s): State<ApiState>, Path(name): Path<String>) -> Result<Response, Problem> {
     let path = map_path(s.hub.run_dir(), &name)?;
-    let listed = s.hub.store().map_files()?.into_iter().find(|f| f.name == name);
+    let listed = s.hub.blocking(|st| st.map_files()).await?.into_iter().find(|f| f.name == name);
     let Some(file) = listed else {
         return Err(Problem::not_found(format!("{name:?} is not a file of the site map")));
     };

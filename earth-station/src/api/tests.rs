@@ -26,12 +26,12 @@ struct Fixture {
 
 /// A hub over a store in `dir`, with a stand-in for the station's loop that
 /// signs uploads as `uplink::upload` does, without a network.
-fn fixture_in(dir: tempfile::TempDir) -> Fixture {
+fn fixture_in(dir: tempfile::TempDir, mission: MissionContext) -> Fixture {
     let clock = Arc::new(ManualClock::new(MissionTime::from_secs_f64(10.0)));
     let shared: SharedClock = clock.clone();
     let store = Store::open(&dir.path().join(FILE_NAME)).unwrap();
     let (tx, mut rx) = tokio::sync::mpsc::channel::<UploadOrder>(4);
-    let hub = Arc::new(Hub::new(store, shared, dir.path(), tx));
+    let hub = Arc::new(Hub::new(store, shared, dir.path(), tx).with_mission(mission));
     let (sent_tx, sent) = tokio::sync::mpsc::unbounded_channel();
     let loop_hub = hub.clone();
     tokio::spawn(async move {
@@ -53,7 +53,7 @@ fn fixture_in(dir: tempfile::TempDir) -> Fixture {
 }
 
 fn fixture() -> Fixture {
-    fixture_in(tempfile::tempdir().unwrap())
+    fixture_in(tempfile::tempdir().unwrap(), MissionContext::default())
 }
 
 impl Fixture {
@@ -113,6 +113,7 @@ async fn the_openapi_document_covers_every_route_and_needs_no_token() {
         "/api/v1/teleprograms",
         "/api/v1/teleprograms/{id}",
         "/api/v1/teleprograms/{id}/upload",
+        "/api/v1/plan",
         "/api/v1/events",
         "/api/v1/events/history",
         "/api/v1/products",
@@ -252,7 +253,7 @@ async fn an_upload_is_signed_with_a_fresh_sequence_and_its_status_follows_the_ro
     assert_eq!(status, StatusCode::NOT_FOUND);
     // The rover's acknowledgement, then its completion.
     let ack = Message::TeleprogramAck { program_id: "a".into(), sequence: 1, outcome: AckOutcome::Accepted };
-    f.hub.received(&from_rover(0, 30.0, ack), MissionTime::from_secs_f64(32.0)).unwrap();
+    f.hub.received(&from_rover(0, 30.0, ack), MissionTime::from_secs_f64(32.0)).await.unwrap();
     let (_, _, v) = f.call("GET", "/api/v1/teleprograms/a", Some(VIEWER), None).await;
     assert_eq!(
         (v["status"].as_str(), v["ack_sent_s"].as_f64(), v["ack_received_s"].as_f64()),
@@ -267,7 +268,7 @@ async fn an_upload_is_signed_with_a_fresh_sequence_and_its_status_follows_the_ro
         sequence: 2,
         outcome: AckOutcome::Rejected { task_index: None, reason: reason.into() },
     };
-    f.hub.received(&from_rover(1, 40.0, nack), MissionTime::from_secs_f64(41.0)).unwrap();
+    f.hub.received(&from_rover(1, 40.0, nack), MissionTime::from_secs_f64(41.0)).await.unwrap();
     let (_, _, v) = f.call("GET", "/api/v1/teleprograms/b", Some(VIEWER), None).await;
     assert_eq!(
         (v["status"].as_str(), v["reason"].as_str(), v["sequence"].as_u64()),
@@ -301,9 +302,9 @@ async fn the_mission_state_comes_from_the_latest_telemetry_and_link_statistics()
     let f = fixture();
     let (_, _, v) = f.call("GET", "/api/v1/mission", Some(VIEWER), None).await;
     assert_eq!((v["now_s"].as_f64(), &v["rover"], &v["link"]), (Some(10.0), &Value::Null, &Value::Null));
-    f.hub.received(&from_rover(0, 40.0, telemetry(1.0)), MissionTime::from_secs_f64(45.5)).unwrap();
-    f.hub.received(&from_rover(1, 44.0, telemetry(3.0)), MissionTime::from_secs_f64(49.5)).unwrap();
-    f.hub.received(&link_stats(), MissionTime::from_secs_f64(49.0)).unwrap();
+    f.hub.received(&from_rover(0, 40.0, telemetry(1.0)), MissionTime::from_secs_f64(45.5)).await.unwrap();
+    f.hub.received(&from_rover(1, 44.0, telemetry(3.0)), MissionTime::from_secs_f64(49.5)).await.unwrap();
+    f.hub.received(&link_stats(), MissionTime::from_secs_f64(49.0)).await.unwrap();
     let (_, _, v) = f.call("GET", "/api/v1/mission", Some(VIEWER), None).await;
     assert_eq!(v["light_time_s"], 5.5);
     assert_eq!(v["rover"]["pose"]["x_m"], 3.0);
@@ -322,7 +323,7 @@ async fn the_mission_state_comes_from_the_latest_telemetry_and_link_statistics()
 #[tokio::test]
 async fn the_live_stream_carries_each_record_with_its_mission_times_and_resumes_from_the_store() {
     let f = fixture();
-    f.hub.received(&from_rover(0, 40.0, telemetry(1.0)), MissionTime::from_secs_f64(45.5)).unwrap();
+    f.hub.received(&from_rover(0, 40.0, telemetry(1.0)), MissionTime::from_secs_f64(45.5)).await.unwrap();
     let req = Request::builder()
         .uri("/api/v1/events")
         .header(header::AUTHORIZATION, format!("Bearer {VIEWER}"))
@@ -337,7 +338,7 @@ async fn the_live_stream_carries_each_record_with_its_mission_times_and_resumes_
         async || String::from_utf8(futures_util::StreamExt::next(&mut body).await.unwrap().unwrap().to_vec()).unwrap();
     // The stored record first (resumed after 0), then a live one.
     text.push_str(&next().await);
-    f.hub.received(&link_stats(), MissionTime::from_secs_f64(50.0)).unwrap();
+    f.hub.received(&link_stats(), MissionTime::from_secs_f64(50.0)).await.unwrap();
     while !text.contains("id: 2") {
         text.push_str(&tokio::time::timeout(std::time::Duration::from_secs(5), next()).await.unwrap());
     }
@@ -359,14 +360,14 @@ async fn map_files_are_served_from_the_run_folder_and_no_path_escapes_it() {
     std::fs::write(f.dir.path().join("layers/slope.png"), b"png").unwrap();
     std::fs::write(f.dir.path().join("routes.geojson"), b"{}").unwrap();
     std::fs::write(f.dir.path().join("secret.txt"), b"no").unwrap();
-    f.hub.map_ready(&["hillshade.png".into(), "layers/".into(), "missing.tif".into()]).unwrap();
+    f.hub.map_ready(&["hillshade.png".into(), "layers/".into(), "missing.tif".into()]).await.unwrap();
     let (_, _, v) = f.call("GET", "/api/v1/map", Some(VIEWER), None).await;
     let names: Vec<&str> = v.as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["hillshade.png", "layers/slope.png", "routes.geojson"]);
     // The planned routes come later, added to the list; a program file is no map file.
     std::fs::write(f.dir.path().join("routes.png"), b"png").unwrap();
     std::fs::write(f.dir.path().join("teleprogram.toml"), b"id = 1").unwrap();
-    f.hub.add_map_files(&["routes.png".into(), "teleprogram.toml".into()]).unwrap();
+    f.hub.add_map_files(&["routes.png".into(), "teleprogram.toml".into()]).await.unwrap();
     let (_, _, v) = f.call("GET", "/api/v1/map", Some(VIEWER), None).await;
     let names: Vec<&str> = v.as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["hillshade.png", "layers/slope.png", "routes.geojson", "routes.png"]);
@@ -397,14 +398,14 @@ async fn after_a_restart_without_a_clean_stop_the_api_answers_the_same() {
     f.call("POST", "/api/v1/teleprograms/a/upload", Some(OPERATOR), None).await;
     f.call("POST", "/api/v1/teleprograms", Some(OPERATOR), Some(good_program("b"))).await;
     let ack = Message::TeleprogramAck { program_id: "a".into(), sequence: 1, outcome: AckOutcome::Accepted };
-    f.hub.received(&from_rover(0, 30.0, ack), MissionTime::from_secs_f64(32.0)).unwrap();
-    f.hub.received(&from_rover(1, 33.0, telemetry(2.0)), MissionTime::from_secs_f64(35.0)).unwrap();
+    f.hub.received(&from_rover(0, 30.0, ack), MissionTime::from_secs_f64(32.0)).await.unwrap();
+    f.hub.received(&from_rover(1, 33.0, telemetry(2.0)), MissionTime::from_secs_f64(35.0)).await.unwrap();
     let data =
         Message::DataProduct { product_id: "a/t1".into(), description: "product:soil".into(), data: vec![7; 100] };
-    f.hub.received(&from_rover(2, 34.0, data), MissionTime::from_secs_f64(36.0)).unwrap();
-    f.hub.received(&link_stats(), MissionTime::from_secs_f64(49.0)).unwrap();
+    f.hub.received(&from_rover(2, 34.0, data), MissionTime::from_secs_f64(36.0)).await.unwrap();
+    f.hub.received(&link_stats(), MissionTime::from_secs_f64(49.0)).await.unwrap();
     std::fs::write(f.dir.path().join("dem.tif"), b"tiff").unwrap();
-    f.hub.map_ready(&["dem.tif".into()]).unwrap();
+    f.hub.map_ready(&["dem.tif".into()]).await.unwrap();
     let reads = [
         "/api/v1/teleprograms",
         "/api/v1/teleprograms/a",
@@ -423,7 +424,7 @@ async fn after_a_restart_without_a_clean_stop_the_api_answers_the_same() {
     // The station dies: nothing is closed or flushed.
     let Fixture { dir, hub, .. } = f;
     std::mem::forget(hub);
-    let g = fixture_in(dir);
+    let g = fixture_in(dir, MissionContext::default());
     for (uri, answer) in reads.iter().zip(before) {
         assert_eq!(g.call("GET", uri, Some(VIEWER), None).await, answer, "{uri}");
     }
@@ -432,4 +433,45 @@ async fn after_a_restart_without_a_clean_stop_the_api_answers_the_same() {
     // The next upload takes the next sequence number: none is ever reused.
     let (_, _, v) = g.call("POST", "/api/v1/teleprograms/b/upload", Some(OPERATOR), None).await;
     assert_eq!(v["sequence"], 2);
+}
+
+#[tokio::test]
+async fn the_mission_state_gives_each_direction_its_open_or_next_contact_window_from_the_link_configuration() {
+    let mut link = vap_config::link::LinkConfig::default();
+    link.downlink.contact =
+        Some(vap_config::link::ContactConfig { windows: vec![(0.0, 5.0), (20.0, 30.0)], period_s: Some(100.0) });
+    link.uplink.contact = Some(vap_config::link::ContactConfig { windows: vec![(0.0, 5.0)], period_s: None });
+    let mission = MissionContext { link, deadline: MissionTime::from_secs_f64(900.0), ..MissionContext::default() };
+    let f = fixture_in(tempfile::tempdir().unwrap(), mission);
+    // Mission time 10 s: the downlink's next window is [20, 30); the uplink's one window is over.
+    let (_, _, v) = f.call("GET", "/api/v1/mission", Some(VIEWER), None).await;
+    assert_eq!(v["contact"]["downlink"], json!({ "open_now": false, "open_s": 20.0, "close_s": 30.0 }), "{v}");
+    assert_eq!(v["contact"]["uplink"], Value::Null, "no window left: {v}");
+    assert_eq!(v["contact"]["orbiter"], json!({ "open_now": true, "open_s": 10.0, "close_s": null }), "{v}");
+    assert_eq!(v["deadline_s"], 900.0);
+    assert_eq!(v["map"], Value::Null, "no map before it is built");
+    f.clock.set(MissionTime::from_secs_f64(125.0));
+    let (_, _, v) = f.call("GET", "/api/v1/mission", Some(VIEWER), None).await;
+    assert_eq!(v["contact"]["downlink"], json!({ "open_now": true, "open_s": 120.0, "close_s": 130.0 }), "{v}");
+}
+
+#[tokio::test]
+async fn planning_needs_the_operator_the_site_map_and_a_goal() {
+    let f = fixture();
+    let goals = json!({ "goals": [ { "at": [5.0, 0.0] } ] });
+    let (status, _, _) = f.call("POST", "/api/v1/plan", Some(VIEWER), Some(goals.clone())).await;
+    assert_eq!(status, StatusCode::FORBIDDEN);
+    let (status, _, v) = f.call("POST", "/api/v1/plan", Some(OPERATOR), Some(goals)).await;
+    assert_eq!(status, StatusCode::CONFLICT, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("site map is not built"), "{v}");
+    let (status, _, v) = f.call("POST", "/api/v1/plan", Some(OPERATOR), Some(json!({ "goals": [] }))).await;
+    assert_eq!((status, v["pointer"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("/goals")), "{v}");
+    let bad = json!({ "goals": [ { "at": [5.0, 0.0], "colour": "red" } ] });
+    let (status, _, v) = f.call("POST", "/api/v1/plan", Some(OPERATOR), Some(bad)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert!(
+        v["pointer"].as_str().unwrap().starts_with("/goals/0") && v["detail"].as_str().unwrap().contains("colour"),
+        "{v}"
+    );
+    assert!(f.hub.store().programs().unwrap().is_empty(), "planning stores nothing");
 }

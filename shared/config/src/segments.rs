@@ -126,6 +126,10 @@ pub struct EarthConfig {
     pub operator_key: String,
     /// The operator web API.
     pub api: ApiSection,
+    /// Operator mode (`vap simulate --operator`): no automatic upload; the station
+    /// builds its map and waits for an operator to plan and upload through the API.
+    #[serde(default)]
+    pub operator_mode: bool,
 }
 
 /// The Earth station's web API: the run's bearer tokens (generated per run by the launcher).
@@ -172,6 +176,8 @@ impl SegmentConfig for EarthConfig {
         match (&self.teleprogram, self.earth.goals.is_empty()) {
             (Some(p), _) => p.validate().map_err(|e| format!("teleprogram: {e}")),
             (None, false) => Ok(()),
+            // The operator plans through the API.
+            (None, true) if self.operator_mode => Ok(()),
             (None, true) => Err("no teleprogram and no goals to plan one for".into()),
         }
     }

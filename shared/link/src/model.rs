@@ -812,5 +812,34 @@ pub fn delivery_if_alone(
     Ok(None)
 }
 
+/// A direction's contact window at `t`: the one open at `t`, or else the next
+/// one to open; `None` when no window is left (windows that happen once, all
+/// closed). `close` is `None` for a direction with no windows (always open).
+/// The same schedule the link model transmits by, read from the same
+/// configuration: what an operator's console shows as the next contact.
+pub fn contact_window(direction: &DirectionConfig, t: MissionTime) -> Option<ContactWindow> {
+    if direction.contact.is_none() {
+        return Some(ContactWindow { open: t, close: None });
+    }
+    let (open, close) = Contact::from_config(direction.contact.as_ref()).window_after(t.0)?;
+    Some(ContactWindow { open: MissionTime(open), close: (close < i64::MAX).then_some(MissionTime(close)) })
+}
+
+/// A contact window, as [`contact_window`] gives it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct ContactWindow {
+    /// When it opens (or opened, if it is open at `t`; `t` itself for a direction always open).
+    pub open: MissionTime,
+    /// When it closes (`None`: never).
+    pub close: Option<MissionTime>,
+}
+
+impl ContactWindow {
+    /// Whether it is open at `t`.
+    pub fn is_open(&self, t: MissionTime) -> bool {
+        self.open <= t && self.close.is_none_or(|c| t < c)
+    }
+}
+
 #[cfg(test)]
 mod tests;

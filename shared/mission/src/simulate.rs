@@ -39,7 +39,9 @@
 //!   station's web API under `api`;
 //! - `operator.json`: the API's `url`, `operator_token` and `viewer_token`
 //!   (fresh for every run, like the operator key in the Earth station's and the
-//!   rover's configuration), written once every process is ready;
+//!   rover's configuration), written once every process is ready; in operator
+//!   mode ([`SimulateOptions::operator`]) nothing goes up until an operator
+//!   uploads through the API or its console at that `url`;
 //! - `logs/<process>.log`: each process's log (stderr) and `logs/<process>.out` (stdout);
 //! - `link-records.jsonl`, `earth-records.jsonl`: the raw records;
 //! - `summary.json`: `scenario`, `outcome`, `failure`, `end`, `link` (one
@@ -87,6 +89,10 @@ pub struct SimulateOptions {
     pub ready_timeout_s: f64,
     /// Record both networks into `mission.mcap` (start `vap-recorder`).
     pub record: bool,
+    /// Operator mode: no automatic upload; the Earth station waits (up to the
+    /// scenario's timeout) for an operator to plan and upload through its API
+    /// and console (`operator.json` says where, with the tokens).
+    pub operator: bool,
 }
 
 /// What a run produced.
@@ -469,6 +475,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             timeout_s: s.mission.timeout_s,
             operator_key: secrets.key.secret_hex(),
             api: secrets.api.clone(),
+            operator_mode: opts.operator,
         };
         let earth_path = write_config(&cfg_dir, "earth-station", earth_cfg.to_toml_string())?;
         let orbiter = running.len() - 1;
@@ -504,6 +511,15 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
         write_operator_file(&run_dir, url, &secrets.api)?;
         if opts.progress {
             eprintln!("  {:>14}  operator API at {url} (tokens in operator.json)", mission_clock.now().to_string());
+        }
+        if opts.progress && opts.operator {
+            eprintln!(
+                "  {:>14}  operator mode: nothing goes up until you upload; the console: {}\n  {:>14}  (waiting up to the mission's timeout, T+{:.0} s)",
+                mission_clock.now().to_string(),
+                console_url(url, &secrets.api.operator_token),
+                "",
+                s.mission.timeout_s
+            );
         }
         Ok(())
     })();
@@ -759,6 +775,12 @@ impl RunSecrets {
 
 fn hex_string(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The console's address with the operator's token in its fragment (a fragment
+/// never leaves the browser: the page reads it and sends it as a bearer token).
+pub fn console_url(api_url: &str, operator_token: &str) -> String {
+    format!("{api_url}/#token={operator_token}")
 }
 
 /// `operator.json`: the API's URL and the run's two tokens (readable by its owner only).

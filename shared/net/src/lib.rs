@@ -248,6 +248,18 @@ pub async fn put_bytes(session: &Session, key: &str, kind: MessageKind, bytes: V
         .map_err(|e| NetError::Zenoh { op: "put", key: key.to_string(), detail: e.to_string() })
 }
 
+/// Publishes bytes that are no envelope (the Earth station's JSON mirror for
+/// outside watchers) at the lowest priority, dropped rather than waiting when
+/// the network is congested: a slow watcher never holds up the publisher.
+pub async fn put_best_effort(session: &Session, key: &str, bytes: Vec<u8>) -> Result<(), NetError> {
+    session
+        .put(key, bytes)
+        .congestion_control(CongestionControl::Drop)
+        .priority(ZPriority::Background)
+        .await
+        .map_err(|e| NetError::Zenoh { op: "put", key: key.to_string(), detail: e.to_string() })
+}
+
 /// A raw sample: key and bytes.
 #[derive(Clone, Debug)]
 pub struct RawSample {

@@ -19,6 +19,7 @@
 //! | `vap/mars/eval/pose` | Mars only: [`TruthPose`](crate::Message::TruthPose), the rover's true pose | no |
 //! | `vap/mars/eval/site` | Mars only: [`TruthSite`](crate::Message::TruthSite), the site | no |
 //! | `vap/earth/**` | Earth only | no |
+//! | `vap/earth/watch/<kind>` | Earth only: the Earth station's **JSON mirror** for outside watchers ([`WATCH_ALL`]) | no |
 //!
 //! Invariant: the rover's code never subscribes to a key expression that
 //! [`intersects`] [`EVAL_ALL`] (the rover crate declares its subscriptions in
@@ -33,6 +34,17 @@
 //! header: the teleprogram upload up; the acknowledgement, task events and data
 //! products down (`vap-transport` says why); telemetry and heartbeats stay best effort.
 //!
+//! **Watching a mission from outside** (`docs/watch.md`): any zenoh client that
+//! connects to the Earth network (an endpoint of `endpoints.json` under `earth`)
+//! and subscribes to [`WATCH_ALL`] receives, as UTF-8 JSON (not an envelope: no
+//! postcard, nothing to decode but JSON), every record the Earth station stores,
+//! as it stores it, on `vap/earth/watch/<kind>` (`telemetry`, `task_event`,
+//! `teleprogram_ack`, `link_stats`, `heartbeat`, `image_product`,
+//! `data_product`): the same object as the API's `/api/v1/events` (`n`, `kind`,
+//! `sender`, `seq`, `sent_s`, `received_s`, `body`, bulk bytes summarised by
+//! their length). Best effort: a watcher too slow for the stream misses samples
+//! (the station never waits for one); the API's history has every record.
+//!
 //! `<kind>` is [`MessageKind::name`]. A payload on a carried key must decode to
 //! one of the kinds [`carried_kinds`] allows for that direction; the link counts
 //! and logs anything else and keeps running.
@@ -45,6 +57,16 @@ pub const UPLINK_ALL: &str = "vap/up/**";
 pub const DOWNLINK_ALL: &str = "vap/down/**";
 /// Link statistics, published on both networks.
 pub const LINK_STATS: &str = "vap/link/stats";
+/// Root of the Earth station's JSON mirror for outside watchers (Earth network only).
+pub const WATCH_ROOT: &str = "vap/earth/watch";
+/// Every key of the Earth station's JSON mirror (see the module documentation).
+pub const WATCH_ALL: &str = "vap/earth/watch/**";
+
+/// The mirror's key for records of `kind` (a [`MessageKind::name`]): `vap/earth/watch/<kind>`.
+pub fn watch_key(kind: &str) -> String {
+    format!("{WATCH_ROOT}/{kind}")
+}
+
 /// Root of the rover hardware keys (Mars network only).
 pub const MARS_HARDWARE: &str = "vap/mars/hw";
 /// Root of the evaluation (ground truth) keys (Mars network only).
@@ -223,5 +245,16 @@ mod tests {
         // A teleprogram never travels downlink.
         assert_eq!(parse_carried_key("vap/down/teleprogram_upload"), None);
         assert_eq!(parse_carried_key("vap/up/nonsense"), None);
+    }
+
+    #[test]
+    fn the_watch_mirror_is_earth_only_and_never_carried() {
+        let key = watch_key(MessageKind::Telemetry.name());
+        assert_eq!(key, "vap/earth/watch/telemetry");
+        assert!(intersects(&key, WATCH_ALL));
+        assert_eq!(parse_carried_key(&key), None);
+        for carried in [UPLINK_ALL, DOWNLINK_ALL, LINK_STATS, EVAL_ALL] {
+            assert!(!intersects(WATCH_ALL, carried), "{carried}");
+        }
     }
 }

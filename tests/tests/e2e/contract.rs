@@ -75,6 +75,7 @@ async fn schemathesis_finds_no_server_error_and_no_response_off_the_document() {
         timeout_s: 100_000.0,
         operator_key: OperatorKey::from_secret_bytes([4; 32]).secret_hex(),
         api: ApiSection { operator_token: operator.clone(), viewer_token: "d".repeat(40) },
+        operator_mode: false,
     };
     let cfg_path = dir.path().join("earth-station.toml");
     std::fs::write(&cfg_path, config.to_toml_string().unwrap()).unwrap();

@@ -32,7 +32,7 @@ pub(super) fn http(base: &str, method: &str, path: &str, token: &str) -> (u16, S
     (status, body.to_string())
 }
 
-fn post_json(base: &str, path: &str, token: &str, body: &str) -> (u16, String) {
+pub(super) fn post_json(base: &str, path: &str, token: &str, body: &str) -> (u16, String) {
     let addr = base.strip_prefix("http://").unwrap();
     let mut s = std::net::TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
@@ -110,6 +110,7 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
         timeout_s: 10_000.0,
         operator_key: key.secret_hex(),
         api: ApiSection { operator_token: operator.clone(), viewer_token: viewer.clone() },
+        operator_mode: false,
     };
     let cfg_path = dir.path().join("earth-station.toml");
     std::fs::write(&cfg_path, config.to_toml_string().unwrap()).unwrap();

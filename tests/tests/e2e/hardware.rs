@@ -81,6 +81,7 @@ fn run_observed(name: &str, scenario_toml: &str, capture: bool) -> (tempfile::Te
         // These runs observe the Mars network themselves, at 100x and more: no recorder
         // beside them (one process fewer on the shared cores; recording.rs checks it).
         record: false,
+        operator: false,
     };
     let mission = std::thread::spawn(move || simulate(&opts, Arc::new(AtomicBool::new(false))));
     let mars_endpoints = wait_for_mars_endpoints(&out);

@@ -8,6 +8,7 @@ mod hardware;
 mod link_process;
 mod link_suite;
 mod mission;
+mod operator;
 mod recording;
 mod signing;
 

@@ -25,6 +25,7 @@ fn options(dir: &tempfile::TempDir, scenario: Scenario) -> SimulateOptions {
         progress: false,
         ready_timeout_s: 60.0,
         record: true,
+        operator: false,
     }
 }
 

@@ -40,6 +40,7 @@ fn a_recorded_default_mission_reads_back_in_rust_and_in_python_whole_and_cut_sho
         progress: false,
         ready_timeout_s: 60.0,
         record: true,
+        operator: false,
     };
     let result = simulate(&opts, Arc::new(AtomicBool::new(false))).expect("simulation");
     assert_eq!(result.verdict(), Verdict::Success, "{:?}", result.summary.outcome);

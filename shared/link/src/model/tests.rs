@@ -160,6 +160,27 @@ fn contact_open_follows_the_windows() {
 }
 
 #[test]
+fn the_contact_window_is_the_open_one_or_the_next_and_agrees_with_the_model() {
+    let mut c = config(0.0);
+    c.downlink.contact = Some(ContactConfig { windows: vec![(10.0, 20.0), (30.0, 40.0)], period_s: Some(100.0) });
+    c.uplink.contact = Some(ContactConfig { windows: vec![(10.0, 20.0)], period_s: None });
+    let m = model(&c);
+    let w = |d: &DirectionConfig, t| contact_window(d, secs(t)).map(|w| (w.open, w.close));
+    assert_eq!(w(&c.downlink, 0.0), Some((secs(10.0), Some(secs(20.0)))));
+    assert_eq!(w(&c.downlink, 15.0), Some((secs(10.0), Some(secs(20.0)))));
+    assert_eq!(w(&c.downlink, 20.0), Some((secs(30.0), Some(secs(40.0)))));
+    assert_eq!(w(&c.downlink, 45.0), Some((secs(110.0), Some(secs(120.0)))));
+    assert_eq!(w(&c.uplink, 5.0), Some((secs(10.0), Some(secs(20.0)))));
+    assert_eq!(w(&c.uplink, 20.0), None, "a window that happens once, closed: none left");
+    // No windows: always open, from now, never closing.
+    assert_eq!(w(&config(0.0).uplink, 7.0), Some((secs(7.0), None)));
+    for t in [0.0, 10.0, 19.999_999, 20.0, 35.0, 40.0, 110.0, 140.0, -70.0] {
+        let open = contact_window(&c.downlink, secs(t)).is_some_and(|w| w.is_open(secs(t)));
+        assert_eq!(open, m.contact_open(Direction::Downlink, secs(t)), "t = {t}");
+    }
+}
+
+#[test]
 fn periodic_windows_repeat() {
     let mut c = config(0.0);
     c.uplink.bandwidth_bps = Bandwidth::BitsPerSecond(8.0); // 1 B/s

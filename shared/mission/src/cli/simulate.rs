@@ -1,4 +1,4 @@
-//! `vap simulate [SCENARIO] [--out DIR]`.
+//! `vap simulate [--operator] [SCENARIO] [--out DIR]`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -26,6 +26,11 @@ pub struct Args {
     /// No progress lines.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Operator mode: no automatic upload; writes DIR/operator.json (url, tokens), prints
+    /// the console's URL and waits (up to the scenario's timeout) for an operator to plan
+    /// and upload through the API or the console.
+    #[arg(long)]
+    pub operator: bool,
     /// Do not record both networks into `mission.mcap` (no `vap-recorder`): to measure what recording costs.
     #[arg(long)]
     pub no_record: bool,
@@ -74,6 +79,7 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
         progress: !args.quiet,
         ready_timeout_s: 60.0,
         record: !args.no_record,
+        operator: args.operator,
     };
     let result = simulate(&opts, stop.clone())?;
     print!("{}", human_summary(&result));
