@@ -47,8 +47,8 @@ fn stats() -> Message {
 }
 
 fn record(i: u64) -> Envelope {
-    let body = if i % 2 == 0 { telemetry(i) } else { stats() };
-    let node = if i % 2 == 0 { Node::Rover } else { Node::Link };
+    let body = if i.is_multiple_of(2) { telemetry(i) } else { stats() };
+    let node = if i.is_multiple_of(2) { Node::Rover } else { Node::Link };
     Envelope::new(node, i, MissionTime::from_secs_f64(i as f64), body)
 }
 
@@ -125,8 +125,9 @@ async fn bench(viewers: usize, seconds: f64) {
     let mut tasks = Vec::new();
     for v in 0..viewers {
         // The event stream.
-        let (addr, watch, published, lat) = (addr.clone(), watch.clone(), published.clone(), stream_lat.clone());
+        let (a, w, published, lat) = (addr.clone(), watch.clone(), published.clone(), stream_lat.clone());
         tasks.push(tokio::spawn(async move {
+            let (addr, watch) = (a, w);
             let mut s = connect(&addr).await;
             let res = s.send_request(get(&addr, "/api/v1/events")).await.unwrap();
             assert_eq!(res.status(), 200);
@@ -154,8 +155,9 @@ async fn bench(viewers: usize, seconds: f64) {
             }
         }));
         // The polling.
-        let (addr, watch, lat) = (addr.clone(), watch.clone(), mission_lat.clone());
+        let (a, w, lat) = (addr.clone(), watch.clone(), mission_lat.clone());
         tasks.push(tokio::spawn(async move {
+            let (addr, watch) = (a, w);
             let mut s = connect(&addr).await;
             // Spread the viewers over the period.
             tokio::time::sleep(Duration::from_millis((v as u64 * 100) / viewers as u64)).await;
