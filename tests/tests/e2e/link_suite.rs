@@ -146,6 +146,7 @@ id = "suite"
             progress: false,
             ready_timeout_s: 60.0,
             record: false,
+            operator: false,
         };
         let result = simulate(&opts, Arc::new(AtomicBool::new(false))).expect("simulation");
         (dir, result)
