@@ -510,6 +510,7 @@ fn run_one(index: u32, opts: &CampaignOptions, stop: &Arc<AtomicBool>) -> (Missi
             progress: false,
             ready_timeout_s: 120.0,
             record: false,
+            operator: false,
         };
         let run = simulate(&sim, stop.clone())?;
         let (mut score, events) = score_mission(&plan, &run.out)?;
