@@ -322,8 +322,11 @@ duration_s = 30
     assert_eq!(ack.len(), 1);
     let ack = ack[0];
     let ack_sent = f(&ack["sent_s"]);
+    // On board, the upload is checked and journalled (an SQLite commit) before the ack
+    // leaves: allow that processing ten times the transit tolerance (0.5 s of wall time),
+    // which a loaded 2-core machine needs; the ack still never leaves before the upload.
     assert!(
-        ack_sent >= delivered - tol && ack_sent <= delivered + tol,
+        ack_sent >= delivered - tol && ack_sent <= delivered + 10.0 * tol,
         "ack sent {ack_sent}, upload on board {delivered}"
     );
     let earth_ack =
