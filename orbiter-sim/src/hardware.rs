@@ -472,6 +472,7 @@ mod tests {
                     Output::Drive(c) => pending.extend(hw.command(c, t(now))),
                     Output::Event { event, .. } => events.push(event),
                     Output::Transmit { .. } => {}
+                    Output::Look { .. } => panic!("a blind executor does not look"),
                 }
             }
         }

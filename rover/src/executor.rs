@@ -48,6 +48,7 @@ use vap_protocol::route::point_m;
 use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
 
 use crate::navigation::Estimate;
+use crate::perception::{Sight, Stretch};
 
 /// Something the executor wants the rover to report or do.
 #[derive(Clone, Debug, PartialEq)]
@@ -74,6 +75,14 @@ pub enum Output {
     },
     /// Send this command to the locomotion.
     Drive(DriveCommand),
+    /// The rover has stopped: look along this stretch and answer with
+    /// [`Executor::sight`] for look `request` ([`crate::perception`]).
+    Look {
+        /// The look's number (answers to another are ignored).
+        request: u64,
+        /// What to look along.
+        stretch: Stretch,
+    },
 }
 
 /// How the rover drives.
@@ -101,6 +110,17 @@ pub struct DriveParams {
     pub max_pitch_rad: f64,
     /// How far the rover backs off after a breach, metres.
     pub back_off_m: f64,
+    /// The rover stops and looks every this many metres of a move; 0: it drives blind
+    /// (no perception).
+    pub perceive_every_m: f64,
+    /// Length of the stretch ahead it looks along, metres (more than `perceive_every_m`).
+    pub lookahead_m: f64,
+    /// It stops this far short of what it saw blocking, metres.
+    pub stop_margin_m: f64,
+    /// A look that clears less than this is a blockage: detour, alternative or safe mode, metres.
+    pub min_progress_m: f64,
+    /// A look not answered within this long fails (the rover stops in its safe mode), mission seconds.
+    pub look_timeout_s: f64,
 }
 
 /// Default roll and pitch limits of the drive, degrees: above the route planner's
@@ -123,7 +143,17 @@ impl DriveParams {
             max_roll_rad: DRIVE_TILT_LIMIT_DEG.to_radians(),
             max_pitch_rad: DRIVE_TILT_LIMIT_DEG.to_radians(),
             back_off_m: 1.0,
+            perceive_every_m: 0.0,
+            lookahead_m: 4.0,
+            stop_margin_m: 0.3,
+            min_progress_m: 0.3,
+            look_timeout_s: 600.0,
         }
+    }
+
+    /// The same, looking every `every_m` metres (0: blind).
+    pub fn looking_every(self, every_m: f64) -> Self {
+        DriveParams { perceive_every_m: every_m, lookahead_m: self.lookahead_m.max(every_m + 2.5), ..self }
     }
 }
 
@@ -140,6 +170,17 @@ enum Phase {
     /// `back_off_m` away or `deadline`; then re-routing if `on` a route with
     /// alternatives left, or the safe mode.
     BackingOff { from: Pose2, reason: String, deadline: MissionTime, on: Option<(usize, OnRoute)> },
+    /// Stopped, waiting for the answer to look `request` along the path from `next`
+    /// (which `reaches_end` when the stretch asked about runs to the path's end); fails
+    /// at `deadline`.
+    Looking {
+        path: Arc<[[f64; 2]]>,
+        next: usize,
+        on: Option<OnRoute>,
+        request: u64,
+        reaches_end: bool,
+        deadline: MissionTime,
+    },
 }
 
 /// The route a `follow_route` is on and the alternatives it has left.
@@ -179,6 +220,12 @@ pub struct Executor {
     finished: bool,
     fault: Option<String>,
     last_drive: Option<(DriveCommand, MissionTime)>,
+    /// Looks asked so far (the next one's number is this plus one).
+    looks: u64,
+    /// Metres the rover may still drive before it looks again.
+    budget_m: f64,
+    /// Where the estimate was at the last advance while driving (to spend the budget).
+    last_position: Option<[f64; 2]>,
 }
 
 impl Executor {
@@ -195,7 +242,15 @@ impl Executor {
             finished: false,
             fault: None,
             last_drive: None,
+            looks: 0,
+            budget_m: 0.0,
+            last_position: None,
         }
+    }
+
+    /// Whether the rover looks before it drives.
+    pub fn sees(&self) -> bool {
+        self.params.perceive_every_m > 0.0
     }
 
     /// The program's id.
@@ -242,7 +297,9 @@ impl Executor {
             _ if self.finished => None,
             Phase::Busy { until } => Some(*until),
             Phase::Pending => Some(self.clock),
-            Phase::Driving { deadline, .. } | Phase::BackingOff { deadline, .. } => Some(*deadline),
+            Phase::Driving { deadline, .. } | Phase::BackingOff { deadline, .. } | Phase::Looking { deadline, .. } => {
+                Some(*deadline)
+            }
         }
     }
 
@@ -365,6 +422,8 @@ impl Executor {
             let ti = self.index as u32;
             match self.phase.clone() {
                 Phase::Pending => {
+                    self.budget_m = 0.0;
+                    self.last_position = None;
                     out.push(Output::Event {
                         task_index: ti,
                         task_id: task.id.clone(),
@@ -406,6 +465,21 @@ impl Executor {
                             Phase::Busy { until: self.clock }
                         }
                     };
+                }
+                Phase::Looking { deadline, request, .. } => {
+                    self.clock = now;
+                    if let Some(f) = fault {
+                        self.abort(&mut out, format!("hardware fault while looking: {f}"), now);
+                        break;
+                    }
+                    if now >= deadline {
+                        let reason = format!(
+                            "safe mode: look {request} not answered within {:.0} s (no capture came back); waiting for Earth",
+                            self.params.look_timeout_s
+                        );
+                        self.abort(&mut out, reason, now);
+                    }
+                    break;
                 }
                 Phase::Busy { until } => {
                     if until > now {
@@ -483,12 +557,144 @@ impl Executor {
                         self.abort(&mut out, reason, now);
                         break;
                     }
+                    if self.sees() {
+                        let here = [pose.x_m, pose.y_m];
+                        if let Some(last) = self.last_position {
+                            self.budget_m -= (here[0] - last[0]).hypot(here[1] - last[1]);
+                        }
+                        self.last_position = Some(here);
+                        if self.budget_m <= 0.0 {
+                            self.drive(&mut out, DriveCommand::stop(), now);
+                            let (stretch, reaches_end) = self.stretch(&waypoints, next, pose);
+                            self.looks += 1;
+                            let request = self.looks;
+                            let deadline = now + MissionDuration::from_secs_f64(self.params.look_timeout_s);
+                            out.push(Output::Look { request, stretch });
+                            self.phase = Phase::Looking { path: waypoints, next, on, request, reaches_end, deadline };
+                            break;
+                        }
+                    }
                     let cmd = self.steer(pose, to);
                     self.drive(&mut out, cmd, now);
                     break;
                 }
             }
         }
+        out
+    }
+
+    /// The stretch to look along from `pose` on `path` from vertex `next`: at most
+    /// `lookahead_m` of it; and whether it runs to the path's end.
+    fn stretch(&self, path: &[[f64; 2]], next: usize, pose: Pose2) -> (Stretch, bool) {
+        let mut points_m = vec![[pose.x_m, pose.y_m]];
+        let mut path_index = vec![next];
+        let mut left = self.params.lookahead_m;
+        let mut reaches_end = true;
+        for (k, &p) in path.iter().enumerate().skip(next) {
+            let last = *points_m.last().expect("the stretch starts at the rover");
+            let l = (p[0] - last[0]).hypot(p[1] - last[1]);
+            if l >= left {
+                let f = left / l;
+                points_m.push([last[0] + f * (p[0] - last[0]), last[1] + f * (p[1] - last[1])]);
+                path_index.push(k);
+                reaches_end = false;
+                break;
+            }
+            left -= l;
+            points_m.push(p);
+            path_index.push(k);
+        }
+        let need_m = self.params.perceive_every_m + self.params.stop_margin_m;
+        (Stretch { points_m, path_index, need_m }, reaches_end)
+    }
+
+    /// The answer to a look: drive on as far as it is clear (the next look after
+    /// `perceive_every_m`), or round the blockage on the local map, or along an
+    /// alternative of the network from a branch point behind, or, with none of these,
+    /// stop in the safe mode and wait for Earth. A failed look stops in the safe mode.
+    /// Reports the look (`Perceived`) and each decision home. An answer to another
+    /// look than the one pending is ignored.
+    pub fn sight(&mut self, now: MissionTime, est: Estimate, sight: Sight) -> Vec<Output> {
+        let mut out = Vec::new();
+        let Phase::Looking { path, next, on, request, reaches_end, .. } = self.phase.clone() else { return out };
+        if sight.request != request || self.finished {
+            return out;
+        }
+        let now = now.max(self.clock);
+        self.clock = now;
+        let pose = est.pose;
+        let task = self.program.tasks[self.index].clone();
+        let ti = self.index as u32;
+        let seen = match sight.outcome {
+            Ok(seen) => seen,
+            Err(reason) => {
+                self.abort(&mut out, format!("safe mode: the look failed: {reason}; waiting for Earth"), now);
+                return out;
+            }
+        };
+        let event = TaskEventKind::Perceived {
+            at_m: [pose.x_m, pose.y_m],
+            views: seen.views,
+            clear_m: seen.clear_m,
+            blocked_by: seen.blocked.as_ref().map(|b| b.by.clone()),
+            compute_ms: seen.compute_ms,
+        };
+        out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: now });
+        self.last_position = Some([pose.x_m, pose.y_m]);
+        let budget = match &seen.blocked {
+            None if reaches_end => f64::INFINITY,
+            _ => self.params.perceive_every_m.min(seen.clear_m - self.params.stop_margin_m),
+        };
+        if budget >= self.params.min_progress_m {
+            self.budget_m = budget;
+            let deadline = self.leg_deadline(pose, path[next], now);
+            self.phase = Phase::Driving { path, next, deadline, on };
+            return out;
+        }
+        let block = seen.blocked.clone().unwrap_or_else(|| crate::perception::SeenBlock {
+            at_m: [pose.x_m, pose.y_m],
+            along_m: seen.clear_m,
+            by: "too little clear ground".into(),
+        });
+        let what = format!("blocked at ({:.2}, {:.2}), {:.1} m ahead, by {}", block.at_m[0], block.at_m[1], block.along_m, block.by);
+        if let Some(d) = seen.detour {
+            let (stretch, _) = self.stretch(&path, next, pose);
+            let resume = stretch.path_index.get(d.rejoin_segment + 1).copied().unwrap_or(path.len());
+            let mut new_path: Vec<[f64; 2]> = d.points_m.clone();
+            let n = new_path.len();
+            new_path.extend(path[resume.min(path.len())..].iter().copied());
+            let on = on.map(|o| OnRoute {
+                shift: resume as isize - n as isize + o.shift,
+                floor: o.passed(next),
+                ..o
+            });
+            let event = TaskEventKind::Detoured {
+                at_m: [pose.x_m, pose.y_m],
+                blocked_at_m: block.at_m,
+                by: block.by.clone(),
+                rejoin_m: *d.points_m.last().expect("a detour ends on the route"),
+                length_m: d.length_m,
+            };
+            out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: now });
+            self.budget_m = self.params.perceive_every_m.min(d.length_m);
+            let deadline = self.leg_deadline(pose, new_path[0], now);
+            self.phase = Phase::Driving { path: new_path.into(), next: 0, deadline, on };
+            return out;
+        }
+        if let Some(o) = &on {
+            let passed = o.passed(next);
+            if let Some((phase, event)) = self.reroute(o, passed, pose, &format!("seen: {what}"), now) {
+                out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: now });
+                self.budget_m = 0.0;
+                self.phase = phase;
+                return out;
+            }
+        }
+        self.abort(
+            &mut out,
+            format!("safe mode: {what}; no way round on the local map and no alternative left; waiting for Earth"),
+            now,
+        );
         out
     }
 
@@ -625,6 +831,7 @@ mod tests {
             .filter_map(|o| match o {
                 Output::Event { event, task_id, .. } => Some(format!("{task_id}:{event:?}")),
                 Output::Transmit { product, .. } => Some(format!("tx:{product}")),
+                Output::Look { request, .. } => Some(format!("look:{request}")),
                 Output::Drive(_) => None,
             })
             .collect()

@@ -31,6 +31,7 @@
 pub mod executor;
 pub mod navigation;
 pub mod onboard;
+pub mod perception;
 
 use std::sync::Arc;
 
@@ -57,10 +58,13 @@ pub enum Subscription {
     Sensors,
     /// The link's statistics (to know the link is up).
     LinkStats,
+    /// The mast cameras' images of a capture.
+    Camera,
 }
 
 /// Every subscription of the rover: nothing else is ever subscribed to.
-pub const SUBSCRIPTIONS: [Subscription; 3] = [Subscription::Uplink, Subscription::Sensors, Subscription::LinkStats];
+pub const SUBSCRIPTIONS: [Subscription; 4] =
+    [Subscription::Uplink, Subscription::Sensors, Subscription::LinkStats, Subscription::Camera];
 
 impl Subscription {
     /// The key expression.
@@ -69,6 +73,7 @@ impl Subscription {
             Subscription::Uplink => keys::UPLINK_ALL,
             Subscription::Sensors => keys::HW_SENSORS,
             Subscription::LinkStats => keys::LINK_STATS,
+            Subscription::Camera => keys::HW_IMAGE,
         }
     }
 
@@ -81,6 +86,7 @@ impl Subscription {
             Subscription::Uplink => &[Node::EarthStation],
             Subscription::Sensors => &[Node::OrbiterSim],
             Subscription::LinkStats => &[Node::Link],
+            Subscription::Camera => &[Node::OrbiterSim],
         }
     }
 
@@ -90,6 +96,7 @@ impl Subscription {
             Subscription::Uplink => keys::carried_kinds(Direction::Uplink),
             Subscription::Sensors => &[MessageKind::Sensors],
             Subscription::LinkStats => &[MessageKind::LinkStats],
+            Subscription::Camera => &[MessageKind::CameraImage],
         }
     }
 }
@@ -223,6 +230,136 @@ async fn flush(onboard: &mut OnBoard, outbox: &Outbox, out: &mut Outgoing) -> an
     Ok(())
 }
 
+/// A look for the eyes: the executor's request and the pose estimate it is made from.
+#[derive(Debug)]
+struct LookJob {
+    request: u64,
+    stretch: perception::Stretch,
+    pose: vap_protocol::hardware::Pose3,
+}
+
+/// The rover's eyes, a task of their own: for each look the executor asks for, the
+/// captures the look cycle wants (a [`Message::CaptureRequest`] to the mast, its three
+/// images awaited until `capture_timeout` of mission time), each fused on a blocking
+/// thread ([`perception::LookCycle::captured`]), and the answer sent back. The world
+/// model lives here between looks.
+async fn eyes(
+    mut world: perception::WorldModel,
+    outbox: Outbox,
+    mut images: Inbox,
+    mut jobs: tokio::sync::mpsc::Receiver<LookJob>,
+    sights: tokio::sync::mpsc::Sender<perception::Sight>,
+    clock: SharedClock,
+    capture_timeout: MissionDuration,
+) -> anyhow::Result<()> {
+    use perception::{LookCycle, Next};
+    let mut capture_id = 0u64;
+    while let Some(job) = jobs.recv().await {
+        let (mut cycle, mut next) = LookCycle::start(&world, job.request, job.stretch, job.pose);
+        let sight = loop {
+            let view = match next {
+                Next::Done(sight) => break sight,
+                Next::Capture(view) => view,
+            };
+            capture_id += 1;
+            let size_px = world.image_size_px();
+            let request = Message::CaptureRequest {
+                request_id: capture_id,
+                pan_deg: view.pan_deg,
+                tilt_deg: view.tilt_deg,
+                size_px,
+            };
+            outbox.send(keys::HW_CAPTURE, request).await?;
+            let deadline = clock.now() + capture_timeout;
+            let mut got: [Option<(u32, u32, Vec<u8>)>; 3] = [None, None, None];
+            let mut refused = 0u64;
+            let outcome = loop {
+                if got.iter().all(Option::is_some) {
+                    break Ok(got.map(|g| g.expect("all three")));
+                }
+                tokio::select! {
+                    received = images.recv() => {
+                        let Some(received) = received else { anyhow::bail!("rover: the Mars network session closed") };
+                        let Ok((_, env)) = received else { continue };
+                        let env = match admit(Subscription::Camera, env) {
+                            Ok(env) => env,
+                            Err(e) => {
+                                refused += 1;
+                                tracing::warn!(error = %e, refused, "camera image refused");
+                                continue;
+                            }
+                        };
+                        if let Message::CameraImage { request_id, camera, width, height, pixels, .. } = env.body {
+                            if request_id != capture_id {
+                                continue; // an earlier capture's, late
+                            }
+                            match got.get_mut(usize::from(camera).wrapping_sub(1)) {
+                                Some(slot) => *slot = Some((width, height, pixels)),
+                                None => break Err(format!("capture {capture_id}: an image from camera {camera}, which the mast does not have")),
+                            }
+                        }
+                    }
+                    _ = vap_net::sleep_until(clock.as_ref(), deadline) => {
+                        let missing: Vec<String> = (1..=3).filter(|k| got[k - 1].is_none()).map(|k| k.to_string()).collect();
+                        break Err(format!(
+                            "capture {capture_id} (pan {:.0}, tilt {:.0}): camera {} did not answer within {:.0} s",
+                            view.pan_deg, view.tilt_deg, missing.join(", "), capture_timeout.as_secs_f64()
+                        ));
+                    }
+                }
+            };
+            next = match outcome {
+                Ok(imgs) => {
+                    let (w, c, n) = tokio::task::spawn_blocking(move || {
+                        let n = cycle.captured(&mut world, view, imgs);
+                        (world, cycle, n)
+                    })
+                    .await
+                    .context("rover: the perception thread")?;
+                    (world, cycle) = (w, c);
+                    n
+                }
+                Err(reason) => cycle.fail(reason),
+            };
+        };
+        match &sight.outcome {
+            Ok(seen) => tracing::info!(
+                look = sight.request,
+                views = seen.views,
+                clear_m = seen.clear_m,
+                blocked = ?seen.blocked,
+                detour = seen.detour.is_some(),
+                compute_ms = seen.compute_ms,
+                "looked"
+            ),
+            Err(reason) => tracing::warn!(look = sight.request, %reason, "the look failed"),
+        }
+        if sights.send(sight).await.is_err() {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// The rover's world model from its configuration: `None` when it drives blind
+/// (`rover.perceive_every_m` = 0).
+fn world_model(config: &RoverConfig) -> anyhow::Result<Option<perception::WorldModel>> {
+    if config.rover.perceive_every_m <= 0.0 {
+        return Ok(None);
+    }
+    let path = config.mast_cameras.as_ref().context("rover: rover.perceive_every_m > 0 needs the mast_cameras file")?;
+    let mast = vap_mapping::mast::MastCameras::read(path).context("rover: reading its mast cameras")?;
+    let world = perception::WorldModel::new(
+        mast,
+        vap_mapping::local::PerceptionParams::default(),
+        vap_mapping::layers::TraversabilityParams::default(),
+        vap_mapping::routes::RouteParams::default(),
+        perception::EyesParams::default(),
+    )
+    .context("rover: its world model")?;
+    Ok(Some(world))
+}
+
 /// Runs the rover until the process is asked to stop.
 pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     let clock: SharedClock = Arc::new(ScaledClock::new(config.common.clock).context("rover clock")?);
@@ -233,6 +370,23 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     let mut uploads = subscribe(&session, Subscription::Uplink).await?;
     let mut sensors = subscribe(&session, Subscription::Sensors).await?;
     let mut stats = subscribe(&session, Subscription::LinkStats).await?;
+    // The eyes, when the rover sees (its own task: captures and perception run beside the loop).
+    let (look_tx, mut sights) = {
+        let (look_tx, look_rx) = tokio::sync::mpsc::channel::<LookJob>(4);
+        let (sight_tx, sight_rx) = tokio::sync::mpsc::channel::<perception::Sight>(4);
+        if let Some(world) = world_model(&config)? {
+            let images = subscribe(&session, Subscription::Camera).await?;
+            let task = eyes(world, outbox.clone(), images, look_rx, sight_tx, clock.clone(), MissionDuration::from_secs_f64(300.0));
+            tokio::spawn(async move {
+                if let Err(e) = task.await {
+                    tracing::error!(error = %format!("{e:#}"), "the rover's eyes stopped");
+                }
+            });
+        }
+        (look_tx, sight_rx)
+    };
+    let sees = config.rover.perceive_every_m > 0.0;
+    let mut sight: Option<perception::Sight> = None;
     vap_net::await_link(&mut stats, "rover", std::time::Duration::from_secs(30)).await?;
     let started = clock.now();
     vap_net::announce_ready("rover", started);
@@ -279,7 +433,11 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         let now = clock.now();
         // Execute up to now and report.
         if let Some(ex) = rcs.executor.as_mut() {
-            let outputs = ex.advance(now, rcs.nav.estimate(), rcs.chassis_fault.as_ref());
+            let mut outputs = match sight.take() {
+                Some(s) => ex.sight(now, rcs.nav.estimate(), s),
+                None => Vec::new(),
+            };
+            outputs.extend(ex.advance(now, rcs.nav.estimate(), rcs.chassis_fault.as_ref()));
             let program_id = ex.program_id().to_string();
             for o in outputs {
                 match o {
@@ -305,6 +463,15 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     Output::Drive(command) => {
                         tracing::debug!(?command, "drive");
                         outbox.send(keys::HW_DRIVE, Message::Drive { command }).await?;
+                    }
+                    Output::Look { request, stretch } => {
+                        let pose = rcs.nav.estimate().pose3();
+                        tracing::info!(look = request, ?pose, ahead_m = stretch.length_m(), "stopped to look");
+                        if look_tx.try_send(LookJob { request, stretch, pose }).is_err() {
+                            // The eyes are gone or flooded: the look times out and the
+                            // executor stops the rover in its safe mode.
+                            tracing::error!(look = request, "the look could not be handed to the eyes");
+                        }
                     }
                 }
             }
@@ -379,6 +546,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     rcs.chassis_fault = fault;
                 }
             }
+            Some(answer) = sights.recv(), if sees => sight = Some(answer),
             received = next_admitted(&mut stats, Subscription::LinkStats, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
                 if let Message::LinkStats { light_time_s, .. } = env.body {
@@ -420,7 +588,8 @@ fn uplinked(
             max_roll_rad: tilt,
             max_pitch_rad: tilt,
             ..DriveParams::at_speed(rcs.config.rover.speed_mps)
-        };
+        }
+        .looking_every(rcs.config.rover.perceive_every_m.max(0.0));
         onboard.memory.last_upload = rcs.gate.last();
         onboard.memory.program = Some(Progress::new(&program));
         onboard.dirty = true;

@@ -24,12 +24,27 @@ pub struct Estimate {
     pub roll_rad: f64,
     /// Pitch, radians (> 0: nose up).
     pub pitch_rad: f64,
+    /// Height above the start, metres (the wheels' distance times the sine of the
+    /// pitch, summed: it drifts; the perception registers it against the ground seen).
+    pub z_m: f64,
 }
 
 impl Estimate {
+    /// The estimate as a 3D pose (for placing what the mast sees).
+    pub fn pose3(&self) -> vap_protocol::hardware::Pose3 {
+        vap_protocol::hardware::Pose3 {
+            x_m: self.pose.x_m,
+            y_m: self.pose.y_m,
+            z_m: self.z_m,
+            roll_rad: self.roll_rad,
+            pitch_rad: self.pitch_rad,
+            yaw_rad: self.pose.yaw_rad,
+        }
+    }
+
     /// A level estimate at `pose`.
     pub fn level(pose: Pose2) -> Self {
-        Estimate { pose, roll_rad: 0.0, pitch_rad: 0.0 }
+        Estimate { pose, roll_rad: 0.0, pitch_rad: 0.0, z_m: 0.0 }
     }
 }
 
@@ -39,6 +54,7 @@ pub struct DeadReckoning {
     pose: Pose2,
     roll_rad: f64,
     pitch_rad: f64,
+    z_m: f64,
     last_wheel_m: Option<f64>,
     driven_m: f64,
     readings: u64,
@@ -47,7 +63,15 @@ pub struct DeadReckoning {
 impl DeadReckoning {
     /// Starts at a known pose (the landing site, given by Earth).
     pub fn new(start: Pose2) -> Self {
-        DeadReckoning { pose: start, roll_rad: 0.0, pitch_rad: 0.0, last_wheel_m: None, driven_m: 0.0, readings: 0 }
+        DeadReckoning {
+            pose: start,
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            z_m: 0.0,
+            last_wheel_m: None,
+            driven_m: 0.0,
+            readings: 0,
+        }
     }
 
     /// The estimated planar pose, site frame.
@@ -57,7 +81,7 @@ impl DeadReckoning {
 
     /// The pose and attitude together.
     pub fn estimate(&self) -> Estimate {
-        Estimate { pose: self.pose, roll_rad: self.roll_rad, pitch_rad: self.pitch_rad }
+        Estimate { pose: self.pose, roll_rad: self.roll_rad, pitch_rad: self.pitch_rad, z_m: self.z_m }
     }
 
     /// Roll and pitch from the accelerometer, radians (roll > 0 left side up, pitch > 0 nose up).
@@ -109,6 +133,8 @@ impl DeadReckoning {
         self.driven_m += ds.abs();
         let mid = self.pose.yaw_rad + 0.5 * dyaw;
         let horizontal = ds * p.cos();
+        // Pitch is positive nose up (the IMU's x points forward and up the slope).
+        self.z_m += ds * p.sin();
         self.pose.x_m += horizontal * mid.cos();
         self.pose.y_m += horizontal * mid.sin();
         self.pose.yaw_rad = wrap_pi(self.pose.yaw_rad + dyaw);

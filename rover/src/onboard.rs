@@ -57,7 +57,10 @@ impl Progress {
             TaskEventKind::Completed => self.completed += 1,
             TaskEventKind::Failed { .. } => self.failed += 1,
             TaskEventKind::ProgramCompleted { .. } => return false,
-            TaskEventKind::Started | TaskEventKind::Rerouted { .. } => {}
+            TaskEventKind::Started
+            | TaskEventKind::Rerouted { .. }
+            | TaskEventKind::Perceived { .. }
+            | TaskEventKind::Detoured { .. } => {}
         }
         true
     }

@@ -5,7 +5,7 @@
 //! seed = 1
 //! [clock]           scale = 60.0                    # mission seconds per wall second
 //! [link]            # see vap_config::link
-//! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s, drive_tilt_limit_deg
+//! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s, drive_tilt_limit_deg, perceive_every_m
 //! [earth]           upload_at_s, program_id, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes
 //! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
 //! [world]           site_seed, rock_abundance, step_s, sensor_period_s, truth_period_s, drive_hold_s
@@ -103,6 +103,10 @@ pub struct RoverSection {
     /// the rover goes into its safe mode, degrees (below the chassis' 25 degree tip
     /// limit, above the route planner's 20).
     pub drive_tilt_limit_deg: f64,
+    /// The rover stops and looks with its mast every this many metres of a move, and
+    /// drives on only over ground it has seen clear; 0: it drives blind (no
+    /// perception: the campaign's baseline).
+    pub perceive_every_m: f64,
 }
 
 impl Default for RoverSection {
@@ -113,6 +117,7 @@ impl Default for RoverSection {
             telemetry_period_s: 60.0,
             heartbeat_period_s: 300.0,
             drive_tilt_limit_deg: 22.0,
+            perceive_every_m: 1.5,
         }
     }
 }
@@ -502,6 +507,13 @@ impl Scenario {
             ));
         }
         positive("rover.heartbeat_period_s", r.heartbeat_period_s)?;
+        non_negative("rover.perceive_every_m", r.perceive_every_m)?;
+        if r.perceive_every_m > 0.0 && !(0.3..=5.0).contains(&r.perceive_every_m) {
+            return Err(invalid(
+                "rover.perceive_every_m",
+                format!("must be 0 (blind) or in [0.3, 5] m: the mast sees 2 to 10 m ahead (got {})", r.perceive_every_m),
+            ));
+        }
         non_negative("earth.upload_at_s", self.earth.upload_at_s)?;
         positive("orbiter.heartbeat_period_s", self.orbiter.heartbeat_period_s)?;
         non_negative("orbiter.image_at_s", self.orbiter.image_at_s)?;

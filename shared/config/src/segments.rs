@@ -86,6 +86,10 @@ pub struct RoverConfig {
     /// The run's operator public key (64 hexadecimal digits): the rover runs only
     /// uploads signed with its secret ([`vap_protocol::signing`]).
     pub operator_public_key: String,
+    /// The rover's mast cameras (`vap_mapping::mast`'s `mast-cameras.json`, from the
+    /// pre-mission calibration); needed when `rover.perceive_every_m` > 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mast_cameras: Option<std::path::PathBuf>,
 }
 
 impl RoverConfig {
@@ -99,6 +103,15 @@ impl SegmentConfig for RoverConfig {
     fn validate(&self) -> Result<(), String> {
         self.common.validate()?;
         self.net.validate("net")?;
+        let every = self.rover.perceive_every_m;
+        if !(every.is_finite() && every >= 0.0) {
+            return Err(format!("rover.perceive_every_m must be a finite number >= 0 (0: blind), got {every}"));
+        }
+        if every > 0.0 && self.mast_cameras.is_none() {
+            return Err(format!(
+                "rover.perceive_every_m is {every} but mast_cameras is not set: the rover cannot see without its cameras"
+            ));
+        }
         self.operator_key().map(|_| ())
     }
 }

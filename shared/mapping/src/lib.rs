@@ -6,14 +6,20 @@
 //! - [`landmarks`]: crater rims and rocks with descriptors a rover can match;
 //! - [`local`]: the rover's own map from its mast views: local elevation map, hazards,
 //!   fusion of successive views, the check of a route stretch against it;
+//! - [`mast`]: the rover's model of its mast (calibrated cameras on the pan-tilt head),
+//!   the `mast-cameras.json` file;
+//! - [`detour`]: a local detour on the hazard map around a blockage and back onto the
+//!   route;
 //! - [`routes`]: the route network from the rover to a goal, its GeoJSON and picture,
 //!   and the assessment of any route on any DEM;
 //! - [`site_map`]: all of them from the orbiter's pair into one folder, as the Earth
 //!   station builds its map in a mission.
 
+pub mod detour;
 pub mod landmarks;
 pub mod layers;
 pub mod local;
+pub mod mast;
 pub mod orbital;
 pub mod routes;
 pub mod site_map;

@@ -26,12 +26,15 @@
 //! - `safe_modes`: the rover's entries into its safe mode as Earth saw them
 //!   (each `Failed` task event: a failed task stops the program and leaves the
 //!   rover in its safe mode, waiting for Earth);
-//! - re-routes: the rover's `Rerouted` task events (where it turned back);
+//! - re-routes: the rover's `Rerouted` task events (where it turned back) and
+//!   `Detoured` events (where it left its route round what it saw);
 //! - `distance_m`: the true distance travelled; the traverse time runs from the
 //!   first to the last true step of motion (stops to look and turn included),
 //!   and `mean_speed_m_per_h` is the campaign's distance over its traverse time;
-//! - `perception_ms_p50`, `perception_ms_p95`: null: the rover does not yet
-//!   perceive in the mission (issue 12 item 2), so there is no cycle to time.
+//! - `perception_ms_p50`, `perception_ms_p95`: the on-board compute time of the
+//!   rover's looks (its `Perceived` events' `compute_ms`: perception of every
+//!   capture of the look, fusion, hazards, check, detour), over all missions;
+//!   null when nothing was looked at (a blind campaign).
 //!
 //! `DIR/campaign.csv` has one row per mission, `DIR/mission-NN.csv` each
 //! mission's events in mission time on Mars (the rover's task events as Earth
@@ -132,8 +135,11 @@ pub struct MissionScore {
     pub faults: u32,
     /// Entries into the safe mode as Earth saw them (failed tasks).
     pub safe_modes: u32,
-    /// Where the rover re-routed (its `Rerouted` events' branch points), site frame, metres.
+    /// Where the rover re-routed (its `Rerouted` events' branch points and its
+    /// `Detoured` events' positions), site frame, metres.
     pub reroutes: Vec<[f64; 2]>,
+    /// The compute time of each of its looks, milliseconds.
+    pub looks_ms: Vec<f64>,
     /// True distance travelled, metres.
     pub distance_m: f64,
     /// Mission seconds from the first to the last true motion.
@@ -160,7 +166,7 @@ pub struct CampaignSummary {
     /// `distance_m` over the missions' traverse time, metres per hour of mission time
     /// (None: nothing moved).
     pub mean_speed_m_per_h: Option<f64>,
-    /// Median perception cycle, milliseconds (None: the rover does not perceive yet).
+    /// Median on-board compute time of a look, milliseconds (None: nothing was looked at).
     pub perception_ms_p50: Option<f64>,
     /// 95th percentile of the perception cycle, milliseconds (None: as above).
     pub perception_ms_p95: Option<f64>,
@@ -288,8 +294,9 @@ pub fn mission_scenario(plan: &MissionPlan, opts: &CampaignOptions) -> anyhow::R
     let px = (2.0 * half_m / s.orbiter.gsd_m / 32.0).ceil() as u32 * 32;
     s.orbiter.image_size = s.orbiter.image_size.max(px);
     s.mission.timeout_s = s.mission.timeout_s.max(1500.0 + TIMEOUT_S_PER_M * plan.goal_distance_m);
-    // `blind`: today's rover has no perception to switch off (issue 12 item 2):
-    // every mission is blind, and the summary says which was asked for.
+    if opts.blind {
+        s.rover.perceive_every_m = 0.0;
+    }
     s.validate().context("the mission's scenario")?;
     Ok(s)
 }
@@ -351,6 +358,19 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
             TaskEventKind::Rerouted { from_route, to_route, via_m, reason } => {
                 score.reroutes.push(*via_m);
                 ("rerouted", format!("{from_route} -> {to_route}: {reason}"), Some(*via_m))
+            }
+            TaskEventKind::Perceived { at_m, views, clear_m, blocked_by, compute_ms } => {
+                score.looks_ms.push(*compute_ms);
+                let blocked = blocked_by.as_ref().map(|b| format!(", blocked by {b}")).unwrap_or_default();
+                ("perceived", format!("{views} capture(s), {compute_ms:.0} ms, clear {clear_m:.1} m{blocked}"), Some(*at_m))
+            }
+            TaskEventKind::Detoured { at_m, blocked_at_m, by, rejoin_m, length_m } => {
+                score.reroutes.push(*at_m);
+                let detail = format!(
+                    "round {by} at ({:.1}, {:.1}): {length_m:.1} m to ({:.1}, {:.1})",
+                    blocked_at_m[0], blocked_at_m[1], rejoin_m[0], rejoin_m[1]
+                );
+                ("detoured", detail, Some(*at_m))
             }
             TaskEventKind::ProgramCompleted { completed, failed } => {
                 ("program_completed", format!("{completed} completed, {failed} failed"), None)
@@ -468,8 +488,8 @@ pub fn summarise(missions: &[(MissionPlan, MissionScore)], opts: &CampaignOption
         faults: scores.clone().map(|s| s.faults).sum(),
         distance_m,
         mean_speed_m_per_h: (traverse_s > 0.0).then(|| distance_m / traverse_s * 3600.0),
-        perception_ms_p50: None,
-        perception_ms_p95: None,
+        perception_ms_p50: percentile(scores.clone().flat_map(|s| s.looks_ms.iter().copied()), 0.50),
+        perception_ms_p95: percentile(scores.clone().flat_map(|s| s.looks_ms.iter().copied()), 0.95),
         reroutes: scores.clone().map(|s| s.reroutes.len() as u32).sum(),
         run_failures: scores.filter(|s| s.error.is_some()).count() as u32,
         rock_abundance: opts.rock_abundance,
@@ -587,6 +607,17 @@ pub fn run_campaign(opts: &CampaignOptions, stop: Arc<AtomicBool>) -> anyhow::Re
     Ok(CampaignResult { missions, summary })
 }
 
+/// The `q` quantile of `values` (nearest rank), None when there are none.
+fn percentile(values: impl Iterator<Item = f64>, q: f64) -> Option<f64> {
+    let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    Some(v[rank - 1])
+}
+
 /// A mission's score in words, for the progress line.
 fn describe(s: &MissionScore) -> String {
     if let Some(e) = &s.error {
@@ -653,6 +684,7 @@ mod tests {
             distance_m: 50.0,
             traverse_s: 1800.0,
             reroutes: vec![[1.0, 2.0]],
+            looks_ms: vec![40.0, 10.0, 30.0, 20.0],
             ..MissionScore::default()
         };
         let b = MissionScore {
@@ -682,6 +714,9 @@ mod tests {
         );
         assert_eq!(s.distance_m, 60.0);
         assert_eq!(s.mean_speed_m_per_h, Some(60.0));
-        assert_eq!((s.perception_ms_p50, s.perception_ms_p95), (None, None));
+        // Nearest rank over the four looks 10, 20, 30, 40 ms: p50 is the 2nd, p95 the 4th.
+        assert_eq!((s.perception_ms_p50, s.perception_ms_p95), (Some(20.0), Some(40.0)));
+        let none = summarise(&[], &opts, 1.0);
+        assert_eq!((none.perception_ms_p50, none.perception_ms_p95), (None, None));
     }
 }

@@ -79,19 +79,20 @@ pub fn routes(earth: &[EarthRecord]) -> Vec<(String, Vec<[f64; 2]>)> {
         .unwrap_or_default()
 }
 
-/// The branch points where the rover re-routed on board, as Earth received its `Rerouted` events.
+/// Where the rover decided on board to leave its route, as Earth received its events:
+/// the branch points of its `Rerouted` events and the positions of its `Detoured` ones.
 pub fn reroutes(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
+    use vap_protocol::TaskEventKind::{Detoured, Rerouted};
     earth
         .iter()
         .filter_map(|r| match r {
-            EarthRecord::Received {
-                body:
-                    Body::Message(vap_protocol::Message::TaskEvent {
-                        event: vap_protocol::TaskEventKind::Rerouted { via_m, .. },
-                        ..
-                    }),
-                ..
-            } => Some(*via_m),
+            EarthRecord::Received { body: Body::Message(vap_protocol::Message::TaskEvent { event, .. }), .. } => {
+                match event {
+                    Rerouted { via_m, .. } => Some(*via_m),
+                    Detoured { at_m, .. } => Some(*at_m),
+                    _ => None,
+                }
+            }
             _ => None,
         })
         .collect()

@@ -418,6 +418,14 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
     if opts.progress {
         eprintln!("  {}", calibration.describe());
     }
+    // What the rover knows of its mast: the calibrated cameras on the head of its design.
+    let mast_cameras = run_dir.join("mast-cameras.json");
+    vap_mapping::mast::MastCameras::from_rover_frame(
+        "calibration",
+        vap_terrain::MastConfig::default().head_body_m,
+        &calibration.rover_from_camera(),
+    )?
+    .write(&mast_cameras)?;
 
     let any_port = || vec![NetConfig::ANY_LOOPBACK_PORT.to_string()];
     let clock = ClockConfig::starting_now(s.clock.scale, 0.0);
@@ -487,6 +495,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
             net: NetConfig { listen: any_port(), connect: rover_connect },
             rover: s.rover,
             operator_public_key: secrets.key.public().to_hex(),
+            mast_cameras: Some(mast_cameras.clone()),
         };
         let path = write_config(&cfg_dir, "rover", rover_cfg.to_toml_string())?;
         running.push(spawn("rover", &opts.bin_dir, &path, &logs)?);

@@ -185,6 +185,34 @@ pub enum TaskEventKind {
         /// What blocked the route it left.
         reason: String,
     },
+    /// The rover stopped and looked along the stretch ahead with its mast (a perception
+    /// cycle on board).
+    Perceived {
+        /// Where it stood (its estimate), metres.
+        at_m: [f64; 2],
+        /// Captures taken (each of the three cameras).
+        views: u32,
+        /// How far ahead along its path it saw clear ground, metres.
+        clear_m: f64,
+        /// What it saw blocking the path, if anything, in words.
+        blocked_by: Option<String>,
+        /// The processor time of the look on board, milliseconds.
+        compute_ms: f64,
+    },
+    /// The rover left its path round what it saw blocking it, on a detour it planned
+    /// on its own map, and rejoins the path beyond it.
+    Detoured {
+        /// Where it stood when it decided, metres.
+        at_m: [f64; 2],
+        /// Where the path was blocked, metres.
+        blocked_at_m: [f64; 2],
+        /// By what, in words.
+        by: String,
+        /// Where the detour rejoins the path, metres.
+        rejoin_m: [f64; 2],
+        /// The detour's length, metres.
+        length_m: f64,
+    },
     /// Every task of the program has been run (the last event of a program).
     ProgramCompleted {
         /// How many tasks completed.

@@ -106,7 +106,7 @@ fn message() -> impl Strategy<Value = Message> {
                 odometry_m
             }
         ),
-        (ident(), ident(), any::<u32>(), 0..5u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
+        (ident(), ident(), any::<u32>(), 0..7u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
             |(program_id, task_id, task_index, which, reason, completed, failed)| {
                 let event = match which {
                     0 => TaskEventKind::Started,
@@ -117,6 +117,20 @@ fn message() -> impl Strategy<Value = Message> {
                         to_route: program_id.clone(),
                         via_m: [f64::from(completed % 1000), -f64::from(failed % 1000)],
                         reason,
+                    },
+                    4 => TaskEventKind::Perceived {
+                        at_m: [f64::from(completed % 1000), 0.5],
+                        views: failed % 4,
+                        clear_m: 3.5,
+                        blocked_by: (failed % 2 == 0).then(|| reason.clone()),
+                        compute_ms: f64::from(completed % 500),
+                    },
+                    5 => TaskEventKind::Detoured {
+                        at_m: [1.0, -2.0],
+                        blocked_at_m: [f64::from(completed % 1000), 0.0],
+                        by: reason,
+                        rejoin_m: [3.0, 4.0],
+                        length_m: 2.5,
                     },
                     _ => TaskEventKind::ProgramCompleted { completed, failed },
                 };

@@ -318,6 +318,16 @@ pub fn describe_message(m: &Message) -> Option<String> {
                     "rerouted on board from {from_route} to {to_route} at ({:.1}, {:.1}): {reason}",
                     via_m[0], via_m[1]
                 ),
+                TaskEventKind::Perceived { at_m, views, clear_m, blocked_by, compute_ms } => format!(
+                    "looked at ({:.1}, {:.1}) with {views} capture(s) in {compute_ms:.0} ms: clear {clear_m:.1} m{}",
+                    at_m[0],
+                    at_m[1],
+                    blocked_by.as_ref().map(|b| format!(", blocked by {b}")).unwrap_or_default()
+                ),
+                TaskEventKind::Detoured { at_m, blocked_at_m, by, rejoin_m, length_m } => format!(
+                    "detoured on board at ({:.1}, {:.1}) round {by} at ({:.1}, {:.1}): {length_m:.1} m to ({:.1}, {:.1})",
+                    at_m[0], at_m[1], blocked_at_m[0], blocked_at_m[1], rejoin_m[0], rejoin_m[1]
+                ),
                 TaskEventKind::ProgramCompleted { completed, failed } => {
                     format!("completed ({completed} tasks completed, {failed} failed)")
                 }

@@ -34,8 +34,10 @@ async fn forged_altered_and_replayed_uploads_are_refused_home_and_never_executed
     let config = RoverConfig {
         common: Common { clock: clock_cfg, seed: 4, run_dir: dir.path().to_path_buf() },
         net: NetConfig { listen: any().listen, connect: vap_net::listening(&mars).await },
-        rover: Scenario::default_scenario().rover,
+        // Its programs only wait: no mast to look with.
+        rover: vap_config::scenario::RoverSection { perceive_every_m: 0.0, ..Scenario::default_scenario().rover },
         operator_public_key: operator.public().to_hex(),
+        mast_cameras: None,
     };
     let cfg_path = dir.path().join("rover.toml");
     std::fs::write(&cfg_path, config.to_toml_string().unwrap()).unwrap();

@@ -1,0 +1,534 @@
+//! The rover's eyes: its world model around it, fed by mast captures, and the look
+//! cycle that answers the executor's question "may I drive on along this stretch?".
+//!
+//! Plain code (no network, no async runtime): [`crate::run`] moves the [`WorldModel`]
+//! onto a blocking thread for each capture and feeds it the images the mast sent. The
+//! science is `vap_mapping` (`local`: the capture's points, the fused [`LocalMap`], the
+//! hazard map, the stretch check; `detour`: a way round on it; `mast`: the calibrated
+//! cameras); this module only chooses the views and puts the answers together.
+//!
+//! # A look ([`LookCycle`])
+//!
+//! The executor stops and asks to look along a [`Stretch`] (the rover's position, then
+//! the path ahead, a few metres of it). The cycle:
+//!
+//! 1. **First views**, chosen on what the model already knows: one far view (tilt
+//!    [`EyesParams::far_tilt_deg`]) panned towards the stretch's point
+//!    [`EyesParams::aim_m`] ahead; and a near view (tilt [`EyesParams::near_tilt_deg`],
+//!    same pan) when the stretch's first [`EyesParams::near_m`] is not all known yet.
+//! 2. Each capture is fused into the model ([`WorldModel::fuse`]): its points from the
+//!    pose estimate of the capture, shifted vertically by the median difference with
+//!    the posts the model already knew (the dead-reckoned height drifts; the ground
+//!    does not), then added post by post.
+//! 3. **The check** ([`WorldModel::see`]): the hazard map of the fused model and the
+//!    stretch against it (`check_stretch`, the route's pitch and roll limits). Leading
+//!    unknown samples within [`EyesParams::standing_m`] of the rover are skipped (the
+//!    ground under and just ahead of it, which the mast cannot see); any other unknown
+//!    sample blocks. When blocked within the lookahead and the side views were not taken
+//!    yet, two more far views panned [`EyesParams::side_pan_deg`] either side are
+//!    captured and fused, and the check is made again; then, still blocked, a detour
+//!    is planned on the map (`plan_detour`).
+//!
+//! The answer, a [`Sight`], says how far the stretch is clear, what blocks it, the
+//! detour if there is one, and what the look cost. A capture that does not come back,
+//! an image of the wrong size, a pose that is not finite: the look fails with the
+//! reason and the executor stops the rover in its safe mode (it never drives on blind).
+
+use vap_clock::Stopwatch;
+use vap_mapping::detour::{Detour, DetourParams, plan_detour};
+use vap_mapping::layers::{Traversability, TraversabilityParams};
+use vap_mapping::local::{
+    Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points, check_stretch,
+    world_from_rover,
+};
+use vap_mapping::mast::MastCameras;
+use vap_mapping::routes::RouteParams;
+use vap_protocol::hardware::Pose3;
+use vap_vision::GrayImage;
+
+/// Errors of the rover's perception.
+#[derive(Debug, thiserror::Error)]
+pub enum PerceptionError {
+    /// A capture's image does not match the camera it claims to come from.
+    #[error("camera {camera} image is {width}x{height} px ({bytes} bytes), the mast's cameras are {expected_w}x{expected_h}")]
+    ImageSize {
+        /// Camera 1, 2 or 3.
+        camera: u8,
+        /// Width it claims.
+        width: u32,
+        /// Height it claims.
+        height: u32,
+        /// Bytes it carries.
+        bytes: usize,
+        /// The camera's width.
+        expected_w: u32,
+        /// The camera's height.
+        expected_h: u32,
+    },
+    /// The pose estimate cannot place the points.
+    #[error("the pose estimate {0:?} is not finite")]
+    BadPose(Pose3),
+    /// The mapping library refused.
+    #[error(transparent)]
+    Local(#[from] LocalError),
+}
+
+/// How the rover looks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EyesParams {
+    /// Tilt of the far view, degrees down (sees about 2 to 10 m ahead).
+    pub far_tilt_deg: f64,
+    /// Tilt of the near view, degrees down (about 1 to 3.4 m ahead).
+    pub near_tilt_deg: f64,
+    /// The far and near views are panned towards the stretch's point this far ahead, metres.
+    pub aim_m: f64,
+    /// A near view is taken when the stretch's first this-many metres are not all known.
+    pub near_m: f64,
+    /// Pan of the side views either side of the aim, degrees.
+    pub side_pan_deg: f64,
+    /// Unknown samples this close to the rover at the stretch's start are skipped, metres.
+    pub standing_m: f64,
+    /// The fewest known posts shared with the model for a vertical registration.
+    pub min_overlap_posts: usize,
+}
+
+impl Default for EyesParams {
+    fn default() -> Self {
+        EyesParams {
+            far_tilt_deg: 20.0,
+            near_tilt_deg: 38.0,
+            aim_m: 4.0,
+            near_m: 3.0,
+            side_pan_deg: 24.0,
+            standing_m: 1.2,
+            min_overlap_posts: 200,
+        }
+    }
+}
+
+/// One view of the mast: where the head points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    /// Pan, degrees, left positive.
+    pub pan_deg: f64,
+    /// Tilt, degrees, down positive.
+    pub tilt_deg: f64,
+}
+
+/// A stretch the executor asks to look along: the rover's position first, then the path
+/// ahead; `path_index[i]` is the index in the executor's path of the vertex that point
+/// `i` stands for (point 0, the rover, stands for the vertex it drives towards).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stretch {
+    /// Site frame, metres.
+    pub points_m: Vec<[f64; 2]>,
+    /// Path vertex of each point.
+    pub path_index: Vec<usize>,
+    /// How far along it the executor would like to drive before its next look, metres:
+    /// a blockage nearer than this widens the look and plans a detour.
+    pub need_m: f64,
+}
+
+impl Stretch {
+    /// Its length, metres.
+    pub fn length_m(&self) -> f64 {
+        self.points_m.windows(2).map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1])).sum()
+    }
+}
+
+/// What blocks a stretch, as the rover reports it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeenBlock {
+    /// Where, site frame, metres.
+    pub at_m: [f64; 2],
+    /// How far along the stretch.
+    pub along_m: f64,
+    /// By what, in words (`rock 0.42 m above the footprint`, `unseen ground`, ...).
+    pub by: String,
+}
+
+/// The answer to a look.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Seen {
+    /// The stretch is clear up to this far along it, metres (its length when clear).
+    pub clear_m: f64,
+    /// The stretch's length, metres.
+    pub length_m: f64,
+    /// What blocks it, if anything.
+    pub blocked: Option<SeenBlock>,
+    /// A way round the blockage on the local map, if one was found.
+    pub detour: Option<Detour>,
+    /// Captures taken.
+    pub views: u32,
+    /// Known posts of the fused model (5 cm).
+    pub known_posts: u32,
+    /// Compute time of the look on board (perception, fusion, hazards, check, detour),
+    /// milliseconds of the processor's time (a measurement, not mission time).
+    pub compute_ms: f64,
+}
+
+/// A look's answer for the executor: `request` is the executor's look number.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sight {
+    /// The look it answers.
+    pub request: u64,
+    /// What was seen, or why the look failed.
+    pub outcome: Result<Seen, String>,
+}
+
+/// What one capture added to the model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fused {
+    /// Points of the capture within range.
+    pub points: usize,
+    /// Vertical shift applied to them, metres (0 when too little overlap).
+    pub vertical_shift_m: f64,
+    /// Posts it shared with the model before.
+    pub overlap_posts: usize,
+}
+
+/// The rover's model of the ground around it.
+#[derive(Debug, Clone)]
+pub struct WorldModel {
+    mast: MastCameras,
+    params: PerceptionParams,
+    rover: TraversabilityParams,
+    limits: RouteParams,
+    detour: DetourParams,
+    eyes: EyesParams,
+    map: Option<LocalMap>,
+}
+
+/// Bearing of `to` from `pose` relative to its heading, degrees in (-180, 180].
+fn bearing_deg(pose: &Pose3, to: [f64; 2]) -> f64 {
+    let b = (to[1] - pose.y_m).atan2(to[0] - pose.x_m) - pose.yaw_rad;
+    vap_protocol::angle::wrap_pi(b).to_degrees()
+}
+
+/// The point `d` metres along the polyline (its end when shorter).
+fn point_along(points_m: &[[f64; 2]], d: f64) -> [f64; 2] {
+    let mut left = d;
+    for s in points_m.windows(2) {
+        let l = (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1]);
+        if l > 0.0 && left <= l {
+            let f = left / l;
+            return [s[0][0] + f * (s[1][0] - s[0][0]), s[0][1] + f * (s[1][1] - s[0][1])];
+        }
+        left -= l;
+    }
+    *points_m.last().expect("a stretch has points")
+}
+
+impl WorldModel {
+    /// A model with nothing known yet.
+    pub fn new(
+        mast: MastCameras,
+        params: PerceptionParams,
+        rover: TraversabilityParams,
+        limits: RouteParams,
+        eyes: EyesParams,
+    ) -> Result<Self, PerceptionError> {
+        params.validate()?;
+        Ok(WorldModel { mast, params, rover, limits, detour: DetourParams::default(), eyes, map: None })
+    }
+
+    /// The mast's image size, pixels (the side of a square capture).
+    pub fn image_size_px(&self) -> u32 {
+        self.mast.image_size_px().0
+    }
+
+    /// The fused map, if anything was seen.
+    pub fn map(&self) -> Option<&LocalMap> {
+        self.map.as_ref()
+    }
+
+    /// The look's parameters.
+    pub fn eyes(&self) -> &EyesParams {
+        &self.eyes
+    }
+
+    /// The first views of a look along `stretch` from `pose` (module documentation).
+    pub fn first_views(&self, stretch: &Stretch, pose: &Pose3) -> Vec<View> {
+        let e = &self.eyes;
+        let pan = bearing_deg(pose, point_along(&stretch.points_m, e.aim_m)).clamp(-170.0, 170.0);
+        let mut views = vec![View { pan_deg: pan, tilt_deg: e.far_tilt_deg }];
+        let near_known = self.map.as_ref().is_some_and(|m| {
+            let dem = m.dem();
+            let n = (e.near_m / m.cell_m()).ceil() as usize;
+            (0..=n).all(|k| {
+                let p = point_along(&stretch.points_m, k as f64 * m.cell_m());
+                let from_rover = (p[0] - pose.x_m).hypot(p[1] - pose.y_m);
+                from_rover < e.standing_m || dem.sample(p[0], p[1]).is_some_and(f64::is_finite)
+            })
+        });
+        if !near_known {
+            views.push(View { pan_deg: pan, tilt_deg: e.near_tilt_deg });
+        }
+        views
+    }
+
+    /// The side views of a look whose first views left the stretch blocked.
+    pub fn side_views(&self, stretch: &Stretch, pose: &Pose3) -> Vec<View> {
+        let e = &self.eyes;
+        let pan = bearing_deg(pose, point_along(&stretch.points_m, e.aim_m));
+        [-e.side_pan_deg, e.side_pan_deg]
+            .iter()
+            .map(|d| View { pan_deg: (pan + d).clamp(-180.0, 180.0), tilt_deg: e.far_tilt_deg })
+            .collect()
+    }
+
+    /// Fuses one capture (cameras 1, 2, 3 as `(width, height, pixels)`) taken at `view`
+    /// from `pose` (the estimate at the capture) into the model.
+    pub fn fuse(
+        &mut self,
+        view: View,
+        images: [(u32, u32, Vec<u8>); 3],
+        pose: &Pose3,
+    ) -> Result<Fused, PerceptionError> {
+        let finite = [pose.x_m, pose.y_m, pose.z_m, pose.roll_rad, pose.pitch_rad, pose.yaw_rad];
+        if !finite.iter().all(|v| v.is_finite()) {
+            return Err(PerceptionError::BadPose(*pose));
+        }
+        let (ew, eh) = self.mast.image_size_px();
+        let mut grey = Vec::with_capacity(3);
+        for (k, (w, h, px)) in images.into_iter().enumerate() {
+            if (w, h) != (ew, eh) || px.len() != w as usize * h as usize {
+                return Err(PerceptionError::ImageSize {
+                    camera: k as u8 + 1,
+                    width: w,
+                    height: h,
+                    bytes: px.len(),
+                    expected_w: ew,
+                    expected_h: eh,
+                });
+            }
+            grey.push(GrayImage::from_vec(w as usize, h as usize, px).map_err(LocalError::from)?);
+        }
+        let cams = self.mast.rover_from_camera(view.pan_deg, view.tilt_deg);
+        let (mut points, _, _) =
+            capture_points([&grey[0], &grey[1], &grey[2]], &cams, &world_from_rover(pose), &self.params)?;
+        let centre = [pose.x_m, pose.y_m];
+        let map = match self.map.as_mut() {
+            Some(m) => {
+                m.recentre(centre)?;
+                m
+            }
+            None => self.map.insert(LocalMap::new(centre, self.params.half_size_m, self.params.cell_m)?),
+        };
+        // Vertical registration against what the model already knew.
+        let mut capture = LocalMap::new(centre, self.params.half_size_m, self.params.cell_m)?;
+        capture.add_points(&points);
+        let (old, new) = (map.dem(), capture.dem());
+        let mut diffs: Vec<f64> = old
+            .heights()
+            .iter()
+            .zip(new.heights())
+            .filter(|(a, b)| a.is_finite() && b.is_finite())
+            .map(|(a, b)| f64::from(*b) - f64::from(*a))
+            .collect();
+        let overlap_posts = diffs.len();
+        let mut shift = 0.0;
+        if overlap_posts >= self.eyes.min_overlap_posts {
+            diffs.sort_by(f64::total_cmp);
+            shift = -diffs[diffs.len() / 2];
+            points.iter_mut().for_each(|p| p[2] += shift);
+        }
+        map.add_points(&points);
+        Ok(Fused { points: points.len(), vertical_shift_m: shift, overlap_posts })
+    }
+
+    /// The hazard map of the fused model (`None` before the first capture).
+    pub fn hazards(&self) -> Result<Option<HazardMap>, PerceptionError> {
+        match &self.map {
+            Some(m) => Ok(Some(m.hazards(self.params.hazard_factor, &self.rover)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The stretch against the fused model (module documentation, step 3), with a detour
+    /// when `plan` and blocked. `views` and `compute_ms` are left for the caller.
+    pub fn see(&self, stretch: &Stretch, pose: &Pose3, plan: bool) -> Result<Seen, PerceptionError> {
+        let length_m = stretch.length_m();
+        let mut seen = Seen {
+            clear_m: 0.0,
+            length_m,
+            blocked: None,
+            detour: None,
+            views: 0,
+            known_posts: self.map.as_ref().map_or(0, |m| m.known_count() as u32),
+            compute_ms: 0.0,
+        };
+        let Some(hz) = self.hazards()? else {
+            seen.blocked = Some(SeenBlock { at_m: stretch.points_m[0], along_m: 0.0, by: "nothing seen yet".into() });
+            return Ok(seen);
+        };
+        // Skip the leading unknown samples the rover stands on.
+        let mut start = 0.0;
+        let step = hz.grid().spacing();
+        while start < length_m {
+            let p = point_along(&stretch.points_m, start);
+            let near = (p[0] - pose.x_m).hypot(p[1] - pose.y_m) < self.eyes.standing_m;
+            if !(near && hz.class_at_m(p[0], p[1]).0 == Traversability::Unknown) {
+                break;
+            }
+            start += step;
+        }
+        let start = start.min(length_m);
+        let rest = sub_polyline(&stretch.points_m, start);
+        let check = if rest.len() >= 2 {
+            check_stretch(&rest, &hz, None, &self.limits)?
+        } else {
+            vap_mapping::local::StretchCheck { length_m: 0.0, checked_m: 0.0, local_m: 0.0, orbital_m: 0.0, blocked: None }
+        };
+        match &check.blocked {
+            None => seen.clear_m = length_m,
+            Some(b) => {
+                let along = start + b.along_m;
+                seen.clear_m = along;
+                seen.blocked = Some(SeenBlock { at_m: b.at_m, along_m: along, by: describe(b) });
+                if plan && along < stretch.need_m {
+                    let mut detour_params = self.detour.clone();
+                    detour_params.standing_m = self.eyes.standing_m;
+                    seen.detour = plan_detour(&stretch.points_m, along, &hz, &self.limits, &detour_params)?;
+                }
+            }
+        }
+        Ok(seen)
+    }
+}
+
+/// The part of `points_m` from `from_m` along it to its end.
+fn sub_polyline(points_m: &[[f64; 2]], from_m: f64) -> Vec<[f64; 2]> {
+    let mut out = vec![point_along(points_m, from_m)];
+    let mut along = 0.0;
+    for s in points_m.windows(2) {
+        along += (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1]);
+        if along > from_m + 1e-9 {
+            out.push(s[1]);
+        }
+    }
+    out
+}
+
+/// A blockage in words.
+fn describe(b: &Blockage) -> String {
+    match &b.by {
+        BlockedBy::LocalHazard { cause, step_m, bump_m, roughness_m, slope_deg } => {
+            use vap_mapping::local::cause as c;
+            let mut parts = Vec::new();
+            if cause & c::BUMP != 0 {
+                parts.push(format!("a rock {bump_m:.2} m above the footprint"));
+            }
+            if cause & c::STEP != 0 {
+                parts.push(format!("a step of {step_m:.2} m"));
+            }
+            if cause & c::ROUGHNESS != 0 {
+                parts.push(format!("roughness {roughness_m:.2} m"));
+            }
+            if cause & c::TILT != 0 {
+                parts.push(format!("a slope of {slope_deg:.1} deg"));
+            }
+            if parts.is_empty() {
+                parts.push("a hazard".into());
+            }
+            parts.join(", ")
+        }
+        BlockedBy::Tilt { pitch_deg, roll_deg } => format!("tilt: pitch {pitch_deg:.1} deg, roll {roll_deg:.1} deg"),
+        BlockedBy::OrbitalHazard => "a hazard on the orbital map".into(),
+        BlockedBy::Unknown => "unseen ground".into(),
+    }
+}
+
+/// What the look cycle wants next.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Next {
+    /// Capture this view and fuse it.
+    Capture(View),
+    /// The look is over: report this.
+    Done(Sight),
+}
+
+/// One look, from the executor's request to its [`Sight`] (module documentation).
+#[derive(Debug, Clone)]
+pub struct LookCycle {
+    request: u64,
+    stretch: Stretch,
+    pose: Pose3,
+    pending: std::collections::VecDeque<View>,
+    widened: bool,
+    views: u32,
+    compute_s: f64,
+}
+
+impl LookCycle {
+    /// Starts a look: its first capture (or, with nothing to look along, its answer).
+    pub fn start(world: &WorldModel, request: u64, stretch: Stretch, pose: Pose3) -> (Self, Next) {
+        let pending = world.first_views(&stretch, &pose).into();
+        let mut cycle = LookCycle { request, stretch, pose, pending, widened: false, views: 0, compute_s: 0.0 };
+        let next = cycle.pending.pop_front().map(Next::Capture).expect("a look has a first view");
+        (cycle, next)
+    }
+
+    /// The look's number.
+    pub fn request(&self) -> u64 {
+        self.request
+    }
+
+    /// The pose the look was asked from.
+    pub fn pose(&self) -> &Pose3 {
+        &self.pose
+    }
+
+    /// Fuses the images of the capture of `view` into `world` and says what comes next.
+    /// Runs the perception: call it off the async runtime.
+    pub fn captured(&mut self, world: &mut WorldModel, view: View, images: [(u32, u32, Vec<u8>); 3]) -> Next {
+        let clock = Stopwatch::start();
+        self.views += 1;
+        if let Err(e) = world.fuse(view, images, &self.pose) {
+            return self.fail(format!("capture {} at pan {:.0} tilt {:.0}: {e}", self.views, view.pan_deg, view.tilt_deg));
+        }
+        if let Some(v) = self.pending.pop_front() {
+            self.compute_s += clock.elapsed_s();
+            return Next::Capture(v);
+        }
+        let seen = world.see(&self.stretch, &self.pose, self.widened);
+        let next = match seen {
+            Err(e) => return self.fail(e.to_string()),
+            Ok(seen) if seen.clear_m < self.stretch.need_m && !self.widened => {
+                self.widened = true;
+                self.pending.extend(world.side_views(&self.stretch, &self.pose));
+                Next::Capture(self.pending.pop_front().expect("two side views"))
+            }
+            Ok(mut seen) => {
+                self.compute_s += clock.elapsed_s();
+                seen.views = self.views;
+                seen.compute_ms = 1e3 * self.compute_s;
+                return Next::Done(Sight { request: self.request, outcome: Ok(seen) });
+            }
+        };
+        self.compute_s += clock.elapsed_s();
+        next
+    }
+
+    /// The look fails: the capture did not come back, or could not be used.
+    pub fn fail(&self, reason: String) -> Next {
+        Next::Done(Sight { request: self.request, outcome: Err(reason) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bearings_and_points_along_a_stretch() {
+        let pose = Pose3 { x_m: 1.0, y_m: 1.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.5 * std::f64::consts::PI };
+        assert!((bearing_deg(&pose, [1.0, 5.0])).abs() < 1e-9);
+        assert!((bearing_deg(&pose, [0.0, 1.0]) - 90.0).abs() < 1e-9);
+        let line = [[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]];
+        assert_eq!(point_along(&line, 5.0), [3.0, 2.0]);
+        assert_eq!(point_along(&line, 50.0), [3.0, 4.0]);
+        assert_eq!(sub_polyline(&line, 1.0), vec![[1.0, 0.0], [3.0, 0.0], [3.0, 4.0]]);
+        assert_eq!(sub_polyline(&line, 3.0), vec![[3.0, 0.0], [3.0, 4.0]]);
+    }
+}
