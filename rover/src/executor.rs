@@ -147,7 +147,7 @@ impl DriveParams {
             lookahead_m: 4.0,
             stop_margin_m: 0.3,
             min_progress_m: 0.3,
-            look_timeout_s: 600.0,
+            look_timeout_s: 1800.0,
         }
     }
 
@@ -656,18 +656,17 @@ impl Executor {
             along_m: seen.clear_m,
             by: "too little clear ground".into(),
         });
-        let what = format!("blocked at ({:.2}, {:.2}), {:.1} m ahead, by {}", block.at_m[0], block.at_m[1], block.along_m, block.by);
+        let what = format!(
+            "blocked at ({:.2}, {:.2}), {:.1} m ahead, by {}",
+            block.at_m[0], block.at_m[1], block.along_m, block.by
+        );
         if let Some(d) = seen.detour {
             let (stretch, _) = self.stretch(&path, next, pose);
             let resume = stretch.path_index.get(d.rejoin_segment + 1).copied().unwrap_or(path.len());
             let mut new_path: Vec<[f64; 2]> = d.points_m.clone();
             let n = new_path.len();
             new_path.extend(path[resume.min(path.len())..].iter().copied());
-            let on = on.map(|o| OnRoute {
-                shift: resume as isize - n as isize + o.shift,
-                floor: o.passed(next),
-                ..o
-            });
+            let on = on.map(|o| OnRoute { shift: resume as isize - n as isize + o.shift, floor: o.passed(next), ..o });
             let event = TaskEventKind::Detoured {
                 at_m: [pose.x_m, pose.y_m],
                 blocked_at_m: block.at_m,

@@ -376,7 +376,15 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         let (sight_tx, sight_rx) = tokio::sync::mpsc::channel::<perception::Sight>(4);
         if let Some(world) = world_model(&config)? {
             let images = subscribe(&session, Subscription::Camera).await?;
-            let task = eyes(world, outbox.clone(), images, look_rx, sight_tx, clock.clone(), MissionDuration::from_secs_f64(300.0));
+            let task = eyes(
+                world,
+                outbox.clone(),
+                images,
+                look_rx,
+                sight_tx,
+                clock.clone(),
+                MissionDuration::from_secs_f64(600.0),
+            );
             tokio::spawn(async move {
                 if let Err(e) = task.await {
                     tracing::error!(error = %format!("{e:#}"), "the rover's eyes stopped");
@@ -539,7 +547,13 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
             received = next_admitted(&mut sensors, Subscription::Sensors, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
                 if let Message::Sensors { period_s, wheels, imu, fault, .. } = env.body {
-                    rcs.nav.update(period_s, wheels.distance_m, &imu);
+                    // Still when nothing commands motion: the gyro then reads its bias.
+                    let still = rcs.executor.as_ref().and_then(Executor::last_drive).is_none_or(|c| !c.moves());
+                    if still {
+                        rcs.nav.update_still(period_s, wheels.distance_m, &imu);
+                    } else {
+                        rcs.nav.update(period_s, wheels.distance_m, &imu);
+                    }
                     if fault.is_some() && rcs.chassis_fault.is_none() {
                         tracing::warn!(fault = ?fault, pose = ?rcs.nav.pose(), "chassis fault");
                     }

@@ -55,6 +55,10 @@ pub struct DeadReckoning {
     roll_rad: f64,
     pitch_rad: f64,
     z_m: f64,
+    /// Sum of the gyro's readings while the rover stood still, and their count: the
+    /// estimate of its bias (zero-velocity update).
+    still_gyro_sum: [f64; 3],
+    still_readings: u64,
     last_wheel_m: Option<f64>,
     driven_m: f64,
     readings: u64,
@@ -68,6 +72,8 @@ impl DeadReckoning {
             roll_rad: 0.0,
             pitch_rad: 0.0,
             z_m: 0.0,
+            still_gyro_sum: [0.0; 3],
+            still_readings: 0,
             last_wheel_m: None,
             driven_m: 0.0,
             readings: 0,
@@ -99,8 +105,37 @@ impl DeadReckoning {
         self.readings
     }
 
-    /// Integrates one sensor reading covering `period_s` mission seconds.
+    /// The gyro's bias as estimated from the readings taken standing still, rad/s
+    /// (zero until the rover has stood still).
+    pub fn gyro_bias_radps(&self) -> [f64; 3] {
+        if self.still_readings == 0 {
+            return [0.0; 3];
+        }
+        self.still_gyro_sum.map(|s| s / self.still_readings as f64)
+    }
+
+    /// Integrates one sensor reading taken standing still (the rover commanded no motion
+    /// and its wheels did not turn): the gyro's reading is its bias, added to the bias
+    /// estimate, and the heading is not integrated (a zero-velocity update: a rover
+    /// that stops to look for minutes would otherwise turn by its gyro's bias).
+    pub fn update_still(&mut self, period_s: f64, wheel_distance_m: f64, imu: &ImuReading) {
+        let moved = self.last_wheel_m.is_some_and(|last| (wheel_distance_m - last).abs() > 1e-6);
+        if moved || !imu.gyro_radps.iter().all(|g| g.is_finite()) {
+            return self.update(period_s, wheel_distance_m, imu);
+        }
+        for (s, g) in self.still_gyro_sum.iter_mut().zip(imu.gyro_radps) {
+            *s += g;
+        }
+        self.still_readings += 1;
+        let unbiased = ImuReading { gyro_radps: self.gyro_bias_radps(), ..*imu };
+        self.update(period_s, wheel_distance_m, &unbiased);
+    }
+
+    /// Integrates one sensor reading covering `period_s` mission seconds, the gyro's
+    /// bias estimate ([`Self::gyro_bias_radps`]) taken off its reading.
     pub fn update(&mut self, period_s: f64, wheel_distance_m: f64, imu: &ImuReading) {
+        let bias = self.gyro_bias_radps();
+        let imu = &ImuReading { gyro_radps: std::array::from_fn(|k| imu.gyro_radps[k] - bias[k]), ..*imu };
         let first = self.readings == 0;
         self.readings += 1;
         let (r0, p0) = (self.roll_rad, self.pitch_rad);
@@ -198,5 +233,31 @@ mod tests {
         let mut dr = DeadReckoning::new(Pose2::default());
         dr.update(1.0, 0.0, &imu);
         assert!((dr.pose().yaw_rad - w).abs() < 1e-12, "{}", dr.pose().yaw_rad);
+    }
+
+    #[test]
+    fn standing_still_learns_the_gyro_bias_instead_of_turning() {
+        let bias = 5e-5;
+        let biased = |gz: f64| ImuReading { gyro_radps: [0.0, 0.0, gz + bias], accel_mps2: [0.0, 0.0, G] };
+        let (mut blind, mut zupt) = (DeadReckoning::new(Pose2::default()), DeadReckoning::new(Pose2::default()));
+        // 2000 s standing (a stop to look), then 10 m straight ahead at 0.1 m/s.
+        for k in 0..4000 {
+            let _ = k;
+            blind.update(0.5, 0.0, &biased(0.0));
+            zupt.update_still(0.5, 0.0, &biased(0.0));
+        }
+        assert!((blind.pose().yaw_rad - 0.1).abs() < 1e-9, "the bias turned it {}", blind.pose().yaw_rad);
+        assert_eq!(zupt.pose().yaw_rad, 0.0);
+        assert!((zupt.gyro_bias_radps()[2] - bias).abs() < 1e-12);
+        for k in 1..=200 {
+            zupt.update(0.5, 0.05 * k as f64, &biased(0.0));
+        }
+        let p = zupt.pose();
+        assert!(p.yaw_rad.abs() < 1e-12 && (p.x_m - 10.0).abs() < 1e-9 && p.y_m.abs() < 1e-9, "{p:?}");
+        // A reading whose wheels moved is no still reading, whatever it is called.
+        let mut moved = DeadReckoning::new(Pose2::default());
+        moved.update_still(0.5, 0.0, &biased(0.0));
+        moved.update_still(0.5, 0.05, &biased(0.1));
+        assert!(moved.pose().yaw_rad > 0.04 && moved.pose().x_m > 0.04, "{:?}", moved.pose());
     }
 }

@@ -50,7 +50,9 @@ use vap_vision::GrayImage;
 #[derive(Debug, thiserror::Error)]
 pub enum PerceptionError {
     /// A capture's image does not match the camera it claims to come from.
-    #[error("camera {camera} image is {width}x{height} px ({bytes} bytes), the mast's cameras are {expected_w}x{expected_h}")]
+    #[error(
+        "camera {camera} image is {width}x{height} px ({bytes} bytes), the mast's cameras are {expected_w}x{expected_h}"
+    )]
     ImageSize {
         /// Camera 1, 2 or 3.
         camera: u8,
@@ -86,7 +88,11 @@ pub struct EyesParams {
     pub near_m: f64,
     /// Pan of the side views either side of the aim, degrees.
     pub side_pan_deg: f64,
-    /// Unknown samples this close to the rover at the stretch's start are skipped, metres.
+    /// Unknown samples this close to the rover at the stretch's start are skipped, metres:
+    /// a post is free only when the rover's whole footprint centred there is known, and
+    /// for the posts within a footprint radius plus the mast's nearest range (about
+    /// 0.8 + 1.0 m) that footprint overlaps the ground under the rover, which the mast
+    /// cannot see and on which the rover stands. A hazard there still blocks.
     pub standing_m: f64,
     /// The fewest known posts shared with the model for a vertical registration.
     pub min_overlap_posts: usize,
@@ -100,7 +106,7 @@ impl Default for EyesParams {
             aim_m: 4.0,
             near_m: 3.0,
             side_pan_deg: 24.0,
-            standing_m: 1.2,
+            standing_m: 2.0,
             min_overlap_posts: 200,
         }
     }
@@ -378,7 +384,13 @@ impl WorldModel {
         let check = if rest.len() >= 2 {
             check_stretch(&rest, &hz, None, &self.limits)?
         } else {
-            vap_mapping::local::StretchCheck { length_m: 0.0, checked_m: 0.0, local_m: 0.0, orbital_m: 0.0, blocked: None }
+            vap_mapping::local::StretchCheck {
+                length_m: 0.0,
+                checked_m: 0.0,
+                local_m: 0.0,
+                orbital_m: 0.0,
+                blocked: None,
+            }
         };
         match &check.blocked {
             None => seen.clear_m = length_m,
@@ -485,7 +497,8 @@ impl LookCycle {
         let clock = Stopwatch::start();
         self.views += 1;
         if let Err(e) = world.fuse(view, images, &self.pose) {
-            return self.fail(format!("capture {} at pan {:.0} tilt {:.0}: {e}", self.views, view.pan_deg, view.tilt_deg));
+            return self
+                .fail(format!("capture {} at pan {:.0} tilt {:.0}: {e}", self.views, view.pan_deg, view.tilt_deg));
         }
         if let Some(v) = self.pending.pop_front() {
             self.compute_s += clock.elapsed_s();
@@ -522,7 +535,8 @@ mod tests {
 
     #[test]
     fn bearings_and_points_along_a_stretch() {
-        let pose = Pose3 { x_m: 1.0, y_m: 1.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.5 * std::f64::consts::PI };
+        let pose =
+            Pose3 { x_m: 1.0, y_m: 1.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.5 * std::f64::consts::PI };
         assert!((bearing_deg(&pose, [1.0, 5.0])).abs() < 1e-9);
         assert!((bearing_deg(&pose, [0.0, 1.0]) - 90.0).abs() < 1e-9);
         let line = [[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]];

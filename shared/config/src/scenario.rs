@@ -117,7 +117,7 @@ impl Default for RoverSection {
             telemetry_period_s: 60.0,
             heartbeat_period_s: 300.0,
             drive_tilt_limit_deg: 22.0,
-            perceive_every_m: 1.5,
+            perceive_every_m: 2.0,
         }
     }
 }
@@ -511,7 +511,10 @@ impl Scenario {
         if r.perceive_every_m > 0.0 && !(0.3..=5.0).contains(&r.perceive_every_m) {
             return Err(invalid(
                 "rover.perceive_every_m",
-                format!("must be 0 (blind) or in [0.3, 5] m: the mast sees 2 to 10 m ahead (got {})", r.perceive_every_m),
+                format!(
+                    "must be 0 (blind) or in [0.3, 5] m: the mast sees 2 to 10 m ahead (got {})",
+                    r.perceive_every_m
+                ),
             ));
         }
         non_negative("earth.upload_at_s", self.earth.upload_at_s)?;

@@ -95,7 +95,9 @@ pub fn plan_detour(
     params: &DetourParams,
 ) -> Result<Option<Detour>, LocalError> {
     if points_m.len() < 2 || !points_m.iter().flatten().all(|v| v.is_finite()) {
-        return Err(LocalError::BadStretch(format!("a detour needs a finite stretch of 2 points or more: {points_m:?}")));
+        return Err(LocalError::BadStretch(format!(
+            "a detour needs a finite stretch of 2 points or more: {points_m:?}"
+        )));
     }
     let grid = hazards.grid();
     let (w, h, cell) = (grid.width(), grid.height(), grid.spacing());
@@ -161,7 +163,10 @@ pub fn plan_detour(
             continue;
         }
         let Some(i) = index(p[0], p[1]) else { continue };
-        if cost[i] == u64::MAX || !matches!(hazards.class[i], Traversability::Free | Traversability::Caution) || f64::from(slope[i]) > max_slope_deg {
+        if cost[i] == u64::MAX
+            || !matches!(hazards.class[i], Traversability::Free | Traversability::Caution)
+            || f64::from(slope[i]) > max_slope_deg
+        {
             continue;
         }
         let c = cost[i] + ((total - along) * 1e6).round() as u64;
@@ -208,7 +213,8 @@ pub fn plan_detour(
     }
     let check = check_stretch(&kept, hazards, None, limits)?;
     if let Some(b) = &check.blocked
-        && !(index(b.at_m[0], b.at_m[1]).is_some_and(standing) && hazards.class_at_m(b.at_m[0], b.at_m[1]).0 == Traversability::Unknown)
+        && !(index(b.at_m[0], b.at_m[1]).is_some_and(standing)
+            && hazards.class_at_m(b.at_m[0], b.at_m[1]).0 == Traversability::Unknown)
     {
         return Ok(None);
     }
@@ -276,7 +282,10 @@ mod tests {
         let line = [[-4.0, 0.0], [5.0, 0.0]];
         let check = check_stretch(&line, &hz, None, &RouteParams::default()).unwrap();
         let b = check.blocked.unwrap();
-        assert_eq!(plan_detour(&line, b.along_m, &hz, &RouteParams::default(), &DetourParams::default()).unwrap(), None);
+        assert_eq!(
+            plan_detour(&line, b.along_m, &hz, &RouteParams::default(), &DetourParams::default()).unwrap(),
+            None
+        );
     }
 
     #[test]

@@ -133,8 +133,8 @@ impl MastCameras {
 
     /// Parses a mast camera file's text (`path` names it in errors).
     pub fn parse(text: &str, path: &str) -> Result<Self, MastError> {
-        let mast: MastCameras = serde_json::from_str(text)
-            .map_err(|e| MastError::Invalid { path: path.into(), reason: e.to_string() })?;
+        let mast: MastCameras =
+            serde_json::from_str(text).map_err(|e| MastError::Invalid { path: path.into(), reason: e.to_string() })?;
         mast.validate().map_err(|reason| MastError::Invalid { path: path.into(), reason })?;
         Ok(mast)
     }

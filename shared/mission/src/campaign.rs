@@ -362,7 +362,11 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
             TaskEventKind::Perceived { at_m, views, clear_m, blocked_by, compute_ms } => {
                 score.looks_ms.push(*compute_ms);
                 let blocked = blocked_by.as_ref().map(|b| format!(", blocked by {b}")).unwrap_or_default();
-                ("perceived", format!("{views} capture(s), {compute_ms:.0} ms, clear {clear_m:.1} m{blocked}"), Some(*at_m))
+                (
+                    "perceived",
+                    format!("{views} capture(s), {compute_ms:.0} ms, clear {clear_m:.1} m{blocked}"),
+                    Some(*at_m),
+                )
             }
             TaskEventKind::Detoured { at_m, blocked_at_m, by, rejoin_m, length_m } => {
                 score.reroutes.push(*at_m);
