@@ -145,7 +145,7 @@ impl DriveParams {
             back_off_m: 1.0,
             perceive_every_m: 0.0,
             lookahead_m: 4.0,
-            stop_margin_m: 0.3,
+            stop_margin_m: 0.5,
             min_progress_m: 0.3,
             look_timeout_s: 1800.0,
         }
@@ -604,7 +604,8 @@ impl Executor {
             points_m.push(p);
             path_index.push(k);
         }
-        let need_m = self.params.perceive_every_m + self.params.stop_margin_m;
+        // Less than this clear and the executor must decide (detour, alternative, safe mode).
+        let need_m = self.params.min_progress_m + self.params.stop_margin_m;
         (Stretch { points_m, path_index, need_m }, reaches_end)
     }
 

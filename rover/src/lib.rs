@@ -352,7 +352,11 @@ fn world_model(config: &RoverConfig) -> anyhow::Result<Option<perception::WorldM
     let world = perception::WorldModel::new(
         mast,
         vap_mapping::local::PerceptionParams::default(),
-        vap_mapping::layers::TraversabilityParams::default(),
+        // The rover's geometry with a margin on its clearance for the map's errors.
+        vap_mapping::layers::TraversabilityParams {
+            clearance_m: vap_mapping::layers::TraversabilityParams::default().clearance_m - perception::CLEARANCE_MARGIN_M,
+            ..vap_mapping::layers::TraversabilityParams::default()
+        },
         vap_mapping::routes::RouteParams::default(),
         perception::EyesParams::default(),
     )

@@ -46,6 +46,10 @@ use vap_mapping::routes::RouteParams;
 use vap_protocol::hardware::Pose3;
 use vap_vision::GrayImage;
 
+/// What the rover's hazard map takes off its clearance, metres: a rock measured a few
+/// centimetres below the clearance may stand above it (the map's errors, a hidden side).
+pub const CLEARANCE_MARGIN_M: f64 = 0.05;
+
 /// Errors of the rover's perception.
 #[derive(Debug, thiserror::Error)]
 pub enum PerceptionError {
@@ -130,8 +134,8 @@ pub struct Stretch {
     pub points_m: Vec<[f64; 2]>,
     /// Path vertex of each point.
     pub path_index: Vec<usize>,
-    /// How far along it the executor would like to drive before its next look, metres:
-    /// a blockage nearer than this widens the look and plans a detour.
+    /// Clear ground the executor needs along it to drive on at all, metres: a blockage
+    /// nearer than this widens the look and plans a detour.
     pub need_m: f64,
 }
 

@@ -75,8 +75,8 @@ const IMAGE_MARGIN_M: f64 = 24.0;
 /// pan's half-diagonal (0.94 m) and a margin, so the rover can turn in place there.
 pub const TURN_CLEAR_M: f64 = 1.2;
 /// Mission time allowed for the drive beyond the default mission's own, mission
-/// seconds per metre to the goal (60 m/h, the speed target, halved).
-const TIMEOUT_S_PER_M: f64 = 120.0;
+/// seconds per metre to the goal (15 m/h: a quarter of the speed target, for rovers that stop to look every 2 m on rocky ground).
+const TIMEOUT_S_PER_M: f64 = 240.0;
 
 /// How to run a campaign.
 #[derive(Clone, Debug)]
