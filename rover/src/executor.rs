@@ -1085,4 +1085,201 @@ mod tests {
         let closer = ex.steer(Pose2::default(), [0.05, 0.0]);
         assert!((closer.speed_mps - 0.05).abs() < 1e-12, "slows down on the last metre");
     }
+
+    /// As [`run`], with eyes: each look is answered at once by `eyes` (the stretch to
+    /// its answer), as the rover's perception would after its captures.
+    fn run_seeing(
+        ex: &mut Executor,
+        chassis: &mut FlatChassis,
+        end: f64,
+        mut eyes: impl FnMut(&Stretch) -> Result<crate::perception::Seen, String>,
+    ) -> (Vec<Output>, f64) {
+        let period = 0.5;
+        let mut dr = DeadReckoning::new(chassis.truth);
+        let (mut all, mut closest) = (Vec::new(), f64::INFINITY);
+        let mut now = 0.0;
+        dr.update(period, chassis.wheel_m, &ImuReading { gyro_radps: [0.0; 3], accel_mps2: [0.0, 0.0, 3.711] });
+        let mut answer = None;
+        while now < end && !ex.finished() {
+            let mut out = match answer.take() {
+                Some(s) => ex.sight(t(now), dr.estimate(), s),
+                None => Vec::new(),
+            };
+            out.extend(ex.advance(t(now), dr.estimate(), chassis.fault.as_ref()));
+            for o in out {
+                match &o {
+                    Output::Drive(c) => {
+                        chassis.cmd = *c;
+                        chassis.cmd_at = now;
+                    }
+                    Output::Look { request, stretch } => {
+                        answer = Some(Sight { request: *request, outcome: eyes(stretch) });
+                    }
+                    _ => {}
+                }
+                all.push(o);
+            }
+            let imu = chassis.step(now, period);
+            now += period;
+            dr.update(period, chassis.wheel_m, &imu);
+            closest = closest.min((chassis.truth.x_m - 5.0).hypot(chassis.truth.y_m));
+        }
+        (all, closest)
+    }
+
+    /// Eyes on flat ground with one rock at (5, 0): blocked where the stretch comes within
+    /// `reach` of it; the detour `detour` (if any) offered when the rover cannot drive on.
+    fn rock_eyes(
+        reach: f64,
+        detour: Option<Vec<[f64; 2]>>,
+    ) -> impl FnMut(&Stretch) -> Result<crate::perception::Seen, String> {
+        move |s: &Stretch| {
+            let length_m = s.length_m();
+            let mut along = 0.0;
+            let mut blocked = None;
+            'walk: for seg in s.points_m.windows(2) {
+                let l = (seg[1][0] - seg[0][0]).hypot(seg[1][1] - seg[0][1]);
+                for k in 0..=100 {
+                    let f = k as f64 / 100.0;
+                    let p = [seg[0][0] + f * (seg[1][0] - seg[0][0]), seg[0][1] + f * (seg[1][1] - seg[0][1])];
+                    if (p[0] - 5.0).hypot(p[1]) < reach {
+                        blocked =
+                            Some(crate::perception::SeenBlock { at_m: p, along_m: along + f * l, by: "a rock".into() });
+                        break 'walk;
+                    }
+                }
+                along += l;
+            }
+            let clear_m = blocked.as_ref().map_or(length_m, |b| b.along_m);
+            let detour = match (&blocked, &detour) {
+                (Some(_), Some(points_m)) if clear_m < s.need_m => {
+                    let mut length_m = 0.0;
+                    let mut last = s.points_m[0];
+                    for p in points_m {
+                        length_m += (p[0] - last[0]).hypot(p[1] - last[1]);
+                        last = *p;
+                    }
+                    // It rejoins the straight route on the stretch's last segment.
+                    let rejoin_segment = s.points_m.len() - 2;
+                    Some(vap_mapping::detour::Detour {
+                        points_m: points_m.clone(),
+                        length_m,
+                        rejoin_along_m: 0.0,
+                        rejoin_segment,
+                    })
+                }
+                _ => None,
+            };
+            Ok(crate::perception::Seen {
+                clear_m,
+                length_m,
+                blocked,
+                detour,
+                views: 1,
+                known_posts: 100,
+                compute_ms: 5.0,
+            })
+        }
+    }
+
+    fn straight(id: &str) -> Teleprogram {
+        Teleprogram {
+            id: id.into(),
+            tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[10.0, 0.0]] } }],
+            network: None,
+        }
+    }
+
+    #[test]
+    fn a_seeing_rover_looks_every_stretch_and_drives_only_what_it_saw_clear() {
+        let mut ex = Executor::new(straight("p"), DriveParams::at_speed(0.1).looking_every(2.0), t(0.0));
+        let mut c = chassis();
+        let mut looks = Vec::new();
+        let (out, _) = run_seeing(&mut ex, &mut c, 2000.0, |s| {
+            looks.push(s.points_m[0]);
+            rock_eyes(0.0, None)(s)
+        });
+        assert!(ex.finished() && ex.fault().is_none(), "{:?}", events(&out));
+        assert!((c.truth.x_m - 10.0).abs() < 0.15, "{:?}", c.truth);
+        // A look at the start, then one about every 2 m until the stretch reaches the end.
+        assert!((4..=6).contains(&looks.len()), "{looks:?}");
+        assert_eq!(looks[0], [0.0, 0.0]);
+        for w in looks.windows(2) {
+            let d = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+            assert!(d > 1.5 && d < 2.2, "{d} m between looks: {looks:?}");
+        }
+        let perceived =
+            out.iter().filter(|o| matches!(o, Output::Event { event: TaskEventKind::Perceived { .. }, .. })).count();
+        assert_eq!(perceived, looks.len());
+    }
+
+    #[test]
+    fn a_rock_seen_ahead_is_passed_on_the_detour_and_the_route_rejoined() {
+        let mut ex = Executor::new(straight("p"), DriveParams::at_speed(0.1).looking_every(2.0), t(0.0));
+        let mut c = chassis();
+        let detour = vec![[4.0, 1.5], [6.0, 1.5], [7.0, 0.0]];
+        let (out, closest) = run_seeing(&mut ex, &mut c, 4000.0, rock_eyes(1.2, Some(detour)));
+        let ev = events(&out);
+        assert!(ex.finished() && ex.fault().is_none(), "{ev:?}");
+        assert!(ev.iter().any(|e| e.contains("Detoured") && e.contains("a rock")), "{ev:?}");
+        assert!(closest > 1.2, "the rover came within {closest:.2} m of the rock");
+        assert!((c.truth.x_m - 10.0).hypot(c.truth.y_m) < 0.15, "{:?}", c.truth);
+    }
+
+    #[test]
+    fn a_block_with_no_way_round_and_no_alternative_stops_in_the_safe_mode_short_of_it() {
+        let mut ex = Executor::new(straight("p"), DriveParams::at_speed(0.1).looking_every(2.0), t(0.0));
+        let mut c = chassis();
+        let (out, closest) = run_seeing(&mut ex, &mut c, 4000.0, rock_eyes(1.2, None));
+        let reason = ex.fault().expect("stopped").to_string();
+        assert!(
+            reason.contains("safe mode") && reason.contains("no way round") && reason.contains("a rock"),
+            "{reason}"
+        );
+        assert!(closest > 1.2 + 0.4, "stopped {closest:.2} m from the rock");
+        assert_eq!(ex.state(), RoverState::Fault);
+        assert_eq!(ex.last_drive(), Some(DriveCommand::stop()));
+        assert!(events(&out).iter().any(|e| e.contains("Failed")));
+    }
+
+    #[test]
+    fn a_route_seen_blocked_is_left_for_an_alternative_at_a_branch_point() {
+        let mut ex =
+            Executor::new(rerouting_program(&["r2", "r1"]), DriveParams::at_speed(0.2).looking_every(2.0), t(0.0));
+        let mut c = chassis();
+        let (out, _) = run_seeing(&mut ex, &mut c, 6000.0, rock_eyes(1.2, None));
+        let ev = events(&out);
+        // r2 shares the blocked stretch; r1 leaves r0 at its start.
+        assert!(
+            ev.iter().any(|e| e.contains("Rerouted") && e.contains("to_route: \"r1\"") && e.contains("seen")),
+            "{ev:?}"
+        );
+        assert!(ex.fault().is_none(), "{ev:?}");
+        assert!((c.truth.x_m - 8.0).hypot(c.truth.y_m) < 0.2, "{:?}", c.truth);
+    }
+
+    #[test]
+    fn a_look_not_answered_or_failed_stops_the_rover_and_a_stale_answer_is_ignored() {
+        let params = DriveParams::at_speed(0.1).looking_every(2.0);
+        // Never answered: the look times out into the safe mode.
+        let mut ex = Executor::new(straight("p"), params, t(0.0));
+        let out = ex.advance(t(0.0), Estimate::default(), None);
+        assert!(out.iter().any(|o| matches!(o, Output::Look { request: 1, .. })), "{out:?}");
+        assert!(
+            ex.advance(t(100.0), Estimate::default(), None).iter().all(|o| !matches!(o, Output::Drive(d) if d.moves()))
+        );
+        assert_eq!(ex.state(), RoverState::Moving);
+        ex.advance(t(params.look_timeout_s + 1.0), Estimate::default(), None);
+        assert!(ex.fault().unwrap().contains("look 1 not answered"), "{:?}", ex.fault());
+        // Answered with a failure: the safe mode, with the reason.
+        let mut ex = Executor::new(straight("p"), params, t(0.0));
+        ex.advance(t(0.0), Estimate::default(), None);
+        let stale = ex.sight(t(1.0), Estimate::default(), Sight { request: 7, outcome: Err("old".into()) });
+        assert!(stale.is_empty() && ex.fault().is_none());
+        ex.sight(t(2.0), Estimate::default(), Sight { request: 1, outcome: Err("camera 2 image is 10x10 px".into()) });
+        assert!(ex.fault().unwrap().contains("the look failed: camera 2 image is 10x10 px"), "{:?}", ex.fault());
+        // A blind executor never looks.
+        let mut blind = Executor::new(straight("p"), DriveParams::at_speed(0.1), t(0.0));
+        assert!(blind.advance(t(0.0), Estimate::default(), None).iter().all(|o| !matches!(o, Output::Look { .. })));
+    }
 }

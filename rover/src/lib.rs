@@ -354,7 +354,8 @@ fn world_model(config: &RoverConfig) -> anyhow::Result<Option<perception::WorldM
         vap_mapping::local::PerceptionParams::default(),
         // The rover's geometry with a margin on its clearance for the map's errors.
         vap_mapping::layers::TraversabilityParams {
-            clearance_m: vap_mapping::layers::TraversabilityParams::default().clearance_m - perception::CLEARANCE_MARGIN_M,
+            clearance_m: vap_mapping::layers::TraversabilityParams::default().clearance_m
+                - perception::CLEARANCE_MARGIN_M,
             ..vap_mapping::layers::TraversabilityParams::default()
         },
         vap_mapping::routes::RouteParams::default(),
