@@ -739,4 +739,137 @@ mod tests {
         // Same inputs, same bytes.
         assert_eq!(orbiter_pair(&site, &o, (0.0, 0.0), "p", t(5.0)).unwrap(), products);
     }
+
+    /// The rover's eyes on the simulated Mars, without the network: the look cycle of
+    /// `rover::perception` fed with captures rendered by this hardware, from the true
+    /// pose (the estimate of a rover that has not moved yet).
+    fn look(
+        hw: &mut Hardware,
+        world: &mut rover::perception::WorldModel,
+        stretch: rover::perception::Stretch,
+    ) -> rover::perception::Sight {
+        use rover::perception::{LookCycle, Next};
+        let (mut cycle, mut next) = LookCycle::start(world, 1, stretch, hw.truth());
+        let mut id = 0;
+        loop {
+            let view = match next {
+                Next::Done(sight) => return sight,
+                Next::Capture(view) => view,
+            };
+            id += 1;
+            let images: Vec<(u32, u32, Vec<u8>)> = hw
+                .capture(id, view.pan_deg, view.tilt_deg, 512)
+                .unwrap()
+                .render()
+                .unwrap()
+                .into_iter()
+                .map(|m| match m {
+                    Message::CameraImage { width, height, pixels, .. } => (width, height, pixels),
+                    other => panic!("{other:?}"),
+                })
+                .collect();
+            next = cycle.captured(world, view, images.try_into().unwrap());
+        }
+    }
+
+    #[test]
+    fn the_rovers_eyes_see_a_rock_above_its_clearance_on_the_way_and_plan_a_way_round_it() {
+        use vap_mapping::mast::MastCameras;
+        let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.15), ..WorldSection::default() };
+        let site = Arc::new(site_for(&world_cfg, 3).unwrap());
+        // A rock 0.45-0.8 m tall with clear ground on the 5 m before it and around the start.
+        let mut rocks = Vec::new();
+        site.rocks_in(-40.0, -40.0, 40.0, 40.0, |r| rocks.push(r));
+        let tall = |r: &vap_terrain::site::Rock| r.height > 0.2;
+        let rock = rocks
+            .iter()
+            .filter(|r| (0.45..0.8).contains(&r.height))
+            .find(|r| {
+                let start = (r.x - 5.0, r.y);
+                !rocks.iter().any(|o| {
+                    tall(o)
+                        && !std::ptr::eq(o, *r)
+                        && ((o.x - r.x).abs() < 7.0 && (o.y - r.y).abs() < 3.5
+                            || (o.x - start.0).hypot(o.y - start.1) < 2.0)
+                })
+            })
+            .expect("a lone rock on the site")
+            .clone();
+        let mut hw = Hardware::new(site.clone(), (rock.x - 5.0, rock.y, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        // The rover's cameras: the mast as built (what its calibration finds to 0.003 deg).
+        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
+        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
+        let cams = mast.cameras(&level, PanTilt::default()).unwrap();
+        let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
+        let mut world = rover::perception::WorldModel::new(
+            mast,
+            vap_mapping::local::PerceptionParams::default(),
+            vap_mapping::layers::TraversabilityParams {
+                clearance_m: 0.3 - rover::perception::CLEARANCE_MARGIN_M,
+                ..Default::default()
+            },
+            vap_mapping::routes::RouteParams::default(),
+            rover::perception::EyesParams::default(),
+        )
+        .unwrap();
+        let start = hw.truth();
+        let stretch = rover::perception::Stretch {
+            points_m: vec![[start.x_m, start.y_m], [rock.x + 3.0, rock.y]],
+            path_index: vec![0, 0],
+            need_m: 8.0,
+        };
+        let sight = look(&mut hw, &mut world, stretch);
+        let seen = sight.outcome.expect("the look succeeds");
+        let blocked = seen.blocked.clone().expect("the rock blocks the way");
+        let to_rock = (blocked.at_m[0] - rock.x).hypot(blocked.at_m[1] - rock.y);
+        println!(
+            "rock {:.2} m tall, radius {:.2} m at ({:.1}, {:.1}); blocked {:.2} m from its centre by {}; {} views, {:.0} ms",
+            rock.height, rock.radius, rock.x, rock.y, to_rock, blocked.by, seen.views, seen.compute_ms
+        );
+        assert!(
+            to_rock < rock.radius + 1.2 && to_rock > rock.radius,
+            "blocked {to_rock:.2} m from the rock: {blocked:?}"
+        );
+        let detour = seen.detour.expect("a way round");
+        let mut path = vec![[start.x_m, start.y_m]];
+        path.extend(&detour.points_m);
+        // The belly pan (half-width 0.5 m) never over the rock.
+        for seg in path.windows(2) {
+            for k in 0..=40 {
+                let f = k as f64 / 40.0;
+                let p = [seg[0][0] + f * (seg[1][0] - seg[0][0]), seg[0][1] + f * (seg[1][1] - seg[0][1])];
+                let d = (p[0] - rock.x).hypot(p[1] - rock.y);
+                assert!(d > rock.radius + 0.5, "the detour passes {d:.2} m from the rock: {path:?}");
+            }
+        }
+        // The local map against the truth within 6 m of the mast, in the rover's frame
+        // (heights relative to the rover's own, as it knows them).
+        let map = world.map().unwrap().dem();
+        let (mut sq, mut n, mut visible) = (0.0, 0usize, 0usize);
+        for row in 0..map.height() {
+            for col in 0..map.width() {
+                let (x, y) = map.post_xy(col, row);
+                let (dx, dy) = (x - start.x_m, y - start.y_m);
+                let (range, bearing) = (dx.hypot(dy), dy.atan2(dx).to_degrees());
+                // The far view's ground footprint from 2.5 to 6 m, away from the rock.
+                if !(2.5..=6.0).contains(&range)
+                    || bearing.abs() > 12.0
+                    || (x - rock.x).hypot(y - rock.y) < rock.radius + 0.3
+                {
+                    continue;
+                }
+                visible += 1;
+                let z = map.heights()[row * map.width() + col];
+                if z.is_finite() {
+                    let truth = site.height(x, y) - start.z_m;
+                    sq += (f64::from(z) - truth).powi(2);
+                    n += 1;
+                }
+            }
+        }
+        let rmse = (sq / n as f64).sqrt();
+        let known = n as f64 / visible as f64;
+        println!("local map 2.5-6 m ahead, +-12 deg: RMSE {rmse:.4} m over {n} posts, {:.1} % known", 100.0 * known);
+        assert!(rmse < 0.05 && known > 0.8, "RMSE {rmse} m, {known} known");
+    }
 }

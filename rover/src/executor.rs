@@ -147,7 +147,7 @@ impl DriveParams {
             lookahead_m: 4.0,
             stop_margin_m: 0.5,
             min_progress_m: 0.3,
-            look_timeout_s: 1800.0,
+            look_timeout_s: 3600.0,
         }
     }
 

@@ -230,6 +230,11 @@ async fn flush(onboard: &mut OnBoard, outbox: &Outbox, out: &mut Outgoing) -> an
     Ok(())
 }
 
+/// How long the eyes wait for a capture's three images, mission seconds. The mast would
+/// answer in a second or two; the simulated one renders in wall time, which a scaled
+/// clock turns into minutes (60x: 30 s of rendering under load is 30 mission minutes).
+pub const CAPTURE_TIMEOUT_S: f64 = 1800.0;
+
 /// A look for the eyes: the executor's request and the pose estimate it is made from.
 #[derive(Debug)]
 struct LookJob {
@@ -388,7 +393,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 look_rx,
                 sight_tx,
                 clock.clone(),
-                MissionDuration::from_secs_f64(600.0),
+                MissionDuration::from_secs_f64(CAPTURE_TIMEOUT_S),
             );
             tokio::spawn(async move {
                 if let Err(e) = task.await {

@@ -39,7 +39,7 @@ use vap_mapping::detour::{Detour, DetourParams, plan_detour};
 use vap_mapping::layers::{Traversability, TraversabilityParams};
 use vap_mapping::local::{
     Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points, check_stretch,
-    world_from_rover,
+    hazard_map_known, world_from_rover,
 };
 use vap_mapping::mast::MastCameras;
 use vap_mapping::routes::RouteParams;
@@ -47,8 +47,9 @@ use vap_protocol::hardware::Pose3;
 use vap_vision::GrayImage;
 
 /// What the rover's hazard map takes off its clearance, metres: a rock measured a few
-/// centimetres below the clearance may stand above it (the map's errors, a hidden side).
-pub const CLEARANCE_MARGIN_M: f64 = 0.05;
+/// centimetres below the clearance may stand above it (the map's errors, a hidden side,
+/// the 0.15 m hazard grid's means over 3 x 3 posts, which round a rock's top off).
+pub const CLEARANCE_MARGIN_M: f64 = 0.08;
 
 /// Errors of the rover's perception.
 #[derive(Debug, thiserror::Error)]
@@ -100,6 +101,10 @@ pub struct EyesParams {
     pub standing_m: f64,
     /// The fewest known posts shared with the model for a vertical registration.
     pub min_overlap_posts: usize,
+    /// A footprint of which at least this fraction is known is a hazard when its known
+    /// posts break a limit (`vap_mapping::local::hazard_map_known`; the map's default is
+    /// 0.5): what the rover saw of a rock at the edge of what it saw still stops it.
+    pub min_known_for_hazard: f64,
 }
 
 impl Default for EyesParams {
@@ -112,6 +117,7 @@ impl Default for EyesParams {
             side_pan_deg: 24.0,
             standing_m: 2.0,
             min_overlap_posts: 200,
+            min_known_for_hazard: 0.2,
         }
     }
 }
@@ -350,7 +356,10 @@ impl WorldModel {
     /// The hazard map of the fused model (`None` before the first capture).
     pub fn hazards(&self) -> Result<Option<HazardMap>, PerceptionError> {
         match &self.map {
-            Some(m) => Ok(Some(m.hazards(self.params.hazard_factor, &self.rover)?)),
+            Some(m) => {
+                let dem = m.coarsened(self.params.hazard_factor)?.dem();
+                Ok(Some(hazard_map_known(&dem, &self.rover, self.eyes.min_known_for_hazard)?))
+            }
             None => Ok(None),
         }
     }
@@ -400,7 +409,9 @@ impl WorldModel {
             None => seen.clear_m = length_m,
             Some(b) => {
                 let along = start + b.along_m;
-                seen.clear_m = along;
+                // Blocked right where the skipped ground ends: that ground borders what
+                // blocks, so none of it is clear.
+                seen.clear_m = if start > 0.0 && b.along_m < step { 0.0 } else { along };
                 seen.blocked = Some(SeenBlock { at_m: b.at_m, along_m: along, by: describe(b) });
                 if plan && along < stretch.need_m {
                     let mut detour_params = self.detour.clone();

@@ -567,6 +567,17 @@ pub const MIN_KNOWN_FOR_HAZARD: f64 = 0.5;
 /// [`MIN_KNOWN_FOR_HAZARD`] of it is known and its known posts alone break a limit (a
 /// rock whose far side is hidden); otherwise it stays unknown.
 pub fn hazard_map(dem: &Dem, rover: &TraversabilityParams) -> Result<HazardMap, LocalError> {
+    hazard_map_known(dem, rover, MIN_KNOWN_FOR_HAZARD)
+}
+
+/// As [`hazard_map`], a partly unknown footprint being a hazard when at least `min_known`
+/// of it (in (0, 1]) is known and its known posts break a limit: the rover, which must
+/// not drive over what it saw of a rock even when it saw little of it, asks for less
+/// than the map's default.
+pub fn hazard_map_known(dem: &Dem, rover: &TraversabilityParams, min_known: f64) -> Result<HazardMap, LocalError> {
+    if !(min_known > 0.0 && min_known <= 1.0) {
+        return Err(LocalError::BadParameter { name: "min_known", value: min_known, expected: "in (0, 1]" });
+    }
     let mut layers = compute_layers(dem, rover)?;
     let shape = FootprintShape::new(rover, dem.spacing());
     let n = layers.traversability.len();
@@ -582,7 +593,7 @@ pub fn hazard_map(dem: &Dem, rover: &TraversabilityParams) -> Result<HazardMap, 
     };
     for i in 0..n {
         if class[i] == Traversability::Unknown {
-            let Some((fit, _)) = shape.measure_known(dem, i % w, i / w, MIN_KNOWN_FOR_HAZARD) else { continue };
+            let Some((fit, _)) = shape.measure_known(dem, i % w, i / w, min_known) else { continue };
             let c = breaks(fit.slope_deg, fit.step_m, fit.roughness_m, fit.bump_m);
             if c != 0 {
                 class[i] = Traversability::Hazard;
