@@ -17,7 +17,9 @@
 //!   changes after.
 //! - When both views of one acquisition of the orbiter's stereo pair have
 //!   arrived (two `ImageProduct`s, views 1 and 2, the same acquisition time),
-//!   it asks for the site map to be built from them, once per mission.
+//!   it asks for the site map to be built from them, once per mission: a
+//!   station restarted with a map it had built reloads that one instead
+//!   ([`Station::map_reloading`], [`Station::map_reloaded`]).
 //! - Everything else that arrives (telemetry, events, data, heartbeats) only
 //!   gets recorded by the caller.
 
@@ -150,6 +152,31 @@ impl Station {
     /// Whether the site map was asked for.
     pub fn map_requested(&self) -> bool {
         self.map_requested
+    }
+
+    /// The station restarted with a site map it had built: it is being reloaded
+    /// from the run folder, so a pair arriving meanwhile builds nothing.
+    pub fn map_reloading(&mut self) {
+        self.map_requested = true;
+        self.views.clear();
+    }
+
+    /// The site map built before the restart is reloaded (`Ok`), or could not be
+    /// (`Err`, why: then the next pair builds it again). Reloaded, it is as if just
+    /// built ([`Station::map_done`]), unless the station had planned its program
+    /// on it already (`planned_before`: the program is in the store, uploaded).
+    pub fn map_reloaded(&mut self, result: Result<(), String>, planned_before: bool) -> Vec<Action> {
+        match result {
+            Ok(()) if planned_before => {
+                self.planning_asked = true;
+                Vec::new()
+            }
+            Ok(()) => self.map_done(Ok(())),
+            Err(_) => {
+                self.map_requested = false;
+                Vec::new()
+            }
+        }
     }
 
     /// The site map is built (`Ok`) or could not be (`Err`, why).
@@ -350,6 +377,36 @@ mod tests {
         assert!(st.map_requested());
         // Later views (a second acquisition) ask for nothing more.
         assert!(st.received(&view(2, 90.0)).is_empty());
+    }
+
+    #[test]
+    fn a_site_map_reloaded_after_a_restart_is_not_built_again_and_planned_on_unless_planned_before() {
+        // Reloading: a pair arriving meanwhile builds nothing; reloaded, the program is planned on it.
+        let mut st = planned_station();
+        st.map_reloading();
+        assert!(st.received(&view(1, 60.0)).is_empty() && st.received(&view(2, 60.0)).is_empty());
+        assert_eq!(st.map_reloaded(Ok(()), false), vec![Action::PlanProgram]);
+        assert!(st.map_done(Ok(())).is_empty(), "planning is asked for once");
+        // Planned (and uploaded) before the restart: not planned again.
+        let mut st = planned_station();
+        st.map_reloading();
+        assert!(st.map_reloaded(Ok(()), true).is_empty());
+        assert!(st.map_done(Ok(())).is_empty());
+        assert!(st.tick(s(500.0)).is_empty(), "nothing to upload again");
+        // The reload failed: the next pair builds the map.
+        let mut st = planned_station();
+        st.map_reloading();
+        assert!(st.map_reloaded(Err("dem.tif is gone".into()), false).is_empty());
+        assert!(st.outcome().is_none(), "a failed reload ends nothing");
+        assert!(st.received(&view(1, 90.0)).is_empty());
+        assert!(matches!(st.received(&view(2, 90.0)).as_slice(), [Action::BuildMap(_)]));
+        // Operator mode and a given program plan nothing on a reloaded map.
+        let mut st = Station::new(Plan { program: None, upload_at: s(30.0), deadline: s(1000.0), automatic: false });
+        st.map_reloading();
+        assert!(st.map_reloaded(Ok(()), false).is_empty());
+        let mut st = station();
+        st.map_reloading();
+        assert!(st.map_reloaded(Ok(()), false).is_empty());
     }
 
     #[test]

@@ -18,7 +18,9 @@
 //! only then acknowledged; copies are recorded as duplicates in
 //! `earth-records.jsonl` and not acted on. A station restarted on its run
 //! folder goes on from its store: the transport's state, the programs and
-//! their status, the outcome if it was known. In operator mode
+//! their status, the outcome if it was known, and the site map it had built
+//! (reloaded from the run folder, [`map::reload`], so that it plans again
+//! without a new orbiter pair). In operator mode
 //! (`operator_mode`) it plans and uploads nothing by itself: an operator does
 //! both through the API ([`api`]). Every record it stores is mirrored as JSON
 //! for outside watchers ([`watch`]).
@@ -79,6 +81,13 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     let light_time = vap_link::model::LightTime::from_config(&config.link.light_time);
     // What the station concluded before a restart, if anything.
     let restored = restored(&store, config.teleprogram.as_ref().map(|p| p.id.as_str()))?;
+    // The site map it had built before a restart (reloaded from the run folder),
+    // and whether it had planned and uploaded its own program on it.
+    let map_before = store.site_map_report()?;
+    let planned_before = store
+        .programs()?
+        .iter()
+        .any(|r| r.source == store::ProgramSource::Automatic && r.status != store::ProgramStatus::Stored);
     let (upload_tx, mut upload_rx) = tokio::sync::mpsc::channel::<api::UploadOrder>(16);
     let mission = api::MissionContext {
         link: config.link.clone(),
@@ -113,8 +122,8 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     }
     let mut restored_actions = station.restore(restored);
     let mut shutdown = vap_net::shutdown();
-    // The site map is built on a blocking thread; its result comes back here.
-    let (map_tx, mut map_rx) = tokio::sync::mpsc::unbounded_channel::<anyhow::Result<SiteMap>>();
+    // The site map is built (or reloaded) on a blocking thread; its result comes back here.
+    let (map_tx, mut map_rx) = tokio::sync::mpsc::unbounded_channel::<MapResult>();
     // So is the planning.
     let (plan_tx, mut plan_rx) = tokio::sync::mpsc::unbounded_channel::<Result<Planned, String>>();
     let mut map_status = MapState::Missing;
@@ -132,6 +141,14 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     };
     for action in restored_actions.drain(..) {
         act(action, &mut ctx, &mut recorder, &mut map_status).await?;
+    }
+    if let Some(report) = map_before {
+        // Restarted: the map it built is in the run folder (a new pair builds nothing meanwhile).
+        station.map_reloading();
+        let (tx, dir) = (map_tx.clone(), config.common.run_dir.clone());
+        tokio::task::spawn_blocking(move || {
+            let _ = tx.send(MapResult::Reloaded(map::reload(&dir, report)));
+        });
     }
 
     loop {
@@ -193,26 +210,38 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
             }
             Some(result) = map_rx.recv() => {
                 let now = clock.now();
-                let done = match result {
-                    Ok(map) => {
-                        let report = &map.report;
-                        tracing::info!(%now, craters = report.craters, rocks = report.rocks, known = report.known_fraction, "site map ready");
-                        recorder.map(MapEvent::Ready(Box::new(report.clone())), now)?;
-                        hub.map_ready(&report.files).await?;
+                let actions = match result {
+                    MapResult::Reloaded(Ok(map)) => {
+                        tracing::info!(%now, posts = ?map.report.posts, "site map reloaded from the run folder (built before the restart)");
                         map_status = MapState::Ready;
                         let map = Arc::new(map);
                         hub.set_site_map(map.clone());
                         ctx.map = Some(map);
-                        Ok(())
+                        station.map_reloaded(Ok(()), planned_before)
                     }
-                    Err(e) => {
+                    MapResult::Reloaded(Err(e)) => {
+                        tracing::warn!(%now, error = %format!("{e:#}"), "the site map built before the restart could not be reloaded: the next orbiter pair builds it again");
+                        station.map_reloaded(Err(format!("{e:#}")), planned_before)
+                    }
+                    MapResult::Built(Ok(map)) => {
+                        let report = &map.report;
+                        tracing::info!(%now, craters = report.craters, rocks = report.rocks, known = report.known_fraction, "site map ready");
+                        recorder.map(MapEvent::Ready(Box::new(report.clone())), now)?;
+                        hub.map_ready(report).await?;
+                        map_status = MapState::Ready;
+                        let map = Arc::new(map);
+                        hub.set_site_map(map.clone());
+                        ctx.map = Some(map);
+                        station.map_done(Ok(()))
+                    }
+                    MapResult::Built(Err(e)) => {
                         tracing::error!(%now, error = %format!("{e:#}"), "the site map could not be built");
                         recorder.map(MapEvent::Failed { error: format!("{e:#}") }, now)?;
                         map_status = MapState::Failed;
-                        Err(format!("{e:#}"))
+                        station.map_done(Err(format!("{e:#}")))
                     }
                 };
-                for action in station.map_done(done) {
+                for action in actions {
                     act(action, &mut ctx, &mut recorder, &mut map_status).await?;
                 }
             }
@@ -318,6 +347,14 @@ fn restored(store: &store::Store, given: Option<&str>) -> anyhow::Result<Option<
     })
 }
 
+/// The site map, from the orbiter's pair or reloaded after a restart.
+enum MapResult {
+    /// Built from the pair.
+    Built(anyhow::Result<SiteMap>),
+    /// Reloaded from the run folder: the map built before the station restarted.
+    Reloaded(anyhow::Result<SiteMap>),
+}
+
 /// A program planned on the map, and what to record of it.
 struct Planned {
     program: vap_protocol::Teleprogram,
@@ -327,7 +364,7 @@ struct Planned {
 /// What the actions act on.
 struct Ctx<'a> {
     outbox: &'a Outbox,
-    map_tx: &'a tokio::sync::mpsc::UnboundedSender<anyhow::Result<SiteMap>>,
+    map_tx: &'a tokio::sync::mpsc::UnboundedSender<MapResult>,
     plan_tx: &'a tokio::sync::mpsc::UnboundedSender<Result<Planned, String>>,
     /// The site map, once built.
     map: Option<Arc<SiteMap>>,
@@ -376,7 +413,7 @@ async fn act(
             *map_status = MapState::Building;
             let (tx, dir) = (ctx.map_tx.clone(), ctx.run_dir.to_path_buf());
             tokio::task::spawn_blocking(move || {
-                let _ = tx.send(map::build(&pair, &dir));
+                let _ = tx.send(MapResult::Built(map::build(&pair, &dir)));
             });
         }
         Action::PlanProgram => {

@@ -11,6 +11,9 @@
 //!   its mission times of sending and of arrival, a JSON summary of its body and,
 //!   for data and image products, the bytes;
 //! - `map_files`: the site map's files in the run folder;
+//! - `site_map`: what the site map's build reported (its DEM's size, its files),
+//!   stored with its file list once it is built, so that a restarted station
+//!   reloads the map from the run folder ([`Store::site_map_report`]);
 //! - `journal`: the station's end of the reliable transport (`vap-transport`:
 //!   what it received of the rover's streams, its uploads not yet
 //!   acknowledged), written in the transaction that stores what the transport
@@ -25,6 +28,7 @@ use rusqlite::{Connection, OptionalExtension as _, params};
 use rusqlite_migration::{M, Migrations};
 use serde::Serialize;
 use vap_clock::MissionTime;
+use vap_mapping::site_map::SiteMapReport;
 use vap_protocol::teleprogram::ProgramFile;
 use vap_protocol::{AckOutcome, Envelope, Message, TaskEventKind, Teleprogram};
 
@@ -93,6 +97,13 @@ const MIGRATIONS: &[M<'static>] = &[
     ) STRICT;",
     ),
     M::up(vap_transport::journal::SCHEMA),
+    M::up(
+        "CREATE TABLE site_map (
+        id INTEGER PRIMARY KEY NOT NULL CHECK (id = 1),
+        report TEXT NOT NULL,
+        at_s REAL NOT NULL
+    ) STRICT;",
+    ),
 ];
 
 /// Where a teleprogram is in its life.
@@ -439,15 +450,31 @@ impl Store {
     /// Replaces the site map's file list.
     pub fn set_map_files(&mut self, files: &[MapFile], now: MissionTime) -> Result<()> {
         let tx = self.conn.transaction()?;
-        tx.execute("DELETE FROM map_files", [])?;
-        for f in files {
-            tx.execute(
-                "INSERT INTO map_files (name, content_type, bytes, at_s) VALUES (?1, ?2, ?3, ?4)",
-                params![f.name, f.content_type, f.bytes as i64, secs(now)],
-            )?;
-        }
+        replace_map_files(&tx, files, now)?;
         tx.commit()?;
         Ok(())
+    }
+
+    /// The site map is built: its build's report and its file list, in one transaction.
+    pub fn set_site_map(&mut self, report: &SiteMapReport, files: &[MapFile], now: MissionTime) -> Result<()> {
+        let json = serde_json::to_string(report).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+        let tx = self.conn.transaction()?;
+        replace_map_files(&tx, files, now)?;
+        tx.execute(
+            "INSERT INTO site_map (id, report, at_s) VALUES (1, ?1, ?2)
+             ON CONFLICT(id) DO UPDATE SET report = excluded.report, at_s = excluded.at_s",
+            params![json, secs(now)],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// What the build of the site map reported, once it was built (none before).
+    pub fn site_map_report(&self) -> Result<Option<SiteMapReport>> {
+        let json: Option<String> =
+            self.conn.query_row("SELECT report FROM site_map WHERE id = 1", [], |r| r.get(0)).optional()?;
+        json.map(|j| serde_json::from_str(&j).map_err(|e| StoreError::Corrupt(format!("the site map's report: {e}"))))
+            .transpose()
     }
 
     /// The site map's files, by name.
@@ -458,6 +485,17 @@ impl Store {
         })?;
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
+}
+
+fn replace_map_files(tx: &rusqlite::Transaction<'_>, files: &[MapFile], now: MissionTime) -> Result<()> {
+    tx.execute("DELETE FROM map_files", [])?;
+    for f in files {
+        tx.execute(
+            "INSERT INTO map_files (name, content_type, bytes, at_s) VALUES (?1, ?2, ?3, ?4)",
+            params![f.name, f.content_type, f.bytes as i64, secs(now)],
+        )?;
+    }
+    Ok(())
 }
 
 /// Inserts the record of a message that came down, and applies what it says of a stored program.
@@ -629,6 +667,29 @@ mod tests {
         assert_eq!(st.record_count().unwrap(), 4);
         assert_eq!(st.latest("teleprogram_ack").unwrap().unwrap().n, 4);
         assert_eq!(st.records(1, 2, Some("teleprogram_ack")).unwrap().iter().map(|r| r.n).collect::<Vec<_>>(), [2, 4]);
+    }
+
+    #[test]
+    fn the_site_maps_report_is_stored_with_its_files_and_read_back_after_a_reopen() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(FILE_NAME);
+        let dem = vap_dem::Dem::from_fn(0.0, 0.0, 1.0, 4, 3, |x, _| x as f32).unwrap();
+        let report = crate::map::report_of(&dem);
+        let files = vec![MapFile { name: "dem.tif".into(), content_type: "image/tiff".into(), bytes: 10 }];
+        {
+            let mut st = Store::open(&path).unwrap();
+            assert_eq!(st.site_map_report().unwrap(), None, "no map before it is built");
+            st.set_site_map(&report, &files, s(5.0)).unwrap();
+            // No clean close.
+            std::mem::forget(st);
+        }
+        let mut st = Store::open(&path).unwrap();
+        assert_eq!(st.site_map_report().unwrap().as_ref(), Some(&report));
+        assert_eq!(st.map_files().unwrap(), files);
+        let mut other = report.clone();
+        other.rocks = 7;
+        st.set_site_map(&other, &files, s(6.0)).unwrap();
+        assert_eq!(st.site_map_report().unwrap(), Some(other), "a map built again replaces the first");
     }
 
     #[test]

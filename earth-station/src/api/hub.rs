@@ -14,7 +14,7 @@ use tokio::sync::{broadcast, mpsc, oneshot};
 use vap_clock::{MissionTime, SharedClock};
 use vap_config::link::LinkConfig;
 use vap_config::scenario::{EarthSection, StartPose};
-use vap_mapping::site_map::SiteMap;
+use vap_mapping::site_map::{SiteMap, SiteMapReport};
 use vap_protocol::{Envelope, Teleprogram};
 
 use crate::store::{MapFile, ProgramRow, ProgramSource, Record, Store, StoreError};
@@ -168,13 +168,14 @@ impl Hub {
         *self.map.write().unwrap_or_else(|e| e.into_inner()) = Some(map);
     }
 
-    /// The site map is in the run folder: its files are listed in the store.
-    pub async fn map_ready(&self, report_files: &[String]) -> Result<Vec<MapFile>, StoreError> {
-        let report_files = report_files.to_vec();
+    /// The site map is in the run folder: its files are listed in the store, with
+    /// the build's report (what a restarted station reloads it by).
+    pub async fn map_ready(&self, report: &SiteMapReport) -> Result<Vec<MapFile>, StoreError> {
+        let report = report.clone();
         let (dir, now) = (self.run_dir.clone(), self.now());
         self.blocking(move |s| {
-            let files = map_files(&dir, &report_files);
-            s.set_map_files(&files, now)?;
+            let files = map_files(&dir, &report.files);
+            s.set_site_map(&report, &files, now)?;
             Ok(files)
         })
         .await

@@ -350,6 +350,15 @@ async fn the_live_stream_carries_each_record_with_its_mission_times_and_resumes_
     assert_eq!(v[0]["kind"], "link_stats");
 }
 
+/// A site map build's report that lists `files`.
+fn report_listing(files: &[&str]) -> vap_mapping::site_map::SiteMapReport {
+    let dem = vap_dem::Dem::from_fn(0.0, 0.0, 1.0, 3, 3, |x, _| x as f32).unwrap();
+    vap_mapping::site_map::SiteMapReport {
+        files: files.iter().map(|f| f.to_string()).collect(),
+        ..crate::map::report_of(&dem)
+    }
+}
+
 #[tokio::test]
 async fn map_files_are_served_from_the_run_folder_and_no_path_escapes_it() {
     let f = fixture();
@@ -360,7 +369,7 @@ async fn map_files_are_served_from_the_run_folder_and_no_path_escapes_it() {
     std::fs::write(f.dir.path().join("layers/slope.png"), b"png").unwrap();
     std::fs::write(f.dir.path().join("routes.geojson"), b"{}").unwrap();
     std::fs::write(f.dir.path().join("secret.txt"), b"no").unwrap();
-    f.hub.map_ready(&["hillshade.png".into(), "layers/".into(), "missing.tif".into()]).await.unwrap();
+    f.hub.map_ready(&report_listing(&["hillshade.png", "layers/", "missing.tif"])).await.unwrap();
     let (_, _, v) = f.call("GET", "/api/v1/map", Some(VIEWER), None).await;
     let names: Vec<&str> = v.as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["hillshade.png", "layers/slope.png", "routes.geojson"]);
@@ -405,7 +414,7 @@ async fn after_a_restart_without_a_clean_stop_the_api_answers_the_same() {
     f.hub.received(&from_rover(2, 34.0, data), MissionTime::from_secs_f64(36.0)).await.unwrap();
     f.hub.received(&link_stats(), MissionTime::from_secs_f64(49.0)).await.unwrap();
     std::fs::write(f.dir.path().join("dem.tif"), b"tiff").unwrap();
-    f.hub.map_ready(&["dem.tif".into()]).await.unwrap();
+    f.hub.map_ready(&report_listing(&["dem.tif"])).await.unwrap();
     let reads = [
         "/api/v1/teleprograms",
         "/api/v1/teleprograms/a",

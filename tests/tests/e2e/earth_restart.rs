@@ -1,8 +1,10 @@
 //! The Earth station as a real process, with the test standing in for the
-//! link and the rover on the Earth network: killed with SIGKILL mid-mission and
-//! started again on the same run folder, it has lost nothing it stored or that
-//! was acknowledged, its API answers the same, it does not upload its program
-//! again, and its next upload takes the next sequence number.
+//! link, the rover and the orbiter's relay on the Earth network: killed with
+//! SIGKILL mid-mission and started again on the same run folder, it has lost
+//! nothing it stored or that was acknowledged, its API answers the same, it
+//! plans on the site map it had built (reloaded from the run folder, with no
+//! new orbiter pair), it does not upload its program again, and its next upload
+//! takes the next sequence number.
 
 use std::io::{BufRead as _, Read as _, Write as _};
 use std::time::Duration;
@@ -73,14 +75,25 @@ pub(super) fn start(cfg: &std::path::Path, log: &std::path::Path) -> Station {
 }
 
 /// Polls `f` (up to 30 s) until it says yes.
-async fn until(what: &str, mut f: impl FnMut() -> bool) {
-    for _ in 0..300 {
+async fn until(what: &str, f: impl FnMut() -> bool) {
+    until_within(what, 30, f).await
+}
+
+/// Polls `f` (up to `limit_s` s) until it says yes.
+async fn until_within(what: &str, limit_s: u64, mut f: impl FnMut() -> bool) {
+    for _ in 0..limit_s * 10 {
         if f() {
             return;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    panic!("{what}: not within 30 s");
+    panic!("{what}: not within {limit_s} s");
+}
+
+/// Whether the station's mission state shows a site map.
+fn has_map(url: &str, token: &str) -> bool {
+    let (_, m) = http(url, "GET", "/api/v1/mission", token);
+    serde_json::from_str::<Value>(&m).is_ok_and(|m| !m["map"].is_null())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -117,7 +130,7 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
     let log = dir.path().join("earth-station.log");
 
     // The test is the link (statistics) and the rover (acknowledgements, telemetry).
-    let stats = super::play_link(&earth, clock.clone(), 1200);
+    let stats = super::play_link(&earth, clock.clone(), 3000);
     let mut uplink = Inbox::subscribe(&earth, keys::UPLINK_ALL, keys::carried_kinds(Direction::Uplink)).await.unwrap();
     let rover = Outbox::new(earth.clone(), Node::Rover, clock.clone());
     let down = |k| keys::carried_key(Direction::Downlink, k);
@@ -154,6 +167,20 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
         odometry_m: 0.0,
     };
     rover.send(&down(MessageKind::Telemetry), telemetry).await.unwrap();
+    // The orbiter's pair, as orbiter-sim renders it, comes down the relay: the station builds its map.
+    let site = orbiter_sim::hardware::site_for(&scenario.world, 5).unwrap();
+    let start_xy = (scenario.rover.start.x_m, scenario.rover.start.y_m);
+    let pair =
+        orbiter_sim::hardware::orbiter_pair(&site, &scenario.orbiter, start_xy, "orbiter-5", clock.now()).unwrap();
+    let orbiter = Outbox::new(earth.clone(), Node::OrbiterSim, clock.clone());
+    for view in pair {
+        orbiter.send(&down(MessageKind::ImageProduct), view).await.unwrap();
+    }
+    let url = first.url.clone();
+    until_within("the site map built", 240, || has_map(&url, &viewer)).await;
+    let goals = r#"{"id":"replan","goals":[{"at":[6.0,2.0],"name":"near"}],"from":[0.0,0.0]}"#;
+    let (status, planned_before) = post_json(&first.url, "/api/v1/plan", &operator, goals);
+    assert_eq!(status, 200, "{planned_before}");
     // A third program stored, never uploaded.
     let body3 = r#"{"id":"op-2","tasks":[{"type":"wait","duration_s":3}]}"#;
     assert_eq!(post_json(&first.url, "/api/v1/teleprograms", &operator, body3).0, 201);
@@ -188,6 +215,15 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
     }
     let rover_after = serde_json::from_str::<Value>(&http(&second.url, "GET", "/api/v1/mission", &viewer).1).unwrap();
     assert_eq!(rover_after["rover"], rover_before);
+    // The site map it had built is back (no new pair came): it plans as before.
+    let url = second.url.clone();
+    until_within("the site map reloaded after the restart", 60, || has_map(&url, &viewer)).await;
+    let (status, planned_after) = post_json(&second.url, "/api/v1/plan", &operator, goals);
+    assert_eq!(status, 200, "the planning call after the restart: {planned_after}");
+    let (before, after): (Value, Value) =
+        (serde_json::from_str(&planned_before).unwrap(), serde_json::from_str(&planned_after).unwrap());
+    assert_eq!(after["program"], before["program"], "the same program on the reloaded map");
+    assert_eq!(after["routes"], before["routes"]);
     // The automatic program is not uploaded again; the next upload is number 3.
     assert_eq!(http(&second.url, "POST", "/api/v1/teleprograms/op-2/upload", &operator).0, 202);
     assert_eq!(next_upload().await, ("op-2".into(), 3), "nothing else went up after the restart");
@@ -199,4 +235,5 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
     second.child.wait().unwrap();
     let log = std::fs::read_to_string(&log).unwrap();
     assert!(log.contains("already uploaded before this station started"), "{log}");
+    assert!(log.contains("site map reloaded"), "{log}");
 }
