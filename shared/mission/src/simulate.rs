@@ -27,7 +27,9 @@
 //! - a `[[restart]]` of the scenario (fault injection) kills the segment it
 //!   names with SIGKILL at its mission time and starts it again `down_s`
 //!   later with the same configuration, its log and output appended to; the
-//!   restarted Earth station's API is on a new port (`operator.json` names the first).
+//!   restarted process listens on new ports: `operator.json` is written again
+//!   with a restarted Earth station's new API URL as soon as it prints it, and
+//!   `endpoints.json` once the process is ready.
 //!
 //! Run folder:
 //! - `scenario.toml`: the effective scenario, every default filled in;
@@ -35,8 +37,8 @@
 //! - `calibration/`: the rover's mast calibrated on the two-plane target before
 //!   the mission ([`crate::mast_calibration`]: images, marks, camera files, errors);
 //! - `endpoints.json`: where each process of each network listens (for outside
-//!   observers), written once every process has reported it, with the Earth
-//!   station's web API under `api`;
+//!   observers), written once every process has reported it (and again when a
+//!   restarted one is ready), with the Earth station's web API under `api`;
 //! - `operator.json`: the API's `url`, `operator_token` and `viewer_token`
 //!   (fresh for every run, like the operator key in the Earth station's and the
 //!   rover's configuration), written once every process is ready; in operator
@@ -615,7 +617,7 @@ pub fn simulate(opts: &SimulateOptions, stop: Arc<AtomicBool>) -> anyhow::Result
                             let name = running[i].name;
                             let config = running[i].config.clone();
                             running[i] = spawn(name, &opts.bin_dir, &config, &logs)?;
-                            running[i].wait_until("ready", ready_timeout, &stop, |r| r.ready)?;
+                            restarted_on_new_ports(&mut running, i, &run_dir, &secrets.api, ready_timeout, &stop)?;
                             down.retain(|n| *n != name);
                             if opts.progress {
                                 eprintln!("  {:>14}  {name} started again and ready", mission_clock.now().to_string());
@@ -792,22 +794,53 @@ pub fn console_url(api_url: &str, operator_token: &str) -> String {
     format!("{api_url}/#token={operator_token}")
 }
 
-/// `operator.json`: the API's URL and the run's two tokens (readable by its owner only).
+/// A process of the run started again (a `[[restart]]`) listens on new ports:
+/// waits until it is ready, rewriting `operator.json` as soon as a restarted
+/// Earth station prints its new API line, then `endpoints.json`.
+fn restarted_on_new_ports(
+    running: &mut [Running],
+    i: usize,
+    run_dir: &Path,
+    api: &ApiSection,
+    timeout: Duration,
+    stop: &AtomicBool,
+) -> anyhow::Result<()> {
+    if running[i].name == "earth-station" {
+        running[i].wait_until("serving its API", timeout, stop, |r| !r.api.is_empty())?;
+        let url = running[i].api[0].clone();
+        write_operator_file(run_dir, &url, api)?;
+    }
+    running[i].wait_until("ready", timeout, stop, |r| r.ready)?;
+    write_endpoints(run_dir, running)
+}
+
+/// `operator.json`: the API's URL and the run's two tokens (readable by its owner
+/// only), written whole (through a temporary file) so a reader never sees half of
+/// it; a restarted Earth station's new URL replaces the first.
 fn write_operator_file(run_dir: &Path, url: &str, api: &ApiSection) -> anyhow::Result<()> {
     let path = run_dir.join("operator.json");
+    let tmp = run_dir.join("operator.json.tmp");
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "url": url,
         "operator_token": api.operator_token,
         "viewer_token": api.viewer_token,
     }))?;
+    // A temporary file left by a launcher killed mid-write is not reused: made afresh, mode 0600.
+    match std::fs::remove_file(&tmp) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(e).with_context(|| format!("removing {}", tmp.display()));
+        }
+        _ => {}
+    }
     let mut options = std::fs::OpenOptions::new();
     options.write(true).create_new(true);
     #[cfg(unix)]
     std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
     use std::io::Write as _;
     options
-        .open(&path)
+        .open(&tmp)
         .and_then(|mut f| f.write_all(text.as_bytes()))
+        .and_then(|()| std::fs::rename(&tmp, &path))
         .with_context(|| format!("writing {}", path.display()))
 }
 

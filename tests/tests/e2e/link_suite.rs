@@ -12,7 +12,9 @@
 //!   other's store, once (and, given the scenario's linger, everything sent
 //!   arrived);
 //! - the mission completes, or ends in a reported safe state (the rover
-//!   restarted mid-task fails that task with the reason and stops).
+//!   restarted mid-task fails that task with the reason and stops);
+//! - `operator.json` and `endpoints.json` name the API the Earth station served
+//!   last (a restarted station's new port).
 //!
 //! Each test prints one `LINK-SUITE |` row for docs/link.md.
 
@@ -177,6 +179,24 @@ fn check(case: &Case, r: &RunResult) -> Found {
     let s = r.to_json();
     let run = &r.out;
     assert!(s["failure"].is_null(), "{}: a process failed: {}", case.name, s["failure"]);
+    // operator.json and endpoints.json name the API the Earth station served last
+    // (a restarted station serves it on a new port).
+    let out = std::fs::read_to_string(run.join("logs/earth-station.out")).expect("the Earth station's output");
+    let apis: Vec<String> = out
+        .lines()
+        .filter_map(|l| match vap_config::ProcessLine::parse(l) {
+            vap_config::ProcessLine::Api(url) => Some(url),
+            _ => None,
+        })
+        .collect();
+    let restarts = case.extra.matches("process = \"earth-station\"").count();
+    assert_eq!(apis.len(), 1 + restarts, "{}: one API line per start: {apis:?}", case.name);
+    let read = |name: &str| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(run.join(name)).unwrap_or_else(|e| panic!("{name}: {e}")))
+            .unwrap()
+    };
+    assert_eq!(read("operator.json")["url"], apis[apis.len() - 1], "{}: operator.json", case.name);
+    assert_eq!(read("endpoints.json")["api"]["earth-station"], serde_json::json!([apis[apis.len() - 1]]));
     let store = earth_station::store::Store::open(&run.join(earth_station::store::FILE_NAME)).expect("the Earth store");
     let earth: Endpoint<Envelope> = Endpoint::from_state_bytes(
         TransportConfig::default(),
