@@ -14,7 +14,9 @@
 //! - the mission call: from sending the request to the whole body;
 //! - the stream's added latency: from the `Hub::received` call (the record
 //!   arriving at the station, before it is stored) to its event reaching each
-//!   viewer, for every record and viewer.
+//!   viewer, for every record and viewer;
+//! - and, to tell the store's share of that from the stream's, the
+//!   `Hub::received` call itself (stored on a blocking thread, serialised once).
 //!
 //! Bounded: a fixed duration, then every task stops.
 
@@ -77,19 +79,23 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
-fn report(what: &str, mut v: Vec<f64>, target_ms: f64) -> bool {
+fn report(what: &str, mut v: Vec<f64>, target_ms: Option<f64>) -> bool {
     v.sort_by(f64::total_cmp);
     let p99 = percentile(&v, 0.99);
+    let met = target_ms.is_none_or(|t| p99 <= t);
+    let target = match target_ms {
+        Some(t) => format!(" (target p99 <= {t} ms: {})", if met { "met" } else { "NOT met" }),
+        None => String::new(),
+    };
     println!(
-        "{what}: {} samples, median {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, max {:.3} ms (target p99 <= {target_ms} ms: {})",
+        "{what}: {} samples, median {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, max {:.3} ms{target}",
         v.len(),
         percentile(&v, 0.5),
         percentile(&v, 0.9),
         p99,
         v.last().copied().unwrap_or(f64::NAN),
-        if p99 <= target_ms { "met" } else { "NOT met" }
     );
-    p99 <= target_ms
+    met
 }
 
 fn main() {
@@ -106,7 +112,7 @@ async fn bench(viewers: usize, seconds: f64) {
     let store = Store::open(&dir.path().join(FILE_NAME)).unwrap();
     let clock: SharedClock = Arc::new(ManualClock::new(MissionTime::from_secs_f64(1000.0)));
     let (tx, _rx) = tokio::sync::mpsc::channel::<UploadOrder>(1);
-    let hub = Arc::new(Hub::new(store, clock, dir.path(), tx));
+    let hub = Arc::new(Hub::new(store, clock, dir.path(), tx).unwrap());
     for i in 0..5000 {
         hub.received(&record(i), MissionTime::from_secs_f64(i as f64 + 300.0)).await.unwrap();
     }
@@ -177,10 +183,13 @@ async fn bench(viewers: usize, seconds: f64) {
     tokio::time::sleep(Duration::from_millis(500)).await;
     let mut tick = tokio::time::interval(Duration::from_millis(50));
     let mut i = 5000;
+    let mut store_lat = Vec::new();
     while watch.elapsed_s() < end_s {
         tick.tick().await;
-        published.lock().unwrap().insert(i, watch.elapsed_s());
+        let t0 = watch.elapsed_s();
+        published.lock().unwrap().insert(i, t0);
         hub.received(&record(i), MissionTime::from_secs_f64(i as f64 + 300.0)).await.unwrap();
+        store_lat.push((watch.elapsed_s() - t0) * 1e3);
         i += 1;
     }
     for t in tasks {
@@ -188,8 +197,10 @@ async fn bench(viewers: usize, seconds: f64) {
     }
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!("load average at the end: {}", load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
-    let a = report("GET /api/v1/mission", std::mem::take(&mut *mission_lat.lock().unwrap()), 2.0);
-    let b = report("event stream, added latency", std::mem::take(&mut *stream_lat.lock().unwrap()), 5.0);
+    let a = report("GET /api/v1/mission", std::mem::take(&mut *mission_lat.lock().unwrap()), Some(2.0));
+    let b = report("event stream, added latency", std::mem::take(&mut *stream_lat.lock().unwrap()), Some(5.0));
+    // No target of its own: the part of the stream's latency spent storing.
+    report("storing a record (Hub::received, before the viewers have it)", store_lat, None);
     if !(a && b) {
         println!("a target was not met (figures above)");
     }

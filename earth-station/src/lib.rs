@@ -95,7 +95,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         rover_start: config.rover_start,
         deadline: MissionTime::from_secs_f64(config.timeout_s),
     };
-    let hub = Arc::new(api::Hub::new(store, clock.clone(), run_dir, upload_tx).with_mission(mission));
+    let hub = Arc::new(api::Hub::new(store, clock.clone(), run_dir, upload_tx)?.with_mission(mission));
     let tokens = api::Tokens::new(&config.api.operator_token, &config.api.viewer_token);
     let url = api::serve(api::ApiState { hub: hub.clone(), tokens }).await.context("earth-station: serving the API")?;
     println!("{}", vap_config::ProcessLine::Api(url));

@@ -8,19 +8,12 @@
 use vap_net::Session;
 use vap_protocol::keys;
 
-use crate::store::Record;
+use crate::api::Stored;
 
-/// Publishes `record` on its mirror key.
-pub async fn mirror(session: &Session, record: &Record) {
-    let key = keys::watch_key(&record.kind);
-    let json = match serde_json::to_vec(record) {
-        Ok(j) => j,
-        Err(e) => {
-            tracing::warn!(%key, error = %e, "watch mirror: the record does not serialise");
-            return;
-        }
-    };
-    if let Err(e) = vap_net::put_best_effort(session, &key, json).await {
+/// Publishes `stored` on its mirror key (its JSON, serialised once for the API's stream too).
+pub async fn mirror(session: &Session, stored: &Stored) {
+    let key = keys::watch_key(&stored.record.kind);
+    if let Err(e) = vap_net::put_best_effort(session, &key, stored.json.clone().into_bytes()).await {
         tracing::warn!(%key, error = %e, "watch mirror: not published");
     }
 }

@@ -6,6 +6,10 @@
 //!
 //! SQLite is called on tokio's blocking threads ([`Hub::blocking`]), never on
 //! the async workers: a slow query never stalls the event stream or the loop.
+//! What the mission state shows of the latest records ([`Latest`]) is kept in
+//! memory as they are stored, and each record is serialised once for every
+//! viewer of the live stream and for the watch mirror ([`Stored`]): the hot
+//! paths of the API touch neither SQLite nor the store's lock.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
@@ -17,7 +21,72 @@ use vap_config::scenario::{EarthSection, StartPose};
 use vap_mapping::site_map::{SiteMap, SiteMapReport};
 use vap_protocol::{Envelope, Teleprogram};
 
+use super::{LinkView, RoverView};
 use crate::store::{MapFile, ProgramRow, ProgramSource, Record, Store, StoreError};
+
+/// A record as it was stored, with its JSON (the live stream's event data and the
+/// watch mirror's payload), serialised once whoever sends it.
+#[derive(Debug)]
+pub struct Stored {
+    /// The record.
+    pub record: Record,
+    /// `record` as JSON.
+    pub json: String,
+}
+
+impl Stored {
+    /// `record` with its JSON.
+    pub fn new(record: Record) -> Stored {
+        // A record is plain data (strings, numbers, a JSON body): it always serialises.
+        let json = serde_json::to_string(&record).unwrap_or_else(|_| "null".into());
+        Stored { record, json }
+    }
+}
+
+/// What the mission state shows of the records: the rover's latest telemetry, the
+/// link's latest statistics (each with its record's number) and how many records
+/// are stored. Read from the store when the hub opens, then kept as records are stored.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Latest {
+    /// The latest telemetry.
+    pub rover: Option<(u64, RoverView)>,
+    /// The latest link statistics.
+    pub link: Option<(u64, LinkView)>,
+    /// Records stored (the largest record number).
+    pub records: u64,
+}
+
+impl Latest {
+    /// What the store holds.
+    fn of_store(store: &Store) -> Result<Latest, StoreError> {
+        let mut latest = Latest { records: store.record_count()?, ..Latest::default() };
+        for kind in ["telemetry", "link_stats"] {
+            if let Some(r) = store.latest(kind)? {
+                latest.note(&r);
+            }
+        }
+        Ok(latest)
+    }
+
+    /// `r` was stored.
+    fn note(&mut self, r: &Record) {
+        self.records = self.records.max(r.n);
+        let newer = |held: Option<u64>| held.is_none_or(|n| r.n > n);
+        match r.kind.as_str() {
+            "telemetry" if newer(self.rover.as_ref().map(|h| h.0)) => {
+                if let Some(v) = RoverView::of(r) {
+                    self.rover = Some((r.n, v));
+                }
+            }
+            "link_stats" if newer(self.link.as_ref().map(|h| h.0)) => {
+                if let Some(v) = LinkView::of(r) {
+                    self.link = Some((r.n, v));
+                }
+            }
+            _ => {}
+        }
+    }
+}
 
 /// How many live events a slow viewer may fall behind before its stream ends
 /// (it reconnects with `Last-Event-ID` and gets the rest from the store).
@@ -71,7 +140,8 @@ pub struct MissionContext {
 #[derive(Debug)]
 pub struct Hub {
     store: Arc<Mutex<Store>>,
-    live: broadcast::Sender<Record>,
+    live: broadcast::Sender<Arc<Stored>>,
+    latest: Mutex<Latest>,
     clock: SharedClock,
     run_dir: PathBuf,
     uploads: mpsc::Sender<UploadOrder>,
@@ -81,9 +151,15 @@ pub struct Hub {
 
 impl Hub {
     /// A hub over `store`, serving the run folder `run_dir`; uploads go to `uploads`.
-    pub fn new(store: Store, clock: SharedClock, run_dir: &Path, uploads: mpsc::Sender<UploadOrder>) -> Hub {
+    pub fn new(
+        store: Store,
+        clock: SharedClock,
+        run_dir: &Path,
+        uploads: mpsc::Sender<UploadOrder>,
+    ) -> Result<Hub, StoreError> {
         let (live, _) = broadcast::channel(LIVE_BACKLOG);
-        Hub {
+        Ok(Hub {
+            latest: Mutex::new(Latest::of_store(&store)?),
             store: Arc::new(Mutex::new(store)),
             live,
             clock,
@@ -91,7 +167,7 @@ impl Hub {
             uploads,
             mission: MissionContext::default(),
             map: RwLock::new(None),
-        }
+        })
     }
 
     /// The same hub, knowing the mission as `mission` says.
@@ -134,13 +210,13 @@ impl Hub {
         &self.run_dir
     }
 
-    /// A message that came down (or a link statistic): stored, then sent to the live viewers.
-    pub async fn received(&self, env: &Envelope, arrived: MissionTime) -> Result<Record, StoreError> {
+    /// A message that came down (or a link statistic): stored (and serialised, on a
+    /// blocking thread), then sent to the live viewers.
+    pub async fn received(&self, env: &Envelope, arrived: MissionTime) -> Result<Arc<Stored>, StoreError> {
         let env = env.clone();
-        let record = self.blocking(move |s| s.received(&env, arrived)).await?;
-        // No viewer is not an error.
-        let _ = self.live.send(record.clone());
-        Ok(record)
+        let stored = self.blocking(move |s| s.received(&env, arrived).map(|r| Arc::new(Stored::new(r)))).await?;
+        self.publish(&stored);
+        Ok(stored)
     }
 
     /// Messages the reliable transport delivered: stored with the transport's
@@ -150,17 +226,30 @@ impl Hub {
         envs: &[Envelope],
         arrived: MissionTime,
         journal: (&str, &[u8]),
-    ) -> Result<Vec<Record>, StoreError> {
+    ) -> Result<Vec<Arc<Stored>>, StoreError> {
         let records = self.store().received_all(envs, arrived, journal)?;
-        for r in &records {
-            let _ = self.live.send(r.clone());
+        let stored: Vec<Arc<Stored>> = records.into_iter().map(|r| Arc::new(Stored::new(r))).collect();
+        for s in &stored {
+            self.publish(s);
         }
-        Ok(records)
+        Ok(stored)
+    }
+
+    /// A stored record: kept for the mission state, then sent to the live viewers.
+    fn publish(&self, stored: &Arc<Stored>) {
+        lock(&self.latest).note(&stored.record);
+        // No viewer is not an error.
+        let _ = self.live.send(stored.clone());
     }
 
     /// The live feed of records, from now on.
-    pub fn subscribe(&self) -> broadcast::Receiver<Record> {
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<Stored>> {
         self.live.subscribe()
+    }
+
+    /// What the mission state shows of the records (no SQLite: kept as they are stored).
+    pub fn latest(&self) -> Latest {
+        lock(&self.latest).clone()
     }
 
     /// The site map is built: kept for the planning call.
@@ -221,9 +310,10 @@ impl Hub {
     }
 }
 
-fn lock(store: &Mutex<Store>) -> MutexGuard<'_, Store> {
-    // A panic while holding the lock leaves SQLite consistent (every write is a transaction).
-    store.lock().unwrap_or_else(|e| e.into_inner())
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic while holding the lock leaves SQLite consistent (every write is a
+    // transaction), and `Latest` whole (it is replaced field by field).
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The media type of a map file, by extension.

@@ -41,7 +41,7 @@ use vap_protocol::{DirectionStats, Message, RoverState};
 
 pub use auth::Tokens;
 use auth::{Operator, Viewer};
-pub use hub::{Hub, MissionContext, UploadError, UploadOrder};
+pub use hub::{Hub, Latest, MissionContext, Stored, UploadError, UploadOrder};
 use problem::Problem;
 
 use crate::store::{MapFile, ProductInfo, ProgramRow, ProgramSource, Record};
@@ -193,6 +193,23 @@ impl DirectionView {
     }
 }
 
+impl RoverView {
+    /// The rover as a telemetry record says (none: not telemetry).
+    pub fn of(r: &Record) -> Option<RoverView> {
+        match Message::deserialize(&r.body) {
+            Ok(Message::Telemetry { world_from_rover: p, current_task, state, odometry_m }) => Some(RoverView {
+                state: state_name(state).into(),
+                pose: PoseView { x_m: p.x_m, y_m: p.y_m, yaw_deg: p.yaw_rad.to_degrees() },
+                current_task,
+                odometry_m,
+                sent_s: r.sent_s,
+                received_s: r.received_s,
+            }),
+            _ => None,
+        }
+    }
+}
+
 /// The link as its latest statistics say.
 #[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 pub struct LinkView {
@@ -208,6 +225,23 @@ pub struct LinkView {
     pub malformed: u64,
     /// Mission time the statistics were published, seconds.
     pub sent_s: f64,
+}
+
+impl LinkView {
+    /// The link as a statistics record says (none: not link statistics).
+    pub fn of(r: &Record) -> Option<LinkView> {
+        match Message::deserialize(&r.body) {
+            Ok(Message::LinkStats { uplink, downlink, orbiter, light_time_s, contact, malformed }) => Some(LinkView {
+                light_time_s,
+                uplink: DirectionView::of(&uplink, contact.0),
+                downlink: DirectionView::of(&downlink, contact.1),
+                orbiter: DirectionView::of(&orbiter, true),
+                malformed,
+                sent_s: r.sent_s,
+            }),
+            _ => None,
+        }
+    }
 }
 
 /// A direction's contact window (from the link's configuration, the schedule the link runs by).
@@ -291,36 +325,11 @@ pub struct MissionView {
 /// Mission time, light time, the rover's state and pose estimate, the link and its next contact windows.
 #[utoipa::path(get, path = "/api/v1/mission", tag = "mission", security(("bearer" = [])),
     responses((status = 200, body = MissionView), (status = 401, body = Problem, content_type = "application/problem+json")))]
-async fn get_mission(_: Viewer, State(s): State<ApiState>) -> Result<Json<MissionView>, Problem> {
+async fn get_mission(_: Viewer, State(s): State<ApiState>) -> Json<MissionView> {
     let now = s.hub.now();
-    let (telemetry, stats, records) = s
-        .hub
-        .blocking(|store| -> Result<_, crate::store::StoreError> {
-            Ok((store.latest("telemetry")?, store.latest("link_stats")?, store.record_count()?))
-        })
-        .await?;
-    let rover = telemetry.and_then(|r| match serde_json::from_value::<Message>(r.body) {
-        Ok(Message::Telemetry { world_from_rover: p, current_task, state, odometry_m }) => Some(RoverView {
-            state: state_name(state).into(),
-            pose: PoseView { x_m: p.x_m, y_m: p.y_m, yaw_deg: p.yaw_rad.to_degrees() },
-            current_task,
-            odometry_m,
-            sent_s: r.sent_s,
-            received_s: r.received_s,
-        }),
-        _ => None,
-    });
-    let link = stats.and_then(|r| match serde_json::from_value::<Message>(r.body) {
-        Ok(Message::LinkStats { uplink, downlink, orbiter, light_time_s, contact, malformed }) => Some(LinkView {
-            light_time_s,
-            uplink: DirectionView::of(&uplink, contact.0),
-            downlink: DirectionView::of(&downlink, contact.1),
-            orbiter: DirectionView::of(&orbiter, true),
-            malformed,
-            sent_s: r.sent_s,
-        }),
-        _ => None,
-    });
+    // Kept by the hub as records are stored: no SQLite per request.
+    let latest = s.hub.latest();
+    let (rover, link) = (latest.rover.map(|(_, v)| v), latest.link.map(|(_, v)| v));
     let mission = s.hub.mission();
     let start = mission.rover_start;
     let map = s.hub.site_map().map(|m| {
@@ -333,7 +342,7 @@ async fn get_mission(_: Viewer, State(s): State<ApiState>) -> Result<Json<Missio
             height: m.dem.height() as u64,
         }
     });
-    Ok(Json(MissionView {
+    Json(MissionView {
         now_s: now.as_secs_f64(),
         light_time_s: link.as_ref().map(|l| l.light_time_s),
         rover,
@@ -343,8 +352,8 @@ async fn get_mission(_: Viewer, State(s): State<ApiState>) -> Result<Json<Missio
         map,
         deadline_s: mission.deadline.as_secs_f64(),
         goals: mission.earth.goals.clone(),
-        records,
-    }))
+        records: latest.records,
+    })
 }
 
 fn state_name(s: RoverState) -> &'static str {
@@ -550,20 +559,27 @@ async fn events(
     };
     // Subscribe first, then read the store: nothing falls between the two.
     let live = s.hub.subscribe();
-    let history = match after {
-        Some(n) => s.hub.blocking(move |st| st.records(n, MAX_HISTORY, None)).await?,
+    let history: Vec<Arc<Stored>> = match after {
+        Some(n) => {
+            s.hub
+                .blocking(move |st| {
+                    st.records(n, MAX_HISTORY, None).map(|h| h.into_iter().map(|r| Arc::new(Stored::new(r))).collect())
+                })
+                .await?
+        }
         None => Vec::new(),
     };
-    let seen = history.last().map(|r| r.n).or(after).unwrap_or(0);
+    let seen = history.last().map(|r| r.record.n).or(after).unwrap_or(0);
     // A viewer too slow for the live backlog loses its stream (and resumes with Last-Event-ID).
-    let live = tokio_stream::wrappers::BroadcastStream::new(live).map_while(Result::ok).filter(move |r| r.n > seen);
+    let live =
+        tokio_stream::wrappers::BroadcastStream::new(live).map_while(Result::ok).filter(move |r| r.record.n > seen);
     let stream = tokio_stream::iter(history).chain(live).map(|r| Ok(sse_event(&r)));
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
 }
 
-fn sse_event(r: &Record) -> Event {
-    let data = serde_json::to_string(r).unwrap_or_else(|_| "null".into());
-    Event::default().id(r.n.to_string()).event(r.kind.clone()).data(data)
+/// A record's event: serialised once (by the hub) for every viewer.
+fn sse_event(r: &Stored) -> Event {
+    Event::default().id(r.record.n.to_string()).event(&r.record.kind).data(&r.json)
 }
 
 /// Every product that came down (orbiter images, the rover's data), without its bytes.

@@ -31,7 +31,7 @@ fn fixture_in(dir: tempfile::TempDir, mission: MissionContext) -> Fixture {
     let shared: SharedClock = clock.clone();
     let store = Store::open(&dir.path().join(FILE_NAME)).unwrap();
     let (tx, mut rx) = tokio::sync::mpsc::channel::<UploadOrder>(4);
-    let hub = Arc::new(Hub::new(store, shared, dir.path(), tx).with_mission(mission));
+    let hub = Arc::new(Hub::new(store, shared, dir.path(), tx).unwrap().with_mission(mission));
     let (sent_tx, sent) = tokio::sync::mpsc::unbounded_channel();
     let loop_hub = hub.clone();
     tokio::spawn(async move {
