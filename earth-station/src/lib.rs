@@ -160,7 +160,9 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         // What the rover has not acknowledged in time goes again.
         let again = ctx.transport.due(now);
         if !again.is_empty() {
-            hub.store().set_journal(TRANSPORT_JOURNAL, &ctx.transport.state_bytes())?;
+            // Journalled (on a blocking thread) before they leave again.
+            let state = ctx.transport.state_bytes();
+            hub.blocking(move |s| s.set_journal(TRANSPORT_JOURNAL, &state)).await?;
         }
         for (r, first) in again {
             let key = keys::carried_key(Direction::Uplink, first.kind);
@@ -297,7 +299,8 @@ async fn arrival(
     if let Message::TransportAck { streams } = &env.body {
         recorder.received(&env, arrived)?;
         if transport.acknowledged(streams) > 0 {
-            hub.store().set_journal(TRANSPORT_JOURNAL, &transport.state_bytes())?;
+            let state = transport.state_bytes();
+            hub.blocking(move |s| s.set_journal(TRANSPORT_JOURNAL, &state)).await?;
         }
         return Ok(Vec::new());
     }
@@ -321,7 +324,8 @@ async fn arrival(
             return Ok(Vec::new());
         }
     };
-    for record in hub.received_all(&delivered, arrived, (TRANSPORT_JOURNAL, &transport.state_bytes()))? {
+    // Stored with the transport's state (on a blocking thread) before the caller acknowledges them.
+    for record in hub.received_all(delivered.clone(), arrived, (TRANSPORT_JOURNAL, transport.state_bytes())).await? {
         watch::mirror(session, &record).await;
     }
     Ok(delivered)

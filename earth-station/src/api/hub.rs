@@ -220,15 +220,21 @@ impl Hub {
     }
 
     /// Messages the reliable transport delivered: stored with the transport's
-    /// state `journal` (name, value) in one transaction, then sent to the live viewers.
-    pub fn received_all(
+    /// state `journal` (name, value) in one transaction on a blocking thread, then
+    /// sent to the live viewers. Committed when this returns: the caller acknowledges
+    /// them after.
+    pub async fn received_all(
         &self,
-        envs: &[Envelope],
+        envs: Vec<Envelope>,
         arrived: MissionTime,
-        journal: (&str, &[u8]),
+        journal: (&'static str, Vec<u8>),
     ) -> Result<Vec<Arc<Stored>>, StoreError> {
-        let records = self.store().received_all(envs, arrived, journal)?;
-        let stored: Vec<Arc<Stored>> = records.into_iter().map(|r| Arc::new(Stored::new(r))).collect();
+        let stored: Vec<Arc<Stored>> = self
+            .blocking(move |s| {
+                let records = s.received_all(&envs, arrived, (journal.0, &journal.1))?;
+                Ok::<_, StoreError>(records.into_iter().map(|r| Arc::new(Stored::new(r))).collect())
+            })
+            .await?;
         for s in &stored {
             self.publish(s);
         }
