@@ -775,9 +775,9 @@ mod tests {
     #[test]
     fn the_rovers_eyes_see_a_rock_above_its_clearance_on_the_way_and_plan_a_way_round_it() {
         use vap_mapping::mast::MastCameras;
-        let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.15), ..WorldSection::default() };
+        let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.05), ..WorldSection::default() };
         let site = Arc::new(site_for(&world_cfg, 3).unwrap());
-        // A rock 0.45-0.8 m tall with clear ground on the 5 m before it and around the start.
+        // A rock 0.45-0.8 m tall with clear ground on the 7 m before it and around the start.
         let mut rocks = Vec::new();
         site.rocks_in(-40.0, -40.0, 40.0, 40.0, |r| rocks.push(r));
         let tall = |r: &vap_terrain::site::Rock| r.height > 0.2;
@@ -785,22 +785,37 @@ mod tests {
             .iter()
             .filter(|r| (0.45..0.8).contains(&r.height))
             .find(|r| {
-                let start = (r.x - 5.0, r.y);
+                let start = (r.x - 7.0, r.y);
                 !rocks.iter().any(|o| {
                     tall(o)
                         && !std::ptr::eq(o, *r)
-                        && ((o.x - r.x).abs() < 7.0 && (o.y - r.y).abs() < 3.5
+                        && ((o.x - r.x).abs() < 9.0 && (o.y - r.y).abs() < 3.5
                             || (o.x - start.0).hypot(o.y - start.1) < 2.0)
                 })
             })
             .expect("a lone rock on the site")
             .clone();
-        let mut hw = Hardware::new(site.clone(), (rock.x - 5.0, rock.y, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        let mut hw = Hardware::new(site.clone(), (rock.x - 7.0, rock.y, 0.0), world_cfg, 3, t(0.0)).unwrap();
         // The rover's cameras: the mast as built (what its calibration finds to 0.003 deg).
         let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
         let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
-        let cams = mast.cameras(&level, PanTilt::default()).unwrap();
+        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
+        let built = mast.clone();
         let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
+        // The rover's model of its head turns its cameras as the simulated head does.
+        for (pan_deg, tilt_deg) in [(0.0, 20.0), (24.0, 20.0), (-30.0, 38.0)] {
+            let sim = built.cameras(&level, PanTilt { pan_deg, tilt_deg }).unwrap();
+            let own = mast.rover_from_camera(pan_deg, tilt_deg);
+            for k in 0..3 {
+                let d = sim[k].centre_world() - own[k].centre_world();
+                let r = sim[k].world_from_camera().rotation.angle_to(&own[k].world_from_camera().rotation);
+                assert!(
+                    d.norm() < 1e-9 && r < 1e-9,
+                    "camera {} at pan {pan_deg} tilt {tilt_deg}: {d:?}, {r} rad",
+                    k + 1
+                );
+            }
+        }
         let mut world = rover::perception::WorldModel::new(
             mast,
             vap_mapping::local::PerceptionParams::default(),
@@ -812,13 +827,19 @@ mod tests {
             rover::perception::EyesParams::default(),
         )
         .unwrap();
-        let start = hw.truth();
-        let stretch = rover::perception::Stretch {
-            points_m: vec![[start.x_m, start.y_m], [rock.x + 3.0, rock.y]],
+        // A look from 7 m, then one from 4.5 m (the rover drove 2.5 m: its near ground
+        // was seen from the first).
+        let stretch = |from: &Pose3| rover::perception::Stretch {
+            points_m: vec![[from.x_m, from.y_m], [rock.x + 3.0, rock.y]],
             path_index: vec![0, 0],
             need_m: 8.0,
         };
-        let sight = look(&mut hw, &mut world, stretch);
+        let first = hw.truth();
+        let sight = look(&mut hw, &mut world, stretch(&first));
+        assert!(sight.outcome.is_ok(), "{sight:?}");
+        let mut hw = Hardware::new(site.clone(), (rock.x - 4.5, rock.y, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        let start = hw.truth();
+        let sight = look(&mut hw, &mut world, stretch(&start));
         let seen = sight.outcome.expect("the look succeeds");
         let blocked = seen.blocked.clone().expect("the rock blocks the way");
         let to_rock = (blocked.at_m[0] - rock.x).hypot(blocked.at_m[1] - rock.y);
@@ -842,14 +863,14 @@ mod tests {
                 assert!(d > rock.radius + 0.5, "the detour passes {d:.2} m from the rock: {path:?}");
             }
         }
-        // The local map against the truth within 6 m of the mast, in the rover's frame
-        // (heights relative to the rover's own, as it knows them).
+        // The local map against the truth within 6 m of the mast (the pose the look was
+        // made from is the truth here, so the map is in the site's frame).
         let map = world.map().unwrap().dem();
         let (mut sq, mut n, mut visible) = (0.0, 0usize, 0usize);
         for row in 0..map.height() {
             for col in 0..map.width() {
                 let (x, y) = map.post_xy(col, row);
-                let (dx, dy) = (x - start.x_m, y - start.y_m);
+                let (dx, dy) = (x - first.x_m, y - first.y_m);
                 let (range, bearing) = (dx.hypot(dy), dy.atan2(dx).to_degrees());
                 // The far view's ground footprint from 2.5 to 6 m, away from the rock.
                 if !(2.5..=6.0).contains(&range)
@@ -861,7 +882,7 @@ mod tests {
                 visible += 1;
                 let z = map.heights()[row * map.width() + col];
                 if z.is_finite() {
-                    let truth = site.height(x, y) - start.z_m;
+                    let truth = site.height(x, y);
                     sq += (f64::from(z) - truth).powi(2);
                     n += 1;
                 }
@@ -870,6 +891,7 @@ mod tests {
         let rmse = (sq / n as f64).sqrt();
         let known = n as f64 / visible as f64;
         println!("local map 2.5-6 m ahead, +-12 deg: RMSE {rmse:.4} m over {n} posts, {:.1} % known", 100.0 * known);
-        assert!(rmse < 0.05 && known > 0.8, "RMSE {rmse} m, {known} known");
+        // Issue 12's target for the local map: RMSE <= 0.03 m, >= 90 % of the cells known.
+        assert!(rmse <= 0.03 && known >= 0.9, "RMSE {rmse} m, {known} known");
     }
 }

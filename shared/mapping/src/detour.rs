@@ -13,9 +13,12 @@
 //! never, except the unknown posts within `standing_m` of the start: the ground the rover
 //! stands on and just ahead of it, which the mast cannot see (its nearest view starts
 //! about a metre ahead). The **rejoin** candidates are the stretch's samples (every
-//! post spacing) at least `past_m` beyond the blockage along the stretch; a candidate's
-//! cost is the path's cost to it plus the stretch's length after it, so rejoining later
-//! costs what the route would have cost. The cheapest candidate wins.
+//! post spacing) at least `past_m` beyond the blockage along the stretch, and the
+//! enterable posts within `side_m` of them and not behind them (the ground right behind a rock is hidden
+//! from the rover: it may go beside the route first and look again from there); a
+//! candidate's cost is the path's cost to it plus the stretch's length after its sample
+//! plus `aside_cost` times its distance from the sample, so rejoining later costs what
+//! the route would have cost. The cheapest candidate wins.
 //!
 //! The grid path is shortened by string pulling (a vertex is dropped when the straight
 //! line from the last kept one to the next passes only on enterable posts, sampled every
@@ -42,26 +45,32 @@ pub struct DetourParams {
     pub past_m: f64,
     /// Extra cost per metre on a caution post, as a fraction of its length.
     pub caution_cost: f64,
+    /// The detour may end this far beside the route (when the route beyond the blockage
+    /// is hidden), metres.
+    pub side_m: f64,
+    /// Cost of ending beside the route, per metre aside.
+    pub aside_cost: f64,
 }
 
 impl Default for DetourParams {
     fn default() -> Self {
-        DetourParams { standing_m: 1.2, past_m: 0.9, caution_cost: 2.0 }
+        DetourParams { standing_m: 1.2, past_m: 0.9, caution_cost: 2.0, side_m: 1.5, aside_cost: 3.0 }
     }
 }
 
 /// A detour found.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Detour {
-    /// The detour's vertices from the start (excluded) to the rejoin point (included),
-    /// site frame, metres.
+    /// The detour's vertices from the start (excluded) to its end (included): the
+    /// rejoin point on the stretch, or a point beside it. Site frame, metres.
     pub points_m: Vec<[f64; 2]>,
     /// Its length from the start, metres.
     pub length_m: f64,
-    /// Distance along the stretch of the rejoin point, metres.
+    /// Distance along the stretch of the rejoin point (the stretch's sample the end is
+    /// at or beside), metres.
     pub rejoin_along_m: f64,
-    /// Index of the stretch's segment the rejoin point lies on (segment `i` joins
-    /// vertices `i` and `i + 1`).
+    /// Index of the stretch's segment that sample lies on (segment `i` joins
+    /// vertices `i` and `i + 1`): the path goes on from the vertex after it.
     pub rejoin_segment: usize,
 }
 
@@ -158,20 +167,42 @@ pub fn plan_detour(
     }
     let total: f64 = points_m.windows(2).map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1])).sum();
     let mut best: Option<(u64, usize, f64, usize, [f64; 2])> = None;
+    let reach = (params.side_m / cell).ceil() as isize;
     for (p, along, seg) in samples(points_m, cell) {
         if along < blocked_along_m + params.past_m {
             continue;
         }
         let Some(i) = index(p[0], p[1]) else { continue };
-        if cost[i] == u64::MAX
-            || !matches!(hazards.class[i], Traversability::Free | Traversability::Caution)
-            || f64::from(slope[i]) > max_slope_deg
-        {
-            continue;
-        }
-        let c = cost[i] + ((total - along) * 1e6).round() as u64;
-        if best.is_none_or(|b| c < b.0) {
-            best = Some((c, i, along, seg, p));
+        let (col, row) = ((i % w) as isize, (i / w) as isize);
+        let (a, b) = (points_m[seg], points_m[seg + 1]);
+        let l = (b[0] - a[0]).hypot(b[1] - a[1]);
+        let dir = [(b[0] - a[0]) / l, (b[1] - a[1]) / l];
+        // The sample itself, or a post beside it (the ground behind a rock is hidden:
+        // the detour may end beside the route, and the next look goes on from there).
+        for dr in -reach..=reach {
+            for dc in -reach..=reach {
+                let (c, r) = (col + dc, row + dr);
+                if c < 0 || r < 0 || c as usize >= w || r as usize >= h {
+                    continue;
+                }
+                let j = r as usize * w + c as usize;
+                let aside = cell * (dc as f64).hypot(dr as f64);
+                let q = position(j);
+                let behind = (q[0] - p[0]) * dir[0] + (q[1] - p[1]) * dir[1] < -1e-9;
+                if aside > params.side_m
+                    || behind
+                    || cost[j] == u64::MAX
+                    || !matches!(hazards.class[j], Traversability::Free | Traversability::Caution)
+                    || f64::from(slope[j]) > max_slope_deg
+                {
+                    continue;
+                }
+                let end = if dc == 0 && dr == 0 { p } else { position(j) };
+                let c = cost[j] + ((total - along + params.aside_cost * aside) * 1e6).round() as u64;
+                if best.is_none_or(|b| c < b.0) {
+                    best = Some((c, j, along, seg, end));
+                }
+            }
         }
     }
     let Some((_, goal, rejoin_along_m, rejoin_segment, rejoin_m)) = best else { return Ok(None) };
