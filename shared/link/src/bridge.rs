@@ -25,7 +25,7 @@ use vap_protocol::{DirectionStats, Message, MessageKind, Node};
 pub use vap_record::{Channel, LinkRecord};
 use vap_record::{JsonlWriter, LinkKind, Undelivered};
 
-use crate::model::{self, DropReason, Frame, LinkModel, Priority};
+use crate::model::{self, DropReason, Frame, LinkModel};
 
 /// What travels through the model with each frame.
 #[derive(Clone, Debug)]
@@ -42,15 +42,6 @@ pub struct Carried {
     pub sender: Node,
     /// Mission time of sending, from its header.
     pub sent: MissionTime,
-}
-
-/// The link's priority class for a message kind: commands and task events first, bulk last.
-pub fn priority_of(kind: MessageKind) -> Priority {
-    match kind.priority() {
-        vap_protocol::Priority::Command | vap_protocol::Priority::Event => Priority::Command,
-        vap_protocol::Priority::Telemetry => Priority::Telemetry,
-        vap_protocol::Priority::Bulk => Priority::Bulk,
-    }
 }
 
 /// One channel's model and the records of what is in it.
@@ -180,7 +171,7 @@ impl Bridge {
         let size_bytes = sample.bytes.len() as u64;
         let carried =
             Carried { key: sample.key, bytes: sample.bytes, kind, seq: env.seq, sender: env.sender, sent: env.sent };
-        let frame = Frame { direction, priority: priority_of(kind), size_bytes, payload: carried };
+        let frame = Frame { direction, priority: kind.priority(), size_bytes, payload: carried };
         let state = self.state(channel);
         let outcome = state.model.submit(now, frame);
         match outcome.dropped() {

@@ -31,8 +31,9 @@
 //! sends frames one at a time. Waiting frames sit in the direction's bounded
 //! queue (the frame being transmitted has left it). When the transmitter is
 //! free and its contact window is open, it takes the highest-priority waiting
-//! frame ([`Priority::Command`] before [`Priority::Telemetry`] before
-//! [`Priority::Bulk`]), first-in first-out within a priority. Transmitting
+//! frame ([`Priority::Command`] before [`Priority::Event`] before
+//! [`Priority::Telemetry`] before [`Priority::Bulk`]: the protocol's
+//! [`Priority`], one queue each), first-in first-out within a priority. Transmitting
 //! `n` bytes takes `n * 8 / bandwidth_bps` seconds of *open* time, rounded up
 //! to the microsecond (zero with `"unlimited"`).
 //!
@@ -104,22 +105,9 @@ use vap_config::link::{
     Bandwidth, ContactConfig, DirectionConfig, Interpolation, LightTimeConfig, LinkConfig, LinkConfigError,
 };
 
-/// Transmission priority: lower variants go first.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Priority {
-    /// Commands and their acknowledgements (teleprograms, acks).
-    Command = 0,
-    /// Housekeeping: telemetry, task events, heartbeats, link statistics.
-    Telemetry = 1,
-    /// Bulk data: images, DEMs.
-    Bulk = 2,
-}
-
-impl Priority {
-    /// Every priority, highest first.
-    pub const ALL: [Priority; 3] = [Priority::Command, Priority::Telemetry, Priority::Bulk];
-}
+/// Transmission priority: the protocol's one [`vap_protocol::Priority`] (a
+/// message's is [`vap_protocol::MessageKind::priority`]); higher goes first.
+pub use vap_protocol::Priority;
 
 /// The model's name for a submitted frame: 0, 1, 2, ... in submit order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
@@ -489,7 +477,7 @@ struct DirectionState<P> {
     reorder: f64,
     reorder_max_us: i64,
     rng: ChaCha8Rng,
-    queues: [VecDeque<Queued<P>>; 3],
+    queues: [VecDeque<Queued<P>>; Priority::ALL.len()],
     /// The transmitter is free from this instant (`i64::MAX`: never again).
     free_at: i64,
     stats: DirectionStats,
@@ -513,7 +501,7 @@ impl<P> DirectionState<P> {
             reorder: c.reorder_probability,
             reorder_max_us: MissionDuration::from_secs_f64(c.reorder_max_delay_s).0.max(1),
             rng,
-            queues: [VecDeque::new(), VecDeque::new(), VecDeque::new()],
+            queues: Priority::ALL.map(|_| VecDeque::new()),
             free_at: i64::MIN,
             stats: DirectionStats::default(),
         }
@@ -654,7 +642,7 @@ impl<P: Clone> LinkModel<P> {
             st.free_at = st.free_at.max(now);
         }
         st.stats.queued.add(size);
-        st.queues[frame.priority as usize].push_back(Queued {
+        st.queues[frame.priority.rank()].push_back(Queued {
             id,
             size,
             sent: now,

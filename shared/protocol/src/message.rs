@@ -104,7 +104,8 @@ impl MessageKind {
     }
 }
 
-/// Link priority classes, lowest first.
+/// Link priority classes, lowest first: the one priority of a message, for the
+/// link's queues (`vap_link::model`) and the reliable transport's streams alike.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Priority {
@@ -116,6 +117,16 @@ pub enum Priority {
     Event = 2,
     /// Teleprograms and their acknowledgements.
     Command = 3,
+}
+
+impl Priority {
+    /// Every priority, highest (first to go) first.
+    pub const ALL: [Priority; 4] = [Priority::Command, Priority::Event, Priority::Telemetry, Priority::Bulk];
+
+    /// Its place in [`Priority::ALL`]: 0 for the highest.
+    pub fn rank(self) -> usize {
+        Priority::Command as usize - self as usize
+    }
 }
 
 /// A planar pose in the site (world) frame: x east, y north, yaw counter-clockwise from east.

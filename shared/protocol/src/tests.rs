@@ -357,3 +357,14 @@ fn decode_expect_checks_the_kind() {
         Err(DecodeError::UnexpectedKind { found: MessageKind::Heartbeat, expected: vec![MessageKind::Telemetry] })
     );
 }
+
+#[test]
+fn priorities_are_listed_highest_first_and_ranked_by_their_place() {
+    assert!(Priority::ALL.windows(2).all(|w| w[0] > w[1]));
+    for (i, p) in Priority::ALL.into_iter().enumerate() {
+        assert_eq!(p.rank(), i, "{p:?}");
+    }
+    assert!(MessageKind::TeleprogramUpload.priority() > MessageKind::TaskEvent.priority());
+    assert!(MessageKind::TaskEvent.priority() > MessageKind::Telemetry.priority());
+    assert!(MessageKind::Telemetry.priority() > MessageKind::ImageProduct.priority());
+}

@@ -204,7 +204,7 @@ fn periodic_windows_repeat() {
 }
 
 #[test]
-fn commands_go_before_bulk_data_fifo_within_a_priority() {
+fn commands_go_before_events_before_telemetry_before_bulk_data_fifo_within_a_priority() {
     let mut c = config(0.0);
     c.uplink.bandwidth_bps = Bandwidth::BitsPerSecond(8.0); // 1 B/s
     let mut m = model(&c);
@@ -213,14 +213,16 @@ fn commands_go_before_bulk_data_fifo_within_a_priority() {
     m.submit(secs(1.0), f(Priority::Bulk, 1));
     m.submit(secs(2.0), f(Priority::Telemetry, 2));
     m.submit(secs(3.0), f(Priority::Bulk, 3));
+    m.submit(secs(3.5), f(Priority::Event, 7));
     m.submit(secs(4.0), f(Priority::Command, 4));
     m.submit(secs(5.0), f(Priority::Telemetry, 5));
     m.submit(secs(6.0), f(Priority::Command, 6));
     let d = drain(&mut m);
-    assert_eq!(tags(&d), [0, 4, 6, 2, 5, 1, 3]);
+    assert_eq!(tags(&d), [0, 4, 6, 7, 2, 5, 1, 3]);
     assert_eq!(d[1].priority, Priority::Command);
+    assert_eq!(d[3].priority, Priority::Event);
     let starts: Vec<f64> = d.iter().map(|x| x.timing.tx_start.as_secs_f64()).collect();
-    assert_eq!(starts, [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0]);
+    assert_eq!(starts, [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0]);
 }
 
 #[test]
@@ -482,7 +484,7 @@ fn arb_case() -> impl Strategy<Value = (LinkConfig, Traffic, Vec<u32>)> {
             Some(ContactConfig { windows, period_s: periodic.then_some(t + 10.0) })
         }),
     ];
-    let traffic = prop::collection::vec((0u32..20_000_000, 0u8..3, 0u32..200_000, any::<bool>()), 1..60);
+    let traffic = prop::collection::vec((0u32..20_000_000, 0u8..Priority::ALL.len() as u8, 0u32..200_000, any::<bool>()), 1..60);
     let polls = prop::collection::vec(0u32..30_000_000, 0..20);
     (light, bandwidth.clone(), bandwidth, contact.clone(), contact, traffic, polls).prop_map(
         |(light_time, bu, bd, cu, cd, traffic, polls)| {
