@@ -193,6 +193,13 @@ pub fn read_mcap(path: &Path) -> Result<McapContents, RecordError> {
 
 /// [`read_mcap`] on bytes; an error only when not even the file's start is MCAP.
 pub fn parse_mcap(bytes: &[u8]) -> Result<McapContents, String> {
+    // The mcap crate (0.26) reserves a string's declared length before it reads
+    // it: a few damaged bytes ask for gigabytes. Such a record and what follows
+    // it are left out, as a truncated file's tail is (found by fuzzing, docs/fuzzing.md).
+    let (bytes, damaged) = match first_oversized_string(bytes) {
+        Some((at, why)) => (&bytes[..at], Some(why)),
+        None => (bytes, None),
+    };
     let stream = mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| format!("not an MCAP file: {e}"))?;
     let mut out = McapContents::default();
@@ -218,6 +225,9 @@ pub fn parse_mcap(bytes: &[u8]) -> Result<McapContents, String> {
     if read.is_err() {
         out.truncated = Some("a damaged record stopped the MCAP reader".into());
     }
+    if damaged.is_some() {
+        out.truncated = damaged;
+    }
     if out.truncated.is_none() && (bytes.len() <= 2 * mcap::MAGIC.len() || !bytes.ends_with(mcap::MAGIC)) {
         out.truncated = Some("the file ends before its footer: the recording did not finish".into());
     }
@@ -225,6 +235,113 @@ pub fn parse_mcap(bytes: &[u8]) -> Result<McapContents, String> {
         return Err(out.truncated.unwrap_or_default());
     }
     Ok(out)
+}
+
+/// One field of an MCAP record, as far as the string check needs to know it.
+#[derive(Clone, Copy)]
+enum Field {
+    /// Fixed width, bytes.
+    Fixed(usize),
+    /// A string: `u32` length, then the bytes.
+    Str,
+    /// A map of strings to strings: `u32` length in bytes, then (string, string) pairs.
+    StrMap,
+    /// A map or array of fixed-width entries: `u32` length in bytes, then the entries.
+    Sized,
+}
+
+/// The fields of each record type up to its last string (MCAP specification,
+/// the records the `mcap` crate parses field by field); the rest of a record
+/// holds no length the crate trusts before checking it.
+fn layout(op: u8) -> &'static [Field] {
+    use Field::*;
+    match op {
+        0x01 => &[Str, Str],                                                             // header
+        0x03 => &[Fixed(2), Str, Str],                                                   // schema
+        0x04 => &[Fixed(2), Fixed(2), Str, Str, StrMap],                                 // channel
+        0x06 => &[Fixed(8), Fixed(8), Fixed(8), Fixed(4), Str],                          // chunk
+        0x08 => &[Fixed(32), Sized, Fixed(8), Str],                                      // chunk index
+        0x09 => &[Fixed(16), Str, Str],                                                  // attachment
+        0x0A => &[Fixed(40), Str, Str],                                                  // attachment index
+        0x0C => &[Str, StrMap],                                                          // metadata
+        0x0D => &[Fixed(16), Str],                                                       // metadata index
+        _ => &[],
+    }
+}
+
+/// Reads a little-endian `u32` at `at`, if the bytes are there.
+fn u32_at(b: &[u8], at: usize) -> Option<usize> {
+    let w = b.get(at..at.checked_add(4)?)?;
+    Some(u32::from_le_bytes([w[0], w[1], w[2], w[3]]) as usize)
+}
+
+/// Whether every string of a record body lies within it (`Err`: why not).
+/// A body that ends early is no concern here: the crate reports it.
+fn strings_fit(op: u8, body: &[u8]) -> Result<(), String> {
+    let mut at = 0usize;
+    let string = |at: &mut usize, end: usize| -> Result<bool, String> {
+        let Some(len) = u32_at(&body[..end], *at) else { return Ok(false) };
+        if len > end - *at - 4 {
+            return Err(format!("a string of {len} bytes in {} bytes of record", end - *at - 4));
+        }
+        *at += 4 + len;
+        Ok(true)
+    };
+    for field in layout(op) {
+        match *field {
+            Field::Fixed(n) => at = at.saturating_add(n),
+            Field::Str => {
+                if at > body.len() || !string(&mut at, body.len())? {
+                    return Ok(());
+                }
+            }
+            Field::Sized | Field::StrMap => {
+                let Some(len) = u32_at(body, at) else { return Ok(()) };
+                let end = (at + 4).saturating_add(len).min(body.len());
+                at += 4;
+                if matches!(field, Field::StrMap) {
+                    while at < end {
+                        if !string(&mut at, end)? || !string(&mut at, end)? {
+                            break;
+                        }
+                    }
+                }
+                at = end;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The offset of the first record (a whole chunk, when it is in one) holding
+/// a string longer than its record, and why; None when every string fits.
+fn first_oversized_string(bytes: &[u8]) -> Option<(usize, String)> {
+    /// The first bad record of the records in `b` (from `b[at]`; `b[0]` is byte
+    /// `base` of the file): its offset in `b` and why, with file offsets.
+    fn walk(b: &[u8], mut at: usize, base: usize, in_chunk: bool) -> Option<(usize, String)> {
+        while let Some(head) = b.get(at..at.checked_add(9)?) {
+            let op = head[0];
+            let len = u64::from_le_bytes(head[1..9].try_into().ok()?);
+            let start = at + 9;
+            let end = usize::try_from(len).ok().and_then(|l| start.checked_add(l)).filter(|&e| e <= b.len());
+            let body = &b[start..end.unwrap_or(b.len())];
+            if let Err(why) = strings_fit(op, body) {
+                return Some((at, format!("record {op:#04x} at byte {}: {why}", base + at)));
+            }
+            // An uncompressed chunk (compression "", 28 bytes in) holds records after its 40 bytes of header.
+            if op == 0x06 && !in_chunk && body.get(28..32) == Some(&[0, 0, 0, 0]) {
+                if let Some((_, why)) = body.get(40..).and_then(|records| walk(records, 0, base + start + 40, true)) {
+                    return Some((at, format!("in the chunk at byte {}, {why}", base + at)));
+                }
+            }
+            at = end?;
+        }
+        None
+    }
+    if !bytes.starts_with(mcap::MAGIC) {
+        return None;
+    }
+    walk(bytes, mcap::MAGIC.len(), 0, false)
 }
 
 #[cfg(test)]
@@ -284,5 +401,46 @@ mod tests {
         // The file's start alone is no recording at all.
         assert!(parse_mcap(b"\x89MC").is_err() || parse_mcap(b"\x89MC").unwrap().messages.is_empty());
         assert!(parse_mcap(b"not an mcap file at all").map(|c| c.messages.is_empty()).unwrap_or(true));
+    }
+
+    /// Found by the `records` fuzz target: a header whose profile string claims
+    /// 2.35 GB (the crate reserved it before reading) in 24 bytes of record.
+    #[test]
+    fn a_string_longer_than_its_record_is_damage_not_an_allocation() {
+        let mut bytes = mcap::MAGIC.to_vec();
+        bytes.push(0x01);
+        bytes.extend(24u64.to_le_bytes());
+        bytes.extend([0x43, 0xbf, 0x57, 0x8c]);
+        bytes.extend([0u8; 20]);
+        let c = parse_mcap(&bytes).unwrap();
+        assert!(c.messages.is_empty());
+        let why = c.truncated.unwrap();
+        assert!(why.contains("record 0x01 at byte 8: a string of 2354560835 bytes in 20 bytes of record"), "{why}");
+
+        // In a chunk of a real recording: the chunks before it are still read.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.mcap");
+        write_run(&path, 30, 10);
+        let mut whole = std::fs::read(&path).unwrap();
+        let all = parse_mcap(&whole).unwrap().messages;
+        let chunks = mcap::Summary::read(&whole).unwrap().expect("a summary").chunk_indexes;
+        // The last chunk's compression string claims 4 GiB: the two chunks before it are still read.
+        let last = chunks[2].chunk_start_offset as usize;
+        let mut damaged = whole.clone();
+        damaged[last + 9 + 28..last + 9 + 32].copy_from_slice(&u32::MAX.to_le_bytes());
+        let c = parse_mcap(&damaged).unwrap();
+        assert_eq!(c.messages[..], all[..40], "the two chunks before the damaged one");
+        assert!(c.truncated.unwrap().starts_with(&format!("record 0x06 at byte {last}: a string of 4294967295")));
+        // The first chunk's first record (a schema: its id, then its name) inside the chunk.
+        let first = chunks[0].chunk_start_offset as usize;
+        let inner = first + 9 + 40;
+        assert_eq!(whole[inner], 0x03, "the first chunk starts with a schema");
+        whole[inner + 9 + 2..inner + 9 + 6].copy_from_slice(&u32::MAX.to_le_bytes());
+        let c = parse_mcap(&whole).unwrap();
+        assert!(c.messages.is_empty());
+        let why = c.truncated.unwrap();
+        assert!(why.starts_with(&format!("in the chunk at byte {first}, record 0x03 at byte {inner}")), "{why}");
+        // A valid recording has no such string.
+        assert_eq!(first_oversized_string(&std::fs::read(&path).unwrap()), None);
     }
 }
