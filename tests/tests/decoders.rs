@@ -14,8 +14,16 @@
 //! records' property, with `PROPTEST_CASES=5000`: 5,000 cases, 8 s; it found the `mcap`
 //! crate's reader (0.26) overflowing on a damaged chunk length, which `parse_mcap` now
 //! reports as a damaged file.
+//!
+//! The same decoders are fuzzed with coverage guidance by cargo-fuzz (`fuzz/`,
+//! docs/fuzzing.md; not run by the tests nor by CI): what it finds is fixed in the
+//! library with a regression unit test beside the code, which the tests do run. The
+//! valid files here (`samples.rs`) are its seed corpora too.
 
 use proptest::prelude::*;
+
+mod samples;
+use samples::*;
 
 /// A damaged copy of `valid`: up to 8 bytes overwritten, then cut at `cut` (a fraction).
 fn damaged(valid: &[u8], edits: &[(usize, u8)], cut: f64) -> Vec<u8> {
@@ -33,98 +41,6 @@ fn damaged(valid: &[u8], edits: &[(usize, u8)], cut: f64) -> Vec<u8> {
 
 fn edits() -> impl Strategy<Value = Vec<(usize, u8)>> {
     prop::collection::vec((any::<usize>(), any::<u8>()), 0..8)
-}
-
-fn default_scenario_toml() -> String {
-    vap_config::Scenario::default_scenario().to_toml_string()
-}
-
-fn camera_json() -> String {
-    vap_geometry::rectify::l_rig(256, 200.0, 0.3).expect("the L rig")[0].to_json_string()
-}
-
-fn dem_tiff() -> Vec<u8> {
-    let dem = vap_dem::Dem::from_fn(0.0, 0.0, 1.0, 9, 7, |x, y| (x * 0.1 + y * 0.2) as f32).unwrap();
-    let mut out = std::io::Cursor::new(Vec::new());
-    dem.write_geotiff_to(&mut out).unwrap();
-    out.into_inner()
-}
-
-fn pfm() -> Vec<u8> {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("m.pfm");
-    let map = vap_vision::FloatMap::from_vec(5, 3, (0..15).map(|v| v as f32).collect()).unwrap();
-    vap_vision::io::write_pfm(&path, &map).unwrap();
-    std::fs::read(path).unwrap()
-}
-
-fn png() -> Vec<u8> {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("g.png");
-    let img = vap_vision::GrayImage::from_vec(6, 4, (0..24).collect()).unwrap();
-    vap_vision::io::write_png(&path, &img).unwrap();
-    std::fs::read(path).unwrap()
-}
-
-fn records_jsonl() -> (String, String) {
-    let link = vap_record::LinkRecord {
-        direction: vap_protocol::keys::Direction::Downlink,
-        channel: vap_record::Channel::Rover,
-        kind: vap_record::LinkKind::Message(vap_protocol::MessageKind::Telemetry),
-        seq: Some(3),
-        sender: Some(vap_protocol::Node::Rover),
-        bytes: 60,
-        light_time_s: 300.0,
-        sent_s: Some(10.0),
-        accepted_s: 10.0,
-        tx_start_s: Some(10.0),
-        tx_end_s: Some(10.1),
-        delivered_s: Some(310.1),
-        dropped: None,
-        duplicate: false,
-    };
-    let earth = vap_record::EarthRecord::End {
-        result: vap_record::Outcome::Completed { completed: 3, failed: 0 },
-        map: vap_record::MapState::Ready,
-        malformed: 0,
-        at_s: 900.0,
-    };
-    let line = |v: String| format!("{v}\n{v}\n");
-    (line(serde_json::to_string(&link).unwrap()), line(serde_json::to_string(&earth).unwrap()))
-}
-
-fn recording() -> Vec<u8> {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("m.mcap");
-    let mut w = vap_record::mcap_file::McapWriter::create(&path).unwrap();
-    for i in 0..6 {
-        let t = vap_clock::MissionTime(i * 1_000_000);
-        let pose = vap_protocol::Pose2 { x_m: i as f64, y_m: 0.0, yaw_rad: 0.0 };
-        w.write("/mars/rover/pose_estimate", &vap_record::foxglove::pose_estimate(&pose, t), t, t).unwrap();
-        if i % 2 == 1 {
-            w.flush().unwrap();
-        }
-    }
-    w.finish().unwrap();
-    std::fs::read(path).unwrap()
-}
-
-fn truth_track() -> String {
-    let row = |t: f64, fault| vap_record::truth::TruthRow {
-        t_s: t,
-        x_m: 1.0,
-        y_m: -2.0,
-        z_m: 0.3,
-        roll_deg: 1.0,
-        pitch_deg: -2.0,
-        yaw_deg: 90.0,
-        slip: 0.02,
-        travelled_m: t / 10.0,
-        fault,
-    };
-    let rows = [row(1.0, None), row(2.0, Some(vap_record::truth::FaultKind::BellyContact))];
-    let lines: Vec<String> = rows.iter().map(|r| r.to_line()).collect();
-    format!("{}\n{}\n", vap_record::truth::HEADER, lines.join("\n"))
 }
 
 proptest! {
@@ -170,6 +86,19 @@ proptest! {
     }
 
     #[test]
+    fn a_damaged_teleprogram_never_panics(e in edits(), cut in 0.0..1.0f64) {
+        let bytes = damaged(teleprogram_toml().as_bytes(), &e, cut);
+        let _ = vap_protocol::Teleprogram::from_toml_str(&String::from_utf8_lossy(&bytes));
+    }
+
+    #[test]
+    fn damaged_envelopes_never_panic(e in edits(), cut in 0.0..1.0f64) {
+        for (_, bytes) in envelopes() {
+            let _ = vap_protocol::decode(&damaged(&bytes, &e, cut));
+        }
+    }
+
+    #[test]
     fn a_damaged_camera_file_never_panics(e in edits(), cut in 0.0..1.0f64) {
         let bytes = damaged(camera_json().as_bytes(), &e, cut);
         let _ = vap_geometry::Camera::from_json_str(&String::from_utf8_lossy(&bytes));
@@ -203,4 +132,8 @@ fn the_valid_files_decode() {
     assert_eq!(vap_record::parse_jsonl::<vap_record::LinkRecord>(&link, path).unwrap().len(), 2);
     assert_eq!(vap_record::parse_jsonl::<vap_record::EarthRecord>(&earth, path).unwrap().len(), 2);
     assert_eq!(vap_record::mcap_file::parse_mcap(&recording()).unwrap().messages.len(), 6);
+    assert_eq!(vap_protocol::Teleprogram::from_toml_str(&teleprogram_toml()).unwrap(), teleprogram());
+    for (name, bytes) in envelopes() {
+        assert!(vap_protocol::decode(&bytes).is_ok(), "{name}");
+    }
 }
