@@ -116,7 +116,11 @@ pub fn teleprogram() -> Teleprogram {
             Route { id: "best".into(), points_cm: vec![[0, 0], [500, 0], [1000, 300]] },
             Route { id: "other".into(), points_cm: vec![[500, 0], [700, -200], [1000, 300]] },
         ],
-        branch_points: vec![BranchPoint { id: "b0".into(), at_cm: [500, 0], routes: vec!["best".into(), "other".into()] }],
+        branch_points: vec![BranchPoint {
+            id: "b0".into(),
+            at_cm: [500, 0],
+            routes: vec!["best".into(), "other".into()],
+        }],
     };
     let task = |id: &str, action| Task { id: id.into(), action };
     Teleprogram {
@@ -172,12 +176,20 @@ pub fn envelopes() -> Vec<(&'static str, Vec<u8>)> {
         Node::Rover,
         11,
         t,
-        Message::TransportAck { streams: vec![StreamAck { stream: Priority::Command, through: 1, beyond: vec![3, 4] }] },
+        Message::TransportAck {
+            streams: vec![StreamAck { stream: Priority::Command, through: 1, beyond: vec![3, 4] }],
+        },
     );
     let heartbeat =
         Envelope::new(Node::Rover, 12, t, Message::Heartbeat { node: Node::Rover, started: MissionTime(0) });
-    [("upload", upload), ("telemetry", telemetry), ("task-event", event), ("transport-ack", ack), ("heartbeat", heartbeat)]
-        .into_iter()
-        .map(|(name, env)| (name, vap_protocol::encode(&env).expect("a sample envelope encodes")))
-        .collect()
+    [
+        ("upload", upload),
+        ("telemetry", telemetry),
+        ("task-event", event),
+        ("transport-ack", ack),
+        ("heartbeat", heartbeat),
+    ]
+    .into_iter()
+    .map(|(name, env)| (name, vap_protocol::encode(&env).expect("a sample envelope encodes")))
+    .collect()
 }

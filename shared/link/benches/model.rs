@@ -28,7 +28,12 @@ fn link(light_time_s: f64, bandwidth: Bandwidth) -> LinkConfig {
 
 fn frame(i: u64) -> Frame<u64> {
     let direction = if i.is_multiple_of(2) { Direction::Uplink } else { Direction::Downlink };
-    Frame { direction, priority: Priority::ALL[(i % Priority::ALL.len() as u64) as usize], size_bytes: SIZE, payload: i }
+    Frame {
+        direction,
+        priority: Priority::ALL[(i % Priority::ALL.len() as u64) as usize],
+        size_bytes: SIZE,
+        payload: i,
+    }
 }
 
 /// Drains the model the way the bridge does: to `next_event`, poll, repeat.

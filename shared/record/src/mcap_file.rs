@@ -256,15 +256,15 @@ enum Field {
 fn layout(op: u8) -> &'static [Field] {
     use Field::*;
     match op {
-        0x01 => &[Str, Str],                                                             // header
-        0x03 => &[Fixed(2), Str, Str],                                                   // schema
-        0x04 => &[Fixed(2), Fixed(2), Str, Str, StrMap],                                 // channel
-        0x06 => &[Fixed(8), Fixed(8), Fixed(8), Fixed(4), Str],                          // chunk
-        0x08 => &[Fixed(32), Sized, Fixed(8), Str],                                      // chunk index
-        0x09 => &[Fixed(16), Str, Str],                                                  // attachment
-        0x0A => &[Fixed(40), Str, Str],                                                  // attachment index
-        0x0C => &[Str, StrMap],                                                          // metadata
-        0x0D => &[Fixed(16), Str],                                                       // metadata index
+        0x01 => &[Str, Str],                                    // header
+        0x03 => &[Fixed(2), Str, Str],                          // schema
+        0x04 => &[Fixed(2), Fixed(2), Str, Str, StrMap],        // channel
+        0x06 => &[Fixed(8), Fixed(8), Fixed(8), Fixed(4), Str], // chunk
+        0x08 => &[Fixed(32), Sized, Fixed(8), Str],             // chunk index
+        0x09 => &[Fixed(16), Str, Str],                         // attachment
+        0x0A => &[Fixed(40), Str, Str],                         // attachment index
+        0x0C => &[Str, StrMap],                                 // metadata
+        0x0D => &[Fixed(16), Str],                              // metadata index
         _ => &[],
     }
 }
@@ -329,10 +329,12 @@ fn first_oversized_string(bytes: &[u8]) -> Option<(usize, String)> {
                 return Some((at, format!("record {op:#04x} at byte {}: {why}", base + at)));
             }
             // An uncompressed chunk (compression "", 28 bytes in) holds records after its 40 bytes of header.
-            if op == 0x06 && !in_chunk && body.get(28..32) == Some(&[0, 0, 0, 0]) {
-                if let Some((_, why)) = body.get(40..).and_then(|records| walk(records, 0, base + start + 40, true)) {
-                    return Some((at, format!("in the chunk at byte {}, {why}", base + at)));
-                }
+            if op == 0x06
+                && !in_chunk
+                && body.get(28..32) == Some(&[0, 0, 0, 0])
+                && let Some((_, why)) = body.get(40..).and_then(|records| walk(records, 0, base + start + 40, true))
+            {
+                return Some((at, format!("in the chunk at byte {}, {why}", base + at)));
             }
             at = end?;
         }

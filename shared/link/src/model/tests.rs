@@ -484,7 +484,8 @@ fn arb_case() -> impl Strategy<Value = (LinkConfig, Traffic, Vec<u32>)> {
             Some(ContactConfig { windows, period_s: periodic.then_some(t + 10.0) })
         }),
     ];
-    let traffic = prop::collection::vec((0u32..20_000_000, 0u8..Priority::ALL.len() as u8, 0u32..200_000, any::<bool>()), 1..60);
+    let traffic =
+        prop::collection::vec((0u32..20_000_000, 0u8..Priority::ALL.len() as u8, 0u32..200_000, any::<bool>()), 1..60);
     let polls = prop::collection::vec(0u32..30_000_000, 0..20);
     (light, bandwidth.clone(), bandwidth, contact.clone(), contact, traffic, polls).prop_map(
         |(light_time, bu, bd, cu, cd, traffic, polls)| {
