@@ -324,19 +324,32 @@ fn first_oversized_string(bytes: &[u8]) -> Option<(usize, String)> {
             let len = u64::from_le_bytes(head[1..9].try_into().ok()?);
             let start = at + 9;
             let end = usize::try_from(len).ok().and_then(|l| start.checked_add(l)).filter(|&e| e <= b.len());
+            if in_chunk && end.is_none() {
+                // The crate's chunk reader subtracts it from what the chunk holds: an overflow.
+                return Some((at, format!("record {op:#04x} at byte {}: {len} bytes run past its chunk", base + at)));
+            }
             let body = &b[start..end.unwrap_or(b.len())];
             if let Err(why) = strings_fit(op, body) {
                 return Some((at, format!("record {op:#04x} at byte {}: {why}", base + at)));
             }
-            // An uncompressed chunk (compression "", 28 bytes in) holds records after its 40 bytes of header.
+            // A whole uncompressed chunk (compression "", 28 bytes in) holds
+            // `compressed_size` bytes of records after its 40 bytes of header (a
+            // chunk cut short by the file's end is the crate's to report).
             if op == 0x06
                 && !in_chunk
+                && end.is_some()
                 && body.get(28..32) == Some(&[0, 0, 0, 0])
-                && let Some((_, why)) = body.get(40..).and_then(|records| walk(records, 0, base + start + 40, true))
+                && let Some(size) = body.get(32..40).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes)
+                && let Some(records) =
+                    body.get(40..).map(|r| &r[..r.len().min(usize::try_from(size).unwrap_or(usize::MAX))])
+                && let Some((_, why)) = walk(records, 0, base + start + 40, true)
             {
                 return Some((at, format!("in the chunk at byte {}, {why}", base + at)));
             }
             at = end?;
+        }
+        if in_chunk && at < b.len() {
+            return Some((at, format!("{} bytes at byte {} are no record", b.len() - at, base + at)));
         }
         None
     }
@@ -444,5 +457,30 @@ mod tests {
         assert!(why.starts_with(&format!("in the chunk at byte {first}, record 0x03 at byte {inner}")), "{why}");
         // A valid recording has no such string.
         assert_eq!(first_oversized_string(&std::fs::read(&path).unwrap()), None);
+    }
+
+    /// Found by the `records` fuzz target: a record in a chunk longer than the
+    /// chunk's records overflowed the crate's count of what the chunk holds (a
+    /// panic, caught, in debug builds).
+    #[test]
+    fn a_record_running_past_its_chunk_is_damage() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.mcap");
+        write_run(&path, 30, 10);
+        let whole = std::fs::read(&path).unwrap();
+        let all = parse_mcap(&whole).unwrap().messages;
+        let chunks = mcap::Summary::read(&whole).unwrap().expect("a summary").chunk_indexes;
+        let second = chunks[1].chunk_start_offset as usize;
+        let inner = second + 9 + 40;
+        for len in [u64::MAX - 3, chunks[1].chunk_length] {
+            let mut damaged = whole.clone();
+            damaged[inner + 1..inner + 9].copy_from_slice(&len.to_le_bytes());
+            let c = parse_mcap(&damaged).unwrap();
+            assert_eq!(c.messages[..], all[..20], "the chunk before the damaged one");
+            let why = c.truncated.unwrap();
+            let expected =
+                format!("in the chunk at byte {second}, record 0x05 at byte {inner}: {len} bytes run past its chunk");
+            assert_eq!(why, expected);
+        }
     }
 }
