@@ -314,41 +314,48 @@ fn strings_fit(op: u8, body: &[u8]) -> Result<(), String> {
 }
 
 /// The offset of the first record (a whole chunk, when it is in one) holding
-/// a string longer than its record, and why; None when every string fits.
+/// a string longer than its record, or running past its chunk, and why; None
+/// when there is none.
 fn first_oversized_string(bytes: &[u8]) -> Option<(usize, String)> {
-    /// The first bad record of the records in `b` (from `b[at]`; `b[0]` is byte
-    /// `base` of the file): its offset in `b` and why, with file offsets.
-    fn walk(b: &[u8], mut at: usize, base: usize, in_chunk: bool) -> Option<(usize, String)> {
+    /// The first bad record of the records in `b` from `b[at]` (`b[0]` is byte
+    /// `base` of the file; `chunk`: the records' declared length when they are a
+    /// chunk's): its offset in `b` and why, with file offsets.
+    fn walk(b: &[u8], mut at: usize, base: usize, chunk: Option<u64>) -> Option<(usize, String)> {
         while let Some(head) = b.get(at..at.checked_add(9)?) {
             let op = head[0];
             let len = u64::from_le_bytes(head[1..9].try_into().ok()?);
             let start = at + 9;
-            let end = usize::try_from(len).ok().and_then(|l| start.checked_add(l)).filter(|&e| e <= b.len());
-            if in_chunk && end.is_none() {
+            let end = (start as u64).checked_add(len);
+            if let Some(declared) = chunk
+                && end.is_none_or(|e| e > declared)
+            {
                 // The crate's chunk reader subtracts it from what the chunk holds: an overflow.
                 return Some((at, format!("record {op:#04x} at byte {}: {len} bytes run past its chunk", base + at)));
             }
+            // None: the file ends first (the crate reads what is there, even of a chunk).
+            let end = end.and_then(|e| usize::try_from(e).ok()).filter(|&e| e <= b.len());
             let body = &b[start..end.unwrap_or(b.len())];
             if let Err(why) = strings_fit(op, body) {
                 return Some((at, format!("record {op:#04x} at byte {}: {why}", base + at)));
             }
-            // A whole uncompressed chunk (compression "", 28 bytes in) holds
-            // `compressed_size` bytes of records after its 40 bytes of header (a
-            // chunk cut short by the file's end is the crate's to report).
+            // An uncompressed chunk (compression "", 28 bytes in) holds `compressed_size`
+            // bytes of records after its 40 bytes of header.
             if op == 0x06
-                && !in_chunk
-                && end.is_some()
+                && chunk.is_none()
                 && body.get(28..32) == Some(&[0, 0, 0, 0])
                 && let Some(size) = body.get(32..40).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes)
                 && let Some(records) =
                     body.get(40..).map(|r| &r[..r.len().min(usize::try_from(size).unwrap_or(usize::MAX))])
-                && let Some((_, why)) = walk(records, 0, base + start + 40, true)
+                && let Some((_, why)) = walk(records, 0, base + start + 40, Some(size))
             {
                 return Some((at, format!("in the chunk at byte {}, {why}", base + at)));
             }
             at = end?;
         }
-        if in_chunk && at < b.len() {
+        if let Some(declared) = chunk
+            && b.len() as u64 == declared
+            && at < b.len()
+        {
             return Some((at, format!("{} bytes at byte {} are no record", b.len() - at, base + at)));
         }
         None
@@ -356,7 +363,7 @@ fn first_oversized_string(bytes: &[u8]) -> Option<(usize, String)> {
     if !bytes.starts_with(mcap::MAGIC) {
         return None;
     }
-    walk(bytes, mcap::MAGIC.len(), 0, false)
+    walk(bytes, mcap::MAGIC.len(), 0, None)
 }
 
 #[cfg(test)]
@@ -451,6 +458,13 @@ mod tests {
         let inner = first + 9 + 40;
         assert_eq!(whole[inner], 0x03, "the first chunk starts with a schema");
         whole[inner + 9 + 2..inner + 9 + 6].copy_from_slice(&u32::MAX.to_le_bytes());
+        let c = parse_mcap(&whole).unwrap();
+        assert!(c.messages.is_empty());
+        let why = c.truncated.unwrap();
+        assert!(why.starts_with(&format!("in the chunk at byte {first}, record 0x03 at byte {inner}")), "{why}");
+        // Found next: the same in a chunk that claims to run past the file's end
+        // (the crate still reads the records it holds).
+        whole[first + 1..first + 9].copy_from_slice(&(u64::MAX / 2).to_le_bytes());
         let c = parse_mcap(&whole).unwrap();
         assert!(c.messages.is_empty());
         let why = c.truncated.unwrap();
