@@ -326,6 +326,10 @@ fn first_oversized_string(bytes: &[u8]) -> Option<(usize, String)> {
             let len = u64::from_le_bytes(head[1..9].try_into().ok()?);
             let start = at + 9;
             let end = (start as u64).checked_add(len);
+            if end.is_none() {
+                // The crate adds the opcode and length's 9 bytes to it: an overflow.
+                return Some((at, format!("record {op:#04x} at byte {}: a length of {len} bytes", base + at)));
+            }
             if let Some(declared) = chunk
                 && end.is_none_or(|e| e > declared)
             {
@@ -473,6 +477,18 @@ mod tests {
         assert_eq!(first_oversized_string(&std::fs::read(&path).unwrap()), None);
     }
 
+    /// Found by the `records` fuzz target: a record whose length overflows the
+    /// crate's sum of it and its 9 bytes of opcode and length (a panic, caught, in debug builds).
+    #[test]
+    fn a_record_length_near_the_largest_integer_is_damage() {
+        let mut bytes = mcap::MAGIC.to_vec();
+        bytes.push(0x01);
+        bytes.extend((u64::MAX - 4).to_le_bytes());
+        bytes.extend([0u8; 12]);
+        let why = parse_mcap(&bytes).unwrap().truncated.unwrap();
+        assert_eq!(why, format!("record 0x01 at byte 8: a length of {} bytes", u64::MAX - 4));
+    }
+
     /// Found by the `records` fuzz target: a record in a chunk longer than the
     /// chunk's records overflowed the crate's count of what the chunk holds (a
     /// panic, caught, in debug builds).
@@ -486,15 +502,17 @@ mod tests {
         let chunks = mcap::Summary::read(&whole).unwrap().expect("a summary").chunk_indexes;
         let second = chunks[1].chunk_start_offset as usize;
         let inner = second + 9 + 40;
-        for len in [u64::MAX - 3, chunks[1].chunk_length] {
+        let lengths = [
+            (chunks[1].chunk_length, format!("{} bytes run past its chunk", chunks[1].chunk_length)),
+            (u64::MAX - 3, format!("a length of {} bytes", u64::MAX - 3)),
+        ];
+        for (len, what) in lengths {
             let mut damaged = whole.clone();
             damaged[inner + 1..inner + 9].copy_from_slice(&len.to_le_bytes());
             let c = parse_mcap(&damaged).unwrap();
             assert_eq!(c.messages[..], all[..20], "the chunk before the damaged one");
             let why = c.truncated.unwrap();
-            let expected =
-                format!("in the chunk at byte {second}, record 0x05 at byte {inner}: {len} bytes run past its chunk");
-            assert_eq!(why, expected);
+            assert_eq!(why, format!("in the chunk at byte {second}, record 0x05 at byte {inner}: {what}"));
         }
     }
 }
