@@ -409,9 +409,10 @@ impl WorldModel {
             None => seen.clear_m = length_m,
             Some(b) => {
                 let along = start + b.along_m;
-                // Blocked right where the skipped ground ends: that ground borders what
-                // blocks, so none of it is clear.
-                seen.clear_m = if start > 0.0 && b.along_m < step { 0.0 } else { along };
+                // A hazard right where the skipped ground ends borders that ground: none
+                // of it is clear. (Unseen ground there is only the view's edge.)
+                let hazard = !matches!(b.by, BlockedBy::Unknown);
+                seen.clear_m = if hazard && start > 0.0 && b.along_m < step { 0.0 } else { along };
                 seen.blocked = Some(SeenBlock { at_m: b.at_m, along_m: along, by: describe(b) });
                 if plan && along < stretch.need_m {
                     let mut detour_params = self.detour.clone();
