@@ -793,8 +793,8 @@ mod tests {
                             || (o.x - start.0).hypot(o.y - start.1) < 2.0)
                 })
             })
-            .expect("a lone rock on the site")
-            .clone();
+            .copied()
+            .expect("a lone rock on the site");
         let mut hw = Hardware::new(site.clone(), (rock.x - 7.0, rock.y, 0.0), world_cfg, 3, t(0.0)).unwrap();
         // The rover's cameras: the mast as built (what its calibration finds to 0.003 deg).
         let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
