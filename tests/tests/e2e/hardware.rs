@@ -163,6 +163,8 @@ seconds = 180
 [rover]
 speed_mps = 0.15
 telemetry_period_s = 10
+# Dead reckoning through the hardware, driving blind (the eyes are tested below).
+perceive_every_m = 0.0
 [earth]
 upload_at_s = 5
 [orbiter]
@@ -294,6 +296,8 @@ start = {{ x_m = {x}, y_m = {y}, yaw_deg = 0.0 }}
 speed_mps = 0.15
 telemetry_period_s = 10
 drive_tilt_limit_deg = 89.0
+# Blind: the chassis' own check is what this test is about.
+perceive_every_m = 0.0
 [earth]
 upload_at_s = 5
 [mission]
@@ -369,4 +373,64 @@ duration_s = 30
 
     // Telemetry reports the fault state.
     assert_eq!(o.telemetry.last().map(|e| e.state), Some(RoverState::Fault));
+}
+
+/// The same rock on the way of a rover that sees: it looks before it drives, sees the
+/// rock and never touches it (it goes round on a detour or stops short in its safe mode
+/// and says so).
+#[test]
+fn a_tall_rock_on_the_way_is_seen_and_never_touched() {
+    let approach = tall_rock_approach();
+    let ((x, y), site_seed) = (approach.start_m, approach.site_seed);
+    let (_dir, s, o) = run_observed(
+        "hw-seen-rock",
+        &format!(
+            r#"
+name = "hw-seen-rock"
+[clock]
+scale = 100
+[link.light_time]
+kind = "constant"
+seconds = 180
+[rover]
+start = {{ x_m = {x}, y_m = {y}, yaw_deg = 0.0 }}
+speed_mps = 0.15
+telemetry_period_s = 10
+perceive_every_m = 2.0
+[earth]
+upload_at_s = 5
+[mission]
+linger_s = 60
+[world]
+site_seed = {site_seed}
+[teleprogram]
+id = "past-the-rock"
+[[teleprogram.tasks]]
+id = "drive"
+type = "move_to"
+to = [{}, {y}]
+"#,
+            x + 8.0
+        ),
+        false,
+    );
+    assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
+    let events = task_events(&s);
+    let perceived: Vec<&Value> = events.iter().filter(|e| e["event"]["Perceived"].is_object()).collect();
+    assert!(!perceived.is_empty(), "the rover never looked: {events:?}");
+    assert!(
+        perceived.iter().any(|e| e["event"]["Perceived"]["blocked_by"].is_string()),
+        "the rover never saw the rock: {perceived:?}"
+    );
+    let faulted: Vec<&Truth> = o.truths.iter().filter(|t| t.fault.is_some()).collect();
+    assert!(faulted.is_empty(), "the chassis met the rock: {:?}", faulted.first());
+    let decision = events.iter().find_map(|e| {
+        e["event"]["Detoured"]["by"]
+            .as_str()
+            .map(|by| format!("detoured round {by}"))
+            .or_else(|| e["event"]["Failed"]["reason"].as_str().map(str::to_string))
+    });
+    let decision = decision.unwrap_or_else(|| "drove past it".into());
+    eprintln!("hw-seen-rock: {} looks; {decision}", perceived.len());
+    assert!(!decision.contains("hardware fault"), "the rover pressed on into the rock: {decision}");
 }
