@@ -241,6 +241,43 @@ struct RockApproach {
     site_seed: u64,
 }
 
+impl RockApproach {
+    /// The scenario of a drive from the start 8 m east, past the rock's place: a given
+    /// program (`program_id`: the drive, then `more_tasks`), the `rover_lines` added to
+    /// its `[rover]`.
+    fn scenario(&self, name: &str, program_id: &str, rover_lines: &str, more_tasks: &str) -> String {
+        let ((x, y), site_seed) = (self.start_m, self.site_seed);
+        format!(
+            r#"
+name = "{name}"
+[clock]
+scale = 100
+[link.light_time]
+kind = "constant"
+seconds = 180
+[rover]
+start = {{ x_m = {x}, y_m = {y}, yaw_deg = 0.0 }}
+speed_mps = 0.15
+telemetry_period_s = 10
+{rover_lines}
+[earth]
+upload_at_s = 5
+[mission]
+linger_s = 60
+[world]
+site_seed = {site_seed}
+[teleprogram]
+id = "{program_id}"
+[[teleprogram.tasks]]
+id = "drive"
+type = "move_to"
+to = [{}, {y}]
+{more_tasks}"#,
+            x + 8.0
+        )
+    }
+}
+
 fn tall_rock_approach() -> RockApproach {
     let site = vap::cli::world::load_site(None).expect("the default site");
     let mut candidates = Vec::new();
@@ -281,44 +318,10 @@ fn a_drive_into_a_tall_rock_raises_a_fault_event_and_stops_the_rover_short_of_it
     let approach = tall_rock_approach();
     let ((x, y), (rock_x, rock_y), height, site_seed) =
         (approach.start_m, approach.rock_m, approach.height_m, approach.site_seed);
-    let (_dir, s, o) = run_observed(
-        "hw-rock",
-        &format!(
-            r#"
-name = "hw-rock"
-[clock]
-scale = 100
-[link.light_time]
-kind = "constant"
-seconds = 180
-[rover]
-start = {{ x_m = {x}, y_m = {y}, yaw_deg = 0.0 }}
-speed_mps = 0.15
-telemetry_period_s = 10
-drive_tilt_limit_deg = 89.0
-# Blind: the chassis' own check is what this test is about.
-perceive_every_m = 0.0
-[earth]
-upload_at_s = 5
-[mission]
-linger_s = 60
-[world]
-site_seed = {site_seed}
-[teleprogram]
-id = "into-the-rock"
-[[teleprogram.tasks]]
-id = "drive"
-type = "move_to"
-to = [{}, {y}]
-[[teleprogram.tasks]]
-id = "rest"
-type = "wait"
-duration_s = 30
-"#,
-            x + 8.0
-        ),
-        false,
-    );
+    // Blind, and the rover's own tilt limit off: the chassis' own check is what this test is about.
+    let rover = "drive_tilt_limit_deg = 89.0\nperceive_every_m = 0.0";
+    let tasks = "[[teleprogram.tasks]]\nid = \"rest\"\ntype = \"wait\"\nduration_s = 30\n";
+    let (_dir, s, o) = run_observed("hw-rock", &approach.scenario("hw-rock", "into-the-rock", rover, tasks), false);
     eprintln!("hw-rock: rock of {height:.2} m ahead of ({x:.2}, {y:.2}) on site {site_seed}");
     assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
     assert_eq!((s["outcome"]["completed"].as_u64(), s["outcome"]["failed"].as_u64()), (Some(0), Some(1)));
@@ -381,39 +384,8 @@ duration_s = 30
 #[test]
 fn a_tall_rock_on_the_way_is_seen_and_never_touched() {
     let approach = tall_rock_approach();
-    let ((x, y), site_seed) = (approach.start_m, approach.site_seed);
-    let (_dir, s, o) = run_observed(
-        "hw-seen-rock",
-        &format!(
-            r#"
-name = "hw-seen-rock"
-[clock]
-scale = 100
-[link.light_time]
-kind = "constant"
-seconds = 180
-[rover]
-start = {{ x_m = {x}, y_m = {y}, yaw_deg = 0.0 }}
-speed_mps = 0.15
-telemetry_period_s = 10
-perceive_every_m = 2.0
-[earth]
-upload_at_s = 5
-[mission]
-linger_s = 60
-[world]
-site_seed = {site_seed}
-[teleprogram]
-id = "past-the-rock"
-[[teleprogram.tasks]]
-id = "drive"
-type = "move_to"
-to = [{}, {y}]
-"#,
-            x + 8.0
-        ),
-        false,
-    );
+    let scenario = approach.scenario("hw-seen-rock", "past-the-rock", "perceive_every_m = 2.0", "");
+    let (_dir, s, o) = run_observed("hw-seen-rock", &scenario, false);
     assert_eq!(s["outcome"]["outcome"], "completed", "{}", s["outcome"]);
     let events = task_events(&s);
     let perceived: Vec<&Value> = events.iter().filter(|e| e["event"]["Perceived"].is_object()).collect();
