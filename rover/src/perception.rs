@@ -148,7 +148,7 @@ pub struct Stretch {
 impl Stretch {
     /// Its length, metres.
     pub fn length_m(&self) -> f64 {
-        self.points_m.windows(2).map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1])).sum()
+        vap_mapping::local::polyline_length_m(&self.points_m)
     }
 }
 

@@ -32,7 +32,7 @@ use std::collections::BinaryHeap;
 use serde::Serialize;
 
 use crate::layers::Traversability;
-use crate::local::{HazardMap, LocalError, check_stretch};
+use crate::local::{HazardMap, LocalError, check_stretch, polyline_length_m};
 use crate::routes::RouteParams;
 
 /// Parameters of a detour.
@@ -165,7 +165,7 @@ pub fn plan_detour(
             }
         }
     }
-    let total: f64 = points_m.windows(2).map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1])).sum();
+    let total = polyline_length_m(points_m);
     let mut best: Option<(u64, usize, f64, usize, [f64; 2])> = None;
     let reach = (params.side_m / cell).ceil() as isize;
     for (p, along, seg) in samples(points_m, cell) {
@@ -238,10 +238,7 @@ pub fn plan_detour(
         k = far;
     }
     // The whole detour against the limits, the standing area excepted.
-    let mut length_m = 0.0;
-    for seg in kept.windows(2) {
-        length_m += (seg[1][0] - seg[0][0]).hypot(seg[1][1] - seg[0][1]);
-    }
+    let length_m = polyline_length_m(&kept);
     let check = check_stretch(&kept, hazards, None, limits)?;
     if let Some(b) = &check.blocked
         && !(index(b.at_m[0], b.at_m[1]).is_some_and(standing)

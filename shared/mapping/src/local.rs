@@ -677,6 +677,11 @@ fn nearest_post(dem: &Dem, x: f64, y: f64) -> Option<usize> {
         .then(|| r as usize * dem.width() + c as usize)
 }
 
+/// Length of a polyline (site frame, metres).
+pub fn polyline_length_m(points_m: &[[f64; 2]]) -> f64 {
+    points_m.windows(2).map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1])).sum()
+}
+
 /// What blocks a stretch.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "by", rename_all = "snake_case")]
@@ -751,9 +756,7 @@ pub fn check_stretch(
     }
     let step = local.grid().spacing();
     let mut out = StretchCheck { length_m: 0.0, checked_m: 0.0, local_m: 0.0, orbital_m: 0.0, blocked: None };
-    for seg in points_m.windows(2) {
-        out.length_m += (seg[1][0] - seg[0][0]).hypot(seg[1][1] - seg[0][1]);
-    }
+    out.length_m = polyline_length_m(points_m);
     let mut along0 = 0.0;
     for seg in points_m.windows(2) {
         let (p, q) = (seg[0], seg[1]);
