@@ -106,6 +106,12 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
     let mut downlink = Inbox::subscribe(&session, keys::DOWNLINK_ALL, keys::carried_kinds(Direction::Downlink))
         .await
         .context("earth-station: subscribing to the downlink")?;
+    // Present from here on (and until `run` returns): the link hands over the
+    // downlink only while the station is there to take it, and keeps what
+    // arrives before (the orbiter's pair, early telemetry) until it is.
+    let presence = vap_net::declare_presence(&session, keys::EARTH_STATION_PRESENT)
+        .await
+        .context("earth-station: declaring its presence")?;
     let mut stats = Inbox::subscribe(&session, keys::LINK_STATS, &[MessageKind::LinkStats]).await?;
     vap_net::await_link(&mut stats, "earth-station", std::time::Duration::from_secs(30)).await?;
     vap_net::announce_ready("earth-station", clock.now());
@@ -279,6 +285,7 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
         tracing::warn!("no site map: the orbiter's pair never arrived whole");
     }
     recorder.finish(&outcome, map_status, downlink.malformed(), clock.now())?;
+    drop(presence);
     vap_net::leave(session, "earth-station").await?;
     Ok(outcome)
 }

@@ -58,6 +58,7 @@ pub fn records_jsonl() -> (String, String) {
         tx_start_s: Some(10.0),
         tx_end_s: Some(10.1),
         delivered_s: Some(310.1),
+        held_s: None,
         dropped: None,
         duplicate: false,
     };

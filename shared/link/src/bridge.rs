@@ -12,6 +12,15 @@
 //!   when the bridge stops): nothing disappears without a line.
 //! - Statistics ([`Message::LinkStats`]) are published on both networks every
 //!   `stats_period_s` mission seconds.
+//! - The ground station keeps what it received for the operations centre: a
+//!   downlink delivery is handed to the Earth network only while the Earth
+//!   station is present (its liveliness token
+//!   [`keys::EARTH_STATION_PRESENT`]); until it is (before it has started,
+//!   while it is down for a restart) deliveries wait in order, and go out the
+//!   moment it is back, their records saying how long they waited (`held_s`).
+//!   The Mars side has no such hold: the launcher starts the rover before
+//!   anything can go up, and a rover that is down misses what arrives, as a
+//!   spacecraft would (the reliable transport sends it again).
 
 use std::sync::Arc;
 
@@ -75,6 +84,7 @@ impl ChannelState {
                 tx_start_s: Some(d.timing.tx_start.as_secs_f64()),
                 tx_end_s: Some(d.timing.tx_end.as_secs_f64()),
                 delivered_s: Some(d.timing.delivered.as_secs_f64()),
+                held_s: None,
                 duplicate: d.duplicate,
                 ..base
             };
@@ -89,6 +99,10 @@ pub struct Bridge {
     rover: ChannelState,
     orbiter: ChannelState,
     malformed: u64,
+    /// Whether the Earth station is there to take downlink deliveries.
+    station_present: bool,
+    /// Downlink deliveries waiting for the Earth station, in delivery order.
+    held: std::collections::VecDeque<(Direction, Carried, LinkRecord)>,
 }
 
 impl Bridge {
@@ -100,6 +114,8 @@ impl Bridge {
             rover: ChannelState { model: LinkModel::new(config, seed)?, pending: Default::default() },
             orbiter: ChannelState { model: LinkModel::new(&relay, seed.wrapping_add(1))?, pending: Default::default() },
             malformed: 0,
+            station_present: false,
+            held: Default::default(),
         })
     }
 
@@ -136,6 +152,7 @@ impl Bridge {
             tx_start_s: None,
             tx_end_s: None,
             delivered_s: None,
+            held_s: None,
             dropped: None,
             duplicate: false,
         };
@@ -194,7 +211,9 @@ impl Bridge {
 
     /// Deliveries due at `now`, with their records. A duplicate copy (a
     /// configured impairment) comes right after its original, in the same
-    /// poll, and gets a record of its own marked `duplicate`.
+    /// poll, and gets a record of its own marked `duplicate`. Downlink
+    /// deliveries are kept back while the Earth station is absent
+    /// ([`Bridge::set_station_present`]).
     pub fn poll(&mut self, now: MissionTime) -> Vec<(Direction, Carried, LinkRecord)> {
         let mut out = Vec::new();
         for channel in [Channel::Rover, Channel::Orbiter] {
@@ -202,7 +221,33 @@ impl Bridge {
         }
         // Both channels' deliveries, in delivery order.
         out.sort_by(|a, b| a.2.delivered_s.unwrap_or(0.0).total_cmp(&b.2.delivered_s.unwrap_or(0.0)));
-        out
+        if self.station_present {
+            return out;
+        }
+        let (down, up): (Vec<_>, Vec<_>) = out.into_iter().partition(|d| d.0 == Direction::Downlink);
+        if !down.is_empty() {
+            tracing::info!(n = down.len(), "downlink deliveries kept for the Earth station, not there yet");
+        }
+        self.held.extend(down);
+        up
+    }
+
+    /// The Earth station came (`true`) or went. When it comes, the downlink
+    /// deliveries kept for it are returned, in order, handed over at `now`
+    /// (their records' `delivered_s`, with `held_s` the wait).
+    pub fn set_station_present(&mut self, present: bool, now: MissionTime) -> Vec<(Direction, Carried, LinkRecord)> {
+        self.station_present = present;
+        if !present {
+            return Vec::new();
+        }
+        let now_s = now.as_secs_f64();
+        std::mem::take(&mut self.held)
+            .into_iter()
+            .map(|(d, c, rec)| {
+                let held_s = (now_s - rec.delivered_s.unwrap_or(now_s)).max(0.0);
+                (d, c, LinkRecord { delivered_s: Some(now_s), held_s: Some(held_s), ..rec })
+            })
+            .collect()
     }
 
     /// When a model next changes.
@@ -217,6 +262,8 @@ impl Bridge {
     pub fn undelivered(&mut self) -> Vec<LinkRecord> {
         let mut left: Vec<LinkRecord> = std::mem::take(&mut self.rover.pending).into_values().collect();
         left.extend(std::mem::take(&mut self.orbiter.pending).into_values());
+        // Kept for an Earth station that never came back: arrived at the ground, never handed over.
+        left.extend(std::mem::take(&mut self.held).into_iter().map(|(_, _, r)| LinkRecord { delivered_s: None, ..r }));
         left.into_iter().map(|r| LinkRecord { dropped: Some(Undelivered::InFlightAtStop), ..r }).collect()
     }
 
@@ -246,15 +293,26 @@ impl Bridge {
         }
     }
 
-    /// Messages taken and not yet delivered nor dropped (queued or in flight), both channels.
+    /// Messages taken and not yet delivered nor dropped (queued, in flight, or
+    /// kept for the Earth station), both channels.
     pub fn in_flight(&self) -> usize {
-        self.rover.pending.len() + self.orbiter.pending.len()
+        self.rover.pending.len() + self.orbiter.pending.len() + self.held.len()
     }
 
     /// Payloads refused as malformed so far.
     pub fn malformed(&self) -> u64 {
         self.malformed
     }
+}
+
+/// Publishes a delivery on the far side's network, under the key it came on.
+async fn forward(earth: &Session, mars: &Session, direction: Direction, carried: Carried) -> anyhow::Result<()> {
+    let target = match direction {
+        Direction::Uplink => mars,
+        Direction::Downlink => earth,
+    };
+    vap_net::put_bytes(target, &carried.key, carried.kind, carried.bytes).await?;
+    Ok(())
 }
 
 /// The record's reason for a frame the model dropped.
@@ -282,6 +340,7 @@ pub async fn run_with_clock(
     let earth = vap_net::join("link", "earth", &config.earth).await.context("link: joining the Earth network")?;
     let mars = vap_net::join("link", "mars", &config.mars).await.context("link: joining the Mars network")?;
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Direction, RawSample)>();
+    let mut station = vap_net::PresenceWatch::watch(&earth, keys::EARTH_STATION_PRESENT).await?;
     let mut up = RawInbox::subscribe(&earth, keys::UPLINK_ALL).await?;
     let mut down = RawInbox::subscribe(&mars, keys::DOWNLINK_ALL).await?;
     let tx_up = tx.clone();
@@ -319,11 +378,7 @@ pub async fn run_with_clock(
             records.flush()?;
         }
         for (direction, carried, rec) in bridge.poll(now) {
-            let target: &Session = match direction {
-                Direction::Uplink => &mars,
-                Direction::Downlink => &earth,
-            };
-            vap_net::put_bytes(target, &carried.key, carried.kind, carried.bytes).await?;
+            forward(&earth, &mars, direction, carried).await?;
             records.write(&rec)?;
         }
         if reported_in_flight != Some(bridge.in_flight()) {
@@ -334,6 +389,14 @@ pub async fn run_with_clock(
         tokio::select! {
             biased;
             _ = &mut stop => break,
+            present = station.changed() => {
+                let Some(present) = present else { break };
+                tracing::info!(present, now = %clock.now(), "the Earth station's presence changed");
+                for (direction, carried, rec) in bridge.set_station_present(present, clock.now()) {
+                    forward(&earth, &mars, direction, carried).await?;
+                    records.write(&rec)?;
+                }
+            }
             sample = rx.recv() => {
                 let Some((direction, sample)) = sample else { break };
                 for rec in bridge.accept(clock.now(), direction, sample) {
@@ -386,6 +449,7 @@ mod tests {
         c.downlink.duplicate_probability = 1.0;
         let mut b = Bridge::new(&c, 7).unwrap();
         let t = MissionTime::from_secs_f64(1.0);
+        assert!(b.set_station_present(true, t).is_empty());
         assert!(
             b.accept(t, Direction::Downlink, sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 0))
                 .is_empty()
@@ -403,6 +467,7 @@ mod tests {
         c.downlink.bandwidth_bps = Bandwidth::BitsPerSecond(32_000.0);
         let mut b = Bridge::new(&c, 1).unwrap();
         let t = MissionTime::from_secs_f64(1.0);
+        b.set_station_present(true, t);
         let meta = vap_protocol::ImageMeta {
             product_id: "o1".into(),
             view: 1,
@@ -467,5 +532,38 @@ mod tests {
         assert_eq!(left.len(), 1);
         assert_eq!(left[0].dropped, Some(Undelivered::InFlightAtStop));
         assert_eq!(left[0].delivered_s, None);
+    }
+
+    #[test]
+    fn downlink_deliveries_wait_in_order_for_the_earth_station_and_the_uplink_never_does() {
+        let mut c = config();
+        c.uplink.bandwidth_bps = Bandwidth::Unlimited;
+        let mut b = Bridge::new(&c, 1).unwrap();
+        let at = MissionTime::from_secs_f64;
+        // Light time 200 s, no bandwidth limit: sent at 1 and 2 s, due at 201 and 202 s.
+        for (seq, t) in [(0, 1.0), (1, 2.0)] {
+            b.accept(at(t), Direction::Downlink, sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), seq));
+        }
+        b.accept(at(2.0), Direction::Uplink, sample(Direction::Uplink, MessageKind::Heartbeat, heartbeat(), 9));
+        let out = b.poll(at(300.0));
+        assert_eq!(out.len(), 1, "only the uplink goes out while no Earth station is there");
+        assert_eq!((out[0].0, out[0].2.delivered_s, out[0].2.held_s), (Direction::Uplink, Some(202.0), None));
+        assert_eq!(b.in_flight(), 2, "the two kept count as in flight: the launcher's drain waits for them");
+        // The station comes at 350 s: both go, in order, handed over then, 149 and 148 s late.
+        let back = b.set_station_present(true, at(350.0));
+        let got: Vec<_> = back.iter().map(|d| (d.1.seq, d.2.delivered_s, d.2.held_s)).collect();
+        assert_eq!(got, vec![(0, Some(350.0), Some(149.0)), (1, Some(350.0), Some(148.0))]);
+        assert_eq!(b.in_flight(), 0);
+        // It goes again (a restart): what arrives meanwhile waits; at the stop it is recorded as not handed over.
+        b.set_station_present(false, at(400.0));
+        b.accept(at(401.0), Direction::Downlink, sample(Direction::Downlink, MessageKind::Heartbeat, heartbeat(), 2));
+        assert!(b.poll(at(700.0)).is_empty());
+        let left = b.undelivered();
+        assert_eq!(left.len(), 1);
+        assert_eq!(
+            (left[0].seq, left[0].delivered_s, left[0].dropped.clone()),
+            (Some(2), None, Some(Undelivered::InFlightAtStop))
+        );
+        assert_eq!(left[0].tx_end_s, Some(401.0), "it did cross the link");
     }
 }

@@ -9,7 +9,9 @@
 //! 3. the rover, connecting to the link and to orbiter-sim on Mars;
 //! 4. once the rover is ready (subscribed to the uplink), the Earth station
 //!    (connecting to the link's Earth listener): an upload due early can never
-//!    reach a rover not yet listening;
+//!    reach a rover not yet listening; and what comes down before the station
+//!    is there (the orbiter's pair) waits for it at the link (its presence
+//!    token, `vap_protocol::keys::EARTH_STATION_PRESENT`);
 //!
 //! then it waits for every `READY` line and follows the mission:
 //! - the Earth station prints `OUTCOME <json>` once the outcome is known

@@ -336,6 +336,73 @@ impl Inbox {
     }
 }
 
+/// A process's presence on its network: a zenoh liveliness token on a key,
+/// alive while this value is held (and while the process's session lives: a
+/// process that dies loses it with its connection).
+#[derive(Debug)]
+pub struct Presence {
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+/// Declares the presence of this process on `key` (e.g.
+/// [`vap_protocol::keys::EARTH_STATION_PRESENT`]), once what it must be present
+/// for (its subscriptions) is declared: declarations travel in order.
+pub async fn declare_presence(session: &Session, key: &str) -> Result<Presence, NetError> {
+    let token = session.liveliness().declare_token(key.to_string()).await.map_err(|e| NetError::Zenoh {
+        op: "declare liveliness token",
+        key: key.to_string(),
+        detail: e.to_string(),
+    })?;
+    Ok(Presence { _token: token })
+}
+
+/// Watches the presence of the processes whose tokens match a key expression.
+#[derive(Debug)]
+pub struct PresenceWatch {
+    rx: tokio::sync::mpsc::UnboundedReceiver<(String, bool)>,
+    alive: std::collections::BTreeSet<String>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl PresenceWatch {
+    /// Watches `key_expr` on `session`, starting from the tokens already alive.
+    pub async fn watch(session: &Session, key_expr: &str) -> Result<PresenceWatch, NetError> {
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        let subscriber = session
+            .liveliness()
+            .declare_subscriber(key_expr.to_string())
+            .history(true)
+            .callback(move |sample| {
+                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                let _ = tx.send((sample.key_expr().as_str().to_string(), alive));
+            })
+            .await
+            .map_err(|e| NetError::Zenoh {
+                op: "subscribe to liveliness",
+                key: key_expr.to_string(),
+                detail: e.to_string(),
+            })?;
+        Ok(PresenceWatch { rx, alive: Default::default(), _subscriber: subscriber })
+    }
+
+    /// Whether any matching token is alive, as far as the changes taken so far say.
+    pub fn present(&self) -> bool {
+        !self.alive.is_empty()
+    }
+
+    /// Waits for the next change and returns whether a matching token is now
+    /// alive (None when the session closed).
+    pub async fn changed(&mut self) -> Option<bool> {
+        let (key, alive) = self.rx.recv().await?;
+        if alive {
+            self.alive.insert(key);
+        } else {
+            self.alive.remove(&key);
+        }
+        Some(self.present())
+    }
+}
+
 /// Waits until a sample arrives on `key_expr` (e.g. the link's statistics: the
 /// network is joined and the link is there), or `timeout` of wall time passes.
 pub async fn wait_for(session: &Session, key_expr: &str, timeout: std::time::Duration) -> Result<bool, NetError> {

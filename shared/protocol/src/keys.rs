@@ -20,6 +20,14 @@
 //! | `vap/mars/eval/site` | Mars only: [`TruthSite`](crate::Message::TruthSite), the site | no |
 //! | `vap/earth/**` | Earth only | no |
 //! | `vap/earth/watch/<kind>` | Earth only: the Earth station's **JSON mirror** for outside watchers ([`WATCH_ALL`]) | no |
+//! | `vap/earth/present/earth-station` | Earth only: a zenoh **liveliness token**, the Earth station's presence ([`EARTH_STATION_PRESENT`]) | no |
+//!
+//! The Earth station declares [`EARTH_STATION_PRESENT`] once it is subscribed
+//! to the downlink, and holds it while it runs. The link hands a downlink
+//! delivery to the Earth network only while that token is alive, and keeps the
+//! rest in order until it is (a ground station keeps what it received for the
+//! operations centre): nothing that arrives from Mars before the Earth station
+//! has started, or while it is down for a restart, is lost.
 //!
 //! Invariant: the rover's code never subscribes to a key expression that
 //! [`intersects`] [`EVAL_ALL`] (the rover crate declares its subscriptions in
@@ -61,6 +69,9 @@ pub const LINK_STATS: &str = "vap/link/stats";
 pub const WATCH_ROOT: &str = "vap/earth/watch";
 /// Every key of the Earth station's JSON mirror (see the module documentation).
 pub const WATCH_ALL: &str = "vap/earth/watch/**";
+
+/// The Earth station's liveliness token on the Earth network (see the module documentation).
+pub const EARTH_STATION_PRESENT: &str = "vap/earth/present/earth-station";
 
 /// The mirror's key for records of `kind` (a [`MessageKind::name`]): `vap/earth/watch/<kind>`.
 pub fn watch_key(kind: &str) -> String {

@@ -203,6 +203,7 @@ mod tests {
             tx_start_s: Some(1.0),
             tx_end_s: Some(1.1),
             delivered_s: Some(201.1),
+            held_s: None,
             dropped: None,
             duplicate: false,
         }

@@ -162,8 +162,14 @@ pub struct LinkRecord {
     pub tx_start_s: Option<f64>,
     /// End of transmission, seconds.
     pub tx_end_s: Option<f64>,
-    /// Mission time of delivery on the far side (null when dropped or undelivered).
+    /// Mission time of delivery on the far side (null when dropped or undelivered):
+    /// for the downlink, when the link handed it to the Earth network.
     pub delivered_s: Option<f64>,
+    /// Downlink only: seconds it waited at the ground station for the Earth
+    /// station (absent from the file when it did not wait; see
+    /// `vap_protocol::keys::EARTH_STATION_PRESENT`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_s: Option<f64>,
     /// Null, or why it was not delivered.
     pub dropped: Option<Undelivered>,
     /// A duplicate copy made by a configured impairment.

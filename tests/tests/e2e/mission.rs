@@ -201,6 +201,49 @@ name = "far"
     assert_eq!(plan["status"], "failed", "{plan}");
 }
 
+/// The orbiter's pair is best effort (no reliable transport from the orbiter):
+/// it comes down while the Earth station is down for a restart, and the link
+/// keeps it for the station (its presence token) instead of handing it to an
+/// empty network. The restarted station gets it, builds its map on it and
+/// plans (here: finds the goal outside the map, which takes the map).
+#[test]
+fn the_orbiters_pair_arriving_while_the_earth_station_is_down_waits_for_it() {
+    let (_dir, s) = run(
+        "pair-held",
+        r#"
+name = "pair-held"
+[clock]
+scale = 20
+[link]
+allow_unphysical_light_time = true
+[link.light_time]
+kind = "constant"
+seconds = 20
+[orbiter]
+image_at_s = 60
+[[earth.goals]]
+at = [500.0, 0.0]
+name = "far"
+[[restart]]
+process = "earth-station"
+at_s = 10
+down_s = 100
+"#,
+    );
+    let pair = records(&s, "image_product");
+    assert_eq!(pair.len(), 2, "{pair:?}");
+    for r in &pair {
+        // Due at about T+85 (sent at 60 s, 20 s of light time, the relay's serialisation),
+        // handed over when the station was back (T+110 at the earliest).
+        assert!(r["dropped"].is_null(), "{r}");
+        assert!(f(&r["held_s"]) > 10.0, "kept for the station: {r}");
+        assert!(f(&r["delivered_s"]) >= 110.0, "{r}");
+    }
+    assert_eq!(s["outcome"]["outcome"], "planning_failed", "{}", s["outcome"]);
+    let reason = s["outcome"]["reason"].as_str().unwrap();
+    assert!(reason.contains("outside the map"), "planned on the map built from the kept pair: {reason}");
+}
+
 /// The pid of the process started with `config`, found in /proc by its command line.
 fn pid_of(config: &std::path::Path) -> Option<i32> {
     let wanted = config.to_str()?;
