@@ -48,7 +48,13 @@ use vap_protocol::route::point_m;
 use vap_protocol::{Pose2, RoverState, Task, TaskAction, TaskEventKind, Teleprogram};
 
 use crate::navigation::Estimate;
-use crate::perception::{Sight, Stretch};
+#[cfg(test)]
+use crate::perception::ModelledWorksite;
+use crate::perception::{Modelled, Sight, Stretch};
+use vap_mapping::worksite::{ProductFile, within_quota};
+
+/// The products the rover holds for Earth, by name: the files a `transmit` sends.
+pub type Products = std::collections::BTreeMap<String, Vec<ProductFile>>;
 
 /// Something the executor wants the rover to report or do.
 #[derive(Clone, Debug, PartialEq)]
@@ -64,14 +70,26 @@ pub enum Output {
         /// The mission time at which it happened.
         at: MissionTime,
     },
-    /// Send a data product home.
+    /// Send these files of a product home (a `transmit`, within its quota).
     Transmit {
         /// Which product.
         product: String,
-        /// How many bytes.
-        bytes: u64,
+        /// The files, in the order to send them.
+        files: Vec<ProductFile>,
         /// The task that asked.
         task_id: String,
+    },
+    /// The rover stands still: capture the worksite's panorama and answer with
+    /// [`Executor::modelled`] for `request`.
+    ModelWorksite {
+        /// The request's number (answers to another are ignored).
+        request: u64,
+        /// The product it makes.
+        product: String,
+        /// Captures round the mast.
+        views: u32,
+        /// Half side of the modelled square, metres.
+        radius_m: f64,
     },
     /// Send this command to the locomotion.
     Drive(DriveCommand),
@@ -181,6 +199,8 @@ enum Phase {
         reaches_end: bool,
         deadline: MissionTime,
     },
+    /// Standing still, waiting for the worksite model of `request`; fails at `deadline`.
+    Modelling { request: u64, deadline: MissionTime },
 }
 
 /// The route a `follow_route` is on and the alternatives it has left.
@@ -226,6 +246,8 @@ pub struct Executor {
     budget_m: f64,
     /// Where the estimate was at the last advance while driving (to spend the budget).
     last_position: Option<[f64; 2]>,
+    /// The products on board (experiments' records, worksite models), for `transmit`.
+    products: Products,
 }
 
 impl Executor {
@@ -245,7 +267,24 @@ impl Executor {
             looks: 0,
             budget_m: 0.0,
             last_position: None,
+            products: Products::new(),
         }
+    }
+
+    /// The same, holding `products` from before (an earlier program's).
+    pub fn with_products(mut self, products: Products) -> Self {
+        self.products = products;
+        self
+    }
+
+    /// The products on board, taken (to hand them to the next program's executor).
+    pub fn take_products(&mut self) -> Products {
+        std::mem::take(&mut self.products)
+    }
+
+    /// The products on board.
+    pub fn products(&self) -> &Products {
+        &self.products
     }
 
     /// Whether the rover looks before it drives.
@@ -286,6 +325,7 @@ impl Executor {
             Some(TaskAction::Wait { .. }) => RoverState::Waiting,
             Some(TaskAction::Experiment { .. }) => RoverState::Experimenting,
             Some(TaskAction::Transmit { .. }) => RoverState::Transmitting,
+            Some(TaskAction::ModelWorksite { .. }) => RoverState::Modelling,
             None => RoverState::Idle,
         }
     }
@@ -297,9 +337,10 @@ impl Executor {
             _ if self.finished => None,
             Phase::Busy { until } => Some(*until),
             Phase::Pending => Some(self.clock),
-            Phase::Driving { deadline, .. } | Phase::BackingOff { deadline, .. } | Phase::Looking { deadline, .. } => {
-                Some(*deadline)
-            }
+            Phase::Driving { deadline, .. }
+            | Phase::BackingOff { deadline, .. }
+            | Phase::Looking { deadline, .. }
+            | Phase::Modelling { deadline, .. } => Some(*deadline),
         }
     }
 
@@ -453,16 +494,65 @@ impl Executor {
                             };
                             Phase::Driving { path: path.into(), next, deadline, on: Some(on) }
                         }
-                        TaskAction::Wait { duration_s } | TaskAction::Experiment { duration_s, .. } => {
+                        TaskAction::Wait { duration_s } => {
                             Phase::Busy { until: self.clock + MissionDuration::from_secs_f64(*duration_s) }
                         }
-                        TaskAction::Transmit { product, bytes } => {
-                            out.push(Output::Transmit {
-                                product: product.clone(),
-                                bytes: *bytes,
-                                task_id: task.id.clone(),
+                        TaskAction::Experiment { name, duration_s } => {
+                            let until = self.clock + MissionDuration::from_secs_f64(*duration_s);
+                            // The experiment's record: what it was, when and where (the product
+                            // its `transmit` sends; the simulated rover has no instrument).
+                            let record = serde_json::json!({
+                                "experiment": name,
+                                "program": self.program.id,
+                                "task": task.id,
+                                "started_s": self.clock.as_secs_f64(),
+                                "ended_s": until.as_secs_f64(),
+                                "estimate": { "x_m": pose.x_m, "y_m": pose.y_m, "yaw_deg": pose.yaw_rad.to_degrees() },
                             });
+                            let file = ProductFile {
+                                file_name: format!("{name}.json"),
+                                media_type: "application/json".into(),
+                                priority: 0,
+                                bytes: serde_json::to_vec_pretty(&record).expect("a JSON value serialises"),
+                            };
+                            self.products.insert(name.clone(), vec![file]);
+                            Phase::Busy { until }
+                        }
+                        TaskAction::Transmit { product, bytes } => {
+                            let Some(files) = self.products.get(product) else {
+                                let held: Vec<&str> = self.products.keys().map(String::as_str).collect();
+                                let reason = format!(
+                                    "no product {product:?} on board (held: {})",
+                                    if held.is_empty() { "none".to_string() } else { held.join(", ") }
+                                );
+                                self.finish_task(&mut out, TaskEventKind::Failed { reason });
+                                continue;
+                            };
+                            let (sent, withheld) = within_quota(files, *bytes);
+                            let files: Vec<ProductFile> = sent.iter().map(|&i| files[i].clone()).collect();
+                            let withheld: Vec<String> =
+                                withheld.iter().map(|&i| self.products[product][i].file_name.clone()).collect();
+                            let event = TaskEventKind::Transmitted {
+                                product: product.clone(),
+                                files: files.len() as u32,
+                                bytes: files.iter().map(|f| f.bytes.len() as u64).sum(),
+                                withheld,
+                            };
+                            out.push(Output::Transmit { product: product.clone(), files, task_id: task.id.clone() });
+                            out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: self.clock });
                             Phase::Busy { until: self.clock }
+                        }
+                        TaskAction::ModelWorksite { product, views, radius_m } => {
+                            self.drive(&mut out, DriveCommand::stop(), self.clock);
+                            self.looks += 1;
+                            out.push(Output::ModelWorksite {
+                                request: self.looks,
+                                product: product.clone(),
+                                views: *views,
+                                radius_m: *radius_m,
+                            });
+                            let deadline = self.clock + MissionDuration::from_secs_f64(self.params.look_timeout_s);
+                            Phase::Modelling { request: self.looks, deadline }
                         }
                     };
                 }
@@ -478,6 +568,18 @@ impl Executor {
                             self.params.look_timeout_s
                         );
                         self.abort(&mut out, reason, now);
+                    }
+                    break;
+                }
+                Phase::Modelling { deadline, .. } => {
+                    self.clock = now;
+                    if now >= deadline {
+                        let reason = format!(
+                            "the worksite model was not made within {:.0} s (no capture came back)",
+                            self.params.look_timeout_s
+                        );
+                        self.finish_task(&mut out, TaskEventKind::Failed { reason });
+                        continue;
                     }
                     break;
                 }
@@ -699,6 +801,38 @@ impl Executor {
     }
 
     /// Stops the rover, fails the current task and ends the program there.
+    /// The answer to a worksite request ([`Output::ModelWorksite`]): the product is held
+    /// on board and the task completes, or the task fails with the reason (the program
+    /// goes on: a missing model endangers nothing).
+    pub fn modelled(&mut self, now: MissionTime, answer: Modelled) -> Vec<Output> {
+        let mut out = Vec::new();
+        let Phase::Modelling { request, .. } = self.phase else { return out };
+        if answer.request != request || self.finished {
+            return out;
+        }
+        self.clock = now.max(self.clock);
+        match answer.outcome {
+            Ok(model) => {
+                let event = TaskEventKind::Modelled {
+                    product: model.product.clone(),
+                    captures: model.captures,
+                    known_fraction: model.known_fraction,
+                    files: model.files.len() as u32,
+                    bytes: model.files.iter().map(|f| f.bytes.len() as u64).sum(),
+                    compute_ms: model.compute_ms,
+                };
+                let task_id = self.program.tasks[self.index].id.clone();
+                out.push(Output::Event { task_index: self.index as u32, task_id, event, at: self.clock });
+                self.products.insert(model.product, model.files);
+                self.finish_task(&mut out, TaskEventKind::Completed);
+            }
+            Err(reason) => {
+                self.finish_task(&mut out, TaskEventKind::Failed { reason: format!("worksite model: {reason}") })
+            }
+        }
+        out
+    }
+
     fn abort(&mut self, out: &mut Vec<Output>, reason: String, now: MissionTime) {
         self.drive(out, DriveCommand::stop(), now);
         self.fault = Some(reason.clone());
@@ -751,7 +885,7 @@ mod tests {
             tasks: vec![
                 Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[3.0, 4.0], [3.0, 10.0]] } },
                 Task { id: "e".into(), action: TaskAction::Experiment { name: "x".into(), duration_s: 100.0 } },
-                Task { id: "s".into(), action: TaskAction::Transmit { product: "x".into(), bytes: 10 } },
+                Task { id: "s".into(), action: TaskAction::Transmit { product: "x".into(), bytes: 10_000 } },
             ],
             network: None,
         }
@@ -826,12 +960,23 @@ mod tests {
         all
     }
 
+    /// Bytes of the files sent by the transmits in `out`.
+    fn sent_bytes(out: &[Output]) -> usize {
+        out.iter()
+            .map(|o| match o {
+                Output::Transmit { files, .. } => files.iter().map(|f| f.bytes.len()).sum(),
+                _ => 0,
+            })
+            .sum()
+    }
+
     fn events(out: &[Output]) -> Vec<String> {
         out.iter()
             .filter_map(|o| match o {
                 Output::Event { event, task_id, .. } => Some(format!("{task_id}:{event:?}")),
                 Output::Transmit { product, .. } => Some(format!("tx:{product}")),
                 Output::Look { request, .. } => Some(format!("look:{request}")),
+                Output::ModelWorksite { request, .. } => Some(format!("model:{request}")),
                 Output::Drive(_) => None,
             })
             .collect()
@@ -981,10 +1126,20 @@ mod tests {
                 "e:Completed",
                 "s:Started",
                 "tx:x",
+                &format!("s:Transmitted {{ product: \"x\", files: 1, bytes: {}, withheld: [] }}", sent_bytes(&out)),
                 "s:Completed",
                 ":ProgramCompleted { completed: 3, failed: 0 }"
             ]
         );
+        // What went home is the experiment's record: what, when, where.
+        let Some(Output::Transmit { files, .. }) = out.iter().find(|o| matches!(o, Output::Transmit { .. })) else {
+            panic!("a transmit")
+        };
+        assert_eq!((files[0].file_name.as_str(), files[0].media_type.as_str()), ("x.json", "application/json"));
+        let record: serde_json::Value = serde_json::from_slice(&files[0].bytes).unwrap();
+        assert_eq!(record["experiment"], "x");
+        assert_eq!(f64::round(record["ended_s"].as_f64().unwrap() - record["started_s"].as_f64().unwrap()), 100.0);
+        assert!((record["estimate"]["y_m"].as_f64().unwrap() - 10.0).abs() < 0.2, "{record}");
         assert!((c.truth.x_m - 3.0).abs() < 0.1 && (c.truth.y_m - 10.0).abs() < 0.1, "{:?}", c.truth);
         assert!(ex.finished() && ex.state() == RoverState::Idle && ex.next_deadline().is_none());
         // The move took about its length at the cruise speed (11 m at 0.5 m/s), plus turns and the slow last metre.
@@ -1281,5 +1436,101 @@ mod tests {
         // A blind executor never looks.
         let mut blind = Executor::new(straight("p"), DriveParams::at_speed(0.1), t(0.0));
         assert!(blind.advance(t(0.0), Estimate::default(), None).iter().all(|o| !matches!(o, Output::Look { .. })));
+    }
+
+    fn worksite_program(quota: u64) -> Teleprogram {
+        let task = |id: &str, action| Task { id: id.into(), action };
+        Teleprogram {
+            id: "w".into(),
+            tasks: vec![
+                task("model", TaskAction::ModelWorksite { product: "site".into(), views: 4, radius_m: 3.0 }),
+                task("send", TaskAction::Transmit { product: "site".into(), bytes: quota }),
+                task("send-none", TaskAction::Transmit { product: "nothing".into(), bytes: quota }),
+            ],
+            network: None,
+        }
+    }
+
+    fn file(name: &str, priority: u8, n: usize) -> ProductFile {
+        ProductFile { file_name: name.into(), media_type: "x".into(), priority, bytes: vec![7; n] }
+    }
+
+    #[test]
+    fn a_worksite_model_is_held_then_sent_by_priority_within_the_quota_and_an_unknown_product_fails_alone() {
+        let est = Estimate::default();
+        let mut ex = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(0.0));
+        let out = ex.advance(t(0.0), est, None);
+        assert_eq!(events(&out), ["model:Started", "model:1"], "the task starts and asks for its panorama");
+        assert_eq!(ex.state(), RoverState::Modelling);
+        assert!(ex.advance(t(50.0), est, None).is_empty(), "standing still, waiting for the model");
+        // An answer to another request is ignored.
+        let other = Modelled { request: 9, outcome: Err("x".into()) };
+        assert!(ex.modelled(t(60.0), other).is_empty());
+        let model = ModelledWorksite {
+            product: "site".into(),
+            captures: 4,
+            known_fraction: 0.8,
+            files: vec![file("site-view-1.jpg", 2, 300), file("site-dem.tif", 0, 600), file("site-ortho.png", 1, 500)],
+            compute_ms: 40.0,
+        };
+        let out = ex.modelled(t(70.0), Modelled { request: 1, outcome: Ok(model) });
+        assert_eq!(
+            events(&out),
+            [
+                "model:Modelled { product: \"site\", captures: 4, known_fraction: 0.8, files: 3, bytes: 1400, compute_ms: 40.0 }",
+                "model:Completed"
+            ]
+        );
+        let out = ex.advance(t(70.0), est, None);
+        let Some(Output::Transmit { files, .. }) = out.iter().find(|o| matches!(o, Output::Transmit { .. })) else {
+            panic!("a transmit: {out:?}")
+        };
+        let names: Vec<&str> = files.iter().map(|f| f.file_name.as_str()).collect();
+        assert_eq!(
+            names,
+            ["site-dem.tif", "site-view-1.jpg"],
+            "the DEM first; the ortho (500) no longer fits, the view (300) does"
+        );
+        let ev = events(&out);
+        assert!(
+            ev.contains(
+                &"send:Transmitted { product: \"site\", files: 2, bytes: 900, withheld: [\"site-ortho.png\"] }"
+                    .to_string()
+            ),
+            "{ev:?}"
+        );
+        assert!(
+            ev.iter()
+                .any(|e| e.starts_with("send-none:Failed")
+                    && e.contains("no product \\\"nothing\\\" on board (held: site)")),
+            "{ev:?}"
+        );
+        assert_eq!(ev.last().unwrap(), ":ProgramCompleted { completed: 2, failed: 1 }");
+        assert!(ex.fault().is_none(), "a missing product is no fault");
+        // The products stay on board for the next program.
+        let mut next = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(80.0))
+            .with_products(ex.take_products());
+        assert!(next.products().contains_key("site"));
+    }
+
+    #[test]
+    fn a_worksite_model_that_fails_or_never_comes_fails_its_task_and_the_program_goes_on() {
+        let est = Estimate::default();
+        let mut ex = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(0.0));
+        ex.advance(t(0.0), est, None);
+        let out = ex.modelled(
+            t(10.0),
+            Modelled { request: 1, outcome: Err("capture 2 at pan 90: camera 3 did not answer".into()) },
+        );
+        assert_eq!(
+            events(&out),
+            ["model:Failed { reason: \"worksite model: capture 2 at pan 90: camera 3 did not answer\" }"]
+        );
+        let ev = events(&ex.advance(t(10.0), est, None));
+        assert!(ev[1].starts_with("send:Failed") && ev[1].contains("held: none"), "{ev:?}");
+        let mut late = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(0.0));
+        late.advance(t(0.0), est, None);
+        let ev = events(&late.advance(t(3600.0), est, None));
+        assert!(ev[0].starts_with("model:Failed") && ev[0].contains("not made within 3600 s"), "{ev:?}");
     }
 }

@@ -165,6 +165,8 @@ struct Rcs {
     /// Why the last program was stopped, if it was: the rover waits for Earth.
     stopped: Option<String>,
     executor: Option<Executor>,
+    /// Products on board between programs (an executor holds them while it runs).
+    products: executor::Products,
     /// Only signed uploads with a fresh sequence number pass.
     gate: UploadGate,
 }
@@ -235,12 +237,19 @@ async fn flush(onboard: &mut OnBoard, outbox: &Outbox, out: &mut Outgoing) -> an
 /// clock turns into minutes (60x: 30 s of rendering under load is 30 mission minutes).
 pub const CAPTURE_TIMEOUT_S: f64 = 1800.0;
 
-/// A look for the eyes: the executor's request and the pose estimate it is made from.
+/// Work for the eyes, with the pose estimate it is made from: a look along a
+/// stretch, or the worksite's panorama.
 #[derive(Debug)]
-struct LookJob {
-    request: u64,
-    stretch: perception::Stretch,
-    pose: vap_protocol::hardware::Pose3,
+enum EyesJob {
+    Look { request: u64, stretch: perception::Stretch, pose: vap_protocol::hardware::Pose3 },
+    Worksite { request: u64, product: String, views: u32, radius_m: f64, pose: vap_protocol::hardware::Pose3 },
+}
+
+/// What the eyes answer.
+#[derive(Debug)]
+enum EyesAnswer {
+    Sight(perception::Sight),
+    Worksite(perception::Modelled),
 }
 
 /// The rover's eyes, a task of their own: for each look the executor asks for, the
@@ -252,107 +261,170 @@ async fn eyes(
     mut world: perception::WorldModel,
     outbox: Outbox,
     mut images: Inbox,
-    mut jobs: tokio::sync::mpsc::Receiver<LookJob>,
-    sights: tokio::sync::mpsc::Sender<perception::Sight>,
+    mut jobs: tokio::sync::mpsc::Receiver<EyesJob>,
+    answers: tokio::sync::mpsc::Sender<EyesAnswer>,
     clock: SharedClock,
     capture_timeout: MissionDuration,
 ) -> anyhow::Result<()> {
-    use perception::{LookCycle, Next};
-    let mut capture_id = 0u64;
+    use perception::{LookCycle, Next, WorksiteCycle, WorksiteNext};
+    let mut camera = Camera { outbox, images: &mut images, clock, capture_timeout, capture_id: 0 };
     while let Some(job) = jobs.recv().await {
-        let (mut cycle, mut next) = LookCycle::start(&world, job.request, job.stretch, job.pose);
-        let sight = loop {
-            let view = match next {
-                Next::Done(sight) => break sight,
-                Next::Capture(view) => view,
-            };
-            capture_id += 1;
-            let size_px = world.image_size_px();
-            let request = Message::CaptureRequest {
-                request_id: capture_id,
-                pan_deg: view.pan_deg,
-                tilt_deg: view.tilt_deg,
-                size_px,
-            };
-            outbox.send(keys::HW_CAPTURE, request).await?;
-            let deadline = clock.now() + capture_timeout;
-            let mut got: [Option<(u32, u32, Vec<u8>)>; 3] = [None, None, None];
-            let mut refused = 0u64;
-            let outcome = loop {
-                if got.iter().all(Option::is_some) {
-                    break Ok(got.map(|g| g.expect("all three")));
-                }
-                tokio::select! {
-                    received = images.recv() => {
-                        let Some(received) = received else { anyhow::bail!("rover: the Mars network session closed") };
-                        let Ok((_, env)) = received else { continue };
-                        let env = match admit(Subscription::Camera, env) {
-                            Ok(env) => env,
-                            Err(e) => {
-                                refused += 1;
-                                tracing::warn!(error = %e, refused, "camera image refused");
-                                continue;
-                            }
-                        };
-                        if let Message::CameraImage { request_id, camera, width, height, pixels, .. } = env.body {
-                            if request_id != capture_id {
-                                continue; // an earlier capture's, late
-                            }
-                            match got.get_mut(usize::from(camera).wrapping_sub(1)) {
-                                Some(slot) => *slot = Some((width, height, pixels)),
-                                None => break Err(format!("capture {capture_id}: an image from camera {camera}, which the mast does not have")),
-                            }
+        let answer = match job {
+            EyesJob::Look { request, stretch, pose } => {
+                let (mut cycle, mut next) = LookCycle::start(&world, request, stretch, pose);
+                let sight = loop {
+                    let view = match next {
+                        Next::Done(sight) => break sight,
+                        Next::Capture(view) => view,
+                    };
+                    next = match camera.capture(view, world.image_size_px()).await? {
+                        Ok(imgs) => {
+                            let (w, c, n) = tokio::task::spawn_blocking(move || {
+                                let n = cycle.captured(&mut world, view, imgs);
+                                (world, cycle, n)
+                            })
+                            .await
+                            .context("rover: the perception thread")?;
+                            (world, cycle) = (w, c);
+                            n
                         }
-                    }
-                    _ = vap_net::sleep_until(clock.as_ref(), deadline) => {
-                        let missing: Vec<String> = (1..=3).filter(|k| got[k - 1].is_none()).map(|k| k.to_string()).collect();
-                        break Err(format!(
-                            "capture {capture_id} (pan {:.0}, tilt {:.0}): camera {} did not answer within {:.0} s",
-                            view.pan_deg, view.tilt_deg, missing.join(", "), capture_timeout.as_secs_f64()
-                        ));
-                    }
+                        Err(reason) => cycle.fail(reason),
+                    };
+                };
+                match &sight.outcome {
+                    Ok(seen) => tracing::info!(
+                        look = sight.request,
+                        views = seen.views,
+                        clear_m = seen.clear_m,
+                        blocked = ?seen.blocked,
+                        detour = seen.detour.is_some(),
+                        compute_ms = seen.compute_ms,
+                        "looked"
+                    ),
+                    Err(reason) => tracing::warn!(look = sight.request, %reason, "the look failed"),
                 }
-            };
-            next = match outcome {
-                Ok(imgs) => {
-                    let (w, c, n) = tokio::task::spawn_blocking(move || {
-                        let n = cycle.captured(&mut world, view, imgs);
-                        (world, cycle, n)
-                    })
-                    .await
-                    .context("rover: the perception thread")?;
-                    (world, cycle) = (w, c);
-                    n
+                EyesAnswer::Sight(sight)
+            }
+            EyesJob::Worksite { request, product, views, radius_m, pose } => {
+                let (cycle, mut next) = WorksiteCycle::start(request, &product, views, radius_m, pose);
+                let mut cycle = cycle;
+                let modelled = loop {
+                    let view = match next {
+                        WorksiteNext::Done(m) => break m,
+                        WorksiteNext::Capture(view) => view,
+                    };
+                    let Some(mut c) = cycle.take() else { unreachable!("a capture is asked only by a cycle") };
+                    next = match camera.capture(view, world.image_size_px()).await? {
+                        Ok(imgs) => {
+                            let (w, c, n) = tokio::task::spawn_blocking(move || {
+                                let n = c.captured(&world, view, imgs);
+                                (world, c, n)
+                            })
+                            .await
+                            .context("rover: the worksite thread")?;
+                            world = w;
+                            cycle = Some(c);
+                            n
+                        }
+                        Err(reason) => c.fail(reason),
+                    };
+                };
+                match &modelled.outcome {
+                    Ok(m) => tracing::info!(
+                        request,
+                        product = %m.product,
+                        captures = m.captures,
+                        known = m.known_fraction,
+                        files = m.files.len(),
+                        compute_ms = m.compute_ms,
+                        "worksite modelled"
+                    ),
+                    Err(reason) => tracing::warn!(request, %reason, "the worksite model failed"),
                 }
-                Err(reason) => cycle.fail(reason),
-            };
+                EyesAnswer::Worksite(modelled)
+            }
         };
-        match &sight.outcome {
-            Ok(seen) => tracing::info!(
-                look = sight.request,
-                views = seen.views,
-                clear_m = seen.clear_m,
-                blocked = ?seen.blocked,
-                detour = seen.detour.is_some(),
-                compute_ms = seen.compute_ms,
-                "looked"
-            ),
-            Err(reason) => tracing::warn!(look = sight.request, %reason, "the look failed"),
-        }
-        if sights.send(sight).await.is_err() {
+        if answers.send(answer).await.is_err() {
             break;
         }
     }
     Ok(())
 }
 
-/// The rover's world model from its configuration: `None` when it drives blind
-/// (`rover.perceive_every_m` = 0).
-fn world_model(config: &RoverConfig) -> anyhow::Result<Option<perception::WorldModel>> {
-    if config.rover.perceive_every_m <= 0.0 {
-        return Ok(None);
+/// The mast as the eyes use it: one capture at a time, its three images awaited.
+struct Camera<'a> {
+    outbox: Outbox,
+    images: &'a mut Inbox,
+    clock: SharedClock,
+    capture_timeout: MissionDuration,
+    capture_id: u64,
+}
+
+impl Camera<'_> {
+    /// Captures `view` ([`Message::CaptureRequest`]) and waits for its three images
+    /// (until the capture timeout of mission time); the images, or why there are none.
+    async fn capture(
+        &mut self,
+        view: perception::View,
+        size_px: u32,
+    ) -> anyhow::Result<Result<[(u32, u32, Vec<u8>); 3], String>> {
+        self.capture_id += 1;
+        let capture_id = self.capture_id;
+        let request =
+            Message::CaptureRequest { request_id: capture_id, pan_deg: view.pan_deg, tilt_deg: view.tilt_deg, size_px };
+        self.outbox.send(keys::HW_CAPTURE, request).await?;
+        let deadline = self.clock.now() + self.capture_timeout;
+        let mut got: [Option<(u32, u32, Vec<u8>)>; 3] = [None, None, None];
+        let mut refused = 0u64;
+        loop {
+            if got.iter().all(Option::is_some) {
+                return Ok(Ok(got.map(|g| g.expect("all three"))));
+            }
+            tokio::select! {
+                received = self.images.recv() => {
+                    let Some(received) = received else { anyhow::bail!("rover: the Mars network session closed") };
+                    let Ok((_, env)) = received else { continue };
+                    let env = match admit(Subscription::Camera, env) {
+                        Ok(env) => env,
+                        Err(e) => {
+                            refused += 1;
+                            tracing::warn!(error = %e, refused, "camera image refused");
+                            continue;
+                        }
+                    };
+                    if let Message::CameraImage { request_id, camera, width, height, pixels, .. } = env.body {
+                        if request_id != capture_id {
+                            continue; // an earlier capture's, late
+                        }
+                        match got.get_mut(usize::from(camera).wrapping_sub(1)) {
+                            Some(slot) => *slot = Some((width, height, pixels)),
+                            None => return Ok(Err(format!("capture {capture_id}: an image from camera {camera}, which the mast does not have"))),
+                        }
+                    }
+                }
+                _ = vap_net::sleep_until(self.clock.as_ref(), deadline) => {
+                    let missing: Vec<String> = (1..=3).filter(|k| got[k - 1].is_none()).map(|k| k.to_string()).collect();
+                    return Ok(Err(format!(
+                        "capture {capture_id} (pan {:.0}, tilt {:.0}): camera {} did not answer within {:.0} s",
+                        view.pan_deg, view.tilt_deg, missing.join(", "), self.capture_timeout.as_secs_f64()
+                    )));
+                }
+            }
+        }
     }
-    let path = config.mast_cameras.as_ref().context("rover: rover.perceive_every_m > 0 needs the mast_cameras file")?;
+}
+
+/// The rover's world model from its configuration: `None` when it has no mast cameras
+/// (then it can neither look nor model a worksite; `rover.perceive_every_m` = 0 drives
+/// blind with them).
+fn world_model(config: &RoverConfig) -> anyhow::Result<Option<perception::WorldModel>> {
+    let Some(path) = config.mast_cameras.as_ref() else {
+        anyhow::ensure!(
+            config.rover.perceive_every_m <= 0.0,
+            "rover: rover.perceive_every_m > 0 needs the mast_cameras file"
+        );
+        return Ok(None);
+    };
     let mast = vap_mapping::mast::MastCameras::read(path).context("rover: reading its mast cameras")?;
     let world = perception::WorldModel::new(
         mast,
@@ -382,8 +454,8 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     let mut stats = subscribe(&session, Subscription::LinkStats).await?;
     // The eyes, when the rover sees (its own task: captures and perception run beside the loop).
     let (look_tx, mut sights) = {
-        let (look_tx, look_rx) = tokio::sync::mpsc::channel::<LookJob>(4);
-        let (sight_tx, sight_rx) = tokio::sync::mpsc::channel::<perception::Sight>(4);
+        let (look_tx, look_rx) = tokio::sync::mpsc::channel::<EyesJob>(4);
+        let (sight_tx, sight_rx) = tokio::sync::mpsc::channel::<EyesAnswer>(4);
         if let Some(world) = world_model(&config)? {
             let images = subscribe(&session, Subscription::Camera).await?;
             let task = eyes(
@@ -403,8 +475,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         }
         (look_tx, sight_rx)
     };
-    let sees = config.rover.perceive_every_m > 0.0;
-    let mut sight: Option<perception::Sight> = None;
+    let mut answer: Option<EyesAnswer> = None;
     vap_net::await_link(&mut stats, "rover", std::time::Duration::from_secs(30)).await?;
     let started = clock.now();
     vap_net::announce_ready("rover", started);
@@ -417,6 +488,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         chassis_fault: None,
         stopped: None,
         executor: None,
+        products: Default::default(),
         config,
     };
     let mut out: Outgoing = Vec::new();
@@ -451,8 +523,9 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         let now = clock.now();
         // Execute up to now and report.
         if let Some(ex) = rcs.executor.as_mut() {
-            let mut outputs = match sight.take() {
-                Some(s) => ex.sight(now, rcs.nav.estimate(), s),
+            let mut outputs = match answer.take() {
+                Some(EyesAnswer::Sight(s)) => ex.sight(now, rcs.nav.estimate(), s),
+                Some(EyesAnswer::Worksite(m)) => ex.modelled(now, m),
                 None => Vec::new(),
             };
             outputs.extend(ex.advance(now, rcs.nav.estimate(), rcs.chassis_fault.as_ref()));
@@ -469,14 +542,31 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                         let body = Message::TaskEvent { program_id: program_id.clone(), task_id, task_index, event };
                         reliable(&mut onboard, &mut out, now, body)?;
                     }
-                    Output::Transmit { product, bytes, task_id } => {
-                        let data = product_bytes(rcs.config.common.seed, &product, bytes);
-                        let body = Message::DataProduct {
-                            product_id: format!("{program_id}/{task_id}"),
-                            description: format!("product:{product}"),
-                            data,
-                        };
-                        reliable(&mut onboard, &mut out, now, body)?;
+                    Output::Transmit { product, files, task_id } => {
+                        for f in files {
+                            let body = Message::DataProduct {
+                                product_id: format!("{program_id}/{task_id}/{}", f.file_name),
+                                description: format!("{product}: {}", f.file_name),
+                                file_name: f.file_name,
+                                media_type: f.media_type,
+                                priority: f.priority,
+                                data: f.bytes,
+                            };
+                            reliable(&mut onboard, &mut out, now, body)?;
+                        }
+                    }
+                    Output::ModelWorksite { request, product, views, radius_m } => {
+                        let pose = rcs.nav.estimate().pose3();
+                        tracing::info!(request, %product, views, radius_m, ?pose, "modelling the worksite");
+                        let job = EyesJob::Worksite { request, product, views, radius_m, pose };
+                        if look_tx.try_send(job).is_err() {
+                            let reason = if rcs.config.mast_cameras.is_none() {
+                                "the rover has no mast cameras configured".to_string()
+                            } else {
+                                "the eyes could not take the job".to_string()
+                            };
+                            answer = Some(EyesAnswer::Worksite(perception::Modelled { request, outcome: Err(reason) }));
+                        }
                     }
                     Output::Drive(command) => {
                         tracing::debug!(?command, "drive");
@@ -485,7 +575,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     Output::Look { request, stretch } => {
                         let pose = rcs.nav.estimate().pose3();
                         tracing::info!(look = request, ?pose, ahead_m = stretch.length_m(), "stopped to look");
-                        if look_tx.try_send(LookJob { request, stretch, pose }).is_err() {
+                        if look_tx.try_send(EyesJob::Look { request, stretch, pose }).is_err() {
                             // The eyes are gone or flooded: the look times out and the
                             // executor stops the rover in its safe mode.
                             tracing::error!(look = request, "the look could not be handed to the eyes");
@@ -498,6 +588,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     tracing::warn!(%reason, "program stopped on a fault: waiting for Earth");
                     rcs.stopped = Some(reason.to_string());
                 }
+                rcs.products = ex.take_products();
                 rcs.executor = None;
             }
         }
@@ -527,6 +618,9 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         }
         if let Some(d) = onboard.transport.next_deadline() {
             wake = wake.min(d.max(now + MissionDuration::from_millis(1)));
+        }
+        if answer.is_some() {
+            wake = now; // an answer made here (the eyes could not take a job) is taken at once
         }
         tokio::select! {
             received = next_admitted(&mut uploads, Subscription::Uplink, &refused) => {
@@ -570,7 +664,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     rcs.chassis_fault = fault;
                 }
             }
-            Some(answer) = sights.recv(), if sees => sight = Some(answer),
+            Some(a) = sights.recv() => answer = Some(a),
             received = next_admitted(&mut stats, Subscription::LinkStats, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
                 if let Message::LinkStats { light_time_s, .. } = env.body {
@@ -618,7 +712,8 @@ fn uplinked(
         onboard.memory.program = Some(Progress::new(&program));
         onboard.dirty = true;
         rcs.stopped = None;
-        rcs.executor = Some(Executor::new(program, params, now));
+        let products = std::mem::take(&mut rcs.products);
+        rcs.executor = Some(Executor::new(program, params, now).with_products(products));
     }
     Ok(())
 }

@@ -60,7 +60,9 @@ impl Progress {
             TaskEventKind::Started
             | TaskEventKind::Rerouted { .. }
             | TaskEventKind::Perceived { .. }
-            | TaskEventKind::Detoured { .. } => {}
+            | TaskEventKind::Detoured { .. }
+            | TaskEventKind::Modelled { .. }
+            | TaskEventKind::Transmitted { .. } => {}
         }
         true
     }

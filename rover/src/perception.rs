@@ -29,6 +29,14 @@
 //!    captured and fused, and the check is made again; then, still blocked, a detour
 //!    is planned on the map (`plan_detour`).
 //!
+//! # The worksite ([`WorksiteCycle`])
+//!
+//! A `model_worksite` task: the rover stands still and captures a panorama, `views`
+//! views at tilt [`WORKSITE_TILT_DEG`] evenly round the mast
+//! (`vap_mapping::worksite::panorama_pans_deg`), each fused with its grey levels into a
+//! `vap_mapping::worksite::Worksite` centred on the rover; its DEM, ortho-image and the
+//! views become the product's files ([`Modelled`]), which a later `transmit` sends.
+//!
 //! The answer, a [`Sight`], says how far the stretch is clear, what blocks it, the
 //! detour if there is one, and what the look cost. A capture that does not come back,
 //! an image of the wrong size, a pose that is not finite: the look fails with the
@@ -38,11 +46,12 @@ use vap_clock::Stopwatch;
 use vap_mapping::detour::{Detour, DetourParams, plan_detour};
 use vap_mapping::layers::{Traversability, TraversabilityParams};
 use vap_mapping::local::{
-    Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points, check_stretch,
-    hazard_map_known, world_from_rover,
+    Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points, capture_samples,
+    check_stretch, hazard_map_known, world_from_rover,
 };
 use vap_mapping::mast::MastCameras;
 use vap_mapping::routes::RouteParams;
+use vap_mapping::worksite::{ProductFile, Worksite, panorama_pans_deg};
 use vap_protocol::hardware::Pose3;
 use vap_vision::GrayImage;
 
@@ -305,21 +314,7 @@ impl WorldModel {
         if !finite.iter().all(|v| v.is_finite()) {
             return Err(PerceptionError::BadPose(*pose));
         }
-        let (ew, eh) = self.mast.image_size_px();
-        let mut grey = Vec::with_capacity(3);
-        for (k, (w, h, px)) in images.into_iter().enumerate() {
-            if (w, h) != (ew, eh) || px.len() != w as usize * h as usize {
-                return Err(PerceptionError::ImageSize {
-                    camera: k as u8 + 1,
-                    width: w,
-                    height: h,
-                    bytes: px.len(),
-                    expected_w: ew,
-                    expected_h: eh,
-                });
-            }
-            grey.push(GrayImage::from_vec(w as usize, h as usize, px).map_err(LocalError::from)?);
-        }
+        let grey = self.images(images)?;
         let cams = self.mast.rover_from_camera(view.pan_deg, view.tilt_deg);
         let (mut points, _, _) =
             capture_points([&grey[0], &grey[1], &grey[2]], &cams, &world_from_rover(pose), &self.params)?;
@@ -351,6 +346,46 @@ impl WorldModel {
         }
         map.add_points(&points);
         Ok(Fused { points: points.len(), vertical_shift_m: shift, overlap_posts })
+    }
+
+    /// A capture's three images (cameras 1, 2, 3 as `(width, height, pixels)`), checked
+    /// against the mast's image size.
+    fn images(&self, images: [(u32, u32, Vec<u8>); 3]) -> Result<Vec<GrayImage>, PerceptionError> {
+        let (ew, eh) = self.mast.image_size_px();
+        let mut grey = Vec::with_capacity(3);
+        for (k, (w, h, px)) in images.into_iter().enumerate() {
+            if (w, h) != (ew, eh) || px.len() != w as usize * h as usize {
+                return Err(PerceptionError::ImageSize {
+                    camera: k as u8 + 1,
+                    width: w,
+                    height: h,
+                    bytes: px.len(),
+                    expected_w: ew,
+                    expected_h: eh,
+                });
+            }
+            grey.push(GrayImage::from_vec(w as usize, h as usize, px).map_err(LocalError::from)?);
+        }
+        Ok(grey)
+    }
+
+    /// Adds one capture of the worksite's panorama, taken at `view` from `pose`, to
+    /// `worksite` (its points with their grey levels, and camera 1's raw view).
+    pub fn add_to_worksite(
+        &self,
+        worksite: &mut Worksite,
+        view: View,
+        images: [(u32, u32, Vec<u8>); 3],
+        pose: &Pose3,
+    ) -> Result<usize, PerceptionError> {
+        let finite = [pose.x_m, pose.y_m, pose.z_m, pose.roll_rad, pose.pitch_rad, pose.yaw_rad];
+        if !finite.iter().all(|v| v.is_finite()) {
+            return Err(PerceptionError::BadPose(*pose));
+        }
+        let grey = self.images(images)?;
+        let cams = self.mast.rover_from_camera(view.pan_deg, view.tilt_deg);
+        let samples = capture_samples([&grey[0], &grey[1], &grey[2]], &cams, &world_from_rover(pose), &self.params)?;
+        Ok(worksite.add_capture(&samples, &grey[0]))
     }
 
     /// The hazard map of the fused model (`None` before the first capture).
@@ -542,6 +577,109 @@ impl LookCycle {
     /// The look fails: the capture did not come back, or could not be used.
     pub fn fail(&self, reason: String) -> Next {
         Next::Done(Sight { request: self.request, outcome: Err(reason) })
+    }
+}
+
+/// Tilt of the worksite's panorama, degrees (down): the ground from about 1.5 to 6 m.
+pub const WORKSITE_TILT_DEG: f64 = 30.0;
+/// Post spacing of the worksite model, metres.
+pub const WORKSITE_CELL_M: f64 = 0.05;
+
+/// The worksite model made: the product's files and what it cost.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelledWorksite {
+    /// The product's name.
+    pub product: String,
+    /// Captures fused.
+    pub captures: u32,
+    /// Fraction of the modelled square with a height.
+    pub known_fraction: f64,
+    /// The files (DEM, ortho-image, views).
+    pub files: Vec<ProductFile>,
+    /// Computation on board, milliseconds (waiting for captures not counted).
+    pub compute_ms: f64,
+}
+
+/// The answer to a worksite request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Modelled {
+    /// The request it answers.
+    pub request: u64,
+    /// The model, or why there is none.
+    pub outcome: Result<ModelledWorksite, String>,
+}
+
+/// What the worksite cycle wants next.
+#[derive(Debug, Clone, PartialEq)]
+pub enum WorksiteNext {
+    /// Capture this view and add it.
+    Capture(View),
+    /// The model is made (or failed): report this.
+    Done(Modelled),
+}
+
+/// One `model_worksite`, from the request to its [`Modelled`] (module documentation).
+#[derive(Debug, Clone)]
+pub struct WorksiteCycle {
+    request: u64,
+    product: String,
+    pose: Pose3,
+    pending: std::collections::VecDeque<View>,
+    model: Worksite,
+    compute_s: f64,
+}
+
+impl WorksiteCycle {
+    /// Starts the panorama: its first capture, or the failure (a bad window).
+    pub fn start(request: u64, product: &str, views: u32, radius_m: f64, pose: Pose3) -> (Option<Self>, WorksiteNext) {
+        let model = match Worksite::new([pose.x_m, pose.y_m], radius_m, WORKSITE_CELL_M) {
+            Ok(m) => m,
+            Err(e) => return (None, WorksiteNext::Done(Modelled { request, outcome: Err(e.to_string()) })),
+        };
+        let mut pending: std::collections::VecDeque<View> = panorama_pans_deg(views.max(1) as usize)
+            .into_iter()
+            .map(|pan_deg| View { pan_deg, tilt_deg: WORKSITE_TILT_DEG })
+            .collect();
+        let first = pending.pop_front().expect("at least one view");
+        let cycle = WorksiteCycle { request, product: product.to_string(), pose, pending, model, compute_s: 0.0 };
+        (Some(cycle), WorksiteNext::Capture(first))
+    }
+
+    /// The request's number.
+    pub fn request(&self) -> u64 {
+        self.request
+    }
+
+    /// One capture came back: add it; the next view, or the model made.
+    pub fn captured(&mut self, world: &WorldModel, view: View, images: [(u32, u32, Vec<u8>); 3]) -> WorksiteNext {
+        let clock = Stopwatch::start();
+        if let Err(e) = world.add_to_worksite(&mut self.model, view, images, &self.pose) {
+            return self.fail(format!("capture {} at pan {:.0}: {e}", self.model.captures() + 1, view.pan_deg));
+        }
+        if let Some(v) = self.pending.pop_front() {
+            self.compute_s += clock.elapsed_s();
+            return WorksiteNext::Capture(v);
+        }
+        let files = match self.model.products(&self.product) {
+            Ok(f) => f,
+            Err(e) => return self.fail(e.to_string()),
+        };
+        self.compute_s += clock.elapsed_s();
+        WorksiteNext::Done(Modelled {
+            request: self.request,
+            outcome: Ok(ModelledWorksite {
+                product: self.product.clone(),
+                captures: self.model.captures() as u32,
+                known_fraction: self.model.known_fraction(),
+                files,
+                compute_ms: 1e3 * self.compute_s,
+            }),
+        })
+    }
+
+    /// The panorama fails: a capture did not come back, or could not be used.
+    pub fn fail(&self, reason: String) -> WorksiteNext {
+        WorksiteNext::Done(Modelled { request: self.request, outcome: Err(reason) })
     }
 }
 

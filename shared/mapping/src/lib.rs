@@ -23,3 +23,4 @@ pub mod mast;
 pub mod orbital;
 pub mod routes;
 pub mod site_map;
+pub mod worksite;

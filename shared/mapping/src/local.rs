@@ -449,6 +449,30 @@ pub fn capture_points(
     world_from_rover: &Isometry3<f64>,
     params: &PerceptionParams,
 ) -> Result<(Vec<[f64; 3]>, TrinocularStats, usize), LocalError> {
+    let s = capture_samples(images, rover_from_camera, world_from_rover, params)?;
+    Ok((s.points_m, s.stats, s.depths))
+}
+
+/// One capture's points with the grey level each was seen with.
+#[derive(Debug, Clone)]
+pub struct CaptureSamples {
+    /// The points kept, site frame, metres.
+    pub points_m: Vec<[f64; 3]>,
+    /// The grey level of each point in rectified image 1 (the same order).
+    pub grey: Vec<u8>,
+    /// The matching's densities.
+    pub stats: TrinocularStats,
+    /// Pixels with a fused depth (before the range limits).
+    pub depths: usize,
+}
+
+/// [`capture_points`] with the grey level of each point (for an ortho-image).
+pub fn capture_samples(
+    images: [&GrayImage; 3],
+    rover_from_camera: &[Camera; 3],
+    world_from_rover: &Isometry3<f64>,
+    params: &PerceptionParams,
+) -> Result<CaptureSamples, LocalError> {
     params.validate()?;
     let world: [Camera; 3] = std::array::from_fn(|k| {
         rover_from_camera[k].with_pose(world_from_rover * rover_from_camera[k].world_from_camera())
@@ -461,7 +485,8 @@ pub fn capture_points(
     let k12 = out.views.rectification.focal_px() * out.views.rectification.baseline_12();
     remove_speckles(&mut depth, k12.abs(), params.min_region_px);
     let depth = &depth;
-    let (mut points, mut depths) = (Vec::new(), 0usize);
+    let image1 = &out.views.images[0];
+    let (mut points, mut grey, mut depths) = (Vec::new(), Vec::new(), 0usize);
     for y in 0..depth.height {
         for x in 0..depth.width {
             let z = depth.get(x, y);
@@ -473,10 +498,11 @@ pub fn capture_points(
             let range = (p.x - c1.x).hypot(p.y - c1.y);
             if range >= params.min_range_m && range <= params.max_range_m {
                 points.push([p.x, p.y, p.z]);
+                grey.push(image1.data[y * image1.width + x]);
             }
         }
     }
-    Ok((points, out.depth.stats, depths))
+    Ok(CaptureSamples { points_m: points, grey, stats: out.depth.stats, depths })
 }
 
 /// Drops the 4-connected regions of `depth` (NaN = none) smaller than `min_px` pixels,

@@ -156,6 +156,8 @@ pub enum RoverState {
     Transmitting,
     /// Stopped on a fault; waits for Earth.
     Fault,
+    /// Modelling the worksite (a panorama of mast captures).
+    Modelling,
 }
 
 /// The acknowledgement of a teleprogram upload.
@@ -223,6 +225,32 @@ pub enum TaskEventKind {
         rejoin_m: [f64; 2],
         /// The detour's length, metres.
         length_m: f64,
+    },
+    /// A `model_worksite` made its product.
+    Modelled {
+        /// The product.
+        product: String,
+        /// Captures fused.
+        captures: u32,
+        /// Fraction of the modelled square with a height.
+        known_fraction: f64,
+        /// Files made.
+        files: u32,
+        /// Their bytes.
+        bytes: u64,
+        /// On-board computation, milliseconds (captures not counted).
+        compute_ms: f64,
+    },
+    /// A `transmit` sent a product's files within its quota.
+    Transmitted {
+        /// The product.
+        product: String,
+        /// Files sent.
+        files: u32,
+        /// Their bytes.
+        bytes: u64,
+        /// Files left on board: too big for what was left of the quota.
+        withheld: Vec<String>,
     },
     /// Every task of the program has been run (the last event of a program).
     ProgramCompleted {
@@ -324,13 +352,19 @@ pub enum Message {
         /// 8-bit grey pixels, row-major (`width` x `height`; empty when only announced).
         pixels: Vec<u8>,
     },
-    /// Rover to Earth: science or modelling data sent by a `transmit` task.
+    /// Rover to Earth: one file of a product sent by a `transmit` task.
     DataProduct {
-        /// Product identifier.
+        /// Product identifier: `<program>/<task>/<file_name>`.
         product_id: String,
-        /// What it contains (free text, e.g. `"experiment:soil-sample"`).
+        /// What it contains (free text, e.g. `"worksite DEM (GeoTIFF)"`).
         description: String,
-        /// The data.
+        /// The file's name, as Earth writes it (no folder).
+        file_name: String,
+        /// Its media type, e.g. `image/tiff`.
+        media_type: String,
+        /// Its priority within the product (0 first).
+        priority: u8,
+        /// The file's bytes.
         data: Vec<u8>,
     },
     /// Any node: I am alive.

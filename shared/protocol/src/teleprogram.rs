@@ -23,8 +23,21 @@
 //! [[tasks]]
 //! id = "send"
 //! type = "transmit"
-//! product = "soil"       # what to send home
-//! bytes = 20000
+//! product = "soil"       # what to send home: a product on board (an experiment's
+//! bytes = 20000          # record, a worksite model); bytes: its quota
+//!
+//! [[tasks]]
+//! id = "worksite"
+//! type = "model_worksite"  # a panorama of mast views fused into a DEM and an ortho-image
+//! product = "worksite"     # the product it makes, for a later transmit
+//! views = 8                # captures round the mast
+//! radius_m = 4.0           # half side of the modelled square
+//!
+//! [[tasks]]
+//! id = "send-worksite"
+//! type = "transmit"      # sends a product's files, highest priority first,
+//! product = "worksite"   # each whole, within `bytes`
+//! bytes = 150000
 //!
 //! [[tasks]]
 //! id = "to-crater"
@@ -64,6 +77,10 @@ pub const MAX_TASKS: usize = 1000;
 pub const MAX_WAYPOINTS: usize = 1000;
 /// Largest `transmit` request, bytes.
 pub const MAX_TRANSMIT_BYTES: u64 = 1 << 30;
+/// Most captures of one `model_worksite`.
+pub const MAX_WORKSITE_VIEWS: u32 = 24;
+/// Largest `model_worksite` half side, metres (the mast sees well to about 10 m).
+pub const MAX_WORKSITE_RADIUS_M: f64 = 10.0;
 
 /// A teleprogram as it travels and executes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -106,12 +123,23 @@ pub enum TaskAction {
         /// Mission seconds.
         duration_s: f64,
     },
-    /// Send data home.
+    /// Send a product the rover holds home: its files, highest priority first, each
+    /// whole, as many as fit in `bytes`.
     Transmit {
-        /// Which product (an experiment name, a model, ...).
+        /// Which product (an experiment's name: its record; a worksite model's name).
         product: String,
-        /// How many bytes to send.
+        /// The quota, bytes.
         bytes: u64,
+    },
+    /// Model the worksite: a panorama of mast captures round the rover fused into a
+    /// DEM and an ortho-image (`vap_mapping::worksite`), held on board as `product`.
+    ModelWorksite {
+        /// The product it makes.
+        product: String,
+        /// Captures, evenly round the mast.
+        views: u32,
+        /// Half side of the modelled square, metres.
+        radius_m: f64,
     },
     /// Drive a route of the program's network, from the vertex nearest the rover
     /// to its end.
@@ -132,6 +160,7 @@ impl TaskAction {
             TaskAction::Wait { .. } => "wait",
             TaskAction::Experiment { .. } => "experiment",
             TaskAction::Transmit { .. } => "transmit",
+            TaskAction::ModelWorksite { .. } => "model_worksite",
             TaskAction::FollowRoute { .. } => "follow_route",
         }
     }
@@ -249,6 +278,17 @@ impl Teleprogram {
                     check_id("product", product).map_err(err)?;
                     if *bytes == 0 || *bytes > MAX_TRANSMIT_BYTES {
                         return Err(err(format!("bytes must be between 1 and {MAX_TRANSMIT_BYTES} (got {bytes})")));
+                    }
+                }
+                TaskAction::ModelWorksite { product, views, radius_m } => {
+                    check_id("product", product).map_err(err)?;
+                    if *views == 0 || *views > MAX_WORKSITE_VIEWS {
+                        return Err(err(format!("views must be between 1 and {MAX_WORKSITE_VIEWS} (got {views})")));
+                    }
+                    if !(radius_m.is_finite() && *radius_m >= 0.5 && *radius_m <= MAX_WORKSITE_RADIUS_M) {
+                        return Err(err(format!(
+                            "radius_m must be between 0.5 and {MAX_WORKSITE_RADIUS_M} m (got {radius_m})"
+                        )));
                     }
                 }
                 TaskAction::FollowRoute { route, alternatives } => {
@@ -427,6 +467,18 @@ pub enum TaskFile {
         /// How many bytes.
         bytes: u64,
     },
+    /// `type = "model_worksite"`.
+    ModelWorksite {
+        /// Task id.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        id: Option<String>,
+        /// The product it makes.
+        product: String,
+        /// Captures round the mast.
+        views: u32,
+        /// Half side of the modelled square, metres.
+        radius_m: f64,
+    },
     /// `type = "follow_route"`.
     FollowRoute {
         /// Task id.
@@ -478,6 +530,9 @@ impl ProgramFile {
                 TaskFile::Transmit { id, product, bytes } => {
                     (id.unwrap_or_else(default_id), TaskAction::Transmit { product, bytes })
                 }
+                TaskFile::ModelWorksite { id, product, views, radius_m } => {
+                    (id.unwrap_or_else(default_id), TaskAction::ModelWorksite { product, views, radius_m })
+                }
                 TaskFile::FollowRoute { id, route, alternatives } => {
                     (id.unwrap_or_else(default_id), TaskAction::FollowRoute { route, alternatives })
                 }
@@ -500,6 +555,9 @@ impl TaskFile {
             }
             TaskAction::Transmit { product, bytes } => {
                 TaskFile::Transmit { id, product: product.clone(), bytes: *bytes }
+            }
+            TaskAction::ModelWorksite { product, views, radius_m } => {
+                TaskFile::ModelWorksite { id, product: product.clone(), views: *views, radius_m: *radius_m }
             }
             TaskAction::FollowRoute { route, alternatives } => {
                 TaskFile::FollowRoute { id, route: route.clone(), alternatives: alternatives.clone() }

@@ -80,6 +80,7 @@ fn state() -> impl Strategy<Value = RoverState> {
         RoverState::Moving,
         RoverState::Waiting,
         RoverState::Experimenting,
+        RoverState::Modelling,
         RoverState::Transmitting,
         RoverState::Fault,
     ])
@@ -106,7 +107,7 @@ fn message() -> impl Strategy<Value = Message> {
                 odometry_m
             }
         ),
-        (ident(), ident(), any::<u32>(), 0..7u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
+        (ident(), ident(), any::<u32>(), 0..9u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
             |(program_id, task_id, task_index, which, reason, completed, failed)| {
                 let event = match which {
                     0 => TaskEventKind::Started,
@@ -132,6 +133,20 @@ fn message() -> impl Strategy<Value = Message> {
                         rejoin_m: [3.0, 4.0],
                         length_m: 2.5,
                     },
+                    6 => TaskEventKind::Modelled {
+                        product: task_id.clone(),
+                        captures: failed % 16,
+                        known_fraction: 0.75,
+                        files: completed % 10,
+                        bytes: u64::from(completed),
+                        compute_ms: 12.5,
+                    },
+                    7 => TaskEventKind::Transmitted {
+                        product: task_id.clone(),
+                        files: completed % 10,
+                        bytes: u64::from(failed),
+                        withheld: vec![reason],
+                    },
                     _ => TaskEventKind::ProgramCompleted { completed, failed },
                 };
                 Message::TaskEvent { program_id, task_id, task_index, event }
@@ -153,8 +168,16 @@ fn message() -> impl Strategy<Value = Message> {
                     pixels,
                 }
             }),
-        (ident(), ".{0,30}", prop::collection::vec(any::<u8>(), 0..300))
-            .prop_map(|(product_id, description, data)| Message::DataProduct { product_id, description, data }),
+        (ident(), ".{0,30}", ident(), ".{0,12}", any::<u8>(), prop::collection::vec(any::<u8>(), 0..300)).prop_map(
+            |(product_id, description, file_name, media_type, priority, data)| Message::DataProduct {
+                product_id,
+                description,
+                file_name,
+                media_type,
+                priority,
+                data
+            }
+        ),
         (node(), any::<i64>()).prop_map(|(node, t)| Message::Heartbeat { node, started: MissionTime(t) }),
         prop::collection::vec((priority(), any::<u64>(), prop::collection::vec(any::<u64>(), 0..5)), 0..4).prop_map(
             |streams| Message::TransportAck {

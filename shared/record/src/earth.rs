@@ -54,6 +54,12 @@ pub enum Body {
         product_id: String,
         /// What it contains.
         description: String,
+        /// The file's name.
+        file_name: String,
+        /// Its media type.
+        media_type: String,
+        /// Its priority within the product.
+        priority: u8,
         /// Bytes of data it carried.
         data_bytes: u64,
     },
@@ -69,11 +75,16 @@ impl Body {
             Message::ImageProduct { meta, pixels } => {
                 Body::ImageProduct { meta: meta.clone(), pixel_bytes: pixels.len() as u64 }
             }
-            Message::DataProduct { product_id, description, data } => Body::DataProduct {
-                product_id: product_id.clone(),
-                description: description.clone(),
-                data_bytes: data.len() as u64,
-            },
+            Message::DataProduct { product_id, description, file_name, media_type, priority, data } => {
+                Body::DataProduct {
+                    product_id: product_id.clone(),
+                    description: description.clone(),
+                    file_name: file_name.clone(),
+                    media_type: media_type.clone(),
+                    priority: *priority,
+                    data_bytes: data.len() as u64,
+                }
+            }
             other => Body::Message(other.clone()),
         }
     }
@@ -328,6 +339,18 @@ pub fn describe_message(m: &Message) -> Option<String> {
                     "detoured on board at ({:.1}, {:.1}) round {by} at ({:.1}, {:.1}): {length_m:.1} m to ({:.1}, {:.1})",
                     at_m[0], at_m[1], blocked_at_m[0], blocked_at_m[1], rejoin_m[0], rejoin_m[1]
                 ),
+                TaskEventKind::Modelled { product, captures, known_fraction, files, bytes, compute_ms } => format!(
+                    "modelled the worksite as {product}: {captures} captures, {:.0} % known, {files} files of {bytes} bytes, {compute_ms:.0} ms",
+                    100.0 * known_fraction
+                ),
+                TaskEventKind::Transmitted { product, files, bytes, withheld } => format!(
+                    "sent {product}: {files} files, {bytes} bytes{}",
+                    if withheld.is_empty() {
+                        String::new()
+                    } else {
+                        format!("; over the quota, kept on board: {}", withheld.join(", "))
+                    }
+                ),
                 TaskEventKind::ProgramCompleted { completed, failed } => {
                     format!("completed ({completed} tasks completed, {failed} failed)")
                 }
@@ -337,8 +360,8 @@ pub fn describe_message(m: &Message) -> Option<String> {
         Message::ImageProduct { meta, pixels } => {
             format!("orbiter image {} ({}x{}, {} bytes)", meta.product_id, meta.width, meta.height, pixels.len())
         }
-        Message::DataProduct { product_id, description, data } => {
-            format!("data product {product_id} ({description}, {} bytes)", data.len())
+        Message::DataProduct { product_id, description, media_type, data, .. } => {
+            format!("data product {product_id} ({description}, {media_type}, {} bytes)", data.len())
         }
         _ => return None,
     })

@@ -4,7 +4,8 @@
 //!   converted to grey with the ITU-R BT.601 luma weights (0.299 R + 0.587 G + 0.114 B,
 //!   rounded; as OpenCV and PIL do),
 //!   16-bit images are scaled to 8 bits, palette images are expanded first.
-//! - [`write_png`] (grey) and [`write_rgb_png`] (colour, e.g. a coloured disparity map).
+//! - [`write_png`] (grey) and [`write_rgb_png`] (colour, e.g. a coloured disparity map);
+//!   in memory, [`encode_gray_alpha_png`] and [`encode_jpeg`] (the rover's products).
 //! - [`read_pfm`] / [`write_pfm`]: the Middlebury float map format (`Pf`, one channel).
 //!   In memory an unknown value is NaN. On reading, NaN and ±infinity both become NaN;
 //!   on writing, NaN (and any non-finite value) is written as `+inf`, as the Middlebury
@@ -79,6 +80,36 @@ pub fn write_png(path: impl AsRef<Path>, image: &GrayImage) -> Result<(), Vision
 pub fn write_rgb_png(path: impl AsRef<Path>, width: usize, height: usize, rgb: &[u8]) -> Result<(), VisionError> {
     check(width, height, rgb.len(), 3)?;
     save(path.as_ref(), rgb, width, height, image::ExtendedColorType::Rgb8)
+}
+
+/// Encodes a grey image with an alpha channel (`width * height * 2` interleaved bytes:
+/// grey, alpha) as PNG bytes in memory (a product sent home, a file to open).
+pub fn encode_gray_alpha_png(width: usize, height: usize, la: &[u8]) -> Result<Vec<u8>, VisionError> {
+    check(width, height, la.len(), 2)?;
+    let mut out = Vec::new();
+    let encoder = image::codecs::png::PngEncoder::new(&mut out);
+    image::ImageEncoder::write_image(encoder, la, width as u32, height as u32, image::ExtendedColorType::La8)
+        .map_err(|e| VisionError::InvalidParameter(format!("cannot encode PNG: {e}")))?;
+    Ok(out)
+}
+
+/// Encodes a grey image as JPEG bytes in memory at `quality` (1-100).
+pub fn encode_jpeg(image: &GrayImage, quality: u8) -> Result<Vec<u8>, VisionError> {
+    check(image.width, image.height, image.data.len(), 1)?;
+    if !(1..=100).contains(&quality) {
+        return Err(VisionError::InvalidParameter(format!("JPEG quality {quality} is not in 1..=100")));
+    }
+    let mut out = Vec::new();
+    let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality);
+    image::ImageEncoder::write_image(
+        encoder,
+        &image.data,
+        image.width as u32,
+        image.height as u32,
+        image::ExtendedColorType::L8,
+    )
+    .map_err(|e| VisionError::InvalidParameter(format!("cannot encode JPEG: {e}")))?;
+    Ok(out)
 }
 
 fn check(width: usize, height: usize, len: usize, channels: usize) -> Result<(), VisionError> {
@@ -262,5 +293,21 @@ mod tests {
         let g = decode_gray(&bytes).unwrap();
         assert_eq!(g.data[0], 255);
         assert_eq!(g.data[1], 76, "red (BT.601: 0.299 x 255)");
+    }
+
+    #[test]
+    fn in_memory_products_decode_back() {
+        let img = GrayImage { width: 16, height: 8, data: (0..128).map(|i| (i * 2) as u8).collect() };
+        let jpeg = encode_jpeg(&img, 90).unwrap();
+        assert_eq!(&jpeg[..2], &[0xff, 0xd8], "a JPEG's start of image");
+        let back = decode_gray(&jpeg).unwrap();
+        assert_eq!((back.width, back.height), (16, 8));
+        let worst = back.data.iter().zip(&img.data).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+        assert!(worst <= 12, "lossy but close at quality 90: {worst}");
+        assert!(encode_jpeg(&img, 0).is_err());
+        let la: Vec<u8> = (0..128).flat_map(|i| [i as u8, if i % 2 == 0 { 255 } else { 0 }]).collect();
+        let png = encode_gray_alpha_png(16, 8, &la).unwrap();
+        assert_eq!(decode_gray(&png).unwrap().data[..4], [0, 1, 2, 3], "lossless grey");
+        assert!(encode_gray_alpha_png(16, 8, &la[..10]).is_err());
     }
 }
