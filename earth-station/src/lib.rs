@@ -29,6 +29,7 @@ pub mod api;
 pub mod core;
 pub mod map;
 pub mod planning;
+pub mod products;
 pub mod record;
 pub mod store;
 pub mod uplink;
@@ -193,6 +194,15 @@ pub async fn run(config: EarthConfig) -> anyhow::Result<Outcome> {
                 };
                 for env in arrival(env, arrived, &mut ctx.transport, &hub, &session, &mut recorder).await? {
                     log_received(&env, arrived);
+                    if matches!(env.body, Message::DataProduct { .. }) {
+                        let (dir, body) = (run_dir.to_path_buf(), env.body.clone());
+                        match tokio::task::spawn_blocking(move || products::write(&dir, &body)).await {
+                            Ok(Some(Ok(path))) => tracing::info!(path = %path.display(), "product written"),
+                            Ok(Some(Err(e))) => tracing::warn!(error = %e, "product not written (it is in the store)"),
+                            Ok(None) => {}
+                            Err(e) => tracing::error!(error = %e, "the product writer failed"),
+                        }
+                    }
                     for action in station.received(&env) {
                         act(action, &mut ctx, &mut recorder, &mut map_status).await?;
                     }

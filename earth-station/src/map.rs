@@ -128,6 +128,7 @@ mod tests {
             experiment: None,
             experiment_s: 60.0,
             transmit_bytes: 0,
+            worksite_bytes: 0,
         }];
         let earth = EarthSection { goals, ..EarthSection::default() };
         let plan = |m: &SiteMap| {

@@ -2,7 +2,9 @@
 //! in turn, a route network on the orbital DEM and its layers
 //! (`vap_mapping::routes`), and from them the task-level program: for each goal a
 //! `follow_route` along the best route with the others as its alternatives, then
-//! the goal's experiment and the transmission of its data. No network here: the
+//! the goal's experiment and the transmission of its record, then (with
+//! `worksite_bytes`) the worksite's model ([`WORKSITE_VIEWS`] views,
+//! [`WORKSITE_RADIUS_M`]) and the transmission of its files. No network here: the
 //! station runs [`plan_program`] on a blocking thread and writes what it made
 //! with [`write_products`].
 //!
@@ -22,6 +24,11 @@ use vap_mapping::layers::Layers;
 use vap_mapping::routes::{self, PlannedNetwork, RouteParams};
 use vap_protocol::route::RouteNetwork;
 use vap_protocol::{Envelope, Message, Node, Task, TaskAction, Teleprogram, TeleprogramError};
+
+/// Captures of a planned worksite model: every 45 degrees round the mast.
+pub const WORKSITE_VIEWS: u32 = 8;
+/// Half side of a planned worksite model, metres.
+pub const WORKSITE_RADIUS_M: f64 = 4.0;
 
 /// Why no program could be planned.
 #[derive(Debug, thiserror::Error)]
@@ -113,11 +120,25 @@ pub fn plan_program(
                 action: TaskAction::Experiment { name: name.clone(), duration_s: goal.experiment_s },
             });
         }
-        if goal.transmit_bytes > 0 {
-            let product = goal.experiment.clone().unwrap_or_else(|| stem.clone());
+        if let Some(name) = goal.experiment.as_ref().filter(|_| goal.transmit_bytes > 0) {
             tasks.push(Task {
                 id: format!("{stem}-send"),
-                action: TaskAction::Transmit { product, bytes: goal.transmit_bytes },
+                action: TaskAction::Transmit { product: name.clone(), bytes: goal.transmit_bytes },
+            });
+        }
+        if goal.worksite_bytes > 0 {
+            let product = format!("{stem}-worksite");
+            tasks.push(Task {
+                id: format!("{stem}-worksite"),
+                action: TaskAction::ModelWorksite {
+                    product: product.clone(),
+                    views: WORKSITE_VIEWS,
+                    radius_m: WORKSITE_RADIUS_M,
+                },
+            });
+            tasks.push(Task {
+                id: format!("{stem}-send-worksite"),
+                action: TaskAction::Transmit { product, bytes: goal.worksite_bytes },
             });
         }
         network.extend(planned.network.clone()).map_err(PlanError::Network)?;
@@ -207,6 +228,7 @@ mod tests {
             experiment: experiment.map(str::to_string),
             experiment_s: 60.0,
             transmit_bytes,
+            worksite_bytes: 0,
         }
     }
 
@@ -217,10 +239,16 @@ mod tests {
     #[test]
     fn each_goal_is_a_leg_followed_by_its_experiment_and_its_data() {
         let (dem, layers) = map();
-        let e = earth(vec![goal([20.0, 5.0], Some("a"), Some("soil"), 1000), goal([40.0, -10.0], None, None, 0)]);
+        let modelled = Goal { worksite_bytes: 5000, ..goal([40.0, -10.0], None, None, 0) };
+        let e = earth(vec![goal([20.0, 5.0], Some("a"), Some("soil"), 1000), modelled]);
         let p = plan_program(&dem, &layers, [0.0, 0.0], &e, &RouteParams::default()).unwrap();
         let ids: Vec<&str> = p.program.tasks.iter().map(|t| t.id.as_str()).collect();
-        assert_eq!(ids, ["a-drive", "a-soil", "a-send", "goal-2-drive"]);
+        assert_eq!(ids, ["a-drive", "a-soil", "a-send", "goal-2-drive", "goal-2-worksite", "goal-2-send-worksite"]);
+        assert_eq!(
+            p.program.tasks[4].action,
+            TaskAction::ModelWorksite { product: "goal-2-worksite".into(), views: 8, radius_m: 4.0 }
+        );
+        assert_eq!(p.program.tasks[5].action, TaskAction::Transmit { product: "goal-2-worksite".into(), bytes: 5000 });
         let TaskAction::FollowRoute { route, alternatives } = &p.program.tasks[0].action else { panic!() };
         assert_eq!(route, "a-r0");
         assert!(alternatives.iter().all(|a| a.starts_with("a-r")), "{alternatives:?}");

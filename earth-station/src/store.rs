@@ -740,7 +740,14 @@ mod tests {
         let mut st = Store::open(&path).unwrap();
         st.insert_program(&program("a"), ProgramSource::Operator, s(1.0)).unwrap();
         st.begin_upload("a", s(2.0)).unwrap();
-        let data = Message::DataProduct { product_id: "a/t".into(), description: "d".into(), data: vec![1, 2, 3] };
+        let data = Message::DataProduct {
+            product_id: "a/t/f.bin".into(),
+            description: "d".into(),
+            file_name: "f.bin".into(),
+            media_type: "application/octet-stream".into(),
+            priority: 0,
+            data: vec![1, 2, 3],
+        };
         st.received(&Envelope::new(Node::Rover, 0, s(3.0), data), s(4.0)).unwrap();
         st.set_map_files(&[MapFile { name: "dem.tif".into(), content_type: "image/tiff".into(), bytes: 9 }], s(5.0))
             .unwrap();
@@ -749,7 +756,7 @@ mod tests {
         std::mem::forget(st);
         let st = Store::open(&path).unwrap();
         assert_eq!((st.programs().unwrap(), st.records(0, 100, None).unwrap(), st.map_files().unwrap()), before);
-        assert_eq!(st.product("a/t").unwrap(), Some(("data_product".into(), vec![1, 2, 3])));
+        assert_eq!(st.product("a/t/f.bin").unwrap(), Some(("data_product".into(), vec![1, 2, 3])));
         assert_eq!(st.products().unwrap()[0].bytes, 3);
         assert!(Migrations::from_slice(MIGRATIONS).validate().is_ok());
     }

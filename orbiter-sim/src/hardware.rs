@@ -473,6 +473,7 @@ mod tests {
                     Output::Event { event, .. } => events.push(event),
                     Output::Transmit { .. } => {}
                     Output::Look { .. } => panic!("a blind executor does not look"),
+                    Output::ModelWorksite { .. } => panic!("no worksite task here"),
                 }
             }
         }
@@ -893,5 +894,89 @@ mod tests {
         println!("local map 2.5-6 m ahead, +-12 deg: RMSE {rmse:.4} m over {n} posts, {:.1} % known", 100.0 * known);
         // Issue 12's target for the local map: RMSE <= 0.03 m, >= 90 % of the cells known.
         assert!(rmse <= 0.03 && known >= 0.9, "RMSE {rmse} m, {known} known");
+    }
+
+    /// The `model_worksite` task's science, closed loop: the rover's panorama of the
+    /// simulated site (its mast as built, the pose the truth), fused into the worksite's
+    /// DEM and ortho-image, against the site's true heights.
+    #[test]
+    fn the_worksite_panorama_makes_a_dem_and_an_ortho_image_that_match_the_site() {
+        use rover::perception::{WorksiteCycle, WorksiteNext};
+        use vap_mapping::mast::MastCameras;
+        let world_cfg = WorldSection { site_seed: Some(5), rock_abundance: Some(0.05), ..WorldSection::default() };
+        let site = Arc::new(site_for(&world_cfg, 5).unwrap());
+        let mut hw = Hardware::new(site.clone(), (3.0, -2.0, 0.4), world_cfg, 5, t(0.0)).unwrap();
+        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
+        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
+        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
+        let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
+        let world = rover::perception::WorldModel::new(
+            mast,
+            vap_mapping::local::PerceptionParams::default(),
+            vap_mapping::layers::TraversabilityParams::default(),
+            vap_mapping::routes::RouteParams::default(),
+            rover::perception::EyesParams::default(),
+        )
+        .unwrap();
+        let pose = hw.truth();
+        let (cycle, mut next) = WorksiteCycle::start(7, "ws", 8, 4.0, pose);
+        let mut cycle = cycle.expect("a valid window");
+        let mut id = 0;
+        let modelled = loop {
+            let view = match next {
+                WorksiteNext::Done(m) => break m,
+                WorksiteNext::Capture(view) => view,
+            };
+            id += 1;
+            let images: Vec<(u32, u32, Vec<u8>)> = hw
+                .capture(id, view.pan_deg, view.tilt_deg, 512)
+                .unwrap()
+                .render()
+                .unwrap()
+                .into_iter()
+                .map(|m| match m {
+                    Message::CameraImage { width, height, pixels, .. } => (width, height, pixels),
+                    other => panic!("{other:?}"),
+                })
+                .collect();
+            next = cycle.captured(&world, view, images.try_into().unwrap());
+        };
+        assert_eq!(modelled.request, 7);
+        let m = modelled.outcome.expect("the model is made");
+        assert_eq!(m.captures, 8);
+        let names: Vec<&str> = m.files.iter().map(|f| f.file_name.as_str()).collect();
+        assert_eq!(&names[..3], ["ws-dem.tif", "ws-ortho.png", "ws-view-1.jpg"]);
+        assert_eq!(names.len(), 10, "the DEM, the ortho-image and the 8 views");
+        let dem = vap_dem::Dem::read_geotiff_from(std::io::Cursor::new(&m.files[0].bytes)).unwrap();
+        // The ring the panorama sees (1.5 to 4 m from the mast) against the true heights.
+        let (mut sq, mut n, mut ring) = (0.0, 0usize, 0usize);
+        for row in 0..dem.height() {
+            for col in 0..dem.width() {
+                let (x, y) = dem.post_xy(col, row);
+                let r = (x - pose.x_m).hypot(y - pose.y_m);
+                if !(1.5..=4.0).contains(&r) {
+                    continue;
+                }
+                ring += 1;
+                let z = dem.heights()[row * dem.width() + col];
+                if z.is_finite() {
+                    sq += (f64::from(z) - site.height(x, y)).powi(2);
+                    n += 1;
+                }
+            }
+        }
+        let rmse = (sq / n as f64).sqrt();
+        let known = n as f64 / ring as f64;
+        let ortho = vap_vision::io::decode_gray(&m.files[1].bytes).unwrap();
+        println!(
+            "worksite: {} captures, {:.1} % of the square known, ring 1.5-4 m: RMSE {rmse:.4} m over {n} posts ({:.1} % known); files {} bytes; {:.0} ms",
+            m.captures,
+            100.0 * m.known_fraction,
+            100.0 * known,
+            m.files.iter().map(|f| f.bytes.len()).sum::<usize>(),
+            m.compute_ms
+        );
+        assert_eq!((ortho.width, ortho.height), (dem.width(), dem.height()));
+        assert!(rmse <= 0.05 && known >= 0.6, "RMSE {rmse} m, {known} known");
     }
 }

@@ -1508,7 +1508,7 @@ mod tests {
         assert_eq!(ev.last().unwrap(), ":ProgramCompleted { completed: 2, failed: 1 }");
         assert!(ex.fault().is_none(), "a missing product is no fault");
         // The products stay on board for the next program.
-        let mut next = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(80.0))
+        let next = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(80.0))
             .with_products(ex.take_products());
         assert!(next.products().contains_key("site"));
     }

@@ -152,7 +152,7 @@ pub struct PoseView {
 /// The rover as its latest telemetry says.
 #[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 pub struct RoverView {
-    /// What it is doing (`idle`, `moving`, `waiting`, `experimenting`, `transmitting`, `fault`).
+    /// What it is doing (`idle`, `moving`, `waiting`, `experimenting`, `transmitting`, `modelling`, `fault`).
     pub state: String,
     /// Its own pose estimate.
     pub pose: PoseView,
@@ -315,7 +315,7 @@ pub struct MissionView {
     /// Mission time at which the mission times out, seconds.
     pub deadline_s: f64,
     /// The scenario's goals (a starting point for the operator's plan), each as a
-    /// scenario's `[[earth.goals]]`: `at`, `name`, `experiment`, `experiment_s`, `transmit_bytes`.
+    /// scenario's `[[earth.goals]]`: `at`, `name`, `experiment`, `experiment_s`, `transmit_bytes`, `worksite_bytes`.
     #[schema(value_type = Vec<Object>)]
     pub goals: Vec<vap_config::scenario::Goal>,
     /// Records stored.
@@ -364,6 +364,7 @@ fn state_name(s: RoverState) -> &'static str {
         RoverState::Experimenting => "experimenting",
         RoverState::Transmitting => "transmitting",
         RoverState::Fault => "fault",
+        RoverState::Modelling => "modelling",
     }
 }
 

@@ -28,7 +28,7 @@ pub struct PlanRequest {
     pub id: Option<String>,
     /// Where the rover should go, in order, each as a scenario's `[[earth.goals]]`:
     /// `at` (`[x, y]`, metres, site frame), and optional `name`, `experiment`,
-    /// `experiment_s`, `transmit_bytes`.
+    /// `experiment_s`, `transmit_bytes`, `worksite_bytes`.
     #[schema(value_type = Vec<Object>)]
     pub goals: Vec<Goal>,
     /// Where the first route starts, `[x, y]` metres (default: the rover's latest

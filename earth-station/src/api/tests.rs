@@ -409,8 +409,14 @@ async fn after_a_restart_without_a_clean_stop_the_api_answers_the_same() {
     let ack = Message::TeleprogramAck { program_id: "a".into(), sequence: 1, outcome: AckOutcome::Accepted };
     f.hub.received(&from_rover(0, 30.0, ack), MissionTime::from_secs_f64(32.0)).await.unwrap();
     f.hub.received(&from_rover(1, 33.0, telemetry(2.0)), MissionTime::from_secs_f64(35.0)).await.unwrap();
-    let data =
-        Message::DataProduct { product_id: "a/t1".into(), description: "product:soil".into(), data: vec![7; 100] };
+    let data = Message::DataProduct {
+        product_id: "a/t1/soil.json".into(),
+        description: "soil: soil.json".into(),
+        file_name: "soil.json".into(),
+        media_type: "application/json".into(),
+        priority: 0,
+        data: vec![7; 100],
+    };
     f.hub.received(&from_rover(2, 34.0, data), MissionTime::from_secs_f64(36.0)).await.unwrap();
     f.hub.received(&link_stats(), MissionTime::from_secs_f64(49.0)).await.unwrap();
     std::fs::write(f.dir.path().join("dem.tif"), b"tiff").unwrap();
@@ -421,7 +427,7 @@ async fn after_a_restart_without_a_clean_stop_the_api_answers_the_same() {
         "/api/v1/teleprograms/b",
         "/api/v1/events/history",
         "/api/v1/products",
-        "/api/v1/products/a%2Ft1",
+        "/api/v1/products/a%2Ft1%2Fsoil.json",
         "/api/v1/map",
         "/api/v1/map/dem.tif",
     ];

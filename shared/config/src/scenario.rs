@@ -6,7 +6,7 @@
 //! [clock]           scale = 60.0                    # mission seconds per wall second
 //! [link]            # see vap_config::link
 //! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s, drive_tilt_limit_deg, perceive_every_m
-//! [earth]           upload_at_s, program_id, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes
+//! [earth]           upload_at_s, program_id, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes, worksite_bytes
 //! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
 //! [world]           site_seed, rock_abundance, step_s, sensor_period_s, truth_period_s, drive_hold_s
 //! [mission]         timeout_s, linger_s, drain_max_s
@@ -163,9 +163,14 @@ pub struct Goal {
     /// How long the experiment takes, mission seconds.
     #[serde(default = "default_experiment_s")]
     pub experiment_s: f64,
-    /// Bytes of the experiment's data to send home after it (0: nothing).
+    /// Quota of the experiment's data sent home after it, bytes (0: nothing; needs
+    /// an experiment).
     #[serde(default)]
     pub transmit_bytes: u64,
+    /// Model the worksite on arrival (a panorama of mast views fused into a DEM and an
+    /// ortho-image) and send its files home within this many bytes (0: no model).
+    #[serde(default)]
+    pub worksite_bytes: u64,
 }
 
 fn default_experiment_s() -> f64 {
@@ -579,8 +584,16 @@ impl Scenario {
             if g.experiment_s > vap_protocol::teleprogram::MAX_TASK_DURATION_S {
                 return Err(invalid(&field("experiment_s"), "is longer than one sol"));
             }
-            if g.transmit_bytes > vap_protocol::teleprogram::MAX_TRANSMIT_BYTES {
-                return Err(invalid(&field("transmit_bytes"), "is more than one transmit may send"));
+            for (name, bytes) in [("transmit_bytes", g.transmit_bytes), ("worksite_bytes", g.worksite_bytes)] {
+                if bytes > vap_protocol::teleprogram::MAX_TRANSMIT_BYTES {
+                    return Err(invalid(&field(name), "is more than one transmit may send"));
+                }
+            }
+            if g.transmit_bytes > 0 && g.experiment.is_none() {
+                return Err(invalid(
+                    &field("transmit_bytes"),
+                    "sends an experiment's data: the goal has no experiment",
+                ));
             }
         }
         Ok(())

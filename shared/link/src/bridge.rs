@@ -483,7 +483,14 @@ mod tests {
         let n = bytes.len() as f64;
         let key = keys::carried_key(Direction::Downlink, MessageKind::ImageProduct);
         assert!(b.accept(t, Direction::Downlink, RawSample { key, bytes }).is_empty());
-        let data = Message::DataProduct { product_id: "d".into(), description: "x".into(), data: vec![1; 4000] };
+        let data = Message::DataProduct {
+            product_id: "d".into(),
+            description: "x".into(),
+            file_name: "d.bin".into(),
+            media_type: "application/octet-stream".into(),
+            priority: 0,
+            data: vec![1; 4000],
+        };
         b.accept(t, Direction::Downlink, sample(Direction::Downlink, MessageKind::DataProduct, data, 1));
         let out = b.poll(MissionTime::from_secs_f64(10_000.0));
         assert_eq!(out.len(), 2);

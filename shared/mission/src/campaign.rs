@@ -288,7 +288,8 @@ pub fn mission_scenario(plan: &MissionPlan, opts: &CampaignOptions) -> anyhow::R
     s.world.rock_abundance = Some(opts.rock_abundance);
     s.rover.start = plan.start;
     let template = s.earth.goals.first().cloned().context("the default mission has a goal")?;
-    s.earth.goals = vec![Goal { at: plan.goal, name: Some("goal".into()), ..template }];
+    // The campaign measures the drive: no worksite model at the goal.
+    s.earth.goals = vec![Goal { at: plan.goal, name: Some("goal".into()), worksite_bytes: 0, ..template }];
     // The orbiter's image is centred on the start: wide enough for the goal and a margin.
     let half_m = plan.goal_distance_m + IMAGE_MARGIN_M;
     let px = (2.0 * half_m / s.orbiter.gsd_m / 32.0).ceil() as u32 * 32;
@@ -375,6 +376,17 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
                     blocked_at_m[0], blocked_at_m[1], rejoin_m[0], rejoin_m[1]
                 );
                 ("detoured", detail, Some(*at_m))
+            }
+            TaskEventKind::Modelled { product, captures, known_fraction, files, bytes, .. } => (
+                "modelled",
+                format!(
+                    "{product}: {captures} captures, {:.0} % known, {files} files, {bytes} bytes",
+                    100.0 * known_fraction
+                ),
+                None,
+            ),
+            TaskEventKind::Transmitted { product, files, bytes, withheld } => {
+                ("transmitted", format!("{product}: {files} files, {bytes} bytes, {} withheld", withheld.len()), None)
             }
             TaskEventKind::ProgramCompleted { completed, failed } => {
                 ("program_completed", format!("{completed} completed, {failed} failed"), None)
