@@ -25,8 +25,9 @@ use vap_mapping::routes::{self, PlannedNetwork, RouteParams};
 use vap_protocol::route::RouteNetwork;
 use vap_protocol::{Envelope, Message, Node, Task, TaskAction, Teleprogram, TeleprogramError};
 
-/// Captures of a planned worksite model: every 45 degrees round the mast.
-pub const WORKSITE_VIEWS: u32 = 8;
+/// Captures of a planned worksite model: every 30 degrees round the mast (the mast's
+/// cameras see about 28 degrees across).
+pub const WORKSITE_VIEWS: u32 = 12;
 /// Half side of a planned worksite model, metres.
 pub const WORKSITE_RADIUS_M: f64 = 4.0;
 
@@ -246,7 +247,7 @@ mod tests {
         assert_eq!(ids, ["a-drive", "a-soil", "a-send", "goal-2-drive", "goal-2-worksite", "goal-2-send-worksite"]);
         assert_eq!(
             p.program.tasks[4].action,
-            TaskAction::ModelWorksite { product: "goal-2-worksite".into(), views: 8, radius_m: 4.0 }
+            TaskAction::ModelWorksite { product: "goal-2-worksite".into(), views: 12, radius_m: 4.0 }
         );
         assert_eq!(p.program.tasks[5].action, TaskAction::Transmit { product: "goal-2-worksite".into(), bytes: 5000 });
         let TaskAction::FollowRoute { route, alternatives } = &p.program.tasks[0].action else { panic!() };

@@ -919,7 +919,7 @@ mod tests {
         )
         .unwrap();
         let pose = hw.truth();
-        let (cycle, mut next) = WorksiteCycle::start(7, "ws", 8, 4.0, pose);
+        let (cycle, mut next) = WorksiteCycle::start(7, "ws", 12, 4.0, pose);
         let mut cycle = cycle.expect("a valid window");
         let mut id = 0;
         let modelled = loop {
@@ -943,10 +943,10 @@ mod tests {
         };
         assert_eq!(modelled.request, 7);
         let m = modelled.outcome.expect("the model is made");
-        assert_eq!(m.captures, 8);
+        assert_eq!(m.captures, 12);
         let names: Vec<&str> = m.files.iter().map(|f| f.file_name.as_str()).collect();
         assert_eq!(&names[..3], ["ws-dem.tif", "ws-ortho.png", "ws-view-1.jpg"]);
-        assert_eq!(names.len(), 10, "the DEM, the ortho-image and the 8 views");
+        assert_eq!(names.len(), 14, "the DEM, the ortho-image and the 12 views");
         let dem = vap_dem::Dem::read_geotiff_from(std::io::Cursor::new(&m.files[0].bytes)).unwrap();
         // The ring the panorama sees (1.5 to 4 m from the mast) against the true heights.
         let (mut sq, mut n, mut ring) = (0.0, 0usize, 0usize);
@@ -977,6 +977,7 @@ mod tests {
             m.compute_ms
         );
         assert_eq!((ortho.width, ortho.height), (dem.width(), dem.height()));
-        assert!(rmse <= 0.05 && known >= 0.6, "RMSE {rmse} m, {known} known");
+        // Measured (seed 5, 12 views): RMSE 0.0065 m, 88.4 % of the ring known.
+        assert!(rmse <= 0.03 && known >= 0.8, "RMSE {rmse} m, {known} known");
     }
 }

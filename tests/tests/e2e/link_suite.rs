@@ -51,8 +51,9 @@ struct Case {
 
 const TASKS: &str = r#"
 [[teleprogram.tasks]]
-type = "wait"
-id = "w1"
+type = "experiment"
+id = "soil"
+name = "soil"
 duration_s = 60
 [[teleprogram.tasks]]
 type = "transmit"

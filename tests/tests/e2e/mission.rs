@@ -68,7 +68,24 @@ fn the_embedded_default_mission_twice_at_once_never_meets_the_other_and_loses_no
     for (_dir, r) in &runs {
         let s = &r.to_json();
         assert_eq!(r.verdict(), Verdict::Success, "{}", s["outcome"]);
-        assert_eq!(s["outcome"], serde_json::json!({ "outcome": "completed", "completed": 3, "failed": 0 }));
+        assert_eq!(s["outcome"], serde_json::json!({ "outcome": "completed", "completed": 5, "failed": 0 }));
+        // The products came home as files: the soil sample's record, the worksite's DEM
+        // (a GeoTIFF the Earth reads back) and ortho-image, within their quotas.
+        let products = r.out.join("products/sol-1");
+        let record: Value =
+            serde_json::from_slice(&std::fs::read(products.join("rocks-send/soil-sample.json")).unwrap()).unwrap();
+        assert_eq!(record["experiment"], "soil-sample", "{record}");
+        let site = products.join("rocks-send-worksite");
+        let dem = vap_dem::Dem::read_geotiff(&site.join("rocks-worksite-dem.tif")).expect("the worksite DEM");
+        assert!(
+            dem.known_count() > dem.width() * dem.height() / 3,
+            "{} of {} posts",
+            dem.known_count(),
+            dem.width() * dem.height()
+        );
+        assert!(site.join("rocks-worksite-ortho.png").exists());
+        let sent: u64 = std::fs::read_dir(&site).unwrap().map(|e| e.unwrap().metadata().unwrap().len()).sum();
+        assert!(sent <= 200_000, "within the quota: {sent} bytes");
         assert_nothing_lost(s);
         // One upload on each link and one acknowledgement on each Earth: no run heard the other.
         assert_eq!(records(s, "teleprogram_upload").len(), 1);
