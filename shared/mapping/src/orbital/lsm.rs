@@ -407,7 +407,7 @@ fn normal_rows_impl<const B: usize>(
     for y in a..b {
         let col = &sc.out;
         let plane = |e: usize| (e * SUB + y - a) * TILE;
-        let fr = &mut factor[(y - fbase) * NF * w..(y - fbase + 1) * NF * w];
+        let fr = &mut factor[(y - fbase) * NF * TILE..(y - fbase + 1) * NF * TILE];
         let st = &mut state[(y - sbase) * NS * w..(y - sbase + 1) * NS * w];
         let mut x0 = c0;
         while x0 < c1 {
@@ -418,7 +418,7 @@ fn normal_rows_impl<const B: usize>(
             }
             let (l, good) = cholesky6(&nm);
             for (e, v) in l.iter().enumerate() {
-                store(fr, e, w, x0, c, v);
+                store(fr, e, TILE, x0 - c0, c, v);
             }
             // Image 1's weighted mean and variance, for the starting gain and offset; a
             // singular N marks the pixel (NaN variance) as never refined.
@@ -434,14 +434,16 @@ fn normal_rows_impl<const B: usize>(
 }
 
 /// Resamples image 2 by the field (`R`) and forms `s = gy B - gx (D - dref)` on rows
-/// `[a, b)` (the state and the two images hold rows from `sbase`).
+/// `[a, b)` and columns `[x0, x1)` (the state and the two images hold rows from `sbase`).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn resample_impl<const B: usize>(
     ctx: &Ctx<'_>,
     i2: &[f32],
     state: &[f32],
     sbase: usize,
     (a, b): (usize, usize),
+    (x0, x1): (usize, usize),
     rs: &mut [f32],
     ss: &mut [f32],
 ) {
@@ -453,7 +455,7 @@ fn resample_impl<const B: usize>(
         let st = &state[j * NS * w..(j + 1) * NS * w];
         let (dd, bb) = (&st[S_D * w..(S_D + 1) * w], &st[S_B * w..(S_B + 1) * w]);
         let (gx, gy) = (&ctx.gx[y * w..(y + 1) * w], &ctx.gy[y * w..(y + 1) * w]);
-        for x in 0..w {
+        for x in x0..x1 {
             let xs = (x as f32 - dd[x]).clamp(0.0, xmax);
             let ys = (y as f32 + bb[x]).clamp(0.0, ymax);
             let (ix, iy) = (xs as usize, ys as usize);
@@ -526,14 +528,14 @@ fn iterate_rows_impl<const B: usize>(
     for y in a..b {
         let col = &sc.out;
         let plane = |e: usize| (e * SUB + y - a) * TILE;
-        let fr = &factor[(y - fbase) * NF * w..(y - fbase + 1) * NF * w];
+        let fr = &factor[(y - fbase) * NF * TILE..(y - fbase + 1) * NF * TILE];
         let st = &mut state[(y - sbase) * NS * w..(y - sbase + 1) * NS * w];
         let mut x0 = c0;
         while x0 < c1 {
             let c = LANES.min(c1 - x0);
             let mut l = [[0.0f32; LANES]; NF];
             for (e, v) in l.iter_mut().enumerate() {
-                *v = load(fr, e, w, x0, c);
+                *v = load(fr, e, TILE, x0 - c0, c);
             }
             let (mut g, mut o) = (load(st, S_G, w, x0, c), load(st, S_O, w, x0, c));
             if first {
@@ -651,7 +653,7 @@ macro_rules! multiversion {
 }
 
 multiversion!(normal_rows => normal_rows_impl(ctx: &Ctx<'_>, rows: (usize, usize), cols: (usize, usize), factor: &mut [f32], fbase: usize, state: &mut [f32], sbase: usize, sc: &mut Scratch));
-multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], sbase: usize, rows: (usize, usize), rs: &mut [f32], ss: &mut [f32]));
+multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], sbase: usize, rows: (usize, usize), cols: (usize, usize), rs: &mut [f32], ss: &mut [f32]));
 multiversion!(iterate_rows => iterate_rows_impl(ctx: &Ctx<'_>, rimg: &[f32], simg: &[f32], sbase: usize, first: bool, rows: (usize, usize), cols: (usize, usize), factor: &[f32], fbase: usize, state: &mut [f32], sc: &mut Scratch));
 
 /// The correlator's disparities with their gaps filled along each row (linear between the
@@ -713,7 +715,8 @@ pub fn refine(
 /// iterations of a band need no other band, and its state stays small).
 const BAND: usize = 256;
 
-/// A band's buffers, reused from band to band.
+/// A band's buffers, reused from band to band: the factors of [`ITERATIONS`] tile
+/// columns (a ring), the state of the band's rows, and `R`, `s` of each iteration.
 #[derive(Default)]
 struct Work {
     factor: Vec<f32>,
@@ -738,6 +741,15 @@ struct Inputs<'a> {
 /// Refines output rows `[y0, y0 + rows)` into `disp`, `dy` (those rows only): the normal
 /// matrices on the rows the first iteration solves, then each iteration on the rows the
 /// next needs (`r` fewer each side each time), then the report of the correlator's pixels.
+///
+/// The band is swept by tile columns, a wavefront: at step `t` the normal matrices and the
+/// first iteration of tile column `t`, then iteration `i` of tile column `t - i`, whose
+/// window reaches `r` columns into tile column `t - i + 1`, done by iteration `i - 1` at
+/// this step; `R` and `s` of iteration `i` are resampled on a tile column's own columns as
+/// soon as iteration `i - 1` has updated them (the resampling is pixel by pixel). So the
+/// factors of only [`ITERATIONS`] tile columns are kept (they stay in cache from one
+/// iteration to the next), and every pixel gets the same operations as a sweep of whole
+/// iterations.
 fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: &mut [f32], work: &mut Work) {
     let ctx = &inp.ctx;
     let (w, h, r, m) = (ctx.w, ctx.h, ctx.r, ctx.m);
@@ -746,11 +758,13 @@ fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: 
     // State, R and s on the rows the first iteration resamples; factors on those it solves.
     let (sbase, send) = reach(ITERATIONS);
     let (fbase, fend) = reach(ITERATIONS - 1);
+    let image = (send - sbase) * w;
+    let slot = (fend - fbase) * NF * TILE;
     let Work { factor, state, rimg, simg, sc } = work;
     state.resize((send - sbase) * NS * w, 0.0);
-    factor.resize((fend - fbase) * NF * w, 0.0);
-    rimg.resize((send - sbase) * w, 0.0);
-    simg.resize((send - sbase) * w, 0.0);
+    factor.resize(ITERATIONS * slot, 0.0);
+    rimg.resize(ITERATIONS * image, 0.0);
+    simg.resize(ITERATIONS * image, 0.0);
     for (j, st) in state.chunks_exact_mut(NS * w).enumerate() {
         let row = (sbase + j) * w..(sbase + j + 1) * w;
         st.fill(0.0);
@@ -764,22 +778,52 @@ fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: 
         let (a, b) = (a.max(m), b.min(h - m));
         (a..b).step_by(SUB).map(move |y| (y, (y + SUB).min(b)))
     };
+    // The rows iteration `it` solves, and those its filters read.
+    let solved = |it: usize| {
+        let (a, b) = reach(ITERATIONS - 1 - it);
+        (a.max(m), b.min(h - m))
+    };
     let tiles = (m..w - m).step_by(TILE).map(|x| (x, (x + TILE).min(w - m))).collect::<Vec<_>>();
-    for rows in pieces((fbase, fend)) {
-        for &cols in &tiles {
-            normal_rows(level, ctx, rows, cols, factor, fbase, state, sbase, sc);
+    // R and s of the first iteration on all columns; of the later ones on the columns no
+    // tile refines (the field there stays the start).
+    for it in 0..ITERATIONS {
+        let (a, b) = solved(it);
+        if a >= b {
+            continue;
+        }
+        let (rs, ss) = (&mut rimg[it * image..(it + 1) * image], &mut simg[it * image..(it + 1) * image]);
+        let column_sets: &[(usize, usize)] = if it == 0 { &[(0, w)] } else { &[(0, m), (w - m, w)] };
+        for &cols in column_sets {
+            resample(level, ctx, inp.i2, state, sbase, (a - r, b + r), cols, rs, ss);
         }
     }
-    for it in 0..ITERATIONS {
-        let solve = reach(ITERATIONS - 1 - it);
-        let (a, b) = (solve.0.max(m), solve.1.min(h - m));
-        if a >= b {
-            break;
-        }
-        resample(level, ctx, inp.i2, state, sbase, (a - r, b + r), rimg, simg);
-        for rows in pieces(solve) {
-            for &cols in &tiles {
-                iterate_rows(level, ctx, rimg, simg, sbase, it == 0, rows, cols, factor, fbase, state, sc);
+    for t in 0..tiles.len() + ITERATIONS - 1 {
+        for it in 0..ITERATIONS {
+            let Some(c) = t.checked_sub(it).filter(|&c| c < tiles.len()) else {
+                continue;
+            };
+            let cols = tiles[c];
+            let fslot = &mut factor[(c % ITERATIONS) * slot..(c % ITERATIONS + 1) * slot];
+            if it == 0 {
+                for rows in pieces((fbase, fend)) {
+                    normal_rows(level, ctx, rows, cols, fslot, fbase, state, sbase, sc);
+                }
+            }
+            let (a, b) = solved(it);
+            if a >= b {
+                continue;
+            }
+            let (rs, ss) = (&rimg[it * image..(it + 1) * image], &simg[it * image..(it + 1) * image]);
+            for rows in pieces((a, b)) {
+                iterate_rows(level, ctx, rs, ss, sbase, it == 0, rows, cols, fslot, fbase, state, sc);
+            }
+            if it + 1 < ITERATIONS {
+                let (a, b) = solved(it + 1);
+                if a < b {
+                    let next = (it + 1) * image..(it + 2) * image;
+                    let (rs, ss) = (&mut rimg[next.clone()], &mut simg[next]);
+                    resample(level, ctx, inp.i2, state, sbase, (a - r, b + r), cols, rs, ss);
+                }
             }
         }
     }
