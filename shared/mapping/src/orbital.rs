@@ -517,26 +517,38 @@ pub fn window_for_foreshortening(delta: f64) -> usize {
 }
 
 /// `ok[i]` is true when the `w x w` window centred on pixel `i` lies where `mask` is
-/// non-zero (and inside the image).
+/// non-zero (and inside the image). Rows in parallel: each row's count of outside pixels
+/// over `w` columns, then the sum of `w` such rows.
 fn window_inside(mask: &[u8], width: usize, height: usize, w: usize) -> Vec<bool> {
-    // Integral image of the invalid pixels.
-    let (iw, r) = (width + 1, w / 2);
-    let mut sum = vec![0u32; iw * (height + 1)];
-    for y in 0..height {
-        let mut row = 0u32;
-        for x in 0..width {
-            row += u32::from(mask[y * width + x] == 0);
-            sum[(y + 1) * iw + x + 1] = sum[y * iw + x + 1] + row;
-        }
-    }
+    let r = w / 2;
     let mut ok = vec![false; width * height];
-    for y in r..height.saturating_sub(r) {
-        for x in r..width.saturating_sub(r) {
-            let (x0, y0, x1, y1) = (x - r, y - r, x + r + 1, y + r + 1);
-            let bad = sum[y1 * iw + x1] + sum[y0 * iw + x0] - sum[y0 * iw + x1] - sum[y1 * iw + x0];
-            ok[y * width + x] = bad == 0;
-        }
+    if width < 2 * r + 1 || height < 2 * r + 1 {
+        return ok;
     }
+    let mut along = vec![0u16; width * height];
+    along.par_chunks_mut(width).zip(mask.par_chunks(width)).for_each(|(out, m)| {
+        let bad = |x: usize| u16::from(m[x] == 0);
+        let mut run: u16 = (0..2 * r + 1).map(bad).sum();
+        out[r] = run;
+        for x in r + 1..width - r {
+            run = run + bad(x + r) - bad(x - r - 1);
+            out[x] = run;
+        }
+    });
+    ok.par_chunks_mut(width).enumerate().for_each(|(y, o)| {
+        if y < r || y + r >= height {
+            return;
+        }
+        let mut sum = along[(y - r) * width..(y - r + 1) * width].to_vec();
+        for row in along[(y - r + 1) * width..(y + r + 1) * width].chunks_exact(width) {
+            for (s, &a) in sum.iter_mut().zip(row) {
+                *s += a;
+            }
+        }
+        for x in r..width - r {
+            o[x] = sum[x] == 0;
+        }
+    });
     ok
 }
 
@@ -554,46 +566,58 @@ pub(crate) fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> u
     let linked = |a: f32, b: f32| a.is_finite() && b.is_finite() && (a - b).abs() <= 1.0;
     let band = h.div_ceil(4 * rayon::current_num_threads().max(1)).max(16);
     let data = &disp.data;
-    // Per band: labels (the component's first pixel) and, at each first pixel, its size.
+    // Per band: each pixel's component, numbered in the band from 0, and their sizes.
     let mut label = vec![NONE; w * h];
-    let mut size = vec![0u32; w * h];
-    label.par_chunks_mut(band * w).zip(size.par_chunks_mut(band * w)).enumerate().for_each(|(k, (lab, sz))| {
-        let base = k * band * w;
-        let n = lab.len();
-        let mut stack = Vec::new();
-        for start in 0..n {
-            if lab[start] != NONE || !data[base + start].is_finite() {
-                continue;
-            }
-            lab[start] = (base + start) as u32;
-            stack.push(start);
-            let mut count = 0u32;
-            while let Some(i) = stack.pop() {
-                count += 1;
-                let (x, d) = (i % w, data[base + i]);
-                let mut visit = |j: usize| {
-                    if lab[j] == NONE && linked(data[base + j], d) {
-                        lab[j] = (base + start) as u32;
-                        stack.push(j);
+    let sizes: Vec<Vec<u32>> = label
+        .par_chunks_mut(band * w)
+        .enumerate()
+        .map(|(k, lab)| {
+            let base = k * band * w;
+            let n = lab.len();
+            let mut stack = Vec::new();
+            let mut sizes = Vec::new();
+            for start in 0..n {
+                if lab[start] != NONE || !data[base + start].is_finite() {
+                    continue;
+                }
+                let id = sizes.len() as u32;
+                lab[start] = id;
+                stack.push(start);
+                let mut count = 0u32;
+                while let Some(i) = stack.pop() {
+                    count += 1;
+                    let (x, d) = (i % w, data[base + i]);
+                    let mut visit = |j: usize| {
+                        if lab[j] == NONE && linked(data[base + j], d) {
+                            lab[j] = id;
+                            stack.push(j);
+                        }
+                    };
+                    if x > 0 {
+                        visit(i - 1);
                     }
-                };
-                if x > 0 {
-                    visit(i - 1);
+                    if x + 1 < w {
+                        visit(i + 1);
+                    }
+                    if i >= w {
+                        visit(i - w);
+                    }
+                    if i + w < n {
+                        visit(i + w);
+                    }
                 }
-                if x + 1 < w {
-                    visit(i + 1);
-                }
-                if i >= w {
-                    visit(i - w);
-                }
-                if i + w < n {
-                    visit(i + w);
-                }
+                sizes.push(count);
             }
-            sz[start] = count;
-        }
-    });
-    // Join the labels across the band boundaries (roots: the smallest label).
+            sizes
+        })
+        .collect();
+    // Components numbered over the whole map: band `k`'s from `first[k]`.
+    let mut first = vec![0u32; sizes.len() + 1];
+    for (k, s) in sizes.iter().enumerate() {
+        first[k + 1] = first[k] + s.len() as u32;
+    }
+    let global = |i: usize| first[i / w / band] + label[i];
+    // Join the components across the band boundaries (roots: the smallest number).
     fn find(parent: &mut [u32], mut a: u32) -> u32 {
         while parent[a as usize] != a {
             let up = parent[parent[a as usize] as usize];
@@ -602,38 +626,39 @@ pub(crate) fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> u
         }
         a
     }
-    let mut parent: Vec<u32> = (0..(w * h) as u32).collect();
+    let mut parent: Vec<u32> = (0..first[sizes.len()]).collect();
     for y in (band..h).step_by(band) {
         for x in 0..w {
             let (i, j) = ((y - 1) * w + x, y * w + x);
             if linked(data[i], data[j]) {
-                let (a, b) = (find(&mut parent, label[i]), find(&mut parent, label[j]));
+                let (a, b) = (find(&mut parent, global(i)), find(&mut parent, global(j)));
                 if a != b {
                     parent[a.max(b) as usize] = a.min(b);
                 }
             }
         }
     }
-    // Sizes at the roots, then every first pixel's root.
-    let mut total = vec![0u32; w * h];
-    for i in 0..w * h {
-        if size[i] > 0 {
-            let root = find(&mut parent, i as u32);
-            parent[i] = root;
-            total[root as usize] += size[i];
-        }
+    // Sizes at the roots, then whether each component is small.
+    let mut total = vec![0u32; parent.len()];
+    for (c, &n) in sizes.iter().flatten().enumerate() {
+        let root = find(&mut parent, c as u32);
+        total[root as usize] += n;
     }
-    let small = |l: u32| l != NONE && (total[parent[l as usize] as usize] as usize) < min_size;
+    let small: Vec<bool> =
+        (0..parent.len()).map(|c| (total[find(&mut parent, c as u32) as usize] as usize) < min_size).collect();
     disp.data
-        .par_iter_mut()
-        .zip(&label)
-        .map(|(d, &l)| {
-            if small(l) {
-                *d = f32::NAN;
-                1
-            } else {
-                0
+        .par_chunks_mut(w)
+        .enumerate()
+        .map(|(y, row)| {
+            let mut removed = 0;
+            for (x, d) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                if label[i] != NONE && small[global(i) as usize] {
+                    *d = f32::NAN;
+                    removed += 1;
+                }
             }
+            removed
         })
         .sum()
 }
@@ -646,6 +671,78 @@ pub fn quantile(values: &mut [f64], q: f64) -> f64 {
     let k = ((values.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
     let (_, v, _) = values.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
     *v
+}
+
+/// The nearest-rank quantile `q` of the finite `values[i]` whose `keep(i)` holds: the
+/// value [`quantile`] gives of them, without copying them. A parallel histogram of the
+/// values' order-preserving bits (their upper 16) finds the bin holding that rank, whose
+/// few values are then selected. NaN when none.
+pub fn quantile_where(values: &[f32], keep: impl Fn(usize) -> bool + Sync, q: f64) -> f64 {
+    const BINS: usize = 1 << 16;
+    const CHUNK: usize = 1 << 18;
+    // Unsigned keys in the order of `f32::total_cmp`.
+    let key = |v: f32| {
+        let b = v.to_bits();
+        if b >> 31 == 1 { !b } else { b | 1 << 31 }
+    };
+    let taken = |i: usize| values[i].is_finite() && keep(i);
+    let hist = values
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(c, chunk)| {
+            let mut hist = vec![0u32; BINS];
+            for (k, &v) in chunk.iter().enumerate() {
+                if taken(c * CHUNK + k) {
+                    hist[(key(v) >> 16) as usize] += 1;
+                }
+            }
+            hist
+        })
+        .reduce_with(|mut a, b| {
+            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+            a
+        });
+    let Some(hist) = hist else { return f64::NAN };
+    let n: usize = hist.iter().map(|&c| c as usize).sum();
+    if n == 0 {
+        return f64::NAN;
+    }
+    let mut rank = ((n - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+    let mut bin = 0;
+    while rank >= hist[bin] as usize {
+        rank -= hist[bin] as usize;
+        bin += 1;
+    }
+    let mut inside: Vec<f64> = (0..values.len())
+        .into_par_iter()
+        .filter(|&i| taken(i) && (key(values[i]) >> 16) as usize == bin)
+        .map(|i| f64::from(values[i]))
+        .collect();
+    let (_, v, _) = inside.select_nth_unstable_by(rank, |a, b| a.total_cmp(b));
+    *v
+}
+
+/// The indices `i < n` where `pred(i)` holds, in order (in parallel: each chunk counts its
+/// own, then writes them at its place).
+fn indices_where(n: usize, pred: impl Fn(usize) -> bool + Sync) -> Vec<u32> {
+    const CHUNK: usize = 1 << 16;
+    let range = |c: usize| c * CHUNK..((c + 1) * CHUNK).min(n);
+    let counts: Vec<usize> =
+        (0..n.div_ceil(CHUNK)).into_par_iter().map(|c| range(c).filter(|&i| pred(i)).count()).collect();
+    let mut out = vec![0u32; counts.iter().sum()];
+    let mut parts = Vec::with_capacity(counts.len());
+    let mut rest = &mut out[..];
+    for &k in &counts {
+        let (part, tail) = rest.split_at_mut(k);
+        parts.push(part);
+        rest = tail;
+    }
+    parts.into_par_iter().enumerate().for_each(|(c, part)| {
+        for (slot, i) in part.iter_mut().zip(range(c).filter(|&i| pred(i))) {
+            *slot = i as u32;
+        }
+    });
+    out
 }
 
 /// Angle between the optical axes, degrees.
@@ -769,8 +866,7 @@ pub fn build_dem(
             }
         }
     });
-    let in1 = window_inside(mask1, w, h, window);
-    let in2 = window_inside(mask2, w, h, window);
+    let (in1, in2) = rayon::join(|| window_inside(mask1, w, h, window), || window_inside(mask2, w, h, window));
     // Where image 2's window would sit for ground at mid height.
     let dm_flat = 0.5 * f64::from(f0 + f1);
     let (footprint_px, matched_px) = disp
@@ -831,9 +927,7 @@ pub fn build_dem(
             }
         })
         .unzip();
-    let mut finite: Vec<f64> = gaps.par_iter().filter(|g| g.is_finite()).map(|&g| f64::from(g)).collect();
-    let p75 = quantile(&mut finite, 0.75);
-    drop(finite);
+    let p75 = quantile_where(&gaps, |_| true, 0.75);
     let gap_threshold_m = (params.gap_factor * p75).max(0.01 * gsd_m);
     let gap_rejected_px: usize = disp
         .data
@@ -851,16 +945,14 @@ pub fn build_dem(
         .sum();
     let min_component = params.min_component_px.unwrap_or(window * window);
     let speckle_rejected_px = remove_small_components(&mut disp, min_component);
-    let kept: Vec<u32> = (0..w * h).into_par_iter().filter(|&i| disp.data[i].is_finite()).map(|i| i as u32).collect();
+    let kept = indices_where(w * h, |i| disp.data[i].is_finite());
     if kept.is_empty() {
         return Err(OrbitalError::Empty(format!(
             "of {footprint_px} footprint pixels, {matched_px} matched, {refined_px} refined, none survived the outlier removal"
         )));
     }
-    let mut kept_gaps: Vec<f64> = kept.par_iter().map(|&i| f64::from(gaps[i as usize])).collect();
+    let median_gap_m = quantile_where(&gaps, |i| disp.data[i].is_finite(), 0.5);
     drop(gaps);
-    let median_gap_m = quantile(&mut kept_gaps, 0.5);
-    drop(kept_gaps);
 
     progress(&format!("rasterising {} points at {spacing_m:.3} m", kept.len()));
     let position = |k: usize| {

@@ -234,6 +234,59 @@ impl Scratch {
     }
 }
 
+/// A product image the filters take, row by row ([`product_row`]).
+#[derive(Clone, Copy)]
+enum Product<'a> {
+    /// Of image 1, for `N` (`N_PASSES`' order: `gx^2`, `gx gy`, `gx I`, `gx`, `gy^2`, `gy
+    /// I`, `gy`, `I^2`, `I`).
+    Normal(usize),
+    /// `gx q`, `gy q`, `I q`, `q` (0 to 3) of a signal `q` whose rows start at `sbase`.
+    Signal(usize, &'a [f32], usize),
+    /// `q^2` of a signal.
+    Square(&'a [f32], usize),
+}
+
+/// Row `y` of a product from column `x0` on (`out.len()` values). A function rather than
+/// a closure: inlined into each kernel's build, with its vector instructions.
+#[inline(always)]
+fn product_row(ctx: &Ctx<'_>, p: Product<'_>, y: usize, x0: usize, out: &mut [f32]) {
+    let w = ctx.w;
+    let row = y * w + x0..y * w + x0 + out.len();
+    let (gx, gy, ic) = (&ctx.gx[row.clone()], &ctx.gy[row.clone()], &ctx.ic[row]);
+    #[inline(always)]
+    fn times(out: &mut [f32], a: &[f32], b: &[f32]) {
+        for ((o, &a), &b) in out.iter_mut().zip(a).zip(b) {
+            *o = a * b;
+        }
+    }
+    match p {
+        Product::Normal(k) => match k {
+            0 => times(out, gx, gx),
+            1 => times(out, gx, gy),
+            2 => times(out, gx, ic),
+            3 => out.copy_from_slice(gx),
+            4 => times(out, gy, gy),
+            5 => times(out, gy, ic),
+            6 => out.copy_from_slice(gy),
+            7 => times(out, ic, ic),
+            _ => out.copy_from_slice(ic),
+        },
+        Product::Signal(k, img, sbase) => {
+            let q = &img[(y - sbase) * w + x0..(y - sbase) * w + x0 + out.len()];
+            match k {
+                0 => times(out, gx, q),
+                1 => times(out, gy, q),
+                2 => times(out, ic, q),
+                _ => out.copy_from_slice(q),
+            }
+        }
+        Product::Square(img, sbase) => {
+            let q = &img[(y - sbase) * w + x0..(y - sbase) * w + x0 + out.len()];
+            times(out, q, q)
+        }
+    }
+}
+
 /// Filters one product image over output rows `[a, b)` and columns `[c0, c1)` (a tile:
 /// at most [`SUB`] rows, [`TILE`] columns): `product(y, x0, row)` writes its row `y` from
 /// column `x0` on (`row.len()` values); each of `row_k` is a row pass (kernel index), then
@@ -245,7 +298,7 @@ fn filter_product<const B: usize>(
     ctx: &Ctx<'_>,
     (a, b): (usize, usize),
     (c0, c1): (usize, usize),
-    product: impl Fn(usize, usize, &mut [f32]),
+    product: Product<'_>,
     row_k: &[usize],
     columns: &[(usize, usize, usize)],
     sc: &mut Scratch,
@@ -253,7 +306,7 @@ fn filter_product<const B: usize>(
     let r = ctx.r;
     let (tw, inputs) = (c1 - c0, b - a + 2 * r);
     for j in 0..inputs {
-        product(a - r + j, c0 - r, &mut sc.prod[..tw + 2 * r]);
+        product_row(ctx, product, a - r + j, c0 - r, &mut sc.prod[..tw + 2 * r]);
         for (pass, &k) in row_k.iter().enumerate() {
             let at = (pass * inputs + j) * TILE;
             correlate::<B>(&sc.prod, 0, 1, &ctx.taps.k[k], &mut sc.rows[at..at + tw]);
@@ -384,24 +437,7 @@ fn normal_rows_impl<const B: usize>(
     let (w, r) = (ctx.w, ctx.r);
     sc.ready(b - a + 2 * r, NF - 1);
     for (k, (row_k, columns)) in N_PASSES.iter().enumerate() {
-        let product = |y: usize, x0: usize, out: &mut [f32]| {
-            let row = y * w + x0..y * w + x0 + out.len();
-            let (gx, gy, ic) = (&ctx.gx[row.clone()], &ctx.gy[row.clone()], &ctx.ic[row]);
-            for x in 0..out.len() {
-                out[x] = match k {
-                    0 => gx[x] * gx[x],
-                    1 => gx[x] * gy[x],
-                    2 => gx[x] * ic[x],
-                    3 => gx[x],
-                    4 => gy[x] * gy[x],
-                    5 => gy[x] * ic[x],
-                    6 => gy[x],
-                    7 => ic[x] * ic[x],
-                    _ => ic[x],
-                };
-            }
-        };
-        filter_product::<B>(ctx, (a, b), (c0, c1), product, row_k, columns, sc);
+        filter_product::<B>(ctx, (a, b), (c0, c1), Product::Normal(k), row_k, columns, sc);
     }
     let total = ctx.taps.total;
     for y in a..b {
@@ -500,29 +536,11 @@ fn iterate_rows_impl<const B: usize>(
             (&[0], &[(0, 0, p + 5)]),
         ];
         for (k, (row_k, columns)) in passes.iter().enumerate() {
-            let product = |y: usize, x0: usize, out: &mut [f32]| {
-                let row = y * w + x0..y * w + x0 + out.len();
-                let q = &img[(y - sbase) * w + x0..(y - sbase) * w + x0 + out.len()];
-                let (gx, gy, ic) = (&ctx.gx[row.clone()], &ctx.gy[row.clone()], &ctx.ic[row]);
-                for x in 0..out.len() {
-                    out[x] = match k {
-                        0 => gx[x] * q[x],
-                        1 => gy[x] * q[x],
-                        2 => ic[x] * q[x],
-                        _ => q[x],
-                    };
-                }
-            };
-            filter_product::<B>(ctx, (a, b), (c0, c1), product, row_k, columns, sc);
+            filter_product::<B>(ctx, (a, b), (c0, c1), Product::Signal(k, img, sbase), row_k, columns, sc);
         }
     }
     if first {
-        let product = |y: usize, x0: usize, out: &mut [f32]| {
-            for (o, &q) in out.iter_mut().zip(&rimg[(y - sbase) * w + x0..]) {
-                *o = q * q;
-            }
-        };
-        filter_product::<B>(ctx, (a, b), (c0, c1), product, &[0], &[(0, 0, 12)], sc);
+        filter_product::<B>(ctx, (a, b), (c0, c1), Product::Square(rimg, sbase), &[0], &[(0, 0, 12)], sc);
     }
     let total = ctx.taps.total;
     for y in a..b {

@@ -48,6 +48,31 @@ fn quantiles_by_nearest_rank() {
     assert!(quantile(&mut [], 0.5).is_nan());
 }
 
+/// The histogram selection gives the same value as sorting, over the kept finite values
+/// (negative ones, ties, several histogram chunks).
+#[test]
+fn quantile_where_agrees_with_the_sort() {
+    let n = 700_000;
+    let values: Vec<f32> = (0..n)
+        .map(|i| match i % 13 {
+            0 => f32::NAN,
+            1 => -((i % 1000) as f32) * 0.37,
+            _ => ((i * 7919) % 100_003) as f32 * 1e-4,
+        })
+        .collect();
+    let keep = |i: usize| i % 5 != 2;
+    for q in [0.0, 0.1, 0.5, 0.75, 0.999, 1.0] {
+        let mut sorted: Vec<f64> =
+            (0..n).filter(|&i| keep(i) && values[i].is_finite()).map(|i| f64::from(values[i])).collect();
+        assert_eq!(quantile_where(&values, keep, q), quantile(&mut sorted, q), "q = {q}");
+    }
+    assert!(quantile_where(&values, |_| false, 0.5).is_nan());
+    assert!(quantile_where(&[], |_| true, 0.5).is_nan());
+    let kept = indices_where(n, |i| values[i].is_finite() && keep(i));
+    let expected: Vec<u32> = (0..n).filter(|&i| values[i].is_finite() && keep(i)).map(|i| i as u32).collect();
+    assert_eq!(kept, expected);
+}
+
 #[test]
 fn small_components_go_and_large_ones_stay() {
     let mut d = FloatMap::filled(10, 10, f32::NAN);
@@ -71,6 +96,28 @@ fn windows_touching_the_outside_are_refused() {
     mask[2 * 8 + 5] = 0;
     let ok = window_inside(&mask, 8, 6, 3);
     assert!(ok[2 * 8 + 2] && !ok[2 * 8 + 4] && !ok[3 * 8 + 6] && !ok[0], "{ok:?}");
+}
+
+/// Against each window checked pixel by pixel, on a ragged mask.
+#[test]
+fn window_inside_agrees_with_a_pixel_by_pixel_check() {
+    let (w, h) = (61, 47);
+    let mask: Vec<u8> =
+        (0..w * h).map(|i| if (i * 37 + i / w * 11) % 97 < 3 || i % w > 55 { 0 } else { 255 }).collect();
+    for win in [3, 9, 11] {
+        let ok = window_inside(&mask, w, h, win);
+        let r = win / 2;
+        for y in 0..h {
+            for x in 0..w {
+                let inside = x >= r
+                    && y >= r
+                    && x + r < w
+                    && y + r < h
+                    && (y - r..=y + r).all(|yy| (x - r..=x + r).all(|xx| mask[yy * w + xx] != 0));
+                assert_eq!(ok[y * w + x], inside, "window {win} at ({x}, {y})");
+            }
+        }
+    }
 }
 
 #[test]
