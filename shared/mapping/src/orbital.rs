@@ -162,6 +162,9 @@ pub struct OrbitalParams {
     /// Window side of the least-squares refinement; `None`: the Gaussian truncated at two
     /// standard deviations, `2 round(2 sigma) + 1`.
     pub refine_window: Option<usize>,
+    /// Gauss-Newton iterations of the least-squares refinement, 1 to
+    /// [`lsm::MAX_ITERATIONS`] (default [`lsm::ITERATIONS`]).
+    pub refine_iterations: usize,
     /// Left-right validation tolerance, pixels.
     pub tolerance_px: f32,
     /// Sub-pixel refinement.
@@ -188,6 +191,7 @@ impl OrbitalParams {
             window: None,
             refine_sigma_px: None,
             refine_window: None,
+            refine_iterations: lsm::ITERATIONS,
             tolerance_px: 1.0,
             refinement: Refinement::Affine,
             gap_factor: 3.0,
@@ -213,6 +217,9 @@ pub struct OrbitalReport {
     pub refine_window: usize,
     /// Gaussian weights' standard deviation of the refinement, pixels.
     pub refine_sigma_px: f64,
+    /// Gauss-Newton iterations of the refinement (0 in reports written before it: 2).
+    #[serde(default)]
+    pub refine_iterations: usize,
     /// Foreshortening of horizontal ground, pixels of disparity per pixel.
     pub foreshortening: f64,
     /// Disparity range of the height range over the image (matcher convention,
@@ -825,6 +832,12 @@ pub fn build_dem(
     if !(refine_window % 2 == 1 && (3..=31).contains(&refine_window)) {
         return Err(parameter("refine window", format!("{refine_window} must be odd, 3 to 31")));
     }
+    if !(1..=lsm::MAX_ITERATIONS).contains(&params.refine_iterations) {
+        return Err(parameter(
+            "refine iterations",
+            format!("{} must be 1 to {}", params.refine_iterations, lsm::MAX_ITERATIONS),
+        ));
+    }
     let centre = Point2::new(0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0));
     let gsd_m = match (
         ray_at_height(&rc1, centre, 0.5 * (lo + hi)),
@@ -898,7 +911,8 @@ pub fn build_dem(
     if params.refinement == Refinement::Affine {
         progress("least-squares refinement");
         let mut report = |f: f64| progress(&format!("least-squares refinement {:3.0} %", 100.0 * f));
-        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, refine_sigma_px as f32, mask2, &mut report);
+        let sigma = refine_sigma_px as f32;
+        lsm::refine(&r1, &r2, &mut disp, &mut dy, refine_window, sigma, params.refine_iterations, mask2, &mut report);
     }
     let refined_px = disp.count_finite();
 
@@ -978,6 +992,7 @@ pub fn build_dem(
             window,
             refine_window,
             refine_sigma_px,
+            refine_iterations: params.refine_iterations,
             foreshortening: search.foreshortening,
             disparities: search.disparities,
             searched_disparities: [f0, f1],

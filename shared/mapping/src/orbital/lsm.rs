@@ -66,10 +66,13 @@ mod reference;
 use rayon::prelude::*;
 use vap_vision::{FloatMap, GrayImage};
 
-/// Gauss-Newton iterations, all pixels at once.
-pub const ITERATIONS: usize = 2;
-/// A pixel whose last iteration moved it by more than this (pixels, along or across the
-/// line) is dropped as unsettled.
+/// Gauss-Newton iterations of the pipeline, all pixels at once (see the module
+/// documentation for what one and two give).
+pub const ITERATIONS: usize = 1;
+/// Most iterations [`refine`] takes.
+pub const MAX_ITERATIONS: usize = 8;
+/// With two iterations or more, a pixel whose last iteration moved it by more than this
+/// (pixels, along or across the line) is dropped as unsettled.
 pub const SETTLED_PX: f32 = 0.05;
 /// Grey levels are centred on this before the products (conditioning of `N` in `f32`).
 const GREY_CENTRE: f32 = 128.0;
@@ -722,10 +725,11 @@ pub fn refine(
     dy: &mut FloatMap,
     window: usize,
     sigma_px: f32,
+    iterations: usize,
     mask2: &[u8],
     progress: &mut dyn FnMut(f64),
 ) {
-    refine_at(level(), i1, i2, disp, dy, window, sigma_px, mask2, progress);
+    refine_at(level(), i1, i2, disp, dy, window, sigma_px, iterations, mask2, progress);
 }
 
 /// Output rows per band of work at most: each band refines its rows on its own, with
@@ -754,6 +758,8 @@ struct Inputs<'a> {
     start: &'a [f32],
     /// Image 2's footprint (0 outside; empty: none).
     mask2: &'a [u8],
+    /// Gauss-Newton iterations, 1 to [`MAX_ITERATIONS`].
+    iterations: usize,
 }
 
 /// Refines output rows `[y0, y0 + rows)` into `disp`, `dy` (those rows only): the normal
@@ -770,19 +776,20 @@ struct Inputs<'a> {
 /// iterations.
 fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: &mut [f32], work: &mut Work) {
     let ctx = &inp.ctx;
+    let iterations = inp.iterations;
     let (w, h, r, m) = (ctx.w, ctx.h, ctx.r, ctx.m);
     let y1 = y0 + disp.len() / w;
     let reach = |k: usize| (y0.saturating_sub(k * r), (y1 + k * r).min(h));
     // State, R and s on the rows the first iteration resamples; factors on those it solves.
-    let (sbase, send) = reach(ITERATIONS);
-    let (fbase, fend) = reach(ITERATIONS - 1);
+    let (sbase, send) = reach(iterations);
+    let (fbase, fend) = reach(iterations - 1);
     let image = (send - sbase) * w;
     let slot = (fend - fbase) * NF * TILE;
     let Work { factor, state, rimg, simg, sc } = work;
     state.resize((send - sbase) * NS * w, 0.0);
-    factor.resize(ITERATIONS * slot, 0.0);
-    rimg.resize(ITERATIONS * image, 0.0);
-    simg.resize(ITERATIONS * image, 0.0);
+    factor.resize(iterations * slot, 0.0);
+    rimg.resize(iterations * image, 0.0);
+    simg.resize(iterations * image, 0.0);
     for (j, st) in state.chunks_exact_mut(NS * w).enumerate() {
         let row = (sbase + j) * w..(sbase + j + 1) * w;
         st.fill(0.0);
@@ -798,13 +805,13 @@ fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: 
     };
     // The rows iteration `it` solves, and those its filters read.
     let solved = |it: usize| {
-        let (a, b) = reach(ITERATIONS - 1 - it);
+        let (a, b) = reach(iterations - 1 - it);
         (a.max(m), b.min(h - m))
     };
     let tiles = (m..w - m).step_by(TILE).map(|x| (x, (x + TILE).min(w - m))).collect::<Vec<_>>();
     // R and s of the first iteration on all columns; of the later ones on the columns no
     // tile refines (the field there stays the start).
-    for it in 0..ITERATIONS {
+    for it in 0..iterations {
         let (a, b) = solved(it);
         if a >= b {
             continue;
@@ -815,13 +822,13 @@ fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: 
             resample(level, ctx, inp.i2, state, sbase, (a - r, b + r), cols, rs, ss);
         }
     }
-    for t in 0..tiles.len() + ITERATIONS - 1 {
-        for it in 0..ITERATIONS {
+    for t in 0..tiles.len() + iterations - 1 {
+        for it in 0..iterations {
             let Some(c) = t.checked_sub(it).filter(|&c| c < tiles.len()) else {
                 continue;
             };
             let cols = tiles[c];
-            let fslot = &mut factor[(c % ITERATIONS) * slot..(c % ITERATIONS + 1) * slot];
+            let fslot = &mut factor[(c % iterations) * slot..(c % iterations + 1) * slot];
             if it == 0 {
                 for rows in pieces((fbase, fend)) {
                     normal_rows(level, ctx, rows, cols, fslot, fbase, state, sbase, sc);
@@ -835,7 +842,7 @@ fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: 
             for rows in pieces((a, b)) {
                 iterate_rows(level, ctx, rs, ss, sbase, it == 0, rows, cols, fslot, fbase, state, sc);
             }
-            if it + 1 < ITERATIONS {
+            if it + 1 < iterations {
                 let (a, b) = solved(it + 1);
                 if a < b {
                     let next = (it + 1) * image..(it + 2) * image;
@@ -862,7 +869,7 @@ fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: 
             }
             // NaN (the last iteration left the bounds) is not settled either.
             let step = st[S_STEP * w + x];
-            if step.is_nan() || step >= SETTLED_PX {
+            if step.is_nan() || (iterations > 1 && step >= SETTLED_PX) {
                 continue;
             }
             let (p0, b0, p1, p2) = (st[S_D * w + x], st[S_B * w + x], st[S_P1 * w + x], st[S_P2 * w + x]);
@@ -884,9 +891,11 @@ fn refine_at(
     dy: &mut FloatMap,
     window: usize,
     sigma_px: f32,
+    iterations: usize,
     mask2: &[u8],
     progress: &mut dyn FnMut(f64),
 ) {
+    let iterations = iterations.clamp(1, MAX_ITERATIONS);
     let (w, h) = (disp.width, disp.height);
     let r = window / 2;
     let m = r + 1;
@@ -922,6 +931,7 @@ fn refine_at(
         d0: &d0,
         start: &start,
         mask2,
+        iterations,
     };
     // Bands in groups, a progress report after each group.
     let band = h.div_ceil(4 * rayon::current_num_threads().max(1)).clamp(SUB, BAND);
@@ -989,7 +999,7 @@ mod tests {
         disp.set(x, y, truth.round());
         let mut dy = FloatMap::filled(w, h, 0.0);
         let mut done = Vec::new();
-        refine(&i1, &i2, &mut disp, &mut dy, 11, 0.0, &vec![255; w * h], &mut |f| done.push(f));
+        refine(&i1, &i2, &mut disp, &mut dy, 11, 0.0, 2, &vec![255; w * h], &mut |f| done.push(f));
         assert_eq!(done.len(), PROGRESS_STEPS);
         assert_eq!(done.last(), Some(&1.0));
         assert!((disp.get(x, y) - truth).abs() < 0.02, "{} vs {truth}", disp.get(x, y));
@@ -1004,7 +1014,7 @@ mod tests {
         assert_eq!(refine_pixel(&Image2::new(&i1), &Image2::new(&i1), 20, 20, 3.0, (0.0, 0.0), 7, 0.0), None);
         let mut disp = FloatMap::filled(40, 40, 3.0);
         let mut dy = FloatMap::filled(40, 40, 0.0);
-        refine(&i1, &i1, &mut disp, &mut dy, 7, 0.0, &[], &mut |_| {});
+        refine(&i1, &i1, &mut disp, &mut dy, 7, 0.0, ITERATIONS, &[], &mut |_| {});
         assert_eq!(disp.count_finite(), 0);
     }
 
@@ -1034,7 +1044,7 @@ mod tests {
         // a few tenths), on every pixel.
         let start = FloatMap::from_fn(w, h, |x, y| truth(x as f64, y as f64).round() as f32);
         let (mut disp, mut dy) = (start.clone(), FloatMap::filled(w, h, 0.0));
-        refine(&i1, &i2, &mut disp, &mut dy, 13, 3.0, &[], &mut |_| {});
+        refine(&i1, &i2, &mut disp, &mut dy, 13, 3.0, 2, &[], &mut |_| {});
         let (im1, im2) = (Image2::new(&i1), Image2::new(&i2));
         let (mut n, mut diff, mut err_dense, mut err_ref, mut worst) = (0, 0.0, 0.0, 0.0, 0.0f64);
         let (mut dy_diff, mut dy_err) = (0.0f32, 0.0f32);
@@ -1069,6 +1079,41 @@ mod tests {
         assert!(err_dense < err_ref + 0.005, "{err_dense} vs {err_ref}");
     }
 
+    /// The pipeline's single iteration from a start as close as the correlator's parabola
+    /// (within 0.2 px) lands about where the per-window Gauss-Newton does.
+    #[test]
+    fn one_iteration_from_a_near_start_lands_near_the_reference() {
+        let (w, h) = (128, 96);
+        let (i1, i2, truth) = curved_pair(w, h);
+        let start = FloatMap::from_fn(w, h, |x, y| {
+            (truth(x as f64, y as f64) + 0.2 * ((x * 7 + y * 13) as f64 * 0.7).sin()) as f32
+        });
+        let (mut disp, mut dy) = (start.clone(), FloatMap::filled(w, h, 0.0));
+        refine(&i1, &i2, &mut disp, &mut dy, 13, 3.0, 1, &[], &mut |_| {});
+        let (im1, im2) = (Image2::new(&i1), Image2::new(&i2));
+        let (mut n, mut diff, mut err_dense, mut err_ref) = (0, 0.0, 0.0, 0.0);
+        for y in (16..h - 16).step_by(3) {
+            for x in (30..w - 16).step_by(3) {
+                let Some((d, _)) = refine_pixel(&im1, &im2, x, y, start.get(x, y), (0.0, 0.0), 13, 3.0) else {
+                    continue;
+                };
+                let dd = disp.get(x, y);
+                assert!(dd.is_finite(), "({x}, {y}) within the bounds");
+                let t = truth(x as f64, y as f64);
+                n += 1;
+                diff += ((dd - d) as f64).abs();
+                err_dense += (dd as f64 - t).abs();
+                err_ref += (d as f64 - t).abs();
+            }
+        }
+        let (diff, err_dense, err_ref) = (diff / n as f64, err_dense / n as f64, err_ref / n as f64);
+        eprintln!(
+            "{n} pixels: mean |one iteration - reference| {diff:.4} px, mean error {err_dense:.4} (reference {err_ref:.4})"
+        );
+        assert!(n > 500, "{n}");
+        assert!(diff < 0.02 && err_dense < err_ref + 0.01, "{diff} {err_dense} {err_ref}");
+    }
+
     /// The same bits whatever the threads, the row bands and the vector instructions.
     #[test]
     fn bit_identical_across_threads_and_vector_instructions() {
@@ -1077,23 +1122,25 @@ mod tests {
         let start = FloatMap::from_fn(w, h, |x, y| {
             if (x * 7 + y * 3) % 11 == 0 { f32::NAN } else { truth(x as f64, y as f64).round() as f32 }
         });
-        let run = |level: Level, threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            pool.install(|| {
-                let (mut d, mut dy) = (start.clone(), FloatMap::filled(w, h, 0.0));
-                refine_at(level, &i1, &i2, &mut d, &mut dy, 11, 2.5, &[], &mut |_| {});
-                let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-                (bits(&d), bits(&dy))
-            })
-        };
-        let one = run(Level::Baseline, 1);
-        assert!(one.0.iter().filter(|&&b| f32::from_bits(b).is_finite()).count() > 3000);
-        assert_eq!(one, run(Level::Baseline, 3));
-        let here = level();
-        assert_eq!(one, run(here, 2), "{here:?}");
-        #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            assert_eq!(one, run(Level::Avx2, 2));
+        for iterations in [1, 2, 3] {
+            let run = |level: Level, threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| {
+                    let (mut d, mut dy) = (start.clone(), FloatMap::filled(w, h, 0.0));
+                    refine_at(level, &i1, &i2, &mut d, &mut dy, 11, 2.5, iterations, &[], &mut |_| {});
+                    let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    (bits(&d), bits(&dy))
+                })
+            };
+            let one = run(Level::Baseline, 1);
+            assert!(one.0.iter().filter(|&&b| f32::from_bits(b).is_finite()).count() > 3000);
+            assert_eq!(one, run(Level::Baseline, 3), "{iterations} iterations");
+            let here = level();
+            assert_eq!(one, run(here, 2), "{here:?}, {iterations} iterations");
+            #[cfg(target_arch = "x86_64")]
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                assert_eq!(one, run(Level::Avx2, 2), "{iterations} iterations");
+            }
         }
     }
 }

@@ -77,6 +77,10 @@ impl Cell {
     }
 }
 
+/// Chunks of points the counting sort counts and places in parallel (its result does not
+/// depend on them).
+const SORT_CHUNKS: usize = 8;
+
 /// Rasterises points at `spacing`: posts at integer multiples of the spacing covering the
 /// points' extent; each point goes to the post whose cell (`+- spacing / 2`) holds it.
 #[cfg(test)]
@@ -117,23 +121,41 @@ pub(super) fn rasterise_with(
         let r = ((p.y / spacing).round() as i64 - r0) as usize;
         r * w + c
     };
-    // The points of each post, in the points' order (a stable counting sort).
+    // The points of each post, in the points' order (a stable counting sort, in parallel:
+    // each chunk of points counts its posts, then writes its points after those of the
+    // chunks before it).
     let cells: Vec<u32> = (0..n).into_par_iter().map(|k| cell_of(&position(k)) as u32).collect();
+    let chunk = n.div_ceil(SORT_CHUNKS);
+    let mut counts: Vec<Vec<u32>> = cells
+        .par_chunks(chunk)
+        .map(|cs| {
+            let mut count = vec![0u32; w * h];
+            for &c in cs {
+                count[c as usize] += 1;
+            }
+            count
+        })
+        .collect();
     let mut start = vec![0u32; w * h + 1];
-    for &c in &cells {
-        start[c as usize + 1] += 1;
-    }
     for i in 0..w * h {
-        start[i + 1] += start[i];
+        let mut at = start[i];
+        for count in counts.iter_mut() {
+            let c = count[i];
+            count[i] = at;
+            at += c;
+        }
+        start[i + 1] = at;
     }
-    let mut next = start.clone();
-    let mut order = vec![0u32; n];
-    for (k, &c) in cells.iter().enumerate() {
-        let slot = &mut next[c as usize];
-        order[*slot as usize] = k as u32;
-        *slot += 1;
-    }
-    drop((cells, next));
+    let order: Vec<std::sync::atomic::AtomicU32> = (0..n).map(|_| std::sync::atomic::AtomicU32::new(0)).collect();
+    cells.par_chunks(chunk).zip(counts.par_iter_mut()).enumerate().for_each(|(j, (cs, next))| {
+        for (k, &c) in cs.iter().enumerate() {
+            let slot = &mut next[c as usize];
+            order[*slot as usize].store((j * chunk + k) as u32, std::sync::atomic::Ordering::Relaxed);
+            *slot += 1;
+        }
+    });
+    drop((cells, counts));
+    let order: Vec<u32> = order.into_iter().map(std::sync::atomic::AtomicU32::into_inner).collect();
     let mut heights = vec![f32::NAN; w * h];
     let mut count = vec![0.0f32; w * h];
     let mut spread = vec![f32::NAN; w * h];
