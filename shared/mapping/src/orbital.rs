@@ -752,6 +752,16 @@ fn indices_where(n: usize, pred: impl Fn(usize) -> bool + Sync) -> Vec<u32> {
     out
 }
 
+/// `v.round()` (halves away from zero) as an integer, without the library call that
+/// `round` is on the baseline x86-64 target (no SSE4.1): `v - trunc(v)` is exact. NaN
+/// gives 0; values beyond `i64` saturate.
+#[inline]
+pub(crate) fn round_to_i64(v: f64) -> i64 {
+    let t = v as i64;
+    let f = v - t as f64;
+    t + i64::from(f >= 0.5) - i64::from(f <= -0.5)
+}
+
 /// Angle between the optical axes, degrees.
 pub fn convergence_deg(c1: &Camera, c2: &Camera) -> f64 {
     let a = c1.rotation_world_from_camera().column(2).into_owned();
@@ -891,11 +901,11 @@ pub fn build_dem(
             for (x, d) in row.iter_mut().enumerate() {
                 let i = y * w + x;
                 let dm = search.plane.unflatten(x as f64, y as f64, dm_flat) as f32;
-                let x2 = (x as f32 - dm).round();
-                let foot = in1[i] && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+                let x2 = round_to_i64(f64::from(x as f32 - dm));
+                let foot = in1[i] && x2 >= 0 && (x2 as usize) < w && in2[y * w + x2 as usize];
                 foot_n += usize::from(foot);
-                let x2 = (x as f32 - *d).round();
-                let keep = in1[i] && d.is_finite() && x2 >= 0.0 && (x2 as usize) < w && in2[y * w + x2 as usize];
+                let x2 = round_to_i64(f64::from(x as f32 - *d));
+                let keep = in1[i] && d.is_finite() && x2 >= 0 && (x2 as usize) < w && in2[y * w + x2 as usize];
                 if keep {
                     kept_n += 1;
                 } else {

@@ -478,7 +478,7 @@ fn normal_rows_impl<const B: usize>(
 #[allow(clippy::too_many_arguments)]
 fn resample_impl<const B: usize>(
     ctx: &Ctx<'_>,
-    i2: &[f32],
+    i2: &[u8],
     state: &[f32],
     sbase: usize,
     (a, b): (usize, usize),
@@ -500,8 +500,9 @@ fn resample_impl<const B: usize>(
             let (ix, iy) = (xs as usize, ys as usize);
             let (fx, fy) = (xs - ix as f32, ys - iy as f32);
             let i = iy * w + ix;
-            let top = i2[i] * (1.0 - fx) + i2[i + 1] * fx;
-            let bottom = i2[i + w] * (1.0 - fx) + i2[i + w + 1] * fx;
+            let v = |k: usize| f32::from(i2[k]);
+            let top = v(i) * (1.0 - fx) + v(i + 1) * fx;
+            let bottom = v(i + w) * (1.0 - fx) + v(i + w + 1) * fx;
             rrow[x] = top * (1.0 - fy) + bottom * fy;
             srow[x] = gy[x] * bb[x] - gx[x] * (dd[x] - ctx.dref);
         }
@@ -674,7 +675,7 @@ macro_rules! multiversion {
 }
 
 multiversion!(normal_rows => normal_rows_impl(ctx: &Ctx<'_>, rows: (usize, usize), cols: (usize, usize), factor: &mut [f32], fbase: usize, state: &mut [f32], sbase: usize, sc: &mut Scratch));
-multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[f32], state: &[f32], sbase: usize, rows: (usize, usize), cols: (usize, usize), rs: &mut [f32], ss: &mut [f32]));
+multiversion!(resample => resample_impl(ctx: &Ctx<'_>, i2: &[u8], state: &[f32], sbase: usize, rows: (usize, usize), cols: (usize, usize), rs: &mut [f32], ss: &mut [f32]));
 multiversion!(iterate_rows => iterate_rows_impl(ctx: &Ctx<'_>, rimg: &[f32], simg: &[f32], sbase: usize, first: bool, rows: (usize, usize), cols: (usize, usize), factor: &[f32], fbase: usize, state: &mut [f32], sc: &mut Scratch));
 
 /// The correlator's disparities with their gaps filled along each row (linear between the
@@ -751,8 +752,8 @@ struct Work {
 /// What every band reads.
 struct Inputs<'a> {
     ctx: Ctx<'a>,
-    /// Image 2 as `f32`.
-    i2: &'a [f32],
+    /// Image 2.
+    i2: &'a [u8],
     /// The correlator's disparities (NaN: none) and the field's start (gaps filled).
     d0: &'a [f32],
     start: &'a [f32],
@@ -909,7 +910,6 @@ fn refine_at(
     }
     let taps = Taps::new(window, sigma_px);
     let ic: Vec<f32> = i1.data.par_iter().map(|&v| v as f32 - GREY_CENTRE).collect();
-    let i2f: Vec<f32> = i2.data.par_iter().map(|&v| v as f32).collect();
     let mut gx = vec![0.0f32; w * h];
     let mut gy = vec![0.0f32; w * h];
     gx.par_chunks_mut(w).zip(gy.par_chunks_mut(w)).enumerate().for_each(|(y, (gxr, gyr))| {
@@ -927,7 +927,7 @@ fn refine_at(
     let start = filled_rows(&d0, w, dref);
     let inputs = Inputs {
         ctx: Ctx { w, h, r, m, taps: &taps, ic: &ic, gx: &gx, gy: &gy, dref },
-        i2: &i2f,
+        i2: &i2.data,
         d0: &d0,
         start: &start,
         mask2,

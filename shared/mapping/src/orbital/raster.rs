@@ -52,8 +52,6 @@ impl Cell {
         if self.n < 3.0 {
             return mean;
         }
-        let m = nalgebra::Matrix3::new(self.n, self.x, self.y, self.x, self.xx, self.xy, self.y, self.xy, self.yy);
-        let r = nalgebra::Vector3::new(self.z, self.xz, self.yz);
         // Conditioning of the in-plane spread, relative to the cell's own scale.
         let (cx, cy) = (self.x / self.n, self.y / self.n);
         let (vxx, vxy, vyy) = (self.xx / self.n - cx * cx, self.xy / self.n - cx * cy, self.yy / self.n - cy * cy);
@@ -62,10 +60,14 @@ impl Cell {
         if det < 1e-3 * scale * scale {
             return mean;
         }
-        match m.lu().solve(&r) {
-            Some(s) if s[0].is_finite() => s[0],
-            _ => mean,
-        }
+        // The plane's height at the post from the centred normal equations: with `x`, `y`
+        // about the points' centroid the slopes solve a 2x2 system, and the height is the
+        // mean less the slopes times the centroid.
+        let (vxz, vyz) = (self.xz / self.n - cx * mean, self.yz / self.n - cy * mean);
+        let b = (vyy * vxz - vxy * vyz) / det;
+        let c = (vxx * vyz - vxy * vxz) / det;
+        let a = mean - b * cx - c * cy;
+        if a.is_finite() { a } else { mean }
     }
 
     fn spread(&self) -> f64 {
@@ -79,7 +81,7 @@ impl Cell {
 
 /// Chunks of points the counting sort counts and places in parallel (its result does not
 /// depend on them).
-const SORT_CHUNKS: usize = 8;
+const SORT_CHUNKS: usize = 2;
 
 /// Rasterises points at `spacing`: posts at integer multiples of the spacing covering the
 /// points' extent; each point goes to the post whose cell (`+- spacing / 2`) holds it.
@@ -117,8 +119,8 @@ pub(super) fn rasterise_with(
     // Heights relative to a reference, for the sums' precision.
     let z_ref = position(0).z;
     let cell_of = |p: &Point3<f64>| {
-        let c = ((p.x / spacing).round() as i64 - c0) as usize;
-        let r = ((p.y / spacing).round() as i64 - r0) as usize;
+        let c = (super::round_to_i64(p.x / spacing) - c0) as usize;
+        let r = (super::round_to_i64(p.y / spacing) - r0) as usize;
         r * w + c
     };
     // The points of each post, in the points' order (a stable counting sort, in parallel:
@@ -155,7 +157,6 @@ pub(super) fn rasterise_with(
         }
     });
     drop((cells, counts));
-    let order: Vec<u32> = order.into_iter().map(std::sync::atomic::AtomicU32::into_inner).collect();
     let mut heights = vec![f32::NAN; w * h];
     let mut count = vec![0.0f32; w * h];
     let mut spread = vec![f32::NAN; w * h];
@@ -169,8 +170,8 @@ pub(super) fn rasterise_with(
                 }
                 let (px, py) = (ox + c as f64 * spacing, oy + r as f64 * spacing);
                 let mut cell = Cell::default();
-                for &k in pts {
-                    let p = position(k as usize);
+                for k in pts {
+                    let p = position(k.load(std::sync::atomic::Ordering::Relaxed) as usize);
                     cell.add(p.x - px, p.y - py, p.z - z_ref);
                 }
                 hr[c] = (cell.height() + z_ref) as f32;

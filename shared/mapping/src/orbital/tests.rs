@@ -74,6 +74,14 @@ fn quantile_where_agrees_with_the_sort() {
 }
 
 #[test]
+fn rounding_to_integers_as_round_does() {
+    for v in [0.0, -0.0, 0.5, -0.5, 1.5, 2.5, -2.5, 0.49999999999999994, -0.49999999999999994, 3.7, -3.7, 1e15 + 0.5] {
+        assert_eq!(round_to_i64(v), v.round() as i64, "{v}");
+    }
+    assert_eq!(round_to_i64(f64::NAN), 0);
+}
+
+#[test]
 fn small_components_go_and_large_ones_stay() {
     let mut d = FloatMap::filled(10, 10, f32::NAN);
     for y in 0..5 {
