@@ -462,13 +462,19 @@ const PRESENT_TAIL: f64 = 2e-4;
 /// Pixels of disparity added each side of the half-resolution range (its integer
 /// disparities are 2 px apart at full resolution).
 const PRESENT_MARGIN_PX: i32 = 4;
+/// Half-resolution pixels of disparity added each side of the quarter-resolution range
+/// (its integers are 2 apart, and its window smooths the relief twice as much).
+const QUARTER_MARGIN_PX: i32 = 4;
 
 /// The disparities present in the pair (about mid-height ground, within `range`): the
-/// pair matched at half resolution over all of `range` (an eighth of the work of the full
-/// resolution), its validated disparities but the [`PRESENT_TAIL`] at each end, doubled,
-/// plus [`PRESENT_MARGIN_PX`]. The full-resolution search then covers the heights the
-/// site has rather than the whole height range. `range` itself when the half-resolution
-/// images are smaller than two windows or too few of their pixels match.
+/// pair matched at half resolution, its validated disparities but the [`PRESENT_TAIL`] at
+/// each end, doubled, plus [`PRESENT_MARGIN_PX`]. The full-resolution search then covers
+/// the heights the site has rather than the whole height range. The half-resolution
+/// search itself covers what a match at quarter resolution over all of `range` found the
+/// same way (plus [`QUARTER_MARGIN_PX`]): an eighth of the work of the half resolution
+/// over `range`, which the half resolution then searches over about a third of it. `range`
+/// itself when the half-resolution images are smaller than two windows or too few of
+/// their pixels match (the half-resolution range likewise for the quarter).
 fn present_disparities(
     r1: &GrayImage,
     flat2: &GrayImage,
@@ -477,10 +483,31 @@ fn present_disparities(
     params: &OrbitalParams,
 ) -> Result<[i32; 2], OrbitalError> {
     let (h1, h2) = (r1.halved(), flat2.halved());
-    if h1.width < 2 * window || h1.height < 2 * window {
-        return Ok(range);
+    let halve = |[a, b]: [i32; 2]| [a.div_euclid(2) - 1, (b + 1).div_euclid(2) + 1];
+    let half = halve(range);
+    let half = match validated_disparities(&h1.halved(), &h2.halved(), window, halve(half), params)? {
+        Some([a, b]) => [(2 * a - QUARTER_MARGIN_PX).max(half[0]), (2 * b + QUARTER_MARGIN_PX).min(half[1])],
+        None => half,
+    };
+    Ok(match validated_disparities(&h1, &h2, window, half, params)? {
+        Some([a, b]) => [(2 * a - PRESENT_MARGIN_PX).max(range[0]), (2 * b + PRESENT_MARGIN_PX).min(range[1])],
+        None => range,
+    })
+}
+
+/// The validated disparities of a pair searched over `[lo, hi]`, but the [`PRESENT_TAIL`]
+/// at each end; `None` when the images are smaller than two windows or fewer than 1 % of
+/// their pixels match.
+fn validated_disparities(
+    i1: &GrayImage,
+    i2: &GrayImage,
+    window: usize,
+    [lo, hi]: [i32; 2],
+    params: &OrbitalParams,
+) -> Result<Option<[i32; 2]>, OrbitalError> {
+    if i1.width < 2 * window || i1.height < 2 * window {
+        return Ok(None);
     }
-    let (lo, hi) = (range[0].div_euclid(2) - 1, (range[1] + 1).div_euclid(2) + 1);
     let mp = MatchParams {
         criterion: params.criterion,
         window,
@@ -492,14 +519,14 @@ fn present_disparities(
         threads: params.threads,
         ..MatchParams::default()
     };
-    let m = vap_vision::match_pair(&h1, &h2, &mp)?;
+    let m = vap_vision::match_pair(i1, i2, &mp)?;
     let mut hist = vec![0usize; (hi - lo + 1) as usize];
     for d in m.disparity.data.iter().filter(|d| d.is_finite()) {
         hist[((d.round() as i32 - lo).clamp(0, hi - lo)) as usize] += 1;
     }
     let total: usize = hist.iter().sum();
-    if total * 100 < h1.width * h1.height {
-        return Ok(range);
+    if total * 100 < i1.width * i1.height {
+        return Ok(None);
     }
     let cut = (PRESENT_TAIL * total as f64) as usize;
     fn end<'a>(bins: impl Iterator<Item = (usize, &'a usize)>, cut: usize) -> i32 {
@@ -511,9 +538,7 @@ fn present_disparities(
             })
             .map_or(0, |(k, _)| k as i32)
     }
-    let a = lo + end(hist.iter().enumerate(), cut);
-    let b = lo + end(hist.iter().enumerate().rev(), cut);
-    Ok([(2 * a - PRESENT_MARGIN_PX).max(range[0]), (2 * b + PRESENT_MARGIN_PX).min(range[1])])
+    Ok(Some([lo + end(hist.iter().enumerate(), cut), lo + end(hist.iter().enumerate().rev(), cut)]))
 }
 
 /// The window for a foreshortening: the largest odd side with a quarter pixel of
