@@ -40,19 +40,23 @@
 //! The field starts from the correlator's disparities (gaps filled along the rows, so
 //! every window has a field to resample with; the filled pixels are refined too, for
 //! their neighbours, but only the correlator's pixels are reported), gain and offset from
-//! the windows' weighted means and deviations. [`ITERATIONS`] iterations, a fixed number
-//! (on the 2048x2048 orbiter pair three gave the same RMSE and median, 0.2-0.35 % more
-//! pixels settled, for half as much work again); a pixel whose parameters leave the
-//! bounds at an iteration (a shift of more than 1.5 px along or 1 px across the line from
-//! the correlator's, a warp beyond +-0.5, a non-positive gain, a singular `N`) keeps its
-//! field for its neighbours. A pixel is reported when its last iteration stayed within
-//! the bounds and moved it by less than [`SETTLED_PX`], and its warped window's corners
-//! are inside image 2's footprint.
+//! the windows' weighted means and deviations. A fixed number of iterations, the caller's
+//! (the pipeline's [`ITERATIONS`]: one, whose start is the correlator's parabola, within a
+//! few tenths of a pixel; on the 2048x2048 orbiter pair two gave RMSE 0.107 / 0.114 m
+//! against one's 0.108 / 0.116 m under the default / low sun, for half as much work again,
+//! and three the same as two); a pixel whose parameters leave the bounds at an iteration
+//! (a shift of more than 1.5 px along or 1 px across the line from the correlator's, a
+//! warp beyond +-0.5, a non-positive gain, a singular `N`) keeps its field for its
+//! neighbours. A pixel is reported when its last iteration stayed within the bounds, with
+//! two iterations or more moved it by less than [`SETTLED_PX`], and its warped window's
+//! corners are inside image 2's footprint.
 //!
 //! **The work.** Row bands (at most [`BAND`] rows) are refined on their own, in parallel:
 //! each computes `N` and the first iteration on its rows plus `r` rows each side per
 //! later iteration (`r` the window's half-width), the next iteration on `r` fewer each
-//! side, so no band waits for another and its state stays small (temporal blocking). The
+//! side, so no band waits for another and its state stays small (temporal blocking).
+//! Within a band the tile columns are swept as a wavefront (`refine_band`), so only a few
+//! tile columns' factors of `N` are kept, in cache. The
 //! filters run in tiles of [`SUB`] x [`TILE`] pixels whose filtered images stay in cache,
 //! as fused multiply-adds on the vector lanes (AVX-512 or AVX2 when the CPU has them, a
 //! baseline build otherwise), and the 6x6 solves 16 pixels at a time. Each pixel's
