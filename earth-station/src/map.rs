@@ -6,10 +6,10 @@
 use std::path::Path;
 
 use anyhow::Context as _;
+#[cfg(test)]
 use vap_dem::Dem;
 use vap_geometry::Camera;
-use vap_mapping::layers::{TraversabilityParams, compute_layers};
-use vap_mapping::site_map::{SiteMap, SiteMapReport, build_site_map};
+use vap_mapping::site_map::{SiteMap, SiteMapReport, build_site_map, reload_site_map};
 use vap_vision::GrayImage;
 
 use crate::core::OrbiterPair;
@@ -33,27 +33,10 @@ pub fn build(pair: &OrbiterPair, dir: &Path) -> anyhow::Result<SiteMap> {
 }
 
 /// The site map a station built before it restarted, from the run folder `dir`
-/// and the build's `report` (as the store kept it): the DEM read back from its
-/// GeoTIFF (`dem.tif`, 32-bit floats, so the very heights that were planned on)
-/// and its layers computed again by the same library call, with the same
-/// parameters, as [`build_site_map`] does. A DEM missing, unreadable or not of
-/// the reported size is an error naming the file.
+/// and the build's `report` (as the store kept it): `vap_mapping::site_map::reload_site_map`
+/// (the DEM read back, its layers computed again as the build did).
 pub fn reload(dir: &Path, report: SiteMapReport) -> anyhow::Result<SiteMap> {
-    let path = dir.join("dem.tif");
-    let dem = Dem::read_geotiff(&path).with_context(|| format!("reloading the site map: {}", path.display()))?;
-    let posts = [dem.width(), dem.height()];
-    anyhow::ensure!(
-        posts == report.posts,
-        "reloading the site map: {} has {}x{} posts, the map was built with {}x{}",
-        path.display(),
-        posts[0],
-        posts[1],
-        report.posts[0],
-        report.posts[1]
-    );
-    let layers =
-        compute_layers(&dem, &TraversabilityParams::default()).context("reloading the site map: its layers")?;
-    Ok(SiteMap { dem, layers, report })
+    reload_site_map(dir, report).context("reloading the site map")
 }
 
 /// A build's report for a site map over `dem` (tests: what `build_site_map` says of a DEM).
@@ -83,6 +66,7 @@ mod tests {
     use super::*;
     use vap_clock::MissionTime;
     use vap_config::scenario::{EarthSection, Goal};
+    use vap_mapping::layers::{TraversabilityParams, compute_layers};
     use vap_protocol::ImageMeta;
 
     /// 60 m x 40 m of gentle relief at 0.5 m posts, a hole of unknown posts in it.

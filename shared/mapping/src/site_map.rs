@@ -52,6 +52,14 @@ pub enum SiteMapError {
         /// Why.
         reason: String,
     },
+    /// A map built before could not be read back.
+    #[error("reading {path}: {reason}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
 }
 
 /// What [`build_site_map`] made.
@@ -170,7 +178,7 @@ pub fn build_site_map(
     files.push("hillshade.png".into());
 
     progress("map layers");
-    let layers = compute_layers(&out.dem, &TraversabilityParams::default())?;
+    let layers = site_map_layers(&out.dem)?;
     layers.write(&dir.join("layers"))?;
     files.push("layers/".into());
     progress("landmarks");
@@ -191,6 +199,32 @@ pub fn build_site_map(
         files,
     };
     Ok(SiteMap { dem: out.dem, layers, report })
+}
+
+/// The layers of a site map's DEM, as [`build_site_map`] computes them (for the
+/// default rover).
+pub fn site_map_layers(dem: &Dem) -> Result<Layers, crate::layers::LayerError> {
+    compute_layers(dem, &TraversabilityParams::default())
+}
+
+/// A site map [`build_site_map`] wrote into `dir` before, read back with the build's
+/// `report` (as the caller kept it): the DEM from its GeoTIFF (`dem.tif`, 32-bit
+/// floats: the very heights that were planned on) and its layers computed again by
+/// [`site_map_layers`]. A DEM missing, unreadable or not of the reported size is an
+/// error naming the file.
+pub fn reload_site_map(dir: &Path, report: SiteMapReport) -> Result<SiteMap, SiteMapError> {
+    let path = dir.join("dem.tif");
+    let read_err = |reason: String| SiteMapError::Read { path: path.clone(), reason };
+    let dem = Dem::read_geotiff(&path).map_err(|e| read_err(e.to_string()))?;
+    let posts = [dem.width(), dem.height()];
+    if posts != report.posts {
+        return Err(read_err(format!(
+            "{}x{} posts, the map was built with {}x{}",
+            posts[0], posts[1], report.posts[0], report.posts[1]
+        )));
+    }
+    let layers = site_map_layers(&dem)?;
+    Ok(SiteMap { dem, layers, report })
 }
 
 #[cfg(test)]
