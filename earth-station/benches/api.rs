@@ -37,6 +37,7 @@ const TOKEN: &str = "benchviewertokenbenchviewertokenbench";
 fn telemetry(i: u64) -> Message {
     Message::Telemetry {
         world_from_rover: Pose2 { x_m: i as f64 * 0.01, y_m: 0.5, yaw_rad: 0.1 },
+        pose_covariance: vap_protocol::PoseCovariance::default(),
         current_task: Some("near-drive".into()),
         state: RoverState::Moving,
         odometry_m: i as f64 * 0.01,

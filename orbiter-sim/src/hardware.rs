@@ -750,7 +750,7 @@ mod tests {
         stretch: rover::perception::Stretch,
     ) -> rover::perception::Sight {
         use rover::perception::{LookCycle, Next};
-        let (mut cycle, mut next) = LookCycle::start(world, 1, stretch, hw.truth());
+        let (mut cycle, mut next) = LookCycle::start(world, 1, stretch, hw.truth(), None);
         let mut id = 0;
         loop {
             let view = match next {

@@ -161,6 +161,7 @@ mod tests {
             Node::Rover,
             Message::Telemetry {
                 world_from_rover: Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: 0.0 },
+                pose_covariance: vap_protocol::PoseCovariance::default(),
                 current_task: None,
                 state: RoverState::Idle,
                 odometry_m: 0.0,

@@ -800,6 +800,14 @@ impl Executor {
         out
     }
 
+    /// An event of the current task (the rover's own report, e.g. where it localised
+    /// itself at a stop), or of the program when it has finished.
+    pub fn report(&self, event: TaskEventKind, now: MissionTime) -> Output {
+        let index = self.index.min(self.program.tasks.len());
+        let task_id = self.program.tasks.get(index).map(|t| t.id.clone()).unwrap_or_default();
+        Output::Event { task_index: index as u32, task_id, event, at: now }
+    }
+
     /// Stops the rover, fails the current task and ends the program there.
     /// The answer to a worksite request ([`Output::ModelWorksite`]): the product is held
     /// on board and the task completes, or the task fails with the reason (the program
@@ -1333,6 +1341,7 @@ mod tests {
                 views: 1,
                 known_posts: 100,
                 compute_ms: 5.0,
+                fix: crate::perception::FixAttempt::NoMap,
             })
         }
     }

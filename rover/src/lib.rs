@@ -29,6 +29,7 @@
 //! the dependency tree).
 
 pub mod executor;
+pub mod localisation;
 pub mod navigation;
 pub mod onboard;
 pub mod perception;
@@ -46,7 +47,8 @@ use vap_protocol::{AckOutcome, Message, MessageKind, Node, Pose2, Reliable, Rove
 use vap_transport::{Received, TransportConfig};
 
 use executor::{DriveParams, Executor, Output};
-use navigation::DeadReckoning;
+use localisation::{Localiser, LocaliserParams};
+use navigation::{DeadReckoning, Estimate};
 use onboard::{OnBoard, Progress};
 
 /// What the rover listens to.
@@ -160,7 +162,14 @@ async fn next_admitted(
 #[derive(Debug)]
 struct Rcs {
     config: RoverConfig,
+    /// Dead reckoning alone (odometry and IMU).
     nav: DeadReckoning,
+    /// The estimate: dead reckoning fused with the fixes.
+    loc: Localiser,
+    /// The orbital map on board to localise against, if Earth sent one.
+    orbital: Option<Arc<vap_dem::Dem>>,
+    /// When the rover stopped for the look pending, mission time.
+    look_stopped: Option<vap_clock::MissionTime>,
     chassis_fault: Option<HardwareFault>,
     /// Why the last program was stopped, if it was: the rover waits for Earth.
     stopped: Option<String>,
@@ -172,6 +181,49 @@ struct Rcs {
 }
 
 impl Rcs {
+    /// What the executor drives by: the fused pose with dead reckoning's attitude and height.
+    fn estimate(&self) -> Estimate {
+        Estimate { pose: self.loc.pose(), ..self.nav.estimate() }
+    }
+
+    /// The stop's report home after the look's answer: the fix taken into the estimate
+    /// (or why not) and where the rover now thinks it is, beside dead reckoning alone.
+    fn localised(&mut self, sight: &perception::Sight, now: vap_clock::MissionTime) -> vap_protocol::TaskEventKind {
+        use perception::{DEM_REGISTRATION, FixAttempt};
+        use vap_protocol::FixOutcome;
+        let method = DEM_REGISTRATION.to_string();
+        let fix = match &sight.outcome {
+            Err(reason) => FixOutcome::Refused { method, reason: format!("the look failed: {reason}") },
+            Ok(seen) => match &seen.fix {
+                FixAttempt::NoMap => FixOutcome::NoMap,
+                FixAttempt::Refused { reason, .. } => FixOutcome::Refused { method, reason: reason.clone() },
+                FixAttempt::Accepted { fix, registration, .. } => match self.loc.fix(fix) {
+                    Ok(c) => FixOutcome::Applied {
+                        method,
+                        correction_m: c.moved_m,
+                        correction_yaw_deg: c.turned_rad.to_degrees(),
+                        residual_m: registration.residual_m,
+                        sigma_m: registration.sigma_m,
+                    },
+                    Err(e) => FixOutcome::Refused { method, reason: format!("the estimate's gate: {e}") },
+                },
+            },
+        };
+        match &fix {
+            FixOutcome::Applied { .. } => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), "fix"),
+            _ => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), "no fix"),
+        }
+        let (pose, dr) = (self.loc.pose(), self.nav.pose());
+        vap_protocol::TaskEventKind::Localised {
+            stopped: self.look_stopped.take().unwrap_or(now),
+            at_m: [pose.x_m, pose.y_m],
+            yaw_deg: pose.yaw_rad.to_degrees(),
+            dead_reckoning_m: [dr.x_m, dr.y_m],
+            sigma_m: self.loc.sigma_m(),
+            fix,
+        }
+    }
+
     fn state(&self) -> RoverState {
         match &self.executor {
             Some(ex) => ex.state(),
@@ -241,7 +293,15 @@ pub const CAPTURE_TIMEOUT_S: f64 = 1800.0;
 /// stretch, or the worksite's panorama.
 #[derive(Debug)]
 enum EyesJob {
-    Look { request: u64, stretch: perception::Stretch, pose: vap_protocol::hardware::Pose3 },
+    Look {
+        request: u64,
+        stretch: perception::Stretch,
+        pose: vap_protocol::hardware::Pose3,
+        /// The estimate at the stop (the fix's search window and gate).
+        prior: Box<Localiser>,
+        /// The orbital map on board.
+        orbital: Option<Arc<vap_dem::Dem>>,
+    },
     Worksite { request: u64, product: String, views: u32, radius_m: f64, pose: vap_protocol::hardware::Pose3 },
 }
 
@@ -270,8 +330,9 @@ async fn eyes(
     let mut camera = Camera { outbox, images: &mut images, clock, capture_timeout, capture_id: 0 };
     while let Some(job) = jobs.recv().await {
         let answer = match job {
-            EyesJob::Look { request, stretch, pose } => {
-                let (mut cycle, mut next) = LookCycle::start(&world, request, stretch, pose);
+            EyesJob::Look { request, stretch, pose, prior, orbital } => {
+                world.set_orbital_map(orbital);
+                let (mut cycle, mut next) = LookCycle::start(&world, request, stretch, pose, Some(*prior));
                 let sight = loop {
                     let view = match next {
                         Next::Done(sight) => break sight,
@@ -482,9 +543,13 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
 
     let start = config.rover.start;
     let key = config.operator_key().map_err(anyhow::Error::msg).context("rover configuration")?;
+    let start = Pose2 { x_m: start.x_m, y_m: start.y_m, yaw_rad: start.yaw_deg.to_radians() };
     let mut rcs = Rcs {
         gate: UploadGate::resume(key, onboard.memory.last_upload),
-        nav: DeadReckoning::new(Pose2 { x_m: start.x_m, y_m: start.y_m, yaw_rad: start.yaw_deg.to_radians() }),
+        nav: DeadReckoning::new(start),
+        loc: Localiser::new(start, LocaliserParams::default()),
+        orbital: None,
+        look_stopped: None,
         chassis_fault: None,
         stopped: None,
         executor: None,
@@ -522,13 +587,25 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
     loop {
         let now = clock.now();
         // Execute up to now and report.
-        if let Some(ex) = rcs.executor.as_mut() {
-            let mut outputs = match answer.take() {
-                Some(EyesAnswer::Sight(s)) => ex.sight(now, rcs.nav.estimate(), s),
-                Some(EyesAnswer::Worksite(m)) => ex.modelled(now, m),
-                None => Vec::new(),
-            };
-            outputs.extend(ex.advance(now, rcs.nav.estimate(), rcs.chassis_fault.as_ref()));
+        if rcs.executor.is_some() {
+            let mut outputs = Vec::new();
+            match answer.take() {
+                Some(EyesAnswer::Sight(s)) => {
+                    let event = rcs.localised(&s, now);
+                    let est = rcs.estimate();
+                    let ex = rcs.executor.as_mut().expect("executing");
+                    outputs.push(ex.report(event, now));
+                    outputs.extend(ex.sight(now, est, s));
+                }
+                Some(EyesAnswer::Worksite(m)) => {
+                    let ex = rcs.executor.as_mut().expect("executing");
+                    outputs.extend(ex.modelled(now, m));
+                }
+                None => {}
+            }
+            let est = rcs.estimate();
+            let ex = rcs.executor.as_mut().expect("executing");
+            outputs.extend(ex.advance(now, est, rcs.chassis_fault.as_ref()));
             let program_id = ex.program_id().to_string();
             for o in outputs {
                 match o {
@@ -556,7 +633,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                         }
                     }
                     Output::ModelWorksite { request, product, views, radius_m } => {
-                        let pose = rcs.nav.estimate().pose3();
+                        let pose = rcs.estimate().pose3();
                         tracing::info!(request, %product, views, radius_m, ?pose, "modelling the worksite");
                         let job = EyesJob::Worksite { request, product, views, radius_m, pose };
                         if look_tx.try_send(job).is_err() {
@@ -573,9 +650,17 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                         outbox.send(keys::HW_DRIVE, Message::Drive { command }).await?;
                     }
                     Output::Look { request, stretch } => {
-                        let pose = rcs.nav.estimate().pose3();
+                        let pose = rcs.estimate().pose3();
+                        rcs.look_stopped = Some(now);
                         tracing::info!(look = request, ?pose, ahead_m = stretch.length_m(), "stopped to look");
-                        if look_tx.try_send(EyesJob::Look { request, stretch, pose }).is_err() {
+                        let job = EyesJob::Look {
+                            request,
+                            stretch,
+                            pose,
+                            prior: Box::new(rcs.loc.clone()),
+                            orbital: rcs.orbital.clone(),
+                        };
+                        if look_tx.try_send(job).is_err() {
                             // The eyes are gone or flooded: the look times out and the
                             // executor stops the rover in its safe mode.
                             tracing::error!(look = request, "the look could not be handed to the eyes");
@@ -583,6 +668,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     }
                 }
             }
+            let ex = rcs.executor.as_ref().expect("executing");
             if ex.finished() {
                 if let Some(reason) = ex.fault() {
                     tracing::warn!(%reason, "program stopped on a fault: waiting for Earth");
@@ -601,7 +687,8 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
         flush(&mut onboard, &outbox, &mut out).await?;
         if telemetry.take(now) {
             let body = Message::Telemetry {
-                world_from_rover: rcs.nav.pose(),
+                world_from_rover: rcs.loc.pose(),
+                pose_covariance: rcs.loc.pose_covariance(),
                 current_task: rcs.executor.as_ref().and_then(|e| e.current_task().map(str::to_string)),
                 state: rcs.state(),
                 odometry_m: rcs.nav.driven_m(),
@@ -653,11 +740,13 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 if let Message::Sensors { period_s, wheels, imu, fault, .. } = env.body {
                     // Still when nothing commands motion: the gyro then reads its bias.
                     let still = rcs.executor.as_ref().and_then(Executor::last_drive).is_none_or(|c| !c.moves());
+                    let before = rcs.nav.pose();
                     if still {
                         rcs.nav.update_still(period_s, wheels.distance_m, &imu);
                     } else {
                         rcs.nav.update(period_s, wheels.distance_m, &imu);
                     }
+                    rcs.loc.predict(before, rcs.nav.pose());
                     if fault.is_some() && rcs.chassis_fault.is_none() {
                         tracing::warn!(fault = ?fault, pose = ?rcs.nav.pose(), "chassis fault");
                     }

@@ -60,6 +60,7 @@ impl Progress {
             TaskEventKind::Started
             | TaskEventKind::Rerouted { .. }
             | TaskEventKind::Perceived { .. }
+            | TaskEventKind::Localised { .. }
             | TaskEventKind::Detoured { .. }
             | TaskEventKind::Modelled { .. }
             | TaskEventKind::Transmitted { .. } => {}

@@ -50,10 +50,21 @@ use vap_mapping::local::{
     check_stretch, hazard_map_known, world_from_rover,
 };
 use vap_mapping::mast::MastCameras;
+use vap_mapping::register::{RegisterParams, Registration, register};
 use vap_mapping::routes::RouteParams;
 use vap_mapping::worksite::{ProductFile, Worksite, panorama_pans_deg};
+use vap_protocol::Pose2;
 use vap_protocol::hardware::Pose3;
 use vap_vision::GrayImage;
+
+use crate::localisation::{AbsoluteFix, Localiser};
+
+/// The smallest half side of a fix's search, metres.
+pub const MIN_SEARCH_M: f64 = 1.0;
+/// The largest, metres (a wider search costs time and finds rivals).
+pub const MAX_SEARCH_M: f64 = 3.0;
+/// The largest heading search either side, degrees.
+pub const MAX_YAW_SEARCH_DEG: f64 = 2.0;
 
 /// What the rover's hazard map takes off its clearance, metres: a rock measured a few
 /// centimetres below the clearance may stand above it (the map's errors, a hidden side,
@@ -190,6 +201,35 @@ pub struct Seen {
     /// Compute time of the look on board (perception, fusion, hazards, check, detour),
     /// milliseconds of the processor's time (a measurement, not mission time).
     pub compute_ms: f64,
+    /// The absolute fix of the look, made before the check.
+    pub fix: FixAttempt,
+}
+
+/// The name of the fix by registration of the local map on the orbital map, as reported home.
+pub const DEM_REGISTRATION: &str = "dem-registration";
+
+/// The absolute fix of a look ([`WorldModel::localise`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum FixAttempt {
+    /// No orbital map on board: no fix tried.
+    NoMap,
+    /// The registration gave a fix that passed the estimate's gate: the map was moved by
+    /// it and the look's pose corrected; the estimate must take the same fix.
+    Accepted {
+        /// The fix for the estimator.
+        fix: AbsoluteFix,
+        /// The registration it came from.
+        registration: Registration,
+        /// The time the registration took on board, milliseconds of processor time.
+        compute_ms: f64,
+    },
+    /// No fix: why (the registration's refusal, or the estimate's gate).
+    Refused {
+        /// Why, in words.
+        reason: String,
+        /// The time it took, milliseconds of processor time.
+        compute_ms: f64,
+    },
 }
 
 /// A look's answer for the executor: `request` is the executor's look number.
@@ -222,6 +262,9 @@ pub struct WorldModel {
     detour: DetourParams,
     eyes: EyesParams,
     map: Option<LocalMap>,
+    /// The orbital map on board (the route corridor Earth sent), if any.
+    orbital: Option<std::sync::Arc<vap_dem::Dem>>,
+    register: RegisterParams,
 }
 
 /// Bearing of `to` from `pose` relative to its heading, degrees in (-180, 180].
@@ -254,7 +297,59 @@ impl WorldModel {
         eyes: EyesParams,
     ) -> Result<Self, PerceptionError> {
         params.validate()?;
-        Ok(WorldModel { mast, params, rover, limits, detour: DetourParams::default(), eyes, map: None })
+        Ok(WorldModel {
+            mast,
+            params,
+            rover,
+            limits,
+            detour: DetourParams::default(),
+            eyes,
+            map: None,
+            orbital: None,
+            register: RegisterParams::default(),
+        })
+    }
+
+    /// Gives the model the orbital map to localise against (None: no fixes).
+    pub fn set_orbital_map(&mut self, orbital: Option<std::sync::Arc<vap_dem::Dem>>) {
+        self.orbital = orbital;
+    }
+
+    /// The absolute fix of the rover standing at `pose` (the estimate, `prior`): the
+    /// fused local map registered on the orbital map (`vap_mapping::register`), the
+    /// search window from the estimate's uncertainty (three sigmas, at least
+    /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`]); a fix the estimate's gate refuses is
+    /// refused. An accepted fix moves the local map with it (the map was placed from
+    /// the same wrong pose); the heading's correction is not applied to the map.
+    pub fn localise(&mut self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
+        let clock = Stopwatch::start();
+        let Some(orbital) = self.orbital.clone() else { return FixAttempt::NoMap };
+        let refused = |reason: String| FixAttempt::Refused { reason, compute_ms: 1e3 * clock.elapsed_s() };
+        let Some(map) = self.map.as_mut() else { return refused("nothing seen yet".into()) };
+        let cov = prior.pose_covariance_matrix();
+        let step = self.register.coarse_step_m;
+        let search_m = ((3.0 * prior.sigma_m() / step).ceil() * step).clamp(MIN_SEARCH_M, MAX_SEARCH_M);
+        let yaw_step = self.register.yaw_step_deg;
+        let yaw_search_deg = ((3.0 * cov[(2, 2)].max(0.0).sqrt().to_degrees() / yaw_step).ceil() * yaw_step)
+            .clamp(yaw_step, MAX_YAW_SEARCH_DEG);
+        let params = RegisterParams { search_m, yaw_search_deg, ..self.register.clone() };
+        let registration = match register(&map.dem(), &orbital, [pose.x_m, pose.y_m], &params) {
+            Ok(r) => r,
+            Err(e) => return refused(e.to_string()),
+        };
+        let fix = AbsoluteFix {
+            pose: Pose2 {
+                x_m: pose.x_m + registration.offset_m[0],
+                y_m: pose.y_m + registration.offset_m[1],
+                yaw_rad: vap_protocol::angle::wrap_pi(pose.yaw_rad + registration.yaw_rad),
+            },
+            covariance: registration.covariance,
+        };
+        if let Err(e) = prior.check(&fix) {
+            return refused(format!("the estimate's gate: {e}"));
+        }
+        map.translate(registration.offset_m);
+        FixAttempt::Accepted { fix, registration, compute_ms: 1e3 * clock.elapsed_s() }
     }
 
     /// The mast's image size, pixels (the side of a square capture).
@@ -411,6 +506,7 @@ impl WorldModel {
             views: 0,
             known_posts: self.map.as_ref().map_or(0, |m| m.known_count() as u32),
             compute_ms: 0.0,
+            fix: FixAttempt::NoMap,
         };
         let Some(hz) = self.hazards()? else {
             seen.blocked = Some(SeenBlock { at_m: stretch.points_m[0], along_m: 0.0, by: "nothing seen yet".into() });
@@ -517,6 +613,10 @@ pub struct LookCycle {
     request: u64,
     stretch: Stretch,
     pose: Pose3,
+    /// The estimate the look was asked from (for the fix's search and gate).
+    prior: Option<Localiser>,
+    /// The look's fix, once tried.
+    fix: Option<FixAttempt>,
     pending: std::collections::VecDeque<View>,
     widened: bool,
     views: u32,
@@ -525,9 +625,18 @@ pub struct LookCycle {
 
 impl LookCycle {
     /// Starts a look: its first capture (or, with nothing to look along, its answer).
-    pub fn start(world: &WorldModel, request: u64, stretch: Stretch, pose: Pose3) -> (Self, Next) {
+    /// With the estimate `prior`, the look tries an absolute fix once its first views are
+    /// fused ([`WorldModel::localise`]), before the check.
+    pub fn start(
+        world: &WorldModel,
+        request: u64,
+        stretch: Stretch,
+        pose: Pose3,
+        prior: Option<Localiser>,
+    ) -> (Self, Next) {
         let pending = world.first_views(&stretch, &pose).into();
-        let mut cycle = LookCycle { request, stretch, pose, pending, widened: false, views: 0, compute_s: 0.0 };
+        let mut cycle =
+            LookCycle { request, stretch, pose, prior, fix: None, pending, widened: false, views: 0, compute_s: 0.0 };
         let next = cycle.pending.pop_front().map(Next::Capture).expect("a look has a first view");
         (cycle, next)
     }
@@ -555,6 +664,22 @@ impl LookCycle {
             self.compute_s += clock.elapsed_s();
             return Next::Capture(v);
         }
+        if self.fix.is_none()
+            && let Some(prior) = &self.prior
+        {
+            let fix = world.localise(&self.pose, prior);
+            if let FixAttempt::Accepted { fix: f, .. } = &fix {
+                // The look goes on from the corrected pose, as the executor will.
+                let (dx, dy) = (f.pose.x_m - self.pose.x_m, f.pose.y_m - self.pose.y_m);
+                self.pose.x_m = f.pose.x_m;
+                self.pose.y_m = f.pose.y_m;
+                self.pose.yaw_rad = f.pose.yaw_rad;
+                if let Some(p) = self.stretch.points_m.first_mut() {
+                    *p = [p[0] + dx, p[1] + dy];
+                }
+            }
+            self.fix = Some(fix);
+        }
         let seen = world.see(&self.stretch, &self.pose, self.widened);
         let next = match seen {
             Err(e) => return self.fail(e.to_string()),
@@ -567,6 +692,7 @@ impl LookCycle {
                 self.compute_s += clock.elapsed_s();
                 seen.views = self.views;
                 seen.compute_ms = 1e3 * self.compute_s;
+                seen.fix = self.fix.clone().unwrap_or(FixAttempt::NoMap);
                 return Next::Done(Sight { request: self.request, outcome: Ok(seen) });
             }
         };

@@ -156,6 +156,14 @@ pub fn envelopes() -> Vec<(&'static str, Vec<u8>)> {
         t,
         Message::Telemetry {
             world_from_rover: vap_protocol::Pose2 { x_m: 1.5, y_m: -2.0, yaw_rad: 0.3 },
+            pose_covariance: vap_protocol::PoseCovariance {
+                xx_m2: 0.04,
+                xy_m2: 0.01,
+                yy_m2: 0.09,
+                x_yaw_m_rad: 0.0,
+                y_yaw_m_rad: 0.001,
+                yaw_yaw_rad2: 1e-4,
+            },
             current_task: Some("go".into()),
             state: RoverState::Moving,
             odometry_m: 12.5,

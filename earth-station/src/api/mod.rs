@@ -197,7 +197,7 @@ impl RoverView {
     /// The rover as a telemetry record says (none: not telemetry).
     pub fn of(r: &Record) -> Option<RoverView> {
         match Message::deserialize(&r.body) {
-            Ok(Message::Telemetry { world_from_rover: p, current_task, state, odometry_m }) => Some(RoverView {
+            Ok(Message::Telemetry { world_from_rover: p, current_task, state, odometry_m, .. }) => Some(RoverView {
                 state: state_name(state).into(),
                 pose: PoseView { x_m: p.x_m, y_m: p.y_m, yaw_deg: p.yaw_rad.to_degrees() },
                 current_task,

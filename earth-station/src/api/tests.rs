@@ -279,6 +279,7 @@ async fn an_upload_is_signed_with_a_fresh_sequence_and_its_status_follows_the_ro
 fn telemetry(x_m: f64) -> Message {
     Message::Telemetry {
         world_from_rover: Pose2 { x_m, y_m: 2.0, yaw_rad: std::f64::consts::FRAC_PI_2 },
+        pose_covariance: vap_protocol::PoseCovariance::default(),
         current_task: Some("go".into()),
         state: RoverState::Moving,
         odometry_m: 4.5,

@@ -12,6 +12,8 @@
 //!   route;
 //! - [`routes`]: the route network from the rover to a goal, its GeoJSON and picture,
 //!   and the assessment of any route on any DEM;
+//! - [`register`]: where the rover is on the orbital map, by registering its local
+//!   elevation map against the orbital DEM (an absolute fix of x, y and yaw);
 //! - [`site_map`]: all of them from the orbiter's pair into one folder, as the Earth
 //!   station builds its map in a mission.
 
@@ -21,6 +23,7 @@ pub mod layers;
 pub mod local;
 pub mod mast;
 pub mod orbital;
+pub mod register;
 pub mod routes;
 pub mod site_map;
 pub mod worksite;

@@ -325,6 +325,19 @@ impl LocalMap {
         Ok(())
     }
 
+    /// Moves everything the map holds by `by_m` (site frame), rounded to whole posts (a
+    /// correction of the pose it was placed from, e.g. an absolute fix); returns the
+    /// shift applied, metres.
+    pub fn translate(&mut self, by_m: [f64; 2]) -> [f64; 2] {
+        let (dc, dr) = ((by_m[0] / self.cell_m).round(), (by_m[1] / self.cell_m).round());
+        if !(dc.is_finite() && dr.is_finite()) {
+            return [0.0, 0.0];
+        }
+        self.col0 += dc as i64;
+        self.row0 += dr as i64;
+        [dc * self.cell_m, dr * self.cell_m]
+    }
+
     /// The same points on a coarser lattice of `factor` (odd, >= 1) times the spacing: each
     /// coarse post sums the posts of the `factor x factor` block centred on it. Posts are
     /// combined, never filled: a coarse post is unknown when its whole block is.
@@ -887,6 +900,13 @@ mod tests {
         assert_eq!(dem.get(3, 2), Some(1.0));
         assert!(dem.get(4, 2).unwrap().is_nan());
         assert_eq!(m.known_count(), 1);
+        // A correction of the pose moves what was seen with the window, by whole posts.
+        assert_eq!(m.translate([0.38, -0.12]), [0.4, -0.1]);
+        let dem = m.dem();
+        assert_eq!(dem.origin(), (0.3, -0.3));
+        assert_eq!(dem.get(3, 2), Some(1.0));
+        assert_eq!((m.centre_m(), m.known_count()), ([0.5, -0.1], 1));
+        assert_eq!(m.translate([f64::NAN, 0.0]), [0.0, 0.0]);
     }
 
     #[test]

@@ -34,7 +34,13 @@
 //! - `perception_ms_p50`, `perception_ms_p95`: the on-board compute time of the
 //!   rover's looks (its `Perceived` events' `compute_ms`: perception of every
 //!   capture of the look, fusion, hazards, check, detour), over all missions;
-//!   null when nothing was looked at (a blind campaign).
+//!   null when nothing was looked at (a blind campaign);
+//! - localisation: at every stop of the rover (its `Localised` task events, one per
+//!   look), where its estimate and its dead reckoning alone put it against the true
+//!   track at the stop's time ([`crate::evaluation::stop_errors`]): `stops`,
+//!   `fixes_applied`, `fixes_refused`, `loc_error_m_p50`, `loc_error_m_p95`,
+//!   `loc_error_m_max`, `dr_error_m_p50`, `dr_error_m_p95`, `dr_error_m_max` over all
+//!   the campaign's stops (null percentiles without stops: a blind campaign).
 //!
 //! `DIR/campaign.csv` has one row per mission, `DIR/mission-NN.csv` each
 //! mission's events in mission time on Mars (the rover's task events as Earth
@@ -63,6 +69,7 @@ use vap_record::{EarthRecord, read_jsonl};
 use vap_terrain::vehicle::{RoverGeometry, check_pose, settle};
 use vap_terrain::{Site, SiteConfig};
 
+use crate::evaluation::{LocalisationErrors, StopError, percentile, stop_errors};
 use crate::simulate::{SimulateOptions, simulate};
 
 /// A goal is reached when the rover's true position ends this close to it, metres.
@@ -140,6 +147,8 @@ pub struct MissionScore {
     pub reroutes: Vec<[f64; 2]>,
     /// The compute time of each of its looks, milliseconds.
     pub looks_ms: Vec<f64>,
+    /// Each stop's estimate and dead reckoning against the truth.
+    pub stops: Vec<StopError>,
     /// True distance travelled, metres.
     pub distance_m: f64,
     /// Mission seconds from the first to the last true motion.
@@ -170,6 +179,10 @@ pub struct CampaignSummary {
     pub perception_ms_p50: Option<f64>,
     /// 95th percentile of the perception cycle, milliseconds (None: as above).
     pub perception_ms_p95: Option<f64>,
+    /// The rover's position error at its stops, over all missions (estimate and dead
+    /// reckoning alone, against the truth).
+    #[serde(flatten)]
+    pub localisation: LocalisationErrors,
     /// On-board re-routes, over all missions.
     pub reroutes: u32,
     /// Missions that could not be run or scored (each row of `campaign.csv` says why).
@@ -313,6 +326,7 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
     score.final_m = truth.last().map(from_goal);
     score.closest_m = truth.iter().map(from_goal).reduce(f64::min);
     score.reached = score.final_m.is_some_and(|d| d <= REACH_RADIUS_M);
+    score.stops = stop_errors(&truth, &earth);
     for r in fault_onsets(&truth) {
         score.faults += 1;
         if r.fault == Some(FaultKind::BellyContact) {
@@ -388,6 +402,13 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
             TaskEventKind::Transmitted { product, files, bytes, withheld } => {
                 ("transmitted", format!("{product}: {files} files, {bytes} bytes, {} withheld", withheld.len()), None)
             }
+            TaskEventKind::Localised { at_m, dead_reckoning_m, sigma_m, fix, .. } => {
+                let detail = format!(
+                    "+- {sigma_m:.2} m, dead reckoning ({:.2}, {:.2}): {fix}",
+                    dead_reckoning_m[0], dead_reckoning_m[1]
+                );
+                ("localised", detail, Some(*at_m))
+            }
             TaskEventKind::ProgramCompleted { completed, failed } => {
                 ("program_completed", format!("{completed} completed, {failed} failed"), None)
             }
@@ -459,13 +480,14 @@ fn write_events(path: &Path, events: &[EventRow]) -> anyhow::Result<()> {
 /// `campaign.csv`: one row per mission.
 fn write_table(path: &Path, missions: &[(MissionPlan, MissionScore)]) -> anyhow::Result<()> {
     let mut out = String::from(
-        "mission,seed,start_x_m,start_y_m,goal_x_m,goal_y_m,goal_distance_m,reached,final_m,closest_m,hazard_contacts,faults,safe_modes,reroutes,distance_m,traverse_s,speed_m_per_h,wall_s,outcome,error\n",
+        "mission,seed,start_x_m,start_y_m,goal_x_m,goal_y_m,goal_distance_m,reached,final_m,closest_m,hazard_contacts,faults,safe_modes,reroutes,distance_m,traverse_s,speed_m_per_h,stops,fixes_applied,loc_error_m_p95,loc_error_m_max,dr_error_m_max,wall_s,outcome,error\n",
     );
     for (p, s) in missions {
         let speed = (s.traverse_s > 0.0).then(|| s.distance_m / s.traverse_s * 3600.0);
+        let loc = LocalisationErrors::of(&s.stops);
         let _ = writeln!(
             out,
-            "{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{},{},{},{},{},{},{},{:.2},{:.0},{},{:.1},{},{}",
+            "{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{},{},{},{},{},{},{},{:.2},{:.0},{},{},{},{},{},{},{:.1},{},{}",
             p.index,
             p.seed,
             p.start.x_m,
@@ -483,6 +505,11 @@ fn write_table(path: &Path, missions: &[(MissionPlan, MissionScore)]) -> anyhow:
             s.distance_m,
             s.traverse_s,
             opt(speed, 1),
+            loc.stops,
+            loc.fixes_applied,
+            opt(loc.loc_error_m_p95, 3),
+            opt(loc.loc_error_m_max, 3),
+            opt(loc.dr_error_m_max, 3),
             s.wall_s,
             csv_field(s.outcome.as_deref().unwrap_or("")),
             csv_field(s.error.as_deref().unwrap_or(""))
@@ -506,6 +533,9 @@ pub fn summarise(missions: &[(MissionPlan, MissionScore)], opts: &CampaignOption
         mean_speed_m_per_h: (traverse_s > 0.0).then(|| distance_m / traverse_s * 3600.0),
         perception_ms_p50: percentile(scores.clone().flat_map(|s| s.looks_ms.iter().copied()), 0.50),
         perception_ms_p95: percentile(scores.clone().flat_map(|s| s.looks_ms.iter().copied()), 0.95),
+        localisation: LocalisationErrors::of(
+            &scores.clone().flat_map(|s| s.stops.iter().cloned()).collect::<Vec<StopError>>(),
+        ),
         reroutes: scores.clone().map(|s| s.reroutes.len() as u32).sum(),
         run_failures: scores.filter(|s| s.error.is_some()).count() as u32,
         rock_abundance: opts.rock_abundance,
@@ -623,31 +653,24 @@ pub fn run_campaign(opts: &CampaignOptions, stop: Arc<AtomicBool>) -> anyhow::Re
     Ok(CampaignResult { missions, summary })
 }
 
-/// The `q` quantile of `values` (nearest rank), None when there are none.
-fn percentile(values: impl Iterator<Item = f64>, q: f64) -> Option<f64> {
-    let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
-    Some(v[rank - 1])
-}
-
 /// A mission's score in words, for the progress line.
 fn describe(s: &MissionScore) -> String {
     if let Some(e) = &s.error {
         return format!("FAILED: {e}");
     }
+    let loc = LocalisationErrors::of(&s.stops);
     format!(
-        "{} ({} m from the goal at the end), {:.1} m in {:.0} s, {} hazard contacts, {} safe modes, {} re-routes",
+        "{} ({} m from the goal at the end), {:.1} m in {:.0} s, {} hazard contacts, {} safe modes, {} re-routes, {} stops (error max {} m, dead reckoning {} m)",
         if s.reached { "reached" } else { "NOT reached" },
         opt(s.final_m, 1),
         s.distance_m,
         s.traverse_s,
         s.hazard_contacts,
         s.safe_modes,
-        s.reroutes.len()
+        s.reroutes.len(),
+        loc.stops,
+        opt(loc.loc_error_m_max, 2),
+        opt(loc.dr_error_m_max, 2)
     )
 }
 
@@ -723,7 +746,7 @@ mod tests {
             goal_distance_m: GOAL_DISTANCE_M,
             progress: false,
         };
-        let s = summarise(&[(plan.clone(), a), (plan.clone(), b), (plan, c)], &opts, 1.0);
+        let s = summarise(&[(plan.clone(), a), (plan.clone(), b), (plan.clone(), c)], &opts, 1.0);
         assert_eq!(
             (s.missions, s.reached, s.hazard_contacts, s.faults, s.safe_modes, s.reroutes, s.run_failures),
             (3, 1, 1, 1, 1, 1, 1)
@@ -734,5 +757,26 @@ mod tests {
         assert_eq!((s.perception_ms_p50, s.perception_ms_p95), (Some(20.0), Some(40.0)));
         let none = summarise(&[], &opts, 1.0);
         assert_eq!((none.perception_ms_p50, none.perception_ms_p95), (None, None));
+        assert_eq!((none.localisation.stops, none.localisation.loc_error_m_p95), (0, None));
+        // The stops of all missions together; the JSON line names them flat.
+        let stop = |loc_error_m: f64, dr_error_m: f64| StopError {
+            t_s: 0.0,
+            truth_m: [0.0, 0.0],
+            loc_error_m,
+            dr_error_m,
+            sigma_m: 0.1,
+            fix_applied: true,
+            fix_refused: false,
+        };
+        let a = MissionScore { stops: vec![stop(0.1, 1.0), stop(0.3, 2.0)], ..MissionScore::default() };
+        let b = MissionScore { stops: vec![stop(0.2, 3.0)], ..MissionScore::default() };
+        let s = summarise(&[(plan.clone(), a), (plan, b)], &opts, 1.0);
+        assert_eq!((s.localisation.stops, s.localisation.fixes_applied), (3, 3));
+        assert_eq!((s.localisation.loc_error_m_p50, s.localisation.loc_error_m_max), (Some(0.2), Some(0.3)));
+        assert_eq!((s.localisation.dr_error_m_p95, s.localisation.dr_error_m_max), (Some(3.0), Some(3.0)));
+        let line = serde_json::to_value(&s).unwrap();
+        assert_eq!(line["stops"], 3);
+        assert_eq!(line["loc_error_m_p95"], 0.3);
+        assert_eq!(line["dr_error_m_max"], 3.0);
     }
 }

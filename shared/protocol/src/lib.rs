@@ -43,7 +43,7 @@ pub use message::*;
 pub use teleprogram::{Task, TaskAction, Teleprogram, TeleprogramError};
 
 /// The protocol version this build speaks. Bump it on any wire change.
-pub const PROTOCOL_VERSION: u16 = 9;
+pub const PROTOCOL_VERSION: u16 = 10;
 
 /// Who sent a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

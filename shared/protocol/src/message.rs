@@ -140,6 +140,78 @@ pub struct Pose2 {
     pub yaw_rad: f64,
 }
 
+/// The covariance of a planar pose estimate ([`Pose2`]'s x, y and yaw): the symmetric
+/// 3 x 3 matrix by its upper triangle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseCovariance {
+    /// Variance of x, square metres.
+    pub xx_m2: f64,
+    /// Covariance of x and y, square metres.
+    pub xy_m2: f64,
+    /// Variance of y, square metres.
+    pub yy_m2: f64,
+    /// Covariance of x and yaw, metre radians.
+    pub x_yaw_m_rad: f64,
+    /// Covariance of y and yaw, metre radians.
+    pub y_yaw_m_rad: f64,
+    /// Variance of yaw, square radians.
+    pub yaw_yaw_rad2: f64,
+}
+
+impl PoseCovariance {
+    /// The standard deviation of the position along its worst direction, metres (the
+    /// square root of the x-y block's larger eigenvalue).
+    pub fn sigma_max_m(&self) -> f64 {
+        let (a, b, c) = (self.xx_m2, self.xy_m2, self.yy_m2);
+        let mean = 0.5 * (a + c);
+        let half_gap = (0.25 * (a - c).powi(2) + b * b).sqrt();
+        (mean + half_gap).max(0.0).sqrt()
+    }
+}
+
+/// What became of the absolute fix of one stop ([`TaskEventKind::Localised`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum FixOutcome {
+    /// No fix was tried: the rover has no map to localise against.
+    NoMap,
+    /// The fix was taken into the estimate.
+    Applied {
+        /// How the fix was made (e.g. `dem-registration`).
+        method: String,
+        /// What the fix moved the estimate by, site frame, metres.
+        correction_m: [f64; 2],
+        /// What it turned the estimate by, degrees.
+        correction_yaw_deg: f64,
+        /// The robust RMS of the height residuals at the fix, metres.
+        residual_m: f64,
+        /// The fix's own position uncertainty (worst direction, one sigma), metres.
+        sigma_m: f64,
+    },
+    /// The fix was refused: the estimate keeps dead reckoning, its uncertainty growing.
+    Refused {
+        /// How the fix was tried.
+        method: String,
+        /// Why it was refused (flat ground, ambiguous, too few posts, too far from the
+        /// estimate, ...).
+        reason: String,
+    },
+}
+
+impl std::fmt::Display for FixOutcome {
+    /// In words, for event tables and logs.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FixOutcome::NoMap => f.write_str("no fix (no map on board)"),
+            FixOutcome::Applied { method, correction_m, correction_yaw_deg, residual_m, sigma_m } => write!(
+                f,
+                "{method} fix applied: moved ({:.2}, {:.2}) m, turned {correction_yaw_deg:.2} deg, residual {residual_m:.3} m, sigma {sigma_m:.2} m",
+                correction_m[0], correction_m[1]
+            ),
+            FixOutcome::Refused { method, reason } => write!(f, "{method} fix refused: {reason}"),
+        }
+    }
+}
+
 /// What the rover is doing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -252,6 +324,22 @@ pub enum TaskEventKind {
         /// Files left on board: too big for what was left of the quota.
         withheld: Vec<String>,
     },
+    /// Where the rover thinks it is at a stop, after the stop's absolute fix (or its
+    /// refusal): one event per stop (look) of a seeing rover.
+    Localised {
+        /// The mission time of the stop (its estimate is of that instant).
+        stopped: MissionTime,
+        /// The estimate (dead reckoning fused with the fixes), site frame, metres.
+        at_m: [f64; 2],
+        /// Its heading, degrees counter-clockwise from east.
+        yaw_deg: f64,
+        /// Where dead reckoning alone puts the rover, site frame, metres.
+        dead_reckoning_m: [f64; 2],
+        /// The estimate's position uncertainty (worst direction, one sigma), metres.
+        sigma_m: f64,
+        /// The fix of this stop.
+        fix: FixOutcome,
+    },
     /// Every task of the program has been run (the last event of a program).
     ProgramCompleted {
         /// How many tasks completed.
@@ -327,6 +415,8 @@ pub enum Message {
     Telemetry {
         /// Pose estimate in the site frame.
         world_from_rover: Pose2,
+        /// The estimate's covariance.
+        pose_covariance: PoseCovariance,
         /// The task being executed, if any.
         current_task: Option<String>,
         /// What the rover is doing.

@@ -99,15 +99,23 @@ fn message() -> impl Strategy<Value = Message> {
                 Message::TeleprogramAck { program_id, sequence, outcome }
             }
         ),
-        (pose(), prop::option::of(ident()), state(), finite()).prop_map(
-            |(world_from_rover, current_task, state, odometry_m)| Message::Telemetry {
+        (pose(), prop::option::of(ident()), state(), finite(), finite()).prop_map(
+            |(world_from_rover, current_task, state, odometry_m, v)| Message::Telemetry {
                 world_from_rover,
+                pose_covariance: PoseCovariance {
+                    xx_m2: v.abs(),
+                    xy_m2: 0.1 * v,
+                    yy_m2: 2.0 * v.abs(),
+                    x_yaw_m_rad: -0.01 * v,
+                    y_yaw_m_rad: 0.0,
+                    yaw_yaw_rad2: 1e-4,
+                },
                 current_task,
                 state,
                 odometry_m
             }
         ),
-        (ident(), ident(), any::<u32>(), 0..9u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
+        (ident(), ident(), any::<u32>(), 0..12u8, ".{0,20}", any::<u32>(), any::<u32>()).prop_map(
             |(program_id, task_id, task_index, which, reason, completed, failed)| {
                 let event = match which {
                     0 => TaskEventKind::Started,
@@ -146,6 +154,24 @@ fn message() -> impl Strategy<Value = Message> {
                         files: completed % 10,
                         bytes: u64::from(failed),
                         withheld: vec![reason],
+                    },
+                    8..=10 => TaskEventKind::Localised {
+                        stopped: MissionTime(i64::from(completed)),
+                        at_m: [f64::from(completed % 1000), -3.0],
+                        yaw_deg: f64::from(failed % 360),
+                        dead_reckoning_m: [1.5, f64::from(failed % 1000)],
+                        sigma_m: 0.2,
+                        fix: match which {
+                            8 => FixOutcome::NoMap,
+                            9 => FixOutcome::Applied {
+                                method: "dem-registration".into(),
+                                correction_m: [0.25, -0.5],
+                                correction_yaw_deg: 0.4,
+                                residual_m: 0.12,
+                                sigma_m: 0.1,
+                            },
+                            _ => FixOutcome::Refused { method: "dem-registration".into(), reason },
+                        },
                     },
                     _ => TaskEventKind::ProgramCompleted { completed, failed },
                 };
@@ -340,8 +366,12 @@ fn heartbeat() -> Envelope {
 #[test]
 fn another_version_is_refused_before_anything_else() {
     let mut bytes = encode(&heartbeat()).unwrap();
-    bytes[0] = 9;
-    assert_eq!(decode(&bytes), Err(DecodeError::UnsupportedVersion { found: 9, expected: PROTOCOL_VERSION }));
+    let other = PROTOCOL_VERSION as u8 + 1;
+    bytes[0] = other;
+    assert_eq!(
+        decode(&bytes),
+        Err(DecodeError::UnsupportedVersion { found: u16::from(other), expected: PROTOCOL_VERSION })
+    );
     assert_eq!(decode(&[]), Err(DecodeError::Empty));
 }
 

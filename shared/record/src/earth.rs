@@ -351,6 +351,10 @@ pub fn describe_message(m: &Message) -> Option<String> {
                         format!("; over the quota, kept on board: {}", withheld.join(", "))
                     }
                 ),
+                TaskEventKind::Localised { at_m, dead_reckoning_m, sigma_m, fix, .. } => format!(
+                    "localised at ({:.2}, {:.2}) +- {sigma_m:.2} m (dead reckoning ({:.2}, {:.2})): {fix}",
+                    at_m[0], at_m[1], dead_reckoning_m[0], dead_reckoning_m[1]
+                ),
                 TaskEventKind::ProgramCompleted { completed, failed } => {
                     format!("completed ({completed} tasks completed, {failed} failed)")
                 }

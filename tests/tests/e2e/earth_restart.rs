@@ -162,6 +162,7 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
     rover.send(&down(MessageKind::TeleprogramAck), ack("op-1", 2)).await.unwrap();
     let telemetry = Message::Telemetry {
         world_from_rover: Pose2 { x_m: 1.5, y_m: -2.0, yaw_rad: 0.25 },
+        pose_covariance: vap_protocol::PoseCovariance::default(),
         current_task: Some("w".into()),
         state: RoverState::Waiting,
         odometry_m: 0.0,

@@ -1,4 +1,5 @@
-//! `vap campaign --missions N --rock-abundance A [--seed S] [--jobs J] [--blind] --out DIR`.
+//! `vap campaign --missions N --rock-abundance A [--seed S] [--jobs J] [--blind]
+//! [--goal-distance MIN:MAX] --out DIR`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -30,9 +31,10 @@ pub struct Args {
     /// The campaign's folder (created; must be empty or absent).
     #[arg(long)]
     pub out: PathBuf,
-    /// The goals' distance from the start, metres: MIN,MAX.
-    #[arg(long, value_delimiter = ',', default_values_t = GOAL_DISTANCE_M)]
-    pub goal_distance: Vec<f64>,
+    /// The goals' distance from the start, metres: MIN:MAX (e.g. 100:300 for the long
+    /// routes of localisation; MIN,MAX is read too).
+    #[arg(long, value_parser = parse_distance_range, default_value = "40:80")]
+    pub goal_distance: [f64; 2],
     /// Folder of the segment binaries (default: beside `vap`, built first under `cargo run`).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
@@ -41,12 +43,26 @@ pub struct Args {
     pub quiet: bool,
 }
 
+/// `MIN:MAX` (or `MIN,MAX`) metres, 0 < MIN <= MAX, both finite.
+pub fn parse_distance_range(s: &str) -> Result<[f64; 2], String> {
+    let (a, b) = s
+        .split_once(':')
+        .or_else(|| s.split_once(','))
+        .ok_or_else(|| format!("expected MIN:MAX in metres (e.g. 100:300), got {s:?}"))?;
+    let num = |v: &str, what: &str| {
+        v.trim().parse::<f64>().map_err(|e| format!("the {what} distance {v:?} in {s:?} is not a number: {e}"))
+    };
+    let (min, max) = (num(a, "minimum")?, num(b, "maximum")?);
+    if !(min.is_finite() && max.is_finite() && 0.0 < min && min <= max) {
+        return Err(format!("the goal distance must be 0 < MIN <= MAX metres, got {min}:{max}"));
+    }
+    Ok([min, max])
+}
+
 /// Runs `vap campaign`: progress on standard error, the summary's JSON line last on
 /// standard output.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let [min, max] = args.goal_distance[..] else {
-        anyhow::bail!("--goal-distance takes MIN,MAX (got {:?})", args.goal_distance);
-    };
+    let [min, max] = args.goal_distance;
     let bin_dir = match args.bin_dir {
         Some(d) => d,
         None => locate_binaries(!args.quiet)?,
@@ -83,4 +99,57 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         anyhow::bail!("interrupted (the campaign's folder holds the missions that ran)");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser as _;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    #[test]
+    fn the_goal_distance_is_min_colon_max_metres() {
+        assert_eq!(parse_distance_range("100:300"), Ok([100.0, 300.0]));
+        assert_eq!(parse_distance_range("40,80"), Ok([40.0, 80.0]));
+        assert_eq!(parse_distance_range(" 50 : 50 "), Ok([50.0, 50.0]));
+        for bad in ["300:100", "0:10", "-5:10", "abc", "10:x", "10:inf", "10"] {
+            let e = parse_distance_range(bad).unwrap_err();
+            assert!(e.contains("MIN") || e.contains("not a number"), "{bad}: {e}");
+        }
+        let cli = Cli::try_parse_from(["vap", "--missions", "2", "--rock-abundance", "0.1", "--out", "x"]).unwrap();
+        assert_eq!(cli.args.goal_distance, GOAL_DISTANCE_M);
+        let cli = Cli::try_parse_from([
+            "vap",
+            "--missions",
+            "2",
+            "--rock-abundance",
+            "0.1",
+            "--out",
+            "x",
+            "--goal-distance",
+            "100:300",
+        ])
+        .unwrap();
+        assert_eq!(cli.args.goal_distance, [100.0, 300.0]);
+        let e = Cli::try_parse_from([
+            "vap",
+            "--missions",
+            "2",
+            "--rock-abundance",
+            "0.1",
+            "--out",
+            "x",
+            "--goal-distance",
+            "3:1",
+        ])
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains("0 < MIN <= MAX"), "{e}");
+    }
 }

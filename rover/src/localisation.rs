@@ -1,0 +1,391 @@
+//! The rover's pose estimate: dead reckoning fused with absolute fixes.
+//!
+//! An extended Kalman filter on the planar pose and the wheels' scale: the state
+//! is `[x, y, yaw, k]` (site frame, metres and radians; `k` the fraction of the
+//! wheels' travel the rover truly makes, 1 less the slip) with its 4 x 4
+//! covariance.
+//!
+//! - **Prediction** ([`Localiser::predict`]): each increment of dead reckoning
+//!   ([`crate::navigation::DeadReckoning`], odometry and IMU), taken in the rover's
+//!   frame at its start, is applied to the estimate scaled by `k`; the covariance
+//!   grows with the distance (slip and wheel noise along track, a little across,
+//!   heading noise per metre and per radian turned, `k` a random walk per metre).
+//!   Standing still nothing grows: the rover does not move.
+//! - **Fix** ([`Localiser::fix`]): an absolute measurement of `[x, y, yaw]` with its
+//!   covariance (a registration of the rover's local map against the orbital map
+//!   on board, `vap_mapping::register`). It is gated first: a fix whose
+//!   innovation's Mahalanobis distance is beyond [`LocaliserParams::gate_chi2`]
+//!   (far from the estimate, given both uncertainties) is refused, and the
+//!   estimate keeps dead reckoning with its growing uncertainty; it never jumps to
+//!   an unchecked fix. An accepted fix corrects the pose and, through the
+//!   correlation the drive built between position and `k`, the slip: the
+//!   wheels' scale is learnt from the fixes' corrections along track.
+//!
+//! Pure code, no time of its own: the caller feeds it what it measured.
+
+use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3, Vector4};
+use vap_protocol::angle::wrap_pi;
+use vap_protocol::{Pose2, PoseCovariance};
+
+/// How the estimate's uncertainty grows and how fixes are gated.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LocaliserParams {
+    /// One sigma of the start's position (given by Earth), metres.
+    pub start_sigma_m: f64,
+    /// One sigma of the start's heading, radians.
+    pub start_sigma_yaw_rad: f64,
+    /// The wheels' scale before any fix (1 less the expected slip).
+    pub start_scale: f64,
+    /// One sigma of the wheels' scale before any fix.
+    pub start_sigma_scale: f64,
+    /// One sigma of the along-track error per metre driven, beyond the scale's (slip jitter).
+    pub along_per_m: f64,
+    /// One sigma of the cross-track error per metre driven.
+    pub across_per_m: f64,
+    /// One sigma of the heading error per metre driven, radians.
+    pub yaw_per_m_rad: f64,
+    /// One sigma of the heading error per radian turned.
+    pub yaw_per_rad: f64,
+    /// Random walk of the wheels' scale: one sigma per square root of a metre.
+    pub scale_walk_per_sqrt_m: f64,
+    /// The wheels' scale stays within this range (a fix cannot make it absurd).
+    pub scale_range: [f64; 2],
+    /// A fix whose innovation has a squared Mahalanobis distance above this is refused
+    /// (16.27: chi-square with 3 degrees of freedom at 0.999).
+    pub gate_chi2: f64,
+}
+
+impl Default for LocaliserParams {
+    fn default() -> Self {
+        LocaliserParams {
+            start_sigma_m: 0.05,
+            start_sigma_yaw_rad: 0.5f64.to_radians(),
+            start_scale: 0.97,
+            start_sigma_scale: 0.06,
+            along_per_m: 0.03,
+            across_per_m: 0.01,
+            yaw_per_m_rad: 0.1f64.to_radians(),
+            yaw_per_rad: 0.01,
+            scale_walk_per_sqrt_m: 0.01,
+            scale_range: [0.5, 1.05],
+            gate_chi2: 16.27,
+        }
+    }
+}
+
+/// An absolute measurement of the pose and its covariance (x, y, yaw).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AbsoluteFix {
+    /// The measured pose, site frame.
+    pub pose: Pose2,
+    /// Its covariance, in the order x, y, yaw (square metres, metre radians, square radians).
+    pub covariance: Matrix3<f64>,
+}
+
+/// A fix taken in: what it changed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Correction {
+    /// What the fix moved the position by, metres.
+    pub moved_m: [f64; 2],
+    /// What it turned the heading by, radians.
+    pub turned_rad: f64,
+    /// The squared Mahalanobis distance of its innovation.
+    pub chi2: f64,
+}
+
+/// Why a fix was not taken in.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum FixRefused {
+    /// Too far from the estimate given both uncertainties.
+    #[error(
+        "{distance_m:.2} m and {yaw_deg:.2} deg from the estimate: Mahalanobis distance squared {chi2:.1} above the gate {gate:.1}"
+    )]
+    Gate {
+        /// The position's innovation, metres.
+        distance_m: f64,
+        /// The heading's, degrees.
+        yaw_deg: f64,
+        /// Its squared Mahalanobis distance.
+        chi2: f64,
+        /// The gate.
+        gate: f64,
+    },
+    /// The fix or its covariance is not finite or not positive definite.
+    #[error("the fix is not a valid measurement: {0}")]
+    Invalid(&'static str),
+}
+
+/// The fused estimate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Localiser {
+    params: LocaliserParams,
+    /// x, y, yaw, k.
+    state: Vector4<f64>,
+    covariance: Matrix4<f64>,
+    fixes: u32,
+}
+
+impl Localiser {
+    /// Starts at a known pose (the landing site, given by Earth).
+    pub fn new(start: Pose2, params: LocaliserParams) -> Self {
+        let s = params.start_sigma_m.powi(2);
+        let covariance = Matrix4::from_diagonal(&Vector4::new(
+            s,
+            s,
+            params.start_sigma_yaw_rad.powi(2),
+            params.start_sigma_scale.powi(2),
+        ));
+        Localiser {
+            params,
+            state: Vector4::new(start.x_m, start.y_m, start.yaw_rad, params.start_scale),
+            covariance,
+            fixes: 0,
+        }
+    }
+
+    /// The estimated pose.
+    pub fn pose(&self) -> Pose2 {
+        Pose2 { x_m: self.state[0], y_m: self.state[1], yaw_rad: self.state[2] }
+    }
+
+    /// The wheels' estimated scale (1 less the slip).
+    pub fn scale(&self) -> f64 {
+        self.state[3]
+    }
+
+    /// Fixes taken in so far.
+    pub fn fixes(&self) -> u32 {
+        self.fixes
+    }
+
+    /// The pose's covariance (x, y, yaw).
+    pub fn pose_covariance_matrix(&self) -> Matrix3<f64> {
+        self.covariance.fixed_view::<3, 3>(0, 0).into_owned()
+    }
+
+    /// The pose's covariance as the protocol carries it.
+    pub fn pose_covariance(&self) -> PoseCovariance {
+        let p = &self.covariance;
+        PoseCovariance {
+            xx_m2: p[(0, 0)],
+            xy_m2: p[(0, 1)],
+            yy_m2: p[(1, 1)],
+            x_yaw_m_rad: p[(0, 2)],
+            y_yaw_m_rad: p[(1, 2)],
+            yaw_yaw_rad2: p[(2, 2)],
+        }
+    }
+
+    /// The position's standard deviation along its worst direction, metres.
+    pub fn sigma_m(&self) -> f64 {
+        self.pose_covariance().sigma_max_m()
+    }
+
+    /// Applies the dead-reckoning increment from `before` to `after` (two successive
+    /// poses of dead reckoning alone): its motion in the rover's frame at `before`,
+    /// scaled by the wheels' scale, turned by its heading change.
+    pub fn predict(&mut self, before: Pose2, after: Pose2) {
+        let (dx, dy) = (after.x_m - before.x_m, after.y_m - before.y_m);
+        let (c0, s0) = (before.yaw_rad.cos(), before.yaw_rad.sin());
+        // The increment in the rover's frame at its start (forward, left).
+        let (fwd, left) = (c0 * dx + s0 * dy, -s0 * dx + c0 * dy);
+        let dyaw = wrap_pi(after.yaw_rad - before.yaw_rad);
+        if !(fwd.is_finite() && left.is_finite() && dyaw.is_finite()) {
+            return;
+        }
+        let d = fwd.hypot(left);
+        if d == 0.0 && dyaw == 0.0 {
+            return;
+        }
+        let (yaw, k) = (self.state[2], self.state[3]);
+        let (c, s) = (yaw.cos(), yaw.sin());
+        let (wx, wy) = (c * fwd - s * left, s * fwd + c * left);
+        self.state[0] += k * wx;
+        self.state[1] += k * wy;
+        self.state[2] = wrap_pi(yaw + dyaw);
+        // Jacobian of the state after with respect to the state before.
+        let mut f = Matrix4::identity();
+        f[(0, 2)] = -k * wy;
+        f[(1, 2)] = k * wx;
+        f[(0, 3)] = wx;
+        f[(1, 3)] = wy;
+        // Noise in the rover's frame (along, across), then the heading and the scale.
+        let p = &self.params;
+        let (sa, sc) = ((p.along_per_m * d).powi(2), (p.across_per_m * d).powi(2));
+        let rot = nalgebra::Matrix2::new(c, -s, s, c);
+        let q_xy = rot * nalgebra::Matrix2::new(sa, 0.0, 0.0, sc) * rot.transpose();
+        let mut q = Matrix4::zeros();
+        q.fixed_view_mut::<2, 2>(0, 0).copy_from(&q_xy);
+        q[(2, 2)] = (p.yaw_per_m_rad * d).powi(2) + (p.yaw_per_rad * dyaw).powi(2);
+        q[(3, 3)] = p.scale_walk_per_sqrt_m.powi(2) * d;
+        self.covariance = f * self.covariance * f.transpose() + q;
+        self.symmetrise();
+    }
+
+    /// The innovation of a fix (measured less estimated, heading wrapped), its
+    /// covariance, and its squared Mahalanobis distance.
+    fn innovation(&self, fix: &AbsoluteFix) -> Result<(Vector3<f64>, Matrix3<f64>, f64), FixRefused> {
+        let z = Vector3::new(fix.pose.x_m, fix.pose.y_m, fix.pose.yaw_rad);
+        if !z.iter().all(|v| v.is_finite()) || !fix.covariance.iter().all(|v| v.is_finite()) {
+            return Err(FixRefused::Invalid("not finite"));
+        }
+        let y = Vector3::new(z[0] - self.state[0], z[1] - self.state[1], wrap_pi(z[2] - self.state[2]));
+        let s = self.pose_covariance_matrix() + fix.covariance;
+        let s_inv = s.try_inverse().ok_or(FixRefused::Invalid("singular covariance"))?;
+        let chi2 = (y.transpose() * s_inv * y)[0];
+        if !(chi2.is_finite() && chi2 >= 0.0) {
+            return Err(FixRefused::Invalid("covariance not positive definite"));
+        }
+        Ok((y, s_inv, chi2))
+    }
+
+    /// Whether `fix` would pass the gate, and its squared Mahalanobis distance.
+    pub fn check(&self, fix: &AbsoluteFix) -> Result<f64, FixRefused> {
+        let (y, _, chi2) = self.innovation(fix)?;
+        if chi2 > self.params.gate_chi2 {
+            return Err(FixRefused::Gate {
+                distance_m: y[0].hypot(y[1]),
+                yaw_deg: y[2].to_degrees(),
+                chi2,
+                gate: self.params.gate_chi2,
+            });
+        }
+        Ok(chi2)
+    }
+
+    /// Takes in an absolute fix of the pose if it passes the gate ([`Self::check`]);
+    /// a refused fix changes nothing.
+    pub fn fix(&mut self, fix: &AbsoluteFix) -> Result<Correction, FixRefused> {
+        self.check(fix)?;
+        let (y, s_inv, chi2) = self.innovation(fix)?;
+        // H = [I3 | 0]: the fix measures x, y and yaw.
+        let p_ht: SMatrix<f64, 4, 3> = self.covariance.fixed_view::<4, 3>(0, 0).into_owned();
+        let gain = p_ht * s_inv;
+        let before = self.pose();
+        self.state += gain * y;
+        self.state[2] = wrap_pi(self.state[2]);
+        let [lo, hi] = self.params.scale_range;
+        self.state[3] = self.state[3].clamp(lo, hi);
+        // Joseph form keeps the covariance positive: (I - KH) P (I - KH)^T + K R K^T.
+        let h: SMatrix<f64, 3, 4> = SMatrix::<f64, 3, 4>::identity();
+        let ikh = Matrix4::identity() - gain * h;
+        self.covariance = ikh * self.covariance * ikh.transpose() + gain * fix.covariance * gain.transpose();
+        self.symmetrise();
+        self.fixes += 1;
+        let after = self.pose();
+        Ok(Correction {
+            moved_m: [after.x_m - before.x_m, after.y_m - before.y_m],
+            turned_rad: wrap_pi(after.yaw_rad - before.yaw_rad),
+            chi2,
+        })
+    }
+
+    fn symmetrise(&mut self) {
+        self.covariance = 0.5 * (self.covariance + self.covariance.transpose());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(x_m: f64, y_m: f64, yaw_rad: f64) -> Pose2 {
+        Pose2 { x_m, y_m, yaw_rad }
+    }
+
+    /// Drives the localiser `n` steps of `step_m` straight along its heading as dead
+    /// reckoning saw them.
+    fn drive(loc: &mut Localiser, dr: &mut Pose2, n: usize, step_m: f64) {
+        for _ in 0..n {
+            let before = *dr;
+            dr.x_m += step_m * dr.yaw_rad.cos();
+            dr.y_m += step_m * dr.yaw_rad.sin();
+            loc.predict(before, *dr);
+        }
+    }
+
+    #[test]
+    fn dead_reckoning_alone_is_followed_scaled_and_its_uncertainty_grows_with_distance() {
+        let params = LocaliserParams { start_scale: 1.0, ..LocaliserParams::default() };
+        let mut loc = Localiser::new(pose(1.0, 2.0, 0.0), params);
+        let mut dr = pose(0.0, 0.0, 0.0);
+        let s0 = loc.sigma_m();
+        drive(&mut loc, &mut dr, 100, 0.1);
+        assert!((loc.pose().x_m - 11.0).abs() < 1e-9 && (loc.pose().y_m - 2.0).abs() < 1e-9, "{:?}", loc.pose());
+        let s10 = loc.sigma_m();
+        drive(&mut loc, &mut dr, 100, 0.1);
+        let s20 = loc.sigma_m();
+        assert!(s0 < s10 && s10 < s20, "{s0} {s10} {s20}");
+        // Standing still (no increment) changes nothing.
+        let before = loc.clone();
+        loc.predict(dr, dr);
+        assert_eq!(loc, before);
+        // A quarter turn in place, then straight: the increment is taken in the rover's frame.
+        let turned = Pose2 { yaw_rad: std::f64::consts::FRAC_PI_2, ..dr };
+        loc.predict(dr, turned);
+        let mut dr = turned;
+        drive(&mut loc, &mut dr, 10, 0.1);
+        assert!((loc.pose().x_m - 21.0).abs() < 1e-9 && (loc.pose().y_m - 3.0).abs() < 1e-9, "{:?}", loc.pose());
+        // A localiser whose start differs from dead reckoning's turns the increments with it.
+        let mut rotated = Localiser::new(pose(0.0, 0.0, std::f64::consts::FRAC_PI_2), params);
+        let mut dr = pose(5.0, 5.0, 0.0);
+        drive(&mut rotated, &mut dr, 10, 0.1);
+        assert!(rotated.pose().x_m.abs() < 1e-9 && (rotated.pose().y_m - 1.0).abs() < 1e-9, "{:?}", rotated.pose());
+    }
+
+    #[test]
+    fn fixes_correct_the_pose_and_teach_the_slip() {
+        // The wheels overstate the travel by 10 % (slip 0.1): after 10 m of odometry the
+        // rover truly made 9 m. Fixes with 5 cm of noise-free error every 2 m.
+        let mut loc = Localiser::new(pose(0.0, 0.0, 0.0), LocaliserParams::default());
+        let mut dr = pose(0.0, 0.0, 0.0);
+        let r = Matrix3::from_diagonal(&Vector3::new(0.05f64.powi(2), 0.05f64.powi(2), 0.2f64.to_radians().powi(2)));
+        let mut truth_x = 0.0;
+        for _ in 0..10 {
+            drive(&mut loc, &mut dr, 20, 0.1);
+            truth_x += 2.0 * 0.9;
+            let c = loc.fix(&AbsoluteFix { pose: pose(truth_x, 0.0, 0.0), covariance: r }).unwrap();
+            assert!(c.chi2 <= LocaliserParams::default().gate_chi2);
+        }
+        assert!((loc.pose().x_m - truth_x).abs() < 0.05, "{:?} vs {truth_x}", loc.pose());
+        assert!((loc.scale() - 0.9).abs() < 0.02, "the slip was learnt: scale {}", loc.scale());
+        assert!(loc.sigma_m() < 0.06, "{}", loc.sigma_m());
+        assert_eq!(loc.fixes(), 10);
+        // Then 10 m without a fix: the learnt scale keeps dead reckoning close.
+        drive(&mut loc, &mut dr, 100, 0.1);
+        truth_x += 9.0;
+        assert!((loc.pose().x_m - truth_x).abs() < 0.25, "{} vs {truth_x}", loc.pose().x_m);
+    }
+
+    #[test]
+    fn a_fix_far_from_the_estimate_is_refused_and_changes_nothing() {
+        let mut loc = Localiser::new(pose(0.0, 0.0, 0.0), LocaliserParams::default());
+        let mut dr = pose(0.0, 0.0, 0.0);
+        drive(&mut loc, &mut dr, 50, 0.1);
+        let r = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 1e-4));
+        let before = loc.clone();
+        let e = loc.fix(&AbsoluteFix { pose: pose(loc.pose().x_m + 3.0, 0.0, 0.0), covariance: r }).unwrap_err();
+        assert!(matches!(e, FixRefused::Gate { .. }), "{e}");
+        assert!(e.to_string().contains("from the estimate"), "{e}");
+        assert_eq!(loc, before);
+        let bad = AbsoluteFix { pose: pose(f64::NAN, 0.0, 0.0), covariance: r };
+        assert!(matches!(loc.fix(&bad), Err(FixRefused::Invalid(_))));
+        assert_eq!(loc, before);
+        // The same offset is accepted once the estimate is uncertain enough (after a long drive).
+        drive(&mut loc, &mut dr, 2000, 0.1);
+        let c = loc.fix(&AbsoluteFix { pose: pose(loc.pose().x_m + 3.0, 0.0, 0.0), covariance: r }).unwrap();
+        assert!(c.moved_m[0] > 2.5, "{c:?}");
+    }
+
+    #[test]
+    fn the_covariance_is_reported_as_the_protocol_carries_it() {
+        let mut loc = Localiser::new(pose(0.0, 0.0, std::f64::consts::FRAC_PI_4), LocaliserParams::default());
+        let mut dr = pose(0.0, 0.0, 0.0);
+        drive(&mut loc, &mut dr, 100, 0.1);
+        let c = loc.pose_covariance();
+        // Along track (north-east) grows most: x and y are correlated.
+        assert!(c.xy_m2 > 0.0 && c.xx_m2 > 0.0 && c.yy_m2 > 0.0, "{c:?}");
+        assert!((c.sigma_max_m() - loc.sigma_m()).abs() < 1e-12);
+        assert!(c.sigma_max_m() >= c.xx_m2.sqrt() && c.sigma_max_m() >= c.yy_m2.sqrt());
+    }
+}
