@@ -243,7 +243,7 @@ mod tests {
     }
 
     fn station() -> Station {
-        let program = Teleprogram { id: "p".into(), tasks: vec![], network: None };
+        let program = Teleprogram { id: "p".into(), tasks: vec![], network: None, map: None };
         Station::new(Plan { program: Some(program), upload_at: s(30.0), deadline: s(1000.0), automatic: true })
     }
 
@@ -253,7 +253,7 @@ mod tests {
 
     #[test]
     fn in_operator_mode_nothing_is_planned_or_uploaded_but_the_outcome_still_concludes() {
-        for program in [None, Some(Teleprogram { id: "p".into(), tasks: vec![], network: None })] {
+        for program in [None, Some(Teleprogram { id: "p".into(), tasks: vec![], network: None, map: None })] {
             let mut st = Station::new(Plan { program, upload_at: s(30.0), deadline: s(1000.0), automatic: false });
             assert!(st.tick(s(500.0)).is_empty(), "no automatic upload");
             assert!(st.map_done(Ok(())).is_empty(), "no automatic planning");
@@ -278,7 +278,7 @@ mod tests {
         assert_eq!(st.next_deadline(), Some(s(1000.0)));
         assert_eq!(st.map_done(Ok(())), vec![Action::PlanProgram]);
         assert!(st.map_done(Ok(())).is_empty(), "planning is asked for once");
-        let program = Teleprogram { id: "planned".into(), tasks: vec![], network: None };
+        let program = Teleprogram { id: "planned".into(), tasks: vec![], network: None, map: None };
         assert!(st.planned(Ok(program.clone())).is_empty());
         // Upload time has passed: due at once, and only once.
         assert_eq!(st.next_deadline(), Some(s(30.0)));

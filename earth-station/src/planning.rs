@@ -75,6 +75,9 @@ pub enum PlanError {
     /// The link model refused the link configuration.
     #[error("the link configuration: {0}")]
     Link(String),
+    /// The corridor's map could not be made.
+    #[error("the corridor's map: {0}")]
+    Corridor(vap_mapping::corridor::CorridorError),
 }
 
 /// What [`plan_program`] made.
@@ -149,7 +152,21 @@ pub fn plan_program(
         }
         legs.push(planned);
     }
-    let program = Teleprogram { id: earth.program_id.clone(), tasks, network: Some(network) };
+    // The orbital map of the corridor, for the rover to localise against.
+    let map = if earth.corridor_half_width_m > 0.0 {
+        let polylines: Vec<Vec<[f64; 2]>> = network.routes.iter().map(|r| r.points_m()).collect();
+        let m = vap_mapping::corridor::corridor_map(
+            dem,
+            &polylines,
+            earth.corridor_half_width_m,
+            vap_mapping::corridor::DEFAULT_QUANTUM_M,
+        )
+        .map_err(PlanError::Corridor)?;
+        Some(m)
+    } else {
+        None
+    };
+    let program = Teleprogram { id: earth.program_id.clone(), tasks, network: Some(network), map };
     program.validate()?;
     Ok(PlannedProgram { program, legs })
 }
@@ -161,6 +178,8 @@ pub struct UplinkCheck {
     pub upload_bytes: usize,
     /// Size of its route network on the link, bytes.
     pub network_bytes: usize,
+    /// Size of its corridor map on the link, bytes (0: none).
+    pub map_bytes: usize,
     /// When it would reach the rover if sent at the given time, alone on the link.
     pub arrives_at: MissionTime,
 }
@@ -182,10 +201,13 @@ pub fn check_uplink(
     let env = Envelope::new(Node::EarthStation, u64::MAX, sent, upload);
     let upload_bytes = vap_protocol::encode(&env).map_err(|e| PlanError::Encode(e.to_string()))?.len();
     let network_bytes = program.network.as_ref().map_or(0, RouteNetwork::wire_bytes);
+    let map_bytes = program.map.as_ref().map_or(0, vap_protocol::corridor::CorridorMap::wire_bytes);
     let at = delivery_if_alone(link, Direction::Uplink, Priority::Command, sent, upload_bytes as u64)
         .map_err(|e| PlanError::Link(e.to_string()))?;
     match at {
-        Some(arrives_at) if arrives_at <= deadline => Ok(UplinkCheck { upload_bytes, network_bytes, arrives_at }),
+        Some(arrives_at) if arrives_at <= deadline => {
+            Ok(UplinkCheck { upload_bytes, network_bytes, map_bytes, arrives_at })
+        }
         other => Err(PlanError::TooLateForTheUplink {
             bytes: upload_bytes,
             network_bytes,
@@ -284,6 +306,13 @@ mod tests {
         let expected = 100.0 + ok.upload_bytes as f64 * 8.0 / 2000.0 + 180.0;
         assert!((ok.arrives_at.as_secs_f64() - expected).abs() < 1e-3, "{ok:?}");
         assert!(ok.network_bytes > 0 && ok.network_bytes < ok.upload_bytes);
+        // The corridor's map travels in the upload too, and reads back on board.
+        assert!(ok.map_bytes > 0 && ok.network_bytes + ok.map_bytes < ok.upload_bytes, "{ok:?}");
+        let corridor = vap_mapping::corridor::read_corridor(p.program.map.as_ref().unwrap()).unwrap();
+        assert!(corridor.known_count() > 100 && corridor.known_count() < dem.known_count());
+        let none = earth(vec![goal([40.0, 5.0], None, None, 0)]);
+        let none = EarthSection { corridor_half_width_m: 0.0, ..none };
+        assert_eq!(plan_program(&dem, &layers, [0.0, 0.0], &none, &RouteParams::default()).unwrap().program.map, None);
         // At 1 bit/s it would take over 40 minutes: longer than the mission has left.
         link.uplink.bandwidth_bps = vap_config::link::Bandwidth::BitsPerSecond(1.0);
         let err = check_uplink(&p.program, &link, at, MissionTime::from_secs_f64(1000.0)).unwrap_err().to_string();

@@ -619,6 +619,7 @@ mod tests {
             id: id.into(),
             tasks: vec![Task { id: "w".into(), action: TaskAction::Wait { duration_s: 5.0 } }],
             network: None,
+            map: None,
         }
     }
 

@@ -562,6 +562,7 @@ mod tests {
                 Task { id: "w".into(), action: TaskAction::Wait { duration_s: 10.0 } },
             ],
             network: None,
+            map: None,
         }
     }
 

@@ -896,6 +896,7 @@ mod tests {
                 Task { id: "s".into(), action: TaskAction::Transmit { product: "x".into(), bytes: 10_000 } },
             ],
             network: None,
+            map: None,
         }
     }
 
@@ -1066,6 +1067,7 @@ mod tests {
                 Task { id: "w".into(), action: TaskAction::Wait { duration_s: 10.0 } },
             ],
             network: None,
+            map: None,
         };
         let mut ex = Executor::new(program, DriveParams::at_speed(0.1), t(0.0));
         let mut c = FlatChassis { ramp: Some((3.0, 100.0, 100.0, 25f64.to_radians())), ..chassis() };
@@ -1170,6 +1172,7 @@ mod tests {
                 id: "s".into(),
                 tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[20.0, 0.0]] } }],
                 network: None,
+                map: None,
             },
             DriveParams::at_speed(0.5),
             t(0.0),
@@ -1215,6 +1218,7 @@ mod tests {
             id: "stuck".into(),
             tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[5.0, 0.0]] } }],
             network: None,
+            map: None,
         };
         let mut ex = Executor::new(program, DriveParams::at_speed(0.5), t(0.0));
         // No sensor updates: the pose never changes, as if the wheels spun in place.
@@ -1351,6 +1355,7 @@ mod tests {
             id: id.into(),
             tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[10.0, 0.0]] } }],
             network: None,
+            map: None,
         }
     }
 

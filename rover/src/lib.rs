@@ -797,6 +797,18 @@ fn uplinked(
             ..DriveParams::at_speed(rcs.config.rover.speed_mps)
         }
         .looking_every(rcs.config.rover.perceive_every_m.max(0.0));
+        // The corridor's orbital map, if it came with the program: the eyes localise against it.
+        rcs.orbital = match program.map.as_ref().map(vap_mapping::corridor::read_corridor) {
+            None => None,
+            Some(Ok(dem)) => {
+                tracing::info!(posts = dem.known_count(), spacing_m = dem.spacing(), "the corridor's map is on board");
+                Some(Arc::new(dem))
+            }
+            Some(Err(e)) => {
+                tracing::warn!(error = %e, "the corridor's map could not be read: dead reckoning only");
+                None
+            }
+        };
         onboard.memory.last_upload = rcs.gate.last();
         onboard.memory.program = Some(Progress::new(&program));
         onboard.dirty = true;
@@ -833,7 +845,7 @@ mod tests {
     #[test]
     fn only_the_earth_station_may_command_and_only_the_hardware_report_the_chassis() {
         use vap_clock::MissionTime;
-        let program = vap_protocol::Teleprogram { id: "p".into(), tasks: vec![], network: None };
+        let program = vap_protocol::Teleprogram { id: "p".into(), tasks: vec![], network: None, map: None };
         let upload = |sender| {
             vap_protocol::Envelope::new(
                 sender,

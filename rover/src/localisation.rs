@@ -34,7 +34,8 @@ pub struct LocaliserParams {
     pub start_sigma_m: f64,
     /// One sigma of the start's heading, radians.
     pub start_sigma_yaw_rad: f64,
-    /// The wheels' scale before any fix (1 less the expected slip).
+    /// The wheels' scale before any fix (1 less the expected slip; 1 by default: the
+    /// estimate is dead reckoning's until the fixes teach it the slip).
     pub start_scale: f64,
     /// One sigma of the wheels' scale before any fix.
     pub start_sigma_scale: f64,
@@ -60,7 +61,7 @@ impl Default for LocaliserParams {
         LocaliserParams {
             start_sigma_m: 0.05,
             start_sigma_yaw_rad: 0.5f64.to_radians(),
-            start_scale: 0.97,
+            start_scale: 1.0,
             start_sigma_scale: 0.06,
             along_per_m: 0.03,
             across_per_m: 0.01,

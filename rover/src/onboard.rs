@@ -164,7 +164,7 @@ mod tests {
 
     fn program() -> Teleprogram {
         let wait = |id: &str| Task { id: id.into(), action: TaskAction::Wait { duration_s: 1.0 } };
-        Teleprogram { id: "p".into(), tasks: vec![wait("a"), wait("b"), wait("c")], network: None }
+        Teleprogram { id: "p".into(), tasks: vec![wait("a"), wait("b"), wait("c")], network: None, map: None }
     }
 
     fn events(m: &[Message]) -> Vec<(u32, String, TaskEventKind)> {

@@ -6,7 +6,7 @@
 //! [clock]           scale = 60.0                    # mission seconds per wall second
 //! [link]            # see vap_config::link
 //! [rover]           start = { x_m, y_m, yaw_deg }, speed_mps, telemetry_period_s, heartbeat_period_s, drive_tilt_limit_deg, perceive_every_m
-//! [earth]           upload_at_s, program_id, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes, worksite_bytes
+//! [earth]           upload_at_s, program_id, corridor_half_width_m, [[earth.goals]] at, name, experiment, experiment_s, transmit_bytes, worksite_bytes
 //! [orbiter]         heartbeat_period_s, image_at_s, image_size, gsd_m
 //! [world]           site_seed, rock_abundance, step_s, sensor_period_s, truth_period_s, drive_hold_s
 //! [mission]         timeout_s, linger_s, drain_max_s
@@ -135,6 +135,9 @@ pub struct EarthSection {
     pub goals: Vec<Goal>,
     /// `[earth.routes]`: the route planner's limits and weights (`vap_mapping::routes`).
     pub routes: RouteParams,
+    /// The planned program carries the orbital map of the routes' corridor, this many
+    /// metres either side of them, for the rover to localise against (0: no map).
+    pub corridor_half_width_m: f64,
 }
 
 impl Default for EarthSection {
@@ -144,6 +147,7 @@ impl Default for EarthSection {
             program_id: "sol-1".into(),
             goals: Vec::new(),
             routes: RouteParams::default(),
+            corridor_half_width_m: 12.0,
         }
     }
 }
@@ -523,6 +527,7 @@ impl Scenario {
             ));
         }
         non_negative("earth.upload_at_s", self.earth.upload_at_s)?;
+        non_negative("earth.corridor_half_width_m", self.earth.corridor_half_width_m)?;
         positive("orbiter.heartbeat_period_s", self.orbiter.heartbeat_period_s)?;
         non_negative("orbiter.image_at_s", self.orbiter.image_at_s)?;
         if !(16..=8192).contains(&self.orbiter.image_size) {

@@ -8,6 +8,8 @@
 //!   fusion of successive views, the check of a route stretch against it;
 //! - [`mast`]: the rover's model of its mast (calibrated cameras on the pan-tilt head),
 //!   the `mast-cameras.json` file;
+//! - [`corridor`]: the orbital map of the route corridor as it travels to the rover
+//!   (cut, quantised, coded, deflated) and read back on board;
 //! - [`detour`]: a local detour on the hazard map around a blockage and back onto the
 //!   route;
 //! - [`routes`]: the route network from the rover to a goal, its GeoJSON and picture,
@@ -17,6 +19,7 @@
 //! - [`site_map`]: all of them from the orbiter's pair into one folder, as the Earth
 //!   station builds its map in a mission.
 
+pub mod corridor;
 pub mod detour;
 pub mod landmarks;
 pub mod layers;

@@ -901,11 +901,13 @@ mod tests {
         assert!(dem.get(4, 2).unwrap().is_nan());
         assert_eq!(m.known_count(), 1);
         // A correction of the pose moves what was seen with the window, by whole posts.
-        assert_eq!(m.translate([0.38, -0.12]), [0.4, -0.1]);
+        let moved = m.translate([0.38, -0.12]);
+        assert!((moved[0] - 0.4).abs() < 1e-12 && (moved[1] + 0.1).abs() < 1e-12, "{moved:?}");
         let dem = m.dem();
-        assert_eq!(dem.origin(), (0.3, -0.3));
+        assert!((dem.origin().0 - 0.3).abs() < 1e-12 && (dem.origin().1 + 0.3).abs() < 1e-12);
         assert_eq!(dem.get(3, 2), Some(1.0));
-        assert_eq!((m.centre_m(), m.known_count()), ([0.5, -0.1], 1));
+        assert!((m.centre_m()[0] - 0.5).abs() < 1e-12 && (m.centre_m()[1] + 0.1).abs() < 1e-12);
+        assert_eq!(m.known_count(), 1);
         assert_eq!(m.translate([f64::NAN, 0.0]), [0.0, 0.0]);
     }
 

@@ -18,8 +18,10 @@
 //!    the vertical offset (the rover's height drifts and the two maps have
 //!    different datums), taken off; the cost is the mean Huber loss of what is left
 //!    ([`RegisterParams::huber_m`]), so that a rock or a hole in one map and not the
-//!    other weighs little. Fewer than [`RegisterParams::min_samples`] samples, or
-//!    less than [`RegisterParams::min_overlap`] of them on the orbital map: no fix.
+//!    other weighs little. Only the samples that stay on known orbital posts over the
+//!    whole search are used (a set that changed with the transform would favour the
+//!    transforms that push the worst samples off the map). Fewer than
+//!    [`RegisterParams::min_samples`] of them: no fix.
 //! 3. **Search.** Every translation on a grid of [`RegisterParams::coarse_step_m`]
 //!    within [`RegisterParams::search_m`] of the estimate and every heading offset
 //!    within [`RegisterParams::yaw_search_deg`] by [`RegisterParams::yaw_step_deg`];
@@ -332,7 +334,30 @@ pub fn register(
     params: &RegisterParams,
 ) -> Result<Registration, RegisterError> {
     params.validate()?;
-    let samples = samples(local, centre_m, params)?;
+    let all = samples(local, centre_m, params)?;
+    // Only the samples that stay on the orbital map over the whole search: a cost over a
+    // set of samples that changes with the transform would favour the transforms that
+    // push the worst samples off the map.
+    let ny = (params.yaw_search_deg / params.yaw_step_deg).round() as i64;
+    let yaw_max = (ny as f64 * params.yaw_step_deg).to_radians();
+    let reach = params.search_m;
+    let samples: Vec<Sample> = all
+        .iter()
+        .copied()
+        .filter(|p| {
+            let corners = [-reach, 0.0, reach];
+            corners.iter().all(|&tx| {
+                corners.iter().all(|&ty| {
+                    [-yaw_max, 0.0, yaw_max].iter().all(|&yaw| {
+                        let (c, s) = (yaw.cos(), yaw.sin());
+                        let x = centre_m[0] + c * p.dx - s * p.dy + tx;
+                        let y = centre_m[1] + s * p.dx + c * p.dy + ty;
+                        orbital.sample(x, y).is_some()
+                    })
+                })
+            })
+        })
+        .collect();
     let needed_on_map = ((params.min_overlap * samples.len() as f64).ceil() as usize).max(params.min_samples);
     let ev = Evaluator { samples: &samples, orbital, centre_m, huber_m: params.huber_m, needed: needed_on_map };
     let mut scratch = Vec::with_capacity(samples.len());
@@ -341,7 +366,7 @@ pub fn register(
             ev.cost([0.0, 0.0], 0.0, scratch);
             scratch.len()
         };
-        RegisterError::TooFewSamples { samples: samples.len(), on_map, needed: needed_on_map }
+        RegisterError::TooFewSamples { samples: all.len(), on_map, needed: needed_on_map }
     };
     if samples.len() < params.min_samples {
         return Err(too_few(&mut scratch));
@@ -349,7 +374,6 @@ pub fn register(
     // The coarse grid: for each translation, the best heading.
     let n = (params.search_m / params.coarse_step_m).round() as i64;
     let step = params.coarse_step_m;
-    let ny = (params.yaw_search_deg / params.yaw_step_deg).round() as i64;
     let yaws: Vec<f64> = (-ny..=ny).map(|k| (k as f64 * params.yaw_step_deg).to_radians()).collect();
     let side = (2 * n + 1) as usize;
     let mut grid = vec![f64::INFINITY; side * side];
@@ -651,5 +675,42 @@ mod tests {
         assert!(e.to_string().contains("huber_m"), "{e}");
         let odd = RegisterParams { sample_m: 0.27, ..RegisterParams::default() };
         assert!(matches!(register(&dem, &orb, c, &odd), Err(RegisterError::Spacing { .. })));
+    }
+
+    /// A simulated site (vap-terrain's relief, craters and rocks): the orbital map its
+    /// heights at 1 m posts with 5 cm of noise, the rover's view its heights at 5 cm,
+    /// placed from estimates off by up to 0.7 m and 1 degree. Every fix taken is within
+    /// three of its sigmas of the truth, and within 0.3 m when its sigma is under 0.1 m.
+    #[test]
+    fn fixes_on_a_generated_site_are_right_or_refused() {
+        let site = vap_terrain::Site::new(vap_terrain::SiteConfig::for_run(7, Some(0.05))).unwrap();
+        let truth = vap_terrain::export::truth_dem_region(&site, -40.0, -40.0, 1.0, 81, 81).unwrap();
+        let mut orb = truth.clone();
+        for (k, z) in orb.heights_mut().iter_mut().enumerate() {
+            *z += (0.05 * 1.7 * noise(k % 81, k / 81)) as f32;
+        }
+        let f = |x: f64, y: f64| site.height(x, y);
+        let p = RegisterParams::default();
+        let (mut taken, mut refused) = (0, 0);
+        for k in 0..10 {
+            let a = k as f64 * 0.7;
+            let t = [15.0 * a.cos(), 15.0 * a.sin(), a + 1.0];
+            let err = [0.7 * (1.3 * a).sin(), -0.6 * (0.9 * a).cos(), 1f64.to_radians() * (2.1 * a).sin()];
+            let (dem, c) = local(f, t, err);
+            match register(&dem, &orb, c, &p) {
+                Ok(fix) => {
+                    taken += 1;
+                    let e = (c[0] + fix.offset_m[0] - t[0]).hypot(c[1] + fix.offset_m[1] - t[1]);
+                    assert!(e < 3.0 * fix.sigma_m, "stop {k}: error {e:.3} m, {fix:?}");
+                    assert!(fix.sigma_m >= 0.1 || e < 0.3, "stop {k}: error {e:.3} m, {fix:?}");
+                    eprintln!("stop {k}: error {e:.3} m, sigma {:.3} m", fix.sigma_m);
+                }
+                Err(e) => {
+                    eprintln!("stop {k}: refused: {e}");
+                    refused += 1;
+                }
+            }
+        }
+        assert!(taken >= 5, "{taken} fixes taken, {refused} refused");
     }
 }

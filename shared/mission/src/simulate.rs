@@ -955,16 +955,32 @@ pub fn human_summary(r: &RunResult) -> String {
                     })
                     .collect();
                 format!(
-                    "planned T+{at_s:.0} s: {} tasks, routes {}; upload {} bytes (network {})",
+                    "planned T+{at_s:.0} s: {} tasks, routes {}; upload {} bytes (network {}, corridor map {}), on board at T+{:.0} s",
                     d["tasks"],
                     routes.join(", "),
                     d["uplink"]["upload_bytes"],
-                    d["uplink"]["network_bytes"]
+                    d["uplink"]["network_bytes"],
+                    d["uplink"]["map_bytes"],
+                    d["uplink"]["arrives_at"].as_f64().unwrap_or(f64::NAN) / 1e6
                 )
             }
             PlanEvent::Failed { error } => format!("FAILED: {error}"),
         };
         out.push_str(&format!("  program on Earth: {line}\n"));
+    }
+    if let Some(l) = &r.evaluation.localisation {
+        let m = |k: &str| l[k].as_f64().map_or("-".to_string(), |v| format!("{v:.2}"));
+        out.push_str(&format!(
+            "  localisation on the truth: {} stops ({} fixes applied, {} refused), error p50 {} / p95 {} / max {} m; dead reckoning alone p95 {} / max {} m\n",
+            l["stops"],
+            l["fixes_applied"],
+            l["fixes_refused"],
+            m("loc_error_m_p50"),
+            m("loc_error_m_p95"),
+            m("loc_error_m_max"),
+            m("dr_error_m_p95"),
+            m("dr_error_m_max")
+        ));
     }
     for r in &r.evaluation.routes {
         let t = &r["truth"];

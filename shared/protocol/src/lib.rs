@@ -16,6 +16,8 @@
 //! networks and which ones the link carries in which direction;
 //! [`teleprogram`] holds the task-level teleprogram and its validation;
 //! [`route`] the route network a teleprogram carries (centimetres);
+//! [`corridor`] the orbital map of the routes' corridor it may carry (the rover
+//! localises against it);
 //! [`signing`] the operator's signature and sequence number on every upload,
 //! and the rover's gate that checks them;
 //! [`hardware`] the rover's hardware messages (drive, mast and cameras,
@@ -32,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use vap_clock::MissionTime;
 
 pub mod angle;
+pub mod corridor;
 pub mod hardware;
 pub mod keys;
 pub mod message;

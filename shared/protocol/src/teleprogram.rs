@@ -65,6 +65,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::corridor::{CorridorMap, CorridorMapFile};
 use crate::route::{BranchPoint, Route, RouteNetwork, point_cm, point_m};
 
 /// Longest mission-time duration a single task may ask for: one sol.
@@ -92,6 +93,9 @@ pub struct Teleprogram {
     /// The route network the `follow_route` tasks name (none for a program of
     /// bare waypoints).
     pub network: Option<RouteNetwork>,
+    /// The orbital map of the routes' corridor, for the rover to localise against
+    /// (none: the rover keeps dead reckoning).
+    pub map: Option<CorridorMap>,
 }
 
 /// One task of a teleprogram.
@@ -243,6 +247,9 @@ impl Teleprogram {
         if let Some(network) = &self.network {
             network.validate().map_err(TeleprogramError::program)?;
         }
+        if let Some(map) = &self.map {
+            map.validate().map_err(TeleprogramError::program)?;
+        }
         let mut seen = std::collections::BTreeMap::new();
         for (i, task) in self.tasks.iter().enumerate() {
             let err = |r: String| TeleprogramError::task(i, &task.id, r);
@@ -347,6 +354,9 @@ pub struct ProgramFile {
     /// The route network, metres.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub network: Option<NetworkFile>,
+    /// The corridor's orbital map.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<CorridorMapFile>,
 }
 
 /// The file form of a route network: metres, quantised to centimetres when read.
@@ -498,6 +508,7 @@ impl From<&Teleprogram> for ProgramFile {
             id: p.id.clone(),
             tasks: p.tasks.iter().map(TaskFile::from_task).collect(),
             network: p.network.as_ref().map(NetworkFile::from_network),
+            map: p.map.as_ref().map(CorridorMapFile::from_map),
         }
     }
 }
@@ -540,7 +551,8 @@ impl ProgramFile {
             tasks.push(Task { id, action });
         }
         let network = self.network.map(NetworkFile::into_network).transpose()?;
-        Ok(Teleprogram { id: self.id, tasks, network })
+        let map = self.map.map(CorridorMapFile::into_map).transpose().map_err(TeleprogramError::program)?;
+        Ok(Teleprogram { id: self.id, tasks, network, map })
     }
 }
 
@@ -644,6 +656,7 @@ bytes = 20000
             id: "p".into(),
             tasks: vec![Task { id: "m".into(), action: TaskAction::MoveTo { waypoints: vec![[0.0, f64::NAN]] } }],
             network: None,
+            map: None,
         };
         let e = p.validate().unwrap_err();
         assert_eq!(e.task_index, Some(0));
@@ -676,6 +689,24 @@ routes = ["a", "b"]
         assert_eq!(n.routes[1].points_cm, vec![[0, 0], [1000, -300], [2000, 0]]);
         assert_eq!(p.tasks[0].action, TaskAction::FollowRoute { route: "a".into(), alternatives: vec!["b".into()] });
         assert_eq!(Teleprogram::from_toml_str(&p.to_toml_string()).unwrap(), p);
+        // With the corridor's map: base64 in the file, bounds checked.
+        let map = CorridorMap {
+            origin_cm: [-100, 200],
+            spacing_cm: 100,
+            width: 3,
+            height: 2,
+            quantum_mm: 20,
+            base_mm: 0,
+            data: vec![120, 156, 1, 2],
+        };
+        let with_map = Teleprogram { map: Some(map.clone()), ..p.clone() };
+        let text = with_map.to_toml_string();
+        assert!(text.contains("[map]") && text.contains("data_base64 = \"eJwBAg==\""), "{text}");
+        assert_eq!(Teleprogram::from_toml_str(&text).unwrap(), with_map);
+        let empty = Teleprogram { map: Some(CorridorMap { width: 0, ..map }), ..p };
+        assert!(empty.validate().unwrap_err().to_string().contains("0 x 2 posts"));
+        let e = error_of(&text.replace("eJwBAg==", "???"));
+        assert!(e.contains("not base64"), "{e}");
     }
 
     #[test]

@@ -53,13 +53,34 @@ fn network() -> impl Strategy<Value = route::RouteNetwork> {
 }
 
 fn program() -> impl Strategy<Value = Teleprogram> {
-    (ident(), prop::collection::vec(action(), 1..6), prop::option::of(network())).prop_map(|(id, actions, network)| {
-        Teleprogram {
+    (ident(), prop::collection::vec(action(), 1..6), prop::option::of(network()), prop::option::of(corridor()))
+        .prop_map(|(id, actions, network, map)| Teleprogram {
             id,
             tasks: actions.into_iter().enumerate().map(|(i, action)| Task { id: format!("t{i}"), action }).collect(),
             network,
-        }
-    })
+            map,
+        })
+}
+
+fn corridor() -> impl Strategy<Value = corridor::CorridorMap> {
+    (
+        any::<[i32; 2]>(),
+        1..500u32,
+        1..300u32,
+        1..300u32,
+        1..100u32,
+        any::<i32>(),
+        prop::collection::vec(any::<u8>(), 1..200),
+    )
+        .prop_map(|(origin_cm, spacing_cm, width, height, quantum_mm, base_mm, data)| corridor::CorridorMap {
+            origin_cm,
+            spacing_cm,
+            width,
+            height,
+            quantum_mm,
+            base_mm,
+            data,
+        })
 }
 
 fn stats() -> impl Strategy<Value = DirectionStats> {

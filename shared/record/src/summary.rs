@@ -45,6 +45,10 @@ pub struct Evaluation {
     /// Each goal against the true track (`name`, `reached`, `closest_m`, ...).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub goals: Vec<serde_json::Value>,
+    /// The rover's position error at its stops (the launcher's
+    /// `evaluation::LocalisationErrors` JSON: `stops`, `loc_error_m_p95`, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub localisation: Option<serde_json::Value>,
     /// Why the evaluation itself failed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,

@@ -68,6 +68,7 @@ async fn schemathesis_finds_no_server_error_and_no_response_off_the_document() {
             id: "auto".into(),
             tasks: vec![Task { id: "w".into(), action: TaskAction::Wait { duration_s: 5.0 } }],
             network: None,
+            map: None,
         }),
         earth: scenario.earth.clone(),
         rover_start: scenario.rover.start,

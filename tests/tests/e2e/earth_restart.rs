@@ -109,6 +109,7 @@ async fn the_earth_station_killed_and_restarted_loses_nothing_and_answers_the_sa
         id: "auto".into(),
         tasks: vec![Task { id: "w".into(), action: TaskAction::Wait { duration_s: 5.0 } }],
         network: None,
+        map: None,
     };
     let (operator, viewer) = ("a".repeat(40), "b".repeat(40));
     let mut section = scenario.earth.clone();

@@ -19,6 +19,7 @@ fn program(id: &str, duration_s: f64) -> Teleprogram {
         id: id.into(),
         tasks: vec![Task { id: "w".into(), action: TaskAction::Wait { duration_s } }],
         network: None,
+        map: None,
     }
 }
 

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context as _;
 
-use crate::campaign::{CampaignOptions, GOAL_DISTANCE_M, run_campaign};
+use crate::campaign::{CampaignOptions, run_campaign};
 use crate::simulate::locate_binaries;
 
 /// `vap campaign` arguments.
@@ -104,6 +104,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::campaign::GOAL_DISTANCE_M;
     use clap::Parser as _;
 
     #[derive(clap::Parser)]
