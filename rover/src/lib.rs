@@ -209,9 +209,17 @@ impl Rcs {
                 },
             },
         };
+        // The registration's processor time (a measurement, not mission time).
+        let fix_ms = match &sight.outcome {
+            Ok(seen) => match &seen.fix {
+                FixAttempt::Accepted { compute_ms, .. } | FixAttempt::Refused { compute_ms, .. } => Some(*compute_ms),
+                FixAttempt::NoMap => None,
+            },
+            Err(_) => None,
+        };
         match &fix {
-            FixOutcome::Applied { .. } => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), "fix"),
-            _ => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), "no fix"),
+            FixOutcome::Applied { .. } => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), ?fix_ms, "fix"),
+            _ => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), ?fix_ms, "no fix"),
         }
         let (pose, dr) = (self.loc.pose(), self.nav.pose());
         vap_protocol::TaskEventKind::Localised {

@@ -20,7 +20,12 @@
 //!    pose estimate of the capture, shifted vertically by the median difference with
 //!    the posts the model already knew (the dead-reckoned height drifts; the ground
 //!    does not), then added post by post.
-//! 3. **The check** ([`WorldModel::see`]): the hazard map of the fused model and the
+//! 3. **The fix** ([`WorldModel::localise`]), once the first views are fused, when the
+//!    program brought the corridor's orbital map: the fused map registered on it
+//!    (`vap_mapping::register`), searched within three sigmas of the estimate; a fix
+//!    the estimate's gate accepts moves the map with it and the look goes on from the
+//!    corrected pose; the answer carries it ([`Seen::fix`]) for the estimator.
+//! 4. **The check** ([`WorldModel::see`]): the hazard map of the fused model and the
 //!    stretch against it (`check_stretch`, the route's pitch and roll limits). Leading
 //!    unknown samples within [`EyesParams::standing_m`] of the rover are skipped (the
 //!    ground under and just ahead of it, which the mast cannot see); any other unknown
