@@ -755,7 +755,7 @@ mod tests {
         let mut id = 0;
         loop {
             let view = match next {
-                Next::Done(sight) => return sight,
+                Next::Done(sight) => return *sight,
                 Next::Capture(view) => view,
             };
             id += 1;

@@ -1008,6 +1008,7 @@ mod tests {
         let route = |id: &str, pts: &[[i32; 2]]| Route { id: id.into(), points_cm: pts.to_vec() };
         Teleprogram {
             id: "re".into(),
+            map: None,
             tasks: vec![Task {
                 id: "go".into(),
                 action: TaskAction::FollowRoute {
@@ -1093,6 +1094,7 @@ mod tests {
         let route = |id: &str, pts: &[[i32; 2]]| Route { id: id.into(), points_cm: pts.to_vec() };
         let program = Teleprogram {
             id: "r".into(),
+            map: None,
             tasks: vec![Task {
                 id: "go".into(),
                 action: TaskAction::FollowRoute { route: "r1".into(), alternatives: vec!["r0".into()] },
@@ -1456,6 +1458,7 @@ mod tests {
         let task = |id: &str, action| Task { id: id.into(), action };
         Teleprogram {
             id: "w".into(),
+            map: None,
             tasks: vec![
                 task("model", TaskAction::ModelWorksite { product: "site".into(), views: 4, radius_m: 3.0 }),
                 task("send", TaskAction::Transmit { product: "site".into(), bytes: quota }),

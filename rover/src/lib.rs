@@ -310,13 +310,19 @@ enum EyesJob {
         /// The orbital map on board.
         orbital: Option<Arc<vap_dem::Dem>>,
     },
-    Worksite { request: u64, product: String, views: u32, radius_m: f64, pose: vap_protocol::hardware::Pose3 },
+    Worksite {
+        request: u64,
+        product: String,
+        views: u32,
+        radius_m: f64,
+        pose: vap_protocol::hardware::Pose3,
+    },
 }
 
 /// What the eyes answer.
 #[derive(Debug)]
 enum EyesAnswer {
-    Sight(perception::Sight),
+    Sight(Box<perception::Sight>),
     Worksite(perception::Modelled),
 }
 
@@ -603,7 +609,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     let est = rcs.estimate();
                     let ex = rcs.executor.as_mut().expect("executing");
                     outputs.push(ex.report(event, now));
-                    outputs.extend(ex.sight(now, est, s));
+                    outputs.extend(ex.sight(now, est, *s));
                 }
                 Some(EyesAnswer::Worksite(m)) => {
                     let ex = rcs.executor.as_mut().expect("executing");
@@ -676,7 +682,7 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                     }
                 }
             }
-            let ex = rcs.executor.as_ref().expect("executing");
+            let ex = rcs.executor.as_mut().expect("executing");
             if ex.finished() {
                 if let Some(reason) = ex.fault() {
                     tracing::warn!(%reason, "program stopped on a fault: waiting for Earth");

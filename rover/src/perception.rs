@@ -224,7 +224,7 @@ pub enum FixAttempt {
         /// The fix for the estimator.
         fix: AbsoluteFix,
         /// The registration it came from.
-        registration: Registration,
+        registration: Box<Registration>,
         /// The time the registration took on board, milliseconds of processor time.
         compute_ms: f64,
     },
@@ -354,7 +354,7 @@ impl WorldModel {
             return refused(format!("the estimate's gate: {e}"));
         }
         map.translate(registration.offset_m);
-        FixAttempt::Accepted { fix, registration, compute_ms: 1e3 * clock.elapsed_s() }
+        FixAttempt::Accepted { fix, registration: Box::new(registration), compute_ms: 1e3 * clock.elapsed_s() }
     }
 
     /// The mast's image size, pixels (the side of a square capture).
@@ -609,7 +609,7 @@ pub enum Next {
     /// Capture this view and fuse it.
     Capture(View),
     /// The look is over: report this.
-    Done(Sight),
+    Done(Box<Sight>),
 }
 
 /// One look, from the executor's request to its [`Sight`] (module documentation).
@@ -698,7 +698,7 @@ impl LookCycle {
                 seen.views = self.views;
                 seen.compute_ms = 1e3 * self.compute_s;
                 seen.fix = self.fix.clone().unwrap_or(FixAttempt::NoMap);
-                return Next::Done(Sight { request: self.request, outcome: Ok(seen) });
+                return Next::Done(Box::new(Sight { request: self.request, outcome: Ok(seen) }));
             }
         };
         self.compute_s += clock.elapsed_s();
@@ -707,7 +707,7 @@ impl LookCycle {
 
     /// The look fails: the capture did not come back, or could not be used.
     pub fn fail(&self, reason: String) -> Next {
-        Next::Done(Sight { request: self.request, outcome: Err(reason) })
+        Next::Done(Box::new(Sight { request: self.request, outcome: Err(reason) }))
     }
 }
 

@@ -134,7 +134,14 @@ pub fn teleprogram() -> Teleprogram {
             task("send", TaskAction::Transmit { product: "spectrometer".into(), bytes: 4096 }),
         ],
         network: Some(network),
+        map: Some(corridor_map()),
     }
+}
+
+/// The corridor map of a 12x9 DEM about a route across it, as the Earth station makes it.
+pub fn corridor_map() -> vap_protocol::corridor::CorridorMap {
+    let dem = vap_dem::Dem::from_fn(0.0, 0.0, 1.0, 12, 9, |x, y| (x * 0.1 + y * 0.2) as f32).unwrap();
+    vap_mapping::corridor::corridor_map(&dem, &[vec![[1.0, 1.0], [10.0, 7.0]]], 2.0, 0.02).expect("a corridor map")
 }
 
 /// The teleprogram file form of [`teleprogram`].

@@ -562,9 +562,9 @@ fn window_inside(mask: &[u8], width: usize, height: usize, w: usize) -> Vec<bool
         let bad = |x: usize| u16::from(m[x] == 0);
         let mut run: u16 = (0..2 * r + 1).map(bad).sum();
         out[r] = run;
-        for x in r + 1..width - r {
+        for (x, o) in out.iter_mut().enumerate().take(width - r).skip(r + 1) {
             run = run + bad(x + r) - bad(x - r - 1);
-            out[x] = run;
+            *o = run;
         }
     });
     ok.par_chunks_mut(width).enumerate().for_each(|(y, o)| {

@@ -510,7 +510,10 @@ pub fn register(
     let lambda_max = 0.5 * (a + c) + (0.25 * (a - c).powi(2) + b * b).sqrt();
     let lambda_min = 0.5 * (a + c) - (0.25 * (a - c).powi(2) + b * b).sqrt();
     let sigma_m = if lambda_min > 0.0 && lambda_max.is_finite() { lambda_max.sqrt() } else { f64::INFINITY };
-    if !(sigma_m <= params.max_sigma_m) || (dims == 3 && !(covariance[(2, 2)] > 0.0)) {
+    // NaN fails both tests: a covariance that is not a number is no fix.
+    let tight = sigma_m <= params.max_sigma_m;
+    let yaw_known = dims == 2 || covariance[(2, 2)] > 0.0;
+    if !tight || !yaw_known {
         return Err(flat(sigma_m));
     }
     Ok(Registration {
