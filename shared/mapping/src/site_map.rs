@@ -60,6 +60,16 @@ pub enum SiteMapError {
         /// Why.
         reason: String,
     },
+    /// The DEM on disk is not the one the map was built with.
+    #[error("{} has {}x{} posts, the map was built with {}x{}", path.display(), posts[0], posts[1], built[0], built[1])]
+    Changed {
+        /// The file.
+        path: PathBuf,
+        /// Its posts (width, height).
+        posts: [usize; 2],
+        /// The posts the map was built with.
+        built: [usize; 2],
+    },
 }
 
 /// What [`build_site_map`] made.
@@ -218,10 +228,7 @@ pub fn reload_site_map(dir: &Path, report: SiteMapReport) -> Result<SiteMap, Sit
     let dem = Dem::read_geotiff(&path).map_err(|e| read_err(e.to_string()))?;
     let posts = [dem.width(), dem.height()];
     if posts != report.posts {
-        return Err(read_err(format!(
-            "{}x{} posts, the map was built with {}x{}",
-            posts[0], posts[1], report.posts[0], report.posts[1]
-        )));
+        return Err(SiteMapError::Changed { path, posts, built: report.posts });
     }
     let layers = site_map_layers(&dem)?;
     Ok(SiteMap { dem, layers, report })
