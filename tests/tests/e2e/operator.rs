@@ -122,7 +122,10 @@ impl Mission {
 /// The program's acknowledgement crossed one light time home, after its upload crossed one out.
 fn assert_light_times(program: &Value) {
     let f = |k: &str| program[k].as_f64().unwrap_or_else(|| panic!("{k} in {program}"));
-    let tol = 0.05 * SCALE;
+    // Half a second of wall time: this mission's rover looks and localises at every
+    // stop, and on a loaded 2-core machine (the suite runs in parallel) the link's
+    // delivery was seen up to 0.47 s of wall time late (23.7 s of mission time).
+    let tol = 0.5 * SCALE;
     let (uploaded, ack_sent, ack_received) = (f("uploaded_s"), f("ack_sent_s"), f("ack_received_s"));
     assert!(
         ack_sent >= uploaded + LIGHT_S,
