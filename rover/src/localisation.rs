@@ -8,8 +8,10 @@
 //! - **Prediction** ([`Localiser::predict`]): each increment of dead reckoning
 //!   ([`crate::navigation::DeadReckoning`], odometry and IMU), taken in the rover's
 //!   frame at its start, is applied to the estimate scaled by `k`; the covariance
-//!   grows with the distance (slip and wheel noise along track, a little across,
-//!   heading noise per metre and per radian turned, `k` a random walk per metre).
+//!   grows with the distance: random walks along track (the slip's variation
+//!   beyond `k`), across track and in heading, each a variance per metre driven (so
+//!   the growth does not depend on how finely dead reckoning is sampled), heading
+//!   noise per radian turned, `k` a random walk per metre.
 //!   Standing still nothing grows: the rover does not move.
 //! - **Fix** ([`Localiser::fix`]): an absolute measurement of `[x, y, yaw]` with its
 //!   covariance (a registration of the rover's local map against the orbital map
@@ -39,12 +41,13 @@ pub struct LocaliserParams {
     pub start_scale: f64,
     /// One sigma of the wheels' scale before any fix.
     pub start_sigma_scale: f64,
-    /// One sigma of the along-track error per metre driven, beyond the scale's (slip jitter).
-    pub along_per_m: f64,
-    /// One sigma of the cross-track error per metre driven.
-    pub across_per_m: f64,
-    /// One sigma of the heading error per metre driven, radians.
-    pub yaw_per_m_rad: f64,
+    /// Random walk of the along-track error beyond the scale's (the slip's variation
+    /// with the ground): one sigma per square root of a metre driven, metres.
+    pub along_per_sqrt_m: f64,
+    /// Random walk of the cross-track error: one sigma per square root of a metre, metres.
+    pub across_per_sqrt_m: f64,
+    /// Random walk of the heading: one sigma per square root of a metre, radians.
+    pub yaw_per_sqrt_m_rad: f64,
     /// One sigma of the heading error per radian turned.
     pub yaw_per_rad: f64,
     /// Random walk of the wheels' scale: one sigma per square root of a metre.
@@ -61,13 +64,18 @@ impl Default for LocaliserParams {
         LocaliserParams {
             start_sigma_m: 0.05,
             start_sigma_yaw_rad: 0.5f64.to_radians(),
-            start_scale: 1.0,
-            start_sigma_scale: 0.06,
-            along_per_m: 0.03,
-            across_per_m: 0.01,
-            yaw_per_m_rad: 0.1f64.to_radians(),
+            // 3 % of slip expected on firm, gentle ground; 3 % either side of it.
+            start_scale: 0.97,
+            start_sigma_scale: 0.03,
+            // 3 % of the distance over a 10 m stretch of the same ground: 0.95 m after 100 m.
+            along_per_sqrt_m: 0.03 * 10f64.sqrt(),
+            // 1 % over 10 m: 0.32 m after 100 m.
+            across_per_sqrt_m: 0.01 * 10f64.sqrt(),
+            // The gyro: 0.3 degrees after 100 m.
+            yaw_per_sqrt_m_rad: 0.03f64.to_radians(),
             yaw_per_rad: 0.01,
-            scale_walk_per_sqrt_m: 0.01,
+            // The slip changes with the ground: 0.03 after 100 m.
+            scale_walk_per_sqrt_m: 0.003,
             scale_range: [0.5, 1.05],
             gate_chi2: 16.27,
         }
@@ -212,12 +220,12 @@ impl Localiser {
         f[(1, 3)] = wy;
         // Noise in the rover's frame (along, across), then the heading and the scale.
         let p = &self.params;
-        let (sa, sc) = ((p.along_per_m * d).powi(2), (p.across_per_m * d).powi(2));
+        let (sa, sc) = (p.along_per_sqrt_m.powi(2) * d, p.across_per_sqrt_m.powi(2) * d);
         let rot = nalgebra::Matrix2::new(c, -s, s, c);
         let q_xy = rot * nalgebra::Matrix2::new(sa, 0.0, 0.0, sc) * rot.transpose();
         let mut q = Matrix4::zeros();
         q.fixed_view_mut::<2, 2>(0, 0).copy_from(&q_xy);
-        q[(2, 2)] = (p.yaw_per_m_rad * d).powi(2) + (p.yaw_per_rad * dyaw).powi(2);
+        q[(2, 2)] = p.yaw_per_sqrt_m_rad.powi(2) * d + (p.yaw_per_rad * dyaw).powi(2);
         q[(3, 3)] = p.scale_walk_per_sqrt_m.powi(2) * d;
         self.covariance = f * self.covariance * f.transpose() + q;
         self.symmetrise();
@@ -336,26 +344,50 @@ mod tests {
 
     #[test]
     fn fixes_correct_the_pose_and_teach_the_slip() {
-        // The wheels overstate the travel by 10 % (slip 0.1): after 10 m of odometry the
-        // rover truly made 9 m. Fixes with 5 cm of noise-free error every 2 m.
+        // The wheels overstate the travel by 10 % (slip 0.1, beyond the 3 % expected):
+        // after 100 m of odometry the rover truly made 90 m. Fixes with 5 cm of
+        // noise-free error every 5 m.
         let mut loc = Localiser::new(pose(0.0, 0.0, 0.0), LocaliserParams::default());
         let mut dr = pose(0.0, 0.0, 0.0);
         let r = Matrix3::from_diagonal(&Vector3::new(0.05f64.powi(2), 0.05f64.powi(2), 0.2f64.to_radians().powi(2)));
         let mut truth_x = 0.0;
-        for _ in 0..10 {
-            drive(&mut loc, &mut dr, 20, 0.1);
-            truth_x += 2.0 * 0.9;
+        for _ in 0..20 {
+            drive(&mut loc, &mut dr, 50, 0.1);
+            truth_x += 5.0 * 0.9;
             let c = loc.fix(&AbsoluteFix { pose: pose(truth_x, 0.0, 0.0), covariance: r }).unwrap();
             assert!(c.chi2 <= LocaliserParams::default().gate_chi2);
         }
         assert!((loc.pose().x_m - truth_x).abs() < 0.05, "{:?} vs {truth_x}", loc.pose());
         assert!((loc.scale() - 0.9).abs() < 0.02, "the slip was learnt: scale {}", loc.scale());
         assert!(loc.sigma_m() < 0.06, "{}", loc.sigma_m());
-        assert_eq!(loc.fixes(), 10);
+        assert_eq!(loc.fixes(), 20);
         // Then 10 m without a fix: the learnt scale keeps dead reckoning close.
         drive(&mut loc, &mut dr, 100, 0.1);
         truth_x += 9.0;
         assert!((loc.pose().x_m - truth_x).abs() < 0.25, "{} vs {truth_x}", loc.pose().x_m);
+    }
+
+    #[test]
+    fn the_growth_does_not_depend_on_how_finely_dead_reckoning_is_sampled() {
+        let mut fine = Localiser::new(pose(0.0, 0.0, 0.0), LocaliserParams::default());
+        let mut coarse = fine.clone();
+        let (mut a, mut b) = (pose(0.0, 0.0, 0.0), pose(0.0, 0.0, 0.0));
+        drive(&mut fine, &mut a, 1000, 0.01);
+        drive(&mut coarse, &mut b, 10, 1.0);
+        let (f, c) = (fine.pose_covariance_matrix(), coarse.pose_covariance_matrix());
+        // The same within 1 % (seen 0.3 %): only the scale's random walk, added after each
+        // increment, is integrated more finely by the finer sampling.
+        assert!((f - c).norm() < 0.01 * c.norm(), "{f} {c}");
+        // Over 100 m without a fix: the along-track sigma is, in quadrature, the scale's
+        // 3 % of the distance (3 m), its walk's (0.003 per root metre: 1.7 m), the
+        // random walk's 0.95 m and the start's 5 cm: 3.6 m.
+        let mut long = Localiser::new(pose(0.0, 0.0, 0.0), LocaliserParams::default());
+        let mut dr = pose(0.0, 0.0, 0.0);
+        drive(&mut long, &mut dr, 100, 1.0);
+        let along = long.pose_covariance().xx_m2.sqrt();
+        let k_part2 = 100f64.powi(2) * 0.03f64.powi(2) + 0.003f64.powi(2) * 100f64.powi(3) / 3.0;
+        let expected = (0.05f64.powi(2) + k_part2 + 0.009 * 100.0).sqrt();
+        assert!((along - expected).abs() < 0.1, "{along} vs about {expected}");
     }
 
     #[test]

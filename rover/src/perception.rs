@@ -67,7 +67,10 @@ use crate::localisation::{AbsoluteFix, Localiser};
 /// The smallest half side of a fix's search, metres.
 pub const MIN_SEARCH_M: f64 = 1.0;
 /// The largest, metres (a wider search costs time and finds rivals).
-pub const MAX_SEARCH_M: f64 = 3.0;
+pub const MAX_SEARCH_M: f64 = 5.0;
+/// The coarse grid of a search has at most about this many steps either side (a wider
+/// window takes a coarser grid: the fine grid spans one coarse step either side).
+pub const SEARCH_STEPS: f64 = 16.0;
 /// The largest heading search either side, degrees.
 pub const MAX_YAW_SEARCH_DEG: f64 = 2.0;
 
@@ -323,7 +326,8 @@ impl WorldModel {
     /// The absolute fix of the rover standing at `pose` (the estimate, `prior`): the
     /// fused local map registered on the orbital map (`vap_mapping::register`), the
     /// search window from the estimate's uncertainty (three sigmas, at least
-    /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`]); a fix the estimate's gate refuses is
+    /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`], its coarse grid at most
+    /// [`SEARCH_STEPS`] either side); a fix the estimate's gate refuses is
     /// refused. An accepted fix moves the local map with it (the map was placed from
     /// the same wrong pose); the heading's correction is not applied to the map.
     pub fn localise(&mut self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
@@ -332,12 +336,13 @@ impl WorldModel {
         let refused = |reason: String| FixAttempt::Refused { reason, compute_ms: 1e3 * clock.elapsed_s() };
         let Some(map) = self.map.as_mut() else { return refused("nothing seen yet".into()) };
         let cov = prior.pose_covariance_matrix();
-        let step = self.register.coarse_step_m;
-        let search_m = ((3.0 * prior.sigma_m() / step).ceil() * step).clamp(MIN_SEARCH_M, MAX_SEARCH_M);
+        let three_sigma_m = 3.0 * prior.sigma_m();
+        let step = self.register.coarse_step_m.max(three_sigma_m.min(MAX_SEARCH_M) / SEARCH_STEPS);
+        let search_m = ((three_sigma_m / step).ceil() * step).clamp(MIN_SEARCH_M, MAX_SEARCH_M);
         let yaw_step = self.register.yaw_step_deg;
         let yaw_search_deg = ((3.0 * cov[(2, 2)].max(0.0).sqrt().to_degrees() / yaw_step).ceil() * yaw_step)
             .clamp(yaw_step, MAX_YAW_SEARCH_DEG);
-        let params = RegisterParams { search_m, yaw_search_deg, ..self.register.clone() };
+        let params = RegisterParams { search_m, coarse_step_m: step, yaw_search_deg, ..self.register.clone() };
         let registration = match register(&map.dem(), &orbital, [pose.x_m, pose.y_m], &params) {
             Ok(r) => r,
             Err(e) => return refused(e.to_string()),
