@@ -209,7 +209,7 @@ impl Rcs {
                 },
             },
         };
-        // The registration's processor time (a measurement, not mission time).
+        // The registration's wall time on its one thread (a measurement, not mission time).
         let fix_ms = match &sight.outcome {
             Ok(seen) => match &seen.fix {
                 FixAttempt::Accepted { compute_ms, .. } | FixAttempt::Refused { compute_ms, .. } => Some(*compute_ms),

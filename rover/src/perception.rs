@@ -228,14 +228,16 @@ pub enum FixAttempt {
         fix: AbsoluteFix,
         /// The registration it came from.
         registration: Box<Registration>,
-        /// The time the registration took on board, milliseconds of processor time.
+        /// The time the registration took on board, milliseconds of wall time on its one
+        /// thread (the registration does not run in parallel: on a loaded machine this is
+        /// more than its processor time).
         compute_ms: f64,
     },
     /// No fix: why (the registration's refusal, or the estimate's gate).
     Refused {
         /// Why, in words.
         reason: String,
-        /// The time it took, milliseconds of processor time.
+        /// The time it took, milliseconds of wall time on its one thread.
         compute_ms: f64,
     },
 }
