@@ -556,7 +556,7 @@ pub fn write_report(run_dir: &Path) -> anyhow::Result<ReportOutput> {
         draw("report-localisation.png", &|p| draw_localisation(p, &errors))?;
         plots.push(("report-localisation.png", "Localisation error over time"));
     }
-    skipped.push("perception densities per stop: the mission records no perception yet".to_string());
+    skipped.push("perception densities per stop: the rover's Perceived events carry no density yet (views, clear distance and time only)".to_string());
     let html_path = run_dir.join("report.html");
     std::fs::write(&html_path, html(&data, &plots, &skipped, &errors))
         .with_context(|| format!("writing {}", html_path.display()))?;
