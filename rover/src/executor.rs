@@ -741,6 +741,7 @@ impl Executor {
             clear_m: seen.clear_m,
             blocked_by: seen.blocked.as_ref().map(|b| b.by.clone()),
             compute_ms: seen.compute_ms,
+            known_posts: seen.known_posts,
         };
         out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: now });
         self.last_position = Some([pose.x_m, pose.y_m]);

@@ -374,12 +374,14 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
                 score.reroutes.push(*via_m);
                 ("rerouted", format!("{from_route} -> {to_route}: {reason}"), Some(*via_m))
             }
-            TaskEventKind::Perceived { at_m, views, clear_m, blocked_by, compute_ms } => {
+            TaskEventKind::Perceived { at_m, views, clear_m, blocked_by, compute_ms, known_posts } => {
                 score.looks_ms.push(*compute_ms);
                 let blocked = blocked_by.as_ref().map(|b| format!(", blocked by {b}")).unwrap_or_default();
                 (
                     "perceived",
-                    format!("{views} capture(s), {compute_ms:.0} ms, clear {clear_m:.1} m{blocked}"),
+                    format!(
+                        "{views} capture(s), {compute_ms:.0} ms, clear {clear_m:.1} m, {known_posts} posts known{blocked}"
+                    ),
                     Some(*at_m),
                 )
             }

@@ -98,6 +98,27 @@ pub fn reroutes(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// The rover's looks as Earth received their `Perceived` events: mission seconds of
+/// sending (the end of the look) and the known posts of its fused local map then.
+pub fn perception_per_stop(earth: &[EarthRecord]) -> Vec<(f64, u32)> {
+    earth
+        .iter()
+        .filter_map(|r| match r {
+            EarthRecord::Received {
+                sent_s,
+                duplicate: false,
+                body:
+                    Body::Message(vap_protocol::Message::TaskEvent {
+                        event: vap_protocol::TaskEventKind::Perceived { known_posts, .. },
+                        ..
+                    }),
+                ..
+            } => Some((*sent_s, *known_posts)),
+            _ => None,
+        })
+        .collect()
+}
+
 /// The waypoints of the uploaded teleprogram's `move_to` tasks.
 pub fn waypoints(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
     uploaded(earth)
@@ -440,6 +461,29 @@ fn draw_localisation(path: &Path, errors: &[(f64, f64)]) -> DrawResult {
     Ok(())
 }
 
+fn draw_perception(path: &Path, looks: &[(f64, u32)]) -> DrawResult {
+    let t_max = looks.iter().map(|l| l.0).fold(1.0, f64::max);
+    let n_max = looks.iter().map(|l| f64::from(l.1)).fold(1.0, f64::max);
+    let root = BitMapBackend::new(path, (900, 480)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .margin(20)
+        .caption("Perception: the fused local map's known posts after each look", ("sans-serif", 22))
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..t_max * 1.02, 0.0..n_max * 1.1)?;
+    chart
+        .configure_mesh()
+        .x_desc("mission time (s)")
+        .y_desc("known posts (5 cm)")
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    let points: Vec<(f64, f64)> = looks.iter().map(|&(t, n)| (t, f64::from(n))).collect();
+    chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, ESTIMATE.filled())))?;
+    root.present()?;
+    Ok(())
+}
+
 fn escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
@@ -556,7 +600,16 @@ pub fn write_report(run_dir: &Path) -> anyhow::Result<ReportOutput> {
         draw("report-localisation.png", &|p| draw_localisation(p, &errors))?;
         plots.push(("report-localisation.png", "Localisation error over time"));
     }
-    skipped.push("perception densities per stop: the rover's Perceived events carry no density yet (views, clear distance and time only)".to_string());
+    let looks = perception_per_stop(&data.earth);
+    if looks.is_empty() {
+        skipped.push(
+            "perception densities per stop: the rover did not look (blind, or no Perceived event came down)"
+                .to_string(),
+        );
+    } else {
+        draw("report-perception.png", &|p| draw_perception(p, &looks))?;
+        plots.push(("report-perception.png", "Perception density per stop (known posts of the local map)"));
+    }
     let html_path = run_dir.join("report.html");
     std::fs::write(&html_path, html(&data, &plots, &skipped, &errors))
         .with_context(|| format!("writing {}", html_path.display()))?;

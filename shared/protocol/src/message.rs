@@ -283,6 +283,9 @@ pub enum TaskEventKind {
         blocked_by: Option<String>,
         /// The processor time of the look on board, milliseconds.
         compute_ms: f64,
+        /// Known 5 cm posts of its fused local map after the look: the density of
+        /// what it has seen (protocol v11).
+        known_posts: u32,
     },
     /// The rover left its path round what it saw blocking it, on a detour it planned
     /// on its own map, and rejoins the path beyond it.

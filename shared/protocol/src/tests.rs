@@ -154,6 +154,7 @@ fn message() -> impl Strategy<Value = Message> {
                         clear_m: 3.5,
                         blocked_by: (failed % 2 == 0).then(|| reason.clone()),
                         compute_ms: f64::from(completed % 500),
+                        known_posts: completed % 20_000,
                     },
                     5 => TaskEventKind::Detoured {
                         at_m: [1.0, -2.0],

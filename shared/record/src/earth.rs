@@ -329,8 +329,8 @@ pub fn describe_message(m: &Message) -> Option<String> {
                     "rerouted on board from {from_route} to {to_route} at ({:.1}, {:.1}): {reason}",
                     via_m[0], via_m[1]
                 ),
-                TaskEventKind::Perceived { at_m, views, clear_m, blocked_by, compute_ms } => format!(
-                    "looked at ({:.1}, {:.1}) with {views} capture(s) in {compute_ms:.0} ms: clear {clear_m:.1} m{}",
+                TaskEventKind::Perceived { at_m, views, clear_m, blocked_by, compute_ms, known_posts } => format!(
+                    "looked at ({:.1}, {:.1}) with {views} capture(s) in {compute_ms:.0} ms: clear {clear_m:.1} m, {known_posts} posts known{}",
                     at_m[0],
                     at_m[1],
                     blocked_by.as_ref().map(|b| format!(", blocked by {b}")).unwrap_or_default()

@@ -77,14 +77,17 @@ fn a_recorded_default_mission_reads_back_in_rust_and_in_python_whole_and_cut_sho
     assert!(truth.iter().all(|(_, p)| p.frame_id == "site"));
     assert!(contents.messages.windows(2).all(|w| w[0].log_time_ns <= w[1].log_time_ns), "log-time order");
 
-    // The report on it: the map, the track, the link timeline and, the run being
-    // recorded, the localisation error.
+    // The report on it: the map, the track, the link timeline, the run being recorded
+    // the localisation error, and the rover having looked the perception per stop.
     let watch = vap_clock::Stopwatch::start();
     let report = vap::report::write_report(&result.out).expect("vap report");
     eprintln!("vap report: {:.2} s (target: 5 s on a default run)", watch.elapsed_s());
     let names: Vec<String> =
         report.plots.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["report-map.png", "report-track.png", "report-link.png", "report-localisation.png"]);
+    assert_eq!(
+        names,
+        ["report-map.png", "report-track.png", "report-link.png", "report-localisation.png", "report-perception.png"]
+    );
     let html = std::fs::read_to_string(&report.html).unwrap();
     for n in &names {
         assert!(html.contains(&format!("src=\"{n}\"")), "{n} not in report.html");
