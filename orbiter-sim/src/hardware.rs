@@ -742,6 +742,22 @@ mod tests {
         assert_eq!(orbiter_pair(&site, &o, (0.0, 0.0), "p", t(5.0)).unwrap(), products);
     }
 
+    /// The three mast cameras' 512x512 images of one capture, as the rover's eyes take them.
+    fn capture_512(hw: &mut Hardware, id: u64, pan_deg: f64, tilt_deg: f64) -> [(u32, u32, Vec<u8>); 3] {
+        let images: Vec<(u32, u32, Vec<u8>)> = hw
+            .capture(id, pan_deg, tilt_deg, 512)
+            .unwrap()
+            .render()
+            .unwrap()
+            .into_iter()
+            .map(|m| match m {
+                Message::CameraImage { width, height, pixels, .. } => (width, height, pixels),
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        images.try_into().unwrap()
+    }
+
     /// The rover's eyes on the simulated Mars, without the network: the look cycle of
     /// `rover::perception` fed with captures rendered by this hardware, from the true
     /// pose (the estimate of a rover that has not moved yet).
@@ -759,18 +775,7 @@ mod tests {
                 Next::Capture(view) => view,
             };
             id += 1;
-            let images: Vec<(u32, u32, Vec<u8>)> = hw
-                .capture(id, view.pan_deg, view.tilt_deg, 512)
-                .unwrap()
-                .render()
-                .unwrap()
-                .into_iter()
-                .map(|m| match m {
-                    Message::CameraImage { width, height, pixels, .. } => (width, height, pixels),
-                    other => panic!("{other:?}"),
-                })
-                .collect();
-            next = cycle.captured(world, view, images.try_into().unwrap());
+            next = cycle.captured(world, view, capture_512(hw, id, view.pan_deg, view.tilt_deg));
         }
     }
 
@@ -929,18 +934,7 @@ mod tests {
                 WorksiteNext::Capture(view) => view,
             };
             id += 1;
-            let images: Vec<(u32, u32, Vec<u8>)> = hw
-                .capture(id, view.pan_deg, view.tilt_deg, 512)
-                .unwrap()
-                .render()
-                .unwrap()
-                .into_iter()
-                .map(|m| match m {
-                    Message::CameraImage { width, height, pixels, .. } => (width, height, pixels),
-                    other => panic!("{other:?}"),
-                })
-                .collect();
-            next = cycle.captured(&world, view, images.try_into().unwrap());
+            next = cycle.captured(&world, view, capture_512(&mut hw, id, view.pan_deg, view.tilt_deg));
         };
         assert_eq!(modelled.request, 7);
         let m = modelled.outcome.expect("the model is made");

@@ -79,20 +79,28 @@ pub fn routes(earth: &[EarthRecord]) -> Vec<(String, Vec<[f64; 2]>)> {
         .unwrap_or_default()
 }
 
+/// The rover's task events as Earth received them (copies the transport dropped left
+/// out), with the mission seconds of their sending.
+fn task_events(earth: &[EarthRecord]) -> impl Iterator<Item = (f64, &vap_protocol::TaskEventKind)> {
+    earth.iter().filter_map(|r| match r {
+        EarthRecord::Received {
+            sent_s,
+            duplicate: false,
+            body: Body::Message(vap_protocol::Message::TaskEvent { event, .. }),
+            ..
+        } => Some((*sent_s, event)),
+        _ => None,
+    })
+}
+
 /// Where the rover decided on board to leave its route, as Earth received its events:
 /// the branch points of its `Rerouted` events and the positions of its `Detoured` ones.
 pub fn reroutes(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
     use vap_protocol::TaskEventKind::{Detoured, Rerouted};
-    earth
-        .iter()
-        .filter_map(|r| match r {
-            EarthRecord::Received { body: Body::Message(vap_protocol::Message::TaskEvent { event, .. }), .. } => {
-                match event {
-                    Rerouted { via_m, .. } => Some(*via_m),
-                    Detoured { at_m, .. } => Some(*at_m),
-                    _ => None,
-                }
-            }
+    task_events(earth)
+        .filter_map(|(_, event)| match event {
+            Rerouted { via_m, .. } => Some(*via_m),
+            Detoured { at_m, .. } => Some(*at_m),
             _ => None,
         })
         .collect()
@@ -101,19 +109,9 @@ pub fn reroutes(earth: &[EarthRecord]) -> Vec<[f64; 2]> {
 /// The rover's looks as Earth received their `Perceived` events: mission seconds of
 /// sending (the end of the look) and the known posts of its fused local map then.
 pub fn perception_per_stop(earth: &[EarthRecord]) -> Vec<(f64, u32)> {
-    earth
-        .iter()
-        .filter_map(|r| match r {
-            EarthRecord::Received {
-                sent_s,
-                duplicate: false,
-                body:
-                    Body::Message(vap_protocol::Message::TaskEvent {
-                        event: vap_protocol::TaskEventKind::Perceived { known_posts, .. },
-                        ..
-                    }),
-                ..
-            } => Some((*sent_s, *known_posts)),
+    task_events(earth)
+        .filter_map(|(sent_s, event)| match event {
+            vap_protocol::TaskEventKind::Perceived { known_posts, .. } => Some((sent_s, *known_posts)),
             _ => None,
         })
         .collect()

@@ -122,35 +122,13 @@ mod tests {
             let e = parse_distance_range(bad).unwrap_err();
             assert!(e.contains("MIN") || e.contains("not a number"), "{bad}: {e}");
         }
-        let cli = Cli::try_parse_from(["vap", "--missions", "2", "--rock-abundance", "0.1", "--out", "x"]).unwrap();
-        assert_eq!(cli.args.goal_distance, GOAL_DISTANCE_M);
-        let cli = Cli::try_parse_from([
-            "vap",
-            "--missions",
-            "2",
-            "--rock-abundance",
-            "0.1",
-            "--out",
-            "x",
-            "--goal-distance",
-            "100:300",
-        ])
-        .unwrap();
-        assert_eq!(cli.args.goal_distance, [100.0, 300.0]);
-        let e = Cli::try_parse_from([
-            "vap",
-            "--missions",
-            "2",
-            "--rock-abundance",
-            "0.1",
-            "--out",
-            "x",
-            "--goal-distance",
-            "3:1",
-        ])
-        .err()
-        .unwrap()
-        .to_string();
+        let parse = |extra: &[&str]| {
+            let base = ["vap", "--missions", "2", "--rock-abundance", "0.1", "--out", "x"];
+            Cli::try_parse_from(base.iter().chain(extra))
+        };
+        assert_eq!(parse(&[]).unwrap().args.goal_distance, GOAL_DISTANCE_M);
+        assert_eq!(parse(&["--goal-distance", "100:300"]).unwrap().args.goal_distance, [100.0, 300.0]);
+        let e = parse(&["--goal-distance", "3:1"]).err().unwrap().to_string();
         assert!(e.contains("0 < MIN <= MAX"), "{e}");
     }
 }
