@@ -1,5 +1,9 @@
 //! `orbiter-sim --config orbiter-sim.toml`: the simulated Mars as a process.
 
+/// The system allocator with huge pages on large blocks (see `vap_alloc`).
+#[global_allocator]
+static ALLOCATOR: vap_alloc::HugePages = vap_alloc::HugePages;
+
 use anyhow::Context as _;
 use clap::Parser;
 use vap_config::{OrbiterConfig, SegmentConfig};

@@ -1,6 +1,10 @@
 //! `vap-recorder --config vap-recorder.toml`: records both networks of a
 //! mission into `mission.mcap`.
 
+/// The system allocator with huge pages on large blocks (see `vap_alloc`).
+#[global_allocator]
+static ALLOCATOR: vap_alloc::HugePages = vap_alloc::HugePages;
+
 use anyhow::Context as _;
 use clap::Parser;
 use vap_config::{RecorderConfig, SegmentConfig};

@@ -957,17 +957,19 @@ pub fn build_dem(
     // Each pixel's point, its position as `f32` offsets from a ground point at the image
     // centre (a tenth of a millimetre at a kilometre) and its gap: 16 bytes a pixel.
     let origin = ray_at_height(&rc1, centre, 0.5 * (lo + hi)).unwrap_or(rays1.origin);
-    let (gaps, offsets): (Vec<f32>, Vec<[f32; 3]>) = disp
-        .data
+    // Collected straight into the two vectors, in parallel.
+    let (mut gaps, mut offsets) = (Vec::new(), Vec::new());
+    disp.data
         .par_iter()
+        .zip(&dy.data)
         .enumerate()
-        .map(|(i, &d)| {
+        .map(|(i, (&d, &b))| {
+            if !d.is_finite() {
+                return (f32::NAN, [f32::NAN; 3]);
+            }
             let (x, y) = ((i % w) as f64, (i / w) as f64);
-            let point = d.is_finite().then(|| {
-                let d2 = rays2.direction(x - d as f64, y + dy.data[i] as f64);
-                midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2)
-            });
-            match point.flatten() {
+            let d2 = rays2.direction(x - f64::from(d), y + f64::from(b));
+            match midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2) {
                 Some(p) => {
                     let o = p.position - origin;
                     (p.gap_m as f32, [o.x as f32, o.y as f32, o.z as f32])
@@ -975,7 +977,7 @@ pub fn build_dem(
                 None => (f32::NAN, [f32::NAN; 3]),
             }
         })
-        .unzip();
+        .unzip_into_vecs(&mut gaps, &mut offsets);
     let p75 = quantile_where(&gaps, |_| true, 0.75);
     let gap_threshold_m = (params.gap_factor * p75).max(0.01 * gsd_m);
     let gap_rejected_px: usize = disp

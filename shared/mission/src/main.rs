@@ -1,5 +1,9 @@
 //! `vap`: parses the command line and calls the library.
 
+/// The system allocator with huge pages on large blocks (see `vap_alloc`).
+#[global_allocator]
+static ALLOCATOR: vap_alloc::HugePages = vap_alloc::HugePages;
+
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]

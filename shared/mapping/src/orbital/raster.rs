@@ -79,9 +79,11 @@ impl Cell {
     }
 }
 
-/// Chunks of points the counting sort counts and places in parallel (its result does not
-/// depend on them).
-const SORT_CHUNKS: usize = 2;
+/// Points per chunk of the bucketing by band (fixed, so the result never depends on the
+/// threads).
+const CHUNK: usize = 1 << 16;
+/// Post rows of one band: the band's sums (80 bytes a post) stay in cache.
+const BAND_ROWS: usize = 16;
 
 /// Rasterises points at `spacing`: posts at integer multiples of the spacing covering the
 /// points' extent; each point goes to the post whose cell (`+- spacing / 2`) holds it.
@@ -90,10 +92,11 @@ pub(super) fn rasterise(points: &[GroundPoint], spacing: f64) -> Result<Grids, D
     rasterise_with(points.len(), |k| points[k].position, spacing)
 }
 
-/// [`rasterise`] of `n` points given by `position(k)`, `k < n` (called twice a point: the
-/// caller may compute rather than store them). The points are sorted by post (a stable
-/// counting sort), then each post sums its points in their order: the same sums whatever
-/// the threads.
+/// [`rasterise`] of `n` points given by `position(k)`, `k < n` (called three times a
+/// point: the caller may compute rather than store them). The points are bucketed by band
+/// of [`BAND_ROWS`] post rows, in their order (a stable counting sort per chunk of
+/// points), then each band sums its points into its posts, in parallel: every post sums
+/// its points in the points' order, the same sums whatever the threads.
 pub(super) fn rasterise_with(
     n: usize,
     position: impl Fn(usize) -> Point3<f64> + Sync,
@@ -123,63 +126,71 @@ pub(super) fn rasterise_with(
         let r = (super::round_to_i64(p.y / spacing) - r0) as usize;
         r * w + c
     };
-    // The points of each post, in the points' order (a stable counting sort, in parallel:
-    // each chunk of points counts its posts, then writes its points after those of the
-    // chunks before it).
     let cells: Vec<u32> = (0..n).into_par_iter().map(|k| cell_of(&position(k)) as u32).collect();
-    let chunk = n.div_ceil(SORT_CHUNKS);
-    let mut counts: Vec<Vec<u32>> = cells
-        .par_chunks(chunk)
+    let band_posts = w * BAND_ROWS;
+    let bands = h.div_ceil(BAND_ROWS);
+    let band_of = |cell: u32| cell as usize / band_posts;
+    // Each chunk's points per band, then the points' indices band after band, each band's
+    // in the points' order: chunk after chunk, each chunk's in order.
+    let counts: Vec<Vec<usize>> = cells
+        .par_chunks(CHUNK)
         .map(|cs| {
-            let mut count = vec![0u32; w * h];
+            let mut count = vec![0usize; bands];
             for &c in cs {
-                count[c as usize] += 1;
+                count[band_of(c)] += 1;
             }
             count
         })
         .collect();
-    let mut start = vec![0u32; w * h + 1];
-    for i in 0..w * h {
-        let mut at = start[i];
-        for count in counts.iter_mut() {
-            let c = count[i];
-            count[i] = at;
-            at += c;
+    let mut order = vec![0u32; n];
+    let mut band_start = vec![0usize; bands + 1];
+    let mut parts: Vec<Vec<&mut [u32]>> = (0..counts.len()).map(|_| Vec::with_capacity(bands)).collect();
+    let mut rest = &mut order[..];
+    for b in 0..bands {
+        let mut at = band_start[b];
+        for (j, count) in counts.iter().enumerate() {
+            let (part, tail) = std::mem::take(&mut rest).split_at_mut(count[b]);
+            parts[j].push(part);
+            rest = tail;
+            at += count[b];
         }
-        start[i + 1] = at;
+        band_start[b + 1] = at;
     }
-    let order: Vec<std::sync::atomic::AtomicU32> = (0..n).map(|_| std::sync::atomic::AtomicU32::new(0)).collect();
-    cells.par_chunks(chunk).zip(counts.par_iter_mut()).enumerate().for_each(|(j, (cs, next))| {
-        for (k, &c) in cs.iter().enumerate() {
-            let slot = &mut next[c as usize];
-            order[*slot as usize].store((j * chunk + k) as u32, std::sync::atomic::Ordering::Relaxed);
-            *slot += 1;
+    parts.into_par_iter().enumerate().for_each(|(j, mut slices)| {
+        let mut next = vec![0usize; bands];
+        for (k, &c) in cells[j * CHUNK..].iter().take(CHUNK).enumerate() {
+            let b = band_of(c);
+            slices[b][next[b]] = (j * CHUNK + k) as u32;
+            next[b] += 1;
         }
     });
-    drop((cells, counts));
+    drop(counts);
     let mut heights = vec![f32::NAN; w * h];
     let mut count = vec![0.0f32; w * h];
     let mut spread = vec![f32::NAN; w * h];
-    heights.par_chunks_mut(w).zip(count.par_chunks_mut(w)).zip(spread.par_chunks_mut(w)).enumerate().for_each(
-        |(r, ((hr, nr), sr))| {
-            for c in 0..w {
-                let i = r * w + c;
-                let pts = &order[start[i] as usize..start[i + 1] as usize];
-                if pts.is_empty() {
-                    continue;
-                }
-                let (px, py) = (ox + c as f64 * spacing, oy + r as f64 * spacing);
-                let mut cell = Cell::default();
-                for k in pts {
-                    let p = position(k.load(std::sync::atomic::Ordering::Relaxed) as usize);
-                    cell.add(p.x - px, p.y - py, p.z - z_ref);
-                }
-                hr[c] = (cell.height() + z_ref) as f32;
-                nr[c] = cell.n as f32;
-                sr[c] = cell.spread() as f32;
+    heights
+        .par_chunks_mut(band_posts)
+        .zip(count.par_chunks_mut(band_posts))
+        .zip(spread.par_chunks_mut(band_posts))
+        .enumerate()
+        .for_each(|(b, ((hb, nb), sb))| {
+            let first = b * band_posts;
+            let mut sums = vec![Cell::default(); hb.len()];
+            for &k in &order[band_start[b]..band_start[b + 1]] {
+                let k = k as usize;
+                let i = cells[k] as usize;
+                let (px, py) = (ox + (i % w) as f64 * spacing, oy + (i / w) as f64 * spacing);
+                let p = position(k);
+                sums[i - first].add(p.x - px, p.y - py, p.z - z_ref);
             }
-        },
-    );
+            for (i, cell) in sums.iter().enumerate() {
+                if cell.n > 0.0 {
+                    hb[i] = (cell.height() + z_ref) as f32;
+                    nb[i] = cell.n as f32;
+                    sb[i] = cell.spread() as f32;
+                }
+            }
+        });
     let dem = Dem::from_heights(ox, oy, spacing, w, h, heights)?;
     let count = Dem::from_heights(ox, oy, spacing, w, h, count)?;
     let spread = Dem::from_heights(ox, oy, spacing, w, h, spread)?;
