@@ -791,10 +791,19 @@ fn refine_band(level: Level, inp: &Inputs<'_>, y0: usize, disp: &mut [f32], dy: 
     let image = (send - sbase) * w;
     let slot = (fend - fbase) * NF * TILE;
     let Work { factor, state, rimg, simg, sc } = work;
-    state.resize((send - sbase) * NS * w, 0.0);
-    factor.resize(iterations * slot, 0.0);
-    rimg.resize(iterations * image, 0.0);
-    simg.resize(iterations * image, 0.0);
+    for (buffer, len) in [
+        (&mut *state, (send - sbase) * NS * w),
+        (factor, iterations * slot),
+        (rimg, iterations * image),
+        (simg, iterations * image),
+    ] {
+        // A larger band than before gets fresh buffers: growing would copy the old
+        // values, and every value a band reads it has written.
+        if buffer.capacity() < len {
+            *buffer = Vec::with_capacity(len);
+        }
+        buffer.resize(len, 0.0);
+    }
     for (j, st) in state.chunks_exact_mut(NS * w).enumerate() {
         let row = (sbase + j) * w..(sbase + j + 1) * w;
         st.fill(0.0);
