@@ -21,10 +21,9 @@
 //!    the posts the model already knew (the dead-reckoned height drifts; the ground
 //!    does not), then added post by post.
 //! 3. **The fix** ([`WorldModel::localise`]), once the first views are fused, when the
-//!    program brought the corridor's orbital map: the look's own captures (all from
-//!    the look's pose, not the earlier looks of the fused map) registered on it
+//!    program brought the corridor's orbital map: the fused map registered on it
 //!    (`vap_mapping::register`), searched within three sigmas of the estimate; a fix
-//!    the estimate's gate accepts moves the maps with it and the look goes on from the
+//!    the estimate's gate accepts moves the map with it and the look goes on from the
 //!    corrected pose; the answer carries it ([`Seen::fix`]) for the estimator.
 //! 4. **The check** ([`WorldModel::see`]): the hazard map of the fused model and the
 //!    stretch against it (`check_stretch`, the route's pitch and roll limits). Leading
@@ -273,9 +272,6 @@ pub struct WorldModel {
     detour: DetourParams,
     eyes: EyesParams,
     map: Option<LocalMap>,
-    /// The current look's own captures (all from the look's one pose), what a fix
-    /// registers: the fused map also holds earlier looks, placed from earlier estimates.
-    look: Option<LocalMap>,
     /// The orbital map on board (the route corridor Earth sent), if any.
     orbital: Option<std::sync::Arc<vap_dem::Dem>>,
     register: RegisterParams,
@@ -319,7 +315,6 @@ impl WorldModel {
             detour: DetourParams::default(),
             eyes,
             map: None,
-            look: None,
             orbital: None,
             register: RegisterParams::default(),
         })
@@ -330,32 +325,18 @@ impl WorldModel {
         self.orbital = orbital;
     }
 
-    /// Starts a look from `pose`: the captures fused from now on make the look's own map,
-    /// which [`WorldModel::localise`] registers.
-    pub fn start_look(&mut self, pose: &Pose3) -> Result<(), PerceptionError> {
-        self.look = Some(LocalMap::new([pose.x_m, pose.y_m], self.params.half_size_m, self.params.cell_m)?);
-        Ok(())
-    }
-
     /// The absolute fix of the rover standing at `pose` (the estimate, `prior`): the
-    /// look's own map (its captures, all taken from this pose: [`WorldModel::start_look`])
-    /// registered on the orbital map (`vap_mapping::register`). Not the fused map: its
-    /// earlier looks were placed from earlier estimates, and registering them would
-    /// measure those estimates' errors, not this one's (on slipping ground the estimate
-    /// would then trail the rover by the slip of the last looks). The
+    /// fused local map registered on the orbital map (`vap_mapping::register`), the
     /// search window from the estimate's uncertainty (three sigmas, at least
     /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`], its coarse grid at most
     /// [`SEARCH_STEPS`] either side); a fix the estimate's gate refuses is
-    /// refused. An accepted fix moves the look's map and the fused map with it (the look's
-    /// captures were placed from the same wrong pose); the heading's correction is not
-    /// applied to the maps.
+    /// refused. An accepted fix moves the local map with it (the map was placed from
+    /// the same wrong pose); the heading's correction is not applied to the map.
     pub fn localise(&mut self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
         let clock = Stopwatch::start();
         let Some(orbital) = self.orbital.clone() else { return FixAttempt::NoMap };
         let refused = |reason: String| FixAttempt::Refused { reason, compute_ms: 1e3 * clock.elapsed_s() };
-        let Some(look) = self.look.as_ref().filter(|m| m.known_count() > 0) else {
-            return refused("nothing seen in this look".into());
-        };
+        let Some(map) = self.map.as_mut() else { return refused("nothing seen yet".into()) };
         let cov = prior.pose_covariance_matrix();
         let three_sigma_m = 3.0 * prior.sigma_m();
         let step = self.register.coarse_step_m.max(three_sigma_m.min(MAX_SEARCH_M) / SEARCH_STEPS);
@@ -364,7 +345,7 @@ impl WorldModel {
         let yaw_search_deg = ((3.0 * cov[(2, 2)].max(0.0).sqrt().to_degrees() / yaw_step).ceil() * yaw_step)
             .clamp(yaw_step, MAX_YAW_SEARCH_DEG);
         let params = RegisterParams { search_m, coarse_step_m: step, yaw_search_deg, ..self.register.clone() };
-        let registration = match register(&look.dem(), &orbital, [pose.x_m, pose.y_m], &params) {
+        let registration = match register(&map.dem(), &orbital, [pose.x_m, pose.y_m], &params) {
             Ok(r) => r,
             Err(e) => return refused(e.to_string()),
         };
@@ -379,9 +360,7 @@ impl WorldModel {
         if let Err(e) = prior.check(&fix) {
             return refused(format!("the estimate's gate: {e}"));
         }
-        for map in [self.map.as_mut(), self.look.as_mut()].into_iter().flatten() {
-            map.translate(registration.offset_m);
-        }
+        map.translate(registration.offset_m);
         FixAttempt::Accepted { fix, registration: Box::new(registration), compute_ms: 1e3 * clock.elapsed_s() }
     }
 
@@ -473,9 +452,6 @@ impl WorldModel {
             points.iter_mut().for_each(|p| p[2] += shift);
         }
         map.add_points(&points);
-        if let Some(look) = self.look.as_mut() {
-            look.add_points(&points);
-        }
         Ok(Fused { points: points.len(), vertical_shift_m: shift, overlap_posts })
     }
 
@@ -692,11 +668,6 @@ impl LookCycle {
     pub fn captured(&mut self, world: &mut WorldModel, view: View, images: [(u32, u32, Vec<u8>); 3]) -> Next {
         let clock = Stopwatch::start();
         self.views += 1;
-        if self.views == 1
-            && let Err(e) = world.start_look(&self.pose)
-        {
-            return self.fail(format!("starting the look's map: {e}"));
-        }
         if let Err(e) = world.fuse(view, images, &self.pose) {
             return self
                 .fail(format!("capture {} at pan {:.0} tilt {:.0}: {e}", self.views, view.pan_deg, view.tilt_deg));
