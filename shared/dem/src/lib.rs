@@ -244,6 +244,42 @@ impl Dem {
         Some(z00 * (1.0 - u) * (1.0 - v) + z10 * u * (1.0 - v) + z01 * (1.0 - u) * v + z11 * u * v)
     }
 
+    /// Bicubic height at (x, y): Keys' cubic convolution (`a = -1/2`, Catmull-Rom) over
+    /// the 4 x 4 posts around the point, which reproduces quadratic surfaces exactly where
+    /// bilinear interpolation cuts the corners of curved ground (an error of
+    /// `h^2 / 8` times the curvature at a cell's middle). The bilinear height where the
+    /// 4 x 4 posts are not all known or leave the grid; `None` where that is `None` too.
+    pub fn sample_cubic(&self, x: f64, y: f64) -> Option<f64> {
+        let (c0, r0, u, v) = self.cell(x, y)?;
+        if c0 == 0 || r0 == 0 || c0 + 2 >= self.width || r0 + 2 >= self.height {
+            return self.sample(x, y);
+        }
+        let weights = |t: f64| {
+            let (t2, t3) = (t * t, t * t * t);
+            [
+                0.5 * (-t3 + 2.0 * t2 - t),
+                0.5 * (3.0 * t3 - 5.0 * t2 + 2.0),
+                0.5 * (-3.0 * t3 + 4.0 * t2 + t),
+                0.5 * (t3 - t2),
+            ]
+        };
+        let (wu, wv) = (weights(u), weights(v));
+        let mut z = 0.0;
+        for (j, wj) in wv.iter().enumerate() {
+            let row = (r0 + j - 1) * self.width + c0 - 1;
+            let mut along = 0.0;
+            for (i, wi) in wu.iter().enumerate() {
+                let h = self.heights[row + i];
+                if h.is_nan() {
+                    return self.sample(x, y);
+                }
+                along += wi * f64::from(h);
+            }
+            z += wj * along;
+        }
+        Some(z)
+    }
+
     /// Gradient (dz/dx, dz/dy) of the bilinear surface at (x, y).
     pub fn gradient(&self, x: f64, y: f64) -> Option<(f64, f64)> {
         let (c0, r0, u, v) = self.cell(x, y)?;
@@ -393,6 +429,29 @@ fn bad_tag(tag: &'static str, detail: impl Into<String>) -> DemError {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn bicubic_heights_reproduce_curved_ground_and_fall_back_to_bilinear() {
+        // z = 0.1 x^2 - 0.05 x y + 0.2 y on 1 m posts: cubic convolution reproduces it
+        // exactly inside; bilinear is off by h^2 / 8 times the curvature mid-cell.
+        let f = |x: f64, y: f64| 0.1 * x * x - 0.05 * x * y + 0.2 * y;
+        let mut dem =
+            Dem::from_heights(0.0, 0.0, 1.0, 8, 8, (0..64).map(|k| f((k % 8) as f64, (k / 8) as f64) as f32).collect())
+                .unwrap();
+        for (x, y) in [(3.5, 3.5), (2.25, 4.75), (1.0, 1.0), (4.9, 2.1)] {
+            let c = dem.sample_cubic(x, y).unwrap();
+            assert!((c - f(x, y)).abs() < 1e-5, "({x}, {y}): {c} against {}", f(x, y));
+        }
+        let b = dem.sample(3.5, 3.5).unwrap();
+        assert!((b - f(3.5, 3.5) - 0.1 * 2.0 / 8.0).abs() < 1e-5, "bilinear: {b}");
+        // Next to the edge or to an unknown post: the bilinear height; outside: none.
+        assert_eq!(dem.sample_cubic(0.5, 3.5), dem.sample(0.5, 3.5));
+        dem.heights_mut()[5 * 8 + 5] = f32::NAN;
+        assert_eq!(dem.sample_cubic(4.5, 3.5), dem.sample(4.5, 3.5));
+        assert!(dem.sample_cubic(3.5, 3.5).is_some());
+        assert_eq!(dem.sample_cubic(-0.5, 3.0), None);
+        assert_eq!(dem.sample_cubic(5.5, 4.5), None, "next to the unknown post");
+    }
+
     use super::*;
     use std::io::Cursor;
 

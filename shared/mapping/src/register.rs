@@ -13,7 +13,8 @@
 //!    of its posts known): the orbital map (1 m posts from 0.5 m pixels) cannot see
 //!    what is smaller, and the blocks are many fewer points.
 //! 2. **Cost.** For a transform, each sample's residual is its height less the
-//!    orbital map's bilinear height at the transformed position (samples off the
+//!    orbital map's height at the transformed position (bilinear on the coarse grid,
+//!    bicubic on the fine one: `vap_dem::Dem::sample_cubic`; samples off the
 //!    orbital map or next to an unknown post are left out); the median residual is
 //!    the vertical offset (the rover's height drifts and the two maps have
 //!    different datums), taken off; the cost is the mean Huber loss of what is left
@@ -292,6 +293,8 @@ struct Evaluator<'a> {
     centre_m: [f64; 2],
     huber_m: f64,
     needed: usize,
+    /// The orbital map's bicubic heights (`Dem::sample_cubic`) rather than bilinear.
+    cubic: bool,
 }
 
 impl Evaluator<'_> {
@@ -302,7 +305,8 @@ impl Evaluator<'_> {
         for p in self.samples {
             let x = self.centre_m[0] + c * p.dx - s * p.dy + t[0];
             let y = self.centre_m[1] + s * p.dx + c * p.dy + t[1];
-            if let Some(o) = self.orbital.sample(x, y) {
+            let o = if self.cubic { self.orbital.sample_cubic(x, y) } else { self.orbital.sample(x, y) };
+            if let Some(o) = o {
                 scratch.push(p.z - o);
             }
         }
@@ -359,7 +363,14 @@ pub fn register(
         })
         .collect();
     let needed_on_map = ((params.min_overlap * samples.len() as f64).ceil() as usize).max(params.min_samples);
-    let ev = Evaluator { samples: &samples, orbital, centre_m, huber_m: params.huber_m, needed: needed_on_map };
+    let ev = Evaluator {
+        samples: &samples,
+        orbital,
+        centre_m,
+        huber_m: params.huber_m,
+        needed: needed_on_map,
+        cubic: false,
+    };
     let mut scratch = Vec::with_capacity(samples.len());
     let too_few = |scratch: &mut Vec<f64>| {
         let on_map = {
@@ -433,7 +444,10 @@ pub fn register(
     {
         return Err(RegisterError::Ambiguous { distance_m: d, distinctness, needed: params.min_distinctness });
     }
-    // The fine grid around the best, headings at a finer step too.
+    // The fine grid around the best, headings at a finer step too, on the orbital map's
+    // bicubic surface: bilinear heights cut the corners of curved ground, which on a 1 m
+    // map biased a noise-free fix by 0.1 m (`the_fine_search_is_not_biased_by_the_interpolation`).
+    let ev = Evaluator { cubic: true, ..ev };
     let h = params.fine_step_m;
     let m = (step / h).round() as i64;
     let hy = (params.yaw_step_deg / 4.0).to_radians();
@@ -715,5 +729,28 @@ mod tests {
             }
         }
         assert!(taken >= 5, "{taken} fixes taken, {refused} refused");
+    }
+
+    /// Noise-free curved ground, a 1 m orbital map of it and a local map placed from an
+    /// estimate off by a known error: the fix undoes the error to within 0.05 m whatever
+    /// the error. With bilinear heights on the fine grid it was off by 0.14 m (a constant
+    /// 0.1 m along the ground's weakly curved direction, with a sigma of 0.03 m).
+    #[test]
+    fn the_fine_search_is_not_biased_by_the_interpolation() {
+        let f = |x: f64, y: f64| 0.5 * (x / 3.0).sin() * (y / 2.5).cos() + 0.3 * ((x + y) / 1.7).sin();
+        let orbital: Vec<f32> =
+            (0..61 * 61).map(|k| f((k % 61) as f64 - 30.0, (k / 61) as f64 - 30.0) as f32).collect();
+        let orbital = Dem::from_heights(-30.0, -30.0, 1.0, 61, 61, orbital).unwrap();
+        for err in [[0.4, -0.3], [0.0, 0.0], [-0.3, 0.5]] {
+            let estimate = [2.0 + err[0], 1.0 + err[1]];
+            let (ox, oy) = (estimate[0] - 4.0, estimate[1] - 4.0);
+            let local: Vec<f32> = (0..161 * 161)
+                .map(|k| f(ox + 0.05 * (k % 161) as f64 - err[0], oy + 0.05 * (k / 161) as f64 - err[1]) as f32)
+                .collect();
+            let local = Dem::from_heights(ox, oy, 0.05, 161, 161, local).unwrap();
+            let fix = register(&local, &orbital, estimate, &RegisterParams::default()).unwrap();
+            let miss = (fix.offset_m[0] + err[0]).hypot(fix.offset_m[1] + err[1]);
+            assert!(miss < 0.05, "error {err:?}: offset {:?}, {miss:.3} m off", fix.offset_m);
+        }
     }
 }

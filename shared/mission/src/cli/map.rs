@@ -42,6 +42,27 @@ pub enum Command {
     Landmarks(crate::cli::map_layers::LandmarksArgs),
     /// The route network on a DEM: alternatives within pitch, roll and step limits, as GeoJSON.
     Routes(crate::cli::map_routes::RoutesArgs),
+    /// An absolute fix: a local map (e.g. `vap perceive`'s) registered on an orbital DEM.
+    Register(RegisterArgs),
+}
+
+/// Arguments of `vap map register`.
+#[derive(Debug, clap::Args)]
+pub struct RegisterArgs {
+    /// The local elevation map (GeoTIFF, e.g. `vap perceive`'s `local-dem.tif`).
+    #[arg(long)]
+    pub local: PathBuf,
+    /// The orbital DEM (GeoTIFF, e.g. a run's `dem.tif` or `vap map dem`'s).
+    #[arg(long)]
+    pub orbital: PathBuf,
+    /// The rover's position estimate `x,y`, metres: the centre of the search and of the
+    /// heading offset.
+    #[arg(long, allow_hyphen_values = true)]
+    pub at: String,
+    /// Half side of the square of translations searched, metres (default: the
+    /// registration's own).
+    #[arg(long)]
+    pub search: Option<f64>,
 }
 
 /// Sub-pixel refinement (command-line form of [`Refinement`]).
@@ -145,7 +166,41 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Layers(a) => crate::cli::map_layers::run_layers(&a),
         Command::Landmarks(a) => crate::cli::map_layers::run_landmarks(&a),
         Command::Routes(a) => crate::cli::map_routes::run_routes(&a),
+        Command::Register(a) => {
+            println!("{}", register(&a)?);
+            Ok(())
+        }
     }
+}
+
+/// `vap map register`: the registration's JSON line (the fix, or the reason it was refused).
+pub fn register(a: &RegisterArgs) -> anyhow::Result<String> {
+    let local = Dem::read_geotiff(&a.local).with_context(|| format!("--local {}", a.local.display()))?;
+    let orbital = Dem::read_geotiff(&a.orbital).with_context(|| format!("--orbital {}", a.orbital.display()))?;
+    let at: Vec<f64> =
+        a.at.split(',')
+            .map(|v| v.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| anyhow::anyhow!("--at {:?}: expected x,y in metres ({e})", a.at))?;
+    let [x, y] = at[..] else { anyhow::bail!("--at {:?}: expected two numbers, x,y in metres", a.at) };
+    let mut params = vap_mapping::register::RegisterParams::default();
+    if let Some(m) = a.search {
+        params.search_m = m;
+    }
+    Ok(match vap_mapping::register::register(&local, &orbital, [x, y], &params) {
+        Ok(r) => serde_json::json!({
+            "fix": true,
+            "offset_m": r.offset_m,
+            "yaw_deg": r.yaw_rad.to_degrees(),
+            "sigma_m": r.sigma_m,
+            "vertical_m": r.vertical_m,
+            "residual_m": r.residual_m,
+            "samples": r.samples,
+            "distinctness": r.distinctness,
+        }),
+        Err(e) => serde_json::json!({ "fix": false, "refused": e.to_string() }),
+    }
+    .to_string())
 }
 
 /// `<out>-<suffix>.tif` beside `out`.
@@ -396,5 +451,36 @@ mod tests {
                 .unwrap_err());
         assert!(e.contains("all NaN"), "{e}");
         assert!(parse_region("1,1,0,2").unwrap_err().contains("empty"));
+    }
+
+    #[test]
+    fn register_finds_the_estimate_s_error_and_names_bad_positions() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = |x: f64, y: f64| 0.5 * (x / 3.0).sin() * (y / 2.5).cos() + 0.3 * ((x + y) / 1.7).sin();
+        // The orbital map: 1 m posts over 60 m x 60 m.
+        let orbital: Vec<f32> =
+            (0..61 * 61).map(|k| f((k % 61) as f64 - 30.0, (k / 61) as f64 - 30.0) as f32).collect();
+        let orbital = Dem::from_heights(-30.0, -30.0, 1.0, 61, 61, orbital).unwrap();
+        // The rover truly at (2, 1), believing itself at (2.4, 0.7): it places the ground it
+        // sees 0.4 m east and 0.3 m south of where it is (8 m x 8 m at 5 cm).
+        let (truth, estimate) = ([2.0, 1.0], [2.4, 0.7]);
+        let err = [estimate[0] - truth[0], estimate[1] - truth[1]];
+        let (ox, oy) = (estimate[0] - 4.0, estimate[1] - 4.0);
+        let local: Vec<f32> = (0..161 * 161)
+            .map(|k| f(ox + 0.05 * (k % 161) as f64 - err[0], oy + 0.05 * (k / 161) as f64 - err[1]) as f32)
+            .collect();
+        let local = Dem::from_heights(ox, oy, 0.05, 161, 161, local).unwrap();
+        let (lp, op) = (dir.path().join("local.tif"), dir.path().join("orbital.tif"));
+        local.write_geotiff(&lp).unwrap();
+        orbital.write_geotiff(&op).unwrap();
+        let args = |at: &str| RegisterArgs { local: lp.clone(), orbital: op.clone(), at: at.into(), search: Some(2.0) };
+        let v: serde_json::Value = serde_json::from_str(&register(&args("2.4,0.7")).unwrap()).unwrap();
+        assert_eq!(v["fix"], true, "{v}");
+        let t = [v["offset_m"][0].as_f64().unwrap(), v["offset_m"][1].as_f64().unwrap()];
+        assert!((t[0] + err[0]).hypot(t[1] + err[1]) < 0.1, "offset {t:?} for an error {err:?}: {v}");
+        for bad in ["2.4", "2.4,x", "1,2,3"] {
+            let e = register(&args(bad)).unwrap_err().to_string();
+            assert!(e.contains("--at") && e.contains(bad), "{bad}: {e}");
+        }
     }
 }
