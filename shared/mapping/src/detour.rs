@@ -189,7 +189,11 @@ pub fn plan_detour(
                 let aside = cell * (dc as f64).hypot(dr as f64);
                 let q = position(j);
                 let behind = (q[0] - p[0]) * dir[0] + (q[1] - p[1]) * dir[1] < -1e-9;
-                if aside > params.side_m
+                // A detour leads somewhere: never back to the post the rover stands on,
+                // which a stretch that comes back past it (a re-route's way to its branch
+                // point) offers at no cost.
+                if j == start
+                    || aside > params.side_m
                     || behind
                     || cost[j] == u64::MAX
                     || !matches!(hazards.class[j], Traversability::Free | Traversability::Caution)
@@ -225,6 +229,9 @@ pub fn plan_detour(
         })
     };
     let mut pts: Vec<[f64; 2]> = chain.iter().map(|&i| position(i)).collect();
+    if pts.len() < 2 {
+        return Ok(None);
+    }
     pts[0] = start_m;
     *pts.last_mut().expect("the chain holds the goal") = rejoin_m;
     let mut kept = vec![pts[0]];
@@ -271,6 +278,27 @@ mod tests {
         }
         let dem = Dem::from_heights(-6.0, -6.0, cell, n, n, z).unwrap();
         hazard_map(&dem, &TraversabilityParams::default()).unwrap()
+    }
+
+    /// A stretch that comes back past the rover and leaves at 22 degrees off the grid (a
+    /// re-route's way to its branch point and on along the alternative), blocked just
+    /// ahead: the rover's own post, passed again further along, costs nothing to reach
+    /// and was the best rejoin (the grid's 8-connected paths are longer than the route
+    /// that way), a detour of one point on which the look failed with "route stretch: 1
+    /// point(s), at least 2 needed" (missions 0 and 14 of the 0.15 campaign,
+    /// docs/autonomy.md). Never the rejoin now.
+    #[test]
+    fn a_detour_never_rejoins_where_the_rover_stands() {
+        let hz = flat_with_rock([1.2, 0.0], 0.6);
+        let line = [[0.0, 0.0], [0.6, 0.0], [0.0, 0.0], [-3.0, -1.24]];
+        let check = check_stretch(&line, &hz, None, &RouteParams::default()).unwrap();
+        let blocked = check.blocked.expect("the rock blocks the line");
+        let d = plan_detour(&line, blocked.along_m, &hz, &RouteParams::default(), &DetourParams::default())
+            .expect("a detour or none, never an error");
+        if let Some(d) = d {
+            let end = *d.points_m.last().unwrap();
+            assert!(end[0].hypot(end[1]) > 0.15, "a detour back to the rover: {d:?}");
+        }
     }
 
     #[test]
