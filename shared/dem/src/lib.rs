@@ -429,6 +429,9 @@ fn bad_tag(tag: &'static str, detail: impl Into<String>) -> DemError {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use std::io::Cursor;
+
     #[test]
     fn bicubic_heights_reproduce_curved_ground_and_fall_back_to_bilinear() {
         // z = 0.1 x^2 - 0.05 x y + 0.2 y on 1 m posts: cubic convolution reproduces it
@@ -451,9 +454,6 @@ mod tests {
         assert_eq!(dem.sample_cubic(-0.5, 3.0), None);
         assert_eq!(dem.sample_cubic(5.5, 4.5), None, "next to the unknown post");
     }
-
-    use super::*;
-    use std::io::Cursor;
 
     fn plane() -> Dem {
         // z = 0.1 x + 0.2 y + 3, posts every 0.5 m from (-10, 20).

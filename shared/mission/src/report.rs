@@ -437,49 +437,63 @@ fn draw_link(path: &Path, link: &[LinkRecord]) -> DrawResult {
 }
 
 fn draw_localisation(path: &Path, errors: &[(f64, f64)]) -> DrawResult {
-    let t_max = errors.iter().map(|e| e.0).fold(1.0, f64::max);
-    let e_max = errors.iter().map(|e| e.1).fold(0.05, f64::max);
-    let root = BitMapBackend::new(path, (900, 480)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .margin(20)
-        .caption("Localisation: the rover's estimate against the truth", ("sans-serif", 22))
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_max * 1.02, 0.0..e_max * 1.1)?;
-    chart
-        .configure_mesh()
-        .x_desc("mission time (s)")
-        .y_desc("position error (m)")
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
-    chart.draw_series(LineSeries::new(errors.iter().copied(), ESTIMATE.stroke_width(2)))?;
-    chart.draw_series(errors.iter().map(|&p| Circle::new(p, 3, ESTIMATE.filled())))?;
-    root.present()?;
-    Ok(())
+    let chart = OverTime {
+        caption: "Localisation: the rover's estimate against the truth",
+        y_desc: "position error (m)",
+        y_label_px: 60,
+        y_floor: 0.05,
+        line: true,
+    };
+    chart.draw(path, errors)
 }
 
 fn draw_perception(path: &Path, looks: &[(f64, u32)]) -> DrawResult {
-    let t_max = looks.iter().map(|l| l.0).fold(1.0, f64::max);
-    let n_max = looks.iter().map(|l| f64::from(l.1)).fold(1.0, f64::max);
-    let root = BitMapBackend::new(path, (900, 480)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .margin(20)
-        .caption("Perception: the fused local map's known posts after each look", ("sans-serif", 22))
-        .x_label_area_size(40)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0.0..t_max * 1.02, 0.0..n_max * 1.1)?;
-    chart
-        .configure_mesh()
-        .x_desc("mission time (s)")
-        .y_desc("known posts (5 cm)")
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
     let points: Vec<(f64, f64)> = looks.iter().map(|&(t, n)| (t, f64::from(n))).collect();
-    chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, ESTIMATE.filled())))?;
-    root.present()?;
-    Ok(())
+    let chart = OverTime {
+        caption: "Perception: the fused local map's known posts after each look",
+        y_desc: "known posts (5 cm)",
+        y_label_px: 70,
+        y_floor: 1.0,
+        line: false,
+    };
+    chart.draw(path, &points)
+}
+
+/// A quantity against mission time: a dot per value (joined by a line when `line`), the
+/// y axis from 0 to the largest value or `y_floor`.
+struct OverTime {
+    caption: &'static str,
+    y_desc: &'static str,
+    y_label_px: u32,
+    y_floor: f64,
+    line: bool,
+}
+
+impl OverTime {
+    fn draw(&self, path: &Path, points: &[(f64, f64)]) -> DrawResult {
+        let t_max = points.iter().map(|p| p.0).fold(1.0, f64::max);
+        let y_max = points.iter().map(|p| p.1).fold(self.y_floor, f64::max);
+        let root = BitMapBackend::new(path, (900, 480)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(20)
+            .caption(self.caption, ("sans-serif", 22))
+            .x_label_area_size(40)
+            .y_label_area_size(self.y_label_px)
+            .build_cartesian_2d(0.0..t_max * 1.02, 0.0..y_max * 1.1)?;
+        chart
+            .configure_mesh()
+            .x_desc("mission time (s)")
+            .y_desc(self.y_desc)
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        if self.line {
+            chart.draw_series(LineSeries::new(points.iter().copied(), ESTIMATE.stroke_width(2)))?;
+        }
+        chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, ESTIMATE.filled())))?;
+        root.present()?;
+        Ok(())
+    }
 }
 
 fn escape(s: &str) -> String {
