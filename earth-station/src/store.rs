@@ -735,6 +735,26 @@ mod tests {
     }
 
     #[test]
+    fn a_record_read_back_holds_the_very_floats_it_was_stored_with() {
+        // The heading of a telemetry record in a CI run: serde_json's default parser
+        // reads its text back one ulp off, as -9.16130820094452e-8.
+        let dir = tempfile::tempdir().unwrap();
+        let mut st = Store::open(&dir.path().join(FILE_NAME)).unwrap();
+        let yaw_rad = -9.161308200944519e-8;
+        let telemetry = Message::Telemetry {
+            world_from_rover: vap_protocol::Pose2 { x_m: 0.1 + 0.2, y_m: 1.0 / 3.0, yaw_rad },
+            pose_covariance: vap_protocol::PoseCovariance { yaw_yaw_rad2: 7.615446666921963e-5, ..Default::default() },
+            current_task: None,
+            state: vap_protocol::RoverState::Moving,
+            odometry_m: 2.0f64.sqrt(),
+        };
+        let stored = st.received(&Envelope::new(Node::Rover, 9, s(1181.22075), telemetry), s(1241.93165)).unwrap();
+        let read = st.latest("telemetry").unwrap().unwrap();
+        assert_eq!(read, stored);
+        assert_eq!(read.body["Telemetry"]["world_from_rover"]["yaw_rad"].as_f64(), Some(yaw_rad));
+    }
+
+    #[test]
     fn everything_stored_is_there_after_reopening_without_a_clean_close() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(FILE_NAME);
