@@ -957,27 +957,27 @@ pub fn build_dem(
     // Each pixel's point, its position as `f32` offsets from a ground point at the image
     // centre (a tenth of a millimetre at a kilometre) and its gap: 16 bytes a pixel.
     let origin = ray_at_height(&rc1, centre, 0.5 * (lo + hi)).unwrap_or(rays1.origin);
-    // Collected straight into the two vectors, in parallel.
-    let (mut gaps, mut offsets) = (Vec::new(), Vec::new());
-    disp.data
-        .par_iter()
-        .zip(&dy.data)
+    // By rows, in parallel (the pixel's column and row counted, never divided out).
+    let mut gaps = vec![f32::NAN; w * h];
+    let mut offsets = vec![[f32::NAN; 3]; w * h];
+    gaps.par_chunks_mut(w)
+        .zip(offsets.par_chunks_mut(w))
+        .zip(disp.data.par_chunks(w).zip(dy.data.par_chunks(w)))
         .enumerate()
-        .map(|(i, (&d, &b))| {
-            if !d.is_finite() {
-                return (f32::NAN, [f32::NAN; 3]);
-            }
-            let (x, y) = ((i % w) as f64, (i / w) as f64);
-            let d2 = rays2.direction(x - f64::from(d), y + f64::from(b));
-            match midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2) {
-                Some(p) => {
-                    let o = p.position - origin;
-                    (p.gap_m as f32, [o.x as f32, o.y as f32, o.z as f32])
+        .for_each(|(y, ((gap_row, offset_row), (d_row, b_row)))| {
+            let y = y as f64;
+            for (x, (((g, o), &d), &b)) in gap_row.iter_mut().zip(offset_row).zip(d_row).zip(b_row).enumerate() {
+                if !d.is_finite() {
+                    continue;
                 }
-                None => (f32::NAN, [f32::NAN; 3]),
+                let x = x as f64;
+                let d2 = rays2.direction(x - f64::from(d), y + f64::from(b));
+                if let Some(p) = midpoint(rays1.origin, rays1.direction(x, y), rays2.origin, d2) {
+                    let v = p.position - origin;
+                    (*g, *o) = (p.gap_m as f32, [v.x as f32, v.y as f32, v.z as f32]);
+                }
             }
-        })
-        .unzip_into_vecs(&mut gaps, &mut offsets);
+        });
     let p75 = quantile_where(&gaps, |_| true, 0.75);
     let gap_threshold_m = (params.gap_factor * p75).max(0.01 * gsd_m);
     let gap_rejected_px: usize = disp
