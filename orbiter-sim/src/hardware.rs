@@ -840,6 +840,7 @@ mod tests {
             points_m: vec![[from.x_m, from.y_m], [rock.x + 3.0, rock.y]],
             path_index: vec![0, 0],
             need_m: 8.0,
+            turn_in_place_rad: rover::executor::DriveParams::default().turn_in_place_rad,
         };
         let first = hw.truth();
         let sight = look(&mut hw, &mut world, stretch(&first));
@@ -919,7 +920,10 @@ mod tests {
         let world = rover::perception::WorldModel::new(
             mast,
             vap_mapping::local::PerceptionParams::default(),
-            vap_mapping::layers::TraversabilityParams::default(),
+            vap_mapping::layers::TraversabilityParams {
+                clearance_m: 0.3 - rover::perception::CLEARANCE_MARGIN_M,
+                ..Default::default()
+            },
             vap_mapping::routes::RouteParams::default(),
             rover::perception::EyesParams::default(),
         )

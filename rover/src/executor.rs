@@ -708,7 +708,7 @@ impl Executor {
         }
         // Less than this clear and the executor must decide (detour, alternative, safe mode).
         let need_m = self.params.min_progress_m + self.params.stop_margin_m;
-        (Stretch { points_m, path_index, need_m }, reaches_end)
+        (Stretch { points_m, path_index, need_m, turn_in_place_rad: self.params.turn_in_place_rad }, reaches_end)
     }
 
     /// The answer to a look: drive on as far as it is clear (the next look after

@@ -52,7 +52,7 @@ use vap_mapping::detour::{Detour, DetourParams, plan_detour};
 use vap_mapping::layers::{Traversability, TraversabilityParams};
 use vap_mapping::local::{
     Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points, capture_samples,
-    check_stretch, hazard_map_known, world_from_rover,
+    check_stretch, check_turns, hazard_map_known, world_from_rover,
 };
 use vap_mapping::mast::MastCameras;
 use vap_mapping::register::{RegisterParams, Registration, register};
@@ -171,6 +171,9 @@ pub struct Stretch {
     /// Clear ground the executor needs along it to drive on at all, metres: a blockage
     /// nearer than this widens the look and plans a detour.
     pub need_m: f64,
+    /// The executor turns in place where the heading changes by more than this, radians
+    /// (its `turn_in_place_rad`): those turns are checked for the belly pan's sweep.
+    pub turn_in_place_rad: f64,
 }
 
 impl Stretch {
@@ -548,19 +551,41 @@ impl WorldModel {
                 blocked: None,
             }
         };
-        match &check.blocked {
+        // The turns in place along it: the belly pan's corners sweep beyond the footprint.
+        let fine = self.map.as_ref().map(LocalMap::dem);
+        let turns = |points_m: &[[f64; 2]]| match &fine {
+            Some(f) => check_turns(f, &self.rover, pose.yaw_rad, points_m, stretch.turn_in_place_rad),
+            None => Ok(None),
+        };
+        let turn = turns(&stretch.points_m)?;
+        let ahead = check.blocked.map(|b| (start + b.along_m, b));
+        let blocked = match (ahead, turn) {
+            (Some((along, b)), Some(t)) if along < t.along_m => Some((along, b)),
+            (_, Some(t)) => Some((t.along_m, t)),
+            (ahead, None) => ahead,
+        };
+        match blocked {
             None => seen.clear_m = length_m,
-            Some(b) => {
-                let along = start + b.along_m;
+            Some((along, b)) => {
                 // A hazard right where the skipped ground ends borders that ground: none
                 // of it is clear. (Unseen ground there is only the view's edge.)
                 let hazard = !matches!(b.by, BlockedBy::Unknown);
-                seen.clear_m = if hazard && start > 0.0 && b.along_m < step { 0.0 } else { along };
-                seen.blocked = Some(SeenBlock { at_m: b.at_m, along_m: along, by: describe(b) });
+                let bordering = !matches!(b.by, BlockedBy::Turn { .. }) && along - start < step;
+                seen.clear_m = if hazard && start > 0.0 && bordering { 0.0 } else { along };
+                seen.blocked = Some(SeenBlock { at_m: b.at_m, along_m: along, by: describe(&b) });
                 if plan && along < stretch.need_m {
                     let mut detour_params = self.detour.clone();
                     detour_params.standing_m = self.eyes.standing_m;
-                    seen.detour = plan_detour(&stretch.points_m, along, &hz, &self.limits, &detour_params)?;
+                    let detour = plan_detour(&stretch.points_m, along, &hz, &self.limits, &detour_params)?;
+                    // A detour whose own turns would sweep the pan over a rock is none.
+                    seen.detour = match detour {
+                        Some(d) => {
+                            let path: Vec<[f64; 2]> =
+                                std::iter::once(stretch.points_m[0]).chain(d.points_m.iter().copied()).collect();
+                            turns(&path)?.is_none().then_some(d)
+                        }
+                        None => None,
+                    };
                 }
             }
         }
@@ -607,6 +632,9 @@ fn describe(b: &Blockage) -> String {
         BlockedBy::Tilt { pitch_deg, roll_deg } => format!("tilt: pitch {pitch_deg:.1} deg, roll {roll_deg:.1} deg"),
         BlockedBy::OrbitalHazard => "a hazard on the orbital map".into(),
         BlockedBy::Unknown => "unseen ground".into(),
+        BlockedBy::Turn { height_m, turn_deg } => {
+            format!("a rock {height_m:.2} m high in the sweep of a {turn_deg:.0} deg turn in place")
+        }
     }
 }
 

@@ -111,6 +111,9 @@ pub struct TraversabilityParams {
     pub track_m: f64,
     /// Ground clearance under the body, metres.
     pub clearance_m: f64,
+    /// Wheel radius, metres: the belly pan reaches from the front wheels' leading edge
+    /// to the rear wheels' trailing edge ([`TraversabilityParams::belly_half_extent_m`]).
+    pub wheel_radius_m: f64,
     /// Roll limit, degrees.
     pub max_roll_deg: f64,
     /// Pitch limit, degrees.
@@ -125,6 +128,7 @@ impl Default for TraversabilityParams {
             wheelbase_m: 1.2,
             track_m: 1.0,
             clearance_m: 0.3,
+            wheel_radius_m: 0.2,
             max_roll_deg: 25.0,
             max_pitch_deg: 25.0,
             caution_fraction: 0.5,
@@ -138,6 +142,7 @@ impl TraversabilityParams {
         require_positive("wheelbase_m", self.wheelbase_m)?;
         require_positive("track_m", self.track_m)?;
         require_positive("clearance_m", self.clearance_m)?;
+        require_positive("wheel_radius_m", self.wheel_radius_m)?;
         for (name, v) in [("max_roll_deg", self.max_roll_deg), ("max_pitch_deg", self.max_pitch_deg)] {
             if !(v.is_finite() && v > 0.0 && v < 90.0) {
                 return Err(InputError::BadParameter { name, value: v, expected: "in (0, 90) degrees" });
@@ -148,6 +153,13 @@ impl TraversabilityParams {
             return Err(InputError::BadParameter { name: "caution_fraction", value: f, expected: "in (0, 1]" });
         }
         Ok(())
+    }
+
+    /// Half the length and half the width of the belly pan, metres (body frame: along
+    /// and across the heading): from the front wheels' leading edge to the rear wheels'
+    /// trailing edge, between the wheel tracks.
+    pub fn belly_half_extent_m(&self) -> (f64, f64) {
+        (0.5 * self.wheelbase_m + self.wheel_radius_m, 0.5 * self.track_m)
     }
 
     /// The tilt limit on a map (heading unknown): the smaller of roll and pitch limits.

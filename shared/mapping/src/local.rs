@@ -749,6 +749,13 @@ pub enum BlockedBy {
     OrbitalHazard,
     /// Neither map knows the ground there.
     Unknown,
+    /// A rock the belly pan would sweep over in a turn in place there ([`check_turns`]).
+    Turn {
+        /// The rock's height above the ground around the rover, metres.
+        height_m: f64,
+        /// The turn, degrees (counter-clockwise positive).
+        turn_deg: f64,
+    },
 }
 
 /// Where a stretch is blocked.
@@ -861,6 +868,142 @@ pub fn check_stretch(
     Ok(out)
 }
 
+/// Known cells of the fine map within this distance beyond the belly pan's corner
+/// radius give the ground plane of a turn ([`check_turns`]), metres.
+pub const TURN_GROUND_RING_M: f64 = 0.35;
+/// Cells this far above the first plane are left out of the second fit (rocks), metres.
+const TURN_GROUND_ROCK_M: f64 = 0.05;
+/// The fewest known cells a turn's ground plane is fitted on; with fewer, the turn is
+/// not judged.
+const TURN_MIN_CELLS: usize = 30;
+
+/// The turns in place along a polyline (site frame, metres) the rover drives from its
+/// first point with heading `start_yaw_rad`: at every vertex, the first point included,
+/// where the heading changes by more than `min_turn_rad` (the executor turns in place
+/// there, the short way; below it, it drives an arc), the belly pan's sweep over the
+/// fine local map `fine` (a
+/// [`LocalMap::dem`]). Returns the first turn that would sweep the pan over a rock.
+///
+/// **The sweep.** The pan is the rectangle of [`TraversabilityParams::belly_half_extent_m`]
+/// about the vertex; in a turn its corners sweep ground the stretch check never judged
+/// (that check's footprint is a disc of half the wheelbase x track diagonal, the pan's
+/// corners lie beyond it). A known cell blocks when its height above the ground plane
+/// exceeds `rover`'s clearance (the rover's, less its margin for the map's errors,
+/// as for its hazard map) and the pan covers it at some heading of
+/// the turn (sampled every degree) but not at the heading the rover stands at (what is
+/// under the rover now it stands on). The ground plane is a least-squares fit to the
+/// known cells within the pan's corner radius plus [`TURN_GROUND_RING_M`], fitted again
+/// without the cells more than 5 cm above it. Unknown cells do not block (the ground
+/// ahead is the stretch check's); a vertex with fewer than 30 known cells around it is
+/// not judged.
+pub fn check_turns(
+    fine: &Dem,
+    rover: &TraversabilityParams,
+    start_yaw_rad: f64,
+    points_m: &[[f64; 2]],
+    min_turn_rad: f64,
+) -> Result<Option<Blockage>, LocalError> {
+    if !(min_turn_rad.is_finite() && min_turn_rad >= 0.0 && start_yaw_rad.is_finite()) {
+        return Err(LocalError::BadParameter {
+            name: "turn",
+            value: if start_yaw_rad.is_finite() { min_turn_rad } else { start_yaw_rad },
+            expected: "a finite heading and a minimum turn >= 0",
+        });
+    }
+    let limit = rover.clearance_m;
+    let (mut heading, mut along) = (start_yaw_rad, 0.0);
+    for seg in points_m.windows(2) {
+        let (p, q) = (seg[0], seg[1]);
+        let l = (q[0] - p[0]).hypot(q[1] - p[1]);
+        if !(l > 1e-9) {
+            continue;
+        }
+        let out = (q[1] - p[1]).atan2(q[0] - p[0]);
+        let turn = vap_protocol::angle::wrap_pi(out - heading);
+        if turn.abs() > min_turn_rad
+            && let Some((at_m, height_m)) = turn_sweep(fine, rover, limit, p, heading, turn)
+        {
+            return Ok(Some(Blockage {
+                at_m,
+                along_m: along,
+                by: BlockedBy::Turn { height_m, turn_deg: turn.to_degrees() },
+            }));
+        }
+        heading = out;
+        along += l;
+    }
+    Ok(None)
+}
+
+/// The highest cell above `limit` that a turn of `turn_rad` from `yaw_rad` at `centre_m`
+/// sweeps the belly pan over ([`check_turns`]), with its position.
+fn turn_sweep(
+    fine: &Dem,
+    rover: &TraversabilityParams,
+    limit: f64,
+    centre_m: [f64; 2],
+    yaw_rad: f64,
+    turn_rad: f64,
+) -> Option<([f64; 2], f64)> {
+    let (a, b) = rover.belly_half_extent_m();
+    let corner = a.hypot(b);
+    let reach = corner + TURN_GROUND_RING_M;
+    let (x0, y0) = fine.origin();
+    let sp = fine.spacing();
+    let col = |x: f64| ((x - x0) / sp).round();
+    let row = |y: f64| ((y - y0) / sp).round();
+    let (c0, c1) = (col(centre_m[0] - reach).max(0.0) as usize, col(centre_m[0] + reach));
+    let (r0, r1) = (row(centre_m[1] - reach).max(0.0) as usize, row(centre_m[1] + reach));
+    if c1 < 0.0 || r1 < 0.0 {
+        return None;
+    }
+    let (c1, r1) = ((c1 as usize).min(fine.width().saturating_sub(1)), (r1 as usize).min(fine.height().saturating_sub(1)));
+    // Known cells near the vertex, relative to it.
+    let mut cells = Vec::new();
+    for r in r0..=r1 {
+        for c in c0..=c1 {
+            let Some(z) = fine.get(c, r).filter(|z| z.is_finite()) else { continue };
+            let (dx, dy) = (x0 + c as f64 * sp - centre_m[0], y0 + r as f64 * sp - centre_m[1]);
+            if dx.hypot(dy) <= reach {
+                cells.push([dx, dy, f64::from(z)]);
+            }
+        }
+    }
+    let fit = |keep: &dyn Fn(&[f64; 3]) -> bool| {
+        let (mut ata, mut atb, mut n) = (nalgebra::Matrix3::<f64>::zeros(), nalgebra::Vector3::<f64>::zeros(), 0);
+        for c in cells.iter().filter(|c| keep(c)) {
+            let v = nalgebra::Vector3::new(1.0, c[0], c[1]);
+            ata += v * v.transpose();
+            atb += v * c[2];
+            n += 1;
+        }
+        if n < TURN_MIN_CELLS {
+            return None;
+        }
+        ata.lu().solve(&atb)
+    };
+    let first = fit(&|_| true)?;
+    let above = |p: &nalgebra::Vector3<f64>, c: &[f64; 3]| c[2] - (p[0] + p[1] * c[0] + p[2] * c[1]);
+    let plane = fit(&|c| above(&first, c) <= TURN_GROUND_ROCK_M).unwrap_or(first);
+    let inside = |c: &[f64; 3], yaw: f64| {
+        let (s, co) = yaw.sin_cos();
+        let (fwd, left) = (c[0] * co + c[1] * s, -c[0] * s + c[1] * co);
+        fwd.abs() <= a && left.abs() <= b
+    };
+    let steps = (turn_rad.abs().to_degrees().ceil() as usize).max(1);
+    let mut worst: Option<([f64; 2], f64)> = None;
+    for c in &cells {
+        let h = above(&plane, c);
+        if h <= limit || c[0].hypot(c[1]) > corner || inside(c, yaw_rad) || worst.is_some_and(|w| w.1 >= h) {
+            continue;
+        }
+        if (1..=steps).any(|j| inside(c, yaw_rad + turn_rad * j as f64 / steps as f64)) {
+            worst = Some(([centre_m[0] + c[0], centre_m[1] + c[1]], h));
+        }
+    }
+    worst
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -953,6 +1096,60 @@ mod tests {
             |x, y| if (x - 5.0).abs() < 0.2 && (y - 2.0).abs() < 0.2 { 0.5 } else { 0.0 },
         )
         .unwrap()
+    }
+
+    /// 5 cm cells, 4 m x 4 m about the origin on a 10 % slope, a box rock of `height`
+    /// 0.2 m wide centred at (0.6, 0.6), the ground under the pan at yaw 0 unseen.
+    fn rover_beside_a_rock(height: f32) -> Dem {
+        let a = TraversabilityParams::default().belly_half_extent_m();
+        Dem::from_fn(-2.0, -2.0, 0.05, 81, 81, |x, y| {
+            if x.abs() <= a.0 && y.abs() <= a.1 {
+                f32::NAN
+            } else if (x - 0.6).abs() < 0.1 && (y - 0.6).abs() < 0.1 {
+                0.1 * x as f32 + height
+            } else {
+                0.1 * x as f32
+            }
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_turn_in_place_is_blocked_by_a_rock_its_pan_corner_sweeps_and_not_the_other_way() {
+        let rover = TraversabilityParams::default();
+        let rover = TraversabilityParams { clearance_m: 0.22, ..rover };
+        let turn = 0.35;
+        let dem = rover_beside_a_rock(0.27);
+        // Facing east, the rock at the front left corner, outside the pan (0.6 m to the
+        // left of a pan 0.5 m wide) and outside the 0.78 m footprint disc: a quarter
+        // turn to the left swings the front of the pan over it (inside from about 10 deg).
+        let left = check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], turn).unwrap().unwrap();
+        assert_eq!(left.along_m, 0.0);
+        let BlockedBy::Turn { height_m, turn_deg } = left.by else { panic!("{left:?}") };
+        assert!((height_m - 0.27).abs() < 1e-3 && (turn_deg - 90.0).abs() < 1e-9, "{left:?}");
+        assert!((left.at_m[0] - 0.6).abs() <= 0.1 && (left.at_m[1] - 0.6).abs() <= 0.1, "{left:?}");
+        // A turn of 60 deg to the right swings the pan's front away from it.
+        let right = [[0.0, 0.0], [1.0, -3f64.sqrt()]];
+        assert_eq!(check_turns(&dem, &rover, 0.0, &right, turn).unwrap(), None);
+        // Straight on: no turn.
+        assert_eq!(check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [2.0, 0.0]], turn).unwrap(), None);
+        // A rock under the clearance does not block.
+        let low = rover_beside_a_rock(0.2);
+        assert_eq!(check_turns(&low, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], turn).unwrap(), None);
+        // The same turn at a later vertex (east 1 m, then north), the rock 1 m further east.
+        let far = Dem::from_fn(-2.0, -2.0, 0.05, 101, 81, |x, y| {
+            if (x - 1.6).abs() < 0.1 && (y - 0.6).abs() < 0.1 { 0.27 } else { 0.0 }
+        })
+        .unwrap();
+        let at = check_turns(&far, &rover, 0.0, &[[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]], turn).unwrap().unwrap();
+        assert_eq!(at.along_m, 1.0);
+        // A vertex turning less than the executor's turn in place is not judged.
+        let arc = check_turns(&far, &rover, 0.0, &[[0.0, 0.0], [1.0, 0.0], [2.0, 0.3]], turn).unwrap();
+        assert_eq!(arc, None);
+        // Nothing known around: not judged. A bad turn is refused.
+        let unknown = Dem::from_fn(-2.0, -2.0, 0.05, 81, 81, |_, _| f32::NAN).unwrap();
+        assert_eq!(check_turns(&unknown, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], turn).unwrap(), None);
+        assert!(check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], f64::NAN).is_err());
     }
 
     #[test]

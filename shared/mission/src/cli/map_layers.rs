@@ -28,7 +28,7 @@ pub struct LayersArgs {
     /// The DEM (32-bit float GeoTIFF, as `vap world dem` or `vap map dem` write it).
     #[arg(long)]
     pub dem: PathBuf,
-    /// Rover parameters (TOML: wheelbase_m, track_m, clearance_m, max_roll_deg,
+    /// Rover parameters (TOML: wheelbase_m, track_m, clearance_m, wheel_radius_m, max_roll_deg,
     /// max_pitch_deg, caution_fraction); default: the simulator's chassis.
     #[arg(long)]
     pub rover: Option<PathBuf>,
@@ -125,8 +125,8 @@ mod tests {
         let g = vap_terrain::vehicle::RoverGeometry::default();
         let t = TraversabilityParams::default();
         assert_eq!(
-            (t.wheelbase_m, t.track_m, t.clearance_m, t.max_roll_deg, t.max_pitch_deg),
-            (g.wheelbase_m, g.track_m, g.clearance_m, g.max_roll_deg, g.max_pitch_deg)
+            (t.wheelbase_m, t.track_m, t.clearance_m, t.wheel_radius_m, t.max_roll_deg, t.max_pitch_deg),
+            (g.wheelbase_m, g.track_m, g.clearance_m, g.wheel_radius_m, g.max_roll_deg, g.max_pitch_deg)
         );
     }
 
