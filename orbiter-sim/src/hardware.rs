@@ -840,7 +840,7 @@ mod tests {
             points_m: vec![[from.x_m, from.y_m], [rock.x + 3.0, rock.y]],
             path_index: vec![0, 0],
             need_m: 8.0,
-            turn_in_place_rad: rover::executor::DriveParams::default().turn_in_place_rad,
+            turn_in_place_rad: rover::executor::DriveParams::at_speed(0.1).turn_in_place_rad,
         };
         let first = hw.truth();
         let sight = look(&mut hw, &mut world, stretch(&first));

@@ -26,13 +26,18 @@
 //!    the estimate's gate accepts moves the map with it and the look goes on from the
 //!    corrected pose; the answer carries it ([`Seen::fix`]) for the estimator.
 //! 4. **The check** ([`WorldModel::see`]): the hazard map of the fused model and the
-//!    stretch against it (`check_stretch`, the route's pitch and roll limits). Leading
-//!    unknown samples within [`EyesParams::standing_m`] of the rover are skipped (the
-//!    ground under and just ahead of it, which the mast cannot see); any other unknown
-//!    sample blocks. When blocked within the lookahead and the side views were not taken
-//!    yet, two more far views panned [`EyesParams::side_pan_deg`] either side are
-//!    captured and fused, and the check is made again; then, still blocked, a detour
-//!    is planned on the map (`plan_detour`).
+//!    stretch against it (`check_stretch_with_belly`, the route's pitch and roll limits;
+//!    where the footprint disc says hazard by a bump, a step or roughness, the belly pan
+//!    along the heading on the fine map decides when [`EyesParams::min_known_for_belly`]
+//!    of it is known). Leading unknown samples within [`EyesParams::standing_m`] of the
+//!    rover are skipped (the ground under and just ahead of it, which the mast cannot
+//!    see); any other unknown sample blocks. The turns in place along the stretch, the
+//!    first from the rover's heading, are checked for the ground the pan's corners sweep
+//!    (`check_turns`); the nearer of the two blockages is the answer's. When blocked
+//!    within the lookahead and the side views were not taken yet, two more far views
+//!    panned [`EyesParams::side_pan_deg`] either side are captured and fused, and the
+//!    check is made again; then, still blocked, a detour is planned on the map
+//!    (`plan_detour`), and dropped when its own turns would sweep a rock.
 //!
 //! # The worksite ([`WorksiteCycle`])
 //!
@@ -51,8 +56,8 @@ use vap_clock::Stopwatch;
 use vap_mapping::detour::{Detour, DetourParams, plan_detour};
 use vap_mapping::layers::{Traversability, TraversabilityParams};
 use vap_mapping::local::{
-    Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points, capture_samples,
-    check_stretch, check_turns, hazard_map_known, world_from_rover,
+    BellyCheck, Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points,
+    capture_samples, check_stretch, check_stretch_with_belly, check_turns, hazard_map_known, world_from_rover,
 };
 use vap_mapping::mast::MastCameras;
 use vap_mapping::register::{RegisterParams, Registration, register};
@@ -133,6 +138,10 @@ pub struct EyesParams {
     /// posts break a limit (`vap_mapping::local::hazard_map_known`; the map's default is
     /// 0.5): what the rover saw of a rock at the edge of what it saw still stops it.
     pub min_known_for_hazard: f64,
+    /// Where the footprint disc says hazard by a bump, a step or roughness, the belly pan
+    /// along the heading decides when at least this fraction of it is known on the fine
+    /// map (`vap_mapping::local::check_stretch_with_belly`).
+    pub min_known_for_belly: f64,
 }
 
 impl Default for EyesParams {
@@ -146,6 +155,7 @@ impl Default for EyesParams {
             standing_m: 2.0,
             min_overlap_posts: 200,
             min_known_for_hazard: 0.2,
+            min_known_for_belly: 0.8,
         }
     }
 }
@@ -540,8 +550,15 @@ impl WorldModel {
         }
         let start = start.min(length_m);
         let rest = sub_polyline(&stretch.points_m, start);
+        let fine = self.map.as_ref().map(LocalMap::dem);
         let check = if rest.len() >= 2 {
-            check_stretch(&rest, &hz, None, &self.limits)?
+            match &fine {
+                Some(f) => {
+                    let belly = BellyCheck { fine: f, rover: &self.rover, min_known: self.eyes.min_known_for_belly };
+                    check_stretch_with_belly(&rest, &hz, None, &self.limits, &belly)?
+                }
+                None => check_stretch(&rest, &hz, None, &self.limits)?,
+            }
         } else {
             vap_mapping::local::StretchCheck {
                 length_m: 0.0,
@@ -552,7 +569,6 @@ impl WorldModel {
             }
         };
         // The turns in place along it: the belly pan's corners sweep beyond the footprint.
-        let fine = self.map.as_ref().map(LocalMap::dem);
         let turns = |points_m: &[[f64; 2]]| match &fine {
             Some(f) => check_turns(f, &self.rover, pose.yaw_rad, points_m, stretch.turn_in_place_rad),
             None => Ok(None),
@@ -632,6 +648,7 @@ fn describe(b: &Blockage) -> String {
         BlockedBy::Tilt { pitch_deg, roll_deg } => format!("tilt: pitch {pitch_deg:.1} deg, roll {roll_deg:.1} deg"),
         BlockedBy::OrbitalHazard => "a hazard on the orbital map".into(),
         BlockedBy::Unknown => "unseen ground".into(),
+        BlockedBy::Belly { height_m } => format!("a rock {height_m:.2} m high under the belly"),
         BlockedBy::Turn { height_m, turn_deg } => {
             format!("a rock {height_m:.2} m high in the sweep of a {turn_deg:.0} deg turn in place")
         }

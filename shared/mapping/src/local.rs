@@ -64,6 +64,14 @@
 //! the route's limits. Where the local map is unknown, the orbital map's layers decide
 //! (its hazards block); where both are unknown, the stretch is blocked by `unknown`: the
 //! rover looks again before it drives on.
+//!
+//! The footprint is a disc, the same in every direction; the belly pan is a rectangle
+//! along the heading (from the front wheels' leading edge to the rear wheels' trailing
+//! edge, between the tracks). Two checks on the fine map use the pan itself:
+//! [`check_stretch_with_belly`] passes a disc's hazard (bump, step, roughness) when the
+//! pan along the heading is known and nothing under it stands above the clearance (a
+//! rock beside the pan, inside the disc), and [`check_turns`] judges the turns in place,
+//! whose pan corners sweep ground beyond the disc.
 
 use nalgebra::{Isometry3, Point2, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
@@ -749,6 +757,11 @@ pub enum BlockedBy {
     OrbitalHazard,
     /// Neither map knows the ground there.
     Unknown,
+    /// A rock under the belly pan along the heading ([`check_stretch_with_belly`]).
+    Belly {
+        /// The rock's height above the ground plane, metres.
+        height_m: f64,
+    },
     /// A rock the belly pan would sweep over in a turn in place there ([`check_turns`]).
     Turn {
         /// The rock's height above the ground around the rover, metres.
@@ -794,6 +807,49 @@ pub fn check_stretch(
     orbital: Option<&Layers>,
     limits: &RouteParams,
 ) -> Result<StretchCheck, LocalError> {
+    check_stretch_inner(points_m, local, orbital, limits, None)
+}
+
+/// The belly pan judged on the fine map where the footprint disc says hazard
+/// ([`check_stretch_with_belly`]).
+#[derive(Debug, Clone, Copy)]
+pub struct BellyCheck<'a> {
+    /// The fine local map ([`LocalMap::dem`]).
+    pub fine: &'a Dem,
+    /// The rover (its clearance, less the margin for the map's errors, and its pan).
+    pub rover: &'a TraversabilityParams,
+    /// The pan is judged when at least this fraction of its cells is known.
+    pub min_known: f64,
+}
+
+/// [`check_stretch`], with a second opinion where the hazard map's footprint disc says
+/// hazard by a bump, a step or roughness (not by tilt): the belly pan along the
+/// segment's heading on the fine map ([`belly_clearance`]). When at least
+/// `belly.min_known` of the pan is known and nothing under it stands higher than the
+/// clearance above the ground plane, the sample is clear: the disc (half the wheelbase x
+/// track diagonal in every direction) holds rocks beside the pan that the rover passes
+/// and steps over which its wheels climb. A pan over a rock blocks it
+/// ([`BlockedBy::Belly`]); a pan too little known leaves the hazard as it was.
+pub fn check_stretch_with_belly(
+    points_m: &[[f64; 2]],
+    local: &HazardMap,
+    orbital: Option<&Layers>,
+    limits: &RouteParams,
+    belly: &BellyCheck<'_>,
+) -> Result<StretchCheck, LocalError> {
+    if !(belly.min_known > 0.0 && belly.min_known <= 1.0) {
+        return Err(LocalError::BadParameter { name: "min_known", value: belly.min_known, expected: "in (0, 1]" });
+    }
+    check_stretch_inner(points_m, local, orbital, limits, Some(belly))
+}
+
+fn check_stretch_inner(
+    points_m: &[[f64; 2]],
+    local: &HazardMap,
+    orbital: Option<&Layers>,
+    limits: &RouteParams,
+    belly: Option<&BellyCheck<'_>>,
+) -> Result<StretchCheck, LocalError> {
     if points_m.len() < 2 {
         return Err(LocalError::BadStretch(format!("{} point(s), at least 2 needed", points_m.len())));
     }
@@ -835,13 +891,26 @@ pub fn check_stretch(
                 (Traversability::Hazard, Some(i)) => {
                     let l = &local.layers;
                     let v = |d: &Dem| f64::from(d.heights()[i]);
-                    blocked(BlockedBy::LocalHazard {
-                        cause: local.cause[i],
-                        step_m: v(&l.step_m),
-                        bump_m: v(&l.bump_m),
-                        roughness_m: v(&l.roughness_m),
-                        slope_deg: v(&l.slope_deg),
-                    })
+                    let pan = belly
+                        .filter(|_| local.cause[i] & cause::TILT == 0)
+                        .and_then(|b| belly_clearance(b.fine, b.rover, at, yaw).map(|c| (b, c)))
+                        .filter(|(b, c)| c.known_fraction >= b.min_known);
+                    match pan {
+                        Some((b, c)) if c.highest_m.is_some_and(|h| h > b.rover.clearance_m) => {
+                            blocked(BlockedBy::Belly { height_m: c.highest_m.unwrap_or(f64::NAN) })
+                        }
+                        Some(_) => {
+                            out.local_m += part;
+                            None
+                        }
+                        None => blocked(BlockedBy::LocalHazard {
+                            cause: local.cause[i],
+                            step_m: v(&l.step_m),
+                            bump_m: v(&l.bump_m),
+                            roughness_m: v(&l.roughness_m),
+                            slope_deg: v(&l.slope_deg),
+                        }),
+                    }
                 }
                 (_, Some(i)) => {
                     let g = &local.layers.gradient;
@@ -915,7 +984,7 @@ pub fn check_turns(
     for seg in points_m.windows(2) {
         let (p, q) = (seg[0], seg[1]);
         let l = (q[0] - p[0]).hypot(q[1] - p[1]);
-        if !(l > 1e-9) {
+        if l.is_nan() || l <= 1e-9 {
             continue;
         }
         let out = (q[1] - p[1]).atan2(q[0] - p[0]);
@@ -947,44 +1016,7 @@ fn turn_sweep(
 ) -> Option<([f64; 2], f64)> {
     let (a, b) = rover.belly_half_extent_m();
     let corner = a.hypot(b);
-    let reach = corner + TURN_GROUND_RING_M;
-    let (x0, y0) = fine.origin();
-    let sp = fine.spacing();
-    let col = |x: f64| ((x - x0) / sp).round();
-    let row = |y: f64| ((y - y0) / sp).round();
-    let (c0, c1) = (col(centre_m[0] - reach).max(0.0) as usize, col(centre_m[0] + reach));
-    let (r0, r1) = (row(centre_m[1] - reach).max(0.0) as usize, row(centre_m[1] + reach));
-    if c1 < 0.0 || r1 < 0.0 {
-        return None;
-    }
-    let (c1, r1) = ((c1 as usize).min(fine.width().saturating_sub(1)), (r1 as usize).min(fine.height().saturating_sub(1)));
-    // Known cells near the vertex, relative to it.
-    let mut cells = Vec::new();
-    for r in r0..=r1 {
-        for c in c0..=c1 {
-            let Some(z) = fine.get(c, r).filter(|z| z.is_finite()) else { continue };
-            let (dx, dy) = (x0 + c as f64 * sp - centre_m[0], y0 + r as f64 * sp - centre_m[1]);
-            if dx.hypot(dy) <= reach {
-                cells.push([dx, dy, f64::from(z)]);
-            }
-        }
-    }
-    let fit = |keep: &dyn Fn(&[f64; 3]) -> bool| {
-        let (mut ata, mut atb, mut n) = (nalgebra::Matrix3::<f64>::zeros(), nalgebra::Vector3::<f64>::zeros(), 0);
-        for c in cells.iter().filter(|c| keep(c)) {
-            let v = nalgebra::Vector3::new(1.0, c[0], c[1]);
-            ata += v * v.transpose();
-            atb += v * c[2];
-            n += 1;
-        }
-        if n < TURN_MIN_CELLS {
-            return None;
-        }
-        ata.lu().solve(&atb)
-    };
-    let first = fit(&|_| true)?;
-    let above = |p: &nalgebra::Vector3<f64>, c: &[f64; 3]| c[2] - (p[0] + p[1] * c[0] + p[2] * c[1]);
-    let plane = fit(&|c| above(&first, c) <= TURN_GROUND_ROCK_M).unwrap_or(first);
+    let patch = GroundPatch::around(fine, centre_m, corner + TURN_GROUND_RING_M)?;
     let inside = |c: &[f64; 3], yaw: f64| {
         let (s, co) = yaw.sin_cos();
         let (fwd, left) = (c[0] * co + c[1] * s, -c[0] * s + c[1] * co);
@@ -992,8 +1024,8 @@ fn turn_sweep(
     };
     let steps = (turn_rad.abs().to_degrees().ceil() as usize).max(1);
     let mut worst: Option<([f64; 2], f64)> = None;
-    for c in &cells {
-        let h = above(&plane, c);
+    for c in &patch.cells {
+        let h = patch.above(c);
         if h <= limit || c[0].hypot(c[1]) > corner || inside(c, yaw_rad) || worst.is_some_and(|w| w.1 >= h) {
             continue;
         }
@@ -1002,6 +1034,107 @@ fn turn_sweep(
         }
     }
     worst
+}
+
+/// The known cells of a fine map around a point and the ground plane under them: a
+/// least-squares plane, fitted again without the cells more than [`TURN_GROUND_ROCK_M`]
+/// above the first (the rocks). Heights above it are what would stand under the belly.
+struct GroundPatch {
+    /// `[dx, dy, z]` of each known cell within the radius, relative to the centre.
+    cells: Vec<[f64; 3]>,
+    /// `z = p0 + p1 dx + p2 dy`.
+    plane: nalgebra::Vector3<f64>,
+}
+
+impl GroundPatch {
+    /// `None` when fewer than [`TURN_MIN_CELLS`] cells are known within `radius_m`.
+    fn around(fine: &Dem, centre_m: [f64; 2], radius_m: f64) -> Option<Self> {
+        let (x0, y0) = fine.origin();
+        let sp = fine.spacing();
+        let index = |v: f64, v0: f64, n: usize| (((v - v0) / sp).round().max(0.0) as usize).min(n.saturating_sub(1));
+        let (c0, c1) =
+            (index(centre_m[0] - radius_m, x0, fine.width()), index(centre_m[0] + radius_m, x0, fine.width()));
+        let (r0, r1) =
+            (index(centre_m[1] - radius_m, y0, fine.height()), index(centre_m[1] + radius_m, y0, fine.height()));
+        let mut cells = Vec::new();
+        for r in r0..=r1 {
+            for c in c0..=c1 {
+                let Some(z) = fine.get(c, r).filter(|z| z.is_finite()) else { continue };
+                let (dx, dy) = (x0 + c as f64 * sp - centre_m[0], y0 + r as f64 * sp - centre_m[1]);
+                if dx.hypot(dy) <= radius_m {
+                    cells.push([dx, dy, f64::from(z)]);
+                }
+            }
+        }
+        let fit = |keep: &dyn Fn(&[f64; 3]) -> bool| {
+            let (mut ata, mut atb, mut n) = (nalgebra::Matrix3::<f64>::zeros(), nalgebra::Vector3::<f64>::zeros(), 0);
+            for c in cells.iter().filter(|c| keep(c)) {
+                let v = nalgebra::Vector3::new(1.0, c[0], c[1]);
+                ata += v * v.transpose();
+                atb += v * c[2];
+                n += 1;
+            }
+            if n < TURN_MIN_CELLS {
+                return None;
+            }
+            ata.lu().solve(&atb)
+        };
+        let above = |p: &nalgebra::Vector3<f64>, c: &[f64; 3]| c[2] - (p[0] + p[1] * c[0] + p[2] * c[1]);
+        let first = fit(&|_| true)?;
+        let plane = fit(&|c| above(&first, c) <= TURN_GROUND_ROCK_M).unwrap_or(first);
+        Some(GroundPatch { cells, plane })
+    }
+
+    /// A cell's height above the ground plane, metres.
+    fn above(&self, c: &[f64; 3]) -> f64 {
+        c[2] - (self.plane[0] + self.plane[1] * c[0] + self.plane[2] * c[1])
+    }
+}
+
+/// The belly pan standing at `centre_m` with heading `yaw_rad` on the fine map: the
+/// highest known cell under it above the ground plane ([`GroundPatch`], fitted within
+/// the pan's corner radius plus [`TURN_GROUND_RING_M`]) with its position, and the
+/// fraction of the pan's cells known. `None` when the ground plane cannot be fitted.
+pub fn belly_clearance(
+    fine: &Dem,
+    rover: &TraversabilityParams,
+    centre_m: [f64; 2],
+    yaw_rad: f64,
+) -> Option<BellyClearance> {
+    let (a, b) = rover.belly_half_extent_m();
+    let patch = GroundPatch::around(fine, centre_m, a.hypot(b) + TURN_GROUND_RING_M)?;
+    let (s, co) = yaw_rad.sin_cos();
+    let (mut known, mut highest) = (0usize, None::<([f64; 2], f64)>);
+    for c in &patch.cells {
+        let (fwd, left) = (c[0] * co + c[1] * s, -c[0] * s + c[1] * co);
+        if fwd.abs() > a || left.abs() > b {
+            continue;
+        }
+        known += 1;
+        let h = patch.above(c);
+        if highest.is_none_or(|w| h > w.1) {
+            highest = Some(([centre_m[0] + c[0], centre_m[1] + c[1]], h));
+        }
+    }
+    let cell = fine.spacing();
+    let cells_in_pan = (2.0 * a / cell) * (2.0 * b / cell);
+    Some(BellyClearance {
+        highest_m: highest.map(|h| h.1),
+        at_m: highest.map(|h| h.0),
+        known_fraction: (known as f64 / cells_in_pan).min(1.0),
+    })
+}
+
+/// What stands under the belly pan at a pose ([`belly_clearance`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BellyClearance {
+    /// Height of the highest known cell under the pan above the ground plane, metres
+    /// (`None`: no cell under the pan is known).
+    pub highest_m: Option<f64>,
+    /// Its position, site frame, metres.
+    pub at_m: Option<[f64; 2]>,
+    /// Fraction of the pan's cells that are known.
+    pub known_fraction: f64,
 }
 
 #[cfg(test)]
@@ -1096,6 +1229,49 @@ mod tests {
             |x, y| if (x - 5.0).abs() < 0.2 && (y - 2.0).abs() < 0.2 { 0.5 } else { 0.0 },
         )
         .unwrap()
+    }
+
+    #[test]
+    fn the_belly_pan_passes_a_rock_beside_it_that_the_footprint_disc_holds_and_not_one_under_it() {
+        let rover = TraversabilityParams { clearance_m: 0.22, ..TraversabilityParams::default() };
+        let limits = RouteParams::default();
+        // A box rock 0.35 m high, 0.2 m wide, its centre 0.7 m beside the line y = 2:
+        // inside the footprint disc (0.78 m), outside the pan (0.5 m half width).
+        let ground = |rock_y: f64| {
+            move |x: f64, y: f64| if (x - 4.0).abs() < 0.1 && (y - rock_y).abs() < 0.1 { 0.35 } else { 0.0 }
+        };
+        let side = ground(2.7);
+        let fine = Dem::from_fn(0.0, 0.0, 0.05, 161, 81, |x, y| side(x, y) as f32).unwrap();
+        let hz = hazard_map(&Dem::from_fn(0.0, 0.0, 0.15, 54, 27, |x, y| side(x, y) as f32).unwrap(), &rover).unwrap();
+        let line = [[1.0, 2.0], [7.0, 2.0]];
+        let disc = check_stretch(&line, &hz, None, &limits).unwrap();
+        assert!(matches!(disc.blocked.as_ref().map(|b| &b.by), Some(BlockedBy::LocalHazard { .. })), "{disc:?}");
+        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8 };
+        let pan = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap();
+        assert_eq!(pan.blocked, None, "{pan:?}");
+        assert!((pan.local_m - 6.0).abs() < 1e-9);
+        // The same rock 0.3 m beside the line is under the pan.
+        let under = ground(2.3);
+        let fine = Dem::from_fn(0.0, 0.0, 0.05, 161, 81, |x, y| under(x, y) as f32).unwrap();
+        let hz = hazard_map(&Dem::from_fn(0.0, 0.0, 0.15, 54, 27, |x, y| under(x, y) as f32).unwrap(), &rover).unwrap();
+        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8 };
+        let b = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap().blocked.unwrap();
+        let BlockedBy::Belly { height_m } = b.by else { panic!("{b:?}") };
+        assert!((height_m - 0.35).abs() < 1e-3, "{b:?}");
+        // Blocked where the disc first holds it (0.62 m from the rock's centre), before
+        // the pan's front edge, 0.8 m ahead of the rover's centre, is over the rock's.
+        assert!((b.at_m[0] - 3.4).abs() < 1e-9 && b.at_m[0] + 0.8 < 4.0 + 0.25, "{b:?}");
+        // A pan too little known leaves the disc's hazard.
+        let holes = Dem::from_fn(0.0, 0.0, 0.05, 161, 81, |x, y| {
+            if (x * 20.0).round() as i64 % 2 == 0 { f32::NAN } else { side(x, y) as f32 }
+        })
+        .unwrap();
+        let hz = hazard_map(&Dem::from_fn(0.0, 0.0, 0.15, 54, 27, |x, y| side(x, y) as f32).unwrap(), &rover).unwrap();
+        let belly = BellyCheck { fine: &holes, rover: &rover, min_known: 0.8 };
+        let c = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap();
+        assert!(matches!(c.blocked.map(|b| b.by), Some(BlockedBy::LocalHazard { .. })));
+        let bad = BellyCheck { min_known: 0.0, ..belly };
+        assert!(check_stretch_with_belly(&line, &hz, None, &limits, &bad).is_err());
     }
 
     /// 5 cm cells, 4 m x 4 m about the origin on a 10 % slope, a box rock of `height`
