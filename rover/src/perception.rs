@@ -57,7 +57,7 @@ use vap_mapping::detour::{Detour, DetourParams, plan_detour};
 use vap_mapping::layers::{Traversability, TraversabilityParams};
 use vap_mapping::local::{
     BellyCheck, Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points,
-    capture_samples, check_stretch, check_stretch_with_belly, check_turns, hazard_map_known, world_from_rover,
+    capture_samples, check_stretch_with_belly, check_turns, hazard_map_known, world_from_rover,
 };
 use vap_mapping::mast::MastCameras;
 use vap_mapping::register::{RegisterParams, Registration, register};
@@ -533,7 +533,7 @@ impl WorldModel {
             compute_ms: 0.0,
             fix: FixAttempt::NoMap,
         };
-        let Some(hz) = self.hazards()? else {
+        let (Some(hz), Some(fine)) = (self.hazards()?, self.map.as_ref().map(LocalMap::dem)) else {
             seen.blocked = Some(SeenBlock { at_m: stretch.points_m[0], along_m: 0.0, by: "nothing seen yet".into() });
             return Ok(seen);
         };
@@ -550,15 +550,9 @@ impl WorldModel {
         }
         let start = start.min(length_m);
         let rest = sub_polyline(&stretch.points_m, start);
-        let fine = self.map.as_ref().map(LocalMap::dem);
         let check = if rest.len() >= 2 {
-            match &fine {
-                Some(f) => {
-                    let belly = BellyCheck { fine: f, rover: &self.rover, min_known: self.eyes.min_known_for_belly };
-                    check_stretch_with_belly(&rest, &hz, None, &self.limits, &belly)?
-                }
-                None => check_stretch(&rest, &hz, None, &self.limits)?,
-            }
+            let belly = BellyCheck { fine: &fine, rover: &self.rover, min_known: self.eyes.min_known_for_belly };
+            check_stretch_with_belly(&rest, &hz, None, &self.limits, &belly)?
         } else {
             vap_mapping::local::StretchCheck {
                 length_m: 0.0,
@@ -569,10 +563,8 @@ impl WorldModel {
             }
         };
         // The turns in place along it: the belly pan's corners sweep beyond the footprint.
-        let turns = |points_m: &[[f64; 2]]| match &fine {
-            Some(f) => check_turns(f, &self.rover, pose.yaw_rad, points_m, stretch.turn_in_place_rad),
-            None => Ok(None),
-        };
+        let turns =
+            |points_m: &[[f64; 2]]| check_turns(&fine, &self.rover, pose.yaw_rad, points_m, stretch.turn_in_place_rad);
         let turn = turns(&stretch.points_m)?;
         let ahead = check.blocked.map(|b| (start + b.along_m, b));
         let blocked = match (ahead, turn) {

@@ -938,13 +938,14 @@ fn check_stretch_inner(
 }
 
 /// Known cells of the fine map within this distance beyond the belly pan's corner
-/// radius give the ground plane of a turn ([`check_turns`]), metres.
-pub const TURN_GROUND_RING_M: f64 = 0.35;
+/// radius give the ground plane under the pan ([`check_turns`], [`belly_clearance`]),
+/// metres.
+pub const GROUND_RING_M: f64 = 0.35;
 /// Cells this far above the first plane are left out of the second fit (rocks), metres.
-const TURN_GROUND_ROCK_M: f64 = 0.05;
-/// The fewest known cells a turn's ground plane is fitted on; with fewer, the turn is
-/// not judged.
-const TURN_MIN_CELLS: usize = 30;
+const GROUND_ROCK_M: f64 = 0.05;
+/// The fewest known cells the ground plane under the pan is fitted on; with fewer,
+/// the pan is not judged.
+const GROUND_MIN_CELLS: usize = 30;
 
 /// The turns in place along a polyline (site frame, metres) the rover drives from its
 /// first point with heading `start_yaw_rad`: at every vertex, the first point included,
@@ -961,7 +962,7 @@ const TURN_MIN_CELLS: usize = 30;
 /// as for its hazard map) and the pan covers it at some heading of
 /// the turn (sampled every degree) but not at the heading the rover stands at (what is
 /// under the rover now it stands on). The ground plane is a least-squares fit to the
-/// known cells within the pan's corner radius plus [`TURN_GROUND_RING_M`], fitted again
+/// known cells within the pan's corner radius plus [`GROUND_RING_M`], fitted again
 /// without the cells more than 5 cm above it. Unknown cells do not block (the ground
 /// ahead is the stretch check's); a vertex with fewer than 30 known cells around it is
 /// not judged.
@@ -1016,12 +1017,8 @@ fn turn_sweep(
 ) -> Option<([f64; 2], f64)> {
     let (a, b) = rover.belly_half_extent_m();
     let corner = a.hypot(b);
-    let patch = GroundPatch::around(fine, centre_m, corner + TURN_GROUND_RING_M)?;
-    let inside = |c: &[f64; 3], yaw: f64| {
-        let (s, co) = yaw.sin_cos();
-        let (fwd, left) = (c[0] * co + c[1] * s, -c[0] * s + c[1] * co);
-        fwd.abs() <= a && left.abs() <= b
-    };
+    let patch = GroundPatch::around(fine, centre_m, corner + GROUND_RING_M)?;
+    let inside = |c: &[f64; 3], yaw: f64| under_pan(c, yaw, (a, b));
     let steps = (turn_rad.abs().to_degrees().ceil() as usize).max(1);
     let mut worst: Option<([f64; 2], f64)> = None;
     for c in &patch.cells {
@@ -1037,7 +1034,7 @@ fn turn_sweep(
 }
 
 /// The known cells of a fine map around a point and the ground plane under them: a
-/// least-squares plane, fitted again without the cells more than [`TURN_GROUND_ROCK_M`]
+/// least-squares plane, fitted again without the cells more than [`GROUND_ROCK_M`]
 /// above the first (the rocks). Heights above it are what would stand under the belly.
 struct GroundPatch {
     /// `[dx, dy, z]` of each known cell within the radius, relative to the centre.
@@ -1047,7 +1044,7 @@ struct GroundPatch {
 }
 
 impl GroundPatch {
-    /// `None` when fewer than [`TURN_MIN_CELLS`] cells are known within `radius_m`.
+    /// `None` when fewer than [`GROUND_MIN_CELLS`] cells are known within `radius_m`.
     fn around(fine: &Dem, centre_m: [f64; 2], radius_m: f64) -> Option<Self> {
         let (x0, y0) = fine.origin();
         let sp = fine.spacing();
@@ -1074,14 +1071,14 @@ impl GroundPatch {
                 atb += v * c[2];
                 n += 1;
             }
-            if n < TURN_MIN_CELLS {
+            if n < GROUND_MIN_CELLS {
                 return None;
             }
             ata.lu().solve(&atb)
         };
         let above = |p: &nalgebra::Vector3<f64>, c: &[f64; 3]| c[2] - (p[0] + p[1] * c[0] + p[2] * c[1]);
         let first = fit(&|_| true)?;
-        let plane = fit(&|c| above(&first, c) <= TURN_GROUND_ROCK_M).unwrap_or(first);
+        let plane = fit(&|c| above(&first, c) <= GROUND_ROCK_M).unwrap_or(first);
         Some(GroundPatch { cells, plane })
     }
 
@@ -1093,7 +1090,7 @@ impl GroundPatch {
 
 /// The belly pan standing at `centre_m` with heading `yaw_rad` on the fine map: the
 /// highest known cell under it above the ground plane ([`GroundPatch`], fitted within
-/// the pan's corner radius plus [`TURN_GROUND_RING_M`]) with its position, and the
+/// the pan's corner radius plus [`GROUND_RING_M`]), and the
 /// fraction of the pan's cells known. `None` when the ground plane cannot be fitted.
 pub fn belly_clearance(
     fine: &Dem,
@@ -1102,27 +1099,24 @@ pub fn belly_clearance(
     yaw_rad: f64,
 ) -> Option<BellyClearance> {
     let (a, b) = rover.belly_half_extent_m();
-    let patch = GroundPatch::around(fine, centre_m, a.hypot(b) + TURN_GROUND_RING_M)?;
-    let (s, co) = yaw_rad.sin_cos();
-    let (mut known, mut highest) = (0usize, None::<([f64; 2], f64)>);
-    for c in &patch.cells {
-        let (fwd, left) = (c[0] * co + c[1] * s, -c[0] * s + c[1] * co);
-        if fwd.abs() > a || left.abs() > b {
-            continue;
-        }
+    let patch = GroundPatch::around(fine, centre_m, a.hypot(b) + GROUND_RING_M)?;
+    let (mut known, mut highest) = (0usize, None::<f64>);
+    for c in patch.cells.iter().filter(|c| under_pan(c, yaw_rad, (a, b))) {
         known += 1;
         let h = patch.above(c);
-        if highest.is_none_or(|w| h > w.1) {
-            highest = Some(([centre_m[0] + c[0], centre_m[1] + c[1]], h));
-        }
+        highest = Some(highest.map_or(h, |w| w.max(h)));
     }
     let cell = fine.spacing();
     let cells_in_pan = (2.0 * a / cell) * (2.0 * b / cell);
-    Some(BellyClearance {
-        highest_m: highest.map(|h| h.1),
-        at_m: highest.map(|h| h.0),
-        known_fraction: (known as f64 / cells_in_pan).min(1.0),
-    })
+    Some(BellyClearance { highest_m: highest, known_fraction: (known as f64 / cells_in_pan).min(1.0) })
+}
+
+/// Whether a cell `[dx, dy, _]` relative to the rover's centre lies under the belly pan
+/// of half extents `(along, across)` at heading `yaw_rad`.
+fn under_pan(c: &[f64; 3], yaw_rad: f64, (along, across): (f64, f64)) -> bool {
+    let (s, co) = yaw_rad.sin_cos();
+    let (fwd, left) = (c[0] * co + c[1] * s, -c[0] * s + c[1] * co);
+    fwd.abs() <= along && left.abs() <= across
 }
 
 /// What stands under the belly pan at a pose ([`belly_clearance`]).
@@ -1131,8 +1125,6 @@ pub struct BellyClearance {
     /// Height of the highest known cell under the pan above the ground plane, metres
     /// (`None`: no cell under the pan is known).
     pub highest_m: Option<f64>,
-    /// Its position, site frame, metres.
-    pub at_m: Option<[f64; 2]>,
     /// Fraction of the pan's cells that are known.
     pub known_fraction: f64,
 }
