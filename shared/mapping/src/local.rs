@@ -537,7 +537,7 @@ fn remove_speckles(depth: &mut vap_vision::FloatMap, k: f64, min_px: usize) {
     let to_disparity = |z: f32| (k / f64::from(z)) as f32;
     let mut disp = depth.clone();
     disp.data.iter_mut().for_each(|v| *v = to_disparity(*v));
-    crate::orbital::remove_small_components(&mut disp, min_px);
+    vap_vision::speckle::remove_small_components(&mut disp, min_px);
     for (z, d) in depth.data.iter_mut().zip(&disp.data) {
         if d.is_nan() {
             *z = f32::NAN;

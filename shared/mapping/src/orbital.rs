@@ -67,6 +67,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use vap_dem::{Dem, DemError};
 use vap_geometry::{Camera, Rectification, RectifyError, RectifyMaps};
+use vap_vision::speckle::remove_small_components;
 use vap_vision::{Criterion, Direction, FloatMap, GrayImage, MatchParams, VisionError};
 
 pub use raster::fill_gaps;
@@ -582,117 +583,6 @@ fn window_inside(mask: &[u8], width: usize, height: usize, w: usize) -> Vec<bool
         }
     });
     ok
-}
-
-/// Removes 4-connected components (neighbours within 1 px of disparity) smaller than
-/// `min_size` pixels; returns how many pixels were removed. Bands of rows are flood-filled
-/// in parallel (each component of a band labelled by its first pixel), the labels that
-/// meet across band boundaries joined (union-find), then the small components removed:
-/// the same components as one flood fill of the whole map, whatever the bands.
-pub(crate) fn remove_small_components(disp: &mut FloatMap, min_size: usize) -> usize {
-    const NONE: u32 = u32::MAX;
-    let (w, h) = (disp.width, disp.height);
-    if w == 0 || h == 0 {
-        return 0;
-    }
-    let linked = |a: f32, b: f32| a.is_finite() && b.is_finite() && (a - b).abs() <= 1.0;
-    let band = h.div_ceil(4 * rayon::current_num_threads().max(1)).max(16);
-    let data = &disp.data;
-    // Per band: each pixel's component, numbered in the band from 0, and their sizes.
-    let mut label = vec![NONE; w * h];
-    let sizes: Vec<Vec<u32>> = label
-        .par_chunks_mut(band * w)
-        .enumerate()
-        .map(|(k, lab)| {
-            let base = k * band * w;
-            let n = lab.len();
-            let mut stack = Vec::new();
-            let mut sizes = Vec::new();
-            for start in 0..n {
-                if lab[start] != NONE || !data[base + start].is_finite() {
-                    continue;
-                }
-                let id = sizes.len() as u32;
-                lab[start] = id;
-                stack.push(start);
-                let mut count = 0u32;
-                while let Some(i) = stack.pop() {
-                    count += 1;
-                    let (x, d) = (i % w, data[base + i]);
-                    let mut visit = |j: usize| {
-                        if lab[j] == NONE && linked(data[base + j], d) {
-                            lab[j] = id;
-                            stack.push(j);
-                        }
-                    };
-                    if x > 0 {
-                        visit(i - 1);
-                    }
-                    if x + 1 < w {
-                        visit(i + 1);
-                    }
-                    if i >= w {
-                        visit(i - w);
-                    }
-                    if i + w < n {
-                        visit(i + w);
-                    }
-                }
-                sizes.push(count);
-            }
-            sizes
-        })
-        .collect();
-    // Components numbered over the whole map: band `k`'s from `first[k]`.
-    let mut first = vec![0u32; sizes.len() + 1];
-    for (k, s) in sizes.iter().enumerate() {
-        first[k + 1] = first[k] + s.len() as u32;
-    }
-    let global = |i: usize| first[i / w / band] + label[i];
-    // Join the components across the band boundaries (roots: the smallest number).
-    fn find(parent: &mut [u32], mut a: u32) -> u32 {
-        while parent[a as usize] != a {
-            let up = parent[parent[a as usize] as usize];
-            parent[a as usize] = up;
-            a = up;
-        }
-        a
-    }
-    let mut parent: Vec<u32> = (0..first[sizes.len()]).collect();
-    for y in (band..h).step_by(band) {
-        for x in 0..w {
-            let (i, j) = ((y - 1) * w + x, y * w + x);
-            if linked(data[i], data[j]) {
-                let (a, b) = (find(&mut parent, global(i)), find(&mut parent, global(j)));
-                if a != b {
-                    parent[a.max(b) as usize] = a.min(b);
-                }
-            }
-        }
-    }
-    // Sizes at the roots, then whether each component is small.
-    let mut total = vec![0u32; parent.len()];
-    for (c, &n) in sizes.iter().flatten().enumerate() {
-        let root = find(&mut parent, c as u32);
-        total[root as usize] += n;
-    }
-    let small: Vec<bool> =
-        (0..parent.len()).map(|c| (total[find(&mut parent, c as u32) as usize] as usize) < min_size).collect();
-    disp.data
-        .par_chunks_mut(w)
-        .enumerate()
-        .map(|(y, row)| {
-            let mut removed = 0;
-            for (x, d) in row.iter_mut().enumerate() {
-                let i = y * w + x;
-                if label[i] != NONE && small[global(i) as usize] {
-                    *d = f32::NAN;
-                    removed += 1;
-                }
-            }
-            removed
-        })
-        .sum()
 }
 
 /// Value at a quantile `q` in `[0, 1]` of unsorted values (nearest rank); NaN when empty.

@@ -94,6 +94,7 @@ mod matching;
 pub mod params;
 pub mod perception;
 pub mod reference;
+pub mod speckle;
 pub mod sweep;
 pub mod synthetic;
 pub mod trinocular;

@@ -82,23 +82,6 @@ fn rounding_to_integers_as_round_does() {
 }
 
 #[test]
-fn small_components_go_and_large_ones_stay() {
-    let mut d = FloatMap::filled(10, 10, f32::NAN);
-    for y in 0..5 {
-        for x in 0..5 {
-            d.set(x, y, 3.0 + 0.1 * x as f32);
-        }
-    }
-    d.set(8, 8, 3.0);
-    d.set(8, 9, 3.5);
-    // A jump of more than 1 px splits a component.
-    d.set(4, 4, 9.0);
-    let removed = remove_small_components(&mut d, 5);
-    assert_eq!(removed, 3);
-    assert_eq!(d.count_finite(), 24);
-}
-
-#[test]
 fn windows_touching_the_outside_are_refused() {
     let mut mask = vec![255u8; 8 * 6];
     mask[2 * 8 + 5] = 0;
@@ -158,65 +141,6 @@ fn bad_inputs_are_named() {
     // Textureless images: nothing is matched, the DEM would be all NaN.
     let e = run(&img, &img, &c1, &c2, &p);
     assert!(e.contains("no height could be measured"), "{e}");
-}
-
-/// The banded components are those of one flood fill of the whole map, across many
-/// band boundaries (a map of small patches, steps and holes).
-#[test]
-fn banded_components_match_one_flood_fill() {
-    let (w, h) = (37, 300);
-    let mut seed = 12345u64;
-    let mut next = move || {
-        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (seed >> 33) as f32 / (1u64 << 31) as f32
-    };
-    let map = FloatMap::from_fn(w, h, |_, _| {
-        let u = next();
-        if u < 0.25 { f32::NAN } else { (4.0 * next()).floor() * 0.9 }
-    });
-    // Reference: one flood fill of the whole map.
-    let mut reference = map.clone();
-    let mut seen = vec![false; w * h];
-    let mut removed_ref = 0;
-    for s in 0..w * h {
-        if seen[s] || !map.data[s].is_finite() {
-            continue;
-        }
-        seen[s] = true;
-        let (mut stack, mut members) = (vec![s], vec![]);
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            let (x, y) = (i % w, i / w);
-            let near = [
-                (x > 0).then(|| i - 1),
-                (x + 1 < w).then(|| i + 1),
-                (y > 0).then(|| i - w),
-                (y + 1 < h).then(|| i + w),
-            ];
-            for j in near.into_iter().flatten() {
-                if !seen[j] && map.data[j].is_finite() && (map.data[j] - map.data[i]).abs() <= 1.0 {
-                    seen[j] = true;
-                    stack.push(j);
-                }
-            }
-        }
-        if members.len() < 6 {
-            removed_ref += members.len();
-            for &i in &members {
-                reference.data[i] = f32::NAN;
-            }
-        }
-    }
-    let mut got = map.clone();
-    let removed = rayon::ThreadPoolBuilder::new()
-        .num_threads(3)
-        .build()
-        .unwrap()
-        .install(|| remove_small_components(&mut got, 6));
-    assert!(removed_ref > 100 && removed_ref < w * h / 2, "{removed_ref}");
-    assert_eq!(removed, removed_ref);
-    let bits = |m: &FloatMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-    assert_eq!(bits(&got), bits(&reference));
 }
 
 /// Image 2 of a pair whose disparity is a plane, flattened by that plane, shows image 1
