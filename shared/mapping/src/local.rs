@@ -80,7 +80,7 @@ use vap_geometry::Camera;
 use vap_protocol::hardware::Pose3;
 use vap_vision::GrayImage;
 use vap_vision::perception::rectify_and_match_trinocular;
-use vap_vision::trinocular::{TrinocularParams, TrinocularStats};
+use vap_vision::trinocular::{CoarseToFine, TrinocularParams, TrinocularStats};
 
 use crate::layers::{FootprintShape, LayerError, Layers, Traversability, TraversabilityParams, compute_layers};
 use crate::routes::RouteParams;
@@ -148,7 +148,12 @@ pub struct PerceptionParams {
 impl Default for PerceptionParams {
     fn default() -> Self {
         Self {
-            matching: TrinocularParams { min_depth_m: 1.5, max_depth_m: 30.0, ..TrinocularParams::default() },
+            matching: TrinocularParams {
+                min_depth_m: 1.5,
+                max_depth_m: 30.0,
+                coarse_to_fine: Some(CoarseToFine::default()),
+                ..TrinocularParams::default()
+            },
             cell_m: 0.05,
             min_range_m: 1.0,
             max_range_m: 10.0,

@@ -81,6 +81,7 @@
 //! (runtime detection), streams the image by bands of rows (memory `O(D · width)` per
 //! thread, never a cost volume) and runs bands in parallel ([`MatchParams::threads`]).
 
+pub mod banded;
 pub mod colour;
 pub mod data;
 pub mod depth;

@@ -64,7 +64,7 @@ pub fn match_pair(left: &GrayImage, right: &GrayImage, params: &MatchParams) -> 
 /// One rayon pool per requested thread count, built once and kept for the process (a
 /// rover or a bench calls the matcher many times; building threads each call would cost
 /// more than a small match).
-fn pool(threads: usize) -> Result<std::sync::Arc<rayon::ThreadPool>, VisionError> {
+pub(crate) fn pool(threads: usize) -> Result<std::sync::Arc<rayon::ThreadPool>, VisionError> {
     use std::collections::BTreeMap;
     use std::sync::{Arc, Mutex, OnceLock};
     static POOLS: OnceLock<Mutex<BTreeMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();

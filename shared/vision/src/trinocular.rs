@@ -17,6 +17,7 @@
 
 use vap_geometry::rectify::{RectifiedGeometry, ReferenceChoice};
 
+use crate::banded::{RowBand, match_pair_banded};
 use crate::error::VisionError;
 use crate::image::{FloatMap, GrayImage};
 use crate::params::{Direction, MatchParams};
@@ -50,11 +51,67 @@ pub struct TrinocularParams {
     /// Largest disagreement of the two pairs, in pixels of disparity on the longer
     /// baseline, for them to be fused.
     pub tolerance_px: f64,
+    /// Search each band of rows only over the depths a half-resolution match found there
+    /// ([`CoarseToFine`]); `None`: the whole depth range everywhere.
+    pub coarse_to_fine: Option<CoarseToFine>,
 }
 
 impl Default for TrinocularParams {
     fn default() -> Self {
-        Self { matching: MatchParams::default(), min_depth_m: 1.5, max_depth_m: 30.0, tolerance_px: 1.0 }
+        Self {
+            matching: MatchParams::default(),
+            min_depth_m: 1.5,
+            max_depth_m: 30.0,
+            tolerance_px: 1.0,
+            coarse_to_fine: None,
+        }
+    }
+}
+
+/// The depth range of each band of rows from a match at half resolution.
+///
+/// Images 1 and 2 are halved ([`GrayImage::halved`]) and matched along rows over the
+/// whole depth range (half the disparities, a quarter of the pixels: an eighth of one
+/// full match), and the regions of that disparity map smaller than
+/// [`CoarseToFine::min_region_px`] dropped (mismatches). For each band of
+/// [`CoarseToFine::band_rows`] rows of image 1, the inverse depths of the half-resolution disparities on its rows and one half-resolution
+/// row either side, inside image 1's valid pixels, give the band's range: from the
+/// [`CoarseToFine::tail`] quantile to the `1 - tail` one, widened by
+/// [`CoarseToFine::margin_px`] pixels of disparity on each pair, within the whole depth
+/// range. A band where fewer than [`CoarseToFine::min_known`] of the half-resolution
+/// pixels have a disparity is searched from the farthest depth of the whole range to its
+/// nearest found (what a half-resolution match misses is mostly far, finely textured
+/// ground: the near is large in the image); a band where none has one, over the whole
+/// range. Both pairs are then matched
+/// band by band ([`crate::banded::match_pair_banded`]); a pixel whose winner lies within
+/// half a pixel of an end of its band's range (an end that is not the whole range's) has
+/// no disparity, since its best match may lie beyond; then the pairs are fused as
+/// without coarse-to-fine.
+///
+/// What it can miss: a thing nearer or farther than the band's range that fills less
+/// than `tail` of the band's half-resolution pixels and lies beyond the margin (a narrow
+/// near post at the edge of a far band); it then gets a wrong disparity inside the range
+/// or, far more often, none (the reverse match fails).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CoarseToFine {
+    /// Rows of image 1 per band (the last band takes the rest).
+    pub band_rows: usize,
+    /// Pixels of disparity added on each side of a band's range, on each pair.
+    pub margin_px: f64,
+    /// Fraction of a band's half-resolution disparities left out at each end (outliers).
+    pub tail: f64,
+    /// Fewest half-resolution pixels of a band, as a fraction, with a disparity for the
+    /// far end of its range to be narrowed.
+    pub min_known: f64,
+    /// The half-resolution disparities' speckle filter
+    /// ([`crate::speckle::remove_small_components`]): regions smaller than this many
+    /// half-resolution pixels are mismatches, left out of the bands' ranges.
+    pub min_region_px: usize,
+}
+
+impl Default for CoarseToFine {
+    fn default() -> Self {
+        Self { band_rows: 32, margin_px: 10.0, tail: 0.0, min_known: 0.5, min_region_px: 25 }
     }
 }
 
@@ -145,13 +202,47 @@ pub fn match_trinocular(
     // b3 = b1 - d, and b3 = b1 + f B13 / Z, so d = -f B13 / Z.
     let k12 = geometry.focal_px * geometry.baseline_12_m;
     let k13 = -geometry.focal_px * b13;
-    let pair = |other: &GrayImage, k: f64, direction: Direction| {
+    let pair = |other: &GrayImage, k: f64, direction: Direction, bands: Option<&[InverseDepthBand]>| {
         let (lo, hi) = disparity_range(k, params.min_depth_m, params.max_depth_m);
         let p = MatchParams { direction, min_disparity: lo, max_disparity: hi, ..params.matching.clone() };
-        crate::match_pair(i1, other, &p)
+        match bands {
+            None => crate::match_pair(i1, other, &p),
+            Some(bands) => {
+                let margin = params.coarse_to_fine.as_ref().map_or(0.0, |c| c.margin_px);
+                let rows: Vec<RowBand> = bands
+                    .iter()
+                    .map(|b| {
+                        let (a, c) = (k * b.inverse_depth.0, k * b.inverse_depth.1);
+                        let band_lo = ((a.min(c) - margin).floor() as i32).clamp(lo, hi);
+                        let band_hi = ((a.max(c) + margin).ceil() as i32).clamp(band_lo, hi);
+                        RowBand { rows: b.rows.clone(), min_disparity: band_lo, max_disparity: band_hi }
+                    })
+                    .collect();
+                let mut out = match_pair_banded(i1, other, &p, &rows)?;
+                // A winner on an end of its band's range (not the whole range's) may
+                // stand for a match beyond it: none.
+                let w = i1.width;
+                for b in &rows {
+                    let ends = [
+                        (b.min_disparity > lo).then_some(b.min_disparity),
+                        (b.max_disparity < hi).then_some(b.max_disparity),
+                    ];
+                    for d in &mut out.disparity.data[b.rows.start * w..b.rows.end * w] {
+                        if ends.iter().flatten().any(|&e| (*d - e as f32).abs() < 0.5) {
+                            *d = f32::NAN;
+                        }
+                    }
+                }
+                Ok(out)
+            }
+        }
     };
-    let d12 = pair(i2, k12, Direction::Horizontal)?;
-    let d13 = pair(i3, k13, Direction::Vertical)?;
+    let bands = match &params.coarse_to_fine {
+        None => None,
+        Some(c) => Some(coarse_bands([i1, i2], mask1, k12, params, c)?),
+    };
+    let d12 = pair(i2, k12, Direction::Horizontal, bands.as_deref())?;
+    let d13 = pair(i3, k13, Direction::Vertical, bands.as_deref())?;
 
     let n = w * h;
     let inverse = |d: f32, k: f64| -> Option<f64> {
@@ -214,6 +305,88 @@ pub fn match_trinocular(
         source: GrayImage { width: w, height: h, data: source },
         stats,
     })
+}
+
+/// A band of rows and the inverse depths searched there, 1/m (low, high).
+#[derive(Clone, Debug, PartialEq)]
+struct InverseDepthBand {
+    rows: std::ops::Range<usize>,
+    inverse_depth: (f64, f64),
+}
+
+/// The bands' inverse depth ranges from the half-resolution match of images 1 and 2
+/// ([`CoarseToFine`]).
+fn coarse_bands(
+    [i1, i2]: [&GrayImage; 2],
+    mask1: Option<&GrayImage>,
+    k12: f64,
+    params: &TrinocularParams,
+    c: &CoarseToFine,
+) -> Result<Vec<InverseDepthBand>, VisionError> {
+    if !(c.band_rows >= params.matching.window
+        && c.margin_px.is_finite()
+        && c.margin_px >= 0.0
+        && (0.0..0.5).contains(&c.tail)
+        && (0.0..=1.0).contains(&c.min_known))
+    {
+        return Err(VisionError::InvalidParameter(format!(
+            "coarse-to-fine {c:?}: bands of at least the window's {} rows, a margin >= 0, a tail in [0, 0.5) and a known fraction in [0, 1]",
+            params.matching.window
+        )));
+    }
+    let (w, h) = (i1.width, i1.height);
+    let whole = (1.0 / params.max_depth_m, 1.0 / params.min_depth_m);
+    let (lo, hi) = disparity_range(0.5 * k12, params.min_depth_m, params.max_depth_m);
+    let p = MatchParams {
+        direction: Direction::Horizontal,
+        min_disparity: lo,
+        max_disparity: hi,
+        ..params.matching.clone()
+    };
+    let (h1, h2) = (i1.halved(), i2.halved());
+    let mut coarse =
+        (h1.width >= p.window && h1.height >= p.window).then(|| crate::match_pair(&h1, &h2, &p)).transpose()?;
+    if let Some(coarse) = coarse.as_mut() {
+        crate::speckle::remove_small_components(&mut coarse.disparity, c.min_region_px);
+    }
+    let mut bands = Vec::new();
+    let mut y0 = 0;
+    while y0 < h {
+        let y1 = if h - y0 < 2 * c.band_rows { h } else { y0 + c.band_rows };
+        let mut inverse = Vec::new();
+        let mut pixels = 0usize;
+        if let Some(coarse) = &coarse {
+            let (r0, r1) = ((y0 / 2).saturating_sub(1), (y1.div_ceil(2) + 1).min(coarse.disparity.height));
+            for r in r0..r1 {
+                for x in 0..coarse.disparity.width {
+                    if mask1.is_some_and(|m| m.data[(2 * r).min(h - 1) * w + (2 * x).min(w - 1)] == 0) {
+                        continue;
+                    }
+                    pixels += 1;
+                    let d = coarse.disparity.data[r * coarse.disparity.width + x];
+                    let inv = f64::from(d) / (0.5 * k12);
+                    if d.is_finite() && inv > 0.0 {
+                        inverse.push(inv);
+                    }
+                }
+            }
+        }
+        let inverse_depth = if inverse.is_empty() {
+            whole
+        } else {
+            inverse.sort_by(f64::total_cmp);
+            let at = |q: f64| inverse[((q * (inverse.len() - 1) as f64).round() as usize).min(inverse.len() - 1)];
+            let near = at(1.0 - c.tail).clamp(whole.0, whole.1);
+            if (inverse.len() as f64) < c.min_known * pixels as f64 {
+                (whole.0, near)
+            } else {
+                (at(c.tail).clamp(whole.0, whole.1), near)
+            }
+        };
+        bands.push(InverseDepthBand { rows: y0..y1, inverse_depth });
+        y0 = y1;
+    }
+    Ok(bands)
 }
 
 /// RGB colours of the [`Source`] codes, for a picture of where each depth came from:

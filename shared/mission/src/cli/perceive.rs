@@ -1,7 +1,7 @@
 //! `vap perceive`: the rover's perception of one capture, on files (the science is
 //! `vap_mapping::local`; this module only parses arguments, reads files and prints).
 //!
-//! `vap perceive --views DIR [--pose x,y,yaw_deg] [--cell M] [--range LO,HI] --out OUT`
+//! `vap perceive --views DIR [--pose x,y,yaw_deg] [--cell M] [--range LO,HI] [--full-search] --out OUT`
 //! reads a capture as `vap world render --view mast` writes it: `cam1.png`..`cam3.png`,
 //! their camera files `cam1.json`..`cam3.json` (in the site frame) and `view.json` (the
 //! rover pose the views were rendered from, `rover_pose`). The cameras are brought into
@@ -36,6 +36,10 @@ pub struct Args {
     /// Horizontal range of the points kept from camera 1, `lo,hi` metres.
     #[arg(long, value_delimiter = ',', num_args = 2)]
     pub range: Option<Vec<f64>>,
+    /// Search the whole depth range on every row (no half-resolution match first:
+    /// `vap_vision::trinocular::CoarseToFine`), to compare.
+    #[arg(long)]
+    pub full_search: bool,
     /// Output folder (created).
     #[arg(long)]
     pub out: PathBuf,
@@ -71,6 +75,9 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut params = PerceptionParams { cell_m: a.cell, ..PerceptionParams::default() };
     if let Some(r) = &a.range {
         (params.min_range_m, params.max_range_m) = (r[0], r[1]);
+    }
+    if a.full_search {
+        params.matching.coarse_to_fine = None;
     }
     params.validate().context("vap perceive")?;
     let rover = TraversabilityParams::default();

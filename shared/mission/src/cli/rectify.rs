@@ -338,6 +338,7 @@ pub fn trinocular(args: &TrinocularArgs) -> anyhow::Result<()> {
         min_depth_m: args.min_depth,
         max_depth_m: args.max_depth,
         tolerance_px: args.tolerance,
+        coarse_to_fine: None,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let (out, truth) = if args.demo {
