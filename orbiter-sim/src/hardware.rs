@@ -903,6 +903,121 @@ mod tests {
         assert!(rmse <= 0.03 && known >= 0.9, "RMSE {rmse} m, {known} known");
     }
 
+    /// A turn in place into ground no view has seen: the look takes close views of the
+    /// sweep before it answers, and a rock beside the rover (outside the belly pan where
+    /// it stands, under it during an about-turn) blocks the turn.
+    #[test]
+    fn a_turn_into_unseen_ground_is_looked_at_first_and_the_rock_beside_the_rover_blocks_it() {
+        use rover::perception::{LookCycle, Next};
+        use vap_mapping::local::{sweep_of_turn, turns_in_place};
+        use vap_mapping::mast::MastCameras;
+        let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.05), ..WorldSection::default() };
+        let site = Arc::new(site_for(&world_cfg, 3).unwrap());
+        let mut rocks = Vec::new();
+        site.rocks_in(-40.0, -40.0, 40.0, 40.0, |r| rocks.push(r));
+        // A rock 0.35-0.8 m tall with no other rock above 0.2 m within 3 m of the rover,
+        // which stands 0.8 m to its right, facing +x.
+        let rock = rocks
+            .iter()
+            .filter(|r| (0.35..0.8).contains(&r.height) && r.radius < 0.4)
+            .find(|r| {
+                !rocks
+                    .iter()
+                    .any(|o| o.height > 0.2 && !std::ptr::eq(o, *r) && (o.x - r.x).hypot(o.y - (r.y - 0.8)) < 3.0)
+            })
+            .copied()
+            .expect("a lone rock on the site");
+        let mut hw = Hardware::new(site.clone(), (rock.x, rock.y - 0.8, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
+        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
+        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
+        let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
+        let rover_params = vap_mapping::layers::TraversabilityParams {
+            clearance_m: 0.3 - rover::perception::CLEARANCE_MARGIN_M,
+            ..Default::default()
+        };
+        let mut world = rover::perception::WorldModel::new(
+            mast,
+            vap_mapping::local::PerceptionParams::default(),
+            rover_params.clone(),
+            vap_mapping::routes::RouteParams::default(),
+            rover::perception::EyesParams::default(),
+        )
+        .unwrap();
+        // Back the way it came: an about-turn where it stands, then 3 m.
+        let pose = hw.truth();
+        let turn_in_place_rad = rover::executor::DriveParams::at_speed(0.1).turn_in_place_rad;
+        let points_m = vec![[pose.x_m, pose.y_m], [pose.x_m - 3.0, pose.y_m + 0.01]];
+        let stretch = rover::perception::Stretch {
+            points_m: points_m.clone(),
+            path_index: vec![0, 0],
+            need_m: 2.0,
+            turn_in_place_rad,
+        };
+        let turn = turns_in_place(pose.yaw_rad, &points_m, turn_in_place_rad);
+        assert_eq!(turn.len(), 1, "{turn:?}");
+        let (mut cycle, mut next) = LookCycle::start(&world, 1, stretch, pose, None);
+        let (mut id, mut views, mut unknown_before_close) = (0, Vec::new(), None);
+        let sight = loop {
+            let view = match next {
+                Next::Done(sight) => break *sight,
+                Next::Capture(view) => view,
+            };
+            if view.close && unknown_before_close.is_none() {
+                let fine = world.map().unwrap().dem();
+                unknown_before_close = Some(sweep_of_turn(&fine, &rover_params, &turn[0]).unknown_fraction());
+            }
+            views.push(view);
+            id += 1;
+            next = cycle.captured(&mut world, view, capture_512(&mut hw, id, view.pan_deg, view.tilt_deg));
+        };
+        let fine = world.map().unwrap().dem();
+        let cover = sweep_of_turn(&fine, &rover_params, &turn[0]);
+        let seen = sight.outcome.expect("the look succeeds");
+        println!(
+            "rock {:.2} m tall, radius {:.2} m, 0.8 m left of the rover; views {views:?}; sweep unknown {:.0} % before the close views, {:.0} % after; {:?}; {:.0} ms",
+            rock.height,
+            rock.radius,
+            100.0 * unknown_before_close.unwrap_or(f64::NAN),
+            100.0 * cover.unknown_fraction(),
+            seen.blocked,
+            seen.compute_ms
+        );
+        let close = views.iter().filter(|v| v.close).count();
+        assert!(close >= 1, "no close view of the sweep: {views:?}");
+        assert!(
+            unknown_before_close.is_some_and(|u| u > 0.3),
+            "the look's first views already knew the sweep: {unknown_before_close:?}"
+        );
+        // What stays unseen: the rock's far side and the ground right under the mast.
+        assert!(cover.unknown_fraction() < 0.4, "the sweep is still {:.2} unknown", cover.unknown_fraction());
+        let blocked = seen.blocked.expect("the turn is blocked");
+        assert!(blocked.by.contains("turn in place"), "{blocked:?}");
+        assert!(
+            (blocked.at_m[0] - rock.x).hypot(blocked.at_m[1] - rock.y) < rock.radius + 0.1,
+            "blocked at {:?}, the rock at ({:.2}, {:.2})",
+            blocked.at_m,
+            rock.x,
+            rock.y
+        );
+        // The close views' ground against the truth, away from the rock.
+        let (mut sq, mut n) = (0.0, 0usize);
+        for row in 0..fine.height() {
+            for col in 0..fine.width() {
+                let (x, y) = fine.post_xy(col, row);
+                let r = (x - pose.x_m).hypot(y - pose.y_m);
+                let z = fine.heights()[row * fine.width() + col];
+                if (0.5..=1.0).contains(&r) && (x - rock.x).hypot(y - rock.y) > rock.radius + 0.3 && z.is_finite() {
+                    sq += (f64::from(z) - site.height(x, y)).powi(2);
+                    n += 1;
+                }
+            }
+        }
+        let rmse = (sq / n as f64).sqrt();
+        println!("the ground 0.5-1 m from the rover: RMSE {rmse:.4} m over {n} posts");
+        assert!(n > 200 && rmse < 0.03, "RMSE {rmse} m over {n} posts");
+    }
+
     /// The `model_worksite` task's science, closed loop: the rover's panorama of the
     /// simulated site (its mast as built, the pose the truth), fused into the worksite's
     /// DEM and ortho-image, against the site's true heights.

@@ -25,7 +25,16 @@
 //!    (`vap_mapping::register`), searched within three sigmas of the estimate; a fix
 //!    the estimate's gate accepts moves the map with it and the look goes on from the
 //!    corrected pose; the answer carries it ([`Seen::fix`]) for the estimator.
-//! 4. **The check** ([`WorldModel::see`]): the hazard map of the fused model and the
+//! 4. **Close views of the turns** ([`WorldModel::turn_views`]): a turn in place (the
+//!    first from the rover's heading, where it stands) sweeps the belly pan's corners
+//!    over ground out to 0.94 m from the rover, beside and behind it, which the views
+//!    ahead rarely saw. When more than [`EyesParams::max_unknown_sweep`] of a turn's
+//!    sweep is unknown on the fine map, up to [`EyesParams::max_turn_views`] close views
+//!    (tilts of [`CLOSE_TILT_DEG`], matched over [`CLOSE_DEPTH_M`]) are aimed at the
+//!    unknown cells, most cells first, and fused before the check; the same is done once
+//!    for the turns of a detour before it is answered. What they still do not see does
+//!    not block a turn (the rover cannot see under itself).
+//! 5. **The check** ([`WorldModel::see`]): the hazard map of the fused model and the
 //!    stretch against it (`check_stretch_with_belly`, the route's pitch and roll limits;
 //!    where the footprint disc says hazard by a bump, a step or roughness, the belly pan
 //!    along the heading on the fine map decides when [`EyesParams::min_known_for_belly`]
@@ -57,7 +66,8 @@ use vap_mapping::detour::{Detour, DetourParams, plan_detour};
 use vap_mapping::layers::{Traversability, TraversabilityParams};
 use vap_mapping::local::{
     BellyCheck, Blockage, BlockedBy, HazardMap, LocalError, LocalMap, PerceptionParams, capture_points,
-    capture_samples, check_stretch_with_belly, check_turns, hazard_map_known, world_from_rover,
+    capture_samples, check_stretch_with_belly, check_turns, hazard_map_known, sweep_of_turn, turns_in_place,
+    world_from_rover,
 };
 use vap_mapping::mast::MastCameras;
 use vap_mapping::register::{RegisterParams, Registration, register};
@@ -142,6 +152,13 @@ pub struct EyesParams {
     /// along the heading decides when at least this fraction of it is known on the fine
     /// map (`vap_mapping::local::check_stretch_with_belly`).
     pub min_known_for_belly: f64,
+    /// A turn in place whose sweep the fine map knows less of than this fraction is
+    /// looked at with close views before the check (`vap_mapping::local::sweep_of_turn`).
+    pub max_unknown_sweep: f64,
+    /// The most close views a look takes for its turns.
+    pub max_turn_views: usize,
+    /// The fewest unknown swept cells (5 cm) worth a close view.
+    pub min_cells_per_turn_view: usize,
 }
 
 impl Default for EyesParams {
@@ -156,6 +173,9 @@ impl Default for EyesParams {
             min_overlap_posts: 200,
             min_known_for_hazard: 0.2,
             min_known_for_belly: 0.8,
+            max_unknown_sweep: 0.1,
+            max_turn_views: 4,
+            min_cells_per_turn_view: 40,
         }
     }
 }
@@ -167,7 +187,31 @@ pub struct View {
     pub pan_deg: f64,
     /// Tilt, degrees, down positive.
     pub tilt_deg: f64,
+    /// A close view of the ground beside the rover (a turn's sweep,
+    /// [`WorldModel::turn_views`]): matched over [`CLOSE_DEPTH_M`] and kept from
+    /// [`CLOSE_RANGE_M`] of horizontal distance, instead of the look's 1.5-30 m and 1-10 m.
+    pub close: bool,
 }
+
+impl View {
+    /// A view matched over the look's depth range (not close).
+    pub fn new(pan_deg: f64, tilt_deg: f64) -> Self {
+        View { pan_deg, tilt_deg, close: false }
+    }
+}
+
+/// Depths a close view matches, metres (along camera 1's axis): the ground 0.3 to about
+/// 2.7 m from the mast at tilts of [`CLOSE_TILT_DEG`], and a rock up to 0.3 m tall right
+/// beside the rover.
+pub const CLOSE_DEPTH_M: (f64, f64) = (1.2, 3.5);
+/// Horizontal distances from camera 1 a close view keeps, metres.
+pub const CLOSE_RANGE_M: (f64, f64) = (0.3, 2.5);
+/// Tilts of the close views, degrees down: the ground from under the mast's head to
+/// about 2.7 m from it.
+pub const CLOSE_TILT_DEG: (f64, f64) = (45.0, 75.0);
+/// Half the angle a close view is counted to cover around its aim, degrees (the mast's
+/// views are 31.7 degrees wide and high).
+const CLOSE_HALF_COVER_DEG: f64 = 12.0;
 
 /// A stretch the executor asks to look along: the rover's position first, then the path
 /// ahead; `path_index[i]` is the index in the executor's path of the vertex that point
@@ -396,7 +440,7 @@ impl WorldModel {
     pub fn first_views(&self, stretch: &Stretch, pose: &Pose3) -> Vec<View> {
         let e = &self.eyes;
         let pan = bearing_deg(pose, point_along(&stretch.points_m, e.aim_m)).clamp(-170.0, 170.0);
-        let mut views = vec![View { pan_deg: pan, tilt_deg: e.far_tilt_deg }];
+        let mut views = vec![View::new(pan, e.far_tilt_deg)];
         let near_known = self.map.as_ref().is_some_and(|m| {
             let dem = m.dem();
             let n = (e.near_m / m.cell_m()).ceil() as usize;
@@ -407,7 +451,7 @@ impl WorldModel {
             })
         });
         if !near_known {
-            views.push(View { pan_deg: pan, tilt_deg: e.near_tilt_deg });
+            views.push(View::new(pan, e.near_tilt_deg));
         }
         views
     }
@@ -418,8 +462,60 @@ impl WorldModel {
         let pan = bearing_deg(pose, point_along(&stretch.points_m, e.aim_m));
         [-e.side_pan_deg, e.side_pan_deg]
             .iter()
-            .map(|d| View { pan_deg: (pan + d).clamp(-180.0, 180.0), tilt_deg: e.far_tilt_deg })
+            .map(|d| View::new((pan + d).clamp(-180.0, 180.0), e.far_tilt_deg))
             .collect()
+    }
+
+    /// Close views of the ground the turns in place along `points_m` (driven from `pose`,
+    /// turning where the heading changes by more than `turn_in_place_rad`) would sweep
+    /// the belly pan over, where the fine map does not know it: for every turn whose
+    /// sweep is more than [`EyesParams::max_unknown_sweep`] unknown, its unknown cells;
+    /// then, greedily, the view (pan, and tilt within [`CLOSE_TILT_DEG`], from the mast's
+    /// head on level ground) that covers the most of them within
+    /// `CLOSE_HALF_COVER_DEG` (12 degrees) of its aim, while one covers at least
+    /// [`EyesParams::min_cells_per_turn_view`] and up to
+    /// [`EyesParams::max_turn_views`]. None before the first capture.
+    pub fn turn_views(&self, points_m: &[[f64; 2]], pose: &Pose3, turn_in_place_rad: f64) -> Vec<View> {
+        let Some(map) = self.map.as_ref() else { return Vec::new() };
+        let e = &self.eyes;
+        let fine = map.dem();
+        let mut unknown = Vec::new();
+        for t in turns_in_place(pose.yaw_rad, points_m, turn_in_place_rad) {
+            let cover = sweep_of_turn(&fine, &self.rover, &t);
+            if cover.unknown_fraction() > e.max_unknown_sweep {
+                unknown.extend(cover.unknown_m);
+            }
+        }
+        // Each cell's aim from the head: pan from the rover's heading, tilt down.
+        let [hx, hy, hz] = self.mast.head_rover_m;
+        let (s, c) = pose.yaw_rad.sin_cos();
+        let aims: Vec<(f64, f64)> = unknown
+            .iter()
+            .map(|p| {
+                let (dx, dy) = (p[0] - pose.x_m, p[1] - pose.y_m);
+                let (fx, fy) = (c * dx + s * dy - hx, -s * dx + c * dy - hy);
+                let tilt = hz.atan2(fx.hypot(fy)).to_degrees().clamp(CLOSE_TILT_DEG.0, CLOSE_TILT_DEG.1);
+                (fy.atan2(fx).to_degrees(), tilt)
+            })
+            .collect();
+        let covers = |aim: (f64, f64), cell: (f64, f64)| {
+            let dpan = vap_protocol::angle::wrap_pi((cell.0 - aim.0).to_radians()).to_degrees();
+            dpan.abs() <= CLOSE_HALF_COVER_DEG && (cell.1 - aim.1).abs() <= CLOSE_HALF_COVER_DEG
+        };
+        let mut left: Vec<(f64, f64)> = aims;
+        let mut views = Vec::new();
+        while views.len() < e.max_turn_views && !left.is_empty() {
+            let (best, n) = left
+                .iter()
+                .map(|&a| (a, left.iter().filter(|&&b| covers(a, b)).count()))
+                .fold(((0.0, 0.0), 0usize), |m, x| if x.1 > m.1 { x } else { m });
+            if n < e.min_cells_per_turn_view.max(1) {
+                break;
+            }
+            left.retain(|&b| !covers(best, b));
+            views.push(View { pan_deg: best.0.clamp(-180.0, 180.0), tilt_deg: best.1, close: true });
+        }
+        views
     }
 
     /// Fuses one capture (cameras 1, 2, 3 as `(width, height, pixels)`) taken at `view`
@@ -436,8 +532,18 @@ impl WorldModel {
         }
         let grey = self.images(images)?;
         let cams = self.mast.rover_from_camera(view.pan_deg, view.tilt_deg);
+        let close;
+        let params = if view.close {
+            let mut p = self.params.clone();
+            (p.matching.min_depth_m, p.matching.max_depth_m) = CLOSE_DEPTH_M;
+            (p.min_range_m, p.max_range_m) = CLOSE_RANGE_M;
+            close = p;
+            &close
+        } else {
+            &self.params
+        };
         let (mut points, _, _) =
-            capture_points([&grey[0], &grey[1], &grey[2]], &cams, &world_from_rover(pose), &self.params)?;
+            capture_points([&grey[0], &grey[1], &grey[2]], &cams, &world_from_rover(pose), params)?;
         let centre = [pose.x_m, pose.y_m];
         let map = match self.map.as_mut() {
             Some(m) => {
@@ -668,6 +774,10 @@ pub struct LookCycle {
     fix: Option<FixAttempt>,
     pending: std::collections::VecDeque<View>,
     widened: bool,
+    /// The close views of the stretch's turns were asked for (or none was needed).
+    turns_looked: bool,
+    /// The close views of the detour's turns were asked for (or none was needed).
+    detour_looked: bool,
     views: u32,
     compute_s: f64,
 }
@@ -684,8 +794,19 @@ impl LookCycle {
         prior: Option<Localiser>,
     ) -> (Self, Next) {
         let pending = world.first_views(&stretch, &pose).into();
-        let mut cycle =
-            LookCycle { request, stretch, pose, prior, fix: None, pending, widened: false, views: 0, compute_s: 0.0 };
+        let mut cycle = LookCycle {
+            request,
+            stretch,
+            pose,
+            prior,
+            fix: None,
+            pending,
+            widened: false,
+            turns_looked: false,
+            detour_looked: false,
+            views: 0,
+            compute_s: 0.0,
+        };
         let next = cycle.pending.pop_front().map(Next::Capture).expect("a look has a first view");
         (cycle, next)
     }
@@ -729,24 +850,37 @@ impl LookCycle {
             }
             self.fix = Some(fix);
         }
-        let seen = world.see(&self.stretch, &self.pose, self.widened);
-        let next = match seen {
-            Err(e) => return self.fail(e.to_string()),
-            Ok(seen) if seen.clear_m < self.stretch.need_m && !self.widened => {
-                self.widened = true;
-                self.pending.extend(world.side_views(&self.stretch, &self.pose));
-                Next::Capture(self.pending.pop_front().expect("two side views"))
-            }
-            Ok(mut seen) => {
+        if !self.turns_looked {
+            self.turns_looked = true;
+            let s = &self.stretch;
+            self.pending.extend(world.turn_views(&s.points_m, &self.pose, s.turn_in_place_rad));
+            if let Some(v) = self.pending.pop_front() {
                 self.compute_s += clock.elapsed_s();
-                seen.views = self.views;
-                seen.compute_ms = 1e3 * self.compute_s;
-                seen.fix = self.fix.clone().unwrap_or(FixAttempt::NoMap);
-                return Next::Done(Box::new(Sight { request: self.request, outcome: Ok(seen) }));
+                return Next::Capture(v);
             }
+        }
+        let mut seen = match world.see(&self.stretch, &self.pose, self.widened) {
+            Err(e) => return self.fail(e.to_string()),
+            Ok(seen) => seen,
         };
+        if seen.clear_m < self.stretch.need_m && !self.widened {
+            self.widened = true;
+            self.pending.extend(world.side_views(&self.stretch, &self.pose));
+        } else if let Some(d) = seen.detour.as_ref().filter(|_| !self.detour_looked) {
+            // The detour's turns, before the rover takes it.
+            self.detour_looked = true;
+            let path: Vec<[f64; 2]> =
+                std::iter::once(self.stretch.points_m[0]).chain(d.points_m.iter().copied()).collect();
+            self.pending.extend(world.turn_views(&path, &self.pose, self.stretch.turn_in_place_rad));
+        }
         self.compute_s += clock.elapsed_s();
-        next
+        if let Some(v) = self.pending.pop_front() {
+            return Next::Capture(v);
+        }
+        seen.views = self.views;
+        seen.compute_ms = 1e3 * self.compute_s;
+        seen.fix = self.fix.clone().unwrap_or(FixAttempt::NoMap);
+        Next::Done(Box::new(Sight { request: self.request, outcome: Ok(seen) }))
     }
 
     /// The look fails: the capture did not come back, or could not be used.
@@ -813,7 +947,7 @@ impl WorksiteCycle {
         };
         let mut pending: std::collections::VecDeque<View> = panorama_pans_deg(views.max(1) as usize)
             .into_iter()
-            .map(|pan_deg| View { pan_deg, tilt_deg: WORKSITE_TILT_DEG })
+            .map(|pan_deg| View::new(pan_deg, WORKSITE_TILT_DEG))
             .collect();
         let first = pending.pop_front().expect("at least one view");
         let cycle = WorksiteCycle { request, product: product.to_string(), pose, pending, model, compute_s: 0.0 };

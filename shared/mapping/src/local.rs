@@ -986,28 +986,109 @@ pub fn check_turns(
         });
     }
     let limit = rover.clearance_m;
-    let (mut heading, mut along) = (start_yaw_rad, 0.0);
+    for t in turns_in_place(start_yaw_rad, points_m, min_turn_rad) {
+        if let Some((at_m, height_m)) = turn_sweep(fine, rover, limit, t.at_m, t.from_yaw_rad, t.turn_rad) {
+            return Ok(Some(Blockage {
+                at_m,
+                along_m: t.along_m,
+                by: BlockedBy::Turn { height_m, turn_deg: t.turn_rad.to_degrees() },
+            }));
+        }
+    }
+    Ok(None)
+}
+
+/// A turn in place along a polyline ([`turns_in_place`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TurnInPlace {
+    /// The vertex the rover turns on, site frame, metres.
+    pub at_m: [f64; 2],
+    /// Distance along the polyline to it, metres.
+    pub along_m: f64,
+    /// The heading it turns from, radians (site frame, from x towards y).
+    pub from_yaw_rad: f64,
+    /// The turn, radians, the short way (left positive), `|turn| > min_turn_rad`.
+    pub turn_rad: f64,
+}
+
+/// The turns in place of a rover driving `points_m` (site frame, metres) from its first
+/// point with heading `start_yaw_rad`: every vertex, the first included, where the
+/// heading changes by more than `min_turn_rad` (below it the executor drives an arc).
+/// Zero-length and non-finite segments are skipped.
+pub fn turns_in_place(start_yaw_rad: f64, points_m: &[[f64; 2]], min_turn_rad: f64) -> Vec<TurnInPlace> {
+    let (mut heading, mut along, mut out) = (start_yaw_rad, 0.0, Vec::new());
     for seg in points_m.windows(2) {
         let (p, q) = (seg[0], seg[1]);
         let l = (q[0] - p[0]).hypot(q[1] - p[1]);
-        if l.is_nan() || l <= 1e-9 {
+        if !(l.is_finite() && l > 1e-9) {
             continue;
         }
-        let out = (q[1] - p[1]).atan2(q[0] - p[0]);
-        let turn = vap_protocol::angle::wrap_pi(out - heading);
-        if turn.abs() > min_turn_rad
-            && let Some((at_m, height_m)) = turn_sweep(fine, rover, limit, p, heading, turn)
-        {
-            return Ok(Some(Blockage {
-                at_m,
-                along_m: along,
-                by: BlockedBy::Turn { height_m, turn_deg: turn.to_degrees() },
-            }));
+        let yaw = (q[1] - p[1]).atan2(q[0] - p[0]);
+        let turn = vap_protocol::angle::wrap_pi(yaw - heading);
+        if turn.abs() > min_turn_rad {
+            out.push(TurnInPlace { at_m: p, along_m: along, from_yaw_rad: heading, turn_rad: turn });
         }
-        heading = out;
+        heading = yaw;
         along += l;
     }
-    Ok(None)
+    out
+}
+
+/// The ground a turn in place sweeps ([`sweep_of_turn`]) as the fine map knows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepCover {
+    /// Cells of the fine map's lattice the belly pan's corners sweep (not under the pan
+    /// at the heading the turn starts from, under it at some heading of the turn).
+    pub swept_cells: usize,
+    /// The swept cells the map does not know (no height, or outside the map), site
+    /// frame, metres: where to look before turning.
+    pub unknown_m: Vec<[f64; 2]>,
+}
+
+impl SweepCover {
+    /// The fraction of the swept cells that is unknown (0 when nothing is swept).
+    pub fn unknown_fraction(&self) -> f64 {
+        if self.swept_cells == 0 { 0.0 } else { self.unknown_m.len() as f64 / self.swept_cells as f64 }
+    }
+}
+
+/// What the fine map `fine` knows of the ground that `turn` sweeps the belly pan over
+/// (the same sweep as [`check_turns`]: the pan's rectangle about the vertex, sampled
+/// every degree of the turn, less what is under the pan where it starts).
+pub fn sweep_of_turn(fine: &Dem, rover: &TraversabilityParams, turn: &TurnInPlace) -> SweepCover {
+    let (a, b) = rover.belly_half_extent_m();
+    let corner = a.hypot(b);
+    let sp = fine.spacing();
+    let (x0, y0) = fine.origin();
+    let steps = (turn.turn_rad.abs().to_degrees().ceil() as usize).max(1);
+    let [cx, cy] = turn.at_m;
+    let (i0, i1) = (((cx - corner - x0) / sp).floor() as i64, ((cx + corner - x0) / sp).ceil() as i64);
+    let (j0, j1) = (((cy - corner - y0) / sp).floor() as i64, ((cy + corner - y0) / sp).ceil() as i64);
+    let mut cover = SweepCover { swept_cells: 0, unknown_m: Vec::new() };
+    for j in j0..=j1 {
+        for i in i0..=i1 {
+            let (x, y) = (x0 + i as f64 * sp, y0 + j as f64 * sp);
+            let c = [x - cx, y - cy, 0.0];
+            if c[0].hypot(c[1]) > corner || under_pan(&c, turn.from_yaw_rad, (a, b)) {
+                continue;
+            }
+            let swept =
+                (1..=steps).any(|k| under_pan(&c, turn.from_yaw_rad + turn.turn_rad * k as f64 / steps as f64, (a, b)));
+            if !swept {
+                continue;
+            }
+            cover.swept_cells += 1;
+            let known = usize::try_from(i)
+                .ok()
+                .zip(usize::try_from(j).ok())
+                .and_then(|(i, j)| fine.get(i, j))
+                .is_some_and(f32::is_finite);
+            if !known {
+                cover.unknown_m.push([x, y]);
+            }
+        }
+    }
+    cover
 }
 
 /// The highest cell above `limit` that a turn of `turn_rad` from `yaw_rad` at `centre_m`
@@ -1323,6 +1404,47 @@ mod tests {
         let unknown = Dem::from_fn(-2.0, -2.0, 0.05, 81, 81, |_, _| f32::NAN).unwrap();
         assert_eq!(check_turns(&unknown, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], turn).unwrap(), None);
         assert!(check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], f64::NAN).is_err());
+    }
+
+    #[test]
+    fn a_turns_sweep_is_the_disc_of_the_pan_corners_less_the_pan_and_says_what_is_unseen() {
+        let rover = TraversabilityParams::default();
+        let (a, b) = rover.belly_half_extent_m();
+        let cell = 0.05;
+        let known = Dem::from_fn(-2.0, -2.0, cell, 81, 81, |_, _| 0.0).unwrap();
+        let turns = turns_in_place(0.0, &[[0.0, 0.0], [-2.0, 0.0], [-2.0, 1.0]], 0.35);
+        // An about-turn where it stands (the short way, +-180 deg), then a quarter turn
+        // 2 m on.
+        assert_eq!(turns.len(), 2, "{turns:?}");
+        assert!((turns[0].turn_rad.abs() - std::f64::consts::PI).abs() < 1e-9 && turns[0].along_m == 0.0);
+        assert!((turns[1].turn_rad + 0.5 * std::f64::consts::PI).abs() < 1e-9, "{turns:?}");
+        assert_eq!((turns[1].at_m, turns[1].along_m), ([-2.0, 0.0], 2.0));
+        // Half a turn sweeps the whole disc of the corners but the pan's rectangle:
+        // (pi r^2 - 4 a b) / cell^2 cells, less part of the disc's outermost ring of
+        // cells (2 pi r / cell), where only headings within a fraction of the 1-degree
+        // sampling put the corner over a cell.
+        let about = sweep_of_turn(&known, &rover, &turns[0]);
+        let r = a.hypot(b);
+        let expected = (std::f64::consts::PI * r * r - 4.0 * a * b) / (cell * cell);
+        let ring = 2.0 * std::f64::consts::PI * r / cell;
+        assert!(
+            about.swept_cells as f64 > expected - ring && (about.swept_cells as f64) < expected + 0.02 * expected,
+            "{} cells swept, {expected:.0} expected",
+            about.swept_cells
+        );
+        assert!(about.unknown_m.is_empty() && about.unknown_fraction() == 0.0);
+        // A smaller turn sweeps less.
+        let small = TurnInPlace { turn_rad: 0.5, ..turns[0] };
+        let part = sweep_of_turn(&known, &rover, &small);
+        assert!(part.swept_cells > 0 && part.swept_cells < about.swept_cells / 2, "{}", part.swept_cells);
+        // The left half unseen: about half the sweep is unknown, all of it left of the
+        // rover; off the map's edge counts as unseen.
+        let half = Dem::from_fn(-2.0, -2.0, cell, 81, 81, |_, y| if y > 0.0 { f32::NAN } else { 0.0 }).unwrap();
+        let left = sweep_of_turn(&half, &rover, &turns[0]);
+        assert!((left.unknown_fraction() - 0.5).abs() < 0.06, "{}", left.unknown_fraction());
+        assert!(left.unknown_m.iter().all(|p| p[1] > 0.0));
+        let off = sweep_of_turn(&known, &rover, &TurnInPlace { at_m: [1.8, 0.0], ..turns[0] });
+        assert!(off.unknown_fraction() > 0.2 && off.unknown_m.iter().all(|p| p[0] > 2.0), "{}", off.unknown_fraction());
     }
 
     #[test]
