@@ -137,7 +137,11 @@ pub struct DriveParams {
     pub stop_margin_m: f64,
     /// A look that clears less than this is a blockage: detour, alternative or safe mode, metres.
     pub min_progress_m: f64,
-    /// A look not answered within this long fails (the rover stops in its safe mode), mission seconds.
+    /// The watchdog of a look or a worksite model, mission seconds: when no capture of
+    /// it has come back for this long (since the request, or since the last capture:
+    /// [`Executor::captured`]), a look fails (the rover stops in its safe mode) and a
+    /// worksite model fails its task. A panorama of many captures is not cut short
+    /// for being long, only for being stalled.
     pub look_timeout_s: f64,
 }
 
@@ -190,7 +194,7 @@ enum Phase {
     BackingOff { from: Pose2, reason: String, deadline: MissionTime, on: Option<(usize, OnRoute)> },
     /// Stopped, waiting for the answer to look `request` along the path from `next`
     /// (which `reaches_end` when the stretch asked about runs to the path's end); fails
-    /// at `deadline`.
+    /// at `deadline`, which each capture that comes back renews.
     Looking {
         path: Arc<[[f64; 2]]>,
         next: usize,
@@ -199,7 +203,8 @@ enum Phase {
         reaches_end: bool,
         deadline: MissionTime,
     },
-    /// Standing still, waiting for the worksite model of `request`; fails at `deadline`.
+    /// Standing still, waiting for the worksite model of `request`; fails at `deadline`,
+    /// which each capture that comes back renews.
     Modelling { request: u64, deadline: MissionTime },
 }
 
@@ -564,7 +569,7 @@ impl Executor {
                     }
                     if now >= deadline {
                         let reason = format!(
-                            "safe mode: look {request} not answered within {:.0} s (no capture came back); waiting for Earth",
+                            "safe mode: look {request} not answered: no capture came back for {:.0} s; waiting for Earth",
                             self.params.look_timeout_s
                         );
                         self.abort(&mut out, reason, now);
@@ -575,7 +580,7 @@ impl Executor {
                     self.clock = now;
                     if now >= deadline {
                         let reason = format!(
-                            "the worksite model was not made within {:.0} s (no capture came back)",
+                            "the worksite model was not made: no capture came back for {:.0} s",
                             self.params.look_timeout_s
                         );
                         self.finish_task(&mut out, TaskEventKind::Failed { reason });
@@ -809,7 +814,24 @@ impl Executor {
         Output::Event { task_index: index as u32, task_id, event, at: now }
     }
 
-    /// Stops the rover, fails the current task and ends the program there.
+    /// One capture of look or worksite model `request` came back and was fused: the
+    /// request's watchdog ([`DriveParams::look_timeout_s`]) starts again from `now`.
+    /// A capture of another request (an old one) changes nothing.
+    pub fn captured(&mut self, request: u64, now: MissionTime) {
+        if self.finished {
+            return;
+        }
+        let renewed = now + MissionDuration::from_secs_f64(self.params.look_timeout_s);
+        match &mut self.phase {
+            Phase::Looking { request: r, deadline, .. } | Phase::Modelling { request: r, deadline }
+                if *r == request =>
+            {
+                *deadline = (*deadline).max(renewed);
+            }
+            _ => {}
+        }
+    }
+
     /// The answer to a worksite request ([`Output::ModelWorksite`]): the product is held
     /// on board and the task completes, or the task fails with the reason (the program
     /// goes on: a missing model endangers nothing).
@@ -842,6 +864,7 @@ impl Executor {
         out
     }
 
+    /// Stops the rover, fails the current task and ends the program there.
     fn abort(&mut self, out: &mut Vec<Output>, reason: String, now: MissionTime) {
         self.drive(out, DriveCommand::stop(), now);
         self.fault = Some(reason.clone());
@@ -1455,6 +1478,39 @@ mod tests {
         assert!(blind.advance(t(0.0), Estimate::default(), None).iter().all(|o| !matches!(o, Output::Look { .. })));
     }
 
+    #[test]
+    fn each_capture_that_comes_back_renews_the_watchdog_and_only_a_stall_fails() {
+        let est = Estimate::default();
+        let timeout_s = DriveParams::at_speed(0.1).look_timeout_s;
+        // A worksite model whose captures come back one every 0.6 timeout: three of
+        // them run past one timeout in all, and the task is still waiting.
+        let mut ex = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(0.0));
+        ex.advance(t(0.0), est, None);
+        for k in 1..=3 {
+            let at = 0.6 * timeout_s * k as f64;
+            ex.captured(1, t(at));
+            assert!(ex.advance(t(at), est, None).is_empty(), "capture {k}: still modelling");
+        }
+        assert_eq!(ex.state(), RoverState::Modelling);
+        // A capture of another request renews nothing.
+        ex.captured(9, t(2.5 * timeout_s));
+        assert!(ex.advance(t(1.8 * timeout_s + timeout_s - 1.0), est, None).is_empty(), "just inside the watchdog");
+        let ev = events(&ex.advance(t(1.8 * timeout_s + timeout_s + 1.0), est, None));
+        assert!(
+            ev[0].starts_with("model:Failed") && ev[0].contains(&format!("no capture came back for {timeout_s:.0} s")),
+            "{ev:?}"
+        );
+        // A look: the same watchdog, and a stall is the safe mode.
+        let params = DriveParams::at_speed(0.1).looking_every(2.0);
+        let mut ex = Executor::new(straight("p"), params, t(0.0));
+        ex.advance(t(0.0), est, None);
+        ex.captured(1, t(0.9 * timeout_s));
+        ex.advance(t(1.5 * timeout_s), est, None);
+        assert!(ex.fault().is_none(), "renewed at 0.9 timeout");
+        ex.advance(t(1.9 * timeout_s + 1.0), est, None);
+        assert!(ex.fault().unwrap().contains("look 1 not answered: no capture came back"), "{:?}", ex.fault());
+    }
+
     fn worksite_program(quota: u64) -> Teleprogram {
         let task = |id: &str, action| Task { id: id.into(), action };
         Teleprogram {
@@ -1549,6 +1605,9 @@ mod tests {
         let mut late = Executor::new(worksite_program(1000), DriveParams::at_speed(0.1), t(0.0));
         late.advance(t(0.0), est, None);
         let ev = events(&late.advance(t(3600.0), est, None));
-        assert!(ev[0].starts_with("model:Failed") && ev[0].contains("not made within 3600 s"), "{ev:?}");
+        assert!(
+            ev[0].starts_with("model:Failed") && ev[0].contains("not made: no capture came back for 3600 s"),
+            "{ev:?}"
+        );
     }
 }

@@ -322,6 +322,11 @@ enum EyesJob {
 /// What the eyes answer.
 #[derive(Debug)]
 enum EyesAnswer {
+    /// One capture of look or worksite model `request` came back and was fused
+    /// (the executor's watchdog of the request starts again).
+    Captured {
+        request: u64,
+    },
     Sight(Box<perception::Sight>),
     Worksite(perception::Modelled),
 }
@@ -329,8 +334,8 @@ enum EyesAnswer {
 /// The rover's eyes, a task of their own: for each look the executor asks for, the
 /// captures the look cycle wants (a [`Message::CaptureRequest`] to the mast, its three
 /// images awaited until `capture_timeout` of mission time), each fused on a blocking
-/// thread ([`perception::LookCycle::captured`]), and the answer sent back. The world
-/// model lives here between looks.
+/// thread ([`perception::LookCycle::captured`]) and reported (the executor's watchdog
+/// starts again), and the answer sent back. The world model lives here between looks.
 async fn eyes(
     mut world: perception::WorldModel,
     outbox: Outbox,
@@ -361,6 +366,9 @@ async fn eyes(
                             .await
                             .context("rover: the perception thread")?;
                             (world, cycle) = (w, c);
+                            if answers.send(EyesAnswer::Captured { request }).await.is_err() {
+                                return Ok(());
+                            }
                             n
                         }
                         Err(reason) => cycle.fail(reason),
@@ -399,6 +407,9 @@ async fn eyes(
                             .context("rover: the worksite thread")?;
                             world = w;
                             cycle = Some(c);
+                            if answers.send(EyesAnswer::Captured { request }).await.is_err() {
+                                return Ok(());
+                            }
                             n
                         }
                         Err(reason) => c.fail(reason),
@@ -614,6 +625,9 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
                 Some(EyesAnswer::Worksite(m)) => {
                     let ex = rcs.executor.as_mut().expect("executing");
                     outputs.extend(ex.modelled(now, m));
+                }
+                Some(EyesAnswer::Captured { request }) => {
+                    rcs.executor.as_mut().expect("executing").captured(request, now);
                 }
                 None => {}
             }

@@ -317,7 +317,7 @@ pub struct MissionSection {
 
 impl Default for MissionSection {
     fn default() -> Self {
-        MissionSection { timeout_s: 14400.0, linger_s: 0.0, drain_max_s: 7200.0 }
+        MissionSection { timeout_s: 43200.0, linger_s: 0.0, drain_max_s: 7200.0 }
     }
 }
 

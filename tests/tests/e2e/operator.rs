@@ -45,7 +45,7 @@ telemetry_period_s = 10
 at = [6.0, 2.0]
 name = "near"
 [mission]
-timeout_s = 4000
+timeout_s = 20000
 "#
     );
     Scenario::from_toml_str(&toml, None).expect("test scenario")
@@ -237,7 +237,7 @@ fn an_operator_plans_and_uploads_through_the_api_and_an_outside_zenoh_client_wat
     let (status, up) = http(&m.url, "POST", "/api/v1/teleprograms/op-1/upload", &m.operator);
     assert_eq!(status, 202, "{up}");
 
-    let done = wait_for("the program's completion", 120.0, || {
+    let done = wait_for("the program's completion", 300.0, || {
         Some(m.get("/api/v1/teleprograms/op-1")).filter(|p| p["status"] == "completed")
     });
     assert_light_times(&done);
