@@ -84,6 +84,9 @@ pub const TURN_CLEAR_M: f64 = 1.2;
 /// Mission time allowed for the drive beyond the default mission's own, mission
 /// seconds per metre to the goal (15 m/h: a quarter of the speed target, for rovers that stop to look every 2 m on rocky ground).
 const TIMEOUT_S_PER_M: f64 = 240.0;
+/// A campaign mission's timeout is at least this, mission seconds (the default
+/// mission's before 24 Dec, so campaigns stay comparable).
+const CAMPAIGN_MIN_TIMEOUT_S: f64 = 14400.0;
 
 /// How to run a campaign.
 #[derive(Clone, Debug)]
@@ -307,7 +310,9 @@ pub fn mission_scenario(plan: &MissionPlan, opts: &CampaignOptions) -> anyhow::R
     let half_m = plan.goal_distance_m + IMAGE_MARGIN_M;
     let px = (2.0 * half_m / s.orbiter.gsd_m / 32.0).ceil() as u32 * 32;
     s.orbiter.image_size = s.orbiter.image_size.max(px);
-    s.mission.timeout_s = s.mission.timeout_s.max(1500.0 + TIMEOUT_S_PER_M * plan.goal_distance_m);
+    // Not the default mission's own bound (which leaves room for a loaded host): the
+    // campaign's, the same for every campaign since 20 Dec.
+    s.mission.timeout_s = CAMPAIGN_MIN_TIMEOUT_S.max(1500.0 + TIMEOUT_S_PER_M * plan.goal_distance_m);
     if opts.blind {
         s.rover.perceive_every_m = 0.0;
     }
