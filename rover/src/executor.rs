@@ -9,7 +9,8 @@
 //! the estimate is within [`DriveParams::arrive_m`] of it. A `follow_route`
 //! drives the named route of the program's network the same way, vertex by
 //! vertex, from the vertex nearest the rover to the route's end (its
-//! alternatives are carried for on-board re-routing, below).
+//! alternatives are carried for on-board re-routing; this executor does not
+//! switch yet).
 //!
 //! A hardware fault during a move stops the rover: the move fails with the
 //! fault's reason, the rest of the program is not run (the program completes
@@ -31,16 +32,12 @@
 //! Earth while its alternatives offer another way: after backing off it takes the
 //! first alternative (in the program's order) that meets its route at a vertex
 //! behind the rover (a branch point) and does not itself take the blocked
-//! stretch, backs to that vertex along its own track (the ground it has driven,
-//! detours included; along the route's vertices where it never passed the branch
-//! point), in reverse: it keeps its heading and turns only where the track bends,
-//! so it never turns about beside what blocked it; the look checks that way back
-//! as driven, see [`Stretch::reversed_segments`]. It then turns there onto the
-//! alternative and drives on along it, and reports the decision home as a `Rerouted` task event (from,
+//! stretch, drives back along its route to that vertex and on along the
+//! alternative, and reports the decision home as a `Rerouted` task event (from,
 //! to, where, why). Only when no alternative is left does it go into the safe
-//! mode. Blocked means a tilt beyond the drive's limits as the rover's own IMU
-//! feels it, or a look that sees the stretch ahead blocked with no detour round
-//! it on the local map ([`Executor::sight`]).
+//! mode. (Blocked means, today, a tilt beyond the drive's limits as the rover's
+//! own IMU feels it; the rover's eyes, issue 12, will see blocks before the
+//! wheels reach them.)
 
 use std::sync::Arc;
 
@@ -147,11 +144,6 @@ pub struct DriveParams {
     /// for being long, only for being stalled.
     pub look_timeout_s: f64,
 }
-
-/// The track keeps a point every this many metres driven forwards ([`Executor`]'s way back).
-pub const TRACK_STEP_M: f64 = 0.25;
-/// A track point this near a branch point is where the rover passed it, metres.
-pub const BRANCH_ON_TRACK_M: f64 = 0.35;
 
 /// Default roll and pitch limits of the drive, degrees: above the route planner's
 /// 20 (a route planned on the map may meet a little more on the ground), below the
@@ -263,10 +255,6 @@ pub struct Executor {
     budget_m: f64,
     /// Where the estimate was at the last advance while driving (to spend the budget).
     last_position: Option<[f64; 2]>,
-    /// The way the rover came in this task, the estimate's positions every
-    /// [`TRACK_STEP_M`] driving forwards (site frame, metres): what a re-route backs
-    /// along to its branch point. Backing shortens it to where the rover backs to.
-    track_m: Vec<[f64; 2]>,
     /// The products on board (experiments' records, worksite models), for `transmit`.
     products: Products,
 }
@@ -288,7 +276,6 @@ impl Executor {
             looks: 0,
             budget_m: 0.0,
             last_position: None,
-            track_m: Vec::new(),
             products: Products::new(),
         }
     }
@@ -413,11 +400,11 @@ impl Executor {
 
     /// After a breach on `on` past its vertex `passed`: the first alternative that
     /// meets the route at a vertex behind the rover and does not take the blocked
-    /// stretch, as the path back to that branch point (along the rover's track, which
-    /// it shortens to the branch point) and on along the alternative, and the event
-    /// that reports the decision. None: no alternative left that avoids the stretch.
+    /// stretch, as the path back to that branch point and on along the
+    /// alternative, and the event that reports the decision. None: no alternative
+    /// left that avoids the stretch.
     fn reroute(
-        &mut self,
+        &self,
         on: &OnRoute,
         passed: usize,
         pose: Pose2,
@@ -437,21 +424,7 @@ impl Executor {
                 (j + 1 < a.len() && !takes_blocked(j)).then_some((i, j))
             });
             let Some((i, j)) = join else { continue };
-            let branch = point_m(r[i]);
-            // Back along its own track where it passed the branch point (the ground it
-            // has driven, detours included); along the route's vertices where it never did.
-            let passed_at =
-                self.track_m.iter().rposition(|q| (q[0] - branch[0]).hypot(q[1] - branch[1]) <= BRANCH_ON_TRACK_M);
-            let mut path: Vec<[f64; 2]> = match passed_at {
-                Some(k) => self.track_m[k + 1..]
-                    .iter()
-                    .rev()
-                    .filter(|q| (q[0] - pose.x_m).hypot(q[1] - pose.y_m) > self.params.arrive_m)
-                    .copied()
-                    .chain(std::iter::once(branch))
-                    .collect(),
-                None => (i..=passed).rev().map(|v| point_m(r[v])).collect(),
-            };
+            let mut path: Vec<[f64; 2]> = (i..=passed).rev().map(|v| point_m(r[v])).collect();
             let back = path.len();
             path.extend(a[j + 1..].iter().map(|&q| point_m(q)));
             let mut left = on.alternatives.clone();
@@ -473,20 +446,9 @@ impl Executor {
             // Back to the branch point in reverse, along the track it came by: no
             // about-turn beside what blocked it; it turns where the alternative leaves.
             let phase = Phase::Driving { path: path.into(), next: 0, reverse_until: back, deadline, on: Some(next_on) };
-            // What it backs over leaves the track; it goes on from the branch point.
-            self.track_m.truncate(passed_at.unwrap_or(0));
-            self.track_m.push(branch);
             return Some((phase, event));
         }
         None
-    }
-
-    /// Adds `pose` to the track when it is [`TRACK_STEP_M`] from its last point.
-    fn extend_track(&mut self, pose: Pose2) {
-        let here = [pose.x_m, pose.y_m];
-        if self.track_m.last().is_none_or(|q| (q[0] - here[0]).hypot(q[1] - here[1]) >= TRACK_STEP_M) {
-            self.track_m.push(here);
-        }
     }
 
     /// The safety breach of an attitude while driving, if any.
@@ -523,7 +485,6 @@ impl Executor {
                 Phase::Pending => {
                     self.budget_m = 0.0;
                     self.last_position = None;
-                    self.track_m = vec![[pose.x_m, pose.y_m]];
                     out.push(Output::Event {
                         task_index: ti,
                         task_id: task.id.clone(),
@@ -709,9 +670,6 @@ impl Executor {
                         let forwards = next < reverse_until;
                         self.phase = Phase::BackingOff { from: pose, reason, forwards, deadline, on };
                         continue;
-                    }
-                    if next >= reverse_until {
-                        self.extend_track(pose);
                     }
                     let to = waypoints[next];
                     if (to[0] - pose.x_m).hypot(to[1] - pose.y_m) <= self.params.arrive_m {
@@ -1507,48 +1465,6 @@ mod tests {
     }
 
     #[test]
-    fn a_re_route_after_a_detour_backs_along_the_detour_and_not_the_route_through_the_rock() {
-        // r0 east from (0, 0) to (8, 0): the rock at (5, 0) is rounded by a detour; a
-        // step at (7.5, -0.3) beside r0, with no way round, sends it back to r1 at (0, 0).
-        let mut ex = Executor::new(rerouting_program(&["r1"]), DriveParams::at_speed(0.2).looking_every(2.0), t(0.0));
-        let mut c = chassis();
-        let mut rock = rock_eyes(1.2, Some(vec![[4.0, 1.5], [6.0, 1.5], [7.0, 0.0]]));
-        let mut stretches = Vec::new();
-        let eyes = |s: &Stretch| {
-            stretches.push(s.clone());
-            let mut seen = rock(s)?;
-            let mut along = 0.0;
-            for seg in s.points_m.windows(2) {
-                let l = (seg[1][0] - seg[0][0]).hypot(seg[1][1] - seg[0][1]);
-                for k in 0..=100 {
-                    let p = [
-                        seg[0][0] + k as f64 / 100.0 * (seg[1][0] - seg[0][0]),
-                        seg[0][1] + k as f64 / 100.0 * (seg[1][1] - seg[0][1]),
-                    ];
-                    let a = along + k as f64 / 100.0 * l;
-                    if (p[0] - 7.5).hypot(p[1] + 0.3) < 0.4 && a < seen.clear_m {
-                        seen.clear_m = a;
-                        seen.blocked = Some(crate::perception::SeenBlock { at_m: p, along_m: a, by: "a step".into() });
-                        seen.detour = None;
-                    }
-                }
-                along += l;
-            }
-            Ok(seen)
-        };
-        let (out, closest) = run_seeing(&mut ex, &mut c, 8000.0, eyes);
-        let ev = events(&out);
-        assert!(ev.iter().any(|e| e.contains("Detoured")), "{ev:?}");
-        assert!(ev.iter().any(|e| e.contains("Rerouted") && e.contains("to_route: \"r1\"")), "{ev:?}");
-        assert!(ex.fault().is_none(), "{ev:?}");
-        assert!((c.truth.x_m - 8.0).hypot(c.truth.y_m) < 0.2, "{:?}", c.truth);
-        // Never within the rock's reach: the way back went round it as the detour did.
-        assert!(closest > 1.2, "the rover came within {closest:.2} m of the rock");
-        let back = stretches.iter().find(|s| s.reversed_segments > 0).expect("a look along the way back");
-        assert!(back.points_m.iter().any(|p| p[1] > 1.0), "backing along the detour: {back:?}");
-    }
-
-    #[test]
     fn a_block_with_no_way_round_and_no_alternative_stops_in_the_safe_mode_short_of_it() {
         let mut ex = Executor::new(straight("p"), DriveParams::at_speed(0.1).looking_every(2.0), t(0.0));
         let mut c = chassis();
@@ -1587,10 +1503,7 @@ mod tests {
         // as driven in reverse, and never turned about: its heading stayed within the
         // 37 deg of r1's first leg (and r1's last leg, 37 deg the other way).
         let back = stretches.iter().find(|s| s.reversed_segments > 0).expect("a look along the way back");
-        // Along its track (a point every 0.25-0.3 m) to the branch point, then r1.
-        let n = back.reversed_segments;
-        assert!(n > 1 && back.points_m[n] == [0.0, 0.0], "{back:?}");
-        assert!(back.points_m[..n].iter().all(|p| p[1].abs() < 1e-6), "{back:?}");
+        assert_eq!((back.points_m[1], back.reversed_segments), ([0.0, 0.0], 1), "{back:?}");
         assert!(out.iter().any(|o| matches!(o, Output::Drive(d) if d.speed_mps < 0.0)), "it backed");
         assert!(c.max_abs_yaw_rad < 40f64.to_radians(), "turned to {:.0} deg", c.max_abs_yaw_rad.to_degrees());
     }

@@ -666,10 +666,7 @@ impl WorldModel {
         let start = start.min(length_m);
         let rest = sub_polyline(&stretch.points_m, start);
         let check = if rest.len() >= 2 {
-            // The rover stands where the stretch starts, without a belly contact.
-            let standing = Some(([pose.x_m, pose.y_m], pose.yaw_rad));
-            let belly =
-                BellyCheck { fine: &fine, rover: &self.rover, min_known: self.eyes.min_known_for_belly, standing };
+            let belly = BellyCheck { fine: &fine, rover: &self.rover, min_known: self.eyes.min_known_for_belly };
             check_stretch_with_belly(&rest, &hz, None, &self.limits, &belly)?
         } else {
             vap_mapping::local::StretchCheck {

@@ -825,12 +825,6 @@ pub struct BellyCheck<'a> {
     pub rover: &'a TraversabilityParams,
     /// The pan is judged when at least this fraction of its cells is known.
     pub min_known: f64,
-    /// Where the rover stands now, if it stands on the stretch's ground (site frame:
-    /// centre in metres, heading in radians): the cells under its pan there are clear
-    /// whatever the map says of them, since it stands over them without a belly
-    /// contact (the chassis reports one as a fault). A map that puts a rock there is
-    /// wrong there (the mast's edge, or the estimate's drift between views).
-    pub standing: Option<([f64; 2], f64)>,
 }
 
 /// [`check_stretch`], with a second opinion where the hazard map's footprint disc says
@@ -904,7 +898,7 @@ fn check_stretch_inner(
                     let v = |d: &Dem| f64::from(d.heights()[i]);
                     let pan = belly
                         .filter(|_| local.cause[i] & cause::TILT == 0)
-                        .and_then(|b| belly_clearance(b.fine, b.rover, at, yaw, b.standing).map(|c| (b, c)))
+                        .and_then(|b| belly_clearance(b.fine, b.rover, at, yaw).map(|c| (b, c)))
                         .filter(|(b, c)| c.known_fraction >= b.min_known);
                     match pan {
                         Some((b, c)) if c.highest_m.is_some_and(|h| h > b.rover.clearance_m) => {
@@ -1193,30 +1187,17 @@ impl GroundPatch {
 /// highest known cell under it above the ground plane ([`GroundPatch`], fitted within
 /// the pan's corner radius plus [`GROUND_RING_M`]), and the
 /// fraction of the pan's cells known. `None` when the ground plane cannot be fitted.
-/// The cells also under the pan where the rover stands now (`standing`: centre,
-/// heading) are known and clear ([`BellyCheck::standing`]): their heights are not
-/// judged.
 pub fn belly_clearance(
     fine: &Dem,
     rover: &TraversabilityParams,
     centre_m: [f64; 2],
     yaw_rad: f64,
-    standing: Option<([f64; 2], f64)>,
 ) -> Option<BellyClearance> {
     let (a, b) = rover.belly_half_extent_m();
     let patch = GroundPatch::around(fine, centre_m, a.hypot(b) + GROUND_RING_M)?;
-    let stood_on = |c: &[f64; 3]| {
-        standing.is_some_and(|(at, yaw)| {
-            let d = [c[0] + centre_m[0] - at[0], c[1] + centre_m[1] - at[1], c[2]];
-            under_pan(&d, yaw, (a, b))
-        })
-    };
     let (mut known, mut highest) = (0usize, None::<f64>);
     for c in patch.cells.iter().filter(|c| under_pan(c, yaw_rad, (a, b))) {
         known += 1;
-        if stood_on(c) {
-            continue;
-        }
         let h = patch.above(c);
         highest = Some(highest.map_or(h, |w| w.max(h)));
     }
@@ -1352,7 +1333,7 @@ mod tests {
         let line = [[1.0, 2.0], [7.0, 2.0]];
         let disc = check_stretch(&line, &hz, None, &limits).unwrap();
         assert!(matches!(disc.blocked.as_ref().map(|b| &b.by), Some(BlockedBy::LocalHazard { .. })), "{disc:?}");
-        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8, standing: None };
+        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8 };
         let pan = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap();
         assert_eq!(pan.blocked, None, "{pan:?}");
         assert!((pan.local_m - 6.0).abs() < 1e-9);
@@ -1360,31 +1341,20 @@ mod tests {
         let under = ground(2.3);
         let fine = Dem::from_fn(0.0, 0.0, 0.05, 161, 81, |x, y| under(x, y) as f32).unwrap();
         let hz = hazard_map(&Dem::from_fn(0.0, 0.0, 0.15, 54, 27, |x, y| under(x, y) as f32).unwrap(), &rover).unwrap();
-        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8, standing: None };
+        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8 };
         let b = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap().blocked.unwrap();
         let BlockedBy::Belly { height_m } = b.by else { panic!("{b:?}") };
         assert!((height_m - 0.35).abs() < 1e-3, "{b:?}");
         // Blocked where the disc first holds it (0.62 m from the rock's centre), before
         // the pan's front edge, 0.8 m ahead of the rover's centre, is over the rock's.
         assert!((b.at_m[0] - 3.4).abs() < 1e-9 && b.at_m[0] + 0.8 < 4.0 + 0.25, "{b:?}");
-        // Where the rover stands over it (no belly contact), that rock is the map's
-        // error: driving on from there is clear; from 3 m short it still blocks.
-        let from_it = [[4.0, 2.0], [7.0, 2.0]];
-        let blind = check_stretch_with_belly(&from_it, &hz, None, &limits, &belly).unwrap();
-        assert!(matches!(blind.blocked.map(|b| b.by), Some(BlockedBy::Belly { .. })));
-        let standing = BellyCheck { standing: Some(([4.0, 2.0], 0.0)), ..belly };
-        let on_it = check_stretch_with_belly(&from_it, &hz, None, &limits, &standing).unwrap();
-        assert_eq!(on_it.blocked, None, "{on_it:?}");
-        let short = BellyCheck { standing: Some(([1.0, 2.0], 0.0)), ..belly };
-        let c = check_stretch_with_belly(&line, &hz, None, &limits, &short).unwrap();
-        assert!(matches!(c.blocked.map(|b| b.by), Some(BlockedBy::Belly { .. })));
         // A pan too little known leaves the disc's hazard.
         let holes = Dem::from_fn(0.0, 0.0, 0.05, 161, 81, |x, y| {
             if (x * 20.0).round() as i64 % 2 == 0 { f32::NAN } else { side(x, y) as f32 }
         })
         .unwrap();
         let hz = hazard_map(&Dem::from_fn(0.0, 0.0, 0.15, 54, 27, |x, y| side(x, y) as f32).unwrap(), &rover).unwrap();
-        let belly = BellyCheck { fine: &holes, rover: &rover, min_known: 0.8, standing: None };
+        let belly = BellyCheck { fine: &holes, rover: &rover, min_known: 0.8 };
         let c = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap();
         assert!(matches!(c.blocked.map(|b| b.by), Some(BlockedBy::LocalHazard { .. })));
         let bad = BellyCheck { min_known: 0.0, ..belly };
