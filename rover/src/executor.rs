@@ -184,24 +184,20 @@ enum Phase {
     /// The task at `index` has not started yet.
     Pending,
     /// Driving towards `path[next]`; fails if not there by `deadline`. `on` is the
-    /// route of the network being followed (none for bare waypoints). The vertices
-    /// before `reverse_until` are driven to in reverse (backing along the track to a
-    /// branch point: the rover keeps its heading and turns only where the track bends).
-    Driving { path: Arc<[[f64; 2]]>, next: usize, reverse_until: usize, deadline: MissionTime, on: Option<OnRoute> },
+    /// route of the network being followed (none for bare waypoints).
+    Driving { path: Arc<[[f64; 2]]>, next: usize, deadline: MissionTime, on: Option<OnRoute> },
     /// Busy until `until`.
     Busy { until: MissionTime },
-    /// Backing straight off from `from` after a safety breach (`reason`), the way it
-    /// came (forwards if it was reversing: `forwards`), until `back_off_m` away or
-    /// `deadline`; then re-routing if `on` a route with alternatives left, or the
-    /// safe mode.
-    BackingOff { from: Pose2, reason: String, forwards: bool, deadline: MissionTime, on: Option<(usize, OnRoute)> },
+    /// Backing straight off from `from` after a safety breach (`reason`), until
+    /// `back_off_m` away or `deadline`; then re-routing if `on` a route with
+    /// alternatives left, or the safe mode.
+    BackingOff { from: Pose2, reason: String, deadline: MissionTime, on: Option<(usize, OnRoute)> },
     /// Stopped, waiting for the answer to look `request` along the path from `next`
     /// (which `reaches_end` when the stretch asked about runs to the path's end); fails
     /// at `deadline`, which each capture that comes back renews.
     Looking {
         path: Arc<[[f64; 2]]>,
         next: usize,
-        reverse_until: usize,
         on: Option<OnRoute>,
         request: u64,
         reaches_end: bool,
@@ -375,14 +371,6 @@ impl Executor {
         DriveCommand { speed_mps: speed, turn_rate_radps: turn, hold_s: p.hold_s }
     }
 
-    /// The command that backs from `pose` towards `to` behind it: the same law as
-    /// [`Executor::steer`] on the rover's heading turned about, at a negative speed.
-    pub fn steer_back(&self, pose: Pose2, to: [f64; 2]) -> DriveCommand {
-        let about = Pose2 { yaw_rad: wrap_pi(pose.yaw_rad + std::f64::consts::PI), ..pose };
-        let c = self.steer(about, to);
-        DriveCommand { speed_mps: -c.speed_mps, ..c }
-    }
-
     fn drive(&mut self, out: &mut Vec<Output>, cmd: DriveCommand, now: MissionTime) {
         let due = match self.last_drive {
             None => true,
@@ -443,10 +431,7 @@ impl Executor {
                 via_m: point_m(r[i]),
                 reason: reason.to_string(),
             };
-            // Back to the branch point in reverse, along the track it came by: no
-            // about-turn beside what blocked it; it turns where the alternative leaves.
-            let phase = Phase::Driving { path: path.into(), next: 0, reverse_until: back, deadline, on: Some(next_on) };
-            return Some((phase, event));
+            return Some((Phase::Driving { path: path.into(), next: 0, deadline, on: Some(next_on) }, event));
         }
         None
     }
@@ -494,13 +479,7 @@ impl Executor {
                     self.phase = match &task.action {
                         TaskAction::MoveTo { waypoints } => {
                             let deadline = self.leg_deadline(pose, waypoints[0], self.clock);
-                            Phase::Driving {
-                                path: waypoints.as_slice().into(),
-                                next: 0,
-                                reverse_until: 0,
-                                deadline,
-                                on: None,
-                            }
+                            Phase::Driving { path: waypoints.as_slice().into(), next: 0, deadline, on: None }
                         }
                         TaskAction::FollowRoute { route, alternatives } => {
                             let Some(r) = self.program.network.as_ref().and_then(|n| n.route(route)) else {
@@ -518,7 +497,7 @@ impl Executor {
                                 floor: 0,
                                 alternatives: alternatives.clone(),
                             };
-                            Phase::Driving { path: path.into(), next, reverse_until: 0, deadline, on: Some(on) }
+                            Phase::Driving { path: path.into(), next, deadline, on: Some(on) }
                         }
                         TaskAction::Wait { duration_s } => {
                             Phase::Busy { until: self.clock + MissionDuration::from_secs_f64(*duration_s) }
@@ -617,7 +596,7 @@ impl Executor {
                     self.clock = until;
                     self.finish_task(&mut out, TaskEventKind::Completed);
                 }
-                Phase::BackingOff { from, reason, forwards, deadline, on } => {
+                Phase::BackingOff { from, reason, deadline, on } => {
                     self.clock = now;
                     let backed = (pose.x_m - from.x_m).hypot(pose.y_m - from.y_m);
                     if fault.is_none() && backed >= self.params.back_off_m {
@@ -643,16 +622,15 @@ impl Executor {
                         self.abort(&mut out, format!("{reason}; {how}; waiting for Earth"), now);
                         break;
                     }
-                    let speed = self.params.speed_mps.min(0.1);
                     let back = DriveCommand {
-                        speed_mps: if forwards { speed } else { -speed },
+                        speed_mps: -self.params.speed_mps.min(0.1),
                         turn_rate_radps: 0.0,
                         hold_s: self.params.hold_s,
                     };
                     self.drive(&mut out, back, now);
                     break;
                 }
-                Phase::Driving { path: waypoints, next, reverse_until, deadline, on } => {
+                Phase::Driving { path: waypoints, next, deadline, on } => {
                     self.clock = now;
                     if let Some(f) = fault {
                         self.abort(&mut out, format!("hardware fault: {f}"), now);
@@ -667,16 +645,14 @@ impl Executor {
                             );
                         // Where on its route it was blocked: past the route's vertex `passed`.
                         let on = on.map(|o| (o.passed(next), o));
-                        let forwards = next < reverse_until;
-                        self.phase = Phase::BackingOff { from: pose, reason, forwards, deadline, on };
+                        self.phase = Phase::BackingOff { from: pose, reason, deadline, on };
                         continue;
                     }
                     let to = waypoints[next];
                     if (to[0] - pose.x_m).hypot(to[1] - pose.y_m) <= self.params.arrive_m {
                         if next + 1 < waypoints.len() {
                             let deadline = self.leg_deadline(pose, waypoints[next + 1], now);
-                            self.phase =
-                                Phase::Driving { path: waypoints, next: next + 1, reverse_until, deadline, on };
+                            self.phase = Phase::Driving { path: waypoints, next: next + 1, deadline, on };
                             continue;
                         }
                         self.drive(&mut out, DriveCommand::stop(), now);
@@ -696,24 +672,16 @@ impl Executor {
                         self.last_position = Some(here);
                         if self.budget_m <= 0.0 {
                             self.drive(&mut out, DriveCommand::stop(), now);
-                            let (stretch, reaches_end) = self.stretch(&waypoints, next, reverse_until, pose);
+                            let (stretch, reaches_end) = self.stretch(&waypoints, next, pose);
                             self.looks += 1;
                             let request = self.looks;
                             let deadline = now + MissionDuration::from_secs_f64(self.params.look_timeout_s);
                             out.push(Output::Look { request, stretch });
-                            self.phase = Phase::Looking {
-                                path: waypoints,
-                                next,
-                                reverse_until,
-                                on,
-                                request,
-                                reaches_end,
-                                deadline,
-                            };
+                            self.phase = Phase::Looking { path: waypoints, next, on, request, reaches_end, deadline };
                             break;
                         }
                     }
-                    let cmd = if next < reverse_until { self.steer_back(pose, to) } else { self.steer(pose, to) };
+                    let cmd = self.steer(pose, to);
                     self.drive(&mut out, cmd, now);
                     break;
                 }
@@ -722,10 +690,9 @@ impl Executor {
         out
     }
 
-    /// The stretch to look along from `pose` on `path` from vertex `next` (the vertices
-    /// before `reverse_until` driven to in reverse): at most `lookahead_m` of it; and
-    /// whether it runs to the path's end.
-    fn stretch(&self, path: &[[f64; 2]], next: usize, reverse_until: usize, pose: Pose2) -> (Stretch, bool) {
+    /// The stretch to look along from `pose` on `path` from vertex `next`: at most
+    /// `lookahead_m` of it; and whether it runs to the path's end.
+    fn stretch(&self, path: &[[f64; 2]], next: usize, pose: Pose2) -> (Stretch, bool) {
         let mut points_m = vec![[pose.x_m, pose.y_m]];
         let mut path_index = vec![next];
         let mut left = self.params.lookahead_m;
@@ -746,10 +713,7 @@ impl Executor {
         }
         // Less than this clear and the executor must decide (detour, alternative, safe mode).
         let need_m = self.params.min_progress_m + self.params.stop_margin_m;
-        // Its segments into a vertex before `reverse_until` are driven in reverse (a prefix).
-        let reversed_segments = path_index[1..].iter().take_while(|&&k| k < reverse_until).count();
-        let turn_in_place_rad = self.params.turn_in_place_rad;
-        (Stretch { points_m, path_index, need_m, turn_in_place_rad, reversed_segments }, reaches_end)
+        (Stretch { points_m, path_index, need_m, turn_in_place_rad: self.params.turn_in_place_rad }, reaches_end)
     }
 
     /// The answer to a look: drive on as far as it is clear (the next look after
@@ -760,9 +724,7 @@ impl Executor {
     /// look than the one pending is ignored.
     pub fn sight(&mut self, now: MissionTime, est: Estimate, sight: Sight) -> Vec<Output> {
         let mut out = Vec::new();
-        let Phase::Looking { path, next, reverse_until, on, request, reaches_end, .. } = self.phase.clone() else {
-            return out;
-        };
+        let Phase::Looking { path, next, on, request, reaches_end, .. } = self.phase.clone() else { return out };
         if sight.request != request || self.finished {
             return out;
         }
@@ -795,7 +757,7 @@ impl Executor {
         if budget >= self.params.min_progress_m {
             self.budget_m = budget;
             let deadline = self.leg_deadline(pose, path[next], now);
-            self.phase = Phase::Driving { path, next, reverse_until, deadline, on };
+            self.phase = Phase::Driving { path, next, deadline, on };
             return out;
         }
         let block = seen.blocked.clone().unwrap_or_else(|| crate::perception::SeenBlock {
@@ -808,7 +770,7 @@ impl Executor {
             block.at_m[0], block.at_m[1], block.along_m, block.by
         );
         if let Some(d) = seen.detour {
-            let (stretch, _) = self.stretch(&path, next, reverse_until, pose);
+            let (stretch, _) = self.stretch(&path, next, pose);
             let resume = stretch.path_index.get(d.rejoin_segment + 1).copied().unwrap_or(path.len());
             let mut new_path: Vec<[f64; 2]> = d.points_m.clone();
             let n = new_path.len();
@@ -824,8 +786,7 @@ impl Executor {
             out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: now });
             self.budget_m = self.params.perceive_every_m.min(d.length_m);
             let deadline = self.leg_deadline(pose, new_path[0], now);
-            // The detour is planned forwards from the rover's heading (its turns checked).
-            self.phase = Phase::Driving { path: new_path.into(), next: 0, reverse_until: 0, deadline, on };
+            self.phase = Phase::Driving { path: new_path.into(), next: 0, deadline, on };
             return out;
         }
         if let Some(o) = &on {
@@ -981,8 +942,6 @@ mod tests {
         /// Where `x0 <= x <= x1` and `|y| <= half_width` the ground pitches the nose
         /// up by this many radians: (x0, x1, half_width, pitch).
         ramp: Option<(f64, f64, f64, f64)>,
-        /// The largest |yaw| the rover has had, radians (an about-turn shows in it).
-        max_abs_yaw_rad: f64,
     }
 
     impl FlatChassis {
@@ -1004,7 +963,6 @@ mod tests {
             self.truth.x_m = next_x;
             self.truth.y_m += v * dt * mid.sin();
             self.truth.yaw_rad += w * dt;
-            self.max_abs_yaw_rad = self.max_abs_yaw_rad.max(wrap_pi(self.truth.yaw_rad).abs());
             // Signed, as the real odometry: backwards counts down.
             self.wheel_m += v * dt;
             let (x, y) = (self.truth.x_m, self.truth.y_m);
@@ -1066,7 +1024,6 @@ mod tests {
             fault_at_x: None,
             fault: None,
             ramp: None,
-            max_abs_yaw_rad: 0.0,
         }
     }
 
@@ -1485,12 +1442,7 @@ mod tests {
         let mut ex =
             Executor::new(rerouting_program(&["r2", "r1"]), DriveParams::at_speed(0.2).looking_every(2.0), t(0.0));
         let mut c = chassis();
-        let mut stretches = Vec::new();
-        let mut eyes = rock_eyes(1.2, None);
-        let (out, _) = run_seeing(&mut ex, &mut c, 6000.0, |s: &Stretch| {
-            stretches.push(s.clone());
-            eyes(s)
-        });
+        let (out, _) = run_seeing(&mut ex, &mut c, 6000.0, rock_eyes(1.2, None));
         let ev = events(&out);
         // r2 shares the blocked stretch; r1 leaves r0 at its start.
         assert!(
@@ -1499,13 +1451,6 @@ mod tests {
         );
         assert!(ex.fault().is_none(), "{ev:?}");
         assert!((c.truth.x_m - 8.0).hypot(c.truth.y_m) < 0.2, "{:?}", c.truth);
-        // It backed to the branch point along its track, looking along the way back
-        // as driven in reverse, and never turned about: its heading stayed within the
-        // 37 deg of r1's first leg (and r1's last leg, 37 deg the other way).
-        let back = stretches.iter().find(|s| s.reversed_segments > 0).expect("a look along the way back");
-        assert_eq!((back.points_m[1], back.reversed_segments), ([0.0, 0.0], 1), "{back:?}");
-        assert!(out.iter().any(|o| matches!(o, Output::Drive(d) if d.speed_mps < 0.0)), "it backed");
-        assert!(c.max_abs_yaw_rad < 40f64.to_radians(), "turned to {:.0} deg", c.max_abs_yaw_rad.to_degrees());
     }
 
     #[test]
