@@ -363,12 +363,17 @@ impl Executor {
         let dist = dx.hypot(dy);
         let err = wrap_pi(dy.atan2(dx) - pose.yaw_rad);
         let turn = (p.heading_gain * err).clamp(-p.max_turn_radps, p.max_turn_radps);
+        // Each command lapses where it is done (the heading turned to, the waypoint
+        // reached), at most `hold_s`: the chassis stops itself there, so a stop that
+        // comes late (link to the wheels, a busy host) cannot carry the rover past.
         if err.abs() > p.turn_in_place_rad {
-            return DriveCommand { speed_mps: 0.0, turn_rate_radps: turn, hold_s: p.hold_s };
+            let hold_s = (err.abs() / turn.abs()).min(p.hold_s);
+            return DriveCommand { speed_mps: 0.0, turn_rate_radps: turn, hold_s };
         }
         // Slow down on the last metre (v <= dist per second) so as not to overshoot.
         let speed = p.speed_mps.min(dist.max(0.02)) * err.cos().max(0.0);
-        DriveCommand { speed_mps: speed, turn_rate_radps: turn, hold_s: p.hold_s }
+        let hold_s = if speed > 0.0 { (dist / speed).min(p.hold_s) } else { p.hold_s };
+        DriveCommand { speed_mps: speed, turn_rate_radps: turn, hold_s }
     }
 
     fn drive(&mut self, out: &mut Vec<Output>, cmd: DriveCommand, now: MissionTime) {
@@ -377,7 +382,8 @@ impl Executor {
             Some((last, at)) => {
                 (last.speed_mps - cmd.speed_mps).abs() > 1e-3
                     || (last.turn_rate_radps - cmd.turn_rate_radps).abs() > 1e-3
-                    || (cmd.moves() && now - at >= MissionDuration::from_secs_f64(self.params.refresh_s))
+                    || (cmd.moves()
+                        && now - at >= MissionDuration::from_secs_f64(self.params.refresh_s.min(0.5 * last.hold_s)))
             }
         };
         if due {
@@ -1208,9 +1214,11 @@ mod tests {
         // About 20 s of straight driving, refreshed every 2 s, then a slow-down and a stop:
         // far fewer commands than the 200 sensor readings.
         assert!(drives.len() >= 10 && drives.len() < 60, "{}", drives.len());
+        // Each hold outlasts the refresh period, but on the last metres, where the
+        // command lapses at the waypoint (speed = distance per second: one second).
         for d in &drives {
             let Output::Drive(c) = d else { unreachable!() };
-            assert!(c.hold_s >= 2.0 * 2.0, "the hold outlasts the refresh period");
+            assert!(c.hold_s >= 2.0 * 2.0 || (c.speed_mps <= 1.0 && c.hold_s >= 1.0 - 1e-9), "{c:?}");
         }
     }
 
@@ -1277,6 +1285,12 @@ mod tests {
         assert!((close.speed_mps - 0.2).abs() < 1e-12);
         let closer = ex.steer(Pose2::default(), [0.05, 0.0]);
         assert!((closer.speed_mps - 0.05).abs() < 1e-12, "slows down on the last metre");
+        // Each command lapses where it is done: at the waypoint, at the heading.
+        assert_eq!(ahead_left.hold_s, 10.0, "far off: the chassis' usual hold");
+        assert!((close.hold_s - 0.3 / 0.2).abs() < 1e-12, "{close:?}");
+        assert!((closer.hold_s - 1.0).abs() < 1e-12, "{closer:?}");
+        let left = ex.steer(Pose2::default(), [0.0, 5.0]);
+        assert!((left.hold_s - std::f64::consts::FRAC_PI_2 / 0.25).abs() < 1e-12, "a quarter turn: {left:?}");
     }
 
     /// As [`run`], with eyes: each look is answered at once by `eyes` (the stretch to

@@ -24,9 +24,17 @@ pub fn bin_dir() -> PathBuf {
     .clone()
 }
 
-/// A scratch folder for one test run.
+/// A scratch folder for one test run, removed when dropped unless the
+/// environment variable `VAP_KEEP_RUNS` is set (to read the logs of a failing
+/// run: the folder's path is printed).
 pub fn scratch(name: &str) -> tempfile::TempDir {
-    tempfile::Builder::new().prefix(&format!("vap-{name}-")).tempdir().expect("temp dir")
+    let keep = std::env::var_os("VAP_KEEP_RUNS").is_some();
+    let dir =
+        tempfile::Builder::new().prefix(&format!("vap-{name}-")).disable_cleanup(keep).tempdir().expect("temp dir");
+    if keep {
+        eprintln!("{name}: run folder kept at {}", dir.path().display());
+    }
+    dir
 }
 
 /// The Python interpreter of a venv under the target folder with the `mcap`

@@ -46,7 +46,7 @@ struct Observed {
     images: Vec<(u64, u8, u32, u32, usize, u8)>,
 }
 
-/// The capture request the drive test sends on the rover's hardware key once it sees the truth flowing.
+/// The capture request the drive test sends on the rover's hardware key once the rover rests after its drive.
 const CAPTURE: (u64, f64, f64, u32) = (42, 20.0, 14.0, 128);
 
 /// The run's Mars listeners (`endpoints.json`, written by the launcher once every process listens).
@@ -105,12 +105,6 @@ fn run_observed(name: &str, scenario_toml: &str, capture: bool) -> (tempfile::Te
                     if let Message::TruthPose { world_from_rover, travelled_m, fault, .. } = env.body {
                         seen.truths.push(Truth { at_s: env.sent.as_secs_f64(), pose: world_from_rover, travelled_m, fault });
                     }
-                    if !asked {
-                        asked = true;
-                        let (request_id, pan_deg, tilt_deg, size_px) = CAPTURE;
-                        let body = Message::CaptureRequest { request_id, pan_deg, tilt_deg, size_px };
-                        outbox.send(keys::HW_CAPTURE, body).await.unwrap();
-                    }
                 }
                 Some(Ok((_, env))) = images.recv() => {
                     if let Message::CameraImage { request_id, camera, width, height, pixels, .. } = env.body {
@@ -121,6 +115,14 @@ fn run_observed(name: &str, scenario_toml: &str, capture: bool) -> (tempfile::Te
                 Some(Ok((_, env))) = telemetry.recv() => {
                     if let Message::Telemetry { world_from_rover, state, .. } = env.body {
                         seen.telemetry.push(Estimate { at_s: env.sent.as_secs_f64(), pose: world_from_rover, state });
+                        // Once the drive is over: the render takes a core for a while, which
+                        // at 100x would starve the chassis' loop during the drive.
+                        if !asked && state == RoverState::Waiting {
+                            asked = true;
+                            let (request_id, pan_deg, tilt_deg, size_px) = CAPTURE;
+                            let body = Message::CaptureRequest { request_id, pan_deg, tilt_deg, size_px };
+                            outbox.send(keys::HW_CAPTURE, body).await.unwrap();
+                        }
                     }
                 }
                 _ = tokio::time::sleep(Duration::from_millis(20)) => {}
@@ -155,8 +157,12 @@ fn the_rover_drives_through_its_hardware_and_its_estimate_ends_near_the_truth() 
         r#"
 name = "hw-drive"
 seed = 1
+# 25x, not the 100x of the rock tests below: the chassis steps at 0.1 s on the
+# procedural terrain (about a millisecond a step in the test build), and at 100x on
+# two shared cores it falls behind in bursts of mission seconds, which the steering
+# then sees as seconds of latency (CI: the last waypoint circled until its deadline).
 [clock]
-scale = 100
+scale = 25
 [link.light_time]
 kind = "constant"
 seconds = 180
