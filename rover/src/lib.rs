@@ -765,12 +765,15 @@ pub async fn run(config: RoverConfig) -> anyhow::Result<()> {
             }
             received = next_admitted(&mut sensors, Subscription::Sensors, &refused) => {
                 let Some(env) = received else { anyhow::bail!("rover: the Mars network session closed") };
-                if let Message::Sensors { period_s, wheels, imu, fault, .. } = env.body {
-                    // Still when nothing commands motion: the gyro then reads its bias.
-                    let still = rcs.executor.as_ref().and_then(Executor::last_drive).is_none_or(|c| !c.moves());
+                if let Message::Sensors { period_s, wheels, imu, fault, command, .. } = env.body {
+                    // Still when nothing commands motion, neither the executor's last command
+                    // nor the one in force on the chassis (a stop may reach it late): the
+                    // gyro then reads its bias (and `update_still` checks the wheels and the gyro).
+                    let still = rcs.executor.as_ref().and_then(Executor::last_drive).is_none_or(|c| !c.moves())
+                        && !command.moves();
                     let before = rcs.nav.pose();
                     if still {
-                        rcs.nav.update_still(period_s, wheels.distance_m, &imu);
+                        rcs.nav.update_still(period_s, &wheels, &imu);
                     } else {
                         rcs.nav.update(period_s, wheels.distance_m, &imu);
                     }

@@ -12,7 +12,7 @@
 
 use vap_protocol::Pose2;
 use vap_protocol::angle::wrap_pi;
-use vap_protocol::hardware::ImuReading;
+use vap_protocol::hardware::{ImuReading, WheelOdometry};
 
 /// What the rover knows of itself at an instant: its pose estimate and its
 /// attitude (from its own sensors).
@@ -48,6 +48,11 @@ impl Estimate {
     }
 }
 
+/// Largest gyro rate, about any axis, of a reading taken standing still, rad/s: a
+/// MEMS gyro's bias is some 1e-4 rad/s and its noise averaged over a reading less; a
+/// reading above this is motion (0.1 deg/s), never learnt as bias.
+pub const STILL_GYRO_MAX_RADPS: f64 = 2e-3;
+
 /// The dead-reckoned pose and what it was built from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeadReckoning {
@@ -60,6 +65,8 @@ pub struct DeadReckoning {
     still_gyro_sum: [f64; 3],
     still_readings: u64,
     last_wheel_m: Option<f64>,
+    /// The wheels' differential heading at the last still-or-not check.
+    last_wheel_heading_rad: Option<f64>,
     driven_m: f64,
     readings: u64,
 }
@@ -75,6 +82,7 @@ impl DeadReckoning {
             still_gyro_sum: [0.0; 3],
             still_readings: 0,
             last_wheel_m: None,
+            last_wheel_heading_rad: None,
             driven_m: 0.0,
             readings: 0,
         }
@@ -118,9 +126,19 @@ impl DeadReckoning {
     /// and its wheels did not turn): the gyro's reading is its bias, added to the bias
     /// estimate, and the heading is not integrated (a zero-velocity update: a rover
     /// that stops to look for minutes would otherwise turn by its gyro's bias).
-    pub fn update_still(&mut self, period_s: f64, wheel_distance_m: f64, imu: &ImuReading) {
-        let moved = self.last_wheel_m.is_some_and(|last| (wheel_distance_m - last).abs() > 1e-6);
-        if moved || !imu.gyro_radps.iter().all(|g| g.is_finite()) {
+    ///
+    /// A reading is no still reading, whatever the caller says, when the wheels turned
+    /// (distance or differential heading: a turn in place moves no distance) or the
+    /// gyro reads a rate no bias has ([`STILL_GYRO_MAX_RADPS`]): a stop that reached
+    /// the chassis late leaves motion in readings taken after it was sent, and a turn
+    /// learnt as bias would turn the estimate for the rest of the mission.
+    pub fn update_still(&mut self, period_s: f64, wheels: &WheelOdometry, imu: &ImuReading) {
+        let wheel_distance_m = wheels.distance_m;
+        let moved = self.last_wheel_m.is_some_and(|last| (wheel_distance_m - last).abs() > 1e-6)
+            || self.last_wheel_heading_rad.is_some_and(|last| (wheels.heading_rad - last).abs() > 1e-6);
+        self.last_wheel_heading_rad = Some(wheels.heading_rad);
+        let turning = imu.gyro_radps.iter().any(|g| !g.is_finite() || g.abs() > STILL_GYRO_MAX_RADPS);
+        if moved || turning {
             return self.update(period_s, wheel_distance_m, imu);
         }
         for (s, g) in self.still_gyro_sum.iter_mut().zip(imu.gyro_radps) {
@@ -244,7 +262,7 @@ mod tests {
         for k in 0..4000 {
             let _ = k;
             blind.update(0.5, 0.0, &biased(0.0));
-            zupt.update_still(0.5, 0.0, &biased(0.0));
+            zupt.update_still(0.5, &wheels(0.0, 0.0), &biased(0.0));
         }
         assert!((blind.pose().yaw_rad - 0.1).abs() < 1e-9, "the bias turned it {}", blind.pose().yaw_rad);
         assert_eq!(zupt.pose().yaw_rad, 0.0);
@@ -256,8 +274,36 @@ mod tests {
         assert!(p.yaw_rad.abs() < 1e-12 && (p.x_m - 10.0).abs() < 1e-9 && p.y_m.abs() < 1e-9, "{p:?}");
         // A reading whose wheels moved is no still reading, whatever it is called.
         let mut moved = DeadReckoning::new(Pose2::default());
-        moved.update_still(0.5, 0.0, &biased(0.0));
-        moved.update_still(0.5, 0.05, &biased(0.1));
+        moved.update_still(0.5, &wheels(0.0, 0.0), &biased(0.0));
+        moved.update_still(0.5, &wheels(0.05, 0.0), &biased(0.1));
         assert!(moved.pose().yaw_rad > 0.04 && moved.pose().x_m > 0.04, "{:?}", moved.pose());
+    }
+
+    #[test]
+    fn a_turn_in_place_after_the_stop_was_sent_is_no_still_reading() {
+        let bias = 5e-5;
+        let biased = |gz: f64| ImuReading { gyro_radps: [0.0, 0.0, gz + bias], accel_mps2: [0.0, 0.0, G] };
+        let mut dr = DeadReckoning::new(Pose2::default());
+        for _ in 0..100 {
+            dr.update_still(0.5, &wheels(0.0, 0.0), &biased(0.0));
+        }
+        // The stop reached the chassis late: two readings turning in place at 0.25
+        // rad/s (no wheel distance, the wheels' differential heading changing), called
+        // still by the caller. Integrated, not learnt as bias.
+        dr.update_still(0.5, &wheels(0.0, 0.125), &biased(0.25));
+        dr.update_still(0.5, &wheels(0.0, 0.25), &biased(0.25));
+        assert!((dr.pose().yaw_rad - 0.25).abs() < 1e-9, "{}", dr.pose().yaw_rad);
+        assert!((dr.gyro_bias_radps()[2] - bias).abs() < 1e-12, "{:?}", dr.gyro_bias_radps());
+        // Even when the wheels' heading says nothing (a skid), the gyro's rate does.
+        dr.update_still(0.5, &wheels(0.0, 0.25), &biased(0.1));
+        assert!((dr.pose().yaw_rad - 0.3).abs() < 1e-9, "{}", dr.pose().yaw_rad);
+        assert!((dr.gyro_bias_radps()[2] - bias).abs() < 1e-12, "{:?}", dr.gyro_bias_radps());
+        // Standing: learnt again.
+        dr.update_still(0.5, &wheels(0.0, 0.25), &biased(0.0));
+        assert!((dr.pose().yaw_rad - 0.3).abs() < 1e-9);
+    }
+
+    fn wheels(distance_m: f64, heading_rad: f64) -> WheelOdometry {
+        WheelOdometry { distance_m, heading_rad }
     }
 }
