@@ -5,7 +5,7 @@
 //! is for the three mast cameras and the following captures), and the orbiter's pair at
 //! 2048x2048 in under 5 s (including the bake of the whole site at 0.5 m). Also measured:
 //! the bake of the mast tiles (done once per rover position) and the ideal pair's exact
-//! disparity.
+//! disparity, and the chassis' settle on its wheel contacts (each physics step).
 //!
 //! `cargo bench -p vap-terrain --bench render`
 
@@ -45,6 +45,24 @@ fn benches(c: &mut Criterion) {
     g.bench_function("pair_disparity_512", |b| b.iter(|| black_box(pair_disparity(&terrain, &left, &l, &r))));
     g.bench_function("bake_mast_tiles (once per rover position)", |b| {
         b.iter(|| black_box(scene::bake_for_mast(&site, x, y)))
+    });
+    g.finish();
+
+    // The chassis' physics step settles the rover on twenty wheel-contact points: on
+    // one patch of the site (what `settle` does) against twenty full site queries.
+    let g0 = RoverGeometry::default();
+    let mut g = c.benchmark_group("chassis");
+    g.bench_function("settle (one patch, 20 contact points)", |b| {
+        b.iter(|| black_box(settle(&site, black_box(x), y, yaw, &g0)))
+    });
+    g.bench_function("20 site.height queries (before the patch)", |b| {
+        b.iter(|| {
+            let mut z = 0.0;
+            for k in 0..20 {
+                z += site.height(black_box(x) + 0.05 * k as f64, y);
+            }
+            black_box(z)
+        })
     });
     g.finish();
 

@@ -13,6 +13,7 @@
 
 use crate::config::SiteConfig;
 use crate::noise::{CellRng, LayerKeys, keyed_noise, mix64};
+use std::cell::OnceCell;
 
 const L_RELIEF: u64 = 10;
 const L_ROUGH: u64 = 100;
@@ -546,6 +547,35 @@ impl Site {
         top + Self::roughness_factor(on_rock, self.sand(x, y)) * self.roughness(x, y, 0.0)
     }
 
+    /// The craters and rocks that may reach any point of the box [x0, x1] x [y0, y1],
+    /// gathered once for many exact height queries inside it ([`Patch::height`]: the
+    /// chassis' twenty wheel-contact points of each physics step).
+    pub fn patch(&self, x0: f64, y0: f64, x1: f64, y1: f64) -> Patch<'_> {
+        let mut craters = Vec::new();
+        for (k, bin) in self.crater_bins.iter().enumerate() {
+            let [cx0, cx1] = cell_span(x0, x1, bin.hi, bin.cell);
+            let [cy0, cy1] = cell_span(y0, y1, bin.hi, bin.cell);
+            for iy in cy0..=cy1 {
+                for ix in cx0..=cx1 {
+                    self.bin_cell_craters(k, ix, iy, &mut |c| craters.push((k, ix, iy, c)));
+                }
+            }
+        }
+        let mut rocks = Vec::new();
+        for large in [true, false] {
+            let cell = if large { LARGE_ROCK_CELL } else { SMALL_ROCK_CELL };
+            let reach = self.max_bound(large);
+            let [cx0, cx1] = cell_span(x0, x1, reach, cell);
+            let [cy0, cy1] = cell_span(y0, y1, reach, cell);
+            for iy in cy0..=cy1 {
+                for ix in cx0..=cx1 {
+                    self.cell_rocks(large, ix, iy, &mut |r| rocks.push((large, ix, iy, r, OnceCell::new())));
+                }
+            }
+        }
+        Patch { site: self, craters, rocks }
+    }
+
     /// Material of the surface at (x, y) without the rock lookup (regolith or sand).
     #[inline]
     pub fn ground_material(&self, x: f64, y: f64) -> Material {
@@ -646,6 +676,77 @@ pub fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// The cells `[first, last]` along one axis of size `cell` that a query of the span
+/// [lo, hi] enumerates, for features reaching `reach` beyond their cell.
+fn cell_span(lo: f64, hi: f64, reach: f64, cell: f64) -> [i64; 2] {
+    [((lo - reach) / cell).floor() as i64, ((hi + reach) / cell).floor() as i64]
+}
+
+/// A box of a site with its craters and rocks gathered ([`Site::patch`]): exact
+/// heights inside it at a fraction of [`Site::height`]'s cost, which enumerates the
+/// crater and rock cells again for every point.
+#[derive(Debug)]
+pub struct Patch<'a> {
+    site: &'a Site,
+    /// (bin, cell x, cell y, crater), in the order [`Site::craters_in`] gives them.
+    craters: Vec<(usize, i64, i64, Crater)>,
+    /// (large layer, cell x, cell y, rock, the site's ground height at its centre once
+    /// asked for), in the order [`Site::rocks_in`] gives them.
+    rocks: Vec<(bool, i64, i64, Rock, OnceCell<f64>)>,
+}
+
+impl Patch<'_> {
+    /// [`Site::crater_height`] at a point: the patch's craters of the cells a query at
+    /// the point enumerates, in the same order (the same sum, bit for bit).
+    fn crater_height(&self, x: f64, y: f64) -> f64 {
+        let bins = &self.site.crater_bins;
+        let mut z = 0.0;
+        for &(k, ix, iy, c) in &self.craters {
+            let (reach, cell) = (bins[k].hi, bins[k].cell);
+            if within(ix, cell_span(x, x, reach, cell)) && within(iy, cell_span(y, y, reach, cell)) {
+                z += c.profile((x - c.x).hypot(y - c.y));
+            }
+        }
+        z
+    }
+
+    /// [`Site::ground`] at a point of the patch.
+    pub fn ground(&self, x: f64, y: f64) -> f64 {
+        self.site.relief(x, y, 0.0) + self.crater_height(x, y)
+    }
+
+    /// [`Site::height`] at a point of the patch, bit for bit; outside it, rocks and
+    /// craters beyond the patch are missing.
+    pub fn height(&self, x: f64, y: f64) -> f64 {
+        let site = self.site;
+        let g = self.ground(x, y);
+        let mut best: Option<f64> = None;
+        for (large, ix, iy, r, ground) in &self.rocks {
+            let (large, ix, iy) = (*large, *ix, *iy);
+            let (reach, cell) = (site.max_bound(large), if large { LARGE_ROCK_CELL } else { SMALL_ROCK_CELL });
+            if !(within(ix, cell_span(x, x, reach, cell)) && within(iy, cell_span(y, y, reach, cell))) {
+                continue;
+            }
+            if let Some(rel) = r.relative_height(x, y) {
+                // The rock's centre may lie beyond the patch: the site's own ground there.
+                let z = *ground.get_or_init(|| site.ground(r.x, r.y)) + rel;
+                if best.is_none_or(|bz| z > bz) {
+                    best = Some(z);
+                }
+            }
+        }
+        let (top, on_rock) = match best {
+            Some(z) if z > g => (z, true),
+            _ => (g, false),
+        };
+        top + Site::roughness_factor(on_rock, site.sand(x, y)) * site.roughness(x, y, 0.0)
+    }
+}
+
+fn within(i: i64, [lo, hi]: [i64; 2]) -> bool {
+    lo <= i && i <= hi
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -654,6 +755,41 @@ mod tests {
 
     fn site(seed: u64) -> Site {
         Site::new(SiteConfig { seed, ..SiteConfig::default() }).unwrap()
+    }
+
+    #[test]
+    fn a_patch_gives_the_sites_heights_bit_for_bit() {
+        // The default site (rock fields) and a rocky one set by abundance; patches of
+        // the chassis' size and larger, on rocks and between them.
+        let rocky = Site::new(SiteConfig::for_run(3, Some(0.2))).unwrap();
+        let mut rng = CellRng::new(7, 0, 0, 0);
+        for site in [site(1), rocky] {
+            let mut on_rock = 0;
+            for k in 0..60 {
+                let (mut cx, mut cy) = (rng.range(-40.0, 40.0), rng.range(-40.0, 40.0));
+                if k % 2 == 1 {
+                    // On the largest rock near there.
+                    let mut best: Option<Rock> = None;
+                    site.rocks_in(cx - 10.0, cy - 10.0, cx + 10.0, cy + 10.0, |r| {
+                        if best.is_none_or(|b| r.radius > b.radius) {
+                            best = Some(r);
+                        }
+                    });
+                    if let Some(r) = best {
+                        (cx, cy) = (r.x, r.y);
+                    }
+                }
+                let half = if k % 3 == 0 { 3.0 } else { 0.7 };
+                let patch = site.patch(cx - half, cy - half, cx + half, cy + half);
+                for _ in 0..40 {
+                    let (x, y) = (cx + rng.range(-half, half), cy + rng.range(-half, half));
+                    assert_eq!(patch.height(x, y).to_bits(), site.height(x, y).to_bits(), "({x}, {y})");
+                    assert_eq!(patch.ground(x, y).to_bits(), site.ground(x, y).to_bits(), "({x}, {y})");
+                    on_rock += usize::from(site.rock_at(x, y).is_some());
+                }
+            }
+            assert!(on_rock > 20, "the points met rocks: {on_rock}");
+        }
     }
 
     #[test]

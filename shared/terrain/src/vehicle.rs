@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use vap_protocol::hardware::{BodyAlong, BodySide, DriveCommand, ImuReading, Pose3, WheelOdometry};
 
 use crate::rig::world_from_body;
-use crate::site::{Site, Surface};
+use crate::site::{Patch, Site, Surface};
 
 /// Martian gravity, m/s^2.
 pub const MARS_GRAVITY: f64 = 3.711;
@@ -164,13 +164,14 @@ pub fn wheel_offsets(g: &RoverGeometry) -> [(f64, f64); 4] {
 }
 
 /// Height where a wheel at (x, y) rests: the highest ground under its contact patch
-/// (five points along the heading within +-0.6 wheel radius).
-pub fn wheel_contact(site: &Site, x: f64, y: f64, yaw: f64, radius: f64) -> f64 {
+/// (five points along the heading within +-0.6 wheel radius), on a patch of the site
+/// that holds them ([`Site::patch`]: the same heights as [`Site::height`]).
+pub fn wheel_contact(ground: &Patch<'_>, x: f64, y: f64, yaw: f64, radius: f64) -> f64 {
     let (s, c) = yaw.sin_cos();
     (-2..=2)
         .map(|k| {
             let d = 0.3 * radius * k as f64;
-            site.height(x + d * c, y + d * s)
+            ground.height(x + d * c, y + d * s)
         })
         .fold(f64::NEG_INFINITY, f64::max)
 }
@@ -179,9 +180,12 @@ pub fn wheel_contact(site: &Site, x: f64, y: f64, yaw: f64, radius: f64) -> f64 
 /// contact height, pitch from front against rear, roll from left against right.
 pub fn settle(site: &Site, x: f64, y: f64, yaw: f64, g: &RoverGeometry) -> Pose3 {
     let (s, c) = yaw.sin_cos();
+    // Every contact point lies within this of (x, y): one patch for the twenty of them.
+    let reach = (0.5 * g.wheelbase_m + 0.6 * g.wheel_radius_m).hypot(0.5 * g.track_m) + 1e-6;
+    let ground = site.patch(x - reach, y - reach, x + reach, y + reach);
     let z: Vec<f64> = wheel_offsets(g)
         .iter()
-        .map(|&(fx, ly)| wheel_contact(site, x + fx * c - ly * s, y + fx * s + ly * c, yaw, g.wheel_radius_m))
+        .map(|&(fx, ly)| wheel_contact(&ground, x + fx * c - ly * s, y + fx * s + ly * c, yaw, g.wheel_radius_m))
         .collect();
     let front = 0.5 * (z[0] + z[1]);
     let rear = 0.5 * (z[2] + z[3]);
