@@ -355,8 +355,8 @@ impl Site {
         for k in 0..self.crater_bins.len() {
             let cell = self.crater_bins[k].cell;
             let reach = self.crater_bins[k].hi;
-            let (cx0, cx1) = (((x0 - reach) / cell).floor() as i64, ((x1 + reach) / cell).floor() as i64);
-            let (cy0, cy1) = (((y0 - reach) / cell).floor() as i64, ((y1 + reach) / cell).floor() as i64);
+            let [cx0, cx1] = cell_span(x0, x1, reach, cell);
+            let [cy0, cy1] = cell_span(y0, y1, reach, cell);
             for iy in cy0..=cy1 {
                 for ix in cx0..=cx1 {
                     self.bin_cell_craters(k, ix, iy, &mut f);
@@ -481,6 +481,11 @@ impl Site {
         }
     }
 
+    /// The cell size of a rock layer and how far its rocks reach beyond their cell, metres.
+    fn rock_layer(&self, large: bool) -> (f64, f64) {
+        (if large { LARGE_ROCK_CELL } else { SMALL_ROCK_CELL }, self.max_bound(large))
+    }
+
     /// Largest possible bounding radius of a rock of each layer.
     fn max_bound(&self, large: bool) -> f64 {
         let k = &self.cfg.rocks;
@@ -505,10 +510,11 @@ impl Site {
             if self.max_bound(large) < min_radius {
                 continue;
             }
-            let cell = if large { LARGE_ROCK_CELL } else { SMALL_ROCK_CELL };
-            let reach = self.max_bound(large);
-            for iy in ((y0 - reach) / cell).floor() as i64..=((y1 + reach) / cell).floor() as i64 {
-                for ix in ((x0 - reach) / cell).floor() as i64..=((x1 + reach) / cell).floor() as i64 {
+            let (cell, reach) = self.rock_layer(large);
+            let [cx0, cx1] = cell_span(x0, x1, reach, cell);
+            let [cy0, cy1] = cell_span(y0, y1, reach, cell);
+            for iy in cy0..=cy1 {
+                for ix in cx0..=cx1 {
                     self.cell_rocks(large, ix, iy, &mut f);
                 }
             }
@@ -563,8 +569,7 @@ impl Site {
         }
         let mut rocks = Vec::new();
         for large in [true, false] {
-            let cell = if large { LARGE_ROCK_CELL } else { SMALL_ROCK_CELL };
-            let reach = self.max_bound(large);
+            let (cell, reach) = self.rock_layer(large);
             let [cx0, cx1] = cell_span(x0, x1, reach, cell);
             let [cy0, cy1] = cell_span(y0, y1, reach, cell);
             for iy in cy0..=cy1 {
@@ -699,11 +704,16 @@ impl Patch<'_> {
     /// [`Site::crater_height`] at a point: the patch's craters of the cells a query at
     /// the point enumerates, in the same order (the same sum, bit for bit).
     fn crater_height(&self, x: f64, y: f64) -> f64 {
-        let bins = &self.site.crater_bins;
+        // The cells a query at the point enumerates, bin by bin.
+        let spans: Vec<_> = self
+            .site
+            .crater_bins
+            .iter()
+            .map(|b| (cell_span(x, x, b.hi, b.cell), cell_span(y, y, b.hi, b.cell)))
+            .collect();
         let mut z = 0.0;
         for &(k, ix, iy, c) in &self.craters {
-            let (reach, cell) = (bins[k].hi, bins[k].cell);
-            if within(ix, cell_span(x, x, reach, cell)) && within(iy, cell_span(y, y, reach, cell)) {
+            if within(ix, spans[k].0) && within(iy, spans[k].1) {
                 z += c.profile((x - c.x).hypot(y - c.y));
             }
         }
@@ -720,11 +730,15 @@ impl Patch<'_> {
     pub fn height(&self, x: f64, y: f64) -> f64 {
         let site = self.site;
         let g = self.ground(x, y);
+        // The cells a query at the point enumerates, large layer then small.
+        let spans = [true, false].map(|large| {
+            let (cell, reach) = site.rock_layer(large);
+            (cell_span(x, x, reach, cell), cell_span(y, y, reach, cell))
+        });
         let mut best: Option<f64> = None;
         for (large, ix, iy, r, ground) in &self.rocks {
-            let (large, ix, iy) = (*large, *ix, *iy);
-            let (reach, cell) = (site.max_bound(large), if large { LARGE_ROCK_CELL } else { SMALL_ROCK_CELL });
-            if !(within(ix, cell_span(x, x, reach, cell)) && within(iy, cell_span(y, y, reach, cell))) {
+            let (xs, ys) = spans[usize::from(!*large)];
+            if !(within(*ix, xs) && within(*iy, ys)) {
                 continue;
             }
             if let Some(rel) = r.relative_height(x, y) {
