@@ -841,6 +841,7 @@ mod tests {
             path_index: vec![0, 0],
             need_m: 8.0,
             turn_in_place_rad: rover::executor::DriveParams::at_speed(0.1).turn_in_place_rad,
+            reversed_segments: 0,
         };
         let first = hw.truth();
         let sight = look(&mut hw, &mut world, stretch(&first));
@@ -953,8 +954,9 @@ mod tests {
             path_index: vec![0, 0],
             need_m: 2.0,
             turn_in_place_rad,
+            reversed_segments: 0,
         };
-        let turn = turns_in_place(pose.yaw_rad, &points_m, turn_in_place_rad);
+        let turn = turns_in_place(pose.yaw_rad, &points_m, 0, turn_in_place_rad);
         assert_eq!(turn.len(), 1, "{turn:?}");
         let (mut cycle, mut next) = LookCycle::start(&world, 1, stretch, pose, None);
         let (mut id, mut views, mut unknown_before_close) = (0, Vec::new(), None);

@@ -9,8 +9,7 @@
 //! the estimate is within [`DriveParams::arrive_m`] of it. A `follow_route`
 //! drives the named route of the program's network the same way, vertex by
 //! vertex, from the vertex nearest the rover to the route's end (its
-//! alternatives are carried for on-board re-routing; this executor does not
-//! switch yet).
+//! alternatives are carried for on-board re-routing, below).
 //!
 //! A hardware fault during a move stops the rover: the move fails with the
 //! fault's reason, the rest of the program is not run (the program completes
@@ -32,12 +31,16 @@
 //! Earth while its alternatives offer another way: after backing off it takes the
 //! first alternative (in the program's order) that meets its route at a vertex
 //! behind the rover (a branch point) and does not itself take the blocked
-//! stretch, drives back along its route to that vertex and on along the
-//! alternative, and reports the decision home as a `Rerouted` task event (from,
+//! stretch, backs to that vertex along its own track (the ground it has driven,
+//! detours included; along the route's vertices where it never passed the branch
+//! point), in reverse: it keeps its heading and turns only where the track bends,
+//! so it never turns about beside what blocked it; the look checks that way back
+//! as driven, see [`Stretch::reversed_segments`]. It then turns there onto the
+//! alternative and drives on along it, and reports the decision home as a `Rerouted` task event (from,
 //! to, where, why). Only when no alternative is left does it go into the safe
-//! mode. (Blocked means, today, a tilt beyond the drive's limits as the rover's
-//! own IMU feels it; the rover's eyes, issue 12, will see blocks before the
-//! wheels reach them.)
+//! mode. Blocked means a tilt beyond the drive's limits as the rover's own IMU
+//! feels it, or a look that sees the stretch ahead blocked with no detour round
+//! it on the local map ([`Executor::sight`]).
 
 use std::sync::Arc;
 
@@ -145,6 +148,11 @@ pub struct DriveParams {
     pub look_timeout_s: f64,
 }
 
+/// The track keeps a point every this many metres driven forwards ([`Executor`]'s way back).
+pub const TRACK_STEP_M: f64 = 0.25;
+/// A track point this near a branch point is where the rover passed it, metres.
+pub const BRANCH_ON_TRACK_M: f64 = 0.35;
+
 /// Default roll and pitch limits of the drive, degrees: above the route planner's
 /// 20 (a route planned on the map may meet a little more on the ground), below the
 /// chassis' 25 degree tip limits (the scenario's `rover.drive_tilt_limit_deg`).
@@ -184,20 +192,24 @@ enum Phase {
     /// The task at `index` has not started yet.
     Pending,
     /// Driving towards `path[next]`; fails if not there by `deadline`. `on` is the
-    /// route of the network being followed (none for bare waypoints).
-    Driving { path: Arc<[[f64; 2]]>, next: usize, deadline: MissionTime, on: Option<OnRoute> },
+    /// route of the network being followed (none for bare waypoints). The vertices
+    /// before `reverse_until` are driven to in reverse (backing along the track to a
+    /// branch point: the rover keeps its heading and turns only where the track bends).
+    Driving { path: Arc<[[f64; 2]]>, next: usize, reverse_until: usize, deadline: MissionTime, on: Option<OnRoute> },
     /// Busy until `until`.
     Busy { until: MissionTime },
-    /// Backing straight off from `from` after a safety breach (`reason`), until
-    /// `back_off_m` away or `deadline`; then re-routing if `on` a route with
-    /// alternatives left, or the safe mode.
-    BackingOff { from: Pose2, reason: String, deadline: MissionTime, on: Option<(usize, OnRoute)> },
+    /// Backing straight off from `from` after a safety breach (`reason`), the way it
+    /// came (forwards if it was reversing: `forwards`), until `back_off_m` away or
+    /// `deadline`; then re-routing if `on` a route with alternatives left, or the
+    /// safe mode.
+    BackingOff { from: Pose2, reason: String, forwards: bool, deadline: MissionTime, on: Option<(usize, OnRoute)> },
     /// Stopped, waiting for the answer to look `request` along the path from `next`
     /// (which `reaches_end` when the stretch asked about runs to the path's end); fails
     /// at `deadline`, which each capture that comes back renews.
     Looking {
         path: Arc<[[f64; 2]]>,
         next: usize,
+        reverse_until: usize,
         on: Option<OnRoute>,
         request: u64,
         reaches_end: bool,
@@ -251,6 +263,10 @@ pub struct Executor {
     budget_m: f64,
     /// Where the estimate was at the last advance while driving (to spend the budget).
     last_position: Option<[f64; 2]>,
+    /// The way the rover came in this task, the estimate's positions every
+    /// [`TRACK_STEP_M`] driving forwards (site frame, metres): what a re-route backs
+    /// along to its branch point. Backing shortens it to where the rover backs to.
+    track_m: Vec<[f64; 2]>,
     /// The products on board (experiments' records, worksite models), for `transmit`.
     products: Products,
 }
@@ -272,6 +288,7 @@ impl Executor {
             looks: 0,
             budget_m: 0.0,
             last_position: None,
+            track_m: Vec::new(),
             products: Products::new(),
         }
     }
@@ -376,6 +393,14 @@ impl Executor {
         DriveCommand { speed_mps: speed, turn_rate_radps: turn, hold_s }
     }
 
+    /// The command that backs from `pose` towards `to` behind it: the same law as
+    /// [`Executor::steer`] on the rover's heading turned about, at a negative speed.
+    pub fn steer_back(&self, pose: Pose2, to: [f64; 2]) -> DriveCommand {
+        let about = Pose2 { yaw_rad: wrap_pi(pose.yaw_rad + std::f64::consts::PI), ..pose };
+        let c = self.steer(about, to);
+        DriveCommand { speed_mps: -c.speed_mps, ..c }
+    }
+
     fn drive(&mut self, out: &mut Vec<Output>, cmd: DriveCommand, now: MissionTime) {
         let due = match self.last_drive {
             None => true,
@@ -394,11 +419,11 @@ impl Executor {
 
     /// After a breach on `on` past its vertex `passed`: the first alternative that
     /// meets the route at a vertex behind the rover and does not take the blocked
-    /// stretch, as the path back to that branch point and on along the
-    /// alternative, and the event that reports the decision. None: no alternative
-    /// left that avoids the stretch.
+    /// stretch, as the path back to that branch point (along the rover's track, which
+    /// it shortens to the branch point) and on along the alternative, and the event
+    /// that reports the decision. None: no alternative left that avoids the stretch.
     fn reroute(
-        &self,
+        &mut self,
         on: &OnRoute,
         passed: usize,
         pose: Pose2,
@@ -418,7 +443,21 @@ impl Executor {
                 (j + 1 < a.len() && !takes_blocked(j)).then_some((i, j))
             });
             let Some((i, j)) = join else { continue };
-            let mut path: Vec<[f64; 2]> = (i..=passed).rev().map(|v| point_m(r[v])).collect();
+            let branch = point_m(r[i]);
+            // Back along its own track where it passed the branch point (the ground it
+            // has driven, detours included); along the route's vertices where it never did.
+            let passed_at =
+                self.track_m.iter().rposition(|q| (q[0] - branch[0]).hypot(q[1] - branch[1]) <= BRANCH_ON_TRACK_M);
+            let mut path: Vec<[f64; 2]> = match passed_at {
+                Some(k) => self.track_m[k + 1..]
+                    .iter()
+                    .rev()
+                    .filter(|q| (q[0] - pose.x_m).hypot(q[1] - pose.y_m) > self.params.arrive_m)
+                    .copied()
+                    .chain(std::iter::once(branch))
+                    .collect(),
+                None => (i..=passed).rev().map(|v| point_m(r[v])).collect(),
+            };
             let back = path.len();
             path.extend(a[j + 1..].iter().map(|&q| point_m(q)));
             let mut left = on.alternatives.clone();
@@ -437,9 +476,23 @@ impl Executor {
                 via_m: point_m(r[i]),
                 reason: reason.to_string(),
             };
-            return Some((Phase::Driving { path: path.into(), next: 0, deadline, on: Some(next_on) }, event));
+            // Back to the branch point in reverse, along the track it came by: no
+            // about-turn beside what blocked it; it turns where the alternative leaves.
+            let phase = Phase::Driving { path: path.into(), next: 0, reverse_until: back, deadline, on: Some(next_on) };
+            // What it backs over leaves the track; it goes on from the branch point.
+            self.track_m.truncate(passed_at.unwrap_or(0));
+            self.track_m.push(branch);
+            return Some((phase, event));
         }
         None
+    }
+
+    /// Adds `pose` to the track when it is [`TRACK_STEP_M`] from its last point.
+    fn extend_track(&mut self, pose: Pose2) {
+        let here = [pose.x_m, pose.y_m];
+        if self.track_m.last().is_none_or(|q| (q[0] - here[0]).hypot(q[1] - here[1]) >= TRACK_STEP_M) {
+            self.track_m.push(here);
+        }
     }
 
     /// The safety breach of an attitude while driving, if any.
@@ -476,6 +529,7 @@ impl Executor {
                 Phase::Pending => {
                     self.budget_m = 0.0;
                     self.last_position = None;
+                    self.track_m = vec![[pose.x_m, pose.y_m]];
                     out.push(Output::Event {
                         task_index: ti,
                         task_id: task.id.clone(),
@@ -485,7 +539,13 @@ impl Executor {
                     self.phase = match &task.action {
                         TaskAction::MoveTo { waypoints } => {
                             let deadline = self.leg_deadline(pose, waypoints[0], self.clock);
-                            Phase::Driving { path: waypoints.as_slice().into(), next: 0, deadline, on: None }
+                            Phase::Driving {
+                                path: waypoints.as_slice().into(),
+                                next: 0,
+                                reverse_until: 0,
+                                deadline,
+                                on: None,
+                            }
                         }
                         TaskAction::FollowRoute { route, alternatives } => {
                             let Some(r) = self.program.network.as_ref().and_then(|n| n.route(route)) else {
@@ -503,7 +563,7 @@ impl Executor {
                                 floor: 0,
                                 alternatives: alternatives.clone(),
                             };
-                            Phase::Driving { path: path.into(), next, deadline, on: Some(on) }
+                            Phase::Driving { path: path.into(), next, reverse_until: 0, deadline, on: Some(on) }
                         }
                         TaskAction::Wait { duration_s } => {
                             Phase::Busy { until: self.clock + MissionDuration::from_secs_f64(*duration_s) }
@@ -602,7 +662,7 @@ impl Executor {
                     self.clock = until;
                     self.finish_task(&mut out, TaskEventKind::Completed);
                 }
-                Phase::BackingOff { from, reason, deadline, on } => {
+                Phase::BackingOff { from, reason, forwards, deadline, on } => {
                     self.clock = now;
                     let backed = (pose.x_m - from.x_m).hypot(pose.y_m - from.y_m);
                     if fault.is_none() && backed >= self.params.back_off_m {
@@ -628,15 +688,16 @@ impl Executor {
                         self.abort(&mut out, format!("{reason}; {how}; waiting for Earth"), now);
                         break;
                     }
+                    let speed = self.params.speed_mps.min(0.1);
                     let back = DriveCommand {
-                        speed_mps: -self.params.speed_mps.min(0.1),
+                        speed_mps: if forwards { speed } else { -speed },
                         turn_rate_radps: 0.0,
                         hold_s: self.params.hold_s,
                     };
                     self.drive(&mut out, back, now);
                     break;
                 }
-                Phase::Driving { path: waypoints, next, deadline, on } => {
+                Phase::Driving { path: waypoints, next, reverse_until, deadline, on } => {
                     self.clock = now;
                     if let Some(f) = fault {
                         self.abort(&mut out, format!("hardware fault: {f}"), now);
@@ -651,14 +712,19 @@ impl Executor {
                             );
                         // Where on its route it was blocked: past the route's vertex `passed`.
                         let on = on.map(|o| (o.passed(next), o));
-                        self.phase = Phase::BackingOff { from: pose, reason, deadline, on };
+                        let forwards = next < reverse_until;
+                        self.phase = Phase::BackingOff { from: pose, reason, forwards, deadline, on };
                         continue;
+                    }
+                    if next >= reverse_until {
+                        self.extend_track(pose);
                     }
                     let to = waypoints[next];
                     if (to[0] - pose.x_m).hypot(to[1] - pose.y_m) <= self.params.arrive_m {
                         if next + 1 < waypoints.len() {
                             let deadline = self.leg_deadline(pose, waypoints[next + 1], now);
-                            self.phase = Phase::Driving { path: waypoints, next: next + 1, deadline, on };
+                            self.phase =
+                                Phase::Driving { path: waypoints, next: next + 1, reverse_until, deadline, on };
                             continue;
                         }
                         self.drive(&mut out, DriveCommand::stop(), now);
@@ -678,16 +744,24 @@ impl Executor {
                         self.last_position = Some(here);
                         if self.budget_m <= 0.0 {
                             self.drive(&mut out, DriveCommand::stop(), now);
-                            let (stretch, reaches_end) = self.stretch(&waypoints, next, pose);
+                            let (stretch, reaches_end) = self.stretch(&waypoints, next, reverse_until, pose);
                             self.looks += 1;
                             let request = self.looks;
                             let deadline = now + MissionDuration::from_secs_f64(self.params.look_timeout_s);
                             out.push(Output::Look { request, stretch });
-                            self.phase = Phase::Looking { path: waypoints, next, on, request, reaches_end, deadline };
+                            self.phase = Phase::Looking {
+                                path: waypoints,
+                                next,
+                                reverse_until,
+                                on,
+                                request,
+                                reaches_end,
+                                deadline,
+                            };
                             break;
                         }
                     }
-                    let cmd = self.steer(pose, to);
+                    let cmd = if next < reverse_until { self.steer_back(pose, to) } else { self.steer(pose, to) };
                     self.drive(&mut out, cmd, now);
                     break;
                 }
@@ -696,9 +770,10 @@ impl Executor {
         out
     }
 
-    /// The stretch to look along from `pose` on `path` from vertex `next`: at most
-    /// `lookahead_m` of it; and whether it runs to the path's end.
-    fn stretch(&self, path: &[[f64; 2]], next: usize, pose: Pose2) -> (Stretch, bool) {
+    /// The stretch to look along from `pose` on `path` from vertex `next` (the vertices
+    /// before `reverse_until` driven to in reverse): at most `lookahead_m` of it; and
+    /// whether it runs to the path's end.
+    fn stretch(&self, path: &[[f64; 2]], next: usize, reverse_until: usize, pose: Pose2) -> (Stretch, bool) {
         let mut points_m = vec![[pose.x_m, pose.y_m]];
         let mut path_index = vec![next];
         let mut left = self.params.lookahead_m;
@@ -719,7 +794,10 @@ impl Executor {
         }
         // Less than this clear and the executor must decide (detour, alternative, safe mode).
         let need_m = self.params.min_progress_m + self.params.stop_margin_m;
-        (Stretch { points_m, path_index, need_m, turn_in_place_rad: self.params.turn_in_place_rad }, reaches_end)
+        // Its segments into a vertex before `reverse_until` are driven in reverse (a prefix).
+        let reversed_segments = path_index[1..].iter().take_while(|&&k| k < reverse_until).count();
+        let turn_in_place_rad = self.params.turn_in_place_rad;
+        (Stretch { points_m, path_index, need_m, turn_in_place_rad, reversed_segments }, reaches_end)
     }
 
     /// The answer to a look: drive on as far as it is clear (the next look after
@@ -730,7 +808,9 @@ impl Executor {
     /// look than the one pending is ignored.
     pub fn sight(&mut self, now: MissionTime, est: Estimate, sight: Sight) -> Vec<Output> {
         let mut out = Vec::new();
-        let Phase::Looking { path, next, on, request, reaches_end, .. } = self.phase.clone() else { return out };
+        let Phase::Looking { path, next, reverse_until, on, request, reaches_end, .. } = self.phase.clone() else {
+            return out;
+        };
         if sight.request != request || self.finished {
             return out;
         }
@@ -763,7 +843,7 @@ impl Executor {
         if budget >= self.params.min_progress_m {
             self.budget_m = budget;
             let deadline = self.leg_deadline(pose, path[next], now);
-            self.phase = Phase::Driving { path, next, deadline, on };
+            self.phase = Phase::Driving { path, next, reverse_until, deadline, on };
             return out;
         }
         let block = seen.blocked.clone().unwrap_or_else(|| crate::perception::SeenBlock {
@@ -776,7 +856,7 @@ impl Executor {
             block.at_m[0], block.at_m[1], block.along_m, block.by
         );
         if let Some(d) = seen.detour {
-            let (stretch, _) = self.stretch(&path, next, pose);
+            let (stretch, _) = self.stretch(&path, next, reverse_until, pose);
             let resume = stretch.path_index.get(d.rejoin_segment + 1).copied().unwrap_or(path.len());
             let mut new_path: Vec<[f64; 2]> = d.points_m.clone();
             let n = new_path.len();
@@ -792,7 +872,8 @@ impl Executor {
             out.push(Output::Event { task_index: ti, task_id: task.id.clone(), event, at: now });
             self.budget_m = self.params.perceive_every_m.min(d.length_m);
             let deadline = self.leg_deadline(pose, new_path[0], now);
-            self.phase = Phase::Driving { path: new_path.into(), next: 0, deadline, on };
+            // The detour is planned forwards from the rover's heading (its turns checked).
+            self.phase = Phase::Driving { path: new_path.into(), next: 0, reverse_until: 0, deadline, on };
             return out;
         }
         if let Some(o) = &on {
@@ -948,6 +1029,8 @@ mod tests {
         /// Where `x0 <= x <= x1` and `|y| <= half_width` the ground pitches the nose
         /// up by this many radians: (x0, x1, half_width, pitch).
         ramp: Option<(f64, f64, f64, f64)>,
+        /// The largest |yaw| the rover has had, radians (an about-turn shows in it).
+        max_abs_yaw_rad: f64,
     }
 
     impl FlatChassis {
@@ -969,6 +1052,7 @@ mod tests {
             self.truth.x_m = next_x;
             self.truth.y_m += v * dt * mid.sin();
             self.truth.yaw_rad += w * dt;
+            self.max_abs_yaw_rad = self.max_abs_yaw_rad.max(wrap_pi(self.truth.yaw_rad).abs());
             // Signed, as the real odometry: backwards counts down.
             self.wheel_m += v * dt;
             let (x, y) = (self.truth.x_m, self.truth.y_m);
@@ -1030,6 +1114,7 @@ mod tests {
             fault_at_x: None,
             fault: None,
             ramp: None,
+            max_abs_yaw_rad: 0.0,
         }
     }
 
@@ -1436,6 +1521,48 @@ mod tests {
     }
 
     #[test]
+    fn a_re_route_after_a_detour_backs_along_the_detour_and_not_the_route_through_the_rock() {
+        // r0 east from (0, 0) to (8, 0): the rock at (5, 0) is rounded by a detour; a
+        // step at (7.5, -0.3) beside r0, with no way round, sends it back to r1 at (0, 0).
+        let mut ex = Executor::new(rerouting_program(&["r1"]), DriveParams::at_speed(0.2).looking_every(2.0), t(0.0));
+        let mut c = chassis();
+        let mut rock = rock_eyes(1.2, Some(vec![[4.0, 1.5], [6.0, 1.5], [7.0, 0.0]]));
+        let mut stretches = Vec::new();
+        let eyes = |s: &Stretch| {
+            stretches.push(s.clone());
+            let mut seen = rock(s)?;
+            let mut along = 0.0;
+            for seg in s.points_m.windows(2) {
+                let l = (seg[1][0] - seg[0][0]).hypot(seg[1][1] - seg[0][1]);
+                for k in 0..=100 {
+                    let p = [
+                        seg[0][0] + k as f64 / 100.0 * (seg[1][0] - seg[0][0]),
+                        seg[0][1] + k as f64 / 100.0 * (seg[1][1] - seg[0][1]),
+                    ];
+                    let a = along + k as f64 / 100.0 * l;
+                    if (p[0] - 7.5).hypot(p[1] + 0.3) < 0.4 && a < seen.clear_m {
+                        seen.clear_m = a;
+                        seen.blocked = Some(crate::perception::SeenBlock { at_m: p, along_m: a, by: "a step".into() });
+                        seen.detour = None;
+                    }
+                }
+                along += l;
+            }
+            Ok(seen)
+        };
+        let (out, closest) = run_seeing(&mut ex, &mut c, 8000.0, eyes);
+        let ev = events(&out);
+        assert!(ev.iter().any(|e| e.contains("Detoured")), "{ev:?}");
+        assert!(ev.iter().any(|e| e.contains("Rerouted") && e.contains("to_route: \"r1\"")), "{ev:?}");
+        assert!(ex.fault().is_none(), "{ev:?}");
+        assert!((c.truth.x_m - 8.0).hypot(c.truth.y_m) < 0.2, "{:?}", c.truth);
+        // Never within the rock's reach: the way back went round it as the detour did.
+        assert!(closest > 1.2, "the rover came within {closest:.2} m of the rock");
+        let back = stretches.iter().find(|s| s.reversed_segments > 0).expect("a look along the way back");
+        assert!(back.points_m.iter().any(|p| p[1] > 1.0), "backing along the detour: {back:?}");
+    }
+
+    #[test]
     fn a_block_with_no_way_round_and_no_alternative_stops_in_the_safe_mode_short_of_it() {
         let mut ex = Executor::new(straight("p"), DriveParams::at_speed(0.1).looking_every(2.0), t(0.0));
         let mut c = chassis();
@@ -1456,7 +1583,12 @@ mod tests {
         let mut ex =
             Executor::new(rerouting_program(&["r2", "r1"]), DriveParams::at_speed(0.2).looking_every(2.0), t(0.0));
         let mut c = chassis();
-        let (out, _) = run_seeing(&mut ex, &mut c, 6000.0, rock_eyes(1.2, None));
+        let mut stretches = Vec::new();
+        let mut eyes = rock_eyes(1.2, None);
+        let (out, _) = run_seeing(&mut ex, &mut c, 6000.0, |s: &Stretch| {
+            stretches.push(s.clone());
+            eyes(s)
+        });
         let ev = events(&out);
         // r2 shares the blocked stretch; r1 leaves r0 at its start.
         assert!(
@@ -1465,6 +1597,16 @@ mod tests {
         );
         assert!(ex.fault().is_none(), "{ev:?}");
         assert!((c.truth.x_m - 8.0).hypot(c.truth.y_m) < 0.2, "{:?}", c.truth);
+        // It backed to the branch point along its track, looking along the way back
+        // as driven in reverse, and never turned about: its heading stayed within the
+        // 37 deg of r1's first leg (and r1's last leg, 37 deg the other way).
+        let back = stretches.iter().find(|s| s.reversed_segments > 0).expect("a look along the way back");
+        // Along its track (a point every 0.25-0.3 m) to the branch point, then r1.
+        let n = back.reversed_segments;
+        assert!(n > 1 && back.points_m[n] == [0.0, 0.0], "{back:?}");
+        assert!(back.points_m[..n].iter().all(|p| p[1].abs() < 1e-6), "{back:?}");
+        assert!(out.iter().any(|o| matches!(o, Output::Drive(d) if d.speed_mps < 0.0)), "it backed");
+        assert!(c.max_abs_yaw_rad < 40f64.to_radians(), "turned to {:.0} deg", c.max_abs_yaw_rad.to_degrees());
     }
 
     #[test]

@@ -228,6 +228,9 @@ pub struct Stretch {
     /// The executor turns in place where the heading changes by more than this, radians
     /// (its `turn_in_place_rad`): those turns are checked for the belly pan's sweep.
     pub turn_in_place_rad: f64,
+    /// Its first this many segments are driven in reverse (backing along the track to a
+    /// branch point): the rover's heading on them is their direction turned about.
+    pub reversed_segments: usize,
 }
 
 impl Stretch {
@@ -475,12 +478,18 @@ impl WorldModel {
     /// `CLOSE_HALF_COVER_DEG` (12 degrees) of its aim, while one covers at least
     /// [`EyesParams::min_cells_per_turn_view`] and up to
     /// [`EyesParams::max_turn_views`]. None before the first capture.
-    pub fn turn_views(&self, points_m: &[[f64; 2]], pose: &Pose3, turn_in_place_rad: f64) -> Vec<View> {
+    pub fn turn_views(
+        &self,
+        points_m: &[[f64; 2]],
+        reversed_segments: usize,
+        pose: &Pose3,
+        turn_in_place_rad: f64,
+    ) -> Vec<View> {
         let Some(map) = self.map.as_ref() else { return Vec::new() };
         let e = &self.eyes;
         let fine = map.dem();
         let mut unknown = Vec::new();
-        for t in turns_in_place(pose.yaw_rad, points_m, turn_in_place_rad) {
+        for t in turns_in_place(pose.yaw_rad, points_m, reversed_segments, turn_in_place_rad) {
             let cover = sweep_of_turn(&fine, &self.rover, &t);
             if cover.unknown_fraction() > e.max_unknown_sweep {
                 unknown.extend(cover.unknown_m);
@@ -657,7 +666,10 @@ impl WorldModel {
         let start = start.min(length_m);
         let rest = sub_polyline(&stretch.points_m, start);
         let check = if rest.len() >= 2 {
-            let belly = BellyCheck { fine: &fine, rover: &self.rover, min_known: self.eyes.min_known_for_belly };
+            // The rover stands where the stretch starts, without a belly contact.
+            let standing = Some(([pose.x_m, pose.y_m], pose.yaw_rad));
+            let belly =
+                BellyCheck { fine: &fine, rover: &self.rover, min_known: self.eyes.min_known_for_belly, standing };
             check_stretch_with_belly(&rest, &hz, None, &self.limits, &belly)?
         } else {
             vap_mapping::local::StretchCheck {
@@ -669,9 +681,10 @@ impl WorldModel {
             }
         };
         // The turns in place along it: the belly pan's corners sweep beyond the footprint.
-        let turns =
-            |points_m: &[[f64; 2]]| check_turns(&fine, &self.rover, pose.yaw_rad, points_m, stretch.turn_in_place_rad);
-        let turn = turns(&stretch.points_m)?;
+        let turns = |points_m: &[[f64; 2]], reversed: usize| {
+            check_turns(&fine, &self.rover, pose.yaw_rad, points_m, reversed, stretch.turn_in_place_rad)
+        };
+        let turn = turns(&stretch.points_m, stretch.reversed_segments)?;
         let ahead = check.blocked.map(|b| (start + b.along_m, b));
         let blocked = match (ahead, turn) {
             (Some((along, b)), Some(t)) if along < t.along_m => Some((along, b)),
@@ -696,7 +709,7 @@ impl WorldModel {
                         Some(d) => {
                             let path: Vec<[f64; 2]> =
                                 std::iter::once(stretch.points_m[0]).chain(d.points_m.iter().copied()).collect();
-                            turns(&path)?.is_none().then_some(d)
+                            turns(&path, 0)?.is_none().then_some(d)
                         }
                         None => None,
                     };
@@ -853,7 +866,7 @@ impl LookCycle {
         if !self.turns_looked {
             self.turns_looked = true;
             let s = &self.stretch;
-            self.pending.extend(world.turn_views(&s.points_m, &self.pose, s.turn_in_place_rad));
+            self.pending.extend(world.turn_views(&s.points_m, s.reversed_segments, &self.pose, s.turn_in_place_rad));
             if let Some(v) = self.pending.pop_front() {
                 self.compute_s += clock.elapsed_s();
                 return Next::Capture(v);
@@ -871,7 +884,7 @@ impl LookCycle {
             self.detour_looked = true;
             let path: Vec<[f64; 2]> =
                 std::iter::once(self.stretch.points_m[0]).chain(d.points_m.iter().copied()).collect();
-            self.pending.extend(world.turn_views(&path, &self.pose, self.stretch.turn_in_place_rad));
+            self.pending.extend(world.turn_views(&path, 0, &self.pose, self.stretch.turn_in_place_rad));
         }
         self.compute_s += clock.elapsed_s();
         if let Some(v) = self.pending.pop_front() {

@@ -825,6 +825,12 @@ pub struct BellyCheck<'a> {
     pub rover: &'a TraversabilityParams,
     /// The pan is judged when at least this fraction of its cells is known.
     pub min_known: f64,
+    /// Where the rover stands now, if it stands on the stretch's ground (site frame:
+    /// centre in metres, heading in radians): the cells under its pan there are clear
+    /// whatever the map says of them, since it stands over them without a belly
+    /// contact (the chassis reports one as a fault). A map that puts a rock there is
+    /// wrong there (the mast's edge, or the estimate's drift between views).
+    pub standing: Option<([f64; 2], f64)>,
 }
 
 /// [`check_stretch`], with a second opinion where the hazard map's footprint disc says
@@ -898,7 +904,7 @@ fn check_stretch_inner(
                     let v = |d: &Dem| f64::from(d.heights()[i]);
                     let pan = belly
                         .filter(|_| local.cause[i] & cause::TILT == 0)
-                        .and_then(|b| belly_clearance(b.fine, b.rover, at, yaw).map(|c| (b, c)))
+                        .and_then(|b| belly_clearance(b.fine, b.rover, at, yaw, b.standing).map(|c| (b, c)))
                         .filter(|(b, c)| c.known_fraction >= b.min_known);
                     match pan {
                         Some((b, c)) if c.highest_m.is_some_and(|h| h > b.rover.clearance_m) => {
@@ -976,6 +982,7 @@ pub fn check_turns(
     rover: &TraversabilityParams,
     start_yaw_rad: f64,
     points_m: &[[f64; 2]],
+    reversed_segments: usize,
     min_turn_rad: f64,
 ) -> Result<Option<Blockage>, LocalError> {
     if !(min_turn_rad.is_finite() && min_turn_rad >= 0.0 && start_yaw_rad.is_finite()) {
@@ -986,7 +993,7 @@ pub fn check_turns(
         });
     }
     let limit = rover.clearance_m;
-    for t in turns_in_place(start_yaw_rad, points_m, min_turn_rad) {
+    for t in turns_in_place(start_yaw_rad, points_m, reversed_segments, min_turn_rad) {
         if let Some((at_m, height_m)) = turn_sweep(fine, rover, limit, t.at_m, t.from_yaw_rad, t.turn_rad) {
             return Ok(Some(Blockage {
                 at_m,
@@ -1012,18 +1019,26 @@ pub struct TurnInPlace {
 }
 
 /// The turns in place of a rover driving `points_m` (site frame, metres) from its first
-/// point with heading `start_yaw_rad`: every vertex, the first included, where the
-/// heading changes by more than `min_turn_rad` (below it the executor drives an arc).
-/// Zero-length and non-finite segments are skipped.
-pub fn turns_in_place(start_yaw_rad: f64, points_m: &[[f64; 2]], min_turn_rad: f64) -> Vec<TurnInPlace> {
+/// point with heading `start_yaw_rad`, its first `reversed_segments` segments in
+/// reverse (its heading on such a segment is the segment's direction turned about):
+/// every vertex, the first included, where the heading changes by more than
+/// `min_turn_rad` (below it the executor drives an arc). Zero-length and non-finite
+/// segments are skipped.
+pub fn turns_in_place(
+    start_yaw_rad: f64,
+    points_m: &[[f64; 2]],
+    reversed_segments: usize,
+    min_turn_rad: f64,
+) -> Vec<TurnInPlace> {
     let (mut heading, mut along, mut out) = (start_yaw_rad, 0.0, Vec::new());
-    for seg in points_m.windows(2) {
+    for (k, seg) in points_m.windows(2).enumerate() {
         let (p, q) = (seg[0], seg[1]);
         let l = (q[0] - p[0]).hypot(q[1] - p[1]);
         if !(l.is_finite() && l > 1e-9) {
             continue;
         }
-        let yaw = (q[1] - p[1]).atan2(q[0] - p[0]);
+        let about = if k < reversed_segments { std::f64::consts::PI } else { 0.0 };
+        let yaw = vap_protocol::angle::wrap_pi((q[1] - p[1]).atan2(q[0] - p[0]) + about);
         let turn = vap_protocol::angle::wrap_pi(yaw - heading);
         if turn.abs() > min_turn_rad {
             out.push(TurnInPlace { at_m: p, along_m: along, from_yaw_rad: heading, turn_rad: turn });
@@ -1178,17 +1193,30 @@ impl GroundPatch {
 /// highest known cell under it above the ground plane ([`GroundPatch`], fitted within
 /// the pan's corner radius plus [`GROUND_RING_M`]), and the
 /// fraction of the pan's cells known. `None` when the ground plane cannot be fitted.
+/// The cells also under the pan where the rover stands now (`standing`: centre,
+/// heading) are known and clear ([`BellyCheck::standing`]): their heights are not
+/// judged.
 pub fn belly_clearance(
     fine: &Dem,
     rover: &TraversabilityParams,
     centre_m: [f64; 2],
     yaw_rad: f64,
+    standing: Option<([f64; 2], f64)>,
 ) -> Option<BellyClearance> {
     let (a, b) = rover.belly_half_extent_m();
     let patch = GroundPatch::around(fine, centre_m, a.hypot(b) + GROUND_RING_M)?;
+    let stood_on = |c: &[f64; 3]| {
+        standing.is_some_and(|(at, yaw)| {
+            let d = [c[0] + centre_m[0] - at[0], c[1] + centre_m[1] - at[1], c[2]];
+            under_pan(&d, yaw, (a, b))
+        })
+    };
     let (mut known, mut highest) = (0usize, None::<f64>);
     for c in patch.cells.iter().filter(|c| under_pan(c, yaw_rad, (a, b))) {
         known += 1;
+        if stood_on(c) {
+            continue;
+        }
         let h = patch.above(c);
         highest = Some(highest.map_or(h, |w| w.max(h)));
     }
@@ -1324,7 +1352,7 @@ mod tests {
         let line = [[1.0, 2.0], [7.0, 2.0]];
         let disc = check_stretch(&line, &hz, None, &limits).unwrap();
         assert!(matches!(disc.blocked.as_ref().map(|b| &b.by), Some(BlockedBy::LocalHazard { .. })), "{disc:?}");
-        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8 };
+        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8, standing: None };
         let pan = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap();
         assert_eq!(pan.blocked, None, "{pan:?}");
         assert!((pan.local_m - 6.0).abs() < 1e-9);
@@ -1332,20 +1360,31 @@ mod tests {
         let under = ground(2.3);
         let fine = Dem::from_fn(0.0, 0.0, 0.05, 161, 81, |x, y| under(x, y) as f32).unwrap();
         let hz = hazard_map(&Dem::from_fn(0.0, 0.0, 0.15, 54, 27, |x, y| under(x, y) as f32).unwrap(), &rover).unwrap();
-        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8 };
+        let belly = BellyCheck { fine: &fine, rover: &rover, min_known: 0.8, standing: None };
         let b = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap().blocked.unwrap();
         let BlockedBy::Belly { height_m } = b.by else { panic!("{b:?}") };
         assert!((height_m - 0.35).abs() < 1e-3, "{b:?}");
         // Blocked where the disc first holds it (0.62 m from the rock's centre), before
         // the pan's front edge, 0.8 m ahead of the rover's centre, is over the rock's.
         assert!((b.at_m[0] - 3.4).abs() < 1e-9 && b.at_m[0] + 0.8 < 4.0 + 0.25, "{b:?}");
+        // Where the rover stands over it (no belly contact), that rock is the map's
+        // error: driving on from there is clear; from 3 m short it still blocks.
+        let from_it = [[4.0, 2.0], [7.0, 2.0]];
+        let blind = check_stretch_with_belly(&from_it, &hz, None, &limits, &belly).unwrap();
+        assert!(matches!(blind.blocked.map(|b| b.by), Some(BlockedBy::Belly { .. })));
+        let standing = BellyCheck { standing: Some(([4.0, 2.0], 0.0)), ..belly };
+        let on_it = check_stretch_with_belly(&from_it, &hz, None, &limits, &standing).unwrap();
+        assert_eq!(on_it.blocked, None, "{on_it:?}");
+        let short = BellyCheck { standing: Some(([1.0, 2.0], 0.0)), ..belly };
+        let c = check_stretch_with_belly(&line, &hz, None, &limits, &short).unwrap();
+        assert!(matches!(c.blocked.map(|b| b.by), Some(BlockedBy::Belly { .. })));
         // A pan too little known leaves the disc's hazard.
         let holes = Dem::from_fn(0.0, 0.0, 0.05, 161, 81, |x, y| {
             if (x * 20.0).round() as i64 % 2 == 0 { f32::NAN } else { side(x, y) as f32 }
         })
         .unwrap();
         let hz = hazard_map(&Dem::from_fn(0.0, 0.0, 0.15, 54, 27, |x, y| side(x, y) as f32).unwrap(), &rover).unwrap();
-        let belly = BellyCheck { fine: &holes, rover: &rover, min_known: 0.8 };
+        let belly = BellyCheck { fine: &holes, rover: &rover, min_known: 0.8, standing: None };
         let c = check_stretch_with_belly(&line, &hz, None, &limits, &belly).unwrap();
         assert!(matches!(c.blocked.map(|b| b.by), Some(BlockedBy::LocalHazard { .. })));
         let bad = BellyCheck { min_known: 0.0, ..belly };
@@ -1377,33 +1416,60 @@ mod tests {
         // Facing east, the rock at the front left corner, outside the pan (0.6 m to the
         // left of a pan 0.5 m wide) and outside the 0.78 m footprint disc: a quarter
         // turn to the left swings the front of the pan over it (inside from about 10 deg).
-        let left = check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], turn).unwrap().unwrap();
+        let left = check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], 0, turn).unwrap().unwrap();
         assert_eq!(left.along_m, 0.0);
         let BlockedBy::Turn { height_m, turn_deg } = left.by else { panic!("{left:?}") };
         assert!((height_m - 0.27).abs() < 1e-3 && (turn_deg - 90.0).abs() < 1e-9, "{left:?}");
         assert!((left.at_m[0] - 0.6).abs() <= 0.1 && (left.at_m[1] - 0.6).abs() <= 0.1, "{left:?}");
         // A turn of 60 deg to the right swings the pan's front away from it.
         let right = [[0.0, 0.0], [1.0, -3f64.sqrt()]];
-        assert_eq!(check_turns(&dem, &rover, 0.0, &right, turn).unwrap(), None);
+        assert_eq!(check_turns(&dem, &rover, 0.0, &right, 0, turn).unwrap(), None);
         // Straight on: no turn.
-        assert_eq!(check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [2.0, 0.0]], turn).unwrap(), None);
+        assert_eq!(check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [2.0, 0.0]], 0, turn).unwrap(), None);
         // A rock under the clearance does not block.
         let low = rover_beside_a_rock(0.2);
-        assert_eq!(check_turns(&low, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], turn).unwrap(), None);
+        assert_eq!(check_turns(&low, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], 0, turn).unwrap(), None);
         // The same turn at a later vertex (east 1 m, then north), the rock 1 m further east.
         let far = Dem::from_fn(-2.0, -2.0, 0.05, 101, 81, |x, y| {
             if (x - 1.6).abs() < 0.1 && (y - 0.6).abs() < 0.1 { 0.27 } else { 0.0 }
         })
         .unwrap();
-        let at = check_turns(&far, &rover, 0.0, &[[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]], turn).unwrap().unwrap();
+        let at = check_turns(&far, &rover, 0.0, &[[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]], 0, turn).unwrap().unwrap();
         assert_eq!(at.along_m, 1.0);
         // A vertex turning less than the executor's turn in place is not judged.
-        let arc = check_turns(&far, &rover, 0.0, &[[0.0, 0.0], [1.0, 0.0], [2.0, 0.3]], turn).unwrap();
+        let arc = check_turns(&far, &rover, 0.0, &[[0.0, 0.0], [1.0, 0.0], [2.0, 0.3]], 0, turn).unwrap();
         assert_eq!(arc, None);
         // Nothing known around: not judged. A bad turn is refused.
         let unknown = Dem::from_fn(-2.0, -2.0, 0.05, 81, 81, |_, _| f32::NAN).unwrap();
-        assert_eq!(check_turns(&unknown, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], turn).unwrap(), None);
-        assert!(check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], f64::NAN).is_err());
+        assert_eq!(check_turns(&unknown, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], 0, turn).unwrap(), None);
+        assert!(check_turns(&dem, &rover, 0.0, &[[0.0, 0.0], [0.0, 2.0]], 0, f64::NAN).is_err());
+    }
+
+    #[test]
+    fn backing_along_the_track_turns_only_where_it_bends_and_the_about_turn_goes() {
+        let turn = 0.35;
+        // Facing east at (2, 0), back to (0, 0) and on north-west: driven forwards, an
+        // about-turn where it stands, then 135 deg; backed, no turn until the branch.
+        let path = [[2.0, 0.0], [0.0, 0.0], [-1.0, 1.0]];
+        let forwards = turns_in_place(0.0, &path, 0, turn);
+        assert_eq!(forwards.len(), 2, "{forwards:?}");
+        assert!((forwards[0].turn_rad.abs() - std::f64::consts::PI).abs() < 1e-9);
+        let backed = turns_in_place(0.0, &path, 1, turn);
+        assert_eq!(backed.len(), 1, "{backed:?}");
+        assert_eq!((backed[0].at_m, backed[0].along_m), ([0.0, 0.0], 2.0));
+        assert!(
+            (backed[0].from_yaw_rad).abs() < 1e-9 && (backed[0].turn_rad - 0.75 * std::f64::consts::PI).abs() < 1e-9
+        );
+        // A bend while backing is a turn of the bend's angle (its heading turned about).
+        let bend = turns_in_place(0.0, &[[2.0, 0.0], [0.0, 0.0], [-2.0, -2.0]], 2, turn);
+        assert_eq!(bend.len(), 1, "{bend:?}");
+        assert!((bend[0].turn_rad - 0.25 * std::f64::consts::PI).abs() < 1e-9, "{bend:?}");
+        // The rock beside the rover that blocks the about-turn does not block backing.
+        let rover = TraversabilityParams { clearance_m: 0.22, ..TraversabilityParams::default() };
+        let dem = rover_beside_a_rock(0.27);
+        let back_west = [[0.0, 0.0], [-2.0, 0.0]];
+        assert!(check_turns(&dem, &rover, 0.0, &back_west, 0, turn).unwrap().is_some(), "turning about");
+        assert_eq!(check_turns(&dem, &rover, 0.0, &back_west, 1, turn).unwrap(), None, "backing");
     }
 
     #[test]
@@ -1412,7 +1478,7 @@ mod tests {
         let (a, b) = rover.belly_half_extent_m();
         let cell = 0.05;
         let known = Dem::from_fn(-2.0, -2.0, cell, 81, 81, |_, _| 0.0).unwrap();
-        let turns = turns_in_place(0.0, &[[0.0, 0.0], [-2.0, 0.0], [-2.0, 1.0]], 0.35);
+        let turns = turns_in_place(0.0, &[[0.0, 0.0], [-2.0, 0.0], [-2.0, 1.0]], 0, 0.35);
         // An about-turn where it stands (the short way, +-180 deg), then a quarter turn
         // 2 m on.
         assert_eq!(turns.len(), 2, "{turns:?}");
