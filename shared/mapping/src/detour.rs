@@ -94,6 +94,83 @@ fn samples(points_m: &[[f64; 2]], step: f64) -> Vec<([f64; 2], f64, usize)> {
     out
 }
 
+/// The cheapest paths from one post of a hazard map ([`cost_field`]).
+#[derive(Debug, Clone)]
+pub struct CostField {
+    /// Cost of the cheapest path to each post from the start, micrometres of
+    /// weighted length (`u64::MAX`: not reached).
+    pub cost: Vec<u64>,
+    /// The post each cheapest path comes from (`usize::MAX` at the start and where
+    /// not reached).
+    pub from: Vec<usize>,
+}
+
+impl CostField {
+    /// The posts of the cheapest path from the start to `post`, start first; `None`
+    /// when `post` was not reached.
+    pub fn path_to(&self, post: usize) -> Option<Vec<usize>> {
+        if self.cost.get(post).is_none_or(|&c| c == u64::MAX) {
+            return None;
+        }
+        let mut chain = vec![post];
+        while let Some(&i) = chain.last()
+            && self.from[i] != usize::MAX
+        {
+            chain.push(self.from[i]);
+        }
+        chain.reverse();
+        Some(chain)
+    }
+}
+
+/// Dijkstra on the posts of `hazards` from post `start` (row-major index), 8-connected,
+/// over the posts `enterable` accepts, a diagonal step only between two enterable
+/// posts (no corner cutting), a caution post costing `1 + caution_cost` times its
+/// length: the search of [`plan_detour`] (module documentation), also the one
+/// the campaign's passability measure runs on a map of the truth. Costs are integers
+/// (micrometres), so ties break the same way on every run.
+pub fn cost_field(
+    hazards: &HazardMap,
+    start: usize,
+    enterable: impl Fn(usize) -> bool,
+    caution_cost: f64,
+) -> CostField {
+    let grid = hazards.grid();
+    let (w, h, cell) = (grid.width(), grid.height(), grid.spacing());
+    let mut cost = vec![u64::MAX; w * h];
+    let mut from = vec![usize::MAX; w * h];
+    let mut heap = BinaryHeap::new();
+    cost[start] = 0;
+    heap.push(Reverse((0u64, start)));
+    while let Some(Reverse((c, i))) = heap.pop() {
+        if c > cost[i] {
+            continue;
+        }
+        let (col, row) = ((i % w) as isize, (i / w) as isize);
+        for (dc, dr) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+            let (nc, nr) = (col + dc, row + dr);
+            if nc < 0 || nr < 0 || nc as usize >= w || nr as usize >= h {
+                continue;
+            }
+            let j = nr as usize * w + nc as usize;
+            // No corner cutting: a diagonal step needs both posts beside it.
+            let beside = |c: isize, r: isize| enterable(r as usize * w + c as usize);
+            if !enterable(j) || (dc != 0 && dr != 0 && !(beside(col + dc, row) && beside(col, row + dr))) {
+                continue;
+            }
+            let len = if dc != 0 && dr != 0 { std::f64::consts::SQRT_2 * cell } else { cell };
+            let weight = if hazards.class[j] == Traversability::Caution { 1.0 + caution_cost } else { 1.0 };
+            let nc = c + (len * weight * 1e6).round() as u64;
+            if nc < cost[j] {
+                cost[j] = nc;
+                from[j] = i;
+                heap.push(Reverse((nc, j)));
+            }
+        }
+    }
+    CostField { cost, from }
+}
+
 /// Plans a detour from `points_m[0]` (the rover) around a blockage at `blocked_along_m`
 /// along the stretch `points_m`, on `hazards` (see the module documentation).
 pub fn plan_detour(
@@ -133,38 +210,7 @@ pub fn plan_detour(
         Traversability::Unknown => standing(i),
         Traversability::Hazard => false,
     };
-    // Dijkstra on costs in micrometres (integers: a total order, deterministic).
-    let mut cost = vec![u64::MAX; w * h];
-    let mut from = vec![usize::MAX; w * h];
-    let mut heap = BinaryHeap::new();
-    cost[start] = 0;
-    heap.push(Reverse((0u64, start)));
-    while let Some(Reverse((c, i))) = heap.pop() {
-        if c > cost[i] {
-            continue;
-        }
-        let (col, row) = ((i % w) as isize, (i / w) as isize);
-        for (dc, dr) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
-            let (nc, nr) = (col + dc, row + dr);
-            if nc < 0 || nr < 0 || nc as usize >= w || nr as usize >= h {
-                continue;
-            }
-            let j = nr as usize * w + nc as usize;
-            // No corner cutting: a diagonal step needs both posts beside it.
-            let beside = |c: isize, r: isize| enterable(r as usize * w + c as usize);
-            if !enterable(j) || (dc != 0 && dr != 0 && !(beside(col + dc, row) && beside(col, row + dr))) {
-                continue;
-            }
-            let len = if dc != 0 && dr != 0 { std::f64::consts::SQRT_2 * cell } else { cell };
-            let weight = if hazards.class[j] == Traversability::Caution { 1.0 + params.caution_cost } else { 1.0 };
-            let nc = c + (len * weight * 1e6).round() as u64;
-            if nc < cost[j] {
-                cost[j] = nc;
-                from[j] = i;
-                heap.push(Reverse((nc, j)));
-            }
-        }
-    }
+    let field = cost_field(hazards, start, enterable, params.caution_cost);
     let total = polyline_length_m(points_m);
     let mut best: Option<(u64, usize, f64, usize, [f64; 2])> = None;
     let reach = (params.side_m / cell).ceil() as isize;
@@ -195,14 +241,14 @@ pub fn plan_detour(
                 if j == start
                     || aside > params.side_m
                     || behind
-                    || cost[j] == u64::MAX
+                    || field.cost[j] == u64::MAX
                     || !matches!(hazards.class[j], Traversability::Free | Traversability::Caution)
                     || f64::from(slope[j]) > max_slope_deg
                 {
                     continue;
                 }
                 let end = if dc == 0 && dr == 0 { p } else { position(j) };
-                let c = cost[j] + ((total - along + params.aside_cost * aside) * 1e6).round() as u64;
+                let c = field.cost[j] + ((total - along + params.aside_cost * aside) * 1e6).round() as u64;
                 if best.is_none_or(|b| c < b.0) {
                     best = Some((c, j, along, seg, end));
                 }
@@ -210,13 +256,7 @@ pub fn plan_detour(
         }
     }
     let Some((_, goal, rejoin_along_m, rejoin_segment, rejoin_m)) = best else { return Ok(None) };
-    let mut chain = vec![goal];
-    while let Some(&i) = chain.last()
-        && i != start
-    {
-        chain.push(from[i]);
-    }
-    chain.reverse();
+    let chain = field.path_to(goal).expect("the rejoin was reached");
     // String pulling over enterable posts.
     // Every post a sample could round to (ties both ways) must be enterable.
     let clear = |a: [f64; 2], b: [f64; 2]| {

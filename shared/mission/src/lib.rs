@@ -13,6 +13,7 @@ pub mod campaign;
 pub mod cli;
 pub mod evaluation;
 pub mod mast_calibration;
+pub mod passability;
 pub mod plot;
 pub mod report;
 pub mod simulate;

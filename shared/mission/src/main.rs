@@ -23,6 +23,8 @@ enum Command {
     Simulate(vap::cli::simulate::Args),
     /// Many seeded missions through the launcher, scored against the truth (JSON line last).
     Campaign(vap::cli::campaign::Args),
+    /// Whether a campaign's goals are passable by the rover's own criteria on a perfect map of the truth (JSON line last).
+    Passability(vap::cli::passability::Args),
     /// A run's report: report.html with plots (the map and track, the link timeline, localisation).
     Report(vap::cli::report::Args),
     /// Stereovision by correlation: match, evaluate, sweep, benchmark.
@@ -51,6 +53,7 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Campaign(a) => vap::cli::campaign::run(a),
+        Command::Passability(a) => vap::cli::passability::run(a),
         Command::Report(a) => vap::cli::report::run(a),
         Command::Stereo(c) => vap::cli::stereo::run(c),
         Command::Rectify(a) => vap::cli::rectify::run(a),

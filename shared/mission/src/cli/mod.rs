@@ -5,6 +5,7 @@ pub mod campaign;
 pub mod map;
 pub mod map_layers;
 pub mod map_routes;
+pub mod passability;
 pub mod perceive;
 pub mod rectify;
 pub mod report;

@@ -1,0 +1,61 @@
+//! `vap passability --missions N --rock-abundance A [--seed S] [--goal-distance MIN:MAX]
+//! [--clearance-margins M,...] --out DIR`.
+
+use std::path::PathBuf;
+
+use crate::cli::campaign::parse_distance_range;
+use crate::passability::{PassabilityOptions, run_passability};
+
+/// `vap passability` arguments.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// How many missions (mission i as `vap campaign`'s with the same seed).
+    #[arg(long)]
+    pub missions: u32,
+    /// The sites' rock abundance (0.01 to 0.35).
+    #[arg(long)]
+    pub rock_abundance: f64,
+    /// Mission i is seeded SEED + i (its site too).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The goals' distance from the start, metres: MIN:MAX.
+    #[arg(long, value_parser = parse_distance_range, default_value = "40:80")]
+    pub goal_distance: [f64; 2],
+    /// The clearance margins to measure at, metres, comma-separated (0.08: the rover's
+    /// `CLEARANCE_MARGIN_M`; 0: the chassis' own clearance). The first draws the pictures.
+    #[arg(long, value_delimiter = ',', default_value = "0.08,0")]
+    pub clearance_margins: Vec<f64>,
+    /// The folder (created; must be empty or absent).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// No progress lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Runs `vap passability`: progress on standard error, the summary's JSON line last.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let range = vap_config::scenario::ROCK_ABUNDANCE_RANGE;
+    anyhow::ensure!(
+        (range[0]..=range[1]).contains(&args.rock_abundance),
+        "--rock-abundance must be in [{}, {}] (got {})",
+        range[0],
+        range[1],
+        args.rock_abundance
+    );
+    for &m in &args.clearance_margins {
+        anyhow::ensure!(m.is_finite() && m >= 0.0, "a clearance margin must be a finite number >= 0 m (got {m})");
+    }
+    let opts = PassabilityOptions {
+        missions: args.missions,
+        rock_abundance: args.rock_abundance,
+        seed: args.seed,
+        goal_distance_m: args.goal_distance,
+        clearance_margins_m: args.clearance_margins,
+        out: args.out,
+        progress: !args.quiet,
+    };
+    let summary = run_passability(&opts)?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
