@@ -472,7 +472,8 @@ impl WorldModel {
     /// Close views of the ground the turns in place along `points_m` (driven from `pose`,
     /// turning where the heading changes by more than `turn_in_place_rad`) would sweep
     /// the belly pan over, where the fine map does not know it: for every turn whose
-    /// sweep is more than [`EyesParams::max_unknown_sweep`] unknown, its unknown cells;
+    /// sweep is more than [`EyesParams::max_unknown_sweep`] unknown, its unknown cells
+    /// within a close view's [`CLOSE_RANGE_M`] of the mast's head;
     /// then, greedily, the view (pan, and tilt within [`CLOSE_TILT_DEG`], from the mast's
     /// head on level ground) that covers the most of them within
     /// `CLOSE_HALF_COVER_DEG` (12 degrees) of its aim, while one covers at least
@@ -498,13 +499,15 @@ impl WorldModel {
         // Each cell's aim from the head: pan from the rover's heading, tilt down.
         let [hx, hy, hz] = self.mast.head_rover_m;
         let (s, c) = pose.yaw_rad.sin_cos();
+        // Only the cells a close view keeps (within [`CLOSE_RANGE_M`] of the head): a
+        // farther turn's sweep waits for a look from nearer.
         let aims: Vec<(f64, f64)> = unknown
             .iter()
-            .map(|p| {
+            .filter_map(|p| {
                 let (dx, dy) = (p[0] - pose.x_m, p[1] - pose.y_m);
                 let (fx, fy) = (c * dx + s * dy - hx, -s * dx + c * dy - hy);
                 let tilt = hz.atan2(fx.hypot(fy)).to_degrees().clamp(CLOSE_TILT_DEG.0, CLOSE_TILT_DEG.1);
-                (fy.atan2(fx).to_degrees(), tilt)
+                (fx.hypot(fy) <= CLOSE_RANGE_M.1).then(|| (fy.atan2(fx).to_degrees(), tilt))
             })
             .collect();
         let covers = |aim: (f64, f64), cell: (f64, f64)| {

@@ -59,3 +59,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser as _;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    #[test]
+    fn the_margins_default_to_the_rovers_and_none_and_bad_ones_are_refused() {
+        let parse = |extra: &[&str]| {
+            let base = ["vap", "--missions", "2", "--out", "x"];
+            Cli::try_parse_from(base.iter().chain(extra))
+        };
+        let rocks = ["--rock-abundance", "0.1"];
+        assert_eq!(parse(&rocks).unwrap().args.clearance_margins, vec![0.08, 0.0]);
+        let a = parse(&[rocks[0], rocks[1], "--clearance-margins", "0.05"]).unwrap().args;
+        assert_eq!(a.clearance_margins, vec![0.05]);
+        let a = parse(&[rocks[0], rocks[1], "--clearance-margins=-0.1"]).unwrap().args;
+        let e = run(a).unwrap_err().to_string();
+        assert!(e.contains("clearance margin") && e.contains("-0.1"), "{e}");
+        let a = parse(&["--rock-abundance", "0.9"]).unwrap().args;
+        assert!(run(a).unwrap_err().to_string().contains("--rock-abundance"));
+    }
+}
