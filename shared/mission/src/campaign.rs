@@ -265,20 +265,25 @@ pub fn plan_mission(
     goal_distance_m: [f64; 2],
 ) -> anyhow::Result<MissionPlan> {
     let site = Site::new(SiteConfig::for_run(seed, Some(rock_abundance))).context("the mission's site")?;
+    plan_mission_on(&site, index, seed, goal_distance_m)
+}
+
+/// [`plan_mission`] on its site already made (`SiteConfig::for_run(seed, ...)`).
+pub fn plan_mission_on(site: &Site, index: u32, seed: u64, goal_distance_m: [f64; 2]) -> anyhow::Result<MissionPlan> {
     let g = RoverGeometry::default();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x4341_4d50_4149_474e);
     let bearing = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
     let distance = rng.random_range(goal_distance_m[0]..=goal_distance_m[1]);
     let safe_start = |x: f64, y: f64| {
-        rover_clear(&site, x, y, TURN_CLEAR_M, g.clearance_m)
-            && gentle(&site, x, y, 15.0, &g)
-            && check_pose(&site, &settle(&site, x, y, bearing, &g), &g).is_ok()
+        rover_clear(site, x, y, TURN_CLEAR_M, g.clearance_m)
+            && gentle(site, x, y, 15.0, &g)
+            && check_pose(site, &settle(site, x, y, bearing, &g), &g).is_ok()
     };
     let (sx, sy) = nearest_where(0.0, 0.0, 30.0, safe_start)
         .context("no clear ground for the start within 30 m of the site's centre")?;
     let (gx, gy) = (sx + distance * bearing.cos(), sy + distance * bearing.sin());
     let safe_goal =
-        |x: f64, y: f64| rover_clear(&site, x, y, TURN_CLEAR_M, g.clearance_m) && gentle(&site, x, y, 15.0, &g);
+        |x: f64, y: f64| rover_clear(site, x, y, TURN_CLEAR_M, g.clearance_m) && gentle(site, x, y, 15.0, &g);
     let (gx, gy) = nearest_where(gx, gy, 15.0, safe_goal)
         .with_context(|| format!("no clear, gentle ground within 15 m of the goal ({gx:.1}, {gy:.1})"))?;
     // The start faces the goal as it finally is.
@@ -600,6 +605,18 @@ fn run_one(index: u32, opts: &CampaignOptions, stop: &Arc<AtomicBool>) -> (Missi
     (plan, score)
 }
 
+/// Refuses a rock abundance outside the scenario's range, naming the option.
+pub fn check_rock_abundance(rock_abundance: f64) -> anyhow::Result<()> {
+    let range = vap_config::scenario::ROCK_ABUNDANCE_RANGE;
+    anyhow::ensure!(
+        (range[0]..=range[1]).contains(&rock_abundance),
+        "--rock-abundance must be in [{}, {}] (got {rock_abundance})",
+        range[0],
+        range[1],
+    );
+    Ok(())
+}
+
 /// Runs the campaign; `stop` is raised by Ctrl-C (the missions running stop, the
 /// others are not started, and the campaign's files hold those that ran).
 pub fn run_campaign(opts: &CampaignOptions, stop: Arc<AtomicBool>) -> anyhow::Result<CampaignResult> {
@@ -610,14 +627,7 @@ pub fn run_campaign(opts: &CampaignOptions, stop: Arc<AtomicBool>) -> anyhow::Re
         lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi,
         "the goal distance must be 0 < min <= max (got {lo}, {hi})"
     );
-    let range = vap_config::scenario::ROCK_ABUNDANCE_RANGE;
-    anyhow::ensure!(
-        (range[0]..=range[1]).contains(&opts.rock_abundance),
-        "--rock-abundance must be in [{}, {}] (got {})",
-        range[0],
-        range[1],
-        opts.rock_abundance
-    );
+    check_rock_abundance(opts.rock_abundance)?;
     if opts.out.exists() && std::fs::read_dir(&opts.out)?.next().is_some() {
         anyhow::bail!("campaign folder {} exists and is not empty", opts.out.display());
     }

@@ -46,7 +46,7 @@ use vap_mapping::local::{HazardMap, LocalMap, PerceptionParams, hazard_map};
 use vap_mapping::routes::RouteParams;
 use vap_terrain::{Site, SiteConfig};
 
-use crate::campaign::{MissionPlan, REACH_RADIUS_M, plan_mission};
+use crate::campaign::{MissionPlan, REACH_RADIUS_M, check_rock_abundance, plan_mission_on};
 
 /// Ground round the start and the goal that the square holds, metres.
 pub const MARGIN_M: f64 = 8.0;
@@ -128,9 +128,9 @@ pub struct PassabilitySummary {
     pub wall_s: f64,
 }
 
-/// The rover's hazard map of the truth over the square round `plan` (module
-/// documentation, steps 1 and 2).
-pub fn truth_hazards(site: &Site, plan: &MissionPlan, clearance_margin_m: f64) -> anyhow::Result<HazardMap> {
+/// The map a perfect pair of eyes would build over the square round `plan`, coarsened
+/// to the rover's hazard posts (module documentation, step 1).
+pub fn truth_map(site: &Site, plan: &MissionPlan) -> anyhow::Result<vap_dem::Dem> {
     let (s, g) = ([plan.start.x_m, plan.start.y_m], plan.goal);
     let centre = [0.5 * (s[0] + g[0]), 0.5 * (s[1] + g[1])];
     let half = 0.5 * (s[0] - g[0]).abs().max((s[1] - g[1]).abs()) + MARGIN_M;
@@ -148,25 +148,30 @@ pub fn truth_hazards(site: &Site, plan: &MissionPlan, clearance_margin_m: f64) -
         })
         .collect();
     map.add_points(&points);
+    Ok(map.coarsened(params.hazard_factor).context("coarsening the truth's map")?.dem())
+}
+
+/// The rover's hazard map of a [`truth_map`] for its clearance less
+/// `clearance_margin_m` (step 2).
+pub fn hazards_at(coarse: &vap_dem::Dem, clearance_margin_m: f64) -> anyhow::Result<HazardMap> {
     let rover = TraversabilityParams {
         clearance_m: TraversabilityParams::default().clearance_m - clearance_margin_m,
         ..TraversabilityParams::default()
     };
     anyhow::ensure!(rover.clearance_m > 0.0, "a clearance margin of {clearance_margin_m} m leaves no clearance");
-    let coarse = map.coarsened(params.hazard_factor).context("coarsening the truth's map")?.dem();
-    Ok(hazard_map(&coarse, &rover)?)
+    Ok(hazard_map(coarse, &rover)?)
+}
+
+/// [`hazards_at`] of the [`truth_map`] round `plan` (steps 1 and 2).
+pub fn truth_hazards(site: &Site, plan: &MissionPlan, clearance_margin_m: f64) -> anyhow::Result<HazardMap> {
+    hazards_at(&truth_map(site, plan)?, clearance_margin_m)
 }
 
 /// The detour planner's search on `hz` from the start to the goal's reach (step 3):
 /// the passage, and the path's posts when passable.
 pub fn passage(hz: &HazardMap, plan: &MissionPlan, clearance_margin_m: f64) -> (Passage, Option<Vec<usize>>) {
     let grid = hz.grid();
-    let (w, h) = (grid.width(), grid.height());
-    let post = |x: f64, y: f64| {
-        let (c, r) = grid.grid_coords(x, y);
-        let (c, r) = (c.round(), r.round());
-        (c >= 0.0 && r >= 0.0 && (c as usize) < w && (r as usize) < h).then(|| r as usize * w + c as usize)
-    };
+    let w = grid.width();
     let hazards = hz.class.iter().filter(|&&c| c == Traversability::Hazard).count();
     let mut out = Passage {
         clearance_margin_m,
@@ -176,7 +181,7 @@ pub fn passage(hz: &HazardMap, plan: &MissionPlan, clearance_margin_m: f64) -> (
         hazard_fraction: hazards as f64 / hz.class.len().max(1) as f64,
         start_class: Traversability::Unknown,
     };
-    let Some(start) = post(plan.start.x_m, plan.start.y_m) else { return (out, None) };
+    let Some(start) = hz.class_at_m(plan.start.x_m, plan.start.y_m).1 else { return (out, None) };
     out.start_class = hz.class[start];
     let limits = RouteParams::default();
     let max_slope_deg = limits.max_pitch_deg.min(limits.max_roll_deg);
@@ -292,6 +297,7 @@ pub fn summarise(
 /// Measures every mission (module documentation).
 pub fn run_passability(opts: &PassabilityOptions) -> anyhow::Result<PassabilitySummary> {
     anyhow::ensure!(opts.missions > 0, "--missions must be at least 1");
+    check_rock_abundance(opts.rock_abundance)?;
     anyhow::ensure!(!opts.clearance_margins_m.is_empty(), "at least one clearance margin");
     if opts.out.exists() && std::fs::read_dir(&opts.out)?.next().is_some() {
         anyhow::bail!("folder {} exists and is not empty", opts.out.display());
@@ -302,7 +308,8 @@ pub fn run_passability(opts: &PassabilityOptions) -> anyhow::Result<PassabilityS
     for index in 0..opts.missions {
         let seed = opts.seed + u64::from(index);
         let one = Stopwatch::start();
-        let plan = match plan_mission(index, seed, opts.rock_abundance, opts.goal_distance_m) {
+        let site = Site::new(SiteConfig::for_run(seed, Some(opts.rock_abundance))).context("the mission's site")?;
+        let plan = match plan_mission_on(&site, index, seed, opts.goal_distance_m) {
             Ok(p) => p,
             Err(e) => {
                 plan_failures += 1;
@@ -312,10 +319,10 @@ pub fn run_passability(opts: &PassabilityOptions) -> anyhow::Result<PassabilityS
                 continue;
             }
         };
-        let site = Site::new(SiteConfig::for_run(seed, Some(opts.rock_abundance))).context("the mission's site")?;
+        let coarse = truth_map(&site, &plan).with_context(|| format!("mission {index}"))?;
         let mut passages = Vec::new();
         for (k, &m) in opts.clearance_margins_m.iter().enumerate() {
-            let hz = truth_hazards(&site, &plan, m).with_context(|| format!("mission {index}"))?;
+            let hz = hazards_at(&coarse, m).with_context(|| format!("mission {index}"))?;
             let (p, chain) = passage(&hz, &plan, m);
             if k == 0 {
                 write_picture(&opts.out.join(format!("passability-{index:02}.png")), &hz, &plan, chain.as_deref())?;

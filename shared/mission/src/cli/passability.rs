@@ -35,14 +35,6 @@ pub struct Args {
 
 /// Runs `vap passability`: progress on standard error, the summary's JSON line last.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let range = vap_config::scenario::ROCK_ABUNDANCE_RANGE;
-    anyhow::ensure!(
-        (range[0]..=range[1]).contains(&args.rock_abundance),
-        "--rock-abundance must be in [{}, {}] (got {})",
-        range[0],
-        range[1],
-        args.rock_abundance
-    );
     for &m in &args.clearance_margins {
         anyhow::ensure!(m.is_finite() && m >= 0.0, "a clearance margin must be a finite number >= 0 m (got {m})");
     }
