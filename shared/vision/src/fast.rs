@@ -29,10 +29,12 @@
 //!   one row of scores (`D · width` floats, for the sub-pixel parabola and the optional
 //!   rejections) and never a cost volume. Disparities are processed in chunks of 128
 //!   (eight vectors in registers); bands run in parallel with rayon.
-//! - **Builds.** The row kernel has an AVX-512 (F, BW, VL, DQ, VNNI) version with
-//!   intrinsics and a portable version (compiled twice: AVX2+FMA and baseline); the best
-//!   one the CPU supports is chosen at run time (`VAP_VISION_SIMD=avx2|baseline` caps
-//!   it). They perform the same operations and agree bit for bit (a test checks it).
+//! - **Builds.** The row kernel and the row decisions have an AVX-512 (F, BW, VL, DQ,
+//!   VNNI) version and an AVX2 version with intrinsics (each 16-lane vector as two
+//!   8-lane halves, `vpmaddwd` plus an add for `vpdpwssd`), and a portable version
+//!   (baseline); the best one the CPU supports is chosen at run time
+//!   (`VAP_VISION_SIMD=avx2|baseline` caps it). They perform the same operations and
+//!   agree bit for bit (a test checks it).
 
 // Lane loops index several arrays with one counter: the clearest form for the kernels.
 #![allow(clippy::needless_range_loop)]
@@ -700,6 +702,176 @@ fn chunk_row_avx512<const NV: usize, const K: u8>(
     }
 }
 
+/// The AVX2 row kernel for `NV` vectors starting at `v0`: the operations of
+/// [`chunk_row_portable`] and [`chunk_row_avx512`], each 16-lane vector held as two
+/// 8-lane halves (lanes 0-7, 8-15). `vpmaddwd` and an add stand for `vpdpwssd` (the same
+/// wrapping integers); the reverse chain moves down one lane across the halves with a
+/// cross-lane permute and a byte align per half; the forward best of a pixel is a
+/// horizontal maximum of 8 lanes. Without `SCORE` only the column sums are updated (the
+/// rows before a band's first output row).
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn chunk_row_avx2_simd<const NV: usize, const K: u8, const SCORE: bool>(
+    g: &Geo,
+    v0: usize,
+    rd: &RowData,
+    col: &mut [V16],
+    out: &mut ChunkOut<'_>,
+) {
+    use std::arch::x86_64::*;
+    let (w, r, win) = (g.w, g.r, g.win);
+    let stride = LANES * g.nv;
+    let off = g.off2(v0);
+    // Every access below stays within these bounds (checked once here).
+    assert!(col.len() >= (w + win) * NV);
+    assert!(rd.lp.len() >= w && rd.s1.len() >= w && rd.e1.len() >= w && rd.nls.len() >= w);
+    let end2 = w + off + LANES * NV;
+    assert!(rd.r2p.len() >= end2 && rd.s2.len() >= end2 && rd.e2.len() >= end2 && rd.n2.len() >= end2);
+    assert!(out.rkey.len() >= end2 + LANES * NV && out.fkey.len() >= w);
+    assert!(out.gbuf.len() >= w * stride && LANES * (v0 + NV) <= stride);
+    assert!(g.codes.len() >= v0 + NV && g.valid.len() >= v0 + NV && w > 2 * r);
+    // SAFETY: the CPU has AVX2 (the caller checked `simd_level`); `V16` is 64-byte aligned,
+    // so each of its halves is 32-byte aligned for the aligned loads and stores; every
+    // pointer below is within the buffers by the assertions above.
+    unsafe {
+        let minv = _mm256_set1_epi32(i32::MIN);
+        let notlow = _mm256_set1_epi32(!g.low);
+        let vn = _mm256_set1_epi32(g.n);
+        let two = _mm256_set1_ps(2.0);
+        let lane_bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+        // Per half: the disparity codes and what a key keeps of its raw score (padding
+        // lanes: code MIN, keep nothing, so their key is MIN).
+        let mut codes = [[minv; 2]; NV];
+        let mut keeps = [[notlow; 2]; NV];
+        for v in 0..NV {
+            for half in 0..2 {
+                let bits = _mm256_set1_epi32(i32::from((g.valid[v0 + v] >> (8 * half)) as u8));
+                let m = _mm256_cmpeq_epi32(_mm256_and_si256(bits, lane_bit), lane_bit);
+                let c = _mm256_load_si256(g.codes[v0 + v].0.as_ptr().add(8 * half) as *const __m256i);
+                codes[v][half] = _mm256_blendv_epi8(minv, c, m);
+                keeps[v][half] = _mm256_and_si256(notlow, m);
+            }
+        }
+        let colp = col.as_mut_ptr() as *mut __m256i;
+        let (r2p, s2p, e2p, n2p) = (rd.r2p.as_ptr(), rd.s2.as_ptr(), rd.e2.as_ptr(), rd.n2.as_ptr());
+        let rk = out.rkey.as_mut_ptr();
+        let gb = out.gbuf.as_mut_ptr();
+        let mut h = [[_mm256_setzero_si256(); 2]; NV];
+        let mut rb = [[minv; 2]; NV];
+        for t in 0..w {
+            let a = _mm256_set1_epi32(*rd.lp.get_unchecked(t));
+            for v in 0..NV {
+                for half in 0..2 {
+                    let p = colp.add(((t + win) * NV + v) * 2 + half);
+                    let b = _mm256_loadu_si256(r2p.add(t + off + LANES * v + 8 * half) as *const __m256i);
+                    let c = _mm256_add_epi32(_mm256_load_si256(p), _mm256_madd_epi16(a, b));
+                    _mm256_store_si256(p, c);
+                    if SCORE {
+                        let old = _mm256_load_si256(colp.add((t * NV + v) * 2 + half));
+                        h[v][half] = _mm256_add_epi32(h[v][half], _mm256_sub_epi32(c, old));
+                    }
+                }
+            }
+            if !SCORE || t + 1 < win {
+                continue;
+            }
+            let x = t - r;
+            let sa = _mm256_set1_epi32(*rd.s1.get_unchecked(x));
+            let ea = _mm256_set1_epi32(*rd.e1.get_unchecked(x));
+            let nl = _mm256_set1_ps(*rd.nls.get_unchecked(x));
+            let mut f = minv;
+            for v in 0..NV {
+                for half in 0..2 {
+                    let i2 = x + off + LANES * v + 8 * half;
+                    let hv = h[v][half];
+                    let n2 = _mm256_loadu_ps(n2p.add(i2));
+                    let s = match K {
+                        K_C1 => {
+                            let e2 = _mm256_loadu_si256(e2p.add(i2) as *const __m256i);
+                            let ssd = _mm256_sub_epi32(_mm256_add_epi32(ea, e2), _mm256_slli_epi32::<1>(hv));
+                            _mm256_mul_ps(_mm256_mul_ps(_mm256_cvtepi32_ps(ssd), n2), nl)
+                        }
+                        K_C2 => _mm256_mul_ps(_mm256_mul_ps(_mm256_cvtepi32_ps(hv), n2), nl),
+                        K_C3P | K_C3W => {
+                            let s2 = _mm256_loadu_si256(s2p.add(i2) as *const __m256i);
+                            let num = if K == K_C3P {
+                                _mm256_add_epi32(hv, _mm256_madd_epi16(sa, s2))
+                            } else {
+                                _mm256_sub_epi32(_mm256_mullo_epi32(vn, hv), _mm256_mullo_epi32(sa, s2))
+                            };
+                            let e2 = _mm256_loadu_si256(e2p.add(i2) as *const __m256i);
+                            let t = _mm256_sub_ps(
+                                _mm256_add_ps(_mm256_cvtepi32_ps(ea), _mm256_cvtepi32_ps(e2)),
+                                _mm256_mul_ps(two, _mm256_cvtepi32_ps(num)),
+                            );
+                            _mm256_mul_ps(_mm256_mul_ps(t, n2), nl)
+                        }
+                        K_C4P => {
+                            let s2 = _mm256_loadu_si256(s2p.add(i2) as *const __m256i);
+                            let num = _mm256_add_epi32(hv, _mm256_madd_epi16(sa, s2));
+                            _mm256_mul_ps(_mm256_mul_ps(_mm256_cvtepi32_ps(num), n2), nl)
+                        }
+                        _ => {
+                            let s2 = _mm256_loadu_si256(s2p.add(i2) as *const __m256i);
+                            let num = _mm256_sub_epi32(_mm256_mullo_epi32(vn, hv), _mm256_mullo_epi32(sa, s2));
+                            _mm256_mul_ps(_mm256_mul_ps(_mm256_cvtepi32_ps(num), n2), nl)
+                        }
+                    };
+                    _mm256_storeu_ps(gb.add(x * stride + LANES * (v0 + v) + 8 * half), s);
+                    let raw = if matches!(K, K_C2 | K_C4P | K_C4W) {
+                        // Out of range and NaN give i32::MIN, as `raw_key` does.
+                        _mm256_cvtps_epi32(s)
+                    } else {
+                        let b = _mm256_castps_si256(s);
+                        let sortable = _mm256_xor_si256(
+                            b,
+                            _mm256_and_si256(_mm256_srai_epi32::<31>(b), _mm256_set1_epi32(0x7FFF_FFFF)),
+                        );
+                        let nan = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_UNORD_Q>(s, s));
+                        _mm256_blendv_epi8(sortable, minv, nan)
+                    };
+                    let key = _mm256_or_si256(_mm256_and_si256(raw, keeps[v][half]), codes[v][half]);
+                    f = _mm256_max_epi32(f, key);
+                    rb[v][half] = _mm256_max_epi32(rb[v][half], key);
+                }
+            }
+            // The forward best: the maximum of the 8 lanes.
+            let m = _mm_max_epi32(_mm256_castsi256_si128(f), _mm256_extracti128_si256::<1>(f));
+            let m = _mm_max_epi32(m, _mm_shuffle_epi32::<0b01_00_11_10>(m));
+            let m = _mm_max_epi32(m, _mm_shuffle_epi32::<0b10_11_00_01>(m));
+            *out.fkey.get_unchecked_mut(x) = _mm_cvtsi128_si32(m);
+            // Reverse: lane 0 of the chain is complete; write it, then shift by one lane.
+            *rk.add(x + off) = _mm256_cvtsi256_si32(rb[0][0]);
+            avx2_shift_chain(&mut rb, minv);
+        }
+        if SCORE {
+            // Flush the reverse chain: the image-2 pixels still in it.
+            for xf in w - r..w - r + LANES * NV - 1 {
+                *rk.add(xf + off) = _mm256_cvtsi256_si32(rb[0][0]);
+                avx2_shift_chain(&mut rb, minv);
+            }
+        }
+    }
+}
+
+/// The reverse chain of [`chunk_row_avx2_simd`] moved down by one lane: lane 0 leaves,
+/// each half takes the next half's lane 0 as its lane 7, the last takes `fill`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn avx2_shift_chain<const NV: usize>(rb: &mut [[std::arch::x86_64::__m256i; 2]; NV], fill: std::arch::x86_64::__m256i) {
+    use std::arch::x86_64::*;
+    // [x1..x7, y0]: the high 128 bits of x and the low of y side by side, then a byte
+    // align by one lane within each 128-bit lane.
+    let shift = |x: __m256i, y: __m256i| _mm256_alignr_epi8::<4>(_mm256_permute2x128_si256::<0x21>(x, y), x);
+    for v in 0..NV {
+        let next = if v + 1 < NV { rb[v + 1][0] } else { fill };
+        rb[v][0] = shift(rb[v][0], rb[v][1]);
+        rb[v][1] = shift(rb[v][1], next);
+    }
+}
+
 /// Lane `i` of the result is the maximum of the 16 lanes of `v[slot(i)]`, where
 /// `slot(i) = (i % 4) * 4 + i / 4`: a transposed reduction in 46 instructions instead of
 /// 16 horizontal ones.
@@ -773,8 +945,36 @@ fn chunk_row(
     }
     #[cfg(target_arch = "x86_64")]
     if level != SimdLevel::Baseline {
-        // SAFETY: AVX2 and FMA are present (`simd_level` chose Avx2 or better).
-        unsafe { chunk_row_avx2(g, v0, nvc, rd, col, out, score) };
+        macro_rules! nv {
+            ($k:expr, $s:expr) => {
+                // SAFETY: AVX2 is present (`simd_level` chose Avx2 or better).
+                unsafe {
+                    match nvc {
+                        1 => chunk_row_avx2_simd::<1, $k, $s>(g, v0, rd, col, out),
+                        2 => chunk_row_avx2_simd::<2, $k, $s>(g, v0, rd, col, out),
+                        3 => chunk_row_avx2_simd::<3, $k, $s>(g, v0, rd, col, out),
+                        4 => chunk_row_avx2_simd::<4, $k, $s>(g, v0, rd, col, out),
+                        5 => chunk_row_avx2_simd::<5, $k, $s>(g, v0, rd, col, out),
+                        6 => chunk_row_avx2_simd::<6, $k, $s>(g, v0, rd, col, out),
+                        7 => chunk_row_avx2_simd::<7, $k, $s>(g, v0, rd, col, out),
+                        _ => chunk_row_avx2_simd::<8, $k, $s>(g, v0, rd, col, out),
+                    }
+                }
+            };
+        }
+        if !score {
+            // Only the column sums: the criterion does not matter.
+            nv!(K_C1, false);
+            return;
+        }
+        match g.kind {
+            K_C1 => nv!(K_C1, true),
+            K_C2 => nv!(K_C2, true),
+            K_C3P => nv!(K_C3P, true),
+            K_C3W => nv!(K_C3W, true),
+            K_C4P => nv!(K_C4P, true),
+            _ => nv!(K_C4W, true),
+        }
         return;
     }
     let _ = level;
@@ -800,14 +1000,6 @@ fn chunk_row_portable_any(
         K_C4P => chunk_row_portable::<K_C4P>(g, v0, nvc, rd, col, out, score),
         _ => chunk_row_portable::<K_C4W>(g, v0, nvc, rd, col, out, score),
     }
-}
-
-/// The portable kernel compiled with AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-fn chunk_row_avx2(g: &Geo, v0: usize, nvc: usize, rd: &RowData, col: &mut [V16], out: &mut ChunkOut<'_>, score: bool) {
-    chunk_row_portable_any(g, v0, nvc, rd, col, out, score)
 }
 
 /// The sub-pixel offset: the vertex of the parabola through the winner's score `s0` and
@@ -864,6 +1056,13 @@ fn decide_row(
         let v = false;
         v
     };
+    let avx2 = {
+        #[cfg(target_arch = "x86_64")]
+        let v = level == SimdLevel::Avx2;
+        #[cfg(not(target_arch = "x86_64"))]
+        let v = false;
+        v
+    };
     // Reverse: image-2 pixel u, winner k' at image-1 pixel x' = u + dmin + k'. All of it
     // before the forward pass, which reads it.
     let mut u_from = 0;
@@ -871,6 +1070,11 @@ fn decide_row(
     if avx512 {
         // SAFETY: `Avx512` is chosen only on CPUs with these subsets (`simd_level`).
         u_from = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row, false) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `Avx2` is chosen only on CPUs with AVX2 and FMA (`simd_level`).
+        u_from = unsafe { decide_row_avx2(g, p, out, rev_d, disp_row, score_row, false) };
     }
     let gb = &out.gbuf[..];
     for u in u_from..w {
@@ -886,6 +1090,11 @@ fn decide_row(
     if avx512 {
         // SAFETY: as above.
         x_from = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row, true) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: as above.
+        x_from = unsafe { decide_row_avx2(g, p, out, rev_d, disp_row, score_row, true) };
     }
     // Forward, and the validation.
     let last = (w + 1) as i32;
@@ -1041,6 +1250,139 @@ fn decide_row_avx512(
             _mm512_storeu_ps(disp_row.as_mut_ptr().add(x), _mm512_mask_mov_ps(nan, ok, d));
         }
         if w - 2 * r >= LANES { w - r } else { r }
+    }
+}
+
+/// [`decide_row_avx512`] with 8 lanes of AVX2: the same operations, masks held as vectors
+/// of all-ones lanes; returns where the scalar tail starts (`u` or `x`).
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma")]
+fn decide_row_avx2(
+    g: &Geo,
+    p: &MatchParams,
+    out: &RowOut,
+    rev_d: &mut [f32],
+    disp_row: &mut [f32],
+    score_row: &mut [f32],
+    forward: bool,
+) -> usize {
+    use std::arch::x86_64::*;
+    const L: usize = 8;
+    let (w, r) = (g.w, g.r);
+    let (low, nd, dmin) = (g.low, g.nd as i32, g.dmin as i32);
+    let stride = (LANES * g.nv) as i32;
+    assert!(out.gbuf.len() >= w * stride as usize + LANES && out.rkey.len() >= g.b2 + w && out.fkey.len() >= w);
+    assert!(rev_d.len() >= w + 2 && disp_row.len() >= w && score_row.len() >= w && w > 2 * r);
+    assert!(w * stride as usize + LANES < i32::MAX as usize);
+    // SAFETY: the CPU has AVX2 (the caller checked `simd_level`); loads and stores are
+    // within the buffers by the loop bounds and the assertions above; gather indices are
+    // clamped into the buffers exactly as in the scalar code.
+    unsafe {
+        let gb = out.gbuf.as_ptr();
+        let vlow = _mm256_set1_epi32(low);
+        let notlow = _mm256_set1_epi32(!low);
+        let minv = _mm256_set1_epi32(i32::MIN);
+        let ndm1 = _mm256_set1_epi32(nd - 1);
+        let vdmin = _mm256_set1_epi32(dmin);
+        let vstride = _mm256_set1_epi32(stride);
+        let iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let izero = _mm256_setzero_si256();
+        let ione = _mm256_set1_epi32(1);
+        let zero = _mm256_setzero_ps();
+        let nan = _mm256_set1_ps(f32::NAN);
+        let two = _mm256_set1_ps(2.0);
+        let (lo_c, hi_c) = (_mm256_set1_ps(-0.5), _mm256_set1_ps(0.5));
+        let inf = _mm256_set1_ps(f32::INFINITY);
+        let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFF_FFFF));
+        let sub_ok = _mm256_castsi256_ps(_mm256_set1_epi32(if p.subpixel { -1 } else { 0 }));
+        // The parabola offset of 8 lanes: same operations as `parabola_offset`.
+        let offset = |s0: __m256, sm: __m256, sp: __m256, k: __m256i| -> __m256 {
+            let den = _mm256_add_ps(_mm256_sub_ps(sm, _mm256_mul_ps(two, s0)), sp);
+            let o = _mm256_div_ps(_mm256_sub_ps(sm, sp), _mm256_mul_ps(two, den));
+            let inner =
+                _mm256_castsi256_ps(_mm256_and_si256(_mm256_cmpgt_epi32(k, izero), _mm256_cmpgt_epi32(ndm1, k)));
+            // Finite: |o| < inf (false for NaN and both infinities).
+            let finite = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(o, abs_mask), inf);
+            let fit = _mm256_and_ps(
+                _mm256_and_ps(sub_ok, inner),
+                _mm256_and_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(den, zero), finite),
+            );
+            _mm256_and_ps(fit, _mm256_min_ps(_mm256_max_ps(o, lo_c), hi_c))
+        };
+        let code = |key: __m256i| _mm256_min_epi32(_mm256_sub_epi32(vlow, _mm256_and_si256(key, vlow)), ndm1);
+        // All-ones lanes where the key came from a scored candidate.
+        let has = |key: __m256i| {
+            _mm256_castsi256_ps(_mm256_xor_si256(
+                _mm256_cmpeq_epi32(_mm256_and_si256(key, notlow), minv),
+                _mm256_set1_epi32(-1),
+            ))
+        };
+        let blocks = |lo: usize, hi: usize| {
+            let n = hi.saturating_sub(lo);
+            (0..n / L).map(move |i| lo + L * i).chain((n >= L && !n.is_multiple_of(L)).then(|| hi - L))
+        };
+        if !forward {
+            let (rlo, rhi) = (_mm256_set1_epi32(r as i32), _mm256_set1_epi32((w - r - 1) as i32));
+            for u in blocks(0, w) {
+                let rk = _mm256_loadu_si256(out.rkey.as_ptr().add(g.b2 + u) as *const __m256i);
+                let k = code(rk);
+                let uv = _mm256_add_epi32(iota, _mm256_set1_epi32(u as i32));
+                let xp = _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(_mm256_add_epi32(uv, vdmin), k), rlo), rhi);
+                let at = _mm256_add_epi32(_mm256_mullo_epi32(xp, vstride), _mm256_sub_epi32(ndm1, k));
+                let s0 = _mm256_i32gather_ps::<4>(gb, at);
+                let sm = _mm256_i32gather_ps::<4>(gb, _mm256_add_epi32(at, _mm256_set1_epi32(1 - stride)));
+                let sp = _mm256_i32gather_ps::<4>(gb, _mm256_add_epi32(at, _mm256_set1_epi32(stride - 1)));
+                let t = offset(s0, sm, sp, k);
+                let d = _mm256_add_ps(_mm256_cvtepi32_ps(_mm256_add_epi32(vdmin, k)), t);
+                _mm256_storeu_ps(rev_d.as_mut_ptr().add(u + 1), _mm256_blendv_ps(nan, d, has(rk)));
+            }
+            return if w >= L { w } else { 0 };
+        }
+        let last = (w + 1) as i32;
+        let (dlo, dhi) = (izero, _mm256_set1_epi32(last));
+        let sign_mask = _mm256_castsi256_ps(minv);
+        let one = _mm256_set1_ps(1.0);
+        let tol = _mm256_set1_ps(p.tolerance.unwrap_or(0.0));
+        let validate = p.tolerance.is_some();
+        let maximised = g.criterion.maximised();
+        let inv = _mm256_set1_ps(INV_KEY_SCALE);
+        let rd = rev_d.as_ptr();
+        for x in blocks(r, w - r) {
+            let key = _mm256_loadu_si256(out.fkey.as_ptr().add(x) as *const __m256i);
+            let hm = has(key);
+            let k = code(key);
+            let xv = _mm256_add_epi32(iota, _mm256_set1_epi32(x as i32));
+            let at = _mm256_add_epi32(_mm256_mullo_epi32(xv, vstride), _mm256_sub_epi32(ndm1, k));
+            let s0 = _mm256_i32gather_ps::<4>(gb, at);
+            let sm = _mm256_i32gather_ps::<4>(gb, _mm256_add_epi32(at, ione));
+            let sp = _mm256_i32gather_ps::<4>(gb, _mm256_sub_epi32(at, ione));
+            let t = offset(s0, sm, sp, k);
+            let value = if maximised { _mm256_mul_ps(s0, inv) } else { _mm256_xor_ps(s0, sign_mask) };
+            _mm256_storeu_ps(score_row.as_mut_ptr().add(x), _mm256_blendv_ps(nan, value, hm));
+            let d = _mm256_add_ps(_mm256_cvtepi32_ps(_mm256_add_epi32(vdmin, k)), t);
+            let ok = if validate {
+                let u0 = _mm256_sub_epi32(_mm256_sub_epi32(xv, vdmin), k);
+                let pos = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(t, zero));
+                let neg = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LT_OQ>(t, zero));
+                // (t > 0) - (t < 0), the masks being -1: neg - pos.
+                let sgn = _mm256_sub_epi32(neg, pos);
+                let u1 = _mm256_sub_epi32(u0, sgn);
+                let i0 = _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(u0, ione), dlo), dhi);
+                let i1 = _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(u1, ione), dlo), dhi);
+                let d0 = _mm256_i32gather_ps::<4>(rd, i0);
+                let d1 = _mm256_i32gather_ps::<4>(rd, i1);
+                let a = _mm256_and_ps(t, abs_mask);
+                let lerp = _mm256_add_ps(_mm256_mul_ps(_mm256_sub_ps(one, a), d0), _mm256_mul_ps(a, d1));
+                let big_d = _mm256_blendv_ps(lerp, d0, _mm256_cmp_ps::<_CMP_EQ_OQ>(t, zero));
+                let diff = _mm256_and_ps(_mm256_sub_ps(d, big_d), abs_mask);
+                _mm256_and_ps(hm, _mm256_cmp_ps::<_CMP_LE_OQ>(diff, tol))
+            } else {
+                hm
+            };
+            _mm256_storeu_ps(disp_row.as_mut_ptr().add(x), _mm256_blendv_ps(nan, d, ok));
+        }
+        if w - 2 * r >= L { w - r } else { r }
     }
 }
 
@@ -1232,7 +1574,7 @@ mod tests {
         let (levels, not_run) = runnable_levels();
         let (l, r) = textured_pair(83, 61, 14, 21);
         for c in Criterion::ALL {
-            for (w, dmin, dmax) in [(3, 0, 13), (9, -3, 20), (13, 0, 13), (5, 2, 150)] {
+            for (w, dmin, dmax) in [(3, 0, 13), (9, -3, 20), (13, 0, 13), (5, 2, 150), (7, -5, 90)] {
                 let p = MatchParams {
                     criterion: c,
                     window: w,
