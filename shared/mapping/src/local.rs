@@ -74,6 +74,7 @@
 //! whose pan corners sweep ground beyond the disc.
 
 use nalgebra::{Isometry3, Point2, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
 use serde::Serialize;
 use vap_dem::{Dem, DemError, roll_pitch_from_gradient};
 use vap_geometry::Camera;
@@ -512,21 +513,36 @@ pub fn capture_samples(
     remove_speckles(&mut depth, k12.abs(), params.min_region_px);
     let depth = &depth;
     let image1 = &out.views.images[0];
-    let (mut points, mut grey, mut depths) = (Vec::new(), Vec::new(), 0usize);
-    for y in 0..depth.height {
-        for x in 0..depth.width {
-            let z = depth.get(x, y);
-            if !z.is_finite() {
-                continue;
+    // Rows in parallel, put together in row order (the same points as one pass).
+    let (min2, max2) = (params.min_range_m.powi(2), params.max_range_m.powi(2));
+    let rows: Vec<(Vec<[f64; 3]>, Vec<u8>, usize)> = (0..depth.height)
+        .into_par_iter()
+        .map(|y| {
+            let (mut points, mut grey, mut depths) = (Vec::new(), Vec::new(), 0usize);
+            for x in 0..depth.width {
+                let z = depth.get(x, y);
+                if !z.is_finite() {
+                    continue;
+                }
+                depths += 1;
+                let Some(p) = rect1.unproject_at_depth(Point2::new(x as f64, y as f64), f64::from(z)) else {
+                    continue;
+                };
+                let range2 = (p.x - c1.x).powi(2) + (p.y - c1.y).powi(2);
+                if range2 >= min2 && range2 <= max2 {
+                    points.push([p.x, p.y, p.z]);
+                    grey.push(image1.data[y * image1.width + x]);
+                }
             }
-            depths += 1;
-            let Some(p) = rect1.unproject_at_depth(Point2::new(x as f64, y as f64), f64::from(z)) else { continue };
-            let range = (p.x - c1.x).hypot(p.y - c1.y);
-            if range >= params.min_range_m && range <= params.max_range_m {
-                points.push([p.x, p.y, p.z]);
-                grey.push(image1.data[y * image1.width + x]);
-            }
-        }
+            (points, grey, depths)
+        })
+        .collect();
+    let n = rows.iter().map(|r| r.0.len()).sum();
+    let (mut points, mut grey, mut depths) = (Vec::with_capacity(n), Vec::with_capacity(n), 0usize);
+    for (p, g, d) in rows {
+        points.extend(p);
+        grey.extend(g);
+        depths += d;
     }
     Ok(CaptureSamples { points_m: points, grey, stats: out.depth.stats, depths })
 }

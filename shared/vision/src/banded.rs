@@ -95,6 +95,66 @@ pub fn match_pair_banded(
     Ok(Disparity { disparity, score })
 }
 
+/// Work of matching one band, in units of one pixel and one disparity: the rows the crop
+/// holds (the band's, the window's `2r` and, along columns, the range's span, which the
+/// crop of image 1 adds on both sides together) times the disparities the kernel scores
+/// (whole vectors of 16) plus [`PER_PIXEL_WORK`].
+fn band_work(rows: usize, lo: i32, hi: i32, window: usize, direction: Direction) -> f64 {
+    let span = (i64::from(hi) - i64::from(lo)).max(0) as usize;
+    let crop = rows + 2 * (window / 2) + if direction == Direction::Vertical { span + 1 } else { 0 };
+    (crop as f64) * ((span + 1).div_ceil(16) as f64 * 16.0 + PER_PIXEL_WORK)
+}
+
+/// The work per pixel that does not depend on the disparities (window statistics, the
+/// decisions), in disparities: measured on the AVX2 kernel, about one vector's worth.
+const PER_PIXEL_WORK: f64 = 16.0;
+
+/// `bands` (sorted by row, not overlapping) regrouped to cost less to match: runs of
+/// adjacent bands merged into one band of their rows and the union of their ranges,
+/// where one crop of the union is less work than the crops of each (the regrouping of
+/// least modelled work, by dynamic programming over the runs). Along columns each band's
+/// crop of image 1 grows by its range's span, so that neighbouring bands of similar
+/// ranges are cheaper together; along rows merging saves only the window's rows. Every
+/// row keeps a range that contains its own, so a pixel is searched over at least the
+/// disparities it was given.
+pub fn regroup_bands(bands: &[RowBand], window: usize, direction: Direction) -> Vec<RowBand> {
+    let n = bands.len();
+    if n < 2 {
+        return bands.to_vec();
+    }
+    // best[j]: the least work for bands[..j]; from[j]: where its last group starts.
+    let mut best = vec![f64::INFINITY; n + 1];
+    let mut from = vec![0usize; n + 1];
+    best[0] = 0.0;
+    for j in 1..=n {
+        let (mut lo, mut hi, mut rows) = (i32::MAX, i32::MIN, 0usize);
+        for i in (0..j).rev() {
+            let b = &bands[i];
+            if i + 1 < j && b.rows.end != bands[i + 1].rows.start {
+                break;
+            }
+            (lo, hi, rows) = (lo.min(b.min_disparity), hi.max(b.max_disparity), rows + b.rows.len());
+            let work = best[i] + band_work(rows, lo, hi, window, direction);
+            if work < best[j] {
+                (best[j], from[j]) = (work, i);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    let mut j = n;
+    while j > 0 {
+        let group = &bands[from[j]..j];
+        out.push(RowBand {
+            rows: group[0].rows.start..group[group.len() - 1].rows.end,
+            min_disparity: group.iter().map(|b| b.min_disparity).min().unwrap_or(0),
+            max_disparity: group.iter().map(|b| b.max_disparity).max().unwrap_or(0),
+        });
+        j = from[j];
+    }
+    out.reverse();
+    out
+}
+
 /// One band's disparities and scores (its rows only).
 fn match_band(
     left: &GrayImage,
@@ -224,6 +284,43 @@ mod tests {
         let kept = banded.disparity.data.iter().enumerate().filter(|(i, v)| v.is_finite() && inside(*i)).count();
         println!("rows 18 and below: {known} disparities on the whole image, {kept} by bands, {both} in both");
         assert!(kept >= known && (kept as f64) < 1.15 * known as f64, "{kept} kept, {known} on the whole image");
+    }
+
+    #[test]
+    fn regrouping_merges_similar_neighbours_along_columns_and_keeps_every_range() {
+        let band = |rows: std::ops::Range<usize>, lo, hi| RowBand { rows, min_disparity: lo, max_disparity: hi };
+        // Four bands of one range: one crop along columns; along rows too (merging saves
+        // the window's rows and nothing is searched in vain).
+        let same: Vec<RowBand> = (0..4).map(|i| band(32 * i..32 * (i + 1), -60, -20)).collect();
+        assert_eq!(regroup_bands(&same, 7, Direction::Vertical), vec![band(0..128, -60, -20)]);
+        assert_eq!(regroup_bands(&same, 7, Direction::Horizontal), vec![band(0..128, -60, -20)]);
+        // Far apart ranges stay apart: merging would search 200 more disparities on each.
+        let apart = vec![band(0..32, 10, 30), band(32..64, 200, 220)];
+        assert_eq!(regroup_bands(&apart, 7, Direction::Vertical), apart);
+        // A gap between bands is never bridged.
+        let gap = vec![band(0..32, 10, 30), band(40..72, 10, 30)];
+        assert_eq!(regroup_bands(&gap, 7, Direction::Vertical), gap);
+        // A ramp of ranges, as the ground gives: the groups cover the same rows, each row's
+        // range contains its own, and the modelled work is no more than the bands'.
+        let ramp: Vec<RowBand> =
+            (0..16i32).map(|i| band(32 * i as usize..32 * (i as usize + 1), -(40 + 8 * i), -(8 + 7 * i))).collect();
+        for dir in [Direction::Vertical, Direction::Horizontal] {
+            let out = regroup_bands(&ramp, 7, dir);
+            let work = |bs: &[RowBand]| {
+                bs.iter().map(|b| band_work(b.rows.len(), b.min_disparity, b.max_disparity, 7, dir)).sum::<f64>()
+            };
+            assert!(work(&out) <= work(&ramp), "{dir:?}");
+            assert_eq!(out.first().map(|b| b.rows.start), Some(0));
+            assert_eq!(out.last().map(|b| b.rows.end), Some(512));
+            assert!(out.windows(2).all(|w| w[0].rows.end == w[1].rows.start));
+            for b in &ramp {
+                let g = out.iter().find(|g| g.rows.start <= b.rows.start && b.rows.end <= g.rows.end).unwrap();
+                assert!(g.min_disparity <= b.min_disparity && g.max_disparity >= b.max_disparity);
+            }
+            if dir == Direction::Vertical {
+                assert!(out.len() < ramp.len(), "along columns some neighbours merge: {out:?}");
+            }
+        }
     }
 
     #[test]

@@ -93,6 +93,36 @@ impl<T: Copy> Grid<T> {
 }
 
 impl Grid<u8> {
+    /// The standard deviation of the grey levels over the `window` x `window` square
+    /// centred on each pixel (`window` odd), NaN where the square leaves the image: how
+    /// much texture a correlation window there has (a flat sky has its sensor noise).
+    pub fn window_std(&self, window: usize) -> FloatMap {
+        let (w, h, r) = (self.width, self.height, window / 2);
+        // Integral images of I and I², one row and column of zeros first.
+        let (mut s1, mut s2) = (vec![0u64; (w + 1) * (h + 1)], vec![0u64; (w + 1) * (h + 1)]);
+        for y in 0..h {
+            let (mut a1, mut a2) = (0u64, 0u64);
+            for x in 0..w {
+                let v = u64::from(self.data[y * w + x]);
+                (a1, a2) = (a1 + v, a2 + v * v);
+                s1[(y + 1) * (w + 1) + x + 1] = s1[y * (w + 1) + x + 1] + a1;
+                s2[(y + 1) * (w + 1) + x + 1] = s2[y * (w + 1) + x + 1] + a2;
+            }
+        }
+        let n = (2 * r + 1) * (2 * r + 1);
+        FloatMap::from_fn(w, h, |x, y| {
+            if x < r || y < r || x + r >= w || y + r >= h {
+                return f32::NAN;
+            }
+            let (x0, y0, x1, y1) = (x - r, y - r, x + r + 1, y + r + 1);
+            let sum =
+                |s: &[u64]| s[y1 * (w + 1) + x1] + s[y0 * (w + 1) + x0] - s[y0 * (w + 1) + x1] - s[y1 * (w + 1) + x0];
+            let (m1, m2) = (sum(&s1) as f64, sum(&s2) as f64);
+            let var = (n as f64 * m2 - m1 * m1) / (n as f64 * n as f64);
+            var.max(0.0).sqrt() as f32
+        })
+    }
+
     /// The image at half resolution: each pixel the rounded mean of a 2x2 block (an odd
     /// last row or column is dropped).
     pub fn halved(&self) -> Self {
@@ -154,6 +184,24 @@ mod tests {
         let img = GrayImage::from_vec(3, 2, vec![0, 2, 9, 4, 7, 9]).unwrap();
         let half = img.halved();
         assert_eq!((half.width, half.height, half.data), (1, 1, vec![3]));
+    }
+
+    #[test]
+    fn window_std_is_the_squares_spread() {
+        // A flat image has none; a checkerboard of 0 and 2 has 1 in every odd window
+        // up to the edge effect of an odd count: over 3x3, 5 of one level and 4 of the
+        // other, sqrt(20/81) * 2 = 0.9938.
+        let flat = GrayImage::from_fn(9, 7, |_, _| 140);
+        let s = flat.window_std(3);
+        assert!(s.get(0, 3).is_nan() && s.get(4, 0).is_nan() && s.get(8, 3).is_nan());
+        assert_eq!(s.get(4, 3), 0.0);
+        let board = GrayImage::from_fn(9, 7, |x, y| if (x + y) % 2 == 0 { 0 } else { 2 });
+        let s = board.window_std(3);
+        assert!((s.get(4, 3) - (20.0f32 / 81.0).sqrt() * 2.0).abs() < 1e-6, "{}", s.get(4, 3));
+        assert!((s.get(1, 1) - s.get(4, 3)).abs() < 1e-6);
+        // A ramp 0, 1, 2 along x: over 3x3 the variance is 2/3.
+        let ramp = GrayImage::from_fn(5, 5, |x, _| x as u8);
+        assert!((ramp.window_std(3).get(2, 2) - (2.0f32 / 3.0).sqrt()).abs() < 1e-6);
     }
 
     #[test]

@@ -17,7 +17,7 @@
 
 use vap_geometry::rectify::{RectifiedGeometry, ReferenceChoice};
 
-use crate::banded::{RowBand, match_pair_banded};
+use crate::banded::{RowBand, match_pair_banded, regroup_bands};
 use crate::error::VisionError;
 use crate::image::{FloatMap, GrayImage};
 use crate::params::{Direction, MatchParams};
@@ -82,7 +82,12 @@ impl Default for TrinocularParams {
 /// pixels have a disparity is searched from the farthest depth of the whole range to its
 /// nearest found (what a half-resolution match misses is mostly far, finely textured
 /// ground: the near is large in the image); a band where none has one, over the whole
-/// range. Both pairs are then matched
+/// range. Half-resolution pixels whose window is flat (a standard deviation of grey
+/// levels below [`CoarseToFine::min_texture`]: the sky, which has only its sensor noise;
+/// or not wholly inside image 1's valid pixels) are left out of the band's range and count, and a band with no textured half-resolution
+/// pixel at all is not searched: its rows get no disparity (a flat window has no match, and
+/// random ones from noise would stretch the band's range across the whole image's). Both
+/// pairs are then matched
 /// band by band ([`crate::banded::match_pair_banded`]); a pixel whose winner lies within
 /// half a pixel of an end of its band's range (an end that is not the whole range's) has
 /// no disparity, since its best match may lie beyond; then the pairs are fused as
@@ -107,11 +112,17 @@ pub struct CoarseToFine {
     /// ([`crate::speckle::remove_small_components`]): regions smaller than this many
     /// half-resolution pixels are mismatches, left out of the bands' ranges.
     pub min_region_px: usize,
+    /// Smallest standard deviation of grey levels, over the matching window at half
+    /// resolution, for a pixel to count as textured (0: every pixel does). The default, 1
+    /// grey level, is above a flat sky's sensor noise at half resolution (0.5-0.8 on the
+    /// simulated mast, 1 grey level of noise at full resolution) and below the smoothest
+    /// sand's (0.9 at the 1st percentile).
+    pub min_texture: f64,
 }
 
 impl Default for CoarseToFine {
     fn default() -> Self {
-        Self { band_rows: 32, margin_px: 10.0, tail: 0.0, min_known: 0.5, min_region_px: 25 }
+        Self { band_rows: 32, margin_px: 10.0, tail: 0.0, min_known: 0.5, min_region_px: 25, min_texture: 1.0 }
     }
 }
 
@@ -218,6 +229,7 @@ pub fn match_trinocular(
                         RowBand { rows: b.rows.clone(), min_disparity: band_lo, max_disparity: band_hi }
                     })
                     .collect();
+                let rows = regroup_bands(&rows, p.window, direction);
                 let mut out = match_pair_banded(i1, other, &p, &rows)?;
                 // A winner on an end of its band's range (not the whole range's) may
                 // stand for a match beyond it: none.
@@ -327,10 +339,12 @@ fn coarse_bands(
         && c.margin_px.is_finite()
         && c.margin_px >= 0.0
         && (0.0..0.5).contains(&c.tail)
-        && (0.0..=1.0).contains(&c.min_known))
+        && (0.0..=1.0).contains(&c.min_known)
+        && c.min_texture.is_finite()
+        && c.min_texture >= 0.0)
     {
         return Err(VisionError::InvalidParameter(format!(
-            "coarse-to-fine {c:?}: bands of at least the window's {} rows, a margin >= 0, a tail in [0, 0.5) and a known fraction in [0, 1]",
+            "coarse-to-fine {c:?}: bands of at least the window's {} rows, a margin >= 0, a tail in [0, 0.5), a known fraction in [0, 1] and a minimum texture >= 0",
             params.matching.window
         )));
     }
@@ -346,6 +360,15 @@ fn coarse_bands(
     let (h1, h2) = (i1.halved(), i2.halved());
     let mut coarse =
         (h1.width >= p.window && h1.height >= p.window).then(|| crate::match_pair(&h1, &h2, &p)).transpose()?;
+    // Textured: the window's spread at least the minimum, and the window wholly inside
+    // image 1's valid pixels (a window on the edge of the rectified image's black border
+    // has the border's contrast, not the scene's).
+    let texture =
+        (c.min_texture > 0.0).then(|| (h1.window_std(p.window), mask1.map(|m| m.halved().window_std(p.window))));
+    let textured = |i: usize| match &texture {
+        None => true,
+        Some((t, m)) => f64::from(t.data[i]) >= c.min_texture && m.as_ref().is_none_or(|m| m.data[i] == 0.0),
+    };
     if let Some(coarse) = coarse.as_mut() {
         crate::speckle::remove_small_components(&mut coarse.disparity, c.min_region_px);
     }
@@ -359,7 +382,9 @@ fn coarse_bands(
             let (r0, r1) = ((y0 / 2).saturating_sub(1), (y1.div_ceil(2) + 1).min(coarse.disparity.height));
             for r in r0..r1 {
                 for x in 0..coarse.disparity.width {
-                    if mask1.is_some_and(|m| m.data[(2 * r).min(h - 1) * w + (2 * x).min(w - 1)] == 0) {
+                    if mask1.is_some_and(|m| m.data[(2 * r).min(h - 1) * w + (2 * x).min(w - 1)] == 0)
+                        || !textured(r * coarse.disparity.width + x)
+                    {
                         continue;
                     }
                     pixels += 1;
@@ -370,6 +395,11 @@ fn coarse_bands(
                     }
                 }
             }
+        }
+        if coarse.is_some() && pixels == 0 {
+            // Nothing textured in view on these rows (the sky): nothing to search.
+            y0 = y1;
+            continue;
         }
         let inverse_depth = if inverse.is_empty() {
             whole
@@ -614,6 +644,46 @@ mod tests {
         let (x, y) = (128, 128);
         assert!((out.depth.get(x, y) - 3.0).abs() < 0.03, "{}", out.depth.get(x, y));
         assert!((out.depth.get(20, 20) - 10.0).abs() < 0.2, "{}", out.depth.get(20, 20));
+    }
+
+    #[test]
+    fn coarse_to_fine_does_not_search_a_flat_sky() {
+        let scene = OcclusionScene::standard();
+        let (mut images, _) = scene.render();
+        // The top 64 rows of every view a flat sky with a grey level of sensor noise of
+        // its own (uniform in -1..=1, about 0.8 of standard deviation).
+        let sky = 64;
+        for (k, img) in images.iter_mut().enumerate() {
+            for y in 0..sky {
+                for x in 0..img.width {
+                    let noise = (hash(x as i64, y as i64, 7 + k as u64) * 3.0).floor() as i32 - 1;
+                    img.data[y * img.width + x] = (140 + noise) as u8;
+                }
+            }
+        }
+        let base = TrinocularParams { min_depth_m: 2.0, max_depth_m: 20.0, ..TrinocularParams::default() };
+        let run = |c: CoarseToFine| {
+            let p = TrinocularParams { coarse_to_fine: Some(c), ..base.clone() };
+            match_trinocular([&images[0], &images[1], &images[2]], None, &scene.geometry(), &p).unwrap()
+        };
+        let skipped = run(CoarseToFine::default());
+        let searched = run(CoarseToFine { min_texture: 0.0, ..CoarseToFine::default() });
+        let w = scene.size;
+        let known = |d: &FloatMap, rows: std::ops::Range<usize>| {
+            d.data[rows.start * w..rows.end * w].iter().filter(|v| v.is_finite()).count()
+        };
+        // Nothing on the sky's rows but what the band of the horizon searched (rows of a
+        // band that starts on the sky and holds the textured ground's first rows); below,
+        // the ground as when the sky is searched.
+        assert_eq!(known(&skipped.depth, 0..sky - 32), 0);
+        let (a, b) = (known(&skipped.depth, sky..w), known(&searched.depth, sky..w));
+        assert!(a as f64 >= 0.98 * b as f64 && a > w * (w - sky) / 2, "{a} against {b}");
+        assert!((skipped.depth.get(128, 128) - 3.0).abs() < 0.03, "{}", skipped.depth.get(128, 128));
+        println!(
+            "sky rows searched: {} depths there; skipped: {}",
+            known(&searched.depth, 0..sky),
+            known(&skipped.depth, 0..sky)
+        );
     }
 
     #[test]

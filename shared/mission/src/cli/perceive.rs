@@ -1,7 +1,7 @@
 //! `vap perceive`: the rover's perception of one capture, on files (the science is
 //! `vap_mapping::local`; this module only parses arguments, reads files and prints).
 //!
-//! `vap perceive --views DIR [--pose x,y,yaw_deg] [--cell M] [--range LO,HI] [--full-search] --out OUT`
+//! `vap perceive --views DIR [--pose x,y,yaw_deg] [--cell M] [--range LO,HI] [--full-search] [--bench N] --out OUT`
 //! reads a capture as `vap world render --view mast` writes it: `cam1.png`..`cam3.png`,
 //! their camera files `cam1.json`..`cam3.json` (in the site frame) and `view.json` (the
 //! rover pose the views were rendered from, `rover_pose`). The cameras are brought into
@@ -10,7 +10,9 @@
 //! pitch kept), to see what a pose error does. Writes in OUT: `local-dem.tif` (5 cm
 //! posts, NaN unknown), `local-count.tif` (points per post), `hazards.tif` (class codes:
 //! 0 unknown, 1 free, 2 caution, 3 hazard) and `hazards.png` (north up: free green,
-//! caution amber, hazard red, unknown black), and prints one JSON line of figures.
+//! caution amber, hazard red, unknown black), and prints one JSON line of figures. With
+//! `--bench N` the cycle (the perception and the hazard map) runs N times more and the
+//! line's `bench` holds the median, fastest and slowest wall times of each part.
 
 use std::path::PathBuf;
 
@@ -40,6 +42,10 @@ pub struct Args {
     /// `vap_vision::trinocular::CoarseToFine`), to compare.
     #[arg(long)]
     pub full_search: bool,
+    /// Also time the cycle (perception and hazard map) this many times more and print
+    /// the median and the fastest (milliseconds of wall time, both cores).
+    #[arg(long)]
+    pub bench: Option<usize>,
     /// Output folder (created).
     #[arg(long)]
     pub out: PathBuf,
@@ -98,6 +104,35 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         .write_geotiff(&a.out.join("hazards.tif"))?;
     let (w, h, rgb) = hz.picture_rgb();
     vap_vision::io::write_rgb_png(a.out.join("hazards.png"), w, h, &rgb)?;
+    let bench = match a.bench {
+        None => serde_json::Value::Null,
+        Some(0) => anyhow::bail!("--bench: give at least one run"),
+        Some(runs) => {
+            let (mut cycle, mut perception, mut hazards) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..runs {
+                let clock = Stopwatch::start();
+                let p = perceive([&images[0], &images[1], &images[2]], &cams, &world_from_rover(&estimate), &params)?;
+                let seen_ms = 1e3 * clock.elapsed_s();
+                std::hint::black_box(p.map.hazards(params.hazard_factor, &rover)?);
+                let all_ms = 1e3 * clock.elapsed_s();
+                cycle.push(all_ms);
+                perception.push(seen_ms);
+                hazards.push(all_ms - seen_ms);
+            }
+            let stats = |mut v: Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                serde_json::json!({"median_ms": v[v.len() / 2], "min_ms": v[0], "max_ms": v[v.len() - 1]})
+            };
+            serde_json::json!({
+                "runs": runs,
+                "simd": vap_vision::simd_name(),
+                "cores": std::thread::available_parallelism().map_or(1, |n| n.get()),
+                "cycle": stats(cycle),
+                "perceive": stats(perception),
+                "hazards": stats(hazards),
+            })
+        }
+    };
     let line = serde_json::json!({
         "capture": p.stats,
         "pose_estimate": estimate,
@@ -105,6 +140,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         "hazard_map": {"cell_m": grid.spacing(), "classes": hz.counts()},
         "perceive_s": perceive_s,
         "hazards_s": hazards_s,
+        "bench": bench,
     });
     println!("{line}");
     Ok(())
