@@ -554,6 +554,22 @@ fn reverse_emit_shift(rb: &mut [V16; CHUNK], nvc: usize, slot: &mut i32) {
     }
 }
 
+/// The bounds within which the vector row kernels ([`chunk_row_avx512`],
+/// [`chunk_row_avx2_simd`]) read and write for `nv` vectors from `v0`: what makes their
+/// unchecked accesses sound, asserted once per row.
+#[cfg(target_arch = "x86_64")]
+fn assert_kernel_bounds(g: &Geo, v0: usize, nv: usize, rd: &RowData, col: &[V16], out: &ChunkOut<'_>) {
+    let (w, r, win) = (g.w, g.r, g.win);
+    let stride = LANES * g.nv;
+    assert!(col.len() >= (w + win) * nv);
+    assert!(rd.lp.len() >= w && rd.s1.len() >= w && rd.e1.len() >= w && rd.nls.len() >= w);
+    let end2 = w + g.off2(v0) + LANES * nv;
+    assert!(rd.r2p.len() >= end2 && rd.s2.len() >= end2 && rd.e2.len() >= end2 && rd.n2.len() >= end2);
+    assert!(out.rkey.len() >= end2 + LANES * nv && out.fkey.len() >= w);
+    assert!(out.gbuf.len() >= w * stride && LANES * (v0 + nv) <= stride);
+    assert!(g.codes.len() >= v0 + nv && g.valid.len() >= v0 + nv && w > 2 * r);
+}
+
 /// The AVX-512 row kernel for `NV` vectors starting at `v0`: see [`chunk_row_portable`].
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
@@ -570,13 +586,7 @@ fn chunk_row_avx512<const NV: usize, const K: u8>(
     let stride = LANES * g.nv;
     let off = g.off2(v0);
     // Every access below stays within these bounds (checked once here).
-    assert!(col.len() >= (w + win) * NV);
-    assert!(rd.lp.len() >= w && rd.s1.len() >= w && rd.e1.len() >= w && rd.nls.len() >= w);
-    let end2 = w + off + LANES * NV;
-    assert!(rd.r2p.len() >= end2 && rd.s2.len() >= end2 && rd.e2.len() >= end2 && rd.n2.len() >= end2);
-    assert!(out.rkey.len() >= end2 + LANES * NV && out.fkey.len() >= w);
-    assert!(out.gbuf.len() >= w * stride && LANES * (v0 + NV) <= stride);
-    assert!(g.codes.len() >= v0 + NV && w > 2 * r);
+    assert_kernel_bounds(g, v0, NV, rd, col, out);
     // SAFETY: the CPU has these AVX-512 subsets (the caller checked `simd_level`), and every
     // pointer below is within the buffers by the assertions above.
     unsafe {
@@ -724,13 +734,7 @@ fn chunk_row_avx2_simd<const NV: usize, const K: u8, const SCORE: bool>(
     let stride = LANES * g.nv;
     let off = g.off2(v0);
     // Every access below stays within these bounds (checked once here).
-    assert!(col.len() >= (w + win) * NV);
-    assert!(rd.lp.len() >= w && rd.s1.len() >= w && rd.e1.len() >= w && rd.nls.len() >= w);
-    let end2 = w + off + LANES * NV;
-    assert!(rd.r2p.len() >= end2 && rd.s2.len() >= end2 && rd.e2.len() >= end2 && rd.n2.len() >= end2);
-    assert!(out.rkey.len() >= end2 + LANES * NV && out.fkey.len() >= w);
-    assert!(out.gbuf.len() >= w * stride && LANES * (v0 + NV) <= stride);
-    assert!(g.codes.len() >= v0 + NV && g.valid.len() >= v0 + NV && w > 2 * r);
+    assert_kernel_bounds(g, v0, NV, rd, col, out);
     // SAFETY: the CPU has AVX2 (the caller checked `simd_level`); `V16` is 64-byte aligned,
     // so each of its halves is 32-byte aligned for the aligned loads and stores; every
     // pointer below is within the buffers by the assertions above.
