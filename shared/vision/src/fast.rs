@@ -1053,33 +1053,9 @@ fn decide_row(
     let (low, nd, dmin) = (g.low, g.nd as i32, g.dmin as i32);
     let stride = LANES * g.nv;
     let c = g.criterion;
-    let avx512 = {
-        #[cfg(target_arch = "x86_64")]
-        let v = level == SimdLevel::Avx512;
-        #[cfg(not(target_arch = "x86_64"))]
-        let v = false;
-        v
-    };
-    let avx2 = {
-        #[cfg(target_arch = "x86_64")]
-        let v = level == SimdLevel::Avx2;
-        #[cfg(not(target_arch = "x86_64"))]
-        let v = false;
-        v
-    };
     // Reverse: image-2 pixel u, winner k' at image-1 pixel x' = u + dmin + k'. All of it
     // before the forward pass, which reads it.
-    let mut u_from = 0;
-    #[cfg(target_arch = "x86_64")]
-    if avx512 {
-        // SAFETY: `Avx512` is chosen only on CPUs with these subsets (`simd_level`).
-        u_from = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row, false) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if avx2 {
-        // SAFETY: `Avx2` is chosen only on CPUs with AVX2 and FMA (`simd_level`).
-        u_from = unsafe { decide_row_avx2(g, p, out, rev_d, disp_row, score_row, false) };
-    }
+    let u_from = decide_row_vector(level, g, p, out, rev_d, disp_row, score_row, false).unwrap_or(0);
     let gb = &out.gbuf[..];
     for u in u_from..w {
         let rk = out.rkey[g.b2 + u];
@@ -1089,17 +1065,7 @@ fn decide_row(
         let t = parabola_offset(gb[at], gb[at - stride + 1], gb[at + stride - 1], k, nd, p.subpixel);
         rev_d[u + 1] = if scored(rk, low) { (dmin + k) as f32 + t } else { f32::NAN };
     }
-    let mut x_from = r;
-    #[cfg(target_arch = "x86_64")]
-    if avx512 {
-        // SAFETY: as above.
-        x_from = unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row, true) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if avx2 {
-        // SAFETY: as above.
-        x_from = unsafe { decide_row_avx2(g, p, out, rev_d, disp_row, score_row, true) };
-    }
+    let x_from = decide_row_vector(level, g, p, out, rev_d, disp_row, score_row, true).unwrap_or(r);
     // Forward, and the validation.
     let last = (w + 1) as i32;
     for x in x_from..w - r {
@@ -1124,6 +1090,30 @@ fn decide_row(
             }
         };
         disp_row[x] = if ok { d } else { f32::NAN };
+    }
+}
+
+/// One pass of [`decide_row`] with the vector build of `level` ([`decide_row_avx512`],
+/// [`decide_row_avx2`]): where the scalar tail starts, or `None` for the portable build.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn decide_row_vector(
+    level: SimdLevel,
+    g: &Geo,
+    p: &MatchParams,
+    out: &RowOut,
+    rev_d: &mut [f32],
+    disp_row: &mut [f32],
+    score_row: &mut [f32],
+    forward: bool,
+) -> Option<usize> {
+    match level {
+        SimdLevel::Baseline => None,
+        // SAFETY: `simd_level` chooses these levels only on CPUs that have their features.
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512 => Some(unsafe { decide_row_avx512(g, p, out, rev_d, disp_row, score_row, forward) }),
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2 => Some(unsafe { decide_row_avx2(g, p, out, rev_d, disp_row, score_row, forward) }),
     }
 }
 
