@@ -904,6 +904,86 @@ mod tests {
         assert!(rmse <= 0.03 && known >= 0.9, "RMSE {rmse} m, {known} known");
     }
 
+    /// The visual odometry: a look from a start known exactly, then a true 2 m leg that
+    /// dead reckoning saw as 2.3 m and 0.1 degree too far left (slip and drift); the
+    /// second look's first capture, registered on the first look's map, measures where the
+    /// rover truly stands, and the estimate takes it.
+    #[test]
+    fn visual_odometry_measures_a_legs_slip_on_the_map_of_the_look_before() {
+        use rover::localisation::{Localiser, LocaliserParams};
+        use rover::perception::{FixAttempt, LookCycle, Next};
+        use vap_mapping::mast::MastCameras;
+        let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.05), ..WorldSection::default() };
+        let site = Arc::new(site_for(&world_cfg, 3).unwrap());
+        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
+        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
+        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
+        let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
+        let mut world = rover::perception::WorldModel::new(
+            mast,
+            vap_mapping::local::PerceptionParams::default(),
+            vap_mapping::layers::TraversabilityParams::default(),
+            vap_mapping::routes::RouteParams::default(),
+            rover::perception::EyesParams::default(),
+        )
+        .unwrap();
+        let look = |hw: &mut Hardware, world: &mut rover::perception::WorldModel, pose: Pose3, prior: &Localiser| {
+            let stretch = rover::perception::Stretch {
+                points_m: vec![[pose.x_m, pose.y_m], [pose.x_m + 8.0, pose.y_m]],
+                path_index: vec![0, 0],
+                need_m: 2.0,
+                turn_in_place_rad: rover::executor::DriveParams::at_speed(0.1).turn_in_place_rad,
+                reversed_segments: 0,
+            };
+            let (mut cycle, mut next) = LookCycle::start(world, 1, stretch, pose, Some(prior.clone()));
+            let mut id = 0;
+            loop {
+                let view = match next {
+                    Next::Done(sight) => return sight.outcome.expect("the look succeeds"),
+                    Next::Capture(view) => view,
+                };
+                id += 1;
+                next = cycle.captured(world, view, capture_512(hw, id, view.pan_deg, view.tilt_deg));
+            }
+        };
+        let (x0, y0) = (5.0, -3.0);
+        let mut hw = Hardware::new(site.clone(), (x0, y0, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        let first = hw.truth();
+        let pose2 = |p: &Pose3| Pose2 { x_m: p.x_m, y_m: p.y_m, yaw_rad: p.yaw_rad };
+        let mut loc = Localiser::new(pose2(&first), LocaliserParams { start_scale: 1.0, ..LocaliserParams::default() });
+        let seen = look(&mut hw, &mut world, first, &loc);
+        assert!(matches!(seen.odometry, FixAttempt::Refused { .. }), "nothing seen before: {:?}", seen.odometry);
+        loc.anchor();
+        // The true leg: 2 m along x. Dead reckoning: 2.3 m, turned 0.1 degree left.
+        let mut hw = Hardware::new(site.clone(), (x0 + 2.0, y0, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        let truth = hw.truth();
+        let dr_after = Pose2 { x_m: 2.3, y_m: 0.0, yaw_rad: 0.1f64.to_radians() };
+        loc.predict(Pose2 { x_m: 0.0, y_m: 0.0, yaw_rad: 0.0 }, dr_after);
+        let est = loc.pose();
+        let pose = Pose3 { x_m: est.x_m, y_m: est.y_m, yaw_rad: est.yaw_rad, ..truth };
+        let seen = look(&mut hw, &mut world, pose, &loc);
+        let FixAttempt::Accepted { fix, registration, compute_ms } = &seen.odometry else {
+            panic!("the odometry was refused: {:?}", seen.odometry)
+        };
+        let off = (fix.pose.x_m - truth.x_m).hypot(fix.pose.y_m - truth.y_m);
+        println!(
+            "visual odometry: estimate {:.3} m off, measured {off:.3} m ({:.3}, {:.3}) off the truth, sigma {:.3} m, residual {:.3} m, {} samples, {compute_ms:.0} ms",
+            (est.x_m - truth.x_m).hypot(est.y_m - truth.y_m),
+            fix.pose.x_m - truth.x_m,
+            fix.pose.y_m - truth.y_m,
+            registration.sigma_m,
+            registration.residual_m,
+            registration.samples
+        );
+        // The translation only: the heading is the estimate's.
+        assert!(off < 0.05, "{off} m");
+        assert_eq!(fix.pose.yaw_rad, est.yaw_rad);
+        // The estimate takes it as the rover's estimator will.
+        loc.relative_fix(fix).unwrap();
+        let after = loc.pose();
+        assert!((after.x_m - truth.x_m).hypot(after.y_m - truth.y_m) < 0.06, "{after:?} vs {truth:?}");
+    }
+
     /// A turn in place into ground no view has seen: the look takes close views of the
     /// sweep before it answers, and a rock beside the rover (outside the belly pan where
     /// it stands, under it during an about-turn) blocks the turn.

@@ -1471,6 +1471,7 @@ mod tests {
                 known_posts: 100,
                 compute_ms: 5.0,
                 fix: crate::perception::FixAttempt::NoMap,
+                odometry: crate::perception::FixAttempt::NoMap,
             })
         }
     }

@@ -186,37 +186,48 @@ impl Rcs {
         Estimate { pose: self.loc.pose(), ..self.nav.estimate() }
     }
 
-    /// The stop's report home after the look's answer: the fix taken into the estimate
-    /// (or why not) and where the rover now thinks it is, beside dead reckoning alone.
+    /// The stop's report home after the look's answer: the visual odometry and the fix
+    /// taken into the estimate (or why not), in the order the look took them, and where
+    /// the rover now thinks it is, beside dead reckoning alone. The estimate is then the
+    /// visual odometry's anchor: the fused map is now placed from it.
     fn localised(&mut self, sight: &perception::Sight, now: vap_clock::MissionTime) -> vap_protocol::TaskEventKind {
-        use perception::{DEM_REGISTRATION, FixAttempt};
+        use perception::{DEM_REGISTRATION, FixAttempt, VISUAL_ODOMETRY};
         use vap_protocol::FixOutcome;
-        let method = DEM_REGISTRATION.to_string();
-        let fix = match &sight.outcome {
-            Err(reason) => FixOutcome::Refused { method, reason: format!("the look failed: {reason}") },
-            Ok(seen) => match &seen.fix {
-                FixAttempt::NoMap => FixOutcome::NoMap,
-                FixAttempt::Refused { reason, .. } => FixOutcome::Refused { method, reason: reason.clone() },
-                FixAttempt::Accepted { fix, registration, .. } => match self.loc.fix(fix) {
-                    Ok(c) => FixOutcome::Applied {
-                        method,
-                        correction_m: c.moved_m,
-                        correction_yaw_deg: c.turned_rad.to_degrees(),
-                        residual_m: registration.residual_m,
-                        sigma_m: registration.sigma_m,
-                    },
-                    Err(e) => FixOutcome::Refused { method, reason: format!("the estimate's gate: {e}") },
-                },
-            },
+        let outcome = |loc: &mut Localiser, method: &str, attempt: Result<&FixAttempt, &String>, relative: bool| {
+            let method = method.to_string();
+            match attempt {
+                Err(reason) => FixOutcome::Refused { method, reason: format!("the look failed: {reason}") },
+                Ok(FixAttempt::NoMap) => FixOutcome::NoMap,
+                Ok(FixAttempt::Refused { reason, .. }) => FixOutcome::Refused { method, reason: reason.clone() },
+                Ok(FixAttempt::Accepted { fix, registration, .. }) => {
+                    let taken = if relative { loc.relative_fix(fix) } else { loc.fix(fix) };
+                    match taken {
+                        Ok(c) => FixOutcome::Applied {
+                            method,
+                            correction_m: c.moved_m,
+                            correction_yaw_deg: c.turned_rad.to_degrees(),
+                            residual_m: registration.residual_m,
+                            sigma_m: registration.sigma_m,
+                        },
+                        Err(e) => FixOutcome::Refused { method, reason: format!("the estimate's gate: {e}") },
+                    }
+                }
+            }
         };
+        let seen = sight.outcome.as_ref();
+        let odometry = outcome(&mut self.loc, VISUAL_ODOMETRY, seen.map(|s| &s.odometry), true);
+        let fix = outcome(&mut self.loc, DEM_REGISTRATION, seen.map(|s| &s.fix), false);
+        self.loc.anchor();
         // The registration's wall time on its one thread (a measurement, not mission time).
-        let fix_ms = match &sight.outcome {
-            Ok(seen) => match &seen.fix {
-                FixAttempt::Accepted { compute_ms, .. } | FixAttempt::Refused { compute_ms, .. } => Some(*compute_ms),
-                FixAttempt::NoMap => None,
-            },
-            Err(_) => None,
+        let ms = |a: &FixAttempt| match a {
+            FixAttempt::Accepted { compute_ms, .. } | FixAttempt::Refused { compute_ms, .. } => Some(*compute_ms),
+            FixAttempt::NoMap => None,
         };
+        let (fix_ms, odometry_ms) = match seen {
+            Ok(s) => (ms(&s.fix), ms(&s.odometry)),
+            Err(_) => (None, None),
+        };
+        tracing::info!(%odometry, ?odometry_ms, "visual odometry");
         match &fix {
             FixOutcome::Applied { .. } => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), ?fix_ms, "fix"),
             _ => tracing::info!(%fix, sigma_m = self.loc.sigma_m(), ?fix_ms, "no fix"),
@@ -229,6 +240,7 @@ impl Rcs {
             dead_reckoning_m: [dr.x_m, dr.y_m],
             sigma_m: self.loc.sigma_m(),
             fix,
+            odometry,
         }
     }
 

@@ -1,9 +1,10 @@
 //! The rover's pose estimate: dead reckoning fused with absolute fixes.
 //!
 //! An extended Kalman filter on the planar pose and the wheels' scale: the state
-//! is `[x, y, yaw, k]` (site frame, metres and radians; `k` the fraction of the
-//! wheels' travel the rover truly makes, 1 less the slip) with its 4 x 4
-//! covariance.
+//! is `[x, y, yaw, k, ax, ay, ayaw]` (site frame, metres and radians; `k` the
+//! fraction of the wheels' travel the rover truly makes, 1 less the slip; `a` the
+//! **anchor**, a copy of the pose at the last stop, for the visual odometry) with
+//! its 7 x 7 covariance.
 //!
 //! - **Prediction** ([`Localiser::predict`]): each increment of dead reckoning
 //!   ([`crate::navigation::DeadReckoning`], odometry and IMU), taken in the rover's
@@ -22,10 +23,23 @@
 //!   an unchecked fix. An accepted fix corrects the pose and, through the
 //!   correlation the drive built between position and `k`, the slip: the
 //!   wheels' scale is learnt from the fixes' corrections along track.
+//! - **Visual odometry** ([`Localiser::relative_fix`]): a measurement of the motion
+//!   since the anchor (the rover's fused local map was placed from the estimate of
+//!   that stop: registering a new capture on it measures where the rover now stands
+//!   in the map's frame). The anchor is a clone of the pose taken at the end of each
+//!   stop ([`Localiser::anchor`], stochastic cloning): the state keeps the anchor's
+//!   correlation with the pose, so the measurement `pose - anchor` weighs only the
+//!   uncertainty dead reckoning added since, and still teaches the slip (the scale is
+//!   correlated with the motion since the anchor). Gated like a fix.
 //!
 //! Pure code, no time of its own: the caller feeds it what it measured.
 
-use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3, Vector4};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+
+/// The state's size: x, y, yaw, k, and the anchor's x, y, yaw.
+const N: usize = 7;
+type StateVector = SVector<f64, N>;
+type StateMatrix = SMatrix<f64, N, N>;
 use vap_protocol::angle::wrap_pi;
 use vap_protocol::{Pose2, PoseCovariance};
 
@@ -128,28 +142,85 @@ pub enum FixRefused {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Localiser {
     params: LocaliserParams,
-    /// x, y, yaw, k.
-    state: Vector4<f64>,
-    covariance: Matrix4<f64>,
+    /// x, y, yaw, k, and the anchor's x, y, yaw.
+    state: StateVector,
+    covariance: StateMatrix,
     fixes: u32,
+    relative_fixes: u32,
 }
 
 impl Localiser {
     /// Starts at a known pose (the landing site, given by Earth).
     pub fn new(start: Pose2, params: LocaliserParams) -> Self {
         let s = params.start_sigma_m.powi(2);
-        let covariance = Matrix4::from_diagonal(&Vector4::new(
-            s,
-            s,
-            params.start_sigma_yaw_rad.powi(2),
-            params.start_sigma_scale.powi(2),
+        let mut covariance = StateMatrix::zeros();
+        covariance[(0, 0)] = s;
+        covariance[(1, 1)] = s;
+        covariance[(2, 2)] = params.start_sigma_yaw_rad.powi(2);
+        covariance[(3, 3)] = params.start_sigma_scale.powi(2);
+        let mut state = StateVector::zeros();
+        state.fixed_rows_mut::<4>(0).copy_from(&nalgebra::Vector4::new(
+            start.x_m,
+            start.y_m,
+            start.yaw_rad,
+            params.start_scale,
         ));
-        Localiser {
-            params,
-            state: Vector4::new(start.x_m, start.y_m, start.yaw_rad, params.start_scale),
-            covariance,
-            fixes: 0,
+        let mut loc = Localiser { params, state, covariance, fixes: 0, relative_fixes: 0 };
+        loc.anchor();
+        loc
+    }
+
+    /// Takes the pose as the anchor of the visual odometry (at the end of a stop: the
+    /// local map is now placed from this estimate).
+    pub fn anchor(&mut self) {
+        for i in 0..3 {
+            self.state[4 + i] = self.state[i];
         }
+        // The clone is the pose: its rows and columns are the pose's.
+        let mut j = StateMatrix::identity();
+        for i in 0..3 {
+            j[(4 + i, 4 + i)] = 0.0;
+            j[(4 + i, i)] = 1.0;
+        }
+        self.covariance = j * self.covariance * j.transpose();
+        self.symmetrise();
+    }
+
+    /// The anchor's pose (the estimate at the last stop's end).
+    pub fn anchor_pose(&self) -> Pose2 {
+        Pose2 { x_m: self.state[4], y_m: self.state[5], yaw_rad: self.state[6] }
+    }
+
+    /// Relative fixes (visual odometry) taken in so far.
+    pub fn relative_fixes(&self) -> u32 {
+        self.relative_fixes
+    }
+
+    /// The covariance of the motion since the anchor (pose less anchor: x, y, yaw).
+    pub fn motion_covariance_matrix(&self) -> Matrix3<f64> {
+        let h = Self::relative_h();
+        h * self.covariance * h.transpose()
+    }
+
+    /// The motion since the anchor's position sigma along its worst direction, metres.
+    pub fn motion_sigma_m(&self) -> f64 {
+        let c = self.motion_covariance_matrix();
+        let (a, b, d) = (c[(0, 0)], c[(0, 1)], c[(1, 1)]);
+        let half_tr = 0.5 * (a + d);
+        (half_tr + (0.25 * (a - d).powi(2) + b * b).sqrt()).max(0.0).sqrt()
+    }
+
+    fn relative_h() -> SMatrix<f64, 3, N> {
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        for i in 0..3 {
+            h[(i, i)] = 1.0;
+            h[(i, 4 + i)] = -1.0;
+        }
+        h
+    }
+
+    fn absolute_h() -> SMatrix<f64, 3, N> {
+        SMatrix::<f64, 3, N>::identity()
     }
 
     /// The estimated pose.
@@ -213,7 +284,7 @@ impl Localiser {
         self.state[1] += k * wy;
         self.state[2] = wrap_pi(yaw + dyaw);
         // Jacobian of the state after with respect to the state before.
-        let mut f = Matrix4::identity();
+        let mut f = StateMatrix::identity();
         f[(0, 2)] = -k * wy;
         f[(1, 2)] = k * wx;
         f[(0, 3)] = wx;
@@ -223,7 +294,7 @@ impl Localiser {
         let (sa, sc) = (p.along_per_sqrt_m.powi(2) * d, p.across_per_sqrt_m.powi(2) * d);
         let rot = nalgebra::Matrix2::new(c, -s, s, c);
         let q_xy = rot * nalgebra::Matrix2::new(sa, 0.0, 0.0, sc) * rot.transpose();
-        let mut q = Matrix4::zeros();
+        let mut q = StateMatrix::zeros();
         q.fixed_view_mut::<2, 2>(0, 0).copy_from(&q_xy);
         q[(2, 2)] = p.yaw_per_sqrt_m_rad.powi(2) * d + (p.yaw_per_rad * dyaw).powi(2);
         q[(3, 3)] = p.scale_walk_per_sqrt_m.powi(2) * d;
@@ -231,15 +302,20 @@ impl Localiser {
         self.symmetrise();
     }
 
-    /// The innovation of a fix (measured less estimated, heading wrapped), its
-    /// covariance, and its squared Mahalanobis distance.
-    fn innovation(&self, fix: &AbsoluteFix) -> Result<(Vector3<f64>, Matrix3<f64>, f64), FixRefused> {
-        let z = Vector3::new(fix.pose.x_m, fix.pose.y_m, fix.pose.yaw_rad);
-        if !z.iter().all(|v| v.is_finite()) || !fix.covariance.iter().all(|v| v.is_finite()) {
+    /// The innovation of a measurement `z` of `h x` with covariance `r` (heading wrapped),
+    /// the inverse of its covariance, and its squared Mahalanobis distance.
+    fn innovation(
+        &self,
+        z: Vector3<f64>,
+        r: &Matrix3<f64>,
+        h: &SMatrix<f64, 3, N>,
+    ) -> Result<(Vector3<f64>, Matrix3<f64>, f64), FixRefused> {
+        if !z.iter().all(|v| v.is_finite()) || !r.iter().all(|v| v.is_finite()) {
             return Err(FixRefused::Invalid("not finite"));
         }
-        let y = Vector3::new(z[0] - self.state[0], z[1] - self.state[1], wrap_pi(z[2] - self.state[2]));
-        let s = self.pose_covariance_matrix() + fix.covariance;
+        let hx = h * self.state;
+        let y = Vector3::new(z[0] - hx[0], z[1] - hx[1], wrap_pi(z[2] - hx[2]));
+        let s = h * self.covariance * h.transpose() + r;
         let s_inv = s.try_inverse().ok_or(FixRefused::Invalid("singular covariance"))?;
         let chi2 = (y.transpose() * s_inv * y)[0];
         if !(chi2.is_finite() && chi2 >= 0.0) {
@@ -248,9 +324,7 @@ impl Localiser {
         Ok((y, s_inv, chi2))
     }
 
-    /// Whether `fix` would pass the gate, and its squared Mahalanobis distance.
-    pub fn check(&self, fix: &AbsoluteFix) -> Result<f64, FixRefused> {
-        let (y, _, chi2) = self.innovation(fix)?;
+    fn gate(&self, y: &Vector3<f64>, chi2: f64) -> Result<f64, FixRefused> {
         if chi2 > self.params.gate_chi2 {
             return Err(FixRefused::Gate {
                 distance_m: y[0].hypot(y[1]),
@@ -262,25 +336,61 @@ impl Localiser {
         Ok(chi2)
     }
 
+    fn absolute_z(fix: &AbsoluteFix) -> Vector3<f64> {
+        Vector3::new(fix.pose.x_m, fix.pose.y_m, fix.pose.yaw_rad)
+    }
+
+    /// Whether `fix` would pass the gate, and its squared Mahalanobis distance.
+    pub fn check(&self, fix: &AbsoluteFix) -> Result<f64, FixRefused> {
+        let (y, _, chi2) = self.innovation(Self::absolute_z(fix), &fix.covariance, &Self::absolute_h())?;
+        self.gate(&y, chi2)
+    }
+
     /// Takes in an absolute fix of the pose if it passes the gate ([`Self::check`]);
     /// a refused fix changes nothing.
     pub fn fix(&mut self, fix: &AbsoluteFix) -> Result<Correction, FixRefused> {
-        self.check(fix)?;
-        let (y, s_inv, chi2) = self.innovation(fix)?;
-        // H = [I3 | 0]: the fix measures x, y and yaw.
-        let p_ht: SMatrix<f64, 4, 3> = self.covariance.fixed_view::<4, 3>(0, 0).into_owned();
-        let gain = p_ht * s_inv;
+        let c = self.update(Self::absolute_z(fix), &fix.covariance, &Self::absolute_h())?;
+        self.fixes += 1;
+        Ok(c)
+    }
+
+    /// The measurement of the motion since the anchor that `fix` gives: `fix.pose` is
+    /// where the rover stands in the frame of the map placed from the anchor's estimate.
+    fn relative_z(&self, fix: &AbsoluteFix) -> Vector3<f64> {
+        let a = self.anchor_pose();
+        Vector3::new(fix.pose.x_m - a.x_m, fix.pose.y_m - a.y_m, wrap_pi(fix.pose.yaw_rad - a.yaw_rad))
+    }
+
+    /// Whether the visual odometry's `fix` would pass the gate ([`Self::relative_fix`]).
+    pub fn check_relative(&self, fix: &AbsoluteFix) -> Result<f64, FixRefused> {
+        let (y, _, chi2) = self.innovation(self.relative_z(fix), &fix.covariance, &Self::relative_h())?;
+        self.gate(&y, chi2)
+    }
+
+    /// Takes in the visual odometry's measurement if it passes the gate: `fix.pose` is
+    /// the rover's pose in the frame of the local map, which was placed from the
+    /// anchor's estimate, and `fix.covariance` the registration's (module
+    /// documentation). A refused one changes nothing.
+    pub fn relative_fix(&mut self, fix: &AbsoluteFix) -> Result<Correction, FixRefused> {
+        let c = self.update(self.relative_z(fix), &fix.covariance, &Self::relative_h())?;
+        self.relative_fixes += 1;
+        Ok(c)
+    }
+
+    fn update(&mut self, z: Vector3<f64>, r: &Matrix3<f64>, h: &SMatrix<f64, 3, N>) -> Result<Correction, FixRefused> {
+        let (y, s_inv, chi2) = self.innovation(z, r, h)?;
+        self.gate(&y, chi2)?;
+        let gain = self.covariance * h.transpose() * s_inv;
         let before = self.pose();
         self.state += gain * y;
         self.state[2] = wrap_pi(self.state[2]);
+        self.state[6] = wrap_pi(self.state[6]);
         let [lo, hi] = self.params.scale_range;
         self.state[3] = self.state[3].clamp(lo, hi);
         // Joseph form keeps the covariance positive: (I - KH) P (I - KH)^T + K R K^T.
-        let h: SMatrix<f64, 3, 4> = SMatrix::<f64, 3, 4>::identity();
-        let ikh = Matrix4::identity() - gain * h;
-        self.covariance = ikh * self.covariance * ikh.transpose() + gain * fix.covariance * gain.transpose();
+        let ikh = StateMatrix::identity() - gain * h;
+        self.covariance = ikh * self.covariance * ikh.transpose() + gain * r * gain.transpose();
         self.symmetrise();
-        self.fixes += 1;
         let after = self.pose();
         Ok(Correction {
             moved_m: [after.x_m - before.x_m, after.y_m - before.y_m],
@@ -388,6 +498,44 @@ mod tests {
         let k_part2 = 100f64.powi(2) * 0.03f64.powi(2) + 0.003f64.powi(2) * 100f64.powi(3) / 3.0;
         let expected = (0.05f64.powi(2) + k_part2 + 0.009 * 100.0).sqrt();
         assert!((along - expected).abs() < 0.1, "{along} vs about {expected}");
+    }
+
+    #[test]
+    fn visual_odometry_measures_the_motion_since_the_anchor_and_teaches_the_slip() {
+        // 10 % of slip; the map placed from the estimate at each stop (the anchor) is
+        // where the ground truly is relative to that estimate, so registering on it
+        // measures the true motion since: the estimate at the anchor plus the true motion.
+        let mut loc = Localiser::new(pose(0.0, 0.0, 0.0), LocaliserParams::default());
+        let mut dr = pose(0.0, 0.0, 0.0);
+        let r = Matrix3::from_diagonal(&Vector3::new(0.02f64.powi(2), 0.02f64.powi(2), 0.1f64.to_radians().powi(2)));
+        let mut truth_x = 0.0;
+        let mut err_at_anchor = loc.pose().x_m - truth_x;
+        for _ in 0..50 {
+            drive(&mut loc, &mut dr, 20, 0.1);
+            truth_x += 2.0 * 0.9;
+            let a = loc.anchor_pose();
+            // The leg's uncertainty alone, not the whole estimate's.
+            assert!(loc.motion_sigma_m() < loc.sigma_m() + 1e-12);
+            let measured = pose(a.x_m + (truth_x - (a.x_m - err_at_anchor)), a.y_m, a.yaw_rad);
+            loc.relative_fix(&AbsoluteFix { pose: measured, covariance: r }).unwrap();
+            loc.anchor();
+            err_at_anchor = loc.pose().x_m - truth_x;
+        }
+        assert_eq!((loc.relative_fixes(), loc.fixes()), (50, 0));
+        assert!((loc.scale() - 0.9).abs() < 0.01, "the slip was learnt: scale {}", loc.scale());
+        // 90 m of true travel: dead reckoning alone is 10 m off; the odometry keeps the
+        // error to the first leg's (before the scale was learnt) and the legs' noise.
+        assert!((loc.pose().x_m - truth_x).abs() < 0.3, "{} vs {truth_x}", loc.pose().x_m);
+        // Relative fixes alone never make the absolute position certain: the estimate's
+        // uncertainty still grows (its first leg and the start's sigma remain).
+        assert!(loc.sigma_m() > 0.05, "{}", loc.sigma_m());
+        // A measurement far from the motion dead reckoning saw is refused, nothing changed.
+        drive(&mut loc, &mut dr, 20, 0.1);
+        let before = loc.clone();
+        let a = loc.anchor_pose();
+        let far = pose(a.x_m + 4.0, a.y_m, a.yaw_rad);
+        assert!(matches!(loc.relative_fix(&AbsoluteFix { pose: far, covariance: r }), Err(FixRefused::Gate { .. })));
+        assert_eq!(loc, before);
     }
 
     #[test]

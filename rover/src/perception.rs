@@ -19,12 +19,21 @@
 //! 2. Each capture is fused into the model ([`WorldModel::fuse`]): its points from the
 //!    pose estimate of the capture, shifted vertically by the median difference with
 //!    the posts the model already knew (the dead-reckoned height drifts; the ground
-//!    does not), then added post by post.
+//!    does not), then added post by post. **Visual odometry** on the look's first
+//!    capture, before it is added ([`WorldModel::odometry`]): its map registered on the
+//!    fused map of the looks before, which was placed from the estimate at the last
+//!    stop (the estimator's anchor), measures where the rover stands in that map's
+//!    frame, so the slip of the leg since; the capture's points are laid where the
+//!    registration puts them, the estimate takes the measurement
+//!    ([`crate::localisation::Localiser::relative_fix`]) and the look goes on from it
+//!    ([`Seen::odometry`]).
 //! 3. **The fix** ([`WorldModel::localise`]), once the first views are fused, when the
 //!    program brought the corridor's orbital map: the fused map registered on it
 //!    (`vap_mapping::register`), searched within three sigmas of the estimate; a fix
-//!    the estimate's gate accepts moves the map with it and the look goes on from the
-//!    corrected pose; the answer carries it ([`Seen::fix`]) for the estimator.
+//!    the estimate's gate accepts is taken by the look's copy of the estimate, the map
+//!    moves by what the estimate moved ([`WorldModel::translate`]: it stays placed from
+//!    the estimate) and the look goes on from it; the answer carries it ([`Seen::fix`])
+//!    for the estimator, which takes the odometry and the fix in the same order.
 //! 4. **Close views of the turns** ([`WorldModel::turn_views`]): a turn in place (the
 //!    first from the rover's heading, where it stands) sweeps the belly pan's corners
 //!    over ground out to 0.94 m from the rover, beside and behind it, which the views
@@ -88,6 +97,49 @@ pub const MAX_SEARCH_M: f64 = 5.0;
 pub const SEARCH_STEPS: f64 = 16.0;
 /// The largest heading search either side, degrees.
 pub const MAX_YAW_SEARCH_DEG: f64 = 2.0;
+
+/// The smallest half side of the visual odometry's search, metres.
+pub const ODOMETRY_MIN_SEARCH_M: f64 = 0.2;
+/// The largest, metres (beyond, the leg's dead reckoning is not trusted to seed it).
+pub const ODOMETRY_MAX_SEARCH_M: f64 = 1.2;
+/// The fused map is coarsened by this factor for the visual odometry (0.15 m posts).
+pub const ODOMETRY_COARSENING: usize = 3;
+/// Gaps of the coarsened map this many posts from a known one are filled for the visual odometry.
+pub const ODOMETRY_FILL_POSTS: usize = 2;
+/// The visual odometry's heading sigma, radians: it measures the translation only, and
+/// this variance makes its heading carry nothing. Registered over one capture's
+/// 30-degree wedge the heading came out 0.1-0.35 degrees off (the test
+/// `visual_odometry_measures_a_legs_slip_on_the_map_of_the_look_before`), more than the
+/// gyro drifts over a leg (0.03 degrees per root metre).
+pub const ODOMETRY_YAW_SIGMA_RAD: f64 = 0.1745;
+
+/// How a capture is registered on the fused map (the visual odometry): the fine map's
+/// 5 cm posts hold the rocks and the small relief the orbital map cannot, so the
+/// samples are 0.15 m blocks on the fused map coarsened to 0.15 m posts
+/// ([`ODOMETRY_COARSENING`], its small gaps filled), the residuals' Huber scale and the
+/// curvature's step are centimetres, and a fix is refused above 0.1 m of sigma. The
+/// translation only: the heading is the gyro's ([`ODOMETRY_YAW_SIGMA_RAD`]). The search
+/// window is set per look from the motion's uncertainty since the last stop.
+pub fn odometry_register_params() -> RegisterParams {
+    RegisterParams {
+        sample_m: 0.15,
+        min_block_known: 0.5,
+        search_m: 0.5,
+        coarse_step_m: 0.05,
+        fine_step_m: 0.01,
+        yaw_search_deg: 0.0,
+        yaw_step_deg: 0.25,
+        huber_m: 0.05,
+        min_samples: 300,
+        min_overlap: 0.2,
+        ambiguity_radius_m: 0.25,
+        min_distinctness: 0.25,
+        max_sigma_m: 0.1,
+        error_correlation_m: 0.3,
+        curvature_step_m: 0.1,
+        curvature_step_deg: 0.5,
+    }
+}
 
 /// What the rover's hazard map takes off its clearance, metres: a rock measured a few
 /// centimetres below the clearance may stand above it (the map's errors, a hidden side,
@@ -271,7 +323,13 @@ pub struct Seen {
     pub compute_ms: f64,
     /// The absolute fix of the look, made before the check.
     pub fix: FixAttempt,
+    /// The visual odometry of the look's first capture on the fused map (`NoMap`: none
+    /// on board), taken in before the fix.
+    pub odometry: FixAttempt,
 }
+
+/// The name of the visual odometry (a capture registered on the fused map), as reported home.
+pub const VISUAL_ODOMETRY: &str = "visual-odometry";
 
 /// The name of the fix by registration of the local map on the orbital map, as reported home.
 pub const DEM_REGISTRATION: &str = "dem-registration";
@@ -335,6 +393,8 @@ pub struct WorldModel {
     /// The orbital map on board (the route corridor Earth sent), if any.
     orbital: Option<std::sync::Arc<vap_dem::Dem>>,
     register: RegisterParams,
+    /// The visual odometry's registration (None: no visual odometry).
+    odometry: Option<RegisterParams>,
 }
 
 /// Bearing of `to` from `pose` relative to its heading, degrees in (-180, 180].
@@ -377,7 +437,63 @@ impl WorldModel {
             map: None,
             orbital: None,
             register: RegisterParams::default(),
+            odometry: Some(odometry_register_params()),
         })
+    }
+
+    /// Sets the visual odometry's registration (None: the rover does without).
+    pub fn set_odometry(&mut self, params: Option<RegisterParams>) {
+        self.odometry = params;
+    }
+
+    /// The visual odometry of a capture (its points placed from `pose`, the estimate
+    /// `prior`, standing): the capture's map registered on the fused map
+    /// (`vap_mapping::register` with [`odometry_register_params`]), searched within
+    /// three sigmas of the motion's uncertainty since the last stop ([`Localiser::anchor`];
+    /// at least [`ODOMETRY_MIN_SEARCH_M`], at most [`ODOMETRY_MAX_SEARCH_M`], eight coarse
+    /// steps either side); the measurement is the pose in the fused map's frame, gated by
+    /// the estimate ([`Localiser::check_relative`]). `NoMap`: no visual odometry on board.
+    pub fn odometry(&self, points: &[[f64; 3]], pose: &Pose3, prior: &Localiser) -> FixAttempt {
+        let clock = Stopwatch::start();
+        let Some(base) = self.odometry.as_ref() else { return FixAttempt::NoMap };
+        let refused = |reason: String| FixAttempt::Refused { reason, compute_ms: 1e3 * clock.elapsed_s() };
+        let Some(map) = self.map.as_ref() else { return refused("nothing seen yet".into()) };
+        let three_sigma_m = (3.0 * prior.motion_sigma_m()).clamp(ODOMETRY_MIN_SEARCH_M, ODOMETRY_MAX_SEARCH_M);
+        let step = base.coarse_step_m.max(three_sigma_m / 8.0);
+        let search_m = (three_sigma_m / step).ceil() * step;
+        let params = RegisterParams { search_m, coarse_step_m: step, ..base.clone() };
+        let centre = [pose.x_m, pose.y_m];
+        let capture = match LocalMap::new(centre, self.params.half_size_m, self.params.cell_m) {
+            Ok(mut c) => {
+                c.add_points(points);
+                c
+            }
+            Err(e) => return refused(e.to_string()),
+        };
+        // The fused map on 0.15 m posts, its gaps of up to two posts filled: the far
+        // range's points leave holes, which would keep most samples out of a search.
+        let reference = match map.coarsened(ODOMETRY_COARSENING) {
+            Ok(m) => vap_mapping::orbital::fill_gaps_near(&m.dem(), ODOMETRY_FILL_POSTS),
+            Err(e) => return refused(e.to_string()),
+        };
+        let registration = match register(&capture.dem(), &reference, centre, &params) {
+            Ok(r) => r,
+            Err(e) => return refused(e.to_string()),
+        };
+        let mut covariance = registration.covariance;
+        covariance[(2, 2)] = ODOMETRY_YAW_SIGMA_RAD.powi(2);
+        let fix = AbsoluteFix {
+            pose: Pose2 {
+                x_m: pose.x_m + registration.offset_m[0],
+                y_m: pose.y_m + registration.offset_m[1],
+                yaw_rad: pose.yaw_rad,
+            },
+            covariance,
+        };
+        if let Err(e) = prior.check_relative(&fix) {
+            return refused(format!("the estimate's gate: {e}"));
+        }
+        FixAttempt::Accepted { fix, registration: Box::new(registration), compute_ms: 1e3 * clock.elapsed_s() }
     }
 
     /// Gives the model the orbital map to localise against (None: no fixes).
@@ -390,13 +506,13 @@ impl WorldModel {
     /// search window from the estimate's uncertainty (three sigmas, at least
     /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`], its coarse grid at most
     /// [`SEARCH_STEPS`] either side); a fix the estimate's gate refuses is
-    /// refused. An accepted fix moves the local map with it (the map was placed from
-    /// the same wrong pose); the heading's correction is not applied to the map.
-    pub fn localise(&mut self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
+    /// refused. The caller moves the map by what the estimate takes of an accepted fix
+    /// ([`Self::translate`]).
+    pub fn localise(&self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
         let clock = Stopwatch::start();
         let Some(orbital) = self.orbital.clone() else { return FixAttempt::NoMap };
         let refused = |reason: String| FixAttempt::Refused { reason, compute_ms: 1e3 * clock.elapsed_s() };
-        let Some(map) = self.map.as_mut() else { return refused("nothing seen yet".into()) };
+        let Some(map) = self.map.as_ref() else { return refused("nothing seen yet".into()) };
         let cov = prior.pose_covariance_matrix();
         let three_sigma_m = 3.0 * prior.sigma_m();
         let step = self.register.coarse_step_m.max(three_sigma_m.min(MAX_SEARCH_M) / SEARCH_STEPS);
@@ -420,8 +536,15 @@ impl WorldModel {
         if let Err(e) = prior.check(&fix) {
             return refused(format!("the estimate's gate: {e}"));
         }
-        map.translate(registration.offset_m);
         FixAttempt::Accepted { fix, registration: Box::new(registration), compute_ms: 1e3 * clock.elapsed_s() }
+    }
+
+    /// Moves the fused map by `by_m` (the estimate's correction by a fix: the map was
+    /// placed from the same wrong pose). The heading's correction is not applied to it.
+    pub fn translate(&mut self, by_m: [f64; 2]) {
+        if let Some(m) = self.map.as_mut() {
+            m.translate(by_m);
+        }
     }
 
     /// The mast's image size, pixels (the side of a square capture).
@@ -538,6 +661,18 @@ impl WorldModel {
         images: [(u32, u32, Vec<u8>); 3],
         pose: &Pose3,
     ) -> Result<Fused, PerceptionError> {
+        let points = self.capture(view, images, pose)?;
+        self.add(points, pose)
+    }
+
+    /// The points of one capture (cameras 1, 2, 3 as `(width, height, pixels)`) taken at
+    /// `view` from `pose` (the estimate at the capture), site frame, not yet fused.
+    pub fn capture(
+        &self,
+        view: View,
+        images: [(u32, u32, Vec<u8>); 3],
+        pose: &Pose3,
+    ) -> Result<Vec<[f64; 3]>, PerceptionError> {
         let finite = [pose.x_m, pose.y_m, pose.z_m, pose.roll_rad, pose.pitch_rad, pose.yaw_rad];
         if !finite.iter().all(|v| v.is_finite()) {
             return Err(PerceptionError::BadPose(*pose));
@@ -554,8 +689,13 @@ impl WorldModel {
         } else {
             &self.params
         };
-        let (mut points, _, _) =
-            capture_points([&grey[0], &grey[1], &grey[2]], &cams, &world_from_rover(pose), params)?;
+        let (points, _, _) = capture_points([&grey[0], &grey[1], &grey[2]], &cams, &world_from_rover(pose), params)?;
+        Ok(points)
+    }
+
+    /// Adds a capture's points (placed from `pose`) to the model: shifted vertically by
+    /// the median difference with the posts the model already knew, then post by post.
+    pub fn add(&mut self, mut points: Vec<[f64; 3]>, pose: &Pose3) -> Result<Fused, PerceptionError> {
         let centre = [pose.x_m, pose.y_m];
         let map = match self.map.as_mut() {
             Some(m) => {
@@ -650,6 +790,7 @@ impl WorldModel {
             known_posts: self.map.as_ref().map_or(0, |m| m.known_count() as u32),
             compute_ms: 0.0,
             fix: FixAttempt::NoMap,
+            odometry: FixAttempt::NoMap,
         };
         let (Some(hz), Some(fine)) = (self.hazards()?, self.map.as_ref().map(LocalMap::dem)) else {
             seen.blocked = Some(SeenBlock { at_m: stretch.points_m[0], along_m: 0.0, by: "nothing seen yet".into() });
@@ -784,8 +925,11 @@ pub struct LookCycle {
     request: u64,
     stretch: Stretch,
     pose: Pose3,
-    /// The estimate the look was asked from (for the fix's search and gate).
+    /// The estimate the look was asked from (for the searches and gates), taking in the
+    /// look's visual odometry and fix as the rover's estimator will.
     prior: Option<Localiser>,
+    /// The look's visual odometry, once tried.
+    odometry: Option<FixAttempt>,
     /// The look's fix, once tried.
     fix: Option<FixAttempt>,
     pending: std::collections::VecDeque<View>,
@@ -815,6 +959,7 @@ impl LookCycle {
             stretch,
             pose,
             prior,
+            odometry: None,
             fix: None,
             pending,
             widened: false,
@@ -842,27 +987,51 @@ impl LookCycle {
     pub fn captured(&mut self, world: &mut WorldModel, view: View, images: [(u32, u32, Vec<u8>); 3]) -> Next {
         let clock = Stopwatch::start();
         self.views += 1;
-        if let Err(e) = world.fuse(view, images, &self.pose) {
-            return self
-                .fail(format!("capture {} at pan {:.0} tilt {:.0}: {e}", self.views, view.pan_deg, view.tilt_deg));
+        let failed = |views: u32, e: PerceptionError| {
+            format!("capture {views} at pan {:.0} tilt {:.0}: {e}", view.pan_deg, view.tilt_deg)
+        };
+        let mut points = match world.capture(view, images, &self.pose) {
+            Ok(p) => p,
+            Err(e) => return self.fail(failed(self.views, e)),
+        };
+        if self.odometry.is_none()
+            && let Some(prior) = self.prior.as_mut()
+        {
+            // The look's first capture, on the map the looks before placed.
+            let odometry = world.odometry(&points, &self.pose, prior);
+            if let FixAttempt::Accepted { fix, registration, .. } = &odometry {
+                let (s, c) = registration.yaw_rad.sin_cos();
+                let ([cx, cy], t) = ([self.pose.x_m, self.pose.y_m], registration.offset_m);
+                for p in points.iter_mut() {
+                    let (dx, dy) = (p[0] - cx, p[1] - cy);
+                    p[0] = cx + c * dx - s * dy + t[0];
+                    p[1] = cy + s * dx + c * dy + t[1];
+                }
+                if prior.relative_fix(fix).is_ok() {
+                    let to = prior.pose();
+                    self.follow(to);
+                }
+            }
+            self.odometry = Some(odometry);
+        }
+        if let Err(e) = world.add(points, &self.pose) {
+            return self.fail(failed(self.views, e));
         }
         if let Some(v) = self.pending.pop_front() {
             self.compute_s += clock.elapsed_s();
             return Next::Capture(v);
         }
         if self.fix.is_none()
-            && let Some(prior) = &self.prior
+            && let Some(prior) = self.prior.as_mut()
         {
             let fix = world.localise(&self.pose, prior);
-            if let FixAttempt::Accepted { fix: f, .. } = &fix {
-                // The look goes on from the corrected pose, as the executor will.
-                let (dx, dy) = (f.pose.x_m - self.pose.x_m, f.pose.y_m - self.pose.y_m);
-                self.pose.x_m = f.pose.x_m;
-                self.pose.y_m = f.pose.y_m;
-                self.pose.yaw_rad = f.pose.yaw_rad;
-                if let Some(p) = self.stretch.points_m.first_mut() {
-                    *p = [p[0] + dx, p[1] + dy];
-                }
+            if let FixAttempt::Accepted { fix: f, .. } = &fix
+                && let Ok(c) = prior.fix(f)
+            {
+                // The map moves with the estimate; the look goes on from it, as the executor will.
+                world.translate(c.moved_m);
+                let to = prior.pose();
+                self.follow(to);
             }
             self.fix = Some(fix);
         }
@@ -896,7 +1065,20 @@ impl LookCycle {
         seen.views = self.views;
         seen.compute_ms = 1e3 * self.compute_s;
         seen.fix = self.fix.clone().unwrap_or(FixAttempt::NoMap);
+        seen.odometry = self.odometry.clone().unwrap_or(FixAttempt::NoMap);
         Next::Done(Box::new(Sight { request: self.request, outcome: Ok(seen) }))
+    }
+
+    /// The look goes on from the estimate `to` (the visual odometry's or the fix's
+    /// correction), its stretch's start moved with it.
+    fn follow(&mut self, to: Pose2) {
+        let (dx, dy) = (to.x_m - self.pose.x_m, to.y_m - self.pose.y_m);
+        self.pose.x_m = to.x_m;
+        self.pose.y_m = to.y_m;
+        self.pose.yaw_rad = to.yaw_rad;
+        if let Some(p) = self.stretch.points_m.first_mut() {
+            *p = [p[0] + dx, p[1] + dy];
+        }
     }
 
     /// The look fails: the capture did not come back, or could not be used.

@@ -70,7 +70,7 @@ use vap_geometry::{Camera, Rectification, RectifyError, RectifyMaps};
 use vap_vision::speckle::remove_small_components;
 use vap_vision::{Criterion, Direction, FloatMap, GrayImage, MatchParams, VisionError};
 
-pub use raster::fill_gaps;
+pub use raster::{fill_gaps, fill_gaps_near};
 
 /// Errors of the orbital DEM pipeline, each naming the problem.
 #[derive(Debug, thiserror::Error)]

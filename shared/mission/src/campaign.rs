@@ -38,7 +38,8 @@
 //! - localisation: at every stop of the rover (its `Localised` task events, one per
 //!   look), where its estimate and its dead reckoning alone put it against the true
 //!   track at the stop's time ([`crate::evaluation::stop_errors`]): `stops`,
-//!   `fixes_applied`, `fixes_refused`, `loc_error_m_p50`, `loc_error_m_p95`,
+//!   `fixes_applied`, `fixes_refused`, `odometry_applied` (stops whose visual odometry
+//!   was taken in), `loc_error_m_p50`, `loc_error_m_p95`,
 //!   `loc_error_m_max`, `dr_error_m_p50`, `dr_error_m_p95`, `dr_error_m_max` over all
 //!   the campaign's stops (null percentiles without stops: a blind campaign).
 //!
@@ -414,9 +415,9 @@ pub fn score_mission(plan: &MissionPlan, run_dir: &Path) -> anyhow::Result<(Miss
             TaskEventKind::Transmitted { product, files, bytes, withheld } => {
                 ("transmitted", format!("{product}: {files} files, {bytes} bytes, {} withheld", withheld.len()), None)
             }
-            TaskEventKind::Localised { at_m, dead_reckoning_m, sigma_m, fix, .. } => {
+            TaskEventKind::Localised { at_m, dead_reckoning_m, sigma_m, fix, odometry, .. } => {
                 let detail = format!(
-                    "+- {sigma_m:.2} m, dead reckoning ({:.2}, {:.2}): {fix}",
+                    "+- {sigma_m:.2} m, dead reckoning ({:.2}, {:.2}): {odometry}; {fix}",
                     dead_reckoning_m[0], dead_reckoning_m[1]
                 );
                 ("localised", detail, Some(*at_m))
@@ -492,14 +493,14 @@ fn write_events(path: &Path, events: &[EventRow]) -> anyhow::Result<()> {
 /// `campaign.csv`: one row per mission.
 fn write_table(path: &Path, missions: &[(MissionPlan, MissionScore)]) -> anyhow::Result<()> {
     let mut out = String::from(
-        "mission,seed,start_x_m,start_y_m,goal_x_m,goal_y_m,goal_distance_m,reached,final_m,closest_m,hazard_contacts,faults,safe_modes,reroutes,distance_m,traverse_s,speed_m_per_h,stops,fixes_applied,loc_error_m_p95,loc_error_m_max,dr_error_m_max,wall_s,outcome,error\n",
+        "mission,seed,start_x_m,start_y_m,goal_x_m,goal_y_m,goal_distance_m,reached,final_m,closest_m,hazard_contacts,faults,safe_modes,reroutes,distance_m,traverse_s,speed_m_per_h,stops,fixes_applied,odometry_applied,loc_error_m_p95,loc_error_m_max,dr_error_m_max,wall_s,outcome,error\n",
     );
     for (p, s) in missions {
         let speed = (s.traverse_s > 0.0).then(|| s.distance_m / s.traverse_s * 3600.0);
         let loc = LocalisationErrors::of(&s.stops);
         let _ = writeln!(
             out,
-            "{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{},{},{},{},{},{},{},{:.2},{:.0},{},{},{},{},{},{},{:.1},{},{}",
+            "{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{},{},{},{},{},{},{},{:.2},{:.0},{},{},{},{},{},{},{},{:.1},{},{}",
             p.index,
             p.seed,
             p.start.x_m,
@@ -519,6 +520,7 @@ fn write_table(path: &Path, missions: &[(MissionPlan, MissionScore)]) -> anyhow:
             opt(speed, 1),
             loc.stops,
             loc.fixes_applied,
+            loc.odometry_applied,
             opt(loc.loc_error_m_p95, 3),
             opt(loc.loc_error_m_max, 3),
             opt(loc.dr_error_m_max, 3),
@@ -784,11 +786,13 @@ mod tests {
             sigma_m: 0.1,
             fix_applied: true,
             fix_refused: false,
+            odometry_applied: true,
         };
         let a = MissionScore { stops: vec![stop(0.1, 1.0), stop(0.3, 2.0)], ..MissionScore::default() };
         let b = MissionScore { stops: vec![stop(0.2, 3.0)], ..MissionScore::default() };
         let s = summarise(&[(plan.clone(), a), (plan, b)], &opts, 1.0);
         assert_eq!((s.localisation.stops, s.localisation.fixes_applied), (3, 3));
+        assert_eq!(s.localisation.odometry_applied, 3);
         assert_eq!((s.localisation.loc_error_m_p50, s.localisation.loc_error_m_max), (Some(0.2), Some(0.3)));
         assert_eq!((s.localisation.dr_error_m_p95, s.localisation.dr_error_m_max), (Some(3.0), Some(3.0)));
         let line = serde_json::to_value(&s).unwrap();

@@ -130,6 +130,8 @@ pub struct StopError {
     pub fix_applied: bool,
     /// Whether a fix was tried and refused.
     pub fix_refused: bool,
+    /// The stop's visual odometry was taken in.
+    pub odometry_applied: bool,
 }
 
 /// The true position at mission seconds `t_s`, linearly between the track's rows
@@ -151,7 +153,9 @@ pub fn stop_errors(track: &[TruthRow], earth: &[EarthRecord]) -> Vec<StopError> 
     let mut out = Vec::new();
     for r in earth {
         let EarthRecord::Received { body: Body::Message(Message::TaskEvent { event, .. }), .. } = r else { continue };
-        let TaskEventKind::Localised { stopped, at_m, dead_reckoning_m, sigma_m, fix, .. } = event else { continue };
+        let TaskEventKind::Localised { stopped, at_m, dead_reckoning_m, sigma_m, fix, odometry, .. } = event else {
+            continue;
+        };
         let t_s = stopped.as_secs_f64();
         let Some(truth_m) = truth_at(track, t_s) else { continue };
         let d = |p: &[f64; 2]| (p[0] - truth_m[0]).hypot(p[1] - truth_m[1]);
@@ -163,6 +167,7 @@ pub fn stop_errors(track: &[TruthRow], earth: &[EarthRecord]) -> Vec<StopError> 
             sigma_m: *sigma_m,
             fix_applied: matches!(fix, FixOutcome::Applied { .. }),
             fix_refused: matches!(fix, FixOutcome::Refused { .. }),
+            odometry_applied: matches!(odometry, FixOutcome::Applied { .. }),
         });
     }
     out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
@@ -178,6 +183,8 @@ pub struct LocalisationErrors {
     pub fixes_applied: u32,
     /// Of them, with a fix tried and refused.
     pub fixes_refused: u32,
+    /// Of them, with the visual odometry applied.
+    pub odometry_applied: u32,
     /// Median error of the estimate, metres.
     pub loc_error_m_p50: Option<f64>,
     /// 95th percentile (nearest rank), metres.
@@ -201,6 +208,7 @@ impl LocalisationErrors {
             stops: stops.len() as u32,
             fixes_applied: stops.iter().filter(|s| s.fix_applied).count() as u32,
             fixes_refused: stops.iter().filter(|s| s.fix_refused).count() as u32,
+            odometry_applied: stops.iter().filter(|s| s.odometry_applied).count() as u32,
             loc_error_m_p50: percentile(loc(), 0.50),
             loc_error_m_p95: percentile(loc(), 0.95),
             loc_error_m_max: percentile(loc(), 1.0),
@@ -284,6 +292,7 @@ mod tests {
             dead_reckoning_m: dr_m,
             sigma_m: 0.1,
             fix,
+            odometry: FixOutcome::NoMap,
         };
         let env = vap_protocol::Envelope::new(
             vap_protocol::Node::Rover,

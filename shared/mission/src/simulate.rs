@@ -971,10 +971,11 @@ pub fn human_summary(r: &RunResult) -> String {
     if let Some(l) = &r.evaluation.localisation {
         let m = |k: &str| l[k].as_f64().map_or("-".to_string(), |v| format!("{v:.2}"));
         out.push_str(&format!(
-            "  localisation on the truth: {} stops ({} fixes applied, {} refused), error p50 {} / p95 {} / max {} m; dead reckoning alone p95 {} / max {} m\n",
+            "  localisation on the truth: {} stops ({} fixes applied, {} refused; visual odometry at {}), error p50 {} / p95 {} / max {} m; dead reckoning alone p95 {} / max {} m\n",
             l["stops"],
             l["fixes_applied"],
             l["fixes_refused"],
+            l["odometry_applied"],
             m("loc_error_m_p50"),
             m("loc_error_m_p95"),
             m("loc_error_m_max"),

@@ -46,7 +46,7 @@ pub use message::*;
 pub use teleprogram::{Task, TaskAction, Teleprogram, TeleprogramError};
 
 /// The protocol version this build speaks. Bump it on any wire change.
-pub const PROTOCOL_VERSION: u16 = 11;
+pub const PROTOCOL_VERSION: u16 = 12;
 
 /// Who sent a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

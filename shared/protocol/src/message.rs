@@ -342,6 +342,10 @@ pub enum TaskEventKind {
         sigma_m: f64,
         /// The fix of this stop.
         fix: FixOutcome,
+        /// The visual odometry of this stop (its first capture registered on the local
+        /// map of the stops before, method `visual-odometry`), taken in before the fix
+        /// (protocol v12).
+        odometry: FixOutcome,
     },
     /// Every task of the program has been run (the last event of a program).
     ProgramCompleted {

@@ -192,7 +192,17 @@ fn message() -> impl Strategy<Value = Message> {
                                 residual_m: 0.12,
                                 sigma_m: 0.1,
                             },
-                            _ => FixOutcome::Refused { method: "dem-registration".into(), reason },
+                            _ => FixOutcome::Refused { method: "dem-registration".into(), reason: reason.clone() },
+                        },
+                        odometry: match which {
+                            9 => FixOutcome::Refused { method: "visual-odometry".into(), reason },
+                            _ => FixOutcome::Applied {
+                                method: "visual-odometry".into(),
+                                correction_m: [0.05, -0.02],
+                                correction_yaw_deg: 0.1,
+                                residual_m: 0.02,
+                                sigma_m: 0.01,
+                            },
                         },
                     },
                     _ => TaskEventKind::ProgramCompleted { completed, failed },

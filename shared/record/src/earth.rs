@@ -351,8 +351,8 @@ pub fn describe_message(m: &Message) -> Option<String> {
                         format!("; over the quota, kept on board: {}", withheld.join(", "))
                     }
                 ),
-                TaskEventKind::Localised { at_m, dead_reckoning_m, sigma_m, fix, .. } => format!(
-                    "localised at ({:.2}, {:.2}) +- {sigma_m:.2} m (dead reckoning ({:.2}, {:.2})): {fix}",
+                TaskEventKind::Localised { at_m, dead_reckoning_m, sigma_m, fix, odometry, .. } => format!(
+                    "localised at ({:.2}, {:.2}) +- {sigma_m:.2} m (dead reckoning ({:.2}, {:.2})): {odometry}; {fix}",
                     at_m[0], at_m[1], dead_reckoning_m[0], dead_reckoning_m[1]
                 ),
                 TaskEventKind::ProgramCompleted { completed, failed } => {

@@ -201,9 +201,15 @@ pub(super) fn rasterise_with(
 /// neighbours (8-connected), from the edges of the gaps inwards. A separate layer: the
 /// DEM's own NaN posts are never filled.
 pub fn fill_gaps(dem: &Dem) -> Dem {
+    fill_gaps_near(dem, usize::MAX)
+}
+
+/// [`fill_gaps`] for at most `passes` rounds: only the NaN posts within `passes` posts
+/// (8-connected) of a known one are filled; wider gaps keep their middle unknown.
+pub fn fill_gaps_near(dem: &Dem, passes: usize) -> Dem {
     let mut out = dem.clone();
     let (w, h) = (dem.width(), dem.height());
-    loop {
+    for _ in 0..passes {
         let z = out.heights().to_vec();
         let mut changed = false;
         for r in 0..h {
@@ -231,9 +237,10 @@ pub fn fill_gaps(dem: &Dem) -> Dem {
             }
         }
         if !changed {
-            return out;
+            break;
         }
     }
+    out
 }
 
 #[cfg(test)]
