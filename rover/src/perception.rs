@@ -97,9 +97,16 @@ pub const MAX_SEARCH_M: f64 = 5.0;
 pub const SEARCH_STEPS: f64 = 16.0;
 /// The largest heading search either side, degrees.
 pub const MAX_YAW_SEARCH_DEG: f64 = 2.0;
+/// The orbital map's systematic error, one sigma per axis, metres: added to every fix's
+/// covariance. The registration's own covariance holds only the noise: with the
+/// visual odometry holding the estimate within a few decimetres, fixes taken at their
+/// own covariance moved it 0.5 to 1 m off the truth (docs/localisation.md, 25 Dec 2026),
+/// as the fixes' bias of 0.5 to 1 m along the heading seen since 22 Dec.
+pub const ORBITAL_FIX_FLOOR_M: f64 = 0.5;
 
-/// The smallest half side of the visual odometry's search, metres.
-pub const ODOMETRY_MIN_SEARCH_M: f64 = 0.2;
+/// The smallest half side of the visual odometry's search, metres (at 0.2 m, 8 of 45
+/// refusals in a campaign's first two missions were at the search's edge).
+pub const ODOMETRY_MIN_SEARCH_M: f64 = 0.4;
 /// The largest, metres (beyond, the leg's dead reckoning is not trusted to seed it).
 pub const ODOMETRY_MAX_SEARCH_M: f64 = 1.2;
 /// The fused map is coarsened by this factor for the visual odometry (0.15 m posts).
@@ -449,7 +456,7 @@ impl WorldModel {
     /// The visual odometry of a capture (its points placed from `pose`, the estimate
     /// `prior`, standing): the capture's map registered on the fused map
     /// (`vap_mapping::register` with [`odometry_register_params`]), searched within
-    /// three sigmas of the motion's uncertainty since the last stop ([`Localiser::anchor`];
+    /// four sigmas of the motion's uncertainty since the last stop ([`Localiser::anchor`];
     /// at least [`ODOMETRY_MIN_SEARCH_M`], at most [`ODOMETRY_MAX_SEARCH_M`], eight coarse
     /// steps either side); the measurement is the pose in the fused map's frame, gated by
     /// the estimate ([`Localiser::check_relative`]). `NoMap`: no visual odometry on board.
@@ -458,9 +465,9 @@ impl WorldModel {
         let Some(base) = self.odometry.as_ref() else { return FixAttempt::NoMap };
         let refused = |reason: String| FixAttempt::Refused { reason, compute_ms: 1e3 * clock.elapsed_s() };
         let Some(map) = self.map.as_ref() else { return refused("nothing seen yet".into()) };
-        let three_sigma_m = (3.0 * prior.motion_sigma_m()).clamp(ODOMETRY_MIN_SEARCH_M, ODOMETRY_MAX_SEARCH_M);
-        let step = base.coarse_step_m.max(three_sigma_m / 8.0);
-        let search_m = (three_sigma_m / step).ceil() * step;
+        let reach_m = (4.0 * prior.motion_sigma_m()).clamp(ODOMETRY_MIN_SEARCH_M, ODOMETRY_MAX_SEARCH_M);
+        let step = base.coarse_step_m.max(reach_m / 8.0);
+        let search_m = (reach_m / step).ceil() * step;
         let params = RegisterParams { search_m, coarse_step_m: step, ..base.clone() };
         let centre = [pose.x_m, pose.y_m];
         let capture = match LocalMap::new(centre, self.params.half_size_m, self.params.cell_m) {
@@ -506,7 +513,8 @@ impl WorldModel {
     /// search window from the estimate's uncertainty (three sigmas, at least
     /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`], its coarse grid at most
     /// [`SEARCH_STEPS`] either side); a fix the estimate's gate refuses is
-    /// refused. The caller moves the map by what the estimate takes of an accepted fix
+    /// refused. The fix's covariance is the registration's plus [`ORBITAL_FIX_FLOOR_M`]
+    /// squared on x and y. The caller moves the map by what the estimate takes of an accepted fix
     /// ([`Self::translate`]).
     pub fn localise(&self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
         let clock = Stopwatch::start();
@@ -525,13 +533,16 @@ impl WorldModel {
             Ok(r) => r,
             Err(e) => return refused(e.to_string()),
         };
+        let mut covariance = registration.covariance;
+        covariance[(0, 0)] += ORBITAL_FIX_FLOOR_M.powi(2);
+        covariance[(1, 1)] += ORBITAL_FIX_FLOOR_M.powi(2);
         let fix = AbsoluteFix {
             pose: Pose2 {
                 x_m: pose.x_m + registration.offset_m[0],
                 y_m: pose.y_m + registration.offset_m[1],
                 yaw_rad: vap_protocol::angle::wrap_pi(pose.yaw_rad + registration.yaw_rad),
             },
-            covariance: registration.covariance,
+            covariance,
         };
         if let Err(e) = prior.check(&fix) {
             return refused(format!("the estimate's gate: {e}"));
