@@ -16,7 +16,8 @@
 //!    [`EyesParams::far_tilt_deg`]) panned towards the stretch's point
 //!    [`EyesParams::aim_m`] ahead; and a near view (tilt [`EyesParams::near_tilt_deg`],
 //!    same pan) when the stretch's first [`EyesParams::near_m`] is not all known yet.
-//! 2. Each capture is fused into the model ([`WorldModel::fuse`]): its points from the
+//! 2. Each capture is fused into the model ([`WorldModel::capture`], then
+//!    [`WorldModel::add`]): its points from the
 //!    pose estimate of the capture, shifted vertically by the median difference with
 //!    the posts the model already knew (the dead-reckoned height drifts; the ground
 //!    does not), then added post by post. **Visual odometry** on the look's first
@@ -662,18 +663,6 @@ impl WorldModel {
             views.push(View { pan_deg: best.0.clamp(-180.0, 180.0), tilt_deg: best.1, close: true });
         }
         views
-    }
-
-    /// Fuses one capture (cameras 1, 2, 3 as `(width, height, pixels)`) taken at `view`
-    /// from `pose` (the estimate at the capture) into the model.
-    pub fn fuse(
-        &mut self,
-        view: View,
-        images: [(u32, u32, Vec<u8>); 3],
-        pose: &Pose3,
-    ) -> Result<Fused, PerceptionError> {
-        let points = self.capture(view, images, pose)?;
-        self.add(points, pose)
     }
 
     /// The points of one capture (cameras 1, 2, 3 as `(width, height, pixels)`) taken at
