@@ -984,6 +984,99 @@ mod tests {
         assert!((after.x_m - truth.x_m).hypot(after.y_m - truth.y_m) < 0.06, "{after:?} vs {truth:?}");
     }
 
+    /// The visual odometry on sparse overlap: the map before holds only a near view's
+    /// ground (1 to 3.4 m ahead of the start), so after a 0.5 m leg the far view (2 to 10
+    /// m ahead) barely overlaps it and its odometry is refused; the look tries its near
+    /// view, which does overlap, and the estimate takes that one.
+    #[test]
+    fn a_far_view_the_map_barely_overlaps_leaves_the_visual_odometry_to_the_near_view() {
+        use rover::localisation::{Localiser, LocaliserParams};
+        use rover::perception::{FixAttempt, LookCycle, Next, View};
+        use vap_mapping::mast::MastCameras;
+        let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.05), ..WorldSection::default() };
+        let site = Arc::new(site_for(&world_cfg, 3).unwrap());
+        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
+        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
+        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
+        let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
+        let eyes = rover::perception::EyesParams::default();
+        let mut world = rover::perception::WorldModel::new(
+            mast,
+            vap_mapping::local::PerceptionParams::default(),
+            vap_mapping::layers::TraversabilityParams::default(),
+            vap_mapping::routes::RouteParams::default(),
+            eyes.clone(),
+        )
+        .unwrap();
+        let (x0, y0) = (5.0, -3.0);
+        let mut hw = Hardware::new(site.clone(), (x0, y0, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        let first = hw.truth();
+        let near = View::new(0.0, eyes.near_tilt_deg);
+        let points = world.capture(near, capture_512(&mut hw, 1, near.pan_deg, near.tilt_deg), &first).unwrap();
+        world.add(points, &first).unwrap();
+        let pose2 = |p: &Pose3| Pose2 { x_m: p.x_m, y_m: p.y_m, yaw_rad: p.yaw_rad };
+        let mut loc = Localiser::new(pose2(&first), LocaliserParams { start_scale: 1.0, ..LocaliserParams::default() });
+        loc.anchor();
+        // The true leg: 0.5 m along x; dead reckoning: 0.6 m.
+        let mut hw = Hardware::new(site.clone(), (x0 + 0.5, y0, 0.0), world_cfg, 3, t(0.0)).unwrap();
+        let truth = hw.truth();
+        loc.predict(Pose2 { x_m: 0.0, y_m: 0.0, yaw_rad: 0.0 }, Pose2 { x_m: 0.6, y_m: 0.0, yaw_rad: 0.0 });
+        let est = loc.pose();
+        let pose = Pose3 { x_m: est.x_m, y_m: est.y_m, yaw_rad: est.yaw_rad, ..truth };
+        let stretch = rover::perception::Stretch {
+            points_m: vec![[pose.x_m, pose.y_m], [pose.x_m + 8.0, pose.y_m]],
+            path_index: vec![0, 0],
+            need_m: 2.0,
+            turn_in_place_rad: rover::executor::DriveParams::at_speed(0.1).turn_in_place_rad,
+            reversed_segments: 0,
+        };
+        let (mut cycle, mut next) = LookCycle::start(&world, 2, stretch, pose, Some(loc.clone()));
+        let (mut id, mut views) = (1, Vec::new());
+        let seen = loop {
+            let view = match next {
+                Next::Done(sight) => break sight.outcome.expect("the look succeeds"),
+                Next::Capture(view) => view,
+            };
+            id += 1;
+            views.push(view);
+            next = cycle.captured(&mut world, view, capture_512(&mut hw, id, view.pan_deg, view.tilt_deg));
+        };
+        assert_eq!(views[0].tilt_deg, eyes.far_tilt_deg, "{views:?}");
+        assert_eq!(views[1], View::new(views[0].pan_deg, eyes.near_tilt_deg), "the near view comes next: {views:?}");
+        let FixAttempt::Accepted { fix, registration, .. } = &seen.odometry else {
+            panic!("the near view's odometry was refused: {:?}", seen.odometry)
+        };
+        let off = (fix.pose.x_m - truth.x_m).hypot(fix.pose.y_m - truth.y_m);
+        println!(
+            "visual odometry on the near view: estimate {:.3} m off, measured {off:.3} m off, sigma {:.3} m, {} samples; views {:?}",
+            (est.x_m - truth.x_m).hypot(est.y_m - truth.y_m),
+            registration.sigma_m,
+            registration.samples,
+            views.iter().map(|v| (v.pan_deg.round(), v.tilt_deg)).collect::<Vec<_>>()
+        );
+        assert!(off < 0.05, "{off} m");
+        // The far view's points were held, then laid with the near view's: the map has
+        // the ground 5-8 m ahead, which only the far view saw, and it fits the truth.
+        let map = world.map().unwrap().dem();
+        let (mut sq, mut n) = (0.0, 0usize);
+        for row in 0..map.height() {
+            for col in 0..map.width() {
+                let (x, y) = map.post_xy(col, row);
+                let ahead = x - truth.x_m;
+                if (5.0..8.0).contains(&ahead) && (y - truth.y_m).abs() < 1.0 {
+                    let z = map.heights()[row * map.width() + col];
+                    if z.is_finite() {
+                        sq += (f64::from(z) - site.height(x, y)).powi(2);
+                        n += 1;
+                    }
+                }
+            }
+        }
+        let rmse = (sq / n.max(1) as f64).sqrt();
+        println!("the far view's ground 5-8 m ahead: RMSE {rmse:.4} m over {n} posts");
+        assert!(n > 200 && rmse < 0.05, "RMSE {rmse} m over {n} posts");
+    }
+
     /// A turn in place into ground no view has seen: the look takes close views of the
     /// sweep before it answers, and a rock beside the rover (outside the belly pan where
     /// it stands, under it during an about-turn) blocks the turn.

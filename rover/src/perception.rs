@@ -27,7 +27,10 @@
 //!    frame, so the slip of the leg since; the capture's points are laid where the
 //!    registration puts them, the estimate takes the measurement
 //!    ([`crate::localisation::Localiser::relative_fix`]) and the look goes on from it
-//!    ([`Seen::odometry`]).
+//!    ([`Seen::odometry`]). When the far view's odometry is refused (sparse ground, too
+//!    little of it on the map), the look takes its near view next and tries that one,
+//!    the far view's points held out of the map meanwhile; accepted, both are laid
+//!    where it puts them.
 //! 3. **The fix** ([`WorldModel::localise`]), once the first views are fused, when the
 //!    program brought the corridor's orbital map: the fused map registered on it
 //!    (`vap_mapping::register`), searched within three sigmas of the estimate; a fix
@@ -125,24 +128,27 @@ pub const ODOMETRY_YAW_SIGMA_RAD: f64 = 0.1745;
 /// 5 cm posts hold the rocks and the small relief the orbital map cannot, so the
 /// samples are 0.15 m blocks on the fused map coarsened to 0.15 m posts
 /// ([`ODOMETRY_COARSENING`], its small gaps filled), the residuals' Huber scale and the
-/// curvature's step are centimetres, and a fix is refused above 0.1 m of sigma. The
+/// curvature's step are centimetres, and a fix is refused above 0.05 m of sigma. A block
+/// counts when 30 % of its posts are known and 120 blocks are enough (a far view of sparse
+/// ground holds 150-700, of which a turn leaves few on the map: at 50 % and 300, a quarter
+/// of a campaign's stops had no odometry, most for too few samples). The
 /// translation only: the heading is the gyro's ([`ODOMETRY_YAW_SIGMA_RAD`]). The search
 /// window is set per look from the motion's uncertainty since the last stop.
 pub fn odometry_register_params() -> RegisterParams {
     RegisterParams {
         sample_m: 0.15,
-        min_block_known: 0.5,
+        min_block_known: 0.3,
         search_m: 0.5,
         coarse_step_m: 0.05,
         fine_step_m: 0.01,
         yaw_search_deg: 0.0,
         yaw_step_deg: 0.25,
         huber_m: 0.05,
-        min_samples: 300,
+        min_samples: 120,
         min_overlap: 0.2,
         ambiguity_radius_m: 0.25,
         min_distinctness: 0.25,
-        max_sigma_m: 0.1,
+        max_sigma_m: 0.05,
         error_correlation_m: 0.3,
         curvature_step_m: 0.1,
         curvature_step_deg: 0.5,
@@ -919,6 +925,26 @@ pub enum Next {
     Done(Box<Sight>),
 }
 
+/// A capture whose visual odometry was refused, waiting for the look's near view to try.
+#[derive(Debug, Clone)]
+struct Held {
+    points: Vec<[f64; 3]>,
+    reason: String,
+    compute_ms: f64,
+}
+
+/// Lays a capture's `points` (placed from a pose at `centre`) where `registration` puts
+/// them: turned about the centre by its heading offset, moved by its offset.
+fn lay(points: &mut [[f64; 3]], centre: [f64; 2], registration: &Registration) {
+    let (s, c) = registration.yaw_rad.sin_cos();
+    let ([cx, cy], t) = (centre, registration.offset_m);
+    for p in points.iter_mut() {
+        let (dx, dy) = (p[0] - cx, p[1] - cy);
+        p[0] = cx + c * dx - s * dy + t[0];
+        p[1] = cy + s * dx + c * dy + t[1];
+    }
+}
+
 /// One look, from the executor's request to its [`Sight`] (module documentation).
 #[derive(Debug, Clone)]
 pub struct LookCycle {
@@ -930,6 +956,8 @@ pub struct LookCycle {
     prior: Option<Localiser>,
     /// The look's visual odometry, once tried.
     odometry: Option<FixAttempt>,
+    /// The first capture, its odometry refused, out of the map while its near view tries.
+    held: Option<Held>,
     /// The look's fix, once tried.
     fix: Option<FixAttempt>,
     pending: std::collections::VecDeque<View>,
@@ -960,6 +988,7 @@ impl LookCycle {
             pose,
             prior,
             odometry: None,
+            held: None,
             fix: None,
             pending,
             widened: false,
@@ -997,22 +1026,53 @@ impl LookCycle {
         if self.odometry.is_none()
             && let Some(prior) = self.prior.as_mut()
         {
-            // The look's first capture, on the map the looks before placed.
+            // The look's first capture (or, that refused, its near view), on the map the
+            // looks before placed.
             let odometry = world.odometry(&points, &self.pose, prior);
-            if let FixAttempt::Accepted { fix, registration, .. } = &odometry {
-                let (s, c) = registration.yaw_rad.sin_cos();
-                let ([cx, cy], t) = ([self.pose.x_m, self.pose.y_m], registration.offset_m);
-                for p in points.iter_mut() {
-                    let (dx, dy) = (p[0] - cx, p[1] - cy);
-                    p[0] = cx + c * dx - s * dy + t[0];
-                    p[1] = cy + s * dx + c * dy + t[1];
+            match (&odometry, self.held.take()) {
+                (FixAttempt::Accepted { fix, registration, .. }, held) => {
+                    let centre = [self.pose.x_m, self.pose.y_m];
+                    let mut all = held.map(|h| h.points).unwrap_or_default();
+                    all.append(&mut points);
+                    points = all;
+                    lay(&mut points, centre, registration);
+                    if prior.relative_fix(fix).is_ok() {
+                        let to = prior.pose();
+                        self.follow(to);
+                    }
+                    self.odometry = Some(odometry);
                 }
-                if prior.relative_fix(fix).is_ok() {
-                    let to = prior.pose();
-                    self.follow(to);
+                (FixAttempt::Refused { reason, compute_ms }, None)
+                    if world.map().is_some() && world.eyes().near_tilt_deg != view.tilt_deg && !view.close =>
+                {
+                    // Tried again on a near view (the ground close ahead, seen densely,
+                    // which the look before saw from nearer than the far view's): the
+                    // capture waits, out of the map, so that the near view is registered
+                    // on the looks before only.
+                    self.held = Some(Held { points, reason: reason.clone(), compute_ms: *compute_ms });
+                    let near = View::new(view.pan_deg, world.eyes().near_tilt_deg);
+                    if self.pending.front() != Some(&near) {
+                        self.pending.push_front(near);
+                    }
+                    self.compute_s += clock.elapsed_s();
+                    return Next::Capture(self.pending.pop_front().expect("the near view"));
+                }
+                (FixAttempt::Refused { reason, compute_ms }, Some(held)) => {
+                    self.odometry = Some(FixAttempt::Refused {
+                        reason: format!("{}; the near view: {reason}", held.reason),
+                        compute_ms: held.compute_ms + compute_ms,
+                    });
+                    let mut all = held.points;
+                    all.append(&mut points);
+                    points = all;
+                }
+                (_, held) => {
+                    let mut all = held.map(|h| h.points).unwrap_or_default();
+                    all.append(&mut points);
+                    points = all;
+                    self.odometry = Some(odometry);
                 }
             }
-            self.odometry = Some(odometry);
         }
         if let Err(e) = world.add(points, &self.pose) {
             return self.fail(failed(self.views, e));
