@@ -25,7 +25,9 @@
 //!    fused map of the looks before, which was placed from the estimate at the last
 //!    stop (the estimator's anchor), measures where the rover stands in that map's
 //!    frame, so the slip of the leg since; the capture's points are laid where the
-//!    registration puts them, the estimate takes the measurement
+//!    registration puts them, the estimate takes the measurement (which also moves the
+//!    estimate at the last stop, through the wheels' scale it teaches: the map and the
+//!    capture move by that much)
 //!    ([`crate::localisation::Localiser::relative_fix`]) and the look goes on from it
 //!    ([`Seen::odometry`]). When the far view's odometry is refused (sparse ground, too
 //!    little of it on the map), the look takes its near view next and tries that one,
@@ -1036,7 +1038,19 @@ impl LookCycle {
                     all.append(&mut points);
                     points = all;
                     lay(&mut points, centre, registration);
+                    let anchor = prior.anchor_pose();
                     if prior.relative_fix(fix).is_ok() {
+                        // The measurement also moves the estimate at the last stop (the
+                        // wheels' scale it teaches was the slip of the legs before): the
+                        // map, placed from that estimate, moves with it, and the capture
+                        // with the map.
+                        let after = prior.anchor_pose();
+                        let moved = [after.x_m - anchor.x_m, after.y_m - anchor.y_m];
+                        world.translate(moved);
+                        for p in points.iter_mut() {
+                            p[0] += moved[0];
+                            p[1] += moved[1];
+                        }
                         let to = prior.pose();
                         self.follow(to);
                     }
