@@ -28,7 +28,8 @@
 //!   that stop: registering a new capture on it measures where the rover now stands
 //!   in the map's frame). The anchor is a clone of the pose taken at the end of each
 //!   stop ([`Localiser::anchor`], stochastic cloning): the state keeps the anchor's
-//!   correlation with the pose, so the measurement `pose - anchor` weighs only the
+//!   correlation with the pose, so the measurement, `pose - anchor` in the anchor's
+//!   frame (the map was placed with the anchor's heading too), weighs only the
 //!   uncertainty dead reckoning added since, and still teaches the slip (the scale is
 //!   correlated with the motion since the anchor). Gated like a fix.
 //!
@@ -196,9 +197,10 @@ impl Localiser {
         self.relative_fixes
     }
 
-    /// The covariance of the motion since the anchor (pose less anchor: x, y, yaw).
+    /// The covariance of the motion since the anchor, in the anchor's frame (forward,
+    /// left, yaw): what dead reckoning added since, not the anchor's own heading error.
     pub fn motion_covariance_matrix(&self) -> Matrix3<f64> {
-        let h = Self::relative_h();
+        let (_, h) = self.relative_h();
         h * self.covariance * h.transpose()
     }
 
@@ -210,17 +212,45 @@ impl Localiser {
         (half_tr + (0.25 * (a - d).powi(2) + b * b).sqrt()).max(0.0).sqrt()
     }
 
-    fn relative_h() -> SMatrix<f64, 3, N> {
-        let mut h = SMatrix::<f64, 3, N>::zeros();
-        for i in 0..3 {
-            h[(i, i)] = 1.0;
-            h[(i, 4 + i)] = -1.0;
-        }
-        h
+    /// The rotation from the site frame into the anchor's frame (x forward, y left).
+    fn anchor_from_site(&self) -> Matrix3<f64> {
+        let (s, c) = self.state[6].sin_cos();
+        Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0)
     }
 
-    fn absolute_h() -> SMatrix<f64, 3, N> {
-        SMatrix::<f64, 3, N>::identity()
+    /// The motion since the anchor in the anchor's frame, `h(x) = [R(ayaw)^T (p - a),
+    /// yaw - ayaw]`, and its Jacobian. The map the visual odometry registers on was
+    /// placed from the anchor's estimate, heading included: the motion it measures is
+    /// the leg in that frame, which the anchor's own heading error does not change. (A
+    /// measurement of `p - a` in the site frame would read every sideways error of the
+    /// registration as a heading error of the anchor: 0.01 m over a 2 m leg is 0.3
+    /// degrees, and over a campaign's mission the estimate's heading wandered 1.3
+    /// degrees where the gyro's stayed within 0.18, docs/localisation.md.)
+    fn relative_h(&self) -> (Vector3<f64>, SMatrix<f64, 3, N>) {
+        let x = &self.state;
+        let (dx, dy) = (x[0] - x[4], x[1] - x[5]);
+        let (s, c) = x[6].sin_cos();
+        let hx = Vector3::new(c * dx + s * dy, -s * dx + c * dy, wrap_pi(x[2] - x[6]));
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h[(0, 0)] = c;
+        h[(0, 1)] = s;
+        h[(0, 4)] = -c;
+        h[(0, 5)] = -s;
+        h[(0, 6)] = hx[1];
+        h[(1, 0)] = -s;
+        h[(1, 1)] = c;
+        h[(1, 4)] = s;
+        h[(1, 5)] = -c;
+        h[(1, 6)] = -hx[0];
+        h[(2, 2)] = 1.0;
+        h[(2, 6)] = -1.0;
+        (hx, h)
+    }
+
+    /// The pose, `h(x) = [x, y, yaw]`, and its Jacobian.
+    fn absolute_h(&self) -> (Vector3<f64>, SMatrix<f64, 3, N>) {
+        let h = SMatrix::<f64, 3, N>::identity();
+        (h * self.state, h)
     }
 
     /// The estimated pose.
@@ -308,12 +338,12 @@ impl Localiser {
         &self,
         z: Vector3<f64>,
         r: &Matrix3<f64>,
+        hx: Vector3<f64>,
         h: &SMatrix<f64, 3, N>,
     ) -> Result<(Vector3<f64>, Matrix3<f64>, f64), FixRefused> {
         if !z.iter().all(|v| v.is_finite()) || !r.iter().all(|v| v.is_finite()) {
             return Err(FixRefused::Invalid("not finite"));
         }
-        let hx = h * self.state;
         let y = Vector3::new(z[0] - hx[0], z[1] - hx[1], wrap_pi(z[2] - hx[2]));
         let s = h * self.covariance * h.transpose() + r;
         let s_inv = s.try_inverse().ok_or(FixRefused::Invalid("singular covariance"))?;
@@ -342,28 +372,37 @@ impl Localiser {
 
     /// Whether `fix` would pass the gate, and its squared Mahalanobis distance.
     pub fn check(&self, fix: &AbsoluteFix) -> Result<f64, FixRefused> {
-        let (y, _, chi2) = self.innovation(Self::absolute_z(fix), &fix.covariance, &Self::absolute_h())?;
+        let (hx, h) = self.absolute_h();
+        let (y, _, chi2) = self.innovation(Self::absolute_z(fix), &fix.covariance, hx, &h)?;
         self.gate(&y, chi2)
     }
 
     /// Takes in an absolute fix of the pose if it passes the gate ([`Self::check`]);
     /// a refused fix changes nothing.
     pub fn fix(&mut self, fix: &AbsoluteFix) -> Result<Correction, FixRefused> {
-        let c = self.update(Self::absolute_z(fix), &fix.covariance, &Self::absolute_h())?;
+        let (hx, h) = self.absolute_h();
+        let c = self.update(Self::absolute_z(fix), &fix.covariance, hx, &h)?;
         self.fixes += 1;
         Ok(c)
     }
 
-    /// The measurement of the motion since the anchor that `fix` gives: `fix.pose` is
-    /// where the rover stands in the frame of the map placed from the anchor's estimate.
-    fn relative_z(&self, fix: &AbsoluteFix) -> Vector3<f64> {
+    /// The measurement of the motion since the anchor that `fix` gives, in the anchor's
+    /// frame, with its covariance: `fix.pose` is where the rover stands in the frame of
+    /// the map placed from the anchor's estimate, `fix.covariance` in the site's axes.
+    fn relative_z(&self, fix: &AbsoluteFix) -> (Vector3<f64>, Matrix3<f64>) {
         let a = self.anchor_pose();
-        Vector3::new(fix.pose.x_m - a.x_m, fix.pose.y_m - a.y_m, wrap_pi(fix.pose.yaw_rad - a.yaw_rad))
+        let rot = self.anchor_from_site();
+        let d = Vector3::new(fix.pose.x_m - a.x_m, fix.pose.y_m - a.y_m, 0.0);
+        let z = rot * d;
+        let z = Vector3::new(z[0], z[1], wrap_pi(fix.pose.yaw_rad - a.yaw_rad));
+        (z, rot * fix.covariance * rot.transpose())
     }
 
     /// Whether the visual odometry's `fix` would pass the gate ([`Self::relative_fix`]).
     pub fn check_relative(&self, fix: &AbsoluteFix) -> Result<f64, FixRefused> {
-        let (y, _, chi2) = self.innovation(self.relative_z(fix), &fix.covariance, &Self::relative_h())?;
+        let (z, r) = self.relative_z(fix);
+        let (hx, h) = self.relative_h();
+        let (y, _, chi2) = self.innovation(z, &r, hx, &h)?;
         self.gate(&y, chi2)
     }
 
@@ -372,13 +411,21 @@ impl Localiser {
     /// anchor's estimate, and `fix.covariance` the registration's (module
     /// documentation). A refused one changes nothing.
     pub fn relative_fix(&mut self, fix: &AbsoluteFix) -> Result<Correction, FixRefused> {
-        let c = self.update(self.relative_z(fix), &fix.covariance, &Self::relative_h())?;
+        let (z, r) = self.relative_z(fix);
+        let (hx, h) = self.relative_h();
+        let c = self.update(z, &r, hx, &h)?;
         self.relative_fixes += 1;
         Ok(c)
     }
 
-    fn update(&mut self, z: Vector3<f64>, r: &Matrix3<f64>, h: &SMatrix<f64, 3, N>) -> Result<Correction, FixRefused> {
-        let (y, s_inv, chi2) = self.innovation(z, r, h)?;
+    fn update(
+        &mut self,
+        z: Vector3<f64>,
+        r: &Matrix3<f64>,
+        hx: Vector3<f64>,
+        h: &SMatrix<f64, 3, N>,
+    ) -> Result<Correction, FixRefused> {
+        let (y, s_inv, chi2) = self.innovation(z, r, hx, h)?;
         self.gate(&y, chi2)?;
         let gain = self.covariance * h.transpose() * s_inv;
         let before = self.pose();
@@ -536,6 +583,40 @@ mod tests {
         let far = pose(a.x_m + 4.0, a.y_m, a.yaw_rad);
         assert!(matches!(loc.relative_fix(&AbsoluteFix { pose: far, covariance: r }), Err(FixRefused::Gate { .. })));
         assert_eq!(loc, before);
+    }
+
+    #[test]
+    fn the_visual_odometrys_sideways_noise_does_not_turn_the_heading() {
+        // A straight drive along x; the map of each stop is placed from the estimate,
+        // heading included, so the registration measures the true leg in the anchor's
+        // frame, here with 1 cm of seeded sideways noise per leg. The heading is the
+        // gyro's alone: dead reckoning's heading is exact, and so must the estimate's stay.
+        let mut loc = Localiser::new(pose(0.0, 0.0, 0.0), LocaliserParams::default());
+        let mut dr = pose(0.0, 0.0, 0.0);
+        let r = Matrix3::from_diagonal(&Vector3::new(0.01f64.powi(2), 0.01f64.powi(2), 0.1745f64.powi(2)));
+        let mut seed = 7u64;
+        let mut noise = || {
+            // A uniform draw in [-1, 1] from a 64-bit LCG (Knuth's constants).
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let mut worst_deg: f64 = 0.0;
+        for _ in 0..100 {
+            drive(&mut loc, &mut dr, 20, 0.1);
+            let a = loc.anchor_pose();
+            let (s, c) = a.yaw_rad.sin_cos();
+            // The true leg, 2 m ahead less 3 % of slip, and 1.7 cm of noise at most sideways.
+            let (fwd, left) = (1.94, 0.017 * noise());
+            let measured = pose(a.x_m + c * fwd - s * left, a.y_m + s * fwd + c * left, loc.pose().yaw_rad);
+            loc.relative_fix(&AbsoluteFix { pose: measured, covariance: r }).unwrap();
+            loc.anchor();
+            worst_deg = worst_deg.max(loc.pose().yaw_rad.to_degrees().abs());
+        }
+        // Measured: 0.002 degrees at worst; the measurement of 25 Dec morning (pose -
+        // anchor in the site frame) turned it by up to 0.137 degrees.
+        println!("the heading wandered {worst_deg:.4} degrees at worst");
+        assert!(worst_deg < 0.02, "the heading wandered {worst_deg:.3} degrees");
+        assert!((loc.scale() - 0.97).abs() < 0.01, "scale {}", loc.scale());
     }
 
     #[test]
