@@ -109,6 +109,11 @@ pub const MAX_YAW_SEARCH_DEG: f64 = 2.0;
 /// own covariance moved it 0.5 to 1 m off the truth (docs/localisation.md, 25 Dec 2026),
 /// as the fixes' bias of 0.5 to 1 m along the heading seen since 22 Dec.
 pub const ORBITAL_FIX_FLOOR_M: f64 = 0.5;
+/// The orbital fix's heading floor, one sigma, degrees: added to its heading variance.
+/// The registration's own variance let six fixes in a row turn the heading by 0.09-0.30
+/// degrees each, alternately (noise), which took a heading the gyro held within 0.33
+/// degrees of the truth to 0.85 (docs/localisation.md, 25 Dec 2026, afternoon).
+pub const ORBITAL_FIX_YAW_FLOOR_DEG: f64 = 0.5;
 
 /// The smallest half side of the visual odometry's search, metres (at 0.2 m, 8 of 45
 /// refusals in a campaign's first two missions were at the search's edge).
@@ -523,7 +528,7 @@ impl WorldModel {
     /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`], its coarse grid at most
     /// [`SEARCH_STEPS`] either side); a fix the estimate's gate refuses is
     /// refused. The fix's covariance is the registration's plus [`ORBITAL_FIX_FLOOR_M`]
-    /// squared on x and y. The caller moves the map by what the estimate takes of an accepted fix
+    /// squared on x and y and [`ORBITAL_FIX_YAW_FLOOR_DEG`] squared on the heading. The caller moves the map by what the estimate takes of an accepted fix
     /// ([`Self::translate`]).
     pub fn localise(&self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
         let clock = Stopwatch::start();
@@ -545,6 +550,7 @@ impl WorldModel {
         let mut covariance = registration.covariance;
         covariance[(0, 0)] += ORBITAL_FIX_FLOOR_M.powi(2);
         covariance[(1, 1)] += ORBITAL_FIX_FLOOR_M.powi(2);
+        covariance[(2, 2)] += ORBITAL_FIX_YAW_FLOOR_DEG.to_radians().powi(2);
         let fix = AbsoluteFix {
             pose: Pose2 {
                 x_m: pose.x_m + registration.offset_m[0],
