@@ -528,7 +528,8 @@ impl WorldModel {
     /// [`MIN_SEARCH_M`], at most [`MAX_SEARCH_M`], its coarse grid at most
     /// [`SEARCH_STEPS`] either side); a fix the estimate's gate refuses is
     /// refused. The fix's covariance is the registration's plus [`ORBITAL_FIX_FLOOR_M`]
-    /// squared on x and y and [`ORBITAL_FIX_YAW_FLOOR_DEG`] squared on the heading. The caller moves the map by what the estimate takes of an accepted fix
+    /// squared on x and y and [`ORBITAL_FIX_YAW_FLOOR_DEG`] squared on the heading. The
+    /// caller moves the map by what the estimate takes of an accepted fix
     /// ([`Self::translate`]).
     pub fn localise(&self, pose: &Pose3, prior: &Localiser) -> FixAttempt {
         let clock = Stopwatch::start();
