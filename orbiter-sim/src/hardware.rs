@@ -904,6 +904,23 @@ mod tests {
         assert!(rmse <= 0.03 && known >= 0.9, "RMSE {rmse} m, {known} known");
     }
 
+    /// The rover's eyes with the mast as built (what its calibration finds to 0.003 deg)
+    /// and the default perception, hazard, route and look parameters.
+    fn as_built_world() -> rover::perception::WorldModel {
+        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
+        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
+        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
+        let mast = vap_mapping::mast::MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
+        rover::perception::WorldModel::new(
+            mast,
+            vap_mapping::local::PerceptionParams::default(),
+            vap_mapping::layers::TraversabilityParams::default(),
+            vap_mapping::routes::RouteParams::default(),
+            rover::perception::EyesParams::default(),
+        )
+        .unwrap()
+    }
+
     /// The visual odometry: a look from a start known exactly, then a true 2 m leg that
     /// dead reckoning saw as 2.3 m and 0.1 degree too far left (slip and drift); the
     /// second look's first capture, registered on the first look's map, measures where the
@@ -912,21 +929,9 @@ mod tests {
     fn visual_odometry_measures_a_legs_slip_on_the_map_of_the_look_before() {
         use rover::localisation::{Localiser, LocaliserParams};
         use rover::perception::{FixAttempt, LookCycle, Next};
-        use vap_mapping::mast::MastCameras;
         let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.05), ..WorldSection::default() };
         let site = Arc::new(site_for(&world_cfg, 3).unwrap());
-        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
-        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
-        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
-        let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
-        let mut world = rover::perception::WorldModel::new(
-            mast,
-            vap_mapping::local::PerceptionParams::default(),
-            vap_mapping::layers::TraversabilityParams::default(),
-            vap_mapping::routes::RouteParams::default(),
-            rover::perception::EyesParams::default(),
-        )
-        .unwrap();
+        let mut world = as_built_world();
         let look = |hw: &mut Hardware, world: &mut rover::perception::WorldModel, pose: Pose3, prior: &Localiser| {
             let stretch = rover::perception::Stretch {
                 points_m: vec![[pose.x_m, pose.y_m], [pose.x_m + 8.0, pose.y_m]],
@@ -992,22 +997,10 @@ mod tests {
     fn a_far_view_the_map_barely_overlaps_leaves_the_visual_odometry_to_the_near_view() {
         use rover::localisation::{Localiser, LocaliserParams};
         use rover::perception::{FixAttempt, LookCycle, Next, View};
-        use vap_mapping::mast::MastCameras;
         let world_cfg = WorldSection { site_seed: Some(3), rock_abundance: Some(0.05), ..WorldSection::default() };
         let site = Arc::new(site_for(&world_cfg, 3).unwrap());
-        let mast = MastConfig { width: 512, height: 512, ..MastConfig::default() };
-        let level = Pose3 { x_m: 0.0, y_m: 0.0, z_m: 0.0, roll_rad: 0.0, pitch_rad: 0.0, yaw_rad: 0.0 };
-        let cams = mast.cameras(&level, PanTilt { pan_deg: 0.0, tilt_deg: 0.0 }).unwrap();
-        let mast = MastCameras::from_rover_frame("as built", mast.head_body_m, &cams).unwrap();
         let eyes = rover::perception::EyesParams::default();
-        let mut world = rover::perception::WorldModel::new(
-            mast,
-            vap_mapping::local::PerceptionParams::default(),
-            vap_mapping::layers::TraversabilityParams::default(),
-            vap_mapping::routes::RouteParams::default(),
-            eyes.clone(),
-        )
-        .unwrap();
+        let mut world = as_built_world();
         let (x0, y0) = (5.0, -3.0);
         let mut hw = Hardware::new(site.clone(), (x0, y0, 0.0), world_cfg, 3, t(0.0)).unwrap();
         let first = hw.truth();
